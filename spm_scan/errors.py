@@ -1,0 +1,71 @@
+"""The project's exceptions.
+
+Every error raised on purpose by spm-scan derives from :class:`SpmScanError` and from the
+builtin it refines, so callers may catch either.  The CLI turns any ``SpmScanError`` into a
+one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+
+class SpmScanError(Exception):
+    """Base of every error raised on purpose by spm-scan."""
+
+
+class ConfigError(SpmScanError, ValueError):
+    """A configuration value is invalid (the message names the field, expected and given)."""
+
+
+class TopographyError(SpmScanError, ValueError):
+    """A topography file cannot be read or holds unusable data (the message names the file)."""
+
+
+class FormatNotSupportedError(TopographyError):
+    """No reader is registered for a file's format, or its optional extra is not installed."""
+
+
+class RecordingError(SpmScanError, OSError):
+    """An HDF5 scan record cannot be created, written or read."""
+
+
+class InstrumentError(SpmScanError, RuntimeError):
+    """The instrument (stage, bus, node) failed or answered wrongly."""
+
+
+class InstrumentTimeout(InstrumentError, TimeoutError):
+    """The instrument did not answer within its time budget."""
+
+
+class InstrumentFault(InstrumentError):
+    """The stage node reported a fault."""
+
+
+class ProtocolError(InstrumentError):
+    """A frame on the bus is malformed, out of range, stale or out of sequence."""
+
+
+def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    """Validate a finite positive number; raise :class:`ConfigError` naming the field."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name}: expected a finite number {bound}, got {value!r}")
+    return v
+
+
+def check_finite(name: str, value: float) -> float:
+    """Validate a finite number; raise :class:`ConfigError` naming the field."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ConfigError(f"{name}: expected a finite number, got {value!r}")
+    return v
