@@ -1,0 +1,226 @@
+"""Estimators of an extremum's position from samples (arrays in, results out).
+
+* :func:`fit_circle`: the orbit centre, geometric least-squares circle (Gauss-Newton from the
+  algebraic Kasa fit), with the centre's standard error.
+* :func:`fit_quadratic_extremum`: the stationary point of a local quadratic
+  ``z = c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2`` fitted to samples, with the position's
+  covariance propagated from the fit (delta method).
+* :func:`subpixel_peak`: argmax (or argmin) of an image refined to sub-pixel by a quadratic
+  fit over the 3x3 neighbourhood, for raster maps.
+
+Every estimator returns NaN fields (never raises) when the data cannot support it, and says
+so in ``ok``; callers decide what to do.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["CircleFit", "QuadraticFit", "fit_circle", "fit_quadratic_extremum", "subpixel_peak"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CircleFit:
+    """A fitted circle.
+
+    Attributes
+    ----------
+    x_nm, y_nm, radius_nm : float
+        Centre and radius.
+    rms_nm : float
+        RMS of the radial residuals.
+    stderr_nm : float
+        Standard error of the centre (isotropic approximation).
+    n : int
+        Points used.
+    ok : bool
+        False if there were too few points or the fit diverged.
+    """
+
+    x_nm: float
+    y_nm: float
+    radius_nm: float
+    rms_nm: float
+    stderr_nm: float
+    n: int
+    ok: bool
+
+
+def fit_circle(x_nm: np.ndarray, y_nm: np.ndarray, iterations: int = 10) -> CircleFit:
+    """Geometric least-squares circle through points ``(x, y)``, shape ``(n,)``."""
+    x = np.asarray(x_nm, float)
+    y = np.asarray(y_nm, float)
+    n = x.size
+    bad = CircleFit(x_nm=math.nan, y_nm=math.nan, radius_nm=math.nan, rms_nm=math.nan, stderr_nm=math.nan, n=n, ok=False)
+    if n < 3:
+        return bad
+    mx, my = x.mean(), y.mean()
+    u, v = x - mx, y - my
+    # algebraic (Kasa) fit: u^2 + v^2 = 2 a u + 2 b v + c
+    a_mat = np.column_stack([2 * u, 2 * v, np.ones(n)])
+    sol, *_ = np.linalg.lstsq(a_mat, u * u + v * v, rcond=None)
+    a, b = sol[0], sol[1]
+    r = math.sqrt(max(sol[2] + a * a + b * b, 0.0))
+    # Gauss-Newton on the geometric distances
+    for _ in range(iterations):
+        du, dv = u - a, v - b
+        d = np.hypot(du, dv)
+        if np.any(d == 0):
+            break
+        res = d - r
+        jac = np.column_stack([-du / d, -dv / d, -np.ones(n)])
+        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        a, b, r = a + step[0], b + step[1], r + step[2]
+        if np.abs(step).max() < 1e-12 * max(1.0, abs(r)):
+            break
+    du, dv = u - a, v - b
+    d = np.hypot(du, dv)
+    res = d - r
+    if not (np.isfinite(a) and np.isfinite(b) and r > 0):
+        return bad
+    rms = float(np.sqrt(np.mean(res**2)))
+    dof = max(n - 3, 1)
+    s2 = float(np.sum(res**2)) / dof
+    jac = np.column_stack([-du / d, -dv / d, -np.ones(n)])
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+        se = math.sqrt(max(0.5 * (cov[0, 0] + cov[1, 1]), 0.0))
+    except np.linalg.LinAlgError:
+        se = math.nan
+    return CircleFit(x_nm=float(a + mx), y_nm=float(b + my), radius_nm=float(r), rms_nm=rms, stderr_nm=se, n=n, ok=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class QuadraticFit:
+    """Stationary point of a local quadratic fit.
+
+    Attributes
+    ----------
+    x_nm, y_nm : float
+        Stationary point.
+    z_nm : float
+        Fitted height there.
+    stderr_nm : float
+        Standard error of the position (root of the mean of the covariance's diagonal).
+    kind : str
+        ``max``, ``min`` or ``saddle`` from the fitted Hessian.
+    condition : float
+        Condition number of the design matrix (large: samples do not constrain the fit).
+    rms_nm : float
+        RMS residual of the fit.
+    n : int
+        Points used.
+    ok : bool
+        False if too few points, singular Hessian or an ill-conditioned fit.
+    """
+
+    x_nm: float
+    y_nm: float
+    z_nm: float
+    stderr_nm: float
+    kind: str
+    condition: float
+    rms_nm: float
+    n: int
+    ok: bool
+
+
+def fit_quadratic_extremum(
+    x_nm: np.ndarray,
+    y_nm: np.ndarray,
+    z_nm: np.ndarray,
+    *,
+    max_condition: float = 1e8,
+) -> QuadraticFit:
+    """Fit ``z = c0 + c1 x + c2 y + c3 x^2 + c4 xy + c5 y^2`` and return its stationary point.
+
+    Coordinates are centred and scaled before the fit for conditioning.  The position's
+    covariance is propagated from the coefficients' covariance by the delta method.
+    """
+    x = np.asarray(x_nm, float)
+    y = np.asarray(y_nm, float)
+    z = np.asarray(z_nm, float)
+    n = x.size
+    nan = math.nan
+    bad = QuadraticFit(x_nm=nan, y_nm=nan, z_nm=nan, stderr_nm=nan, kind="none", condition=math.inf, rms_nm=nan, n=n, ok=False)
+    if n < 7:
+        return bad
+    mx, my = x.mean(), y.mean()
+    scale = max(float(np.sqrt(np.mean((x - mx) ** 2 + (y - my) ** 2))), 1e-300)
+    u, v = (x - mx) / scale, (y - my) / scale
+    a = np.column_stack([np.ones(n), u, v, u * u, u * v, v * v])
+    try:
+        cond = float(np.linalg.cond(a))
+    except np.linalg.LinAlgError:
+        return bad
+    if not cond < max_condition:
+        return QuadraticFit(x_nm=nan, y_nm=nan, z_nm=nan, stderr_nm=nan, kind="none", condition=cond, rms_nm=nan, n=n, ok=False)
+    c, *_ = np.linalg.lstsq(a, z, rcond=None)
+    res = z - a @ c
+    s2 = float(res @ res) / max(n - 6, 1)
+    h = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
+    g = np.array([c[1], c[2]])
+    det = float(np.linalg.det(h))
+    if abs(det) < 1e-14 * max(1.0, float(np.abs(h).max()) ** 2):
+        return bad
+    p = -np.linalg.solve(h, g)
+    eig = np.linalg.eigvalsh(h)
+    kind = "max" if eig.max() < 0 else ("min" if eig.min() > 0 else "saddle")
+    # delta method: p = -H^-1 g; dp/dc
+    hinv = np.linalg.inv(h)
+    jac = np.zeros((2, 6))
+    jac[:, 1] = -hinv[:, 0]
+    jac[:, 2] = -hinv[:, 1]
+    # dH/dc3 = [[2,0],[0,0]], dH/dc4 = [[0,1],[1,0]], dH/dc5 = [[0,0],[0,2]]: dp = -H^-1 dH p
+    for k, dh in ((3, np.array([[2.0, 0], [0, 0]])), (4, np.array([[0, 1.0], [1.0, 0]])), (5, np.array([[0, 0], [0, 2.0]]))):
+        jac[:, k] = -hinv @ dh @ p
+    try:
+        cov_c = s2 * np.linalg.inv(a.T @ a)
+        cov_p = jac @ cov_c @ jac.T
+        se = math.sqrt(max(0.5 * (cov_p[0, 0] + cov_p[1, 1]), 0.0)) * scale
+    except np.linalg.LinAlgError:
+        se = nan
+    zp = float(c[0] + c[1] * p[0] + c[2] * p[1] + c[3] * p[0] ** 2 + c[4] * p[0] * p[1] + c[5] * p[1] ** 2)
+    return QuadraticFit(
+        x_nm=float(mx + p[0] * scale),
+        y_nm=float(my + p[1] * scale),
+        z_nm=zp,
+        stderr_nm=se,
+        kind=kind,
+        condition=cond,
+        rms_nm=float(np.sqrt(np.mean(res**2))),
+        n=n,
+        ok=True,
+    )
+
+
+def subpixel_peak(image: np.ndarray, *, extremum: str = "max", mask: np.ndarray | None = None) -> tuple[float, float, bool]:
+    """Fractional ``(row, col)`` of an image's extremum, refined by a 3x3 quadratic fit.
+
+    Returns ``(row, col, ok)``; ``ok`` is False if the extremum lies on the border (no
+    refinement) or the refinement left the 3x3 cell (the integer position is returned).
+    NaN pixels are ignored.
+    """
+    img = np.asarray(image, float)
+    if extremum not in ("max", "min"):
+        raise ValueError(f"extremum: expected 'max' or 'min', got {extremum!r}")
+    work = img if extremum == "max" else -img
+    work = np.where(np.isfinite(work), work, -np.inf)
+    if mask is not None:
+        work = np.where(mask, work, -np.inf)
+    if not np.isfinite(work).any():
+        return math.nan, math.nan, False
+    i, j = np.unravel_index(int(np.argmax(work)), work.shape)
+    if i == 0 or j == 0 or i == work.shape[0] - 1 or j == work.shape[1] - 1:
+        return float(i), float(j), False
+    patch = work[i - 1 : i + 2, j - 1 : j + 2]
+    if not np.isfinite(patch).all():
+        return float(i), float(j), False
+    jj, ii = np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])
+    fit = fit_quadratic_extremum(jj.ravel(), ii.ravel(), patch.ravel())
+    if not fit.ok or fit.kind != "max" or abs(fit.x_nm) > 1 or abs(fit.y_nm) > 1:
+        return float(i), float(j), False
+    return float(i + fit.y_nm), float(j + fit.x_nm), True

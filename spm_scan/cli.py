@@ -1,0 +1,264 @@
+"""``spm-scan``: the command line.  One subcommand = one pipeline call.
+
+Project errors become one line on stderr and exit code 2; Ctrl-C exits with 130.  No
+traceback reaches the user for a bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from spm_scan.errors import ConfigError, SpmScanError
+
+__all__ = ["main"]
+
+log = logging.getLogger("spm_scan")
+
+EXAMPLES = """\
+examples:
+  spm-scan demo --out demo-out
+  spm-scan scan datasets/pto_110_virgin.gsf --start 5100 4500 --out climb.h5 --json
+  spm-scan gains datasets/pto_110_virgin.gsf --region 4800 4200 5600 5000
+  spm-scan reproduce-paper --out paper-figures
+"""
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _nonnegative(text: str) -> float:
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _add_sample_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    p.add_argument("sample", metavar="SAMPLE", nargs=None if required else "?", help="topography file (.gsf, .npy, .gwy)")
+    g = p.add_argument_group("sample preparation (recorded in the scan file)")
+    g.add_argument("--pixel-size-nm", type=_positive, help="pixel size for files that store none (.npy)")
+    g.add_argument("--channel", help="channel of a multi-channel file (default: the height channel)")
+    g.add_argument("--level", default="plane", help="levelling: none, plane, or polyN (e.g. poly2); default plane")
+    g.add_argument("--align-rows", choices=["none", "median", "mean", "median_diff"], default="median",
+                   help="row alignment before levelling (default median)")
+    g.add_argument("--tip-radius-nm", type=_nonnegative, default=0.0,
+                   help="image the sample through a paraboloid tip of this radius (0: ideal tip)")
+    g.add_argument("--smooth-px", type=_nonnegative, default=1.0,
+                   help="Gaussian smoothing of the image, pixels (default 1: suppresses pixel noise maxima)")
+
+
+def _sample_spec(a: argparse.Namespace) -> Any:
+    from spm_scan.jobs import SampleSpec
+    from spm_scan.levelling import Preprocessing
+
+    level = a.level.strip().lower()
+    plane, order = False, 0
+    if level == "plane":
+        plane = True
+    elif level.startswith("poly"):
+        try:
+            order = int(level[4:])
+        except ValueError:
+            raise ConfigError(f"--level: expected none, plane or polyN, got {a.level!r}") from None
+    elif level != "none":
+        raise ConfigError(f"--level: expected none, plane or polyN, got {a.level!r}")
+    pre = Preprocessing(
+        plane=plane,
+        polynomial_order=order,
+        align_rows=None if a.align_rows == "none" else a.align_rows,
+        tip_radius_nm=a.tip_radius_nm,
+        smooth_sigma_px=a.smooth_px,
+    )
+    return SampleSpec(path=a.sample, pixel_size_nm=a.pixel_size_nm, channel=a.channel, preprocessing=pre)
+
+
+# --------------------------------------------------------------------------------------
+# subcommands
+# --------------------------------------------------------------------------------------
+def _cmd_scan(a: argparse.Namespace) -> int:
+    from spm_scan.jobs import ScanJob, run_scan_job
+
+    if a.gains != "auto":
+        raise ConfigError(f"--gains: expected 'auto' (or give --k1 and --k2), got {a.gains!r}")
+    job = ScanJob(
+        sample=_sample_spec(a),
+        start_nm=(a.start[0], a.start[1]),
+        heading_rad=a.heading,
+        law=a.law,
+        k1_rad_s=a.k1,
+        k2_s_nm=a.k2,
+        orbit_radius_nm=a.orbit_radius_nm,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        estimator_tau_s=a.tau_s,
+        max_path_nm=a.max_path_nm,
+        max_time_s=a.max_time_s,
+        stop_on_lock=not a.no_stop_on_lock,
+        noise_nm=a.noise_nm,
+        seed=a.seed,
+        out=a.out,
+        overwrite=a.overwrite,
+    )
+    result, _ = run_scan_job(job)
+    if a.json:
+        d = result.to_dict()
+        print(json.dumps({"lock": d["lock"], "path_nm": d["path_nm"], "samples": d["samples"],
+                          "exit_status": d["exit_status"], "stop": d["stop"], "reason": d["reason"], "out": a.out}))
+    else:
+        print(f"{result.exit_status}: {result.reason}")
+        print(f"{result.samples} samples, {result.path_nm:.6g} nm path, {result.time_s:.6g} s -> {a.out}")
+    return 0
+
+
+def _cmd_gains(a: argparse.Namespace) -> int:
+    from spm_scan.jobs import gains_report
+
+    x0, y0, x1, y1 = a.region
+    rep = gains_report(_sample_spec(a), (x0, y0, x1, y1), speed_nm_s=a.speed_nm_s,
+                       extremum="min" if a.law == "descend" else "max")
+    d = rep.to_dict()
+    if a.json:
+        print(json.dumps(d))
+        return 0
+    print(f"region            ({x0:g}, {y0:g}) - ({x1:g}, {y1:g}) nm, Omega_M radius {d['excluded_radius_nm']:.4g} nm excluded")
+    print(f"sigma (grad >=)   {d['sigma']:.4g} nm/nm   (5% quantile of |grad S|)")
+    print(f"eta (curv <=)     {d['eta_per_nm']:.4g} 1/nm   (95% quantile of |kappa_S|, |kappa_Q|)")
+    print(f"flat (<{rep.bounds.flat_slope:g})       {100 * d['flat_fraction']:.1f}% of the region")
+    print(f"speed V           {d['speed_nm_s']:.4g} nm/s")
+    print(f"K1                {d['k1_rad_s']:.4g} rad/s  (Theorem 1: >= Theta*sqrt(2)*V*eta)")
+    print(f"K2                {d['k2_s_nm']:.4g} s/nm   (Theorem 1: >= (1 + V*eta/K1)/(V*sigma))")
+    print(f"orbit radius V/K1 {d['orbit_radius_nm']:.4g} nm")
+    if d["violations"]:
+        print("assumptions that fail:")
+        for v in d["violations"]:
+            print(f"  - {v}")
+    else:
+        print("Assumptions 1 and 2 hold over the region; the gains satisfy Theorem 1.")
+    return 0
+
+
+def _cmd_reproduce(a: argparse.Namespace) -> int:
+    from spm_scan.paper import reproduce_paper
+
+    rows = reproduce_paper(a.out, quick=a.quick)
+    width = max(len(r["claim"]) for r in rows)
+    print(f"{'claim':<{width}}  {'expected':<28} {'measured':<40} verdict")
+    for r in rows:
+        print(f"{r['claim']:<{width}}  {r['expected']:<28} {r['measured']:<40} {'holds' if r['holds'] else 'FAILS'}")
+    print(f"figures in {a.out}")
+    return 0 if all(r["holds"] for r in rows) else 1
+
+
+def _cmd_demo(a: argparse.Namespace) -> int:
+    from spm_scan.demo import run_demo
+
+    for line in run_demo(a.out, overwrite=True):
+        print(line)
+    return 0
+
+
+# --------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="spm-scan",
+        description="Non-raster scanning-probe microscopy: steer the tip with the Baronov-Baillieul "
+        "reactive law, omega = K1 (1 - K2 dS/dt), lock onto surface extrema, record to HDF5.",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("scan", help="climb to an extremum from a seed and record the scan",
+                       description="Run one reactive climb on a simulated sample and stream it to HDF5.")
+    _add_sample_args(p)
+    p.add_argument("--start", nargs=2, type=_finite, metavar=("X_NM", "Y_NM"), required=True, help="seed position, nm")
+    p.add_argument("--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad (0 = +x)")
+    p.add_argument("--law", choices=["ascend", "descend"], default="ascend", help="climb to a maximum or a minimum")
+    p.add_argument("--gains", default="auto", help="'auto': design Theorem 1 gains from the sample around the seed")
+    p.add_argument("--k1", type=_positive, metavar="RAD_S", help="K1 in rad/s (orbit radius V/K1); with --k2")
+    p.add_argument("--k2", type=_positive, metavar="S_NM", help="K2 in s/nm (climb regulated to dS/dt = 1/K2); with --k1")
+    p.add_argument("--orbit-radius-nm", type=_positive, help="with automatic gains: desired orbit radius (default: 1 pixel)")
+    p.add_argument("--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s (default 1000)")
+    p.add_argument("--dt-s", type=_positive, default=1e-3, metavar="DT", help="control period, s (default 0.001)")
+    p.add_argument("--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s (default 0: raw)")
+    p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
+    p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
+    p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
+    p.add_argument("--noise-nm", type=_nonnegative, default=0.0, metavar="SIGMA", help="RMS height noise, nm")
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
+    p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    p.set_defaults(func=_cmd_scan)
+
+    p = sub.add_parser("gains", help="field bounds sigma, eta over a region and Theorem 1 gains",
+                       description="Estimate the field's geometry over a region, design gains, say what fails.")
+    _add_sample_args(p)
+    p.add_argument("--region", nargs=4, type=_finite, metavar=("X0", "Y0", "X1", "Y1"), required=True, help="region, nm")
+    p.add_argument("--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s")
+    p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_gains)
+
+    p = sub.add_parser("reproduce-paper", help="regenerate the paper's figures and check its claims",
+                       description="Figure 3 and the claims of Theorem 1, Corollaries 1 and 2, measured.")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
+    p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("demo", help="climb to features of a bundled real image; HDF5 + PNG",
+                       description="Climbs to several features of the bundled PTO film image.")
+    p.add_argument("--out", default="spm-scan-demo", metavar="DIR", help="output folder (default spm-scan-demo)")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def _setup_logging(verbosity: int) -> None:
+    level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``spm-scan`` console script."""
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    _setup_logging(a.verbose)
+    func: Callable[[argparse.Namespace], int] = a.func
+    try:
+        return func(a)
+    except SpmScanError as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"spm-scan {a.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"spm-scan {a.command}: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"spm-scan {a.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

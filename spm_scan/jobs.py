@@ -1,0 +1,287 @@
+"""Pipelines behind the CLI: one function per job, configuration in, files and results out.
+
+``scan`` loads a sample, builds the stage and the planner, runs the climb and records it to
+HDF5; ``gains`` analyses a region of a sample and designs gains.  The CLI only parses
+arguments into these dataclasses and prints what they return.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from instruments.direct import DirectStage
+from instruments.sim import PlantConfig
+from instruments.stage import Stage
+from spm_scan.control import ControllerConfig, Gains, check_gains, design_gains
+from spm_scan.errors import ConfigError, check_positive
+from spm_scan.levelling import Preprocessing, preprocess
+from spm_scan.lock import LockConfig
+from spm_scan.planners import ClimbConfig, ReactivePlanner
+from spm_scan.recording import ScanWriter
+from spm_scan.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
+from spm_scan.surface import FieldBounds, Surface, estimate_field_bounds, image_surface
+from spm_scan.topography import Topography, load_topography
+
+__all__ = [
+    "GainsReport",
+    "SampleSpec",
+    "ScanJob",
+    "auto_gains",
+    "gains_report",
+    "load_sample",
+    "run_scan_job",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SampleSpec:
+    """Which image to scan and how to prepare it.
+
+    Attributes
+    ----------
+    path : str
+        Topography file.
+    pixel_size_nm : float or None
+        Pixel size for files that do not store one (``.npy`` without sidecar).
+    channel : str or None
+        Channel of a multi-channel file.
+    preprocessing : Preprocessing
+        Levelling, tip model, smoothing (recorded in the scan file).
+    """
+
+    path: str
+    pixel_size_nm: float | None = None
+    channel: str | None = None
+    preprocessing: Preprocessing = field(default_factory=Preprocessing)
+
+
+def load_sample(spec: SampleSpec) -> tuple[Topography, Surface]:
+    """Load, preprocess and make the continuous surface of a sample."""
+    topo = load_topography(spec.path, pixel_size_nm=spec.pixel_size_nm, channel=spec.channel)
+    topo = preprocess(topo, spec.preprocessing)
+    return topo, image_surface(topo)
+
+
+def sample_record(topo: Topography) -> dict[str, Any]:
+    """What ``/entry/sample`` holds: provenance and geometry."""
+    md = dict(topo.metadata)
+    return {
+        "source": str(md.get("source", "")),
+        "sha256": str(md.get("sha256", "")),
+        "format": str(md.get("format", "")),
+        "channel": str(md.get("channel", "")),
+        "pixel_size_nm": float(topo.pixel_size_nm),
+        "shape": list(topo.height_nm.shape),
+        "origin_nm": list(topo.origin_nm),
+        "processing": json.dumps(list(md.get("processing", [])), default=str),
+    }
+
+
+@dataclass(frozen=True, kw_only=True)
+class GainsReport:
+    """Field bounds over a region, the designed gains, and what fails."""
+
+    bounds: FieldBounds
+    gains: Gains
+    speed_nm_s: float
+    violations: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "sigma": self.bounds.sigma,
+            "eta_per_nm": self.bounds.eta,
+            "flat_fraction": self.bounds.flat_fraction,
+            "region_nm": list(self.bounds.region_nm),
+            "excluded_radius_nm": self.bounds.excluded_radius_nm,
+            "speed_nm_s": self.speed_nm_s,
+            "k1_rad_s": self.gains.k1_rad_s,
+            "k2_s_nm": self.gains.k2_s_nm,
+            "orbit_radius_nm": self.speed_nm_s / self.gains.k1_rad_s,
+            "violations": list(self.violations),
+        }
+
+
+def auto_gains(
+    surface: Surface,
+    region_nm: tuple[float, float, float, float],
+    *,
+    speed_nm_s: float,
+    extremum: str = "max",
+    orbit_radius_nm: float | None = None,
+) -> GainsReport:
+    """Design Theorem 1 gains from the field's geometry over a region.
+
+    sigma and eta are robust quantiles over the region minus the extremum's neighbourhood
+    (:func:`spm_scan.surface.estimate_field_bounds`).  Where the region is partly flat,
+    sigma would be ~0 and K2 unbounded: sigma is then floored at the slope that counts as
+    flat and the violation of Assumption 1 is reported.
+    """
+    b = estimate_field_bounds(surface, region_nm, extremum=extremum)
+    sigma = max(b.sigma, b.flat_slope)
+    eta = b.eta if math.isfinite(b.eta) and b.eta > 0 else 1.0 / max(region_nm[2] - region_nm[0], 1e-9)
+    gains = design_gains(sigma=sigma, eta=eta, speed_nm_s=speed_nm_s, orbit_radius_nm=orbit_radius_nm)
+    chk = check_gains(gains, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction)
+    return GainsReport(bounds=b, gains=gains, speed_nm_s=speed_nm_s, violations=chk.violations)
+
+
+def gains_report(
+    spec: SampleSpec, region_nm: tuple[float, float, float, float], *, speed_nm_s: float, extremum: str = "max"
+) -> GainsReport:
+    """The ``spm-scan gains`` job."""
+    _, surface = load_sample(spec)
+    return auto_gains(surface, region_nm, speed_nm_s=speed_nm_s, extremum=extremum)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScanJob:
+    """One reactive scan.
+
+    Attributes
+    ----------
+    sample : SampleSpec
+        The image the simulated stage carries.
+    start_nm : (float, float)
+        Seed position.
+    heading_rad : float
+        Initial heading.
+    law : str
+        ``ascend`` or ``descend`` (or ``known-gradient``).
+    k1_rad_s, k2_s_nm : float or None
+        Gains; None: designed from the sample around the seed (``auto``).
+    orbit_radius_nm : float or None
+        With automatic gains: the desired orbit radius (default: one pixel).
+    speed_nm_s, dt_s, estimator_tau_s : float
+        Tip speed, control period, dS/dt low-pass time constant.
+    max_path_nm, max_time_s : float or None
+        Budgets (default: 400 orbit circumferences of path if neither is given).
+    stop_on_lock : bool
+        Stop at lock.
+    noise_nm : float
+        RMS height noise of the probe.
+    seed : int
+        Noise generator seed.
+    plant : PlantConfig
+        Stage physics.
+    out : str
+        HDF5 file to write.
+    overwrite : bool
+        Replace an existing file.
+    """
+
+    sample: SampleSpec
+    start_nm: tuple[float, float]
+    heading_rad: float = 0.0
+    law: str = "ascend"
+    k1_rad_s: float | None = None
+    k2_s_nm: float | None = None
+    orbit_radius_nm: float | None = None
+    speed_nm_s: float = 1000.0
+    dt_s: float = 1e-3
+    estimator_tau_s: float = 0.0
+    max_path_nm: float | None = None
+    max_time_s: float | None = None
+    stop_on_lock: bool = True
+    noise_nm: float = 0.0
+    seed: int = 0
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    out: str = "scan.h5"
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if (self.k1_rad_s is None) != (self.k2_s_nm is None):
+            raise ConfigError("gains: give both --k1 and --k2, or --gains auto")
+        check_positive("speed_nm_s", self.speed_nm_s)
+        check_positive("dt_s", self.dt_s)
+        check_positive("noise_nm", self.noise_nm, allow_zero=True)
+        if self.orbit_radius_nm is not None:
+            check_positive("orbit_radius_nm", self.orbit_radius_nm)
+
+
+def _auto_region(topo: Topography, start: tuple[float, float], half_width_nm: float) -> tuple[float, float, float, float]:
+    x0, x1, y0, y1 = topo.extent_nm
+    return (
+        max(x0, start[0] - half_width_nm),
+        max(y0, start[1] - half_width_nm),
+        min(x1, start[0] + half_width_nm),
+        min(y1, start[1] + half_width_nm),
+    )
+
+
+def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gains, dict[str, Any]]:
+    """The job's gains: given, or designed around the seed; and how they were obtained."""
+    if job.k1_rad_s is not None and job.k2_s_nm is not None:
+        return Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
+    radius = job.orbit_radius_nm if job.orbit_radius_nm is not None else topo.pixel_size_nm
+    region = _auto_region(topo, job.start_nm, 10.0 * topo.pixel_size_nm)
+    extremum = "min" if job.law == "descend" else "max"
+    rep = auto_gains(surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius)
+    for v in rep.violations:
+        log.warning("auto gains: %s", v)
+    return rep.gains, {"gains": "auto", **rep.to_dict()}
+
+
+def run_scan_job(job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = False) -> tuple[ScanResult, MemorySink | None]:
+    """The ``spm-scan scan`` job: load, design, climb, record.
+
+    Parameters
+    ----------
+    job : ScanJob
+        What to do.
+    stage : Stage, optional
+        A stage to drive instead of the in-process plant (e.g. a CAN stage).
+    keep_rows : bool
+        Also keep every row in memory (for figures) and return that sink.
+    """
+    topo, surface = load_sample(job.sample)
+    gains, gains_info = resolve_gains(job, topo, surface)
+    controller = ControllerConfig(
+        law=job.law, gains=gains, speed_nm_s=job.speed_nm_s, dt_s=job.dt_s, estimator_tau_s=job.estimator_tau_s
+    )
+    max_path = job.max_path_nm
+    if max_path is None and job.max_time_s is None:
+        max_path = 400.0 * 2.0 * math.pi * controller.orbit_radius_nm + 2.0 * max(topo.size_nm)
+    rules = StopRules(max_path_nm=max_path, max_time_s=job.max_time_s, stop_on_lock=job.stop_on_lock)
+    planner = ReactivePlanner(
+        ClimbConfig(start_nm=job.start_nm, heading_rad=job.heading_rad, controller=controller, lock=LockConfig())
+    )
+    plant = replace(job.plant, height_noise_nm=job.noise_nm) if job.noise_nm else job.plant
+    if stage is None:
+        stage = DirectStage(surface, dt_s=job.dt_s, config=plant, seed=job.seed, start_nm=job.start_nm)
+    config = {"job": _jsonable(asdict(job)), "rules": asdict(rules), "gains_design": gains_info}
+    sinks: list[Sink] = []
+    writer = ScanWriter(
+        Path(job.out),
+        config=config,
+        instrument=stage.describe(),
+        sample=sample_record(topo),
+        controller={"law": job.law, **_flat(controller.to_dict()), "planner": json.dumps(planner.describe())},
+        overwrite=job.overwrite,
+    )
+    sinks.append(writer)
+    memory = MemorySink() if keep_rows else None
+    if memory is not None:
+        sinks.append(memory)
+    result = run_scan(planner, stage, rules, step_nm=job.speed_nm_s * job.dt_s, sinks=tuple(sinks))
+    return result, memory
+
+
+def _flat(d: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                out[f"{kk}"] = vv
+        else:
+            out[k] = v
+    return out
+
+
+def _jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=str))

@@ -1,0 +1,207 @@
+"""Lock detection: has the tip settled into its orbit, and where is the extremum?
+
+Corollary 1 of the paper: near the extremum the law settles into an orbit of radius
+``r0 = V / K1``.  More generally, on *any* closed orbit the mean of dS/dt is zero, so the
+mean turn rate is exactly K1 and one loop takes ``2 pi / K1`` and has length ``2 pi r0``.
+
+The detector looks at the last ``loops`` whole loops (found from the unwrapped heading: one
+loop = a heading gain of 2 pi) and declares lock when every loop
+
+* has a fitted radius within ``radius_tolerance * r0`` of ``r0``,
+* closes on itself (start-to-end distance below ``closure_tolerance * r0``),
+* and the loop centres agree within ``centre_tolerance * r0`` (plus three standard errors).
+
+The extremum is then estimated two ways from the samples (:mod:`reconstruction.localisation`):
+the orbit centre (circle fit over the loops) and the stationary point of a local quadratic
+fit of the height samples within ``fit_radius_factor * r0`` of that centre (the approach
+spiral supplies the radial spread the fit needs).  The reported position is the quadratic
+estimate when that fit is valid, of the right kind (a maximum when ascending), within ``r0``
+of the orbit centre and has the smaller standard error (a cone-like apex, which a quadratic
+does not model, shows up as large residuals); otherwise the orbit centre.  The reported uncertainty is the
+larger of the chosen estimator's standard error and half the distance between the two
+estimates (their disagreement measures the model error neither standard error sees).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from reconstruction.localisation import fit_circle, fit_quadratic_extremum
+from spm_scan.errors import ConfigError, check_positive
+
+__all__ = ["LockConfig", "LockDetector", "LockResult", "loop_starts"]
+
+TWO_PI = 2.0 * math.pi
+
+# history columns kept by the detector
+_T, _X, _Y, _Z, _H = 0, 3, 4, 5, 6
+
+
+@dataclass(frozen=True, kw_only=True)
+class LockConfig:
+    """Tolerances of the lock detector (fractions of the orbit radius ``r0 = V/K1``)."""
+
+    loops: int = 3
+    radius_tolerance: float = 0.3
+    closure_tolerance: float = 0.25
+    centre_tolerance: float = 0.1
+    fit_radius_factor: float = 3.0
+    history_loops: int = 12
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.loops, int) or self.loops < 2:
+            raise ConfigError(f"lock loops: expected an integer >= 2, got {self.loops!r}")
+        if not isinstance(self.history_loops, int) or self.history_loops < self.loops + 1:
+            raise ConfigError(
+                f"lock history_loops: expected an integer > loops ({self.loops}), got {self.history_loops!r}"
+            )
+        for name in ("radius_tolerance", "closure_tolerance", "centre_tolerance", "fit_radius_factor"):
+            check_positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LockResult:
+    """Where the locked orbit says the extremum is (all lengths nm, times s)."""
+
+    x_nm: float
+    y_nm: float
+    orbit_radius_nm: float
+    uncertainty_nm: float
+    t_lock_s: float
+    path_to_lock_nm: float
+    circle_x_nm: float
+    circle_y_nm: float
+    quadratic_x_nm: float
+    quadratic_y_nm: float
+    loops: int
+    method: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def loop_starts(heading_rad: np.ndarray, loops: int) -> np.ndarray | None:
+    """Indices where each of the last ``loops`` whole loops starts, oldest first.
+
+    Loop ``m`` (counted back from the end) starts at the last index before which the
+    heading was still ``2 pi m`` below its final value.  Returns None if there are fewer
+    than ``loops`` whole loops.
+    """
+    h = np.asarray(heading_rad)
+    n = h.size
+    if n < 2:
+        return None
+    rev_min = np.minimum.accumulate(h[::-1])
+    starts = []
+    for m in range(loops, 0, -1):
+        hit = rev_min <= h[-1] - TWO_PI * m
+        if not hit.any():
+            return None
+        starts.append(n - 1 - int(np.argmax(hit)))
+    return np.asarray(starts)
+
+
+class LockDetector:
+    """Watches the recorded rows and detects the orbit lock.
+
+    Parameters
+    ----------
+    orbit_radius_nm : float
+        Expected radius ``V / K1``.
+    step_nm : float
+        Commanded path per tick, ``V dt`` (for the path to lock).
+    extremum : str
+        ``max`` (ascending) or ``min`` (descending).
+    config : LockConfig
+        Tolerances.
+    loop_ticks : int
+        Ticks in one loop (sizes the bounded history).
+    """
+
+    def __init__(
+        self, *, orbit_radius_nm: float, step_nm: float, extremum: str, config: LockConfig, loop_ticks: int
+    ) -> None:
+        self.r0 = check_positive("orbit_radius_nm", orbit_radius_nm)
+        self.step_nm = step_nm
+        self.extremum = extremum
+        self.config = config
+        self.capacity = max(4096, config.history_loops * loop_ticks)
+        self.history = np.empty((0, 8))
+        self.n_seen = 0
+        self.result: LockResult | None = None
+
+    @property
+    def locked(self) -> bool:
+        return self.result is not None
+
+    def observe(self, rows: np.ndarray) -> LockResult | None:
+        """Add a block of rows (``ROW`` layout); return the lock when first detected."""
+        if rows.shape[0] == 0:
+            return None
+        self.history = np.concatenate([self.history, rows])[-self.capacity :]
+        self.n_seen += rows.shape[0]
+        if self.result is None:
+            self.result = self.estimate()
+            return self.result
+        return None
+
+    def estimate(self) -> LockResult | None:
+        """Check the lock criteria on the history; if they hold, estimate the extremum."""
+        h = self.history
+        cfg = self.config
+        starts = loop_starts(h[:, _H], cfg.loops)
+        if starts is None:
+            return None
+        r0 = self.r0
+        bounds = [*starts.tolist(), h.shape[0] - 1]
+        centres = []
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+            seg = h[a : b + 1]
+            fit = fit_circle(seg[:, _X], seg[:, _Y])
+            closure = math.hypot(seg[-1, _X] - seg[0, _X], seg[-1, _Y] - seg[0, _Y])
+            if not fit.ok or abs(fit.radius_nm - r0) > cfg.radius_tolerance * r0 or closure > cfg.closure_tolerance * r0:
+                return None
+            centres.append((fit.x_nm, fit.y_nm, fit.stderr_nm))
+        c = np.asarray(centres)
+        spread = float(np.max(np.hypot(c[:, 0] - c[:, 0].mean(), c[:, 1] - c[:, 1].mean())))
+        noise = 3.0 * float(np.nanmax(c[:, 2]))
+        if spread > cfg.centre_tolerance * r0 + noise:
+            return None
+        orbit = h[starts[0] :]
+        circle = fit_circle(orbit[:, _X], orbit[:, _Y])
+        near = np.hypot(h[:, _X] - circle.x_nm, h[:, _Y] - circle.y_nm) <= cfg.fit_radius_factor * r0
+        quad = fit_quadratic_extremum(h[near, _X], h[near, _Y], h[near, _Z])
+        loop_se = float(np.hypot(c[:, 0].std(), c[:, 1].std())) / math.sqrt(len(c))
+        circle_se = max(circle.stderr_nm, loop_se)
+        use_quad = (
+            quad.ok
+            and quad.kind == self.extremum
+            and math.hypot(quad.x_nm - circle.x_nm, quad.y_nm - circle.y_nm) <= r0
+            and quad.stderr_nm < circle_se
+        )
+        if use_quad:
+            x, y, se, method = quad.x_nm, quad.y_nm, quad.stderr_nm, "quadratic"
+        else:
+            x, y, se, method = circle.x_nm, circle.y_nm, circle_se, "orbit-centre"
+        disagreement = 0.5 * math.hypot(quad.x_nm - circle.x_nm, quad.y_nm - circle.y_nm) if quad.ok else 0.0
+        if not math.isfinite(disagreement) or disagreement > r0:
+            disagreement = 0.0
+        t_lock = float(h[-1, _T])
+        return LockResult(
+            x_nm=float(x),
+            y_nm=float(y),
+            orbit_radius_nm=float(circle.radius_nm),
+            uncertainty_nm=float(max(se, disagreement)),
+            t_lock_s=t_lock,
+            path_to_lock_nm=float(self.n_seen * self.step_nm),
+            circle_x_nm=float(circle.x_nm),
+            circle_y_nm=float(circle.y_nm),
+            quadratic_x_nm=float(quad.x_nm),
+            quadratic_y_nm=float(quad.y_nm),
+            loops=cfg.loops,
+            method=method,
+        )
