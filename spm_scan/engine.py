@@ -133,12 +133,19 @@ def climb_direct(
     return n
 
 
-def climb_stage(stage: Stage, cs: np.ndarray, cp: np.ndarray, out: np.ndarray) -> int:
-    """Run ``out.shape[0]`` ticks against any :class:`Stage`, one call per tick."""
+def climb_stage(stage: Stage, cs: np.ndarray, cp: np.ndarray, out: np.ndarray) -> tuple[int, BaseException | None]:
+    """Run ``out.shape[0]`` ticks against any :class:`Stage`, one call per tick.
+
+    Returns ``(ticks done, error)``: an error raised by the stage (or Ctrl-C) ends the block
+    and is handed back, not raised, so the rows answered before it can still be recorded.
+    """
     n = out.shape[0]
     for k in range(n):
-        r = stage.step(float(cs[C_X]), float(cs[C_Y]))
+        try:
+            r = stage.step(float(cs[C_X]), float(cs[C_Y]))
+        except BaseException as exc:  # noqa: BLE001 -- re-raised by the runner after recording
+            return k, exc
         if not r.on_sample:
-            return k
+            return k, None
         controller_tick(cs, cp, r.t_s, r.x_nm, r.y_nm, r.z_nm, out[k])
-    return n
+    return n, None

@@ -118,13 +118,17 @@ def auto_gains(
 ) -> GainsReport:
     """Design Theorem 1 gains from the field's geometry over a region.
 
-    sigma and eta are robust quantiles over the region minus the extremum's neighbourhood
-    (:func:`spm_scan.surface.estimate_field_bounds`).  Where the region is partly flat,
-    sigma would be ~0 and K2 unbounded: sigma is then floored at the slope that counts as
-    flat and the violation of Assumption 1 is reported.
+    sigma and eta are robust quantiles over the non-flat part of the region minus the
+    extremum's neighbourhood (:func:`spm_scan.surface.estimate_field_bounds`); the flat part,
+    where Assumption 1 fails, is reported, not designed for (K2 would be unbounded).
     """
     b = estimate_field_bounds(surface, region_nm, extremum=extremum)
-    sigma = max(b.sigma, b.flat_slope)
+    if not b.sigma > 0:
+        raise ConfigError(
+            f"gains: the region {region_nm} is flat (no gradient): Assumption 1 fails everywhere; "
+            "give --k1/--k2 or a region around a feature"
+        )
+    sigma = b.sigma
     eta = b.eta if math.isfinite(b.eta) and b.eta > 0 else 1.0 / max(region_nm[2] - region_nm[0], 1e-9)
     gains = design_gains(sigma=sigma, eta=eta, speed_nm_s=speed_nm_s, orbit_radius_nm=orbit_radius_nm)
     chk = check_gains(gains, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction)
@@ -223,7 +227,8 @@ def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gai
     extremum = "min" if job.law == "descend" else "max"
     rep = auto_gains(surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius)
     for v in rep.violations:
-        log.warning("auto gains: %s", v)
+        # a partly flat region is normal on real images (substrate between features)
+        (log.info if v.startswith("Assumption 1 fails on") else log.warning)("auto gains: %s", v)
     return rep.gains, {"gains": "auto", **rep.to_dict()}
 
 

@@ -11,15 +11,14 @@ loop = a heading gain of 2 pi) and declares lock when every loop
 * closes on itself (start-to-end distance below ``closure_tolerance * r0``),
 * and the loop centres agree within ``centre_tolerance * r0`` (plus three standard errors).
 
-The extremum is then estimated two ways from the samples (:mod:`reconstruction.localisation`):
-the orbit centre (circle fit over the loops) and the stationary point of a local quadratic
-fit of the height samples within ``fit_radius_factor * r0`` of that centre (the approach
-spiral supplies the radial spread the fit needs).  The reported position is the quadratic
-estimate when that fit is valid, of the right kind (a maximum when ascending), within ``r0``
-of the orbit centre and has the smaller standard error (a cone-like apex, which a quadratic
-does not model, shows up as large residuals); otherwise the orbit centre.  The reported uncertainty is the
-larger of the chosen estimator's standard error and half the distance between the two
-estimates (their disagreement measures the model error neither standard error sees).
+The extremum is estimated as the orbit centre (circle fit over the loops).  Its uncertainty
+combines the statistical part (the larger of the fit's standard error and that of the
+per-loop centres) with a systematic part, half the distance to the quadratic estimate below:
+an asymmetric peak shifts the orbit centre, and neither standard error sees that.
+The stationary point of a local quadratic fit of the height samples within
+``fit_radius_factor * r0`` of the centre is recorded beside it as a second opinion: on the
+bundled PTO particles it is biased by the peak's non-quadratic flanks (3-9 nm against 1-4 nm
+for the orbit centre), so it is not the reported estimate.
 """
 
 from __future__ import annotations
@@ -78,7 +77,6 @@ class LockResult:
     quadratic_x_nm: float
     quadratic_y_nm: float
     loops: int
-    method: str
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -177,25 +175,18 @@ class LockDetector:
         quad = fit_quadratic_extremum(h[near, _X], h[near, _Y], h[near, _Z])
         loop_se = float(np.hypot(c[:, 0].std(), c[:, 1].std())) / math.sqrt(len(c))
         circle_se = max(circle.stderr_nm, loop_se)
-        use_quad = (
-            quad.ok
-            and quad.kind == self.extremum
-            and math.hypot(quad.x_nm - circle.x_nm, quad.y_nm - circle.y_nm) <= r0
-            and quad.stderr_nm < circle_se
-        )
-        if use_quad:
-            x, y, se, method = quad.x_nm, quad.y_nm, quad.stderr_nm, "quadratic"
-        else:
-            x, y, se, method = circle.x_nm, circle.y_nm, circle_se, "orbit-centre"
-        disagreement = 0.5 * math.hypot(quad.x_nm - circle.x_nm, quad.y_nm - circle.y_nm) if quad.ok else 0.0
-        if not math.isfinite(disagreement) or disagreement > r0:
-            disagreement = 0.0
+        # the orbit centre is the estimate; the quadratic fit is a second, recorded opinion
+        x, y = circle.x_nm, circle.y_nm
+        uncertainty = circle_se
+        gap = math.hypot(quad.x_nm - circle.x_nm, quad.y_nm - circle.y_nm) if quad.ok else math.inf
+        if gap <= r0:  # the two estimators' disagreement: a measure of the asymmetry bias
+            uncertainty = math.hypot(circle_se, 0.5 * gap)
         t_lock = float(h[-1, _T])
         return LockResult(
             x_nm=float(x),
             y_nm=float(y),
             orbit_radius_nm=float(circle.radius_nm),
-            uncertainty_nm=float(max(se, disagreement)),
+            uncertainty_nm=float(uncertainty),
             t_lock_s=t_lock,
             path_to_lock_nm=float(self.n_seen * self.step_nm),
             circle_x_nm=float(circle.x_nm),
@@ -203,5 +194,4 @@ class LockDetector:
             quadratic_x_nm=float(quad.x_nm),
             quadratic_y_nm=float(quad.y_nm),
             loops=cfg.loops,
-            method=method,
         )

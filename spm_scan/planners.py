@@ -3,9 +3,10 @@
 * :class:`ReactivePlanner` -- the closed-loop climb of the paper (law, estimator, unicycle),
   with lock detection on the way.
 
-Every planner has ``advance(stage, n) -> (rows, on_sample)``: it runs up to ``n`` ticks
-against the stage and returns the recorded rows (``engine.ROW`` layout); ``on_sample`` is
-False when the tip left the sample.  A direct in-process stage is driven by the compiled
+Every planner has ``advance(stage, n) -> (rows, on_sample, error)``: it runs up to ``n``
+ticks against the stage and returns the recorded rows (``engine.ROW`` layout); ``on_sample``
+is False when the tip left the sample; ``error`` is what the stage raised, if anything,
+after the rows it did answer (the runner records those, then re-raises).  A direct in-process stage is driven by the compiled
 tick loop; any other stage one tick at a time, with the same controller math.
 """
 
@@ -30,7 +31,7 @@ __all__ = ["ClimbConfig", "Planner", "ReactivePlanner"]
 class Planner(Protocol):
     """What the runner drives."""
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool]: ...
+    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]: ...
 
     @property
     def block_ticks(self) -> int: ...
@@ -96,8 +97,9 @@ class ReactivePlanner:
     def lock(self) -> LockResult | None:
         return self.detector.result
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool]:
+    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
         out = np.empty((n, 8))
+        error = None
         if isinstance(stage, DirectStage):
             s = stage.surface
             done = climb_direct(
@@ -106,10 +108,10 @@ class ReactivePlanner:
             )
             stage.tick += min(done + 1, n)
         else:
-            done = climb_stage(stage, self.cstate, self.cparams, out)
+            done, error = climb_stage(stage, self.cstate, self.cparams, out)
         rows = out[:done]
         self.detector.observe(rows)
-        return rows, done == n
+        return rows, done == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
         c = self.config.controller

@@ -156,12 +156,14 @@ def run_scan(
                 stop, reason = "budget", f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * stage.dt_s:.6g} s"
                 status = "success"
                 break
-            rows, on_sample = planner.advance(stage, n)
+            rows, on_sample, error = planner.advance(stage, n)
             if rows.shape[0]:
                 for s in sinks:
                     s.append(rows)
                 ticks += rows.shape[0]
                 t_s = float(rows[-1, 0])
+            if error is not None:
+                raise error
             if not on_sample:
                 last = rows[-1] if rows.shape[0] else None
                 where = f" after ({last[1]:.6g}, {last[2]:.6g}) nm" if last is not None else ""

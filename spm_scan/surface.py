@@ -246,10 +246,11 @@ class Surface:
 
     def derivatives(self, x_nm: Any, y_nm: Any) -> np.ndarray:
         """``(S, S_x, S_y, S_xx, S_xy, S_yy)`` at the points, shape ``(6, *x.shape)``; NaN outside."""
-        x = np.ascontiguousarray(np.broadcast_to(np.asarray(x_nm, float), np.broadcast_shapes(np.shape(x_nm), np.shape(y_nm))))
-        y = np.ascontiguousarray(np.broadcast_to(np.asarray(y_nm, float), x.shape))
-        res = _evaluate_many(self.kernel, self.data, self.params, x.ravel(), y.ravel())
-        return res.reshape((6, *x.shape))
+        shape = np.broadcast_shapes(np.shape(x_nm), np.shape(y_nm))
+        x = np.ascontiguousarray(np.broadcast_to(np.asarray(x_nm, float), shape).ravel())
+        y = np.ascontiguousarray(np.broadcast_to(np.asarray(y_nm, float), shape).ravel())
+        res = _evaluate_many(self.kernel, self.data, self.params, x, y)
+        return res.reshape((6, *shape))
 
     def height_nm(self, x_nm: Any, y_nm: Any) -> np.ndarray:
         """Height in nm at the points; NaN outside the domain."""
@@ -397,15 +398,18 @@ def estimate_field_bounds(
     excluded_radius_nm: float | None = None,
     extremum: str = "max",
     quantile: float = 0.05,
-    flat_slope: float = 1e-3,
+    flat_slope: float | None = None,
+    flat_fraction_of_peak: float = 0.05,
 ) -> FieldBounds:
     """Estimate sigma (Assumption 1) and eta (Assumption 2) over a region.
 
     The region minus a disc of ``excluded_radius_nm`` around its extremum (the paper's
-    Omega_M) is sampled on a grid; sigma is the ``quantile`` of ``M`` and eta the
-    ``1 - quantile`` of ``max(|kappa_S|, |kappa_Q|)``, so a few isolated saddle or flat points
-    do not drive the bounds to 0 and infinity.  Points flatter than ``flat_slope`` are counted
-    as violating Assumption 1.
+    Omega_M) is sampled on a grid.  Points flatter than ``flat_slope`` (default:
+    ``flat_fraction_of_peak`` times the region's 95th-percentile slope) violate Assumption 1:
+    they are counted in ``flat_fraction`` and left out of the bounds, because on a real image
+    the flat substrate between features would drive sigma to 0 and eta to infinity.  Over
+    the rest, sigma is the ``quantile`` of ``M`` and eta the ``1 - quantile`` of
+    ``max(|kappa_S|, |kappa_Q|)``, so a few isolated saddle points do not dominate.
     """
     x0, y0, x1, y1 = region_nm
     if not (x1 > x0 and y1 > y0):
@@ -429,16 +433,20 @@ def estimate_field_bounds(
     keep = ok & (np.hypot(gx - cx, gy - cy) > rad)
     m, ks, kq = curvatures(d)
     mk = m[keep]
-    kk = np.maximum(np.abs(ks[keep]), np.abs(kq[keep]))
+    if flat_slope is None:
+        flat_slope = flat_fraction_of_peak * float(np.quantile(mk, 0.95)) if mk.size else 0.0
+    steep = keep & (m >= flat_slope)
+    ms = m[steep]
+    kk = np.maximum(np.abs(ks[steep]), np.abs(kq[steep]))
     kk = kk[np.isfinite(kk)]
-    sigma = float(np.quantile(mk, quantile)) if mk.size else 0.0
+    sigma = float(np.quantile(ms, quantile)) if ms.size else 0.0
     eta = float(np.quantile(kk, 1.0 - quantile)) if kk.size else math.inf
     return FieldBounds(
         sigma=sigma,
         eta=eta,
         quantile=quantile,
         flat_fraction=float(np.mean(mk < flat_slope)) if mk.size else 1.0,
-        flat_slope=flat_slope,
+        flat_slope=float(flat_slope),
         region_nm=(x0, y0, x1, y1),
         excluded_radius_nm=float(rad),
         n_points=int(mk.size),

@@ -1,0 +1,623 @@
+"""``CanStage``: the :class:`~instruments.stage.Stage` driver for a stage node on a CAN bus.
+
+The driver speaks the protocol of :mod:`instruments.protocol` over any python-can bus
+(``virtual``, ``socketcand``, ``socketcan``, ...).  One :meth:`CanStage.step` sends a SetPoint
+with the next 8-bit rolling counter and waits, with a deadline, for the PositionReadback and
+the HeightReadback that echo *that* counter.  On the way it
+
+- discards and counts *stale* read-backs (a counter of an earlier set-point that never
+  completed, or anything else that is not the awaited counter) and *duplicates* (a read-back
+  already received, for this set-point or for the previous completed one);
+- keeps track of Status heartbeats (last state, time, missed heartbeats);
+- raises :class:`~spm_scan.errors.InstrumentTimeout` when the deadline passes (a *lost*
+  read-back), :class:`~spm_scan.errors.InstrumentFault` on a Fault frame,
+  :class:`~spm_scan.errors.InstrumentError` on a CAN error frame or a failing bus, and
+  :class:`~spm_scan.errors.ProtocolError` on a malformed frame or an unencodable set-point.
+
+It never waits without a deadline.  Optionally every frame sent and received is written to a
+python-can log file (``.asc``, ``.blf``, ``.log``, ... chosen by suffix).
+
+Module name: this is ``instruments.can``; inside it ``import can`` is python-can (absolute
+imports), as everywhere in the package.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import can
+
+from instruments import protocol as proto
+from instruments.protocol import (
+    Command,
+    CommandCode,
+    Fault,
+    FaultSource,
+    HeightReadback,
+    Mode,
+    PositionReadback,
+    SetPoint,
+    State,
+    Status,
+)
+from instruments.stage import StageReading
+from spm_scan.errors import (
+    ConfigError,
+    InstrumentError,
+    InstrumentFault,
+    InstrumentTimeout,
+    SpmScanError,
+    check_positive,
+)
+
+__all__ = ["CanStage", "open_bus"]
+
+log = logging.getLogger(__name__)
+
+#: most frames drained (read and dropped) before a command
+_DRAIN_LIMIT = 100_000
+_HALF_TICK = proto.TICK_MODULO // 2
+
+
+# --------------------------------------------------------------------------------------
+# opening a bus
+# --------------------------------------------------------------------------------------
+def _probe_tcp(host: str, port: int, timeout_s: float) -> None:
+    """Fail fast when nothing listens (python-can's socketcand client retries for 10 s)."""
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise InstrumentError(
+            f"CAN bus: socketcand server {host}:{port} is unreachable ({exc}); "
+            "is the hub (or socketcand) running?"
+        ) from exc
+
+
+def open_bus(
+    interface: str, channel: str | None = None, config: dict[str, Any] | None = None
+) -> can.BusABC:
+    """Open a python-can bus: ``can.Bus(interface=interface, channel=channel, **config)``.
+
+    Parameters
+    ----------
+    interface : str
+        python-can interface name (``virtual``, ``socketcand``, ``socketcan``, ...).
+    channel : str or None
+        Channel (``vcan0``, a virtual channel name, the socketcand CAN interface ...).
+    config : dict or None
+        Further keyword arguments of the interface (``host``/``port`` for socketcand,
+        ``bitrate``, ``receive_own_messages`` ...).  For socketcand the optional key
+        ``connect_timeout_s`` (default 2) bounds a quick reachability probe of host:port.
+
+    Returns
+    -------
+    can.BusABC
+        The open bus; the caller shuts it down.
+
+    Raises
+    ------
+    InstrumentError
+        The interface is unknown or unavailable here (e.g. no kernel SocketCAN), the server
+        is unreachable, or the bus cannot be initialised; the message says which.
+    """
+    if not isinstance(interface, str) or not interface:
+        raise ConfigError(f"interface: expected a python-can interface name, got {interface!r}")
+    kwargs = dict(config or {})
+    where = f"{interface}:{channel}" if channel is not None else interface
+    if interface == "socketcand":
+        timeout_s = check_positive("connect_timeout_s", kwargs.pop("connect_timeout_s", 2.0))
+        if "host" not in kwargs or "port" not in kwargs:
+            raise ConfigError(
+                f"CAN bus {where}: socketcand needs 'host' and 'port' in the bus config, "
+                f"got {sorted(kwargs)}"
+            )
+        _probe_tcp(kwargs["host"], kwargs["port"], timeout_s)
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except can.CanInterfaceNotImplementedError as exc:
+        raise InstrumentError(
+            f"CAN bus {where}: interface {interface!r} is not available here ({exc})"
+        ) from exc
+    except OSError as exc:
+        hint = ""
+        if interface == "socketcan":
+            hint = (
+                "; this kernel may lack SocketCAN, or the interface is missing "
+                "(ip link add dev vcan0 type vcan && ip link set up vcan0)"
+            )
+        raise InstrumentError(f"CAN bus {where}: cannot open ({exc}){hint}") from exc
+    except (can.CanError, ValueError, TypeError, ImportError) as exc:
+        raise InstrumentError(f"CAN bus {where}: cannot open ({exc})") from exc
+
+
+def _interface_name(bus: can.BusABC) -> str:
+    cls = type(bus).__name__
+    for name, (_module, class_name) in can.interfaces.BACKENDS.items():
+        if class_name == cls:
+            return name
+    return cls
+
+
+# --------------------------------------------------------------------------------------
+# the driver
+# --------------------------------------------------------------------------------------
+class CanStage:
+    """A stage node driven over a python-can bus; implements :class:`~instruments.stage.Stage`.
+
+    The constructor does not talk to the node: call :meth:`enable` (handshake, timing mode)
+    before the first :meth:`step`.  A set-point sent to a node that is not enabled is
+    answered by a Fault frame, raised here as :class:`InstrumentFault`.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        An open bus (see :func:`open_bus`); not shut down by the driver unless ``owns_bus``.
+    node_id : int
+        The node's id, 1..127.
+    dt_s : float
+        Control period of the node, s (instrument time = node tick * dt_s).
+    timeout_s : float
+        Deadline of one step / one command handshake, s.
+    can_log : str, Path or None
+        python-can log file for every frame sent and received (suffix picks the format:
+        ``.asc``, ``.blf``, ``.log``, ...); closed by :meth:`park` / :meth:`close`.
+    owns_bus : bool
+        Shut the bus down in :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        node_id: int = 1,
+        dt_s: float,
+        timeout_s: float = 0.5,
+        can_log: str | Path | None = None,
+        owns_bus: bool = False,
+    ) -> None:
+        if not isinstance(bus, can.BusABC):
+            raise ConfigError(f"bus: expected a python-can bus (can.BusABC), got {bus!r}")
+        self._bus = bus
+        self._protocol = proto.Protocol(node_id)
+        self._node_id = node_id
+        self._dt_s = check_positive("dt_s", dt_s)
+        self._timeout_s = check_positive("timeout_s", timeout_s)
+        self._owns_bus = owns_bus
+        ids = self._protocol.ids
+        self._id_setpoint = ids[SetPoint]
+        self._id_command = ids[Command]
+        self._id_position = ids[PositionReadback]
+        self._id_height = ids[HeightReadback]
+        self._id_status = ids[Status]
+        self._id_fault = ids[Fault]
+        self._counter = 0  # last set-point counter sent
+        self._done: int | None = None  # counter of the last completed step
+        self._cmd_counter = 0
+        self._tick: int | None = None  # node tick, unwrapped
+        self._parked = False
+        self._closed = False
+        self.last_status: Status | None = None
+        self._last_status_t: float | None = None
+        self.stats: dict[str, int] = {
+            "setpoints": 0,
+            "readings": 0,
+            "stale": 0,
+            "duplicate": 0,
+            "lost": 0,
+            "faults": 0,
+            "error_frames": 0,
+            "heartbeats": 0,
+            "heartbeats_missed": 0,
+            "foreign": 0,
+        }
+        self._can_log = Path(can_log) if can_log is not None else None
+        self._writer: can.io.generic.MessageWriter | None = None
+        if self._can_log is not None:
+            try:
+                self._writer = can.Logger(self._can_log)
+            except (ValueError, OSError) as exc:
+                raise ConfigError(
+                    f"can_log: cannot write a CAN log to {str(self._can_log)!r} ({exc}); "
+                    "use a python-can suffix such as .asc, .blf or .log"
+                ) from exc
+
+    @classmethod
+    def open(
+        cls,
+        interface: str,
+        channel: str | None = None,
+        bus_config: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> CanStage:
+        """Open a bus with :func:`open_bus` and drive it (the stage owns and closes it)."""
+        bus = open_bus(interface, channel, bus_config)
+        try:
+            return cls(bus, owns_bus=True, **kwargs)
+        except BaseException:
+            bus.shutdown()
+            raise
+
+    # ----------------------------------------------------------------------------------
+    # Stage protocol
+    # ----------------------------------------------------------------------------------
+    @property
+    def dt_s(self) -> float:
+        """Control period, s."""
+        return self._dt_s
+
+    @property
+    def node_id(self) -> int:
+        """The node's id."""
+        return self._node_id
+
+    @property
+    def heartbeat_age_s(self) -> float | None:
+        """Seconds since the last Status frame was seen, None before the first."""
+        if self._last_status_t is None:
+            return None
+        return time.monotonic() - self._last_status_t
+
+    def step(self, x_set_nm: float, y_set_nm: float) -> StageReading:
+        """Send one set-point and return the reading that echoes it.
+
+        Parameters
+        ----------
+        x_set_nm, y_set_nm : float
+            Position set-point, nm (within +-134217.727 nm; sent at 1 pm resolution).
+
+        Returns
+        -------
+        StageReading
+            Node time (tick * dt_s), measured position and height (NaN off the sample).
+
+        Raises
+        ------
+        InstrumentTimeout
+            No matching read-backs within ``timeout_s``.
+        InstrumentFault
+            The node answered with a Fault frame.
+        ProtocolError
+            The set-point is out of range, or a malformed frame arrived on the node's ids.
+        InstrumentError
+            A CAN error frame was received, or the bus failed.
+        """
+        c = (self._counter + 1) & 0xFF
+        data = proto.encode_payload(SetPoint(x_set_nm, y_set_nm, c))
+        self._counter = c
+        self._send(
+            can.Message(
+                timestamp=time.time(),
+                arbitration_id=self._id_setpoint,
+                is_extended_id=False,
+                is_rx=False,
+                dlc=8,
+                data=data,
+            )
+        )
+        self.stats["setpoints"] += 1
+        t0 = time.monotonic()
+        deadline = t0 + self._timeout_s
+        pos: PositionReadback | None = None
+        hgt: HeightReadback | None = None
+        recv = self._bus.recv
+        writer = self._writer
+        stats = self.stats
+        done = self._done
+        id_pos, id_hgt = self._id_position, self._id_height
+        while pos is None or hgt is None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                self._lost(c, t0, pos, hgt)
+            try:
+                msg = recv(remaining)
+            except (can.CanError, OSError, ValueError) as exc:
+                raise InstrumentError(
+                    f"node {self._node_id}: bus receive failed waiting for set-point {c}: {exc}"
+                ) from exc
+            if msg is None:
+                continue
+            if writer is not None:
+                writer.on_message_received(msg)
+            aid = msg.arbitration_id
+            if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+                self._odd_frame(msg, f"waiting for set-point {c}")
+                continue
+            if aid == id_pos:
+                p = proto.decode_payload(PositionReadback, msg.data)
+                if p.counter == c:
+                    if pos is None:
+                        pos = p
+                    else:
+                        stats["duplicate"] += 1
+                elif p.counter == done:
+                    stats["duplicate"] += 1
+                else:
+                    stats["stale"] += 1
+            elif aid == id_hgt:
+                h = proto.decode_payload(HeightReadback, msg.data)
+                if h.counter == c:
+                    if hgt is None:
+                        hgt = h
+                    else:
+                        stats["duplicate"] += 1
+                elif h.counter == done:
+                    stats["duplicate"] += 1
+                else:
+                    stats["stale"] += 1
+            elif aid == self._id_status:
+                self._on_status(proto.decode_payload(Status, msg.data))
+            elif aid == self._id_fault:
+                f = proto.decode_payload(Fault, msg.data)
+                if f.source == FaultSource.SETPOINT and f.ref_counter != c:
+                    stats["stale"] += 1
+                    log.debug("node %d: stale %s", self._node_id, f.describe())
+                elif f.source == FaultSource.COMMAND:
+                    log.info("node %d: %s (while stepping)", self._node_id, f.describe())
+                else:
+                    self._raise_fault(f, f"at set-point counter {c}")
+            else:
+                stats["foreign"] += 1
+        self._done = c
+        stats["readings"] += 1
+        raw = hgt.tick
+        if self._tick is None:
+            self._tick = raw
+        else:
+            delta = (raw - self._tick) % proto.TICK_MODULO
+            self._tick += delta - proto.TICK_MODULO if delta >= _HALF_TICK else delta
+        on = bool(hgt.on_sample)
+        return StageReading(
+            self._tick * self._dt_s, pos.x_nm, pos.y_nm, hgt.z_nm if on else math.nan, on
+        )
+
+    def park(self) -> None:
+        """Command park, then disable; close the CAN log.  Idempotent; never raises.
+
+        Failures (dead bus, silent node) are logged as warnings: park runs in ``finally``
+        blocks and must not mask the error that brought the scan down.
+        """
+        if self._parked:
+            return
+        self._parked = True
+        try:
+            self._send_command(CommandCode.PARK)
+            k = self._send_command(CommandCode.DISABLE)
+            st = self._await_ack(k, CommandCode.DISABLE)
+            log.info("node %d: parked (%s)", self._node_id, st.as_dict())
+        except Exception as exc:  # the safe-state path never raises (see docstring)
+            log.warning("node %d: park incomplete: %s", self._node_id, exc)
+        finally:
+            self._close_log()
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-serialisable description: transport, node, timing, protocol, statistics."""
+        st = self.last_status
+        return {
+            "stage": "can",
+            "transport": {
+                "interface": _interface_name(self._bus),
+                "channel_info": str(getattr(self._bus, "channel_info", "")),
+            },
+            "node_id": self._node_id,
+            "dt_s": self._dt_s,
+            "timeout_s": self._timeout_s,
+            "protocol": {
+                "dbc": proto.DBC_NAME,
+                "version": proto.DATABASE.version,
+                "frame_ids": self._protocol.id_table(),
+                "lsb_nm": proto.LSB_NM,
+            },
+            "last_status": st.as_dict() if st is not None else None,
+            "stats": dict(self.stats),
+            "can_log": str(self._can_log) if self._can_log is not None else None,
+        }
+
+    # ----------------------------------------------------------------------------------
+    # handshake and commands
+    # ----------------------------------------------------------------------------------
+    def enable(self, mode: str | Mode | None = None) -> Status:
+        """Connect: select the timing mode (if given), enable the node, await its Status.
+
+        Parameters
+        ----------
+        mode : {"lockstep", "realtime"} or None
+            Timing mode; None keeps the node's.  Switching mode disables the node first.
+
+        Returns
+        -------
+        Status
+            The node's answer to the enable command.
+
+        Raises
+        ------
+        InstrumentTimeout
+            The node did not answer within ``timeout_s``.
+        InstrumentFault
+            The node refused (e.g. a latched fault: call :meth:`reset` first).
+        """
+        self._drain()
+        if mode is not None:
+            m = Mode.parse(mode)
+            st = self.last_status
+            if st is not None and st.state == State.ENABLED and st.mode != m:
+                self._command(CommandCode.DISABLE)
+            st = self._command(CommandCode.SET_MODE, m)
+            if st.mode != m:
+                raise InstrumentFault(
+                    f"node {self._node_id}: mode {m.name.lower()} refused; status {st.as_dict()}"
+                )
+        st = self._command(CommandCode.ENABLE)
+        if st.state != State.ENABLED:
+            raise InstrumentFault(f"node {self._node_id}: not enabled; status {st.as_dict()}")
+        self._parked = False
+        self._tick = st.tick
+        log.info("node %d: enabled (%s)", self._node_id, st.as_dict())
+        return st
+
+    def disable(self) -> Status:
+        """Disable the node's outputs (Command disable); returns its Status."""
+        return self._command(CommandCode.DISABLE)
+
+    def reset(self) -> Status:
+        """Clear a latched fault (Command reset; the node returns to ``disabled``)."""
+        self._drain()
+        return self._command(CommandCode.RESET)
+
+    def close(self) -> None:
+        """Park, close the CAN log, and shut the bus down if the stage owns it."""
+        if self._closed:
+            return
+        self.park()
+        self._closed = True
+        if self._owns_bus:
+            try:
+                self._bus.shutdown()
+            except (can.CanError, OSError) as exc:
+                log.warning("node %d: bus shutdown failed: %s", self._node_id, exc)
+
+    def __enter__(self) -> CanStage:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _command(self, code: CommandCode, mode: Mode = Mode.LOCKSTEP) -> Status:
+        return self._await_ack(self._send_command(code, mode), code)
+
+    def _send_command(self, code: CommandCode, mode: Mode = Mode.LOCKSTEP) -> int:
+        k = (self._cmd_counter + 1) & 0xFF
+        self._cmd_counter = k
+        msg = self._protocol.message(Command(int(code), int(mode), k), timestamp=time.time())
+        self._send(msg)
+        return k
+
+    def _await_ack(self, k: int, code: CommandCode) -> Status:
+        """The Status answering command counter ``k``; raise on a fault or after timeout_s."""
+        t0 = time.monotonic()
+        deadline = t0 + self._timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                raise InstrumentTimeout(
+                    f"node {self._node_id}: no Status answering command {code.name.lower()} "
+                    f"(command counter {k}) within {self._timeout_s:g} s "
+                    f"(waited {time.monotonic() - t0:.3f} s) on "
+                    f"{getattr(self._bus, 'channel_info', self._bus)}"
+                )
+            msg = self._recv(remaining)
+            if msg is None:
+                continue
+            if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+                self._odd_frame(msg, f"waiting for the answer to command {code.name.lower()}")
+                continue
+            aid = msg.arbitration_id
+            if aid == self._id_status:
+                st = proto.decode_payload(Status, msg.data)
+                self._on_status(st)
+                if st.ack and st.cmd_counter == k:
+                    return st
+            elif aid == self._id_fault:
+                f = proto.decode_payload(Fault, msg.data)
+                if (f.source == FaultSource.COMMAND and f.ref_counter == k) or (
+                    f.source == FaultSource.NODE
+                ):
+                    self._raise_fault(f, f"answering command {code.name.lower()}")
+                log.debug("node %d: ignored %s", self._node_id, f.describe())
+            elif aid in (self._id_position, self._id_height):
+                self.stats["stale"] += 1
+            else:
+                self.stats["foreign"] += 1
+
+    def _drain(self) -> None:
+        """Read and drop frames already queued (left by an earlier user of the bus)."""
+        for _ in range(_DRAIN_LIMIT):
+            msg = self._recv(0.0)
+            if msg is None:
+                return
+            if msg.arbitration_id == self._id_status and not (
+                msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame
+            ):
+                self._on_status(proto.decode_payload(Status, msg.data))
+
+    # ----------------------------------------------------------------------------------
+    # frames
+    # ----------------------------------------------------------------------------------
+    def _on_status(self, st: Status) -> None:
+        last = self.last_status
+        if last is not None:
+            gap = (st.counter - last.counter - 1) & 0xFF
+            if gap and gap < 128:
+                self.stats["heartbeats_missed"] += gap
+        self.last_status = st
+        self._last_status_t = time.monotonic()
+        self.stats["heartbeats"] += 1
+
+    def _raise_fault(self, f: Fault, when: str) -> None:
+        self.stats["faults"] += 1
+        err = InstrumentFault(f"node {self._node_id}: {f.describe()} {when}")
+        err.fault = f  # type: ignore[attr-defined]
+        err.code = f.code  # type: ignore[attr-defined]
+        err.detail = f.detail  # type: ignore[attr-defined]
+        raise err
+
+    def _odd_frame(self, msg: can.Message, when: str) -> None:
+        if msg.is_error_frame:
+            self.stats["error_frames"] += 1
+            raise InstrumentError(
+                f"node {self._node_id}: CAN error frame on "
+                f"{getattr(self._bus, 'channel_info', self._bus)} {when}: {msg}"
+            )
+        self.stats["foreign"] += 1  # extended or remote frames are not ours
+
+    def _lost(
+        self, c: int, t0: float, pos: PositionReadback | None, hgt: HeightReadback | None
+    ) -> None:
+        self.stats["lost"] += 1
+        missing = [n for n, v in (("PositionReadback", pos), ("HeightReadback", hgt)) if v is None]
+        hb = self.heartbeat_age_s
+        hb_txt = f"last heartbeat {hb:.3f} s ago" if hb is not None else "no heartbeat seen"
+        raise InstrumentTimeout(
+            f"node {self._node_id}: no {' and '.join(missing)} for set-point counter {c} "
+            f"within {self._timeout_s:g} s (waited {time.monotonic() - t0:.3f} s; {hb_txt}) on "
+            f"{getattr(self._bus, 'channel_info', self._bus)}"
+        )
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self._bus.send(msg)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise InstrumentError(
+                f"node {self._node_id}: cannot send frame 0x{msg.arbitration_id:03X} on "
+                f"{getattr(self._bus, 'channel_info', self._bus)}: {exc}"
+            ) from exc
+        if self._writer is not None:
+            self._writer.on_message_received(msg)
+
+    def _recv(self, timeout_s: float) -> can.Message | None:
+        try:
+            msg = self._bus.recv(timeout_s)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise InstrumentError(f"node {self._node_id}: bus receive failed: {exc}") from exc
+        if msg is not None and self._writer is not None:
+            self._writer.on_message_received(msg)
+        return msg
+
+    def _close_log(self) -> None:
+        w, self._writer = self._writer, None
+        if w is not None:
+            try:
+                w.stop()
+            except (OSError, ValueError, SpmScanError) as exc:
+                log.warning("CAN log %s: close failed: %s", self._can_log, exc)

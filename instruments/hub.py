@@ -1,0 +1,1003 @@
+"""A small CAN hub that speaks the socketcand protocol (raw mode) on the loopback interface.
+
+Machines without kernel CAN (no ``vcan0``) still need the stage controller and the simulated
+stage node in separate processes on one CAN bus.  :class:`CanHub` is that bus: a TCP server
+implementing the subset of the `socketcand <https://github.com/linux-can/socketcand>`_
+protocol that python-can's stock ``socketcand`` interface uses, so both sides are ordinary
+python-can buses::
+
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0")
+
+Protocol subset (ASCII, each message ``< ... >``, no line terminator needed)::
+
+    hub  -> client   < hi >                      on connect
+    client -> hub    < open BUS >                -> < ok >   (BUS: 1-15 of [A-Za-z0-9_.-])
+    client -> hub    < rawmode >                 -> < ok >   (joins BUS)
+    client -> hub    < send ID DLC B0 B1 ... >   relayed to every other raw client on BUS
+    hub  -> client   < frame ID SEC.USEC HEX >   e.g. < frame 123 1700000000.000042 DEADBEEF >
+    client -> hub    < echo >                    -> < echo >
+    hub  -> client   < error TEXT >              a rejected command (TEXT never starts with hex)
+
+``ID`` is 1-3 hex digits for an 11-bit id (<= 0x7FF) or exactly 8 for a 29-bit id
+(<= 0x1FFFFFFF); frames are sent out with 3 or 8 digits, which is how python-can's client
+tells standard from extended ids.  ``DLC`` is 0-8 and must equal the number of data bytes
+(1-2 hex digits each).  A sender does not receive its own frames (CAN_RAW's default
+``CAN_RAW_RECV_OWN_MSGS = 0``); every other client in raw mode on the same bus does.  No
+CAN FD, RTR or error frames; no BCM, ISO-TP or control mode.
+
+The hub binds 127.0.0.1 by default and refuses non-loopback addresses unless
+``allow_remote=True``.  Every line is validated; overlong lines, non-ASCII/control bytes,
+too many clients, frame floods (token bucket per client) and slow readers (bounded output
+queue) are handled without unbounded memory.  Optional :class:`HubFaults` drop, duplicate and
+delay relayed frames for fault-injection tests.
+
+Only the standard library is used (``selectors``, one thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import heapq
+import ipaddress
+import logging
+import math
+import random
+import re
+import selectors
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any
+
+from spm_scan.errors import ConfigError, InstrumentError, SpmScanError, check_finite
+
+__all__ = ["CanHub", "HubFaults", "HubStats", "main"]
+
+log = logging.getLogger(__name__)
+
+#: Bytes a client may send: printable ASCII plus tab, CR and LF (whitespace between messages).
+_ALLOWED_BYTES = bytes(range(0x20, 0x7F)) + b"\t\r\n"
+_WHITESPACE = frozenset(b" \t\r\n")
+_LT = ord("<")
+_STD_ID = re.compile(r"[0-9A-Fa-f]{1,3}")
+_EXT_ID = re.compile(r"[0-9A-Fa-f]{8}")
+_HEX_BYTE = re.compile(r"[0-9A-Fa-f]{1,2}")
+_BUS_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,15}")  # a Linux interface name (IFNAMSIZ - 1)
+_DLC_DIGITS = "012345678"
+#: socketcand commands this hub knows but does not implement (answered "unsupported").
+_UNSUPPORTED = frozenset(
+    {
+        "add", "update", "delete", "filter", "subscribe", "unsubscribe", "bcmmode",
+        "controlmode", "isotpmode", "isotpconf", "sendpdu", "fdsend", "statistics",
+    }
+)  # fmt: skip
+_LINGER_S = 1.0  # a client being closed may drain our last message for this long
+_MIN_LINE_BYTES = 64  # "< send 1FFFFFFF 8 ff ff ff ff ff ff ff ff >" is 43 bytes
+
+
+@dataclass(frozen=True, kw_only=True)
+class HubFaults:
+    """Faults the hub injects into relayed frames (fault-injection tests).
+
+    Decisions are taken once per frame sent (not per receiver), like a disturbance on the
+    bus itself, from a private :class:`random.Random` seeded with ``seed``.  Delays keep
+    the frame order of each bus (a delayed frame holds back the frames sent after it).
+
+    Parameters
+    ----------
+    drop_probability : float
+        Probability in [0, 1] that a frame is lost for every receiver.
+    duplicate_probability : float
+        Probability in [0, 1] that a (not dropped) frame is delivered twice.
+    delay_s : float
+        Fixed extra latency added to every frame, s (>= 0).
+    jitter_s : float
+        Extra latency drawn uniformly from [0, ``jitter_s``] per frame, s (>= 0).
+    seed : int or None
+        Seed of the fault generator; None draws one from the OS.
+    """
+
+    drop_probability: float = 0.0
+    duplicate_probability: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    seed: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("drop_probability", "duplicate_probability"):
+            value = check_finite(f"HubFaults.{name}", getattr(self, name))
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(
+                    f"HubFaults.{name}: expected a probability in [0, 1], "
+                    f"got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, value)
+        for name in ("delay_s", "jitter_s"):
+            value = check_finite(f"HubFaults.{name}", getattr(self, name))
+            if value < 0.0:
+                raise ConfigError(
+                    f"HubFaults.{name}: expected a finite number >= 0, got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, value)
+        if self.seed is not None and (
+            isinstance(self.seed, bool) or not isinstance(self.seed, int)
+        ):
+            raise ConfigError(f"HubFaults.seed: expected an int or None, got {self.seed!r}")
+
+    @property
+    def delays(self) -> bool:
+        """True when frames are delayed (``delay_s`` or ``jitter_s`` > 0)."""
+        return self.delay_s > 0.0 or self.jitter_s > 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class HubStats:
+    """A snapshot of the hub's counters (see :attr:`CanHub.stats`).
+
+    Attributes
+    ----------
+    clients : int
+        Clients connected now (any protocol state).
+    clients_total : int
+        Clients accepted since start.
+    clients_rejected : int
+        Connections refused because ``max_clients`` were connected.
+    clients_dropped : int
+        Clients the hub disconnected (overlong line, garbage bytes, slow reader).
+    frames_received : int
+        Valid ``send`` commands accepted (before faults).
+    frames_relayed : int
+        Frames queued to receivers (one per receiver and copy).
+    frames_dropped_fault : int
+        Frames lost on purpose by :class:`HubFaults`.
+    frames_duplicated : int
+        Frames duplicated on purpose by :class:`HubFaults`.
+    frames_rate_limited : int
+        Frames discarded because their sender exceeded its rate limit.
+    bad_lines : int
+        Rejected lines (answered with ``< error ... >``).
+    """
+
+    clients: int
+    clients_total: int
+    clients_rejected: int
+    clients_dropped: int
+    frames_received: int
+    frames_relayed: int
+    frames_dropped_fault: int
+    frames_duplicated: int
+    frames_rate_limited: int
+    bad_lines: int
+
+    @property
+    def frames_dropped(self) -> int:
+        """Frames not relayed: fault-injected drops plus rate-limited frames."""
+        return self.frames_dropped_fault + self.frames_rate_limited
+
+
+class _State(enum.Enum):
+    HANDSHAKE = "handshake"  # "< hi >" sent, waiting for "< open BUS >"
+    OPEN = "open"  # bus chosen, waiting for "< rawmode >"
+    RAW = "raw"  # member of its bus: sends and receives frames
+    CLOSING = "closing"  # our last message is draining; input is discarded
+
+
+@dataclass(eq=False)
+class _Client:
+    """Per-connection state (owned by the hub's loop thread)."""
+
+    sock: socket.socket
+    peer: str
+    tokens: float
+    refill_t: float
+    state: _State = _State.HANDSHAKE
+    bus: str | None = None
+    inbuf: bytearray = field(default_factory=bytearray)
+    outbuf: bytearray = field(default_factory=bytearray)
+    hold_until: float = 0.0  # frames are held until then after "< rawmode >"
+    want_write: bool = False
+    write_shut: bool = False
+    closed: bool = False
+    bad_lines: int = 0
+    limited: int = 0
+    limit_log_t: float = -math.inf
+
+
+class _Counters:
+    """Mutable counters behind :class:`HubStats`."""
+
+    __slots__ = (
+        "bad_lines",
+        "clients_dropped",
+        "clients_rejected",
+        "clients_total",
+        "frames_dropped_fault",
+        "frames_duplicated",
+        "frames_rate_limited",
+        "frames_received",
+        "frames_relayed",
+    )
+
+    def __init__(self) -> None:
+        for name in self.__slots__:
+            setattr(self, name, 0)
+
+
+def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
+    """Validate an int in [lo, hi]; raise :class:`ConfigError` naming the field."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{name}: expected an int in [{lo}, {hi}], got {value!r}")
+    return value
+
+
+def _error_line(text: str) -> bytes:
+    """An ``< error TEXT >`` message.
+
+    ``<``/``>`` are removed from TEXT and TEXT never starts with a hex word: python-can's
+    client parses ``< error ID SEC.USEC >`` as a CAN error frame, so a hex first word
+    (``bad``, ``dlc``...) would be read as an id.
+    """
+    clean = re.sub(r"[<>\s]+", " ", text).strip()[:160] or "error"
+    first = clean.split(" ", 1)[0]
+    if re.fullmatch(r"[0-9A-Fa-f]+", first):
+        clean = "hub: " + clean
+    return f"< error {clean} >".encode("ascii", "replace")
+
+
+class CanHub:
+    """A socketcand-protocol CAN hub on TCP (loopback by default).
+
+    Parameters
+    ----------
+    host : str
+        Address to bind.  Must be a loopback address (``127.0.0.1``, ``::1``, ``localhost``)
+        unless ``allow_remote`` is True.  python-can's client connects over IPv4 only.
+    port : int
+        TCP port, 0 to let the OS choose (read it back from :meth:`start` or :attr:`address`).
+    max_clients : int
+        Connections served at once; further ones get ``< error too many clients >`` and are
+        closed.
+    max_line_bytes : int
+        Longest accepted message, bytes; a client sending a longer one gets an error and is
+        disconnected.
+    faults : HubFaults or None
+        Faults injected into relayed frames; None relays faithfully.
+    allow_remote : bool
+        Allow binding a non-loopback address (exposes an unauthenticated bus to the network).
+    max_frames_per_s : float
+        Sustained frame rate allowed per client (token bucket); excess frames are discarded
+        and counted in :attr:`HubStats.frames_rate_limited`.
+    burst_frames : int or None
+        Bucket depth, frames; None means ``max(1, max_frames_per_s / 10)``.
+    max_queue_bytes : int
+        Largest output backlog the hub keeps per client, bytes, beyond what the kernel's
+        socket buffers hold (a few MB on Linux loopback); a client whose backlog still
+        exceeds it after a write attempt reads too slowly and is disconnected.
+    join_grace_s : float
+        After ``< ok >`` to ``< rawmode >``, frames for that client are held (queued, not
+        lost) this long, s.  python-can's client reads the ``< ok >`` with one ``recv(256)``
+        compared to the exact string, so a frame arriving in the same read would make its
+        constructor fail.
+
+    Notes
+    -----
+    One thread runs the event loop (:meth:`serve_forever`, or :meth:`start_in_thread`); the
+    other methods and properties may be called from any thread.  A stopped hub cannot be
+    restarted: create a new one.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        max_clients: int = 64,
+        max_line_bytes: int = 256,
+        faults: HubFaults | None = None,
+        allow_remote: bool = False,
+        max_frames_per_s: float = 50_000.0,
+        burst_frames: int | None = None,
+        max_queue_bytes: int = 1 << 20,
+        join_grace_s: float = 0.1,
+    ) -> None:
+        if not isinstance(host, str) or not host.strip():
+            raise ConfigError(f"host: expected a non-empty host name or address, got {host!r}")
+        self._port = _check_int("port", port, 0, 65535)
+        self._max_clients = _check_int("max_clients", max_clients, 1, 4096)
+        self._max_line = _check_int("max_line_bytes", max_line_bytes, _MIN_LINE_BYTES, 65536)
+        if faults is not None and not isinstance(faults, HubFaults):
+            raise ConfigError(f"faults: expected a HubFaults or None, got {faults!r}")
+        rate = check_finite("max_frames_per_s", max_frames_per_s)
+        if rate <= 0:
+            raise ConfigError(f"max_frames_per_s: expected a number > 0, got {max_frames_per_s!r}")
+        if burst_frames is None:
+            burst_frames = max(1, int(rate / 10))
+        self._burst = float(_check_int("burst_frames", burst_frames, 1, 10**9))
+        self._rate = rate
+        self._max_queue = _check_int("max_queue_bytes", max_queue_bytes, 4096, 1 << 30)
+        grace = check_finite("join_grace_s", join_grace_s)
+        if not 0.0 <= grace <= 5.0:
+            raise ConfigError(f"join_grace_s: expected a number in [0, 5], got {join_grace_s!r}")
+        self._grace = grace
+        self._host = host.strip()
+        self._allow_remote = bool(allow_remote)
+        try:
+            literal = ipaddress.ip_address(self._host)
+        except ValueError:
+            literal = None  # a host name: checked once resolved, in start()
+        if literal is not None:
+            self._check_loopback(literal)
+        self._faults = faults
+        self._rng = random.Random(faults.seed if faults is not None else None)
+
+        self._lock = threading.Lock()
+        self._sel: selectors.BaseSelector | None = None
+        self._lsock: socket.socket | None = None
+        self._wake_r: socket.socket | None = None
+        self._wake_w: socket.socket | None = None
+        self._bound: tuple[str, int] | None = None
+        self._running = False
+        self._closed = False
+        self._stop_flag = False
+        self._loop_ident: int | None = None
+        self._thread: threading.Thread | None = None
+        self._finished = threading.Event()
+
+        self._clients: dict[int, _Client] = {}
+        self._buses: dict[str, set[_Client]] = {}
+        self._dirty: set[_Client] = set()
+        self._timers: list[tuple[float, int, Callable[[], None]]] = []
+        self._timer_seq = 0
+        self._last_due: dict[str, float] = {}
+        self._n = _Counters()
+
+    # ------------------------------------------------------------------ public API
+
+    def _check_loopback(self, ip: ipaddress.IPv4Address | ipaddress.IPv6Address) -> None:
+        if not ip.is_loopback and not self._allow_remote:
+            raise ConfigError(
+                "host: expected a loopback address (127.0.0.1, ::1 or localhost) unless "
+                f"allow_remote=True, got {self._host!r} ({ip})"
+            )
+
+    def start(self) -> tuple[str, int]:
+        """Bind and listen (idempotent).
+
+        Returns
+        -------
+        tuple of (str, int)
+            The bound host address and port.
+
+        Raises
+        ------
+        ConfigError
+            The host resolves to a non-loopback address and ``allow_remote`` is False.
+        InstrumentError
+            The address cannot be resolved or bound, or the hub was stopped.
+        """
+        with self._lock:
+            bound = self._start_locked()
+        log.info("can hub listening on %s:%d", *bound)
+        return bound
+
+    def _start_locked(self) -> tuple[str, int]:
+        if self._closed:
+            raise InstrumentError("can hub: this hub was stopped; create a new CanHub")
+        if self._bound is not None:
+            return self._bound
+        try:
+            infos = socket.getaddrinfo(
+                self._host, self._port, socket.AF_UNSPEC, socket.SOCK_STREAM, 0,
+                socket.AI_PASSIVE,
+            )  # fmt: skip
+        except OSError as exc:
+            raise InstrumentError(f"can hub: cannot resolve host {self._host!r}: {exc}") from exc
+        family, _, _, _, sockaddr = infos[0]
+        self._check_loopback(ipaddress.ip_address(str(sockaddr[0]).split("%", 1)[0]))
+        lsock = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            lsock.bind(sockaddr)
+            lsock.listen(min(self._max_clients, 128))
+            lsock.setblocking(False)
+        except OSError as exc:
+            lsock.close()
+            raise InstrumentError(
+                f"can hub: cannot listen on {self._host}:{self._port}: {exc}"
+            ) from exc
+        self._lsock = lsock
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(lsock, selectors.EVENT_READ, "listen")
+        self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        name = lsock.getsockname()
+        self._bound = (str(name[0]), int(name[1]))
+        return self._bound
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound ``(host, port)``; raises :class:`InstrumentError` before :meth:`start`."""
+        if self._bound is None:
+            raise InstrumentError("can hub: not started (call start() first)")
+        return self._bound
+
+    @property
+    def stats(self) -> HubStats:
+        """A snapshot of the counters (see :class:`HubStats`)."""
+        n = self._n
+        return HubStats(
+            clients=len(self._clients),
+            clients_total=n.clients_total,
+            clients_rejected=n.clients_rejected,
+            clients_dropped=n.clients_dropped,
+            frames_received=n.frames_received,
+            frames_relayed=n.frames_relayed,
+            frames_dropped_fault=n.frames_dropped_fault,
+            frames_duplicated=n.frames_duplicated,
+            frames_rate_limited=n.frames_rate_limited,
+            bad_lines=n.bad_lines,
+        )
+
+    def serve_forever(self) -> None:
+        """Run the event loop in the calling thread until :meth:`stop` (binds if needed)."""
+        with self._lock:
+            if self._running:
+                raise InstrumentError("can hub: serve_forever is already running")
+            if self._closed or self._stop_flag:
+                self._finished.set()
+                return
+            bound = self._start_locked()
+            self._running = True
+            self._loop_ident = threading.get_ident()
+        log.info("can hub serving on %s:%d", *bound)
+        try:
+            self._loop()
+        finally:
+            with self._lock:
+                self._teardown()
+                self._running = False
+            self._finished.set()
+            log.info("can hub stopped")
+
+    def start_in_thread(self) -> int:
+        """Bind, then serve in a daemon thread.
+
+        Returns
+        -------
+        int
+            The bound TCP port.
+        """
+        _, port = self.start()
+        with self._lock:
+            if self._thread is not None:
+                return port
+            self._thread = threading.Thread(
+                target=self.serve_forever, name=f"can-hub:{port}", daemon=True
+            )
+        self._thread.start()
+        return port
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop serving and close every connection (idempotent, any thread).
+
+        Parameters
+        ----------
+        timeout_s : float
+            How long to wait for the loop thread to finish, s (not waited for when called
+            from the loop's own thread, e.g. a signal handler).
+        """
+        self._request_stop()
+        with self._lock:
+            running = self._running
+            if not running and not self._closed:
+                self._teardown()
+        if running and threading.get_ident() != self._loop_ident:
+            self._finished.wait(timeout_s)
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout_s)
+
+    def __enter__(self) -> CanHub:
+        self.start_in_thread()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ event loop
+
+    def _request_stop(self) -> None:
+        """Ask the loop to stop; lock-free, so safe in a signal handler."""
+        self._stop_flag = True
+        self._wake()
+
+    def _wake(self) -> None:
+        w = self._wake_w
+        if w is not None:
+            try:
+                w.send(b"\0")
+            except OSError:
+                pass  # full (a wake-up is pending anyway) or closed
+
+    def _loop(self) -> None:
+        sel = self._sel
+        assert sel is not None
+        read_ev, write_ev = selectors.EVENT_READ, selectors.EVENT_WRITE
+        while not self._stop_flag:
+            timeout = None
+            if self._timers:
+                timeout = max(0.0, self._timers[0][0] - time.monotonic())
+            for key, mask in sel.select(timeout):
+                data = key.data
+                if data == "listen":
+                    self._accept()
+                elif data == "wake":
+                    try:
+                        key.fileobj.recv(4096)  # type: ignore[union-attr]
+                    except OSError:
+                        pass
+                else:
+                    client: _Client = data
+                    if mask & read_ev and not client.closed:
+                        self._on_readable(client)
+                    if mask & write_ev and not client.closed:
+                        self._flush(client)
+            if self._timers:
+                self._run_timers()
+            if self._dirty:
+                self._flush_dirty()
+
+    def _teardown(self) -> None:
+        """Close every socket (lock held; loop not running)."""
+        self._closed = True
+        for client in list(self._clients.values()):
+            self._close(client)
+        for sock in (self._lsock, self._wake_r, self._wake_w):
+            if sock is not None:
+                sock.close()
+        if self._sel is not None:
+            self._sel.close()
+        self._lsock = self._wake_r = self._wake_w = None
+        self._sel = None
+        self._timers.clear()
+
+    def _schedule(self, due: float, fn: Callable[[], None]) -> None:
+        self._timer_seq += 1
+        heapq.heappush(self._timers, (due, self._timer_seq, fn))
+
+    def _run_timers(self) -> None:
+        now = time.monotonic()
+        timers = self._timers
+        while timers and timers[0][0] <= now:
+            _, _, fn = heapq.heappop(timers)
+            fn()
+
+    def _accept(self) -> None:
+        assert self._lsock is not None and self._sel is not None
+        for _ in range(64):
+            try:
+                sock, addr = self._lsock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. EMFILE: keep serving the others
+                log.warning("can hub: accept failed: %s", exc)
+                return
+            peer = f"{addr[0]}:{addr[1]}"
+            if len(self._clients) >= self._max_clients:
+                self._n.clients_rejected += 1
+                log.warning("can hub: refusing %s: %d clients connected", peer, self._max_clients)
+                try:
+                    sock.send(_error_line("too many clients"))
+                except OSError:
+                    pass
+                sock.close()
+                continue
+            sock.setblocking(False)
+            try:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:
+                pass
+            client = _Client(sock=sock, peer=peer, tokens=self._burst, refill_t=time.monotonic())
+            self._clients[sock.fileno()] = client
+            self._sel.register(sock, selectors.EVENT_READ, client)
+            self._n.clients_total += 1
+            log.info("can hub: client %s connected", peer)
+            client.outbuf += b"< hi >"
+            self._flush(client)
+
+    def _on_readable(self, c: _Client) -> None:
+        try:
+            data = c.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            log.info("can hub: client %s: %s", c.peer, exc)
+            self._close(c)
+            return
+        if not data:
+            log.info("can hub: client %s disconnected", c.peer)
+            self._close(c)
+            return
+        if c.state is _State.CLOSING:
+            return  # draining: discard
+        if data.translate(None, _ALLOWED_BYTES):
+            self._reject(c, "garbage bytes: the protocol is printable ASCII")
+            self._begin_close(c, "sent non-ASCII or control bytes")
+            return
+        c.inbuf += data
+        self._process_input(c)
+
+    def _process_input(self, c: _Client) -> None:
+        buf = c.inbuf
+        n = len(buf)
+        pos = 0
+        max_line = self._max_line
+        while pos < n:
+            if buf[pos] in _WHITESPACE:
+                pos += 1
+                continue
+            if buf[pos] != _LT:
+                nxt = buf.find(b"<", pos)
+                pos = n if nxt < 0 else nxt
+                self._reject(c, "syntax: text outside a message")
+                if c.closed:
+                    return
+                continue
+            end = buf.find(b">", pos, pos + max_line)
+            if end < 0:
+                if n - pos >= max_line:
+                    self._reject(c, f"line too long: more than {max_line} bytes")
+                    self._begin_close(c, "sent an overlong line")
+                    return
+                break  # incomplete: wait for more
+            line = bytes(buf[pos : end + 1])
+            pos = end + 1
+            self._handle_line(c, line)
+            if c.state is _State.CLOSING or c.closed:
+                return
+        del buf[:pos]
+
+    def _reject(self, c: _Client, reason: str) -> None:
+        """Count a bad line and answer ``< error reason >``."""
+        self._n.bad_lines += 1
+        c.bad_lines += 1
+        level = logging.WARNING if c.bad_lines <= 5 else logging.DEBUG
+        log.log(level, "can hub: client %s: %s", c.peer, reason)
+        self._queue(c, _error_line(reason))
+
+    def _handle_line(self, c: _Client, line: bytes) -> None:
+        text = line.decode("ascii")
+        if len(text) < 5 or not text.startswith("< ") or not text.endswith(" >") or "<" in text[1:]:
+            self._reject(c, "syntax: a message is '< command args >'")
+            return
+        tokens = text[2:-2].split()
+        if not tokens:
+            self._reject(c, "syntax: empty message")
+            return
+        cmd = tokens[0]
+        if cmd == "send" and c.state is _State.RAW:
+            self._on_send(c, tokens)
+        elif cmd == "echo":
+            if len(tokens) != 1:
+                self._reject(c, "syntax: echo takes no arguments")
+            else:
+                self._queue(c, b"< echo >")
+        elif cmd == "open":
+            self._on_open(c, tokens)
+        elif cmd == "rawmode":
+            self._on_rawmode(c, tokens)
+        elif cmd == "send":
+            self._reject(c, "not in raw mode: send '< open BUS >' then '< rawmode >'")
+        elif cmd in _UNSUPPORTED:
+            self._reject(c, f"unsupported command {cmd}: this hub implements raw mode only")
+        else:
+            self._reject(c, "unknown command")
+
+    def _on_open(self, c: _Client, tokens: list[str]) -> None:
+        if c.state is not _State.HANDSHAKE:
+            self._reject(c, f"already open on {c.bus}")
+            return
+        if len(tokens) != 2 or not _BUS_NAME.fullmatch(tokens[1]):
+            self._reject(c, "invalid bus name: expected 1-15 of A-Z a-z 0-9 _ . -")
+            return
+        c.bus = tokens[1]
+        c.state = _State.OPEN
+        log.info("can hub: client %s opened %s", c.peer, c.bus)
+        self._queue(c, b"< ok >")
+
+    def _on_rawmode(self, c: _Client, tokens: list[str]) -> None:
+        if len(tokens) != 1:
+            self._reject(c, "syntax: rawmode takes no arguments")
+            return
+        if c.state is _State.HANDSHAKE:
+            self._reject(c, "no bus open: send '< open BUS >' first")
+            return
+        if c.state is _State.RAW:
+            self._queue(c, b"< ok >")
+            return
+        assert c.bus is not None
+        c.state = _State.RAW
+        # "< ok >" leaves now, alone; frames queued after it wait for the grace period.
+        c.outbuf += b"< ok >"
+        self._flush(c)
+        if c.closed:
+            return
+        self._buses.setdefault(c.bus, set()).add(c)
+        if self._grace > 0:
+            c.hold_until = time.monotonic() + self._grace
+            self._schedule(c.hold_until, lambda: self._release(c))
+
+    def _release(self, c: _Client) -> None:
+        c.hold_until = 0.0
+        if not c.closed and c.outbuf:
+            self._flush(c)
+
+    def _on_send(self, c: _Client, tokens: list[str]) -> None:
+        if len(tokens) < 3:
+            self._reject(c, "syntax: expected '< send ID DLC B0 ... >'")
+            return
+        id_tok, dlc_tok = tokens[1], tokens[2]
+        if _STD_ID.fullmatch(id_tok):
+            can_id = int(id_tok, 16)
+            if can_id > 0x7FF:
+                self._reject(c, f"id out of range: standard id {id_tok} exceeds 7FF")
+                return
+            id_str = f"{can_id:03X}"
+        elif _EXT_ID.fullmatch(id_tok):
+            can_id = int(id_tok, 16)
+            if can_id > 0x1FFFFFFF:
+                self._reject(c, f"id out of range: extended id {id_tok} exceeds 1FFFFFFF")
+                return
+            id_str = f"{can_id:08X}"
+        else:
+            self._reject(c, "syntax: id must be 1-3 hex digits (standard) or 8 (extended)")
+            return
+        if len(dlc_tok) != 1 or dlc_tok not in _DLC_DIGITS:
+            self._reject(c, "syntax: dlc must be a digit 0-8")
+            return
+        dlc = int(dlc_tok)
+        data = tokens[3:]
+        if len(data) != dlc:
+            self._reject(c, f"length mismatch: dlc {dlc} but {len(data)} data bytes")
+            return
+        for tok in data:
+            if not _HEX_BYTE.fullmatch(tok):
+                self._reject(c, "syntax: data bytes must be 1-2 hex digits")
+                return
+        # Token bucket: refill, then spend one token per frame.
+        now = time.monotonic()
+        c.tokens = min(self._burst, c.tokens + (now - c.refill_t) * self._rate)
+        c.refill_t = now
+        if c.tokens < 1.0:
+            self._n.frames_rate_limited += 1
+            c.limited += 1
+            if now - c.limit_log_t >= 1.0:
+                log.warning(
+                    "can hub: client %s exceeds %.0f frames/s: %d frames discarded so far",
+                    c.peer, self._rate, c.limited,
+                )  # fmt: skip
+                c.limit_log_t = now
+            return
+        c.tokens -= 1.0
+        self._n.frames_received += 1
+        data_hex = "".join(tok.zfill(2) for tok in data).upper()
+        self._relay(c, id_str, data_hex)
+
+    def _relay(self, sender: _Client, id_str: str, data_hex: str) -> None:
+        bus = sender.bus
+        assert bus is not None
+        copies = 1
+        faults = self._faults
+        if faults is not None:
+            rng = self._rng
+            if faults.drop_probability > 0.0 and rng.random() < faults.drop_probability:
+                self._n.frames_dropped_fault += 1
+                return
+            if faults.duplicate_probability > 0.0 and rng.random() < faults.duplicate_probability:
+                self._n.frames_duplicated += 1
+                copies = 2
+            if faults.delays:
+                delay = faults.delay_s
+                if faults.jitter_s > 0.0:
+                    delay += rng.uniform(0.0, faults.jitter_s)
+                due = max(time.monotonic() + delay, self._last_due.get(bus, 0.0))
+                self._last_due[bus] = due
+                self._schedule(due, lambda: self._deliver(bus, sender, id_str, data_hex, copies))
+                return
+        self._deliver(bus, sender, id_str, data_hex, copies)
+
+    def _deliver(self, bus: str, sender: _Client, id_str: str, data_hex: str, copies: int) -> None:
+        members = self._buses.get(bus)
+        if not members:
+            return
+        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+        line = f"< frame {id_str} {sec}.{nsec // 1000:06d} {data_hex} >".encode("ascii")
+        if copies > 1:
+            line *= copies
+        slow: list[_Client] = []
+        for r in members:
+            if r is sender:
+                continue
+            r.outbuf += line
+            self._n.frames_relayed += copies
+            if len(r.outbuf) > self._max_queue:
+                self._flush(r)  # over the cap: write now; still over means a slow reader
+                if not r.closed and len(r.outbuf) > self._max_queue:
+                    slow.append(r)
+            else:
+                self._dirty.add(r)
+        for r in slow:
+            self._n.clients_dropped += 1
+            log.warning(
+                "can hub: client %s reads too slowly (%d bytes queued): disconnected",
+                r.peer, len(r.outbuf),
+            )  # fmt: skip
+            self._close(r)
+
+    # ------------------------------------------------------------------ output
+
+    def _queue(self, c: _Client, msg: bytes) -> None:
+        c.outbuf += msg
+        if len(c.outbuf) > self._max_queue:
+            self._flush(c)
+        if c.closed:
+            return
+        if len(c.outbuf) > self._max_queue:
+            self._n.clients_dropped += 1
+            log.warning("can hub: client %s does not read its replies: disconnected", c.peer)
+            self._close(c)
+        else:
+            self._dirty.add(c)
+
+    def _flush_dirty(self) -> None:
+        dirty = self._dirty
+        self._dirty = set()
+        now = time.monotonic()
+        for c in dirty:
+            if not c.closed and c.hold_until <= now:
+                self._flush(c)
+
+    def _flush(self, c: _Client) -> None:
+        """Send as much of the client's backlog as the socket takes now."""
+        held = (
+            c.hold_until > 0.0 and c.state is not _State.CLOSING and c.hold_until > time.monotonic()
+        )
+        if c.outbuf and not held:
+            try:
+                sent = c.sock.send(c.outbuf)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
+            except OSError as exc:
+                log.info("can hub: client %s: %s", c.peer, exc)
+                self._close(c)
+                return
+            del c.outbuf[:sent]
+        want = bool(c.outbuf) and not held
+        if want != c.want_write and self._sel is not None:
+            events = selectors.EVENT_READ | (selectors.EVENT_WRITE if want else 0)
+            self._sel.modify(c.sock, events, c)
+            c.want_write = want
+        if c.state is _State.CLOSING and not c.outbuf and not c.write_shut:
+            c.write_shut = True
+            try:
+                c.sock.shutdown(socket.SHUT_WR)
+            except OSError:
+                self._close(c)
+
+    def _leave_bus(self, c: _Client) -> None:
+        if c.bus is not None:
+            members = self._buses.get(c.bus)
+            if members is not None:
+                members.discard(c)
+                if not members:
+                    del self._buses[c.bus]
+                    self._last_due.pop(c.bus, None)
+
+    def _begin_close(self, c: _Client, reason: str) -> None:
+        """Disconnect gracefully: flush our last message, FIN, discard input, then close."""
+        if c.closed or c.state is _State.CLOSING:
+            return
+        self._n.clients_dropped += 1
+        log.warning("can hub: disconnecting %s: %s", c.peer, reason)
+        self._leave_bus(c)
+        c.state = _State.CLOSING
+        c.inbuf.clear()
+        c.hold_until = 0.0
+        self._dirty.discard(c)
+        self._flush(c)
+        if not c.closed:
+            self._schedule(time.monotonic() + _LINGER_S, lambda: self._close(c))
+
+    def _close(self, c: _Client) -> None:
+        if c.closed:
+            return
+        c.closed = True
+        self._leave_bus(c)
+        self._dirty.discard(c)
+        self._clients.pop(c.sock.fileno(), None)
+        if self._sel is not None:
+            try:
+                self._sel.unregister(c.sock)
+            except (KeyError, ValueError):
+                pass
+        c.sock.close()
+        c.outbuf.clear()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run a hub as a process: ``spm-scan can-hub [--host H] [--port P] [--max-clients N]``.
+
+    Prints ``listening on HOST:PORT`` as the first line of stdout (flushed at once), then
+    serves until SIGTERM or SIGINT.
+
+    Parameters
+    ----------
+    argv : sequence of str or None
+        Command-line arguments after the subcommand; None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 when the hub cannot start (one-line message on stderr).
+    """
+    parser = argparse.ArgumentParser(
+        prog="spm-scan can-hub",
+        description="Serve a CAN bus over the socketcand protocol (raw mode) for python-can.",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (loopback)")
+    parser.add_argument("--port", type=int, default=0, help="TCP port, 0 = any free port")
+    parser.add_argument("--max-clients", type=int, default=64, help="connections at once")
+    parser.add_argument(
+        "--allow-remote", action="store_true", help="allow a non-loopback --host (no auth!)"
+    )
+    parser.add_argument(
+        "--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
+    )
+    args = parser.parse_args(argv)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(
+            level=args.log_level,
+            stream=sys.stderr,
+            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        )
+    try:
+        hub = CanHub(
+            args.host, args.port, max_clients=args.max_clients, allow_remote=args.allow_remote
+        )
+    except SpmScanError as exc:
+        print(f"spm-scan can-hub: {exc}", file=sys.stderr)
+        return 2
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        hub._request_stop()  # lock-free: the loop exits and main() returns 0
+
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, _on_signal)
+    try:
+        try:
+            host, port = hub.start()
+        except SpmScanError as exc:
+            print(f"spm-scan can-hub: {exc}", file=sys.stderr)
+            return 2
+        shown = f"[{host}]" if ":" in host else host
+        print(f"listening on {shown}:{port}", flush=True)
+        hub.serve_forever()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        hub.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

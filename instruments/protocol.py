@@ -1,0 +1,527 @@
+"""The stage's CAN protocol: frames described once in ``spm_stage.dbc``, encoded with cantools.
+
+Frame identifiers
+-----------------
+Classic CAN, 11-bit identifiers, 8-byte payloads.  The DBC holds one *base* id per message;
+on the bus a frame of node ``n`` (1..127) has id ``base + n``, so several stages share a bus.
+The bases follow CANopen-like priorities (lower id wins arbitration):
+
+=================  =======  ==========  ==================================================
+message            base     direction   signals
+=================  =======  ==========  ==================================================
+Fault              0x080    node -> c   code, ref_counter, state, latched, source, detail
+Command            0x100    c -> node   command, mode, counter
+SetPoint           0x180    c -> node   x_set_nm, y_set_nm (28-bit, 1 pm), counter
+PositionReadback   0x200    node -> c   x_nm, y_nm (28-bit, 1 pm), counter
+HeightReadback     0x280    node -> c   z_nm (32-bit, 1 pm), counter, on_sample, tick (23 bit)
+Status             0x700    node -> c   state, mode, parked, ack, counter, cmd_counter,
+                                        fault_code, tick (32 bit)
+=================  =======  ==========  ==================================================
+
+Positions are signed 28-bit integers at 1 pm per LSB: +-134.2 um covers 100 um scanners, and
+the 1 pm resolution is 50x below a good capacitive sensor's noise (~0.05 nm).  Heights are
+signed 32-bit at 1 pm: +-2.1 mm.  Counters are 8-bit and roll over.
+
+Two codecs
+----------
+:func:`reference_encode` / :func:`reference_decode` go through cantools
+(``Database.encode_message(..., strict=True)``): the reference.  The hot path uses
+:func:`encode_payload` / :func:`decode_payload`, plain integer code *generated at import from
+the same DBC* (start bit, length, sign, scale, range of every signal) that reproduces cantools'
+arithmetic and range rule; the tests check both agree bit for bit.  Either raises
+:class:`~spm_scan.errors.ProtocolError` naming the message, the signal and the value.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+from importlib import resources
+from typing import Any, NamedTuple
+
+import can
+import cantools
+from cantools.database.can.signal import Signal
+
+from spm_scan.errors import ConfigError, ProtocolError
+
+__all__ = [
+    "BASE_IDS",
+    "COUNTER_MODULO",
+    "DATABASE",
+    "FRAME_TYPES",
+    "HEIGHT_RANGE_NM",
+    "LSB_NM",
+    "NODE_ID_MAX",
+    "NODE_ID_MIN",
+    "POSITION_RANGE_NM",
+    "TICK_MODULO",
+    "Command",
+    "CommandCode",
+    "Fault",
+    "FaultCode",
+    "FaultSource",
+    "Frame",
+    "HeightReadback",
+    "Mode",
+    "PositionReadback",
+    "Protocol",
+    "SetPoint",
+    "State",
+    "Status",
+    "decode_payload",
+    "encode_payload",
+    "frame_id",
+    "next_counter",
+    "quantise_nm",
+    "reference_decode",
+    "reference_encode",
+]
+
+#: the DBC file, shipped as package data
+DBC_NAME = "spm_stage.dbc"
+
+
+def _load_database() -> cantools.database.can.Database:
+    text = resources.files("instruments").joinpath(DBC_NAME).read_text(encoding="utf-8")
+    return cantools.database.load_string(text, database_format="dbc", strict=True)
+
+
+#: the cantools database, loaded once
+DATABASE: cantools.database.can.Database = _load_database()
+
+NODE_ID_MIN = 1
+NODE_ID_MAX = 127
+COUNTER_MODULO = 256
+#: HeightReadback.tick carries the low 23 bits of the node's period count
+TICK_MODULO = 1 << 23
+#: one position/height LSB, nm
+LSB_NM = 0.001
+POSITION_RANGE_NM = (-134217.728, 134217.727)
+HEIGHT_RANGE_NM = (-2147483.648, 2147483.647)
+
+
+# --------------------------------------------------------------------------------------
+# enumerations (values as in the DBC's VAL_ tables)
+# --------------------------------------------------------------------------------------
+class State(IntEnum):
+    """Node state."""
+
+    DISABLED = 0
+    ENABLED = 1
+    FAULT = 2
+
+
+class Mode(IntEnum):
+    """Node timing: one period per set-point (lock-step) or its own clock (real-time)."""
+
+    LOCKSTEP = 0
+    REALTIME = 1
+
+    @classmethod
+    def parse(cls, value: str | int | Mode) -> Mode:
+        """``"lockstep"``/``"realtime"`` (any case), 0/1 or a :class:`Mode`; ConfigError else."""
+        if isinstance(value, str):
+            try:
+                return cls[value.strip().upper().replace("-", "")]
+            except KeyError:
+                pass
+        else:
+            try:
+                return cls(value)
+            except ValueError:
+                pass
+        raise ConfigError(f"mode: expected 'lockstep' or 'realtime', got {value!r}")
+
+
+class CommandCode(IntEnum):
+    """``Command.command`` values."""
+
+    NOP = 0
+    ENABLE = 1
+    DISABLE = 2
+    PARK = 3
+    RESET = 4
+    SET_MODE = 5
+
+
+class FaultCode(IntEnum):
+    """``Fault.code`` values."""
+
+    NONE = 0
+    NOT_ENABLED = 1  # set-point while disabled
+    PARKED = 2  # set-point while parked
+    FAULT_ACTIVE = 3  # set-point or enable while a fault is latched (detail: latched code)
+    BAD_COMMAND = 4  # unknown command (detail: its value)
+    BAD_STATE = 5  # command not allowed in this state (detail: command)
+    BAD_FRAME = 6  # malformed frame on one of the node's ids (detail: its length)
+    READBACK_RANGE = 7  # a measurement does not fit its signal (latched)
+    PLANT = 8  # the plant failed (latched)
+    INJECTED = 9  # fault injected on purpose (tests, demos; latched)
+    OVERRUN = 10  # real-time loop fell behind (detail: periods skipped)
+
+
+class FaultSource(IntEnum):
+    """``Fault.source``: what raised the fault."""
+
+    SETPOINT = 0
+    COMMAND = 1
+    NODE = 2
+
+
+def _enum_name(enum: type[IntEnum], value: int) -> str:
+    try:
+        return enum(value).name.lower()
+    except ValueError:
+        return f"unknown({value})"
+
+
+# --------------------------------------------------------------------------------------
+# frames: one NamedTuple per DBC message, fields = DBC signals (checked at import)
+# --------------------------------------------------------------------------------------
+class Fault(NamedTuple):
+    """Fault report.  ``detail`` is code-specific (see :class:`FaultCode`)."""
+
+    code: int
+    ref_counter: int
+    state: int
+    latched: int
+    source: int
+    detail: int
+
+    def describe(self) -> str:
+        """Human-readable one-liner."""
+        return (
+            f"fault {_enum_name(FaultCode, self.code)} (code {self.code}, detail {self.detail}, "
+            f"source {_enum_name(FaultSource, self.source)}, ref counter {self.ref_counter}, "
+            f"node state {_enum_name(State, self.state)}{', latched' if self.latched else ''})"
+        )
+
+
+class Command(NamedTuple):
+    """Command to the node; ``mode`` matters for ``SET_MODE`` only."""
+
+    command: int
+    mode: int
+    counter: int
+
+
+class SetPoint(NamedTuple):
+    """Position set-point, nm."""
+
+    x_set_nm: float
+    y_set_nm: float
+    counter: int
+
+
+class PositionReadback(NamedTuple):
+    """Measured stage position, nm, echoing the set-point's counter."""
+
+    x_nm: float
+    y_nm: float
+    counter: int
+
+
+class HeightReadback(NamedTuple):
+    """Measured height, nm (0 when off the sample), counter echo, on-sample flag, tick (23 bit)."""
+
+    z_nm: float
+    counter: int
+    on_sample: int
+    tick: int
+
+
+class Status(NamedTuple):
+    """Status / heartbeat."""
+
+    state: int
+    mode: int
+    parked: int
+    ack: int
+    counter: int
+    cmd_counter: int
+    fault_code: int
+    tick: int
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly view with enum names."""
+        return {
+            "state": _enum_name(State, self.state),
+            "mode": _enum_name(Mode, self.mode),
+            "parked": bool(self.parked),
+            "fault_code": _enum_name(FaultCode, self.fault_code),
+            "tick": self.tick,
+        }
+
+
+Frame = Fault | Command | SetPoint | PositionReadback | HeightReadback | Status
+
+#: frame class by DBC message name
+FRAME_TYPES: dict[str, type] = {
+    "Fault": Fault,
+    "Command": Command,
+    "SetPoint": SetPoint,
+    "PositionReadback": PositionReadback,
+    "HeightReadback": HeightReadback,
+    "Status": Status,
+}
+
+#: base frame id (node 0) by frame class, from the DBC
+BASE_IDS: dict[type, int] = {}
+
+
+# --------------------------------------------------------------------------------------
+# the generated codec
+# --------------------------------------------------------------------------------------
+def _conv(sig: Signal) -> tuple[float, float, bool]:
+    """(scale, offset, identity) of a signal, refusing what the generator does not handle."""
+    conv = sig.conversion
+    if conv.is_float:
+        raise ConfigError(f"{DBC_NAME}: signal {sig.name}: float signals are not supported")
+    if sig.byte_order != "little_endian":
+        raise ConfigError(f"{DBC_NAME}: signal {sig.name}: only little-endian signals supported")
+    scale, offset = conv.scale, conv.offset
+    return scale, offset, bool(scale == 1 and offset == 0)
+
+
+def _range_error(message: str, signal: str, value: Any) -> ProtocolError:
+    sig = DATABASE.get_message_by_name(message).get_signal_by_name(signal)
+    unit = f" {sig.unit}" if sig.unit else ""
+    return ProtocolError(
+        f"{message}.{signal}: value {value!r} outside the encodable range "
+        f"[{sig.minimum}, {sig.maximum}]{unit}"
+    )
+
+
+def _type_error(message: str, frame: Any) -> ProtocolError:
+    for name, value in zip(frame._fields, frame, strict=True):
+        if not isinstance(value, int | float):
+            try:
+                float(value)
+            except (TypeError, ValueError):
+                return ProtocolError(f"{message}.{name}: expected a number, got {value!r}")
+    return ProtocolError(f"{message}: cannot encode {frame!r}")
+
+
+def _generate(msg: Any, cls: type) -> tuple[Any, Any]:
+    """Source-generate ``encode(frame) -> bytes`` and ``decode(data) -> frame`` for one message."""
+    signals = list(msg.signals)
+    names = [s.name for s in signals]
+    if sorted(names) != sorted(cls._fields):
+        raise ConfigError(f"{DBC_NAME}: {msg.name} has signals {names}, code expects {cls._fields}")
+    by_name = {s.name: s for s in signals}
+    ns: dict[str, Any] = {"_cls": cls, "_err": _range_error, "_terr": _type_error, "round": round}
+    enc = ["def encode(f):", f"    {', '.join(cls._fields)}, = f", "    try:"]
+    dec = ["def decode(data):", "    v = int.from_bytes(data, 'little')"]
+    pack = []
+    for k, name in enumerate(cls._fields):
+        s = by_name[name]
+        scale, offset, ident = _conv(s)
+        lo_raw = -(1 << (s.length - 1)) if s.is_signed else 0
+        hi_raw = (1 << (s.length - 1)) - 1 if s.is_signed else (1 << s.length) - 1
+        # the physical range check, with cantools' own tolerance (message.py, strict=True)
+        lo = s.minimum - abs(scale) * 1e-6 if s.minimum is not None else None
+        hi = s.maximum + abs(scale) * 1e-6 if s.maximum is not None else None
+        phys_lo = lo_raw * scale + offset
+        phys_hi = hi_raw * scale + offset
+        if lo is None or lo < phys_lo - abs(scale) or hi is None or hi > phys_hi + abs(scale):
+            raise ConfigError(
+                f"{DBC_NAME}: {msg.name}.{name}: range [{s.minimum}, {s.maximum}] must be given "
+                f"and fit the {s.length}-bit field [{phys_lo}, {phys_hi}]"
+            )
+        ns[f"_lo{k}"], ns[f"_hi{k}"] = lo, hi
+        ns[f"_s{k}"], ns[f"_o{k}"] = scale, offset
+        mask = (1 << s.length) - 1
+        enc.append(f"        if not (_lo{k} <= {name} <= _hi{k}):")
+        enc.append(f"            raise _err({msg.name!r}, {name!r}, {name})")
+        if ident:
+            enc.append(f"        r{k} = round({name})")
+        elif offset == 0:
+            enc.append(f"        r{k} = round({name} / _s{k})")
+        else:
+            enc.append(f"        r{k} = round(({name} - _o{k}) / _s{k})")
+        pack.append(f"((r{k} & {mask:#x}) << {s.start})" if s.start else f"(r{k} & {mask:#x})")
+        field = f"((v >> {s.start}) & {mask:#x})" if s.start else f"(v & {mask:#x})"
+        if s.is_signed:
+            sign = 1 << (s.length - 1)
+            dec.append(f"    r{k} = {field}")
+            dec.append(f"    r{k} -= (r{k} & {sign:#x}) << 1")
+            raw = f"r{k}"
+        else:
+            raw = field
+        if ident:
+            dec.append(f"    a{k} = {raw}")
+        elif offset == 0:
+            dec.append(f"    a{k} = {raw} * _s{k}")
+        else:
+            dec.append(f"    a{k} = {raw} * _s{k} + _o{k}")
+    enc.append("    except TypeError:")
+    enc.append(f"        raise _terr({msg.name!r}, f) from None")
+    enc.append(f"    return ({' | '.join(pack)}).to_bytes({msg.length}, 'little')")
+    dec.append(f"    return _cls({', '.join(f'a{k}' for k in range(len(cls._fields)))})")
+    exec(
+        compile("\n".join(enc) + "\n\n" + "\n".join(dec) + "\n", f"<codec {msg.name}>", "exec"), ns
+    )
+    return ns["encode"], ns["decode"]
+
+
+_ENCODERS: dict[type, Any] = {}
+_DECODERS: dict[type, Any] = {}
+_NAMES: dict[type, str] = {}
+_LENGTHS: dict[type, int] = {}
+
+for _name, _cls in FRAME_TYPES.items():
+    _msg = DATABASE.get_message_by_name(_name)
+    if _msg.length > 8 or _msg.is_extended_frame:
+        raise ConfigError(f"{DBC_NAME}: {_name} must be a classic 11-bit frame of <= 8 bytes")
+    BASE_IDS[_cls] = _msg.frame_id
+    _ENCODERS[_cls], _DECODERS[_cls] = _generate(_msg, _cls)
+    _NAMES[_cls] = _name
+    _LENGTHS[_cls] = _msg.length
+del _name, _cls, _msg
+
+
+def encode_payload(frame: Frame) -> bytes:
+    """Payload bytes of a frame (generated codec; bit-identical to :func:`reference_encode`).
+
+    Raises
+    ------
+    ProtocolError
+        A value is outside its signal's range (the message names message, signal, value).
+    """
+    try:
+        enc = _ENCODERS[type(frame)]
+    except KeyError:
+        raise ProtocolError(f"not a protocol frame: {frame!r}") from None
+    return enc(frame)
+
+
+def decode_payload(frame_type: type, data: bytes | bytearray) -> Frame:
+    """Frame of type ``frame_type`` from its payload (generated codec).
+
+    Raises
+    ------
+    ProtocolError
+        The payload length is not the DBC's.
+    """
+    n = _LENGTHS[frame_type]
+    if len(data) != n:
+        raise ProtocolError(
+            f"{_NAMES[frame_type]}: expected {n} data bytes, got {len(data)} ({bytes(data).hex()})"
+        )
+    return _DECODERS[frame_type](data)
+
+
+def reference_encode(frame: Frame) -> bytes:
+    """Payload bytes through cantools ``Database.encode_message(..., strict=True)``.
+
+    Raises
+    ------
+    ProtocolError
+        A value is missing, not a number, or outside its signal's range.
+    """
+    name = _NAMES.get(type(frame))
+    if name is None:
+        raise ProtocolError(f"not a protocol frame: {frame!r}")
+    values = frame._asdict()
+    try:
+        return DATABASE.encode_message(name, values, strict=True)
+    except (cantools.database.EncodeError, ValueError, OverflowError, TypeError, KeyError) as exc:
+        for sig in DATABASE.get_message_by_name(name).signals:
+            v = values.get(sig.name)
+            if not isinstance(v, int | float):
+                raise ProtocolError(f"{name}.{sig.name}: expected a number, got {v!r}") from exc
+            tol = abs(sig.conversion.scale) * 1e-6
+            if not (math.isfinite(v) and sig.minimum - tol <= v <= sig.maximum + tol):
+                raise _range_error(name, sig.name, v) from exc
+        raise ProtocolError(f"{name}: cannot encode {values}: {exc!r}") from exc
+
+
+def reference_decode(frame_type: type, data: bytes | bytearray) -> Frame:
+    """Frame of type ``frame_type`` decoded by cantools (raw enum values, no choice names)."""
+    name = _NAMES[frame_type]
+    try:
+        values = DATABASE.decode_message(name, bytes(data), decode_choices=False)
+    except (cantools.database.DecodeError, ValueError) as exc:
+        raise ProtocolError(f"{name}: cannot decode {bytes(data).hex()}: {exc}") from exc
+    return frame_type(**values)
+
+
+# --------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------
+def quantise_nm(value_nm: float) -> float:
+    """The value a receiver decodes after ``value_nm`` went through a 1 pm signal, nm."""
+    return round(value_nm / LSB_NM) * LSB_NM
+
+
+def next_counter(counter: int) -> int:
+    """The 8-bit rolling counter after ``counter``."""
+    return (counter + 1) % COUNTER_MODULO
+
+
+def check_node_id(node_id: int) -> int:
+    """Validate a node id; raise :class:`ConfigError` naming the field."""
+    if isinstance(node_id, bool) or not isinstance(node_id, int):
+        raise ConfigError(
+            f"node_id: expected an integer {NODE_ID_MIN}..{NODE_ID_MAX}, got {node_id!r}"
+        )
+    if not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
+        raise ConfigError(f"node_id: expected {NODE_ID_MIN}..{NODE_ID_MAX}, got {node_id}")
+    return node_id
+
+
+def frame_id(frame_type: type, node_id: int) -> int:
+    """11-bit identifier of ``frame_type`` for node ``node_id``: DBC base id + node id."""
+    return BASE_IDS[frame_type] + check_node_id(node_id)
+
+
+class Protocol:
+    """The protocol as seen by one node id: ids, frame <-> :class:`can.Message`.
+
+    Parameters
+    ----------
+    node_id : int
+        Node id, 1..127.
+    """
+
+    def __init__(self, node_id: int = 1) -> None:
+        self.node_id = check_node_id(node_id)
+        #: frame id by frame class
+        self.ids: dict[type, int] = {cls: base + node_id for cls, base in BASE_IDS.items()}
+        self._types: dict[int, type] = {i: cls for cls, i in self.ids.items()}
+
+    def id_table(self) -> dict[str, int]:
+        """``{message name: frame id}`` for this node."""
+        return {_NAMES[cls]: i for cls, i in self.ids.items()}
+
+    def message(self, frame: Frame, *, timestamp: float = 0.0) -> can.Message:
+        """The python-can message carrying ``frame`` (standard id, classic CAN)."""
+        cls = type(frame)
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=self.ids[cls],
+            is_extended_id=False,
+            is_rx=False,
+            dlc=_LENGTHS[cls],
+            data=encode_payload(frame),
+        )
+
+    def frame_type(self, msg: can.Message) -> type | None:
+        """Frame class of a message on one of this node's ids, else None."""
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+            return None
+        return self._types.get(msg.arbitration_id)
+
+    def decode(self, msg: can.Message) -> Frame | None:
+        """Decode a message on one of this node's ids; None for any other frame.
+
+        Raises
+        ------
+        ProtocolError
+            The frame is on one of this node's ids but malformed.
+        """
+        cls = self.frame_type(msg)
+        if cls is None:
+            return None
+        return decode_payload(cls, msg.data)

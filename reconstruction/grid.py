@@ -1,0 +1,1100 @@
+"""Scattered height samples -> a regular height map with a validity mask.
+
+A non-raster scan leaves height samples ``z_nm`` at scattered measured positions
+``(x_nm, y_nm)``: dense along curved tracks (climbs, orbits around extrema), empty between them.
+:func:`reconstruct` rebuilds the map on a :class:`GridSpec` and says, per pixel, whether the
+value is supported by data (``valid_mask``); outside it the image holds NaN.  Pixel ``(i, j)``
+has its centre at ``x = x0 + (j + 0.5) px``, ``y = y0 + (i + 0.5) px``
+(:func:`spm_scan.surface.pixel_to_xy`).
+
+Methods (:data:`METHODS`; each is also a function ``reconstruct_<method>``):
+
+``nearest``, ``linear``, ``cubic``
+    scipy's ``griddata`` interpolators (nearest sample; piecewise linear and Clough-Tocher
+    cubic on the Delaunay triangulation).  Valid: inside the samples' convex hull *and* within
+    ``max_gap_nm`` of a sample.
+``rbf``
+    Local thin-plate spline with a degree-1 polynomial (the system of
+    ``scipy.interpolate.RBFInterpolator(kernel="thin_plate_spline", degree=1)``) on the
+    ``neighbors`` nearest samples, with optional ``smoothing``.  scipy's per-pixel
+    ``neighbors=`` mode costs ~70 us per pixel (18 s for 512 x 512); here pixels are grouped
+    in quadtree blocks small enough that a block's neighbourhood contains every pixel's own
+    near samples (block half-diagonal <= half the neighbourhood radius), and all blocks'
+    systems are solved in one batched LAPACK call.  With all samples in one neighbourhood the
+    result equals ``RBFInterpolator`` to rounding (tested).
+``biharmonic``
+    Samples binned per pixel (mean), empty pixels filled by
+    ``skimage.restoration.inpaint_biharmonic``.  Valid: within ``max_gap_nm`` of a sample.
+``kriging``
+    Gaussian-process regression (simple kriging around a least-squares plane) with a Matern
+    covariance whose variance, length scale and noise are fitted by maximum likelihood on a
+    subsample (:func:`fit_kriging`).  It scales to 1e5 samples by (1) merging samples into
+    cells of ``length_scale / 6`` (mean position and height, noise variance divided by the
+    count: no information is lost at scales the fitted field can carry) and (2) local
+    neighbourhoods: the ``neighbors`` nearest cells of each quadtree block of pixels.  It
+    can return the posterior standard deviation (``return_std=True``).
+
+Why kriging is the method to use for tracks.  Every other method has a fixed notion of
+smoothness and no notion of noise: ``linear``/``cubic`` draw long thin Delaunay triangles
+between tracks, ``rbf`` picks its 50 nearest samples from the one nearest track (a 1-D
+neighbourhood, extrapolated sideways), ``biharmonic`` first snaps samples to pixel centres,
+and all of them interpolate the noise exactly.  Kriging estimates from the data how far
+heights stay correlated (the length scale) and how much of the scatter is noise, weights
+every sample accordingly and reverts to the trend where the data say nothing.  Measured with
+``python benchmarks/bench_reconstruction.py --accuracy`` (sum of 12 Gaussian bumps of width
+13-31 px and height up to 5 nm plus a tilt, 128 x 128 px of 1 nm, 2 spirals + 3 circles + 3
+lines sampled every 0.25 nm, 9,800 samples, noise sd 0.05 nm; RMSE in nm against the true
+surface on the pixels valid for every method):
+
+=========  ================  ===============
+method     max_gap = 3 px    max_gap = 12 px
+=========  ================  ===============
+nearest    __NEAREST3__      __NEAREST12__
+linear     __LINEAR3__       __LINEAR12__
+cubic      __CUBIC3__        __CUBIC12__
+rbf        __RBF3__          __RBF12__
+biharmonic __BIHARM3__       __BIHARM12__
+kriging    __KRIG3__         __KRIG12__
+=========  ================  ===============
+
+(__COVER3__ and __COVER12__ of the pixels valid; the constant baseline scores
+__BASE3__ and __BASE12__ nm.)
+
+The valid mask.  "Within ``max_gap_nm`` of a sample" (default 3 px) is the same rule for
+every method, so methods are compared on the same pixels.  For tracks the right value is a
+property of the scan, not of the method: the midline between two tracks ``g`` apart is valid
+only if ``max_gap_nm >= g / 2``, and the centre of an orbit of radius ``r`` (often the very
+extremum the scan was after) only if ``max_gap_nm >= r``.  Pass a value fitted to the scan's
+geometry when comparing scans, and report coverage (:func:`reconstruction.metrics.coverage`).
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import math
+import numbers
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import optimize
+from scipy.interpolate import CloughTocher2DInterpolator, LinearNDInterpolator
+from scipy.linalg import LinAlgError as ScipyLinAlgError
+from scipy.linalg import cholesky, solve_triangular
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
+from skimage.restoration import inpaint_biharmonic
+
+from spm_scan.errors import ConfigError, check_finite, check_positive
+from spm_scan.surface import pixel_to_xy, xy_to_pixel
+
+__all__ = [
+    "DEFAULT_MAX_GAP_PX",
+    "KRIGING_KERNELS",
+    "METHODS",
+    "GridSpec",
+    "KrigingParams",
+    "distance_to_samples",
+    "fit_kriging",
+    "reconstruct",
+    "reconstruct_biharmonic",
+    "reconstruct_cubic",
+    "reconstruct_kriging",
+    "reconstruct_linear",
+    "reconstruct_nearest",
+    "reconstruct_rbf",
+]
+
+logger = logging.getLogger(__name__)
+
+METHODS: tuple[str, ...] = ("nearest", "linear", "cubic", "rbf", "biharmonic", "kriging")
+"""Names accepted by :func:`reconstruct`."""
+
+DEFAULT_MAX_GAP_PX = 3.0
+"""Default ``max_gap_nm`` in pixels: a pixel is valid within this distance of a sample."""
+
+KRIGING_KERNELS: tuple[str, ...] = ("matern52", "matern32", "gaussian")
+"""Covariance families accepted by :func:`fit_kriging` (Matern nu = 5/2, 3/2; squared exp.)."""
+
+_MIN_SAMPLES = {"nearest": 3, "linear": 3, "cubic": 4, "rbf": 3, "biharmonic": 3, "kriging": 3}
+
+
+# --------------------------------------------------------------------------------------
+# the grid
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class GridSpec:
+    """A regular grid of ``ny`` rows by ``nx`` columns of square pixels.
+
+    Pixel ``(i, j)`` has its centre at ``x = x0_nm + (j + 0.5) * pixel_size_nm``,
+    ``y = y0_nm + (i + 0.5) * pixel_size_nm``; ``(x0_nm, y0_nm)`` is the outer corner of pixel
+    ``(0, 0)``.
+
+    Attributes
+    ----------
+    x0_nm, y0_nm : float
+        Grid origin (outer pixel corner), nm.
+    pixel_size_nm : float
+        Pixel pitch, nm (> 0).
+    nx, ny : int
+        Columns and rows (>= 1).
+    """
+
+    x0_nm: float
+    y0_nm: float
+    pixel_size_nm: float
+    nx: int
+    ny: int
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "x0_nm", check_finite("x0_nm", self.x0_nm))
+        object.__setattr__(self, "y0_nm", check_finite("y0_nm", self.y0_nm))
+        object.__setattr__(
+            self, "pixel_size_nm", check_positive("pixel_size_nm", self.pixel_size_nm)
+        )
+        for name in ("nx", "ny"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ConfigError(f"{name}: expected an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, int(value))
+
+    @classmethod
+    def covering(
+        cls, x_nm: Any, y_nm: Any, pixel_size_nm: float, *, margin_nm: float = 0.0
+    ) -> GridSpec:
+        """The smallest grid of ``pixel_size_nm`` whose pixels cover the points plus a margin.
+
+        Parameters
+        ----------
+        x_nm, y_nm : array_like, shape (n,)
+            Point coordinates, nm (finite).
+        pixel_size_nm : float
+            Pixel pitch, nm.
+        margin_nm : float
+            Extra border on every side, nm (>= 0).
+        """
+        px = check_positive("pixel_size_nm", pixel_size_nm)
+        margin = check_positive("margin_nm", margin_nm, allow_zero=True)
+        x = np.asarray(x_nm, dtype=float).ravel()
+        y = np.asarray(y_nm, dtype=float).ravel()
+        if x.size == 0 or x.size != y.size or not (np.isfinite(x).all() and np.isfinite(y).all()):
+            raise ConfigError("x_nm, y_nm: expected non-empty finite arrays of equal length")
+        x0, y0 = float(x.min()) - margin, float(y.min()) - margin
+        nx = max(1, math.ceil((float(x.max()) + margin - x0) / px))
+        ny = max(1, math.ceil((float(y.max()) + margin - y0) / px))
+        return cls(x0_nm=x0, y0_nm=y0, pixel_size_nm=px, nx=nx, ny=ny)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(ny, nx)``."""
+        return (self.ny, self.nx)
+
+    @property
+    def origin_nm(self) -> tuple[float, float]:
+        """``(x0_nm, y0_nm)``."""
+        return (self.x0_nm, self.y0_nm)
+
+    @property
+    def extent_nm(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the pixel edges, nm.
+
+        This is matplotlib's ``extent`` for ``imshow(image, origin="lower")``.
+        """
+        px = self.pixel_size_nm
+        return (self.x0_nm, self.x0_nm + self.nx * px, self.y0_nm, self.y0_nm + self.ny * px)
+
+    def centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Meshgrids ``(X, Y)`` of the pixel centres, each shape ``(ny, nx)``, nm."""
+        rows, cols = np.mgrid[0 : self.ny, 0 : self.nx]
+        x, y = pixel_to_xy(rows, cols, self.pixel_size_nm, self.origin_nm)
+        return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+
+    def _centres_of(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Centres of the given pixels, shape ``(n, 2)``, nm."""
+        x, y = pixel_to_xy(rows, cols, self.pixel_size_nm, self.origin_nm)
+        return np.column_stack([np.asarray(x, dtype=float), np.asarray(y, dtype=float)])
+
+
+# --------------------------------------------------------------------------------------
+# input validation and shared geometry
+# --------------------------------------------------------------------------------------
+def _as_1d(name: str, value: Any) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected a 1-D array of numbers, got {type(value).__name__}") from None
+    if arr.ndim != 1:
+        raise ConfigError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    return arr
+
+
+def _samples(
+    x_nm: Any, y_nm: Any, z_nm: Any, min_samples: int, method: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated samples: 1-D, equal length, finite; non-finite z dropped; duplicates merged.
+
+    Samples at exactly the same position are replaced by one sample holding their mean
+    height (an interpolating method could not honour two heights at one point).
+    """
+    x = _as_1d("x_nm", x_nm)
+    y = _as_1d("y_nm", y_nm)
+    z = _as_1d("z_nm", z_nm)
+    if not (x.size == y.size == z.size):
+        raise ConfigError(
+            f"x_nm, y_nm, z_nm: expected equal lengths, got {x.size}, {y.size}, {z.size}"
+        )
+    for name, arr in (("x_nm", x), ("y_nm", y)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise ConfigError(
+                f"{name}: expected finite positions, got {int(bad.sum())} non-finite value(s) "
+                f"(first at index {int(np.flatnonzero(bad)[0])})"
+            )
+    keep = np.isfinite(z)
+    if not keep.all():
+        logger.warning(
+            "reconstruction: dropped %d of %d samples with non-finite z_nm",
+            int((~keep).sum()),
+            z.size,
+        )
+        x, y, z = x[keep], y[keep], z[keep]
+    if x.size:
+        xy, inverse, counts = np.unique(
+            np.column_stack([x, y]), axis=0, return_inverse=True, return_counts=True
+        )
+        if xy.shape[0] < x.size:
+            logger.info(
+                "reconstruction: merged %d samples at repeated positions into their mean",
+                x.size - xy.shape[0],
+            )
+            inverse = inverse.ravel()
+            z = np.bincount(inverse, weights=z, minlength=xy.shape[0]) / counts
+            x, y = xy[:, 0].copy(), xy[:, 1].copy()
+    if x.size < min_samples:
+        raise ConfigError(
+            f"samples: method {method!r} needs at least {min_samples} samples with finite "
+            f"z_nm, got {x.size}"
+        )
+    return x, y, z
+
+
+def _max_gap(max_gap_nm: float | None, grid: GridSpec) -> float:
+    if max_gap_nm is None:
+        return DEFAULT_MAX_GAP_PX * grid.pixel_size_nm
+    try:
+        value = float(max_gap_nm)
+    except (TypeError, ValueError):
+        raise ConfigError(f"max_gap_nm: expected a number > 0, got {max_gap_nm!r}") from None
+    if not value > 0:  # also rejects NaN; inf means "no distance limit"
+        raise ConfigError(f"max_gap_nm: expected a number > 0 (inf allowed), got {max_gap_nm!r}")
+    return value
+
+
+def _integer(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ConfigError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def distance_to_samples(x_nm: Any, y_nm: Any, grid: GridSpec) -> np.ndarray:
+    """Distance from every pixel centre to the nearest sample.
+
+    Parameters
+    ----------
+    x_nm, y_nm : array_like, shape (n,)
+        Sample positions, nm (finite).
+    grid : GridSpec
+        The pixels.
+
+    Returns
+    -------
+    ndarray, shape (ny, nx)
+        Distance in nm.
+    """
+    x = _as_1d("x_nm", x_nm)
+    y = _as_1d("y_nm", y_nm)
+    if x.size != y.size or x.size == 0 or not (np.isfinite(x).all() and np.isfinite(y).all()):
+        raise ConfigError("x_nm, y_nm: expected non-empty finite arrays of equal length")
+    tree = cKDTree(np.column_stack([x, y]))
+    gx, gy = grid.centres()
+    d, _ = tree.query(np.column_stack([gx.ravel(), gy.ravel()]), workers=-1)
+    return d.reshape(grid.shape)
+
+
+def _near_mask(tree: cKDTree, grid: GridSpec, max_gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels within ``max_gap`` nm of a sample, and each pixel's nearest sample index.
+
+    Returns ``(mask (ny, nx) bool, nearest (ny, nx) int)``; ``nearest`` is ``n`` (the tree
+    size) where the mask is False.
+    """
+    gx, gy = grid.centres()
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    bound = max_gap * (1.0 + 1e-12) if math.isfinite(max_gap) else np.inf
+    d, idx = tree.query(pts, distance_upper_bound=bound, workers=-1)
+    mask = np.isfinite(d)
+    return mask.reshape(grid.shape), idx.reshape(grid.shape)
+
+
+def _hull_mask(points: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """Pixel centres inside (or on) the convex hull of the points, shape ``(ny, nx)``."""
+    try:
+        hull = ConvexHull(points)
+    except QhullError:
+        raise ConfigError(
+            "samples: the positions are collinear or coincident; a triangulation needs samples "
+            "spread in two dimensions"
+        ) from None
+    gx, gy = grid.centres()
+    scale = float(np.ptp(points, axis=0).max())
+    tol = 1e-9 * scale
+    inside = np.ones(grid.shape, dtype=bool)
+    for a, b, c in hull.equations:  # outward normals: a x + b y + c <= 0 inside
+        inside &= a * gx + b * gy + c <= tol
+    return inside
+
+
+def _delaunay(points: np.ndarray) -> Delaunay:
+    try:
+        return Delaunay(points)
+    except QhullError:
+        raise ConfigError(
+            "samples: the positions are collinear or coincident; a triangulation needs samples "
+            "spread in two dimensions"
+        ) from None
+
+
+def _image_from(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    img = np.full(mask.shape, np.nan)
+    img[mask] = values
+    return img
+
+
+# --------------------------------------------------------------------------------------
+# griddata methods
+# --------------------------------------------------------------------------------------
+def reconstruct_nearest(
+    x_nm: Any, y_nm: Any, z_nm: Any, grid: GridSpec, *, max_gap_nm: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Height of the nearest sample (``griddata(method="nearest")``).
+
+    Parameters
+    ----------
+    x_nm, y_nm, z_nm : array_like, shape (n,)
+        Sample positions and heights, nm.
+    grid : GridSpec
+        Output grid.
+    max_gap_nm : float, optional
+        A pixel is valid within this distance of a sample (default 3 pixels; inf: no limit)
+        and inside the samples' convex hull.
+
+    Returns
+    -------
+    image_nm : ndarray, shape (ny, nx)
+        Heights, nm; NaN where not valid.
+    valid_mask : ndarray of bool, shape (ny, nx)
+    """
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["nearest"], "nearest")
+    gap = _max_gap(max_gap_nm, grid)
+    pts = np.column_stack([x, y])
+    near, idx = _near_mask(cKDTree(pts), grid, gap)
+    valid = near & _hull_mask(pts, grid)
+    return _image_from(z[idx[valid]], valid), valid
+
+
+def _triangulated(
+    method: str,
+    x_nm: Any,
+    y_nm: Any,
+    z_nm: Any,
+    grid: GridSpec,
+    max_gap_nm: float | None,
+    make: Callable[[Delaunay, np.ndarray], Any],
+) -> tuple[np.ndarray, np.ndarray]:
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES[method], method)
+    gap = _max_gap(max_gap_nm, grid)
+    pts = np.column_stack([x, y])
+    valid, _ = _near_mask(cKDTree(pts), grid, gap)
+    valid &= _hull_mask(pts, grid)
+    tri = _delaunay(pts)
+    rows, cols = np.nonzero(valid)
+    values = np.asarray(make(tri, z)(grid._centres_of(rows, cols)), dtype=float).ravel()
+    ok = np.isfinite(values)  # pixel centres exactly on the hull may fall outside by rounding
+    valid[rows[~ok], cols[~ok]] = False
+    return _image_from(values[ok], valid), valid
+
+
+def reconstruct_linear(
+    x_nm: Any, y_nm: Any, z_nm: Any, grid: GridSpec, *, max_gap_nm: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise-linear interpolation on the Delaunay triangulation (``griddata "linear"``).
+
+    Parameters and returns as :func:`reconstruct_nearest`.
+    """
+    return _triangulated(
+        "linear", x_nm, y_nm, z_nm, grid, max_gap_nm, lambda tri, z: LinearNDInterpolator(tri, z)
+    )
+
+
+def reconstruct_cubic(
+    x_nm: Any, y_nm: Any, z_nm: Any, grid: GridSpec, *, max_gap_nm: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Clough-Tocher C1 cubic interpolation on the Delaunay triangulation (``griddata "cubic"``).
+
+    Parameters and returns as :func:`reconstruct_nearest`; needs at least 4 samples.
+    """
+    return _triangulated(
+        "cubic",
+        x_nm,
+        y_nm,
+        z_nm,
+        grid,
+        max_gap_nm,
+        lambda tri, z: CloughTocher2DInterpolator(tri, z),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# local neighbourhoods shared by pixel blocks
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Blocks:
+    """Pixels grouped in blocks that share one neighbourhood of ``k`` samples.
+
+    ``centres`` (nb, 2) nm; ``neighbours`` (nb, k) sample indices; ``rows``, ``cols``,
+    ``block`` (npix,) the valid pixels sorted by block.
+    """
+
+    centres: np.ndarray
+    neighbours: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    block: np.ndarray
+
+
+def _plan_blocks(
+    grid: GridSpec, valid: np.ndarray, tree: cKDTree, k: int, *, fraction: float = 0.5
+) -> _Blocks:
+    """Quadtree of pixel blocks, each small against its neighbourhood of ``k`` samples.
+
+    A block (of the valid pixels in a square of side 64, 32, ..., 1 px) is accepted when the
+    half-diagonal of its pixels' bounding box is at most ``fraction`` times the distance to
+    the ``k``-th nearest sample of its centre; then every pixel of the block finds all samples
+    within ``(1 - fraction)`` of that radius in the shared neighbourhood.  Otherwise the block
+    is split in four.
+    """
+    px = grid.pixel_size_nm
+    todo = valid.copy()
+    size = 64
+    centres, neighbours, rows_out, cols_out, block_out = [], [], [], [], []
+    n_blocks = 0
+    while todo.any():
+        rows, cols = np.nonzero(todo)
+        nbj = -(-grid.nx // size)
+        key = (rows // size) * nbj + cols // size
+        order = np.argsort(key, kind="stable")
+        rows, cols, key = rows[order], cols[order], key[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        r0 = np.minimum.reduceat(rows, starts)
+        r1 = np.maximum.reduceat(rows, starts)
+        c0 = np.minimum.reduceat(cols, starts)
+        c1 = np.maximum.reduceat(cols, starts)
+        ctr = grid._centres_of(0.5 * (r0 + r1), 0.5 * (c0 + c1))
+        half_diag = 0.5 * px * np.hypot(r1 - r0, c1 - c0)
+        dist, idx = tree.query(ctr, k=k, workers=-1)
+        dist = dist.reshape(len(ctr), k)
+        idx = idx.reshape(len(ctr), k)
+        accept = (half_diag <= fraction * dist[:, -1]) | (size == 1)
+        counts = np.diff(np.r_[starts, rows.size])
+        take = np.repeat(accept, counts)
+        block_ids = np.repeat(np.cumsum(accept) - 1 + n_blocks, counts)
+        centres.append(ctr[accept])
+        neighbours.append(idx[accept])
+        rows_out.append(rows[take])
+        cols_out.append(cols[take])
+        block_out.append(block_ids[take])
+        n_blocks += int(accept.sum())
+        todo[rows[take], cols[take]] = False
+        size //= 2
+    if not centres:
+        empty = np.zeros(0, dtype=np.intp)
+        return _Blocks(np.zeros((0, 2)), np.zeros((0, k), dtype=np.intp), empty, empty, empty)
+    return _Blocks(
+        np.concatenate(centres),
+        np.concatenate(neighbours),
+        np.concatenate(rows_out),
+        np.concatenate(cols_out),
+        np.concatenate(block_out),
+    )
+
+
+def _chunks(n: int, size: int) -> list[slice]:
+    return [slice(s, min(s + size, n)) for s in range(0, n, size)]
+
+
+def _pixel_chunks(block: np.ndarray, n_blocks: int, max_pixels: int) -> list[tuple[slice, slice]]:
+    """Slices of (sorted) pixels and of their blocks, about ``max_pixels`` pixels each."""
+    bounds = np.searchsorted(block, np.arange(n_blocks + 1))
+    out = []
+    b = 0
+    while b < n_blocks:
+        e = int(np.searchsorted(bounds, bounds[b] + max_pixels, side="right")) - 1
+        e = min(max(e, b + 1), n_blocks)
+        out.append((slice(int(bounds[b]), int(bounds[e])), slice(b, e)))
+        b = e
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# thin-plate spline
+# --------------------------------------------------------------------------------------
+def _tps(r: np.ndarray) -> np.ndarray:
+    """Thin-plate kernel ``r**2 log r`` (0 at r = 0), r in nm."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = r * r * np.log(r)
+    out[r == 0] = 0.0
+    return out
+
+
+def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``solve(lhs, rhs)`` over a stack; singular systems fall back to least squares."""
+    try:
+        return np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.empty_like(rhs)
+        for b in range(lhs.shape[0]):
+            try:
+                out[b] = np.linalg.solve(lhs[b], rhs[b])
+            except np.linalg.LinAlgError:
+                out[b] = np.linalg.lstsq(lhs[b], rhs[b], rcond=None)[0]
+        return out
+
+
+def reconstruct_rbf(
+    x_nm: Any,
+    y_nm: Any,
+    z_nm: Any,
+    grid: GridSpec,
+    *,
+    max_gap_nm: float | None = None,
+    neighbors: int = 50,
+    smoothing: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Local thin-plate spline with a degree-1 polynomial.
+
+    The interpolant of ``RBFInterpolator(kernel="thin_plate_spline", degree=1,
+    smoothing=smoothing)`` through the ``neighbors`` nearest samples of each pixel block (see
+    the module docstring), evaluated on valid pixels only.  A neighbourhood whose samples are
+    collinear (a straight track) has no unique plane: its system is solved by least squares.
+
+    Parameters
+    ----------
+    x_nm, y_nm, z_nm : array_like, shape (n,)
+        Sample positions and heights, nm.
+    grid : GridSpec
+        Output grid.
+    max_gap_nm : float, optional
+        A pixel is valid within this distance of a sample (default 3 pixels; inf: no limit).
+    neighbors : int
+        Samples per local system (>= 3; capped at n).
+    smoothing : float
+        Added to the kernel matrix diagonal, nm**2 (0: interpolate exactly).
+
+    Returns
+    -------
+    image_nm : ndarray, shape (ny, nx)
+        Heights, nm; NaN where not valid.
+    valid_mask : ndarray of bool, shape (ny, nx)
+    """
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["rbf"], "rbf")
+    gap = _max_gap(max_gap_nm, grid)
+    k = min(_integer("neighbors", neighbors, 3), x.size)
+    lam = check_positive("smoothing", smoothing, allow_zero=True)
+    pts = np.column_stack([x, y])
+    tree = cKDTree(pts)
+    valid, _ = _near_mask(tree, grid, gap)
+    blocks = _plan_blocks(grid, valid, tree, k)
+    nb = blocks.centres.shape[0]
+    out = np.empty(blocks.rows.size)
+    for pix, blk in _pixel_chunks(blocks.block, nb, 65536):
+        ctr = blocks.centres[blk]  # (b, 2)
+        nbr = blocks.neighbours[blk]  # (b, k)
+        loc = pts[nbr] - ctr[:, None, :]  # (b, k, 2) nm relative to block centre
+        scale = np.maximum(np.abs(loc).max(axis=(1, 2)), 1e-300)  # polynomial scaling
+        m = loc.shape[0]
+        lhs = np.zeros((m, k + 3, k + 3))
+        lhs[:, :k, :k] = _tps(np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1))
+        lhs[:, np.arange(k), np.arange(k)] += lam
+        poly = np.concatenate([np.ones((m, k, 1)), loc / scale[:, None, None]], axis=2)
+        lhs[:, :k, k:] = poly
+        lhs[:, k:, :k] = poly.transpose(0, 2, 1)
+        rhs = np.zeros((m, k + 3))
+        rhs[:, :k] = z[nbr]
+        coef = _solve_batched(lhs, rhs)
+        b = blocks.block[pix] - blk.start
+        p = grid._centres_of(blocks.rows[pix], blocks.cols[pix]) - ctr[b]  # (q, 2)
+        r = np.linalg.norm(p[:, None, :] - loc[b], axis=-1)  # (q, k)
+        ps = p / scale[b, None]
+        out[pix] = (
+            np.einsum("qk,qk->q", _tps(r), coef[b, :k])
+            + coef[b, k]
+            + ps[:, 0] * coef[b, k + 1]
+            + ps[:, 1] * coef[b, k + 2]
+        )
+    img = np.full(grid.shape, np.nan)
+    img[blocks.rows, blocks.cols] = out
+    return img, valid
+
+
+# --------------------------------------------------------------------------------------
+# biharmonic inpainting
+# --------------------------------------------------------------------------------------
+def reconstruct_biharmonic(
+    x_nm: Any, y_nm: Any, z_nm: Any, grid: GridSpec, *, max_gap_nm: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bin samples per pixel (mean), inpaint the empty pixels with biharmonic equations.
+
+    A binned pixel holds the mean height of the samples that fall in it, attributed to its
+    centre (an error of up to half a pixel times the slope); samples outside the grid are not
+    binned.  Only the bounding box of the valid pixels (plus 4 px) is inpainted.  As in
+    ``skimage.restoration.inpaint_biharmonic``, filled values are clipped to the range of the
+    binned ones.
+
+    Parameters and returns as :func:`reconstruct_rbf` (without ``neighbors``, ``smoothing``).
+    """
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["biharmonic"], "biharmonic")
+    gap = _max_gap(max_gap_nm, grid)
+    valid, _ = _near_mask(cKDTree(np.column_stack([x, y])), grid, gap)
+    row, col = xy_to_pixel(x, y, grid.pixel_size_nm, grid.origin_nm)
+    i = np.rint(row).astype(np.int64)
+    j = np.rint(col).astype(np.int64)
+    inside = (i >= 0) & (i < grid.ny) & (j >= 0) & (j < grid.nx)
+    lin = i[inside] * grid.nx + j[inside]
+    count = np.bincount(lin, minlength=grid.nx * grid.ny).reshape(grid.shape)
+    total = np.bincount(lin, weights=z[inside], minlength=grid.nx * grid.ny).reshape(grid.shape)
+    known = count > 0
+    if not known.any():
+        logger.warning("biharmonic: no sample falls inside the grid; nothing is valid")
+        return np.full(grid.shape, np.nan), np.zeros(grid.shape, dtype=bool)
+    img = np.zeros(grid.shape)
+    img[known] = total[known] / count[known]
+    region = valid | known
+    rr, cc = np.nonzero(region)
+    pad = 4
+    sl = (
+        slice(max(int(rr.min()) - pad, 0), min(int(rr.max()) + pad + 1, grid.ny)),
+        slice(max(int(cc.min()) - pad, 0), min(int(cc.max()) + pad + 1, grid.nx)),
+    )
+    sub_known = known[sl]
+    if (~sub_known).any():
+        img[sl] = inpaint_biharmonic(img[sl], ~sub_known, split_into_regions=True)
+    valid = valid & np.isfinite(img)
+    img[~valid] = np.nan
+    return img, valid
+
+
+# --------------------------------------------------------------------------------------
+# kriging
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class KrigingParams:
+    """Covariance of the height field around its least-squares plane.
+
+    ``cov(r) = variance_nm2 * rho(r / length_scale_nm)`` with ``rho`` the correlation of
+    ``kernel``, plus white measurement noise of standard deviation ``noise_nm``.
+
+    Attributes
+    ----------
+    kernel : str
+        One of :data:`KRIGING_KERNELS`.
+    variance_nm2 : float
+        Signal variance, nm**2 (>= 0; 0: the field is the plane).
+    length_scale_nm : float
+        Correlation length, nm (> 0).
+    noise_nm : float
+        Measurement-noise standard deviation, nm (>= 0).
+    """
+
+    kernel: str = "matern52"
+    variance_nm2: float
+    length_scale_nm: float
+    noise_nm: float
+
+    def __post_init__(self) -> None:
+        if self.kernel not in KRIGING_KERNELS:
+            raise ConfigError(f"kernel: expected one of {KRIGING_KERNELS}, got {self.kernel!r}")
+        object.__setattr__(
+            self, "variance_nm2", check_positive("variance_nm2", self.variance_nm2, allow_zero=True)
+        )
+        object.__setattr__(
+            self, "length_scale_nm", check_positive("length_scale_nm", self.length_scale_nm)
+        )
+        object.__setattr__(self, "noise_nm", check_positive("noise_nm", self.noise_nm, allow_zero=True))
+
+
+def _correlation(kernel: str, d: np.ndarray) -> np.ndarray:
+    """Correlation at scaled distance ``d = r / length_scale``."""
+    if kernel == "matern52":
+        s = math.sqrt(5.0) * d
+        return (1.0 + s + s * s / 3.0) * np.exp(-s)
+    if kernel == "matern32":
+        s = math.sqrt(3.0) * d
+        return (1.0 + s) * np.exp(-s)
+    return np.exp(-0.5 * d * d)
+
+
+def _plane(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """Least-squares plane through the samples, as a function of ``(x_nm, y_nm)``."""
+    xc, yc = float(x.mean()), float(y.mean())
+    s = max(float(np.ptp(x)), float(np.ptp(y)), 1e-300)
+    a = np.column_stack([np.ones_like(x), (x - xc) / s, (y - yc) / s])
+    c = np.linalg.lstsq(a, z, rcond=None)[0]
+
+    def plane(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        return c[0] + c[1] * (px - xc) / s + c[2] * (py - yc) / s
+
+    return plane
+
+
+def _fit_subsample(pts: np.ndarray, n_fit: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of up to ``n_fit`` samples: half at random, half in clusters of 10 neighbours.
+
+    The clusters resolve the short-range correlation (and so the noise) even where random
+    thinning leaves the samples far apart; the random half resolves long lags.  The choice
+    depends on positions only, so the likelihood on the subset is a valid likelihood.
+    """
+    n = pts.shape[0]
+    if n <= n_fit:
+        return np.arange(n)
+    per = 10
+    n_clusters = max(1, n_fit // (2 * per))
+    centres = rng.choice(n, size=n_clusters, replace=False)
+    _, clustered = cKDTree(pts).query(pts[centres], k=per)
+    chosen = np.unique(np.asarray(clustered).ravel())
+    rest = np.setdiff1d(np.arange(n), chosen)
+    extra = rng.choice(rest, size=min(rest.size, n_fit - chosen.size), replace=False)
+    return np.concatenate([chosen, extra])
+
+
+def fit_kriging(
+    x_nm: Any,
+    y_nm: Any,
+    z_nm: Any,
+    *,
+    kernel: str = "matern52",
+    n_fit: int = 600,
+    length_scale_nm: float | None = None,
+    noise_nm: float | None = None,
+    rng: np.random.Generator | int = 0,
+) -> KrigingParams:
+    """Fit the covariance of the heights around their least-squares plane.
+
+    Maximum likelihood on a subsample of ``n_fit`` samples (half at random, half in clusters
+    of 10 nearest neighbours); the variance is profiled out analytically, ``log`` length scale
+    and ``log`` noise-to-signal ratio are found by a grid search refined by Nelder-Mead.
+
+    Parameters
+    ----------
+    x_nm, y_nm, z_nm : array_like, shape (n,)
+        Sample positions and heights, nm.
+    kernel : str
+        One of :data:`KRIGING_KERNELS`.
+    n_fit : int
+        Samples used by the likelihood (cost ``n_fit**3`` per evaluation; >= 10).
+    length_scale_nm, noise_nm : float, optional
+        Fix these instead of fitting them.
+    rng : numpy.random.Generator or int
+        Random generator (or seed) for the subsample.
+
+    Returns
+    -------
+    KrigingParams
+    """
+    if kernel not in KRIGING_KERNELS:
+        raise ConfigError(f"kernel: expected one of {KRIGING_KERNELS}, got {kernel!r}")
+    n_fit = _integer("n_fit", n_fit, 10)
+    fixed_l = None if length_scale_nm is None else check_positive("length_scale_nm", length_scale_nm)
+    fixed_noise = None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    resid = z - _plane(x, y, z)(x, y)
+    pts = np.column_stack([x, y])
+    extent = float(np.hypot(np.ptp(x), np.ptp(y)))
+    scale_z = max(float(np.abs(z).max()), float(np.ptp(z)), 1e-300)
+    if float(np.abs(resid).max()) <= 1e-10 * scale_z:
+        logger.info("kriging: the samples lie on a plane; the field is the plane")
+        return KrigingParams(
+            kernel=kernel,
+            variance_nm2=0.0,
+            length_scale_nm=fixed_l if fixed_l is not None else max(extent, 1e-300),
+            noise_nm=fixed_noise if fixed_noise is not None else 0.0,
+        )
+    sel = _fit_subsample(pts, n_fit, gen)
+    p = pts[sel]
+    r = resid[sel]
+    n = r.size
+    dist = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    eye = np.eye(n)
+    var_r = float(r @ r) / n
+
+    def nll(log_l: float, log_tau: float) -> float:
+        """Negative log-likelihood with the variance profiled out (tau = noise/signal var)."""
+        c = _correlation(kernel, dist / math.exp(log_l)) + (math.exp(log_tau) + 1e-10) * eye
+        try:
+            chol = cholesky(c, lower=True, check_finite=False)
+        except (ScipyLinAlgError, np.linalg.LinAlgError):
+            return math.inf
+        a = solve_triangular(chol, r, lower=True, check_finite=False)
+        sig2 = max(float(a @ a) / n, 1e-300)
+        return 0.5 * n * math.log(sig2) + float(np.log(np.diag(chol)).sum())
+
+    def nll_fixed_noise(log_l: float, log_s2: float) -> float:
+        """Negative log-likelihood for a fixed noise variance."""
+        s2 = math.exp(log_s2)
+        c = s2 * _correlation(kernel, dist / math.exp(log_l)) + (fixed_noise**2 + 1e-10 * s2) * eye
+        try:
+            chol = cholesky(c, lower=True, check_finite=False)
+        except (ScipyLinAlgError, np.linalg.LinAlgError):
+            return math.inf
+        a = solve_triangular(chol, r, lower=True, check_finite=False)
+        return 0.5 * float(a @ a) + float(np.log(np.diag(chol)).sum())
+
+    positive = dist[dist > 0]
+    l_lo = max(float(positive.min()) if positive.size else extent * 1e-3, extent * 1e-4)
+    l_hi = max(2.0 * extent, l_lo * 10)
+    if fixed_noise is None:
+        second = np.log(np.logspace(-6, 0, 7))  # log tau
+        second_bounds = (math.log(1e-8), math.log(1e2))
+        objective = nll
+    else:
+        second = np.log(var_r * np.logspace(-2, 1, 4))  # log signal variance
+        second_bounds = (math.log(var_r * 1e-6), math.log(var_r * 1e3))
+        objective = nll_fixed_noise
+    first = (
+        np.array([math.log(fixed_l)])
+        if fixed_l is not None
+        else np.log(np.geomspace(l_lo, l_hi, 12))
+    )
+    best = min(((objective(a, b), a, b) for a in first for b in second), key=lambda t: t[0])
+    if not math.isfinite(best[0]):
+        raise ConfigError("kriging: the likelihood could not be evaluated (degenerate samples)")
+    if fixed_l is None:
+        res = optimize.minimize(
+            lambda t: objective(t[0], t[1]),
+            x0=[best[1], best[2]],
+            method="Nelder-Mead",
+            bounds=[(math.log(l_lo), math.log(l_hi)), second_bounds],
+            options={"xatol": 1e-3, "fatol": 1e-4, "maxfev": 400},
+        )
+        log_l, second_opt = float(res.x[0]), float(res.x[1])
+    else:
+        res = optimize.minimize_scalar(
+            lambda t: objective(math.log(fixed_l), t), bounds=second_bounds, method="bounded"
+        )
+        log_l, second_opt = math.log(fixed_l), float(res.x)
+    ell = math.exp(log_l)
+    if fixed_noise is None:
+        tau = math.exp(second_opt)
+        c = _correlation(kernel, dist / ell) + (tau + 1e-10) * eye
+        chol = cholesky(c, lower=True, check_finite=False)
+        a = solve_triangular(chol, r, lower=True, check_finite=False)
+        s2 = float(a @ a) / n
+        noise = math.sqrt(tau * s2)
+    else:
+        s2 = math.exp(second_opt)
+        noise = fixed_noise
+    params = KrigingParams(kernel=kernel, variance_nm2=s2, length_scale_nm=ell, noise_nm=noise)
+    logger.info(
+        "kriging: fitted %s on %d samples: sd %.4g nm, length %.4g nm, noise %.4g nm",
+        kernel,
+        n,
+        math.sqrt(s2),
+        ell,
+        noise,
+    )
+    return params
+
+
+def _aggregate(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_nm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge samples per square cell: mean position ``(m, 2)``, mean height, count."""
+    ix = np.floor((x - x.min()) / cell_nm).astype(np.int64)
+    iy = np.floor((y - y.min()) / cell_nm).astype(np.int64)
+    key = iy * (int(ix.max()) + 1) + ix
+    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    m = count.size
+    mx = np.bincount(inv, weights=x, minlength=m) / count
+    my = np.bincount(inv, weights=y, minlength=m) / count
+    mz = np.bincount(inv, weights=z, minlength=m) / count
+    return np.column_stack([mx, my]), mz, count.astype(float)
+
+
+def reconstruct_kriging(
+    x_nm: Any,
+    y_nm: Any,
+    z_nm: Any,
+    grid: GridSpec,
+    *,
+    max_gap_nm: float | None = None,
+    params: KrigingParams | None = None,
+    kernel: str = "matern52",
+    neighbors: int = 64,
+    cells_per_length: float = 6.0,
+    n_fit: int = 600,
+    return_std: bool = False,
+    rng: np.random.Generator | int = 0,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaussian-process regression (simple kriging around the least-squares plane).
+
+    Parameters
+    ----------
+    x_nm, y_nm, z_nm : array_like, shape (n,)
+        Sample positions and heights, nm.
+    grid : GridSpec
+        Output grid.
+    max_gap_nm : float, optional
+        A pixel is valid within this distance of a sample (default 3 pixels; inf: no limit).
+    params : KrigingParams, optional
+        Covariance; fitted by :func:`fit_kriging` (with ``kernel``, ``n_fit``, ``rng``) if
+        not given.
+    kernel : str
+        Covariance family for the fit, one of :data:`KRIGING_KERNELS`.
+    neighbors : int
+        Merged cells per local system (>= 3).
+    cells_per_length : float
+        Samples are merged in square cells of ``length_scale_nm / cells_per_length``.
+    n_fit : int
+        Subsample size of the likelihood fit.
+    return_std : bool
+        Also return the posterior standard deviation of the height (without noise).
+    rng : numpy.random.Generator or int
+        Random generator (or seed) for the fit's subsample.
+
+    Returns
+    -------
+    image_nm : ndarray, shape (ny, nx)
+        Posterior mean height, nm; NaN where not valid.
+    valid_mask : ndarray of bool, shape (ny, nx)
+    std_nm : ndarray, shape (ny, nx)
+        Only with ``return_std``: posterior standard deviation, nm; NaN where not valid.
+    """
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
+    gap = _max_gap(max_gap_nm, grid)
+    k_max = _integer("neighbors", neighbors, 3)
+    cpl = check_positive("cells_per_length", cells_per_length)
+    if params is None:
+        params = fit_kriging(x, y, z, kernel=kernel, n_fit=n_fit, rng=rng)
+    elif not isinstance(params, KrigingParams):
+        raise ConfigError(f"params: expected a KrigingParams, got {type(params).__name__}")
+    plane = _plane(x, y, z)
+    valid, _ = _near_mask(cKDTree(np.column_stack([x, y])), grid, gap)
+    rows, cols = np.nonzero(valid)
+    img = np.full(grid.shape, np.nan)
+    std_img = np.full(grid.shape, np.nan)
+    s2 = params.variance_nm2
+    if s2 == 0.0:
+        p = grid._centres_of(rows, cols)
+        img[rows, cols] = plane(p[:, 0], p[:, 1])
+        std_img[rows, cols] = 0.0
+        return (img, valid, std_img) if return_std else (img, valid)
+    ell = params.length_scale_nm
+    resid = z - plane(x, y)
+    cells, rz, count = _aggregate(x, y, resid, ell / cpl)
+    k = min(k_max, cells.shape[0])
+    noise_var = params.noise_nm**2 / count + 1e-10 * s2  # per merged cell, + jitter
+    tree = cKDTree(cells)
+    blocks = _plan_blocks(grid, valid, tree, k)
+    nb = blocks.centres.shape[0]
+    out = np.empty(blocks.rows.size)
+    out_var = np.empty(blocks.rows.size) if return_std else None
+    max_pixels = 4096 if return_std else 65536
+    for pix, blk in _pixel_chunks(blocks.block, nb, max_pixels):
+        nbr = blocks.neighbours[blk]  # (b, k)
+        loc = cells[nbr]  # (b, k, 2)
+        cov = s2 * _correlation(
+            params.kernel, np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1) / ell
+        )
+        cov[:, np.arange(k), np.arange(k)] += noise_var[nbr]
+        b = blocks.block[pix] - blk.start
+        p = grid._centres_of(blocks.rows[pix], blocks.cols[pix])  # (q, 2)
+        kstar = s2 * _correlation(params.kernel, np.linalg.norm(p[:, None, :] - loc[b], axis=-1) / ell)
+        if return_std:
+            inv = np.linalg.inv(cov)  # (b, k, k)
+            alpha = np.einsum("bij,bj->bi", inv, rz[nbr])
+            w = np.einsum("qij,qj->qi", inv[b], kstar)
+            out_var[pix] = np.maximum(s2 - np.einsum("qi,qi->q", w, kstar), 0.0)
+        else:
+            alpha = _solve_batched(cov, rz[nbr])
+        out[pix] = np.einsum("qk,qk->q", kstar, alpha[b])
+    p = grid._centres_of(blocks.rows, blocks.cols)
+    img[blocks.rows, blocks.cols] = out + plane(p[:, 0], p[:, 1])
+    if return_std:
+        std_img[blocks.rows, blocks.cols] = np.sqrt(out_var)
+        return img, valid, std_img
+    return img, valid
+
+
+# --------------------------------------------------------------------------------------
+# dispatch
+# --------------------------------------------------------------------------------------
+_FUNCTIONS: dict[str, Callable[..., Any]] = {
+    "nearest": reconstruct_nearest,
+    "linear": reconstruct_linear,
+    "cubic": reconstruct_cubic,
+    "rbf": reconstruct_rbf,
+    "biharmonic": reconstruct_biharmonic,
+    "kriging": reconstruct_kriging,
+}
+
+
+def _options_of(method: str) -> tuple[str, ...]:
+    sig = inspect.signature(_FUNCTIONS[method])
+    names = [p.name for p in sig.parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    return tuple(n for n in names if n != "return_std")
+
+
+def reconstruct(
+    x_nm: Any, y_nm: Any, z_nm: Any, grid: GridSpec, method: str, **options: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rebuild a height map from scattered samples.
+
+    Parameters
+    ----------
+    x_nm, y_nm : array_like, shape (n,)
+        Measured sample positions, nm (finite, else :class:`ConfigError`).
+    z_nm : array_like, shape (n,)
+        Measured heights, nm; samples with non-finite height are dropped (warning logged).
+    grid : GridSpec
+        Output grid.
+    method : str
+        One of :data:`METHODS`.
+    **options
+        Keyword options of ``reconstruct_<method>`` (e.g. ``max_gap_nm`` for all).  For the
+        kriging standard deviation call :func:`reconstruct_kriging` with ``return_std=True``.
+
+    Returns
+    -------
+    image_nm : ndarray of float64, shape (ny, nx)
+        Heights, nm; NaN outside ``valid_mask``.
+    valid_mask : ndarray of bool, shape (ny, nx)
+        Pixels supported by data (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        Unknown method or option, invalid samples or option values.
+    """
+    if not isinstance(grid, GridSpec):
+        raise ConfigError(f"grid: expected a GridSpec, got {type(grid).__name__}")
+    if method not in METHODS:
+        raise ConfigError(f"method: expected one of {METHODS}, got {method!r}")
+    allowed = _options_of(method)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ConfigError(
+            f"options: method {method!r} accepts {allowed}, got unknown {tuple(unknown)}"
+        )
+    result = _FUNCTIONS[method](x_nm, y_nm, z_nm, grid, **options)
+    return result[0], result[1]

@@ -1,0 +1,154 @@
+"""Ground truth of a simulated sample: its prominent extrema.  For evaluation only.
+
+The controller never calls this module: it is what reports and the demo compare the scans
+against.  An extremum is *prominent* when its dynamic (the 2-D prominence: how far one must
+descend from a maximum before reaching higher ground) is at least ``prominence_nm``; the
+h-maxima transform (:func:`skimage.morphology.h_maxima`) finds exactly those.  Each one is
+refined to sub-pixel on the continuous surface by Newton steps on the spline's analytic
+gradient and Hessian.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from skimage.morphology import h_maxima
+
+from spm_scan.errors import ConfigError, check_positive
+from spm_scan.surface import Surface, pixel_to_xy
+from spm_scan.topography import Topography
+
+__all__ = ["Extremum", "prominent_extrema", "refine_extremum"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Extremum:
+    """A ground-truth extremum of a sample surface.
+
+    Attributes
+    ----------
+    x_nm, y_nm : float
+        Sub-pixel position on the continuous surface.
+    z_nm : float
+        Height there.
+    prominence_nm : float
+        Its dynamic (at least the threshold it was found with).
+    kind : str
+        ``max`` or ``min``.
+    """
+
+    x_nm: float
+    y_nm: float
+    z_nm: float
+    prominence_nm: float
+    kind: str
+
+
+def refine_extremum(surface: Surface, x_nm: float, y_nm: float, *, kind: str = "max", max_step_nm: float | None = None,
+                    iterations: int = 50) -> tuple[float, float, bool]:
+    """Newton refinement of a stationary point of the surface from ``(x, y)``.
+
+    Steps are capped at ``max_step_nm`` (default: a tenth of the surface's span) and must
+    keep the Hessian of the right sign; returns ``(x, y, converged)``.
+    """
+    x0, x1, y0, y1 = surface.bounds_nm
+    cap = max_step_nm if max_step_nm is not None else 0.1 * max(x1 - x0, y1 - y0)
+    sign = 1.0 if kind == "max" else -1.0
+    x, y = float(x_nm), float(y_nm)
+    for _ in range(iterations):
+        d = surface.derivatives(np.array([x]), np.array([y]))[:, 0] * sign
+        if not np.isfinite(d[0]):
+            return x, y, False
+        g = np.array([d[1], d[2]])
+        h = np.array([[d[3], d[4]], [d[4], d[5]]])
+        if np.linalg.eigvalsh(h).max() >= 0:  # not locally concave: gradient step instead
+            step = g / (np.linalg.norm(h) + 1e-12)
+        else:
+            step = -np.linalg.solve(h, g)
+        n = float(np.hypot(*step))
+        if n > cap:
+            step *= cap / n
+        x, y = x + float(step[0]), y + float(step[1])
+        if n < 1e-9 * max(1.0, cap):
+            return x, y, True
+    return x, y, False
+
+
+def prominent_extrema(
+    topo: Topography,
+    surface: Surface,
+    *,
+    prominence_nm: float,
+    kind: str = "max",
+    border_px: int = 3,
+) -> list[Extremum]:
+    """Prominent extrema of a sample, refined on its continuous surface, most prominent first.
+
+    Parameters
+    ----------
+    topo : Topography
+        The (preprocessed) image the surface was built from.
+    surface : Surface
+        Its continuous surface.
+    prominence_nm : float
+        Minimum dynamic, nm (the threshold is part of what a report states).
+    kind : str
+        ``max`` or ``min``.
+    border_px : int
+        Extrema closer than this to the image border are left out (their basin is cut).
+    """
+    check_positive("prominence_nm", prominence_nm)
+    if kind not in ("max", "min"):
+        raise ConfigError(f"kind: expected 'max' or 'min', got {kind!r}")
+    h = topo.height_nm if kind == "max" else -topo.height_nm
+    labels, n = ndimage.label(h_maxima(h, prominence_nm))
+    ny, nx = h.shape
+    seeds = []
+    for sl, lab in zip(ndimage.find_objects(labels), range(1, n + 1), strict=True):
+        ii, jj = np.nonzero(labels[sl] == lab)
+        k = int(np.argmax(h[sl][ii, jj]))
+        seeds.append((int(ii[k]) + sl[0].start, int(jj[k]) + sl[1].start))
+    dyn = dynamics(h, seeds)
+    out: list[Extremum] = []
+    for (i, j), prom in zip(seeds, dyn, strict=True):
+        if min(i, j, ny - 1 - i, nx - 1 - j) < border_px:
+            continue
+        x0, y0 = pixel_to_xy(i, j, topo.pixel_size_nm, topo.origin_nm)
+        x, y, ok = refine_extremum(surface, float(x0), float(y0), kind=kind, max_step_nm=topo.pixel_size_nm)
+        if not ok or math.hypot(x - x0, y - y0) > 2 * topo.pixel_size_nm:
+            continue
+        z = float(surface.height_nm(np.array([x]), np.array([y]))[0])
+        out.append(Extremum(x_nm=x, y_nm=y, z_nm=z, prominence_nm=float(prom), kind=kind))
+    out.sort(key=lambda e: -e.prominence_nm)
+    return out
+
+
+def dynamics(h: np.ndarray, peaks: list[tuple[int, int]], levels: int = 256) -> np.ndarray:
+    """Dynamic (2-D prominence) of each peak pixel, to ``range / levels`` resolution.
+
+    Flooding from the top: at each level the superlevel set ``h >= level`` is labelled; a
+    peak's dynamic is its height minus the highest level at which its component also holds
+    a higher peak.  The highest peak's dynamic is its height above the image minimum.
+    """
+    if not peaks:
+        return np.zeros(0)
+    z = np.array([h[i, j] for i, j in peaks])
+    lo = float(h.min())
+    dyn = z - lo
+    open_ = np.ones(len(peaks), bool)
+    rows = np.array([p[0] for p in peaks])
+    cols = np.array([p[1] for p in peaks])
+    for level in np.linspace(float(h.max()), lo, levels)[1:]:
+        lab, _ = ndimage.label(h >= level)
+        comp = lab[rows, cols]
+        for k in np.flatnonzero(open_ & (comp > 0)):
+            same = (comp == comp[k]) & (z > z[k])
+            if same.any():
+                dyn[k] = z[k] - level
+                open_[k] = False
+        if not open_[np.argsort(-z)[1:]].any():
+            break
+    return dyn
