@@ -291,16 +291,7 @@ class CanStage:
         c = (self._counter + 1) & 0xFF
         data = proto.encode_payload(SetPoint(x_set_nm, y_set_nm, c))
         self._counter = c
-        self._send(
-            can.Message(
-                timestamp=time.time(),
-                arbitration_id=self._id_setpoint,
-                is_extended_id=False,
-                is_rx=False,
-                dlc=8,
-                data=data,
-            )
-        )
+        self._send(proto.make_message(self._id_setpoint, data, timestamp=time.time()))
         self.stats["setpoints"] += 1
         t0 = time.monotonic()
         deadline = t0 + self._timeout_s

@@ -89,10 +89,24 @@ class DirectStage:
     def step(self, x_set_nm: float, y_set_nm: float) -> StageReading:
         s = self.surface
         on = plant_step(
-            self.state, self.params, x_set_nm, y_set_nm, self.noise.take(1)[0], s.kernel, s.data, s.params, self._out
+            self.state,
+            self.params,
+            x_set_nm,
+            y_set_nm,
+            self.noise.take(1)[0],
+            s.kernel,
+            s.data,
+            s.params,
+            self._out,
         )
         self.tick += 1
-        return StageReading(self.tick * self._dt_s, float(self._out[0]), float(self._out[1]), float(self._out[2]), bool(on))
+        return StageReading(
+            self.tick * self._dt_s,
+            float(self._out[0]),
+            float(self._out[1]),
+            float(self._out[2]),
+            bool(on),
+        )
 
     def park(self) -> None:
         self.parked = True

@@ -209,24 +209,19 @@ class _Client:
     limit_log_t: float = -math.inf
 
 
+@dataclass(slots=True)
 class _Counters:
-    """Mutable counters behind :class:`HubStats`."""
+    """Mutable counters behind :class:`HubStats` (written by the loop thread only)."""
 
-    __slots__ = (
-        "bad_lines",
-        "clients_dropped",
-        "clients_rejected",
-        "clients_total",
-        "frames_dropped_fault",
-        "frames_duplicated",
-        "frames_rate_limited",
-        "frames_received",
-        "frames_relayed",
-    )
-
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0)
+    clients_total: int = 0
+    clients_rejected: int = 0
+    clients_dropped: int = 0
+    frames_received: int = 0
+    frames_relayed: int = 0
+    frames_dropped_fault: int = 0
+    frames_duplicated: int = 0
+    frames_rate_limited: int = 0
+    bad_lines: int = 0
 
 
 def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
@@ -979,10 +974,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     def _on_signal(signum: int, frame: FrameType | None) -> None:
         hub._request_stop()  # lock-free: the loop exits and main() returns 0
 
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, _on_signal)
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            previous[signum] = signal.signal(signum, _on_signal)
     try:
         try:
             host, port = hub.start()
@@ -993,8 +988,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"listening on {shown}:{port}", flush=True)
         hub.serve_forever()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
         hub.stop()
     return 0
 

@@ -482,9 +482,7 @@ class SimulatedStageNode:
 
     def _send(self, arbitration_id: int, data: bytes) -> None:
         try:
-            self._bus.send(
-                can.Message(arbitration_id=arbitration_id, is_extended_id=False, dlc=8, data=data)
-            )
+            self._bus.send(proto.make_message(arbitration_id, data))
         except (can.CanError, OSError, ValueError) as exc:
             self.stats["send_errors"] += 1
             log.warning(

@@ -72,6 +72,7 @@ __all__ = [
     "decode_payload",
     "encode_payload",
     "frame_id",
+    "make_message",
     "next_counter",
     "quantise_nm",
     "reference_decode",
@@ -460,6 +461,26 @@ def next_counter(counter: int) -> int:
     return (counter + 1) % COUNTER_MODULO
 
 
+def make_message(arbitration_id: int, data: bytes, *, timestamp: float = 0.0) -> can.Message:
+    """A classic, standard-id, transmit :class:`can.Message` carrying ``data``.
+
+    The payload is kept as immutable ``bytes`` rather than python-can's usual ``bytearray``:
+    every interface and log writer only reads it (``bytes(...)``, ``.hex()``, iteration), and
+    the virtual bus, which deep-copies each frame for every receiver, copies ``bytes`` for
+    free -- half the cost of a virtual send.
+    """
+    msg = can.Message(
+        timestamp=timestamp,
+        arbitration_id=arbitration_id,
+        is_extended_id=False,
+        is_rx=False,
+        dlc=len(data),
+        data=None,
+    )
+    msg.data = bytes(data)
+    return msg
+
+
 def check_node_id(node_id: int) -> int:
     """Validate a node id; raise :class:`ConfigError` naming the field."""
     if isinstance(node_id, bool) or not isinstance(node_id, int):
@@ -497,15 +518,7 @@ class Protocol:
 
     def message(self, frame: Frame, *, timestamp: float = 0.0) -> can.Message:
         """The python-can message carrying ``frame`` (standard id, classic CAN)."""
-        cls = type(frame)
-        return can.Message(
-            timestamp=timestamp,
-            arbitration_id=self.ids[cls],
-            is_extended_id=False,
-            is_rx=False,
-            dlc=_LENGTHS[cls],
-            data=encode_payload(frame),
-        )
+        return make_message(self.ids[type(frame)], encode_payload(frame), timestamp=timestamp)
 
     def frame_type(self, msg: can.Message) -> type | None:
         """Frame class of a message on one of this node's ids, else None."""

@@ -556,6 +556,37 @@ def _tps(r: np.ndarray) -> np.ndarray:
     return out
 
 
+_COLLINEAR = 1e-6  # minor/major spread below which a neighbourhood counts as a straight line
+
+
+def _principal_axes(loc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled principal axes of each neighbourhood, and which ones are straight lines.
+
+    Parameters
+    ----------
+    loc : ndarray, shape (b, k, 2)
+        Neighbourhood positions, nm.
+
+    Returns
+    -------
+    basis : ndarray, shape (b, 2, 2)
+        Columns: unit major and minor axes divided by the largest spread, so that
+        ``loc @ basis`` is O(1) (a rotation and scaling: the degree-1 polynomial space and
+        the interpolant are unchanged, only the conditioning improves).
+    flat : ndarray of bool, shape (b,)
+        Minor spread below ``1e-6`` of the major one: the slope across is undetermined.
+    """
+    centred = loc - loc.mean(axis=1, keepdims=True)
+    cov = np.einsum("bki,bkj->bij", centred, centred) / loc.shape[1]
+    evals, evecs = np.linalg.eigh(cov)  # ascending
+    major = np.sqrt(np.maximum(evals[:, 1], 0.0))
+    minor = np.sqrt(np.maximum(evals[:, 0], 0.0))
+    flat = minor <= _COLLINEAR * major
+    radius = np.maximum(np.abs(loc).max(axis=(1, 2)), 1e-300)
+    basis = evecs[:, :, ::-1] / radius[:, None, None]
+    return basis, flat
+
+
 def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """``solve(lhs, rhs)`` over a stack; singular systems fall back to least squares."""
     try:
@@ -620,21 +651,23 @@ def reconstruct_rbf(
         ctr = blocks.centres[blk]  # (b, 2)
         nbr = blocks.neighbours[blk]  # (b, k)
         loc = pts[nbr] - ctr[:, None, :]  # (b, k, 2) nm relative to block centre
-        scale = np.maximum(np.abs(loc).max(axis=(1, 2)), 1e-300)  # polynomial scaling
+        basis, flat = _principal_axes(loc)  # (b, 2, 2) scaled axes, (b,) collinear?
         m = loc.shape[0]
         lhs = np.zeros((m, k + 3, k + 3))
         lhs[:, :k, :k] = _tps(np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1))
         lhs[:, np.arange(k), np.arange(k)] += lam
-        poly = np.concatenate([np.ones((m, k, 1)), loc / scale[:, None, None]], axis=2)
+        poly = np.concatenate([np.ones((m, k, 1)), loc @ basis], axis=2)
+        poly[flat, :, 2] = 0.0  # no slope across a straight track: fix that coefficient to 0
         lhs[:, :k, k:] = poly
         lhs[:, k:, :k] = poly.transpose(0, 2, 1)
+        lhs[flat, k + 2, k + 2] = 1.0
         rhs = np.zeros((m, k + 3))
         rhs[:, :k] = z[nbr]
         coef = _solve_batched(lhs, rhs)
         b = blocks.block[pix] - blk.start
         p = grid._centres_of(blocks.rows[pix], blocks.cols[pix]) - ctr[b]  # (q, 2)
         r = np.linalg.norm(p[:, None, :] - loc[b], axis=-1)  # (q, k)
-        ps = p / scale[b, None]
+        ps = np.einsum("qi,qij->qj", p, basis[b])
         out[pix] = (
             np.einsum("qk,qk->q", _tps(r), coef[b, :k])
             + coef[b, k]
@@ -863,7 +896,7 @@ def fit_kriging(
     l_lo = max(float(positive.min()) if positive.size else extent * 1e-3, extent * 1e-4)
     l_hi = max(2.0 * extent, l_lo * 10)
     if fixed_noise is None:
-        second = np.log(np.logspace(-6, 0, 7))  # log tau
+        second = np.log(np.logspace(-6, 0, 4))  # log tau
         second_bounds = (math.log(1e-8), math.log(1e2))
         objective = nll
     else:
@@ -873,7 +906,7 @@ def fit_kriging(
     first = (
         np.array([math.log(fixed_l)])
         if fixed_l is not None
-        else np.log(np.geomspace(l_lo, l_hi, 12))
+        else np.log(np.geomspace(l_lo, l_hi, 10))
     )
     best = min(((objective(a, b), a, b) for a in first for b in second), key=lambda t: t[0])
     if not math.isfinite(best[0]):
@@ -884,7 +917,7 @@ def fit_kriging(
             x0=[best[1], best[2]],
             method="Nelder-Mead",
             bounds=[(math.log(l_lo), math.log(l_hi)), second_bounds],
-            options={"xatol": 1e-3, "fatol": 1e-4, "maxfev": 400},
+            options={"xatol": 1e-2, "fatol": 1e-2, "maxfev": 150},
         )
         log_l, second_opt = float(res.x[0]), float(res.x[1])
     else:

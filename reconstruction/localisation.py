@@ -54,7 +54,15 @@ def fit_circle(x_nm: np.ndarray, y_nm: np.ndarray, iterations: int = 10) -> Circ
     x = np.asarray(x_nm, float)
     y = np.asarray(y_nm, float)
     n = x.size
-    bad = CircleFit(x_nm=math.nan, y_nm=math.nan, radius_nm=math.nan, rms_nm=math.nan, stderr_nm=math.nan, n=n, ok=False)
+    bad = CircleFit(
+        x_nm=math.nan,
+        y_nm=math.nan,
+        radius_nm=math.nan,
+        rms_nm=math.nan,
+        stderr_nm=math.nan,
+        n=n,
+        ok=False,
+    )
     if n < 3:
         return bad
     mx, my = x.mean(), y.mean()
@@ -90,7 +98,15 @@ def fit_circle(x_nm: np.ndarray, y_nm: np.ndarray, iterations: int = 10) -> Circ
         se = math.sqrt(max(0.5 * (cov[0, 0] + cov[1, 1]), 0.0))
     except np.linalg.LinAlgError:
         se = math.nan
-    return CircleFit(x_nm=float(a + mx), y_nm=float(b + my), radius_nm=float(r), rms_nm=rms, stderr_nm=se, n=n, ok=True)
+    return CircleFit(
+        x_nm=float(a + mx),
+        y_nm=float(b + my),
+        radius_nm=float(r),
+        rms_nm=rms,
+        stderr_nm=se,
+        n=n,
+        ok=True,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -145,7 +161,17 @@ def fit_quadratic_extremum(
     z = np.asarray(z_nm, float)
     n = x.size
     nan = math.nan
-    bad = QuadraticFit(x_nm=nan, y_nm=nan, z_nm=nan, stderr_nm=nan, kind="none", condition=math.inf, rms_nm=nan, n=n, ok=False)
+    bad = QuadraticFit(
+        x_nm=nan,
+        y_nm=nan,
+        z_nm=nan,
+        stderr_nm=nan,
+        kind="none",
+        condition=math.inf,
+        rms_nm=nan,
+        n=n,
+        ok=False,
+    )
     if n < 7:
         return bad
     mx, my = x.mean(), y.mean()
@@ -157,7 +183,17 @@ def fit_quadratic_extremum(
     except np.linalg.LinAlgError:
         return bad
     if not cond < max_condition:
-        return QuadraticFit(x_nm=nan, y_nm=nan, z_nm=nan, stderr_nm=nan, kind="none", condition=cond, rms_nm=nan, n=n, ok=False)
+        return QuadraticFit(
+            x_nm=nan,
+            y_nm=nan,
+            z_nm=nan,
+            stderr_nm=nan,
+            kind="none",
+            condition=cond,
+            rms_nm=nan,
+            n=n,
+            ok=False,
+        )
     c, *_ = np.linalg.lstsq(a, z, rcond=None)
     res = z - a @ c
     s2 = float(res @ res) / max(n - 6, 1)
@@ -175,7 +211,11 @@ def fit_quadratic_extremum(
     jac[:, 1] = -hinv[:, 0]
     jac[:, 2] = -hinv[:, 1]
     # dH/dc3 = [[2,0],[0,0]], dH/dc4 = [[0,1],[1,0]], dH/dc5 = [[0,0],[0,2]]: dp = -H^-1 dH p
-    for k, dh in ((3, np.array([[2.0, 0], [0, 0]])), (4, np.array([[0, 1.0], [1.0, 0]])), (5, np.array([[0, 0], [0, 2.0]]))):
+    for k, dh in (
+        (3, np.array([[2.0, 0], [0, 0]])),
+        (4, np.array([[0, 1.0], [1.0, 0]])),
+        (5, np.array([[0, 0], [0, 2.0]])),
+    ):
         jac[:, k] = -hinv @ dh @ p
     try:
         cov_c = s2 * np.linalg.inv(a.T @ a)
@@ -183,7 +223,9 @@ def fit_quadratic_extremum(
         se = math.sqrt(max(0.5 * (cov_p[0, 0] + cov_p[1, 1]), 0.0)) * scale
     except np.linalg.LinAlgError:
         se = nan
-    zp = float(c[0] + c[1] * p[0] + c[2] * p[1] + c[3] * p[0] ** 2 + c[4] * p[0] * p[1] + c[5] * p[1] ** 2)
+    zp = float(
+        c[0] + c[1] * p[0] + c[2] * p[1] + c[3] * p[0] ** 2 + c[4] * p[0] * p[1] + c[5] * p[1] ** 2
+    )
     return QuadraticFit(
         x_nm=float(mx + p[0] * scale),
         y_nm=float(my + p[1] * scale),
@@ -197,7 +239,9 @@ def fit_quadratic_extremum(
     )
 
 
-def subpixel_peak(image: np.ndarray, *, extremum: str = "max", mask: np.ndarray | None = None) -> tuple[float, float, bool]:
+def subpixel_peak(
+    image: np.ndarray, *, extremum: str = "max", mask: np.ndarray | None = None
+) -> tuple[float, float, bool]:
     """Fractional ``(row, col)`` of an image's extremum, refined by a 3x3 quadratic fit.
 
     Returns ``(row, col, ok)``; ``ok`` is False if the extremum lies on the border (no

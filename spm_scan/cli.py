@@ -54,17 +54,42 @@ def _nonnegative(text: str) -> float:
 
 
 def _add_sample_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
-    p.add_argument("sample", metavar="SAMPLE", nargs=None if required else "?", help="topography file (.gsf, .npy, .gwy)")
+    p.add_argument(
+        "sample",
+        metavar="SAMPLE",
+        nargs=None if required else "?",
+        help="topography file (.gsf, .npy, .gwy)",
+    )
     g = p.add_argument_group("sample preparation (recorded in the scan file)")
-    g.add_argument("--pixel-size-nm", type=_positive, help="pixel size for files that store none (.npy)")
-    g.add_argument("--channel", help="channel of a multi-channel file (default: the height channel)")
-    g.add_argument("--level", default="plane", help="levelling: none, plane, or polyN (e.g. poly2); default plane")
-    g.add_argument("--align-rows", choices=["none", "median", "mean", "median_diff"], default="median",
-                   help="row alignment before levelling (default median)")
-    g.add_argument("--tip-radius-nm", type=_nonnegative, default=0.0,
-                   help="image the sample through a paraboloid tip of this radius (0: ideal tip)")
-    g.add_argument("--smooth-px", type=_nonnegative, default=1.0,
-                   help="Gaussian smoothing of the image, pixels (default 1: suppresses pixel noise maxima)")
+    g.add_argument(
+        "--pixel-size-nm", type=_positive, help="pixel size for files that store none (.npy)"
+    )
+    g.add_argument(
+        "--channel", help="channel of a multi-channel file (default: the height channel)"
+    )
+    g.add_argument(
+        "--level",
+        default="plane",
+        help="levelling: none, plane, or polyN (e.g. poly2); default plane",
+    )
+    g.add_argument(
+        "--align-rows",
+        choices=["none", "median", "mean", "median_diff"],
+        default="median",
+        help="row alignment before levelling (default median)",
+    )
+    g.add_argument(
+        "--tip-radius-nm",
+        type=_nonnegative,
+        default=0.0,
+        help="image the sample through a paraboloid tip of this radius (0: ideal tip)",
+    )
+    g.add_argument(
+        "--smooth-px",
+        type=_nonnegative,
+        default=1.0,
+        help="Gaussian smoothing of the image, pixels (default 1: suppresses pixel noise maxima)",
+    )
 
 
 def _sample_spec(a: argparse.Namespace) -> Any:
@@ -89,7 +114,9 @@ def _sample_spec(a: argparse.Namespace) -> Any:
         tip_radius_nm=a.tip_radius_nm,
         smooth_sigma_px=a.smooth_px,
     )
-    return SampleSpec(path=a.sample, pixel_size_nm=a.pixel_size_nm, channel=a.channel, preprocessing=pre)
+    return SampleSpec(
+        path=a.sample, pixel_size_nm=a.pixel_size_nm, channel=a.channel, preprocessing=pre
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -122,11 +149,24 @@ def _cmd_scan(a: argparse.Namespace) -> int:
     result, _ = run_scan_job(job)
     if a.json:
         d = result.to_dict()
-        print(json.dumps({"lock": d["lock"], "path_nm": d["path_nm"], "samples": d["samples"],
-                          "exit_status": d["exit_status"], "stop": d["stop"], "reason": d["reason"], "out": a.out}))
+        print(
+            json.dumps(
+                {
+                    "lock": d["lock"],
+                    "path_nm": d["path_nm"],
+                    "samples": d["samples"],
+                    "exit_status": d["exit_status"],
+                    "stop": d["stop"],
+                    "reason": d["reason"],
+                    "out": a.out,
+                }
+            )
+        )
     else:
         print(f"{result.exit_status}: {result.reason}")
-        print(f"{result.samples} samples, {result.path_nm:.6g} nm path, {result.time_s:.6g} s -> {a.out}")
+        print(
+            f"{result.samples} samples, {result.path_nm:.6g} nm path, {result.time_s:.6g} s -> {a.out}"
+        )
     return 0
 
 
@@ -134,13 +174,20 @@ def _cmd_gains(a: argparse.Namespace) -> int:
     from spm_scan.jobs import gains_report
 
     x0, y0, x1, y1 = a.region
-    rep = gains_report(_sample_spec(a), (x0, y0, x1, y1), speed_nm_s=a.speed_nm_s,
-                       extremum="min" if a.law == "descend" else "max")
+    rep = gains_report(
+        _sample_spec(a),
+        (x0, y0, x1, y1),
+        speed_nm_s=a.speed_nm_s,
+        extremum="min" if a.law == "descend" else "max",
+    )
     d = rep.to_dict()
     if a.json:
         print(json.dumps(d))
         return 0
-    print(f"region            ({x0:g}, {y0:g}) - ({x1:g}, {y1:g}) nm, Omega_M radius {d['excluded_radius_nm']:.4g} nm excluded")
+    print(
+        f"region            ({x0:g}, {y0:g}) - ({x1:g}, {y1:g}) nm, "
+        f"Omega_M radius {d['excluded_radius_nm']:.4g} nm excluded"
+    )
     print(f"sigma (grad >=)   {d['sigma']:.4g} nm/nm   (5% quantile of |grad S|)")
     print(f"eta (curv <=)     {d['eta_per_nm']:.4g} 1/nm   (95% quantile of |kappa_S|, |kappa_Q|)")
     print(f"flat (<{rep.bounds.flat_slope:g})       {100 * d['flat_fraction']:.1f}% of the region")
@@ -164,7 +211,9 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
     width = max(len(r["claim"]) for r in rows)
     print(f"{'claim':<{width}}  {'expected':<28} {'measured':<40} verdict")
     for r in rows:
-        print(f"{r['claim']:<{width}}  {r['expected']:<28} {r['measured']:<40} {'holds' if r['holds'] else 'FAILS'}")
+        print(
+            f"{r['claim']:<{width}}  {r['expected']:<28} {r['measured']:<40} {'holds' if r['holds'] else 'FAILS'}"
+        )
     print(f"figures in {a.out}")
     return 0 if all(r["holds"] for r in rows) else 1
 
@@ -186,58 +235,136 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    p = sub.add_parser("scan", help="climb to an extremum from a seed and record the scan",
-                       description="Run one reactive climb on a simulated sample and stream it to HDF5.")
+    p = sub.add_parser(
+        "scan",
+        help="climb to an extremum from a seed and record the scan",
+        description="Run one reactive climb on a simulated sample and stream it to HDF5.",
+    )
     _add_sample_args(p)
-    p.add_argument("--start", nargs=2, type=_finite, metavar=("X_NM", "Y_NM"), required=True, help="seed position, nm")
-    p.add_argument("--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad (0 = +x)")
-    p.add_argument("--law", choices=["ascend", "descend"], default="ascend", help="climb to a maximum or a minimum")
-    p.add_argument("--gains", default="auto", help="'auto': design Theorem 1 gains from the sample around the seed")
-    p.add_argument("--k1", type=_positive, metavar="RAD_S", help="K1 in rad/s (orbit radius V/K1); with --k2")
-    p.add_argument("--k2", type=_positive, metavar="S_NM", help="K2 in s/nm (climb regulated to dS/dt = 1/K2); with --k1")
-    p.add_argument("--orbit-radius-nm", type=_positive, help="with automatic gains: desired orbit radius (default: 1 pixel)")
-    p.add_argument("--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s (default 1000)")
-    p.add_argument("--dt-s", type=_positive, default=1e-3, metavar="DT", help="control period, s (default 0.001)")
-    p.add_argument("--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s (default 0: raw)")
+    p.add_argument(
+        "--start",
+        nargs=2,
+        type=_finite,
+        metavar=("X_NM", "Y_NM"),
+        required=True,
+        help="seed position, nm",
+    )
+    p.add_argument(
+        "--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad (0 = +x)"
+    )
+    p.add_argument(
+        "--law",
+        choices=["ascend", "descend"],
+        default="ascend",
+        help="climb to a maximum or a minimum",
+    )
+    p.add_argument(
+        "--gains",
+        default="auto",
+        help="'auto': design Theorem 1 gains from the sample around the seed",
+    )
+    p.add_argument(
+        "--k1", type=_positive, metavar="RAD_S", help="K1 in rad/s (orbit radius V/K1); with --k2"
+    )
+    p.add_argument(
+        "--k2",
+        type=_positive,
+        metavar="S_NM",
+        help="K2 in s/nm (climb regulated to dS/dt = 1/K2); with --k1",
+    )
+    p.add_argument(
+        "--orbit-radius-nm",
+        type=_positive,
+        help="with automatic gains: desired orbit radius (default: 1 pixel)",
+    )
+    p.add_argument(
+        "--speed-nm-s",
+        type=_positive,
+        default=1000.0,
+        metavar="V",
+        help="tip speed, nm/s (default 1000)",
+    )
+    p.add_argument(
+        "--dt-s",
+        type=_positive,
+        default=1e-3,
+        metavar="DT",
+        help="control period, s (default 0.001)",
+    )
+    p.add_argument(
+        "--tau-s",
+        type=_nonnegative,
+        default=0.0,
+        help="dS/dt low-pass time constant, s (default 0: raw)",
+    )
     p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
     p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
     p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
-    p.add_argument("--noise-nm", type=_nonnegative, default=0.0, metavar="SIGMA", help="RMS height noise, nm")
+    p.add_argument(
+        "--noise-nm", type=_nonnegative, default=0.0, metavar="SIGMA", help="RMS height noise, nm"
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
     p.set_defaults(func=_cmd_scan)
 
-    p = sub.add_parser("gains", help="field bounds sigma, eta over a region and Theorem 1 gains",
-                       description="Estimate the field's geometry over a region, design gains, say what fails.")
+    p = sub.add_parser(
+        "gains",
+        help="field bounds sigma, eta over a region and Theorem 1 gains",
+        description="Estimate the field's geometry over a region, design gains, say what fails.",
+    )
     _add_sample_args(p)
-    p.add_argument("--region", nargs=4, type=_finite, metavar=("X0", "Y0", "X1", "Y1"), required=True, help="region, nm")
-    p.add_argument("--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s")
+    p.add_argument(
+        "--region",
+        nargs=4,
+        type=_finite,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        required=True,
+        help="region, nm",
+    )
+    p.add_argument(
+        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+    )
     p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_gains)
 
-    p = sub.add_parser("reproduce-paper", help="regenerate the paper's figures and check its claims",
-                       description="Figure 3 and the claims of Theorem 1, Corollaries 1 and 2, measured.")
+    p = sub.add_parser(
+        "reproduce-paper",
+        help="regenerate the paper's figures and check its claims",
+        description="Figure 3 and the claims of Theorem 1, Corollaries 1 and 2, measured.",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
     p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
     p.set_defaults(func=_cmd_reproduce)
 
-    p = sub.add_parser("demo", help="climb to features of a bundled real image; HDF5 + PNG",
-                       description="Climbs to several features of the bundled PTO film image.")
-    p.add_argument("--out", default="spm-scan-demo", metavar="DIR", help="output folder (default spm-scan-demo)")
+    p = sub.add_parser(
+        "demo",
+        help="climb to features of a bundled real image; HDF5 + PNG",
+        description="Climbs to several features of the bundled PTO film image.",
+    )
+    p.add_argument(
+        "--out",
+        default="spm-scan-demo",
+        metavar="DIR",
+        help="output folder (default spm-scan-demo)",
+    )
     p.set_defaults(func=_cmd_demo)
     return parser
 
 
 def _setup_logging(verbosity: int) -> None:
     level = logging.WARNING if verbosity == 0 else logging.INFO if verbosity == 1 else logging.DEBUG
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

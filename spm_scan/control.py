@@ -56,7 +56,9 @@ def omega_rad_s(a_rad_s: float, b_s_nm: float, sign: float, dsdt_nm_s: float) ->
 
 
 @njit(cache=True, inline="always")
-def estimate_dsdt(z_nm: float, z_prev_nm: float, d_prev_nm_s: float, alpha: float, dt_s: float) -> float:
+def estimate_dsdt(
+    z_nm: float, z_prev_nm: float, d_prev_nm_s: float, alpha: float, dt_s: float
+) -> float:
     """One step of the causal dS/dt estimator: a first-order low-pass of the finite difference.
 
     ``d_k = d_{k-1} + alpha ((z_k - z_{k-1}) / dt - d_{k-1})`` with
@@ -304,7 +306,9 @@ def check_gains(
     k1 = gains.k1_rad_s
     k2_min = (1.0 + v * eta / k1) / (v * sigma) if sigma > 0 and math.isfinite(eta) else math.inf
     if k1 < k1_min:
-        out.append(f"K1 = {k1:.4g} rad/s is below Theorem 1's bound (12) Theta*sqrt(2)*V*eta = {k1_min:.4g}")
+        out.append(
+            f"K1 = {k1:.4g} rad/s is below Theorem 1's bound (12) Theta*sqrt(2)*V*eta = {k1_min:.4g}"
+        )
     if gains.k2_s_nm < k2_min:
         out.append(
             f"K2 = {gains.k2_s_nm:.4g} s/nm is below Theorem 1's bound (13) "

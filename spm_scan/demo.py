@@ -20,11 +20,12 @@ import numpy as np
 
 from spm_scan.jobs import SampleSpec, ScanJob, load_sample, run_scan_job
 from spm_scan.levelling import Preprocessing
+from spm_scan.registry import dataset_path
 from spm_scan.truth import prominent_extrema
 
 __all__ = ["DEMO_SAMPLE", "run_demo"]
 
-DEMO_SAMPLE = Path(__file__).resolve().parent.parent / "datasets" / "pto_110_virgin.gsf"
+DEMO_SAMPLE = "pto_110_virgin.gsf"
 DEMO_FEATURES = 6
 DEMO_PROMINENCE_NM = 20.0
 DEMO_NOISE_NM = 0.2
@@ -34,21 +35,25 @@ SEED_OFFSET_PX = 3.0
 def demo_sample() -> SampleSpec:
     """The bundled image with the demo's preprocessing."""
     return SampleSpec(
-        path=str(DEMO_SAMPLE),
+        path=str(dataset_path(DEMO_SAMPLE)),
         preprocessing=Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0),
     )
 
 
-def run_demo(out_dir: str | Path, *, overwrite: bool = True, features: int = DEMO_FEATURES) -> list[str]:
+def run_demo(
+    out_dir: str | Path, *, overwrite: bool = True, features: int = DEMO_FEATURES
+) -> list[str]:
     """Run the demo into ``out_dir``; return the lines of its printed report."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     spec = demo_sample()
     topo, surface = load_sample(spec)
     px = topo.pixel_size_nm
-    truth = prominent_extrema(topo, surface, prominence_nm=DEMO_PROMINENCE_NM, border_px=8)[:features]
+    truth = prominent_extrema(topo, surface, prominence_nm=DEMO_PROMINENCE_NM, border_px=8)[
+        :features
+    ]
     lines = [
-        f"sample  {DEMO_SAMPLE.name}: {topo.shape[0]}x{topo.shape[1]} px, {px:.4g} nm/px, "
+        f"sample  {DEMO_SAMPLE}: {topo.shape[0]}x{topo.shape[1]} px, {px:.4g} nm/px, "
         f"{len(truth)} most prominent maxima (dynamic >= {DEMO_PROMINENCE_NM:g} nm)",
         f"{'#':>2} {'truth x,y (nm)':>20} {'lock x,y (nm)':>20} {'error nm':>9} {'error px':>9} "
         f"{'+- nm':>7} {'path nm':>9}  file",
@@ -56,24 +61,40 @@ def run_demo(out_dir: str | Path, *, overwrite: bool = True, features: int = DEM
     runs = []
     for k, t in enumerate(truth):
         ang = 2.399963 * k  # golden angle: seeds on all sides
-        start = (t.x_nm + SEED_OFFSET_PX * px * math.cos(ang), t.y_nm + SEED_OFFSET_PX * px * math.sin(ang))
+        start = (
+            t.x_nm + SEED_OFFSET_PX * px * math.cos(ang),
+            t.y_nm + SEED_OFFSET_PX * px * math.sin(ang),
+        )
         path = out / f"climb_{k + 1:02d}.h5"
-        job = ScanJob(sample=spec, start_nm=start, heading_rad=ang + 2.0, noise_nm=DEMO_NOISE_NM, seed=k,
-                      out=str(path), overwrite=overwrite)
+        job = ScanJob(
+            sample=spec,
+            start_nm=start,
+            heading_rad=ang + 2.0,
+            noise_nm=DEMO_NOISE_NM,
+            seed=k,
+            out=str(path),
+            overwrite=overwrite,
+        )
         result, mem = run_scan_job(job, keep_rows=True)
         runs.append((t, start, result, mem.rows if mem is not None else np.empty((0, 8))))
         lk = result.lock
         if lk is None:
-            lines.append(f"{k + 1:>2} {t.x_nm:>9.1f},{t.y_nm:<10.1f} {'no lock':>20} {'':>9} {'':>9} {'':>7} "
-                         f"{result.path_nm:>9.0f}  {path.name} ({result.reason})")
+            lines.append(
+                f"{k + 1:>2} {t.x_nm:>9.1f},{t.y_nm:<10.1f} {'no lock':>20} {'':>9} {'':>9} {'':>7} "
+                f"{result.path_nm:>9.0f}  {path.name} ({result.reason})"
+            )
             continue
         err = math.hypot(lk.x_nm - t.x_nm, lk.y_nm - t.y_nm)
-        lines.append(f"{k + 1:>2} {t.x_nm:>9.1f},{t.y_nm:<10.1f} {lk.x_nm:>9.1f},{lk.y_nm:<10.1f} {err:>9.2f} "
-                     f"{err / px:>9.3f} {lk.uncertainty_nm:>7.2f} {lk.path_to_lock_nm:>9.0f}  {path.name}")
+        lines.append(
+            f"{k + 1:>2} {t.x_nm:>9.1f},{t.y_nm:<10.1f} {lk.x_nm:>9.1f},{lk.y_nm:<10.1f} {err:>9.2f} "
+            f"{err / px:>9.3f} {lk.uncertainty_nm:>7.2f} {lk.path_to_lock_nm:>9.0f}  {path.name}"
+        )
     errs = [math.hypot(r.lock.x_nm - t.x_nm, r.lock.y_nm - t.y_nm) for t, _, r, _ in runs if r.lock]
     if errs:
-        lines.append(f"locked {len(errs)}/{len(runs)}; median error {np.median(errs):.2f} nm = "
-                     f"{np.median(errs) / px:.3f} px (height noise {DEMO_NOISE_NM:g} nm RMS)")
+        lines.append(
+            f"locked {len(errs)}/{len(runs)}; median error {np.median(errs):.2f} nm = "
+            f"{np.median(errs) / px:.3f} px (height noise {DEMO_NOISE_NM:g} nm RMS)"
+        )
     fig = out / "trajectories.png"
     _figure(topo, runs, fig)
     lines.append(f"figure  {fig}")
@@ -87,13 +108,22 @@ def _figure(topo, runs, path: Path) -> None:  # type: ignore[no-untyped-def]
     import matplotlib.pyplot as plt
 
     x0, x1, y0, y1 = topo.extent_nm
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.6), dpi=120, gridspec_kw={"width_ratios": [1.15, 1]})
+    fig, axes = plt.subplots(
+        1, 2, figsize=(12, 5.6), dpi=120, gridspec_kw={"width_ratios": [1.15, 1]}
+    )
     ax = axes[0]
     im = ax.imshow(topo.height_nm, origin="lower", extent=(x0, x1, y0, y1), cmap="afmhot")
     fig.colorbar(im, ax=ax, label="height (nm)")
-    for k, (t, start, _, rows) in enumerate(runs):
+    for k, (t, _, _, rows) in enumerate(runs):
         ax.plot(rows[:, 3], rows[:, 4], lw=0.6, color="cyan")
-        ax.annotate(str(k + 1), (t.x_nm, t.y_nm), xytext=(6, 6), textcoords="offset points", color="white", fontsize=8)
+        ax.annotate(
+            str(k + 1),
+            (t.x_nm, t.y_nm),
+            xytext=(6, 6),
+            textcoords="offset points",
+            color="white",
+            fontsize=8,
+        )
     ax.set_title("climbs over the levelled map (whole image)")
     ax.set_xlabel("x (nm)")
     ax.set_ylabel("y (nm)")
@@ -106,7 +136,15 @@ def _figure(topo, runs, path: Path) -> None:  # type: ignore[no-untyped-def]
     ax.plot(*start, "o", color="tab:blue", label="seed")
     ax.plot(t.x_nm, t.y_nm, "+", color="lime", ms=12, mew=2, label="true maximum")
     if result.lock is not None:
-        ax.plot(result.lock.x_nm, result.lock.y_nm, "x", color="magenta", ms=10, mew=2, label="lock estimate")
+        ax.plot(
+            result.lock.x_nm,
+            result.lock.y_nm,
+            "x",
+            color="magenta",
+            ms=10,
+            mew=2,
+            label="lock estimate",
+        )
     ax.set_xlim(t.x_nm - half, t.x_nm + half)
     ax.set_ylim(t.y_nm - half, t.y_nm + half)
     ax.set_title("feature 1: climb and orbit (12 px window)")

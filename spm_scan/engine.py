@@ -81,7 +81,13 @@ def controller_state(x0_nm: float, y0_nm: float, heading_rad: float) -> np.ndarr
 
 @njit(cache=True)
 def controller_tick(
-    cs: np.ndarray, cp: np.ndarray, t_s: float, x_nm: float, y_nm: float, z_nm: float, row: np.ndarray
+    cs: np.ndarray,
+    cp: np.ndarray,
+    t_s: float,
+    x_nm: float,
+    y_nm: float,
+    z_nm: float,
+    row: np.ndarray,
 ) -> None:
     """Record the tick's row and advance the controller to the next set-point."""
     dt = cp[K_DT]
@@ -133,7 +139,9 @@ def climb_direct(
     return n
 
 
-def climb_stage(stage: Stage, cs: np.ndarray, cp: np.ndarray, out: np.ndarray) -> tuple[int, BaseException | None]:
+def climb_stage(
+    stage: Stage, cs: np.ndarray, cp: np.ndarray, out: np.ndarray
+) -> tuple[int, BaseException | None]:
     """Run ``out.shape[0]`` ticks against any :class:`Stage`, one call per tick.
 
     Returns ``(ticks done, error)``: an error raised by the stage (or Ctrl-C) ends the block
@@ -143,7 +151,7 @@ def climb_stage(stage: Stage, cs: np.ndarray, cp: np.ndarray, out: np.ndarray) -
     for k in range(n):
         try:
             r = stage.step(float(cs[C_X]), float(cs[C_Y]))
-        except BaseException as exc:  # noqa: BLE001 -- re-raised by the runner after recording
+        except BaseException as exc:
             return k, exc
         if not r.on_sample:
             return k, None

@@ -129,14 +129,26 @@ def auto_gains(
             "give --k1/--k2 or a region around a feature"
         )
     sigma = b.sigma
-    eta = b.eta if math.isfinite(b.eta) and b.eta > 0 else 1.0 / max(region_nm[2] - region_nm[0], 1e-9)
-    gains = design_gains(sigma=sigma, eta=eta, speed_nm_s=speed_nm_s, orbit_radius_nm=orbit_radius_nm)
-    chk = check_gains(gains, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction)
+    eta = (
+        b.eta
+        if math.isfinite(b.eta) and b.eta > 0
+        else 1.0 / max(region_nm[2] - region_nm[0], 1e-9)
+    )
+    gains = design_gains(
+        sigma=sigma, eta=eta, speed_nm_s=speed_nm_s, orbit_radius_nm=orbit_radius_nm
+    )
+    chk = check_gains(
+        gains, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction
+    )
     return GainsReport(bounds=b, gains=gains, speed_nm_s=speed_nm_s, violations=chk.violations)
 
 
 def gains_report(
-    spec: SampleSpec, region_nm: tuple[float, float, float, float], *, speed_nm_s: float, extremum: str = "max"
+    spec: SampleSpec,
+    region_nm: tuple[float, float, float, float],
+    *,
+    speed_nm_s: float,
+    extremum: str = "max",
 ) -> GainsReport:
     """The ``spm-scan gains`` job."""
     _, surface = load_sample(spec)
@@ -208,7 +220,9 @@ class ScanJob:
             check_positive("orbit_radius_nm", self.orbit_radius_nm)
 
 
-def _auto_region(topo: Topography, start: tuple[float, float], half_width_nm: float) -> tuple[float, float, float, float]:
+def _auto_region(
+    topo: Topography, start: tuple[float, float], half_width_nm: float
+) -> tuple[float, float, float, float]:
     x0, x1, y0, y1 = topo.extent_nm
     return (
         max(x0, start[0] - half_width_nm),
@@ -225,14 +239,18 @@ def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gai
     radius = job.orbit_radius_nm if job.orbit_radius_nm is not None else topo.pixel_size_nm
     region = _auto_region(topo, job.start_nm, 10.0 * topo.pixel_size_nm)
     extremum = "min" if job.law == "descend" else "max"
-    rep = auto_gains(surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius)
+    rep = auto_gains(
+        surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius
+    )
     for v in rep.violations:
         # a partly flat region is normal on real images (substrate between features)
         (log.info if v.startswith("Assumption 1 fails on") else log.warning)("auto gains: %s", v)
     return rep.gains, {"gains": "auto", **rep.to_dict()}
 
 
-def run_scan_job(job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = False) -> tuple[ScanResult, MemorySink | None]:
+def run_scan_job(
+    job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = False
+) -> tuple[ScanResult, MemorySink | None]:
     """The ``spm-scan scan`` job: load, design, climb, record.
 
     Parameters
@@ -245,20 +263,39 @@ def run_scan_job(job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = 
         Also keep every row in memory (for figures) and return that sink.
     """
     topo, surface = load_sample(job.sample)
+    if not surface.contains(*job.start_nm):
+        b = surface.bounds_nm
+        raise ConfigError(
+            f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
+            f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
+        )
     gains, gains_info = resolve_gains(job, topo, surface)
     controller = ControllerConfig(
-        law=job.law, gains=gains, speed_nm_s=job.speed_nm_s, dt_s=job.dt_s, estimator_tau_s=job.estimator_tau_s
+        law=job.law,
+        gains=gains,
+        speed_nm_s=job.speed_nm_s,
+        dt_s=job.dt_s,
+        estimator_tau_s=job.estimator_tau_s,
     )
     max_path = job.max_path_nm
     if max_path is None and job.max_time_s is None:
         max_path = 400.0 * 2.0 * math.pi * controller.orbit_radius_nm + 2.0 * max(topo.size_nm)
-    rules = StopRules(max_path_nm=max_path, max_time_s=job.max_time_s, stop_on_lock=job.stop_on_lock)
+    rules = StopRules(
+        max_path_nm=max_path, max_time_s=job.max_time_s, stop_on_lock=job.stop_on_lock
+    )
     planner = ReactivePlanner(
-        ClimbConfig(start_nm=job.start_nm, heading_rad=job.heading_rad, controller=controller, lock=LockConfig())
+        ClimbConfig(
+            start_nm=job.start_nm,
+            heading_rad=job.heading_rad,
+            controller=controller,
+            lock=LockConfig(),
+        )
     )
     plant = replace(job.plant, height_noise_nm=job.noise_nm) if job.noise_nm else job.plant
     if stage is None:
-        stage = DirectStage(surface, dt_s=job.dt_s, config=plant, seed=job.seed, start_nm=job.start_nm)
+        stage = DirectStage(
+            surface, dt_s=job.dt_s, config=plant, seed=job.seed, start_nm=job.start_nm
+        )
     config = {"job": _jsonable(asdict(job)), "rules": asdict(rules), "gains_design": gains_info}
     sinks: list[Sink] = []
     writer = ScanWriter(
@@ -266,7 +303,11 @@ def run_scan_job(job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = 
         config=config,
         instrument=stage.describe(),
         sample=sample_record(topo),
-        controller={"law": job.law, **_flat(controller.to_dict()), "planner": json.dumps(planner.describe())},
+        controller={
+            "law": job.law,
+            **_flat(controller.to_dict()),
+            "planner": json.dumps(planner.describe()),
+        },
         overwrite=job.overwrite,
     )
     sinks.append(writer)

@@ -23,6 +23,7 @@ for the orbit centre), so it is not the reported estimate.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -58,7 +59,12 @@ class LockConfig:
             raise ConfigError(
                 f"lock history_loops: expected an integer > loops ({self.loops}), got {self.history_loops!r}"
             )
-        for name in ("radius_tolerance", "closure_tolerance", "centre_tolerance", "fit_radius_factor"):
+        for name in (
+            "radius_tolerance",
+            "closure_tolerance",
+            "centre_tolerance",
+            "fit_radius_factor",
+        ):
             check_positive(name, getattr(self, name))
 
 
@@ -121,7 +127,13 @@ class LockDetector:
     """
 
     def __init__(
-        self, *, orbit_radius_nm: float, step_nm: float, extremum: str, config: LockConfig, loop_ticks: int
+        self,
+        *,
+        orbit_radius_nm: float,
+        step_nm: float,
+        extremum: str,
+        config: LockConfig,
+        loop_ticks: int,
     ) -> None:
         self.r0 = check_positive("orbit_radius_nm", orbit_radius_nm)
         self.step_nm = step_nm
@@ -157,11 +169,15 @@ class LockDetector:
         r0 = self.r0
         bounds = [*starts.tolist(), h.shape[0] - 1]
         centres = []
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        for a, b in itertools.pairwise(bounds):
             seg = h[a : b + 1]
             fit = fit_circle(seg[:, _X], seg[:, _Y])
             closure = math.hypot(seg[-1, _X] - seg[0, _X], seg[-1, _Y] - seg[0, _Y])
-            if not fit.ok or abs(fit.radius_nm - r0) > cfg.radius_tolerance * r0 or closure > cfg.closure_tolerance * r0:
+            if (
+                not fit.ok
+                or abs(fit.radius_nm - r0) > cfg.radius_tolerance * r0
+                or closure > cfg.closure_tolerance * r0
+            ):
                 return None
             centres.append((fit.x_nm, fit.y_nm, fit.stderr_nm))
         c = np.asarray(centres)
@@ -171,7 +187,9 @@ class LockDetector:
             return None
         orbit = h[starts[0] :]
         circle = fit_circle(orbit[:, _X], orbit[:, _Y])
-        near = np.hypot(h[:, _X] - circle.x_nm, h[:, _Y] - circle.y_nm) <= cfg.fit_radius_factor * r0
+        near = (
+            np.hypot(h[:, _X] - circle.x_nm, h[:, _Y] - circle.y_nm) <= cfg.fit_radius_factor * r0
+        )
         quad = fit_quadratic_extremum(h[near, _X], h[near, _Y], h[near, _Z])
         loop_se = float(np.hypot(c[:, 0].std(), c[:, 1].std())) / math.sqrt(len(c))
         circle_se = max(circle.stderr_nm, loop_se)

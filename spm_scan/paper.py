@@ -12,6 +12,7 @@ outside the disc Omega_M of radius r_M the curvature bound is eta = 1/r_M.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -40,14 +41,30 @@ def paper_field() -> Surface:
 
 
 def climb_paper_field(
-    *, k1: float, k2: float, start: tuple[float, float], heading: float, max_path_nm: float, stop_on_lock: bool
+    *,
+    k1: float,
+    k2: float,
+    start: tuple[float, float],
+    heading: float,
+    max_path_nm: float,
+    stop_on_lock: bool,
 ) -> tuple[np.ndarray, Any]:
     """One noise-free climb on field (26); returns ``(rows, ScanResult)``."""
-    cc = ControllerConfig(law="ascend", gains=Gains(k1_rad_s=k1, k2_s_nm=k2), speed_nm_s=SPEED, dt_s=DT)
+    cc = ControllerConfig(
+        law="ascend", gains=Gains(k1_rad_s=k1, k2_s_nm=k2), speed_nm_s=SPEED, dt_s=DT
+    )
     stage = DirectStage(paper_field(), dt_s=DT, seed=0, start_nm=start)
-    planner = ReactivePlanner(ClimbConfig(start_nm=start, heading_rad=heading, controller=cc, lock=LockConfig()))
+    planner = ReactivePlanner(
+        ClimbConfig(start_nm=start, heading_rad=heading, controller=cc, lock=LockConfig())
+    )
     sink = MemorySink()
-    res = run_scan(planner, stage, StopRules(max_path_nm=max_path_nm, stop_on_lock=stop_on_lock), step_nm=SPEED * DT, sinks=(sink,))
+    res = run_scan(
+        planner,
+        stage,
+        StopRules(max_path_nm=max_path_nm, stop_on_lock=stop_on_lock),
+        step_nm=SPEED * DT,
+        sinks=(sink,),
+    )
     return sink.rows, res
 
 
@@ -71,7 +88,14 @@ def claim_corollary1(quick: bool) -> dict[str, Any]:
     worst = 0.0
     for k1 in k1s:
         for h in headings:
-            rows, _ = climb_paper_field(k1=k1, k2=10.0, start=(12.0, 9.0), heading=float(h), max_path_nm=400.0, stop_on_lock=False)
+            rows, _ = climb_paper_field(
+                k1=k1,
+                k2=10.0,
+                start=(12.0, 9.0),
+                heading=float(h),
+                max_path_nm=400.0,
+                stop_on_lock=False,
+            )
             r = final_orbit_radius(rows)
             worst = max(worst, abs(r * k1 / SPEED - 1.0)) if math.isfinite(r) else math.inf
     return _row(
@@ -91,13 +115,19 @@ def theorem1_gains(r_m: float = 1.0) -> tuple[Gains, float, float]:
 def claim_theorem1(quick: bool) -> dict[str, Any]:
     """Theorem 1: with designed gains the tip reaches Omega_M from every heading, staying in Omega_S."""
     r_m, r_s, r_start = 1.0, 40.0, 25.0
-    gains, sigma, eta = theorem1_gains(r_m)
+    gains, _, eta = theorem1_gains(r_m)
     headings = heading_grid(8 if quick else 16)
     reached = 0
     worst_r = 0.0
     for h in headings:
-        rows, _ = climb_paper_field(k1=gains.k1_rad_s, k2=gains.k2_s_nm, start=(r_start, 0.0), heading=float(h),
-                                    max_path_nm=2000.0, stop_on_lock=True)
+        rows, _ = climb_paper_field(
+            k1=gains.k1_rad_s,
+            k2=gains.k2_s_nm,
+            start=(r_start, 0.0),
+            heading=float(h),
+            max_path_nm=2000.0,
+            stop_on_lock=True,
+        )
         r = np.hypot(rows[:, 3], rows[:, 4])
         reached += bool((r < r_m).any())
         worst_r = max(worst_r, float(r.max()))
@@ -112,7 +142,9 @@ def claim_theorem1(quick: bool) -> dict[str, Any]:
 
 def climb_rate(k1: float, k2: float) -> float:
     """Mean dS/dt (nm/s) while the tip climbs from r = 20 to r = 5 on field (26)."""
-    rows, _ = climb_paper_field(k1=k1, k2=k2, start=(22.0, 0.0), heading=math.pi / 2, max_path_nm=6000.0, stop_on_lock=True)
+    rows, _ = climb_paper_field(
+        k1=k1, k2=k2, start=(22.0, 0.0), heading=math.pi / 2, max_path_nm=6000.0, stop_on_lock=True
+    )
     r = np.hypot(rows[:, 3], rows[:, 4])
     inside = np.flatnonzero(r <= 20.0)
     below = np.flatnonzero(r <= 5.0)
@@ -126,7 +158,7 @@ def claim_corollary2(quick: bool) -> dict[str, Any]:
     """Corollary 2: the climb rate is a decreasing function of K2 (and tends to 1/K2)."""
     k2s = (5.0, 10.0, 20.0) if quick else (5.0, 10.0, 20.0, 40.0, 80.0)
     rates = [climb_rate(5.0, k2) for k2 in k2s]
-    decreasing = all(b < a for a, b in zip(rates[:-1], rates[1:], strict=False)) and all(map(math.isfinite, rates))
+    decreasing = all(b < a for a, b in itertools.pairwise(rates)) and all(map(math.isfinite, rates))
     pairs = ", ".join(f"{k:g}:{v:.4g}" for k, v in zip(k2s, rates, strict=True))
     return _row(
         "Corollary 2: climb rate dS/dt decreasing in K2 (K1=5)",
@@ -143,7 +175,9 @@ def figure3(out_dir: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows, res = climb_paper_field(k1=5.0, k2=40.0, start=(30.0, 20.0), heading=0.5, max_path_nm=4000.0, stop_on_lock=True)
+    rows, _ = climb_paper_field(
+        k1=5.0, k2=40.0, start=(30.0, 20.0), heading=0.5, max_path_nm=4000.0, stop_on_lock=True
+    )
     surf = paper_field()
     gx, gy = surf.grid(0.25, (-40.0, 40.0, -40.0, 40.0))
     m, _, _ = curvatures(surf.derivatives(gx, gy))
@@ -164,7 +198,11 @@ def figure3(out_dir: Path) -> Path:
     return path
 
 
-CLAIMS: tuple[Callable[[bool], dict[str, Any]], ...] = (claim_corollary1, claim_theorem1, claim_corollary2)
+CLAIMS: tuple[Callable[[bool], dict[str, Any]], ...] = (
+    claim_corollary1,
+    claim_theorem1,
+    claim_corollary2,
+)
 
 
 def reproduce_paper(out_dir: str | Path, *, quick: bool = False) -> list[dict[str, Any]]:

@@ -6,8 +6,9 @@
 Every planner has ``advance(stage, n) -> (rows, on_sample, error)``: it runs up to ``n``
 ticks against the stage and returns the recorded rows (``engine.ROW`` layout); ``on_sample``
 is False when the tip left the sample; ``error`` is what the stage raised, if anything,
-after the rows it did answer (the runner records those, then re-raises).  A direct in-process stage is driven by the compiled
-tick loop; any other stage one tick at a time, with the same controller math.
+after the rows it did answer (the runner records those, then re-raises).  A direct
+in-process stage is driven by the compiled tick loop; any other stage one tick at a time,
+with the same controller math.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ class ReactivePlanner:
         c = config.controller
         self.cparams = controller_params(c)
         self.cstate = controller_state(config.start_nm[0], config.start_nm[1], config.heading_rad)
-        self.loop_ticks = max(1, int(round(c.loop_period_s / c.dt_s)))
+        self.loop_ticks = max(1, round(c.loop_period_s / c.dt_s))
         self.detector = LockDetector(
             orbit_radius_nm=c.orbit_radius_nm,
             step_nm=c.speed_nm_s * c.dt_s,
@@ -103,8 +104,16 @@ class ReactivePlanner:
         if isinstance(stage, DirectStage):
             s = stage.surface
             done = climb_direct(
-                self.cstate, self.cparams, stage.state, stage.params, s.kernel, s.data, s.params,
-                stage.noise.take(n), stage.tick, out,
+                self.cstate,
+                self.cparams,
+                stage.state,
+                stage.params,
+                s.kernel,
+                s.data,
+                s.params,
+                stage.noise.take(n),
+                stage.tick,
+                out,
             )
             stage.tick += min(done + 1, n)
         else:

@@ -122,7 +122,12 @@ class ScanResult:
 
 
 def run_scan(
-    planner: Planner, stage: Stage, rules: StopRules, *, step_nm: float, sinks: tuple[Sink, ...] = ()
+    planner: Planner,
+    stage: Stage,
+    rules: StopRules,
+    *,
+    step_nm: float,
+    sinks: tuple[Sink, ...] = (),
 ) -> ScanResult:
     """Drive ``planner`` on ``stage`` until a stop rule fires; park; close the sinks.
 
@@ -153,7 +158,10 @@ def run_scan(
         while True:
             n = min(planner.block_ticks, budget - ticks)
             if n <= 0:
-                stop, reason = "budget", f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * stage.dt_s:.6g} s"
+                stop, reason = (
+                    "budget",
+                    f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * stage.dt_s:.6g} s",
+                )
                 status = "success"
                 break
             rows, on_sample, error = planner.advance(stage, n)
@@ -172,7 +180,9 @@ def run_scan(
             if planner.lock is not None and rules.stop_on_lock:
                 lk = planner.lock
                 stop, status = "lock", "success"
-                reason = f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
+                reason = (
+                    f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
+                )
                 break
     except KeyboardInterrupt:
         status, stop, reason = "abort", "interrupted", "interrupted by the user (Ctrl-C)"
@@ -194,5 +204,11 @@ def run_scan(
     if planner.lock is not None and stop != "lock":
         reason += f"; locked on ({planner.lock.x_nm:.6g}, {planner.lock.y_nm:.6g}) nm"
     return ScanResult(
-        samples=ticks, path_nm=ticks * step_nm, time_s=t_s, exit_status=status, stop=stop, reason=reason, lock=planner.lock
+        samples=ticks,
+        path_nm=ticks * step_nm,
+        time_s=t_s,
+        exit_status=status,
+        stop=stop,
+        reason=reason,
+        lock=planner.lock,
     )

@@ -59,7 +59,9 @@ def pixel_to_xy(
     ``x = x0 + (col + 0.5) * px``, ``y = y0 + (row + 0.5) * px``.
     """
     x0, y0 = origin_nm
-    return x0 + (np.asarray(col) + 0.5) * pixel_size_nm, y0 + (np.asarray(row) + 0.5) * pixel_size_nm
+    return x0 + (np.asarray(col) + 0.5) * pixel_size_nm, y0 + (
+        np.asarray(row) + 0.5
+    ) * pixel_size_nm
 
 
 def xy_to_pixel(
@@ -70,7 +72,9 @@ def xy_to_pixel(
 ) -> tuple[Any, Any]:
     """Fractional pixel ``(row, col)`` of physical point ``(x_nm, y_nm)``; inverse of :func:`pixel_to_xy`."""
     x0, y0 = origin_nm
-    return (np.asarray(y_nm) - y0) / pixel_size_nm - 0.5, (np.asarray(x_nm) - x0) / pixel_size_nm - 0.5
+    return (np.asarray(y_nm) - y0) / pixel_size_nm - 0.5, (
+        np.asarray(x_nm) - x0
+    ) / pixel_size_nm - 0.5
 
 
 # --------------------------------------------------------------------------------------
@@ -97,7 +101,9 @@ def _bspline_weights(t: float, w: np.ndarray, dw: np.ndarray, ddw: np.ndarray) -
 
 
 @njit(cache=True)
-def image_kernel(data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray) -> bool:
+def image_kernel(
+    data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray
+) -> bool:
     """Bicubic B-spline height and derivatives at one point.
 
     ``data`` holds the B-spline coefficients padded by 2 on each side (mirror);
@@ -159,7 +165,9 @@ PROFILE_GAUSSIAN = 2  # f = a * exp(-r^2 / (2 w^2))
 
 
 @njit(cache=True)
-def radial_kernel(data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray) -> bool:
+def radial_kernel(
+    data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray
+) -> bool:
     """Radial field and derivatives at one point.
 
     ``params = [cx_nm, cy_nm, profile, a, w, half_width_nm]``; the domain is the square of
@@ -208,7 +216,9 @@ def radial_kernel(data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float
 
 
 @njit(cache=True)
-def _evaluate_many(kernel: Any, data: np.ndarray, params: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _evaluate_many(
+    kernel: Any, data: np.ndarray, params: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> np.ndarray:
     n = x.size
     res = np.full((6, n), np.nan)
     buf = np.empty(6)
@@ -268,7 +278,9 @@ class Surface:
         y = np.asarray(y_nm)
         return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
 
-    def grid(self, step_nm: float, region_nm: tuple[float, float, float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def grid(
+        self, step_nm: float, region_nm: tuple[float, float, float, float] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Meshgrid ``(X, Y)`` of spacing ``step_nm`` over ``region_nm`` (default: the domain)."""
         x0, x1, y0, y1 = region_nm if region_nm is not None else self.bounds_nm
         xs = np.arange(x0, x1 + 0.5 * step_nm, step_nm)
@@ -281,7 +293,9 @@ def image_surface(topography: Topography) -> Surface:
     h = np.asarray(topography.height_nm, dtype=float)
     ny, nx = h.shape
     if nx < 4 or ny < 4:
-        raise ConfigError(f"surface: an image needs at least 4x4 pixels for a cubic spline, got {ny}x{nx}")
+        raise ConfigError(
+            f"surface: an image needs at least 4x4 pixels for a cubic spline, got {ny}x{nx}"
+        )
     coeffs = ndimage.spline_filter(h, order=3, mode="mirror")
     padded = np.pad(coeffs, 2, mode="reflect")
     px = float(topography.pixel_size_nm)
@@ -317,7 +331,8 @@ def RadialSurface(
     if profile not in _PROFILES:
         raise ConfigError(f"profile: expected one of {sorted(_PROFILES)}, got {profile!r}")
     params = np.array(
-        [centre_nm[0], centre_nm[1], _PROFILES[profile], amplitude_nm, width_nm, half_width_nm], dtype=float
+        [centre_nm[0], centre_nm[1], _PROFILES[profile], amplitude_nm, width_nm, half_width_nm],
+        dtype=float,
     )
     cx, cy = centre_nm
     return Surface(
@@ -426,7 +441,9 @@ def estimate_field_bounds(
         d = -d
     ok = np.isfinite(d[0])
     if not ok.any():
-        raise ConfigError(f"region: {region_nm} lies outside the surface's domain {surface.bounds_nm}")
+        raise ConfigError(
+            f"region: {region_nm} lies outside the surface's domain {surface.bounds_nm}"
+        )
     k = np.nanargmax(np.where(ok, d[0], -np.inf))
     cx, cy = gx.flat[k], gy.flat[k]
     rad = excluded_radius_nm if excluded_radius_nm is not None else 0.05 * size

@@ -47,8 +47,15 @@ class Extremum:
     kind: str
 
 
-def refine_extremum(surface: Surface, x_nm: float, y_nm: float, *, kind: str = "max", max_step_nm: float | None = None,
-                    iterations: int = 50) -> tuple[float, float, bool]:
+def refine_extremum(
+    surface: Surface,
+    x_nm: float,
+    y_nm: float,
+    *,
+    kind: str = "max",
+    max_step_nm: float | None = None,
+    iterations: int = 50,
+) -> tuple[float, float, bool]:
     """Newton refinement of a stationary point of the surface from ``(x, y)``.
 
     Steps are capped at ``max_step_nm`` (default: a tenth of the surface's span) and must
@@ -117,7 +124,9 @@ def prominent_extrema(
         if min(i, j, ny - 1 - i, nx - 1 - j) < border_px:
             continue
         x0, y0 = pixel_to_xy(i, j, topo.pixel_size_nm, topo.origin_nm)
-        x, y, ok = refine_extremum(surface, float(x0), float(y0), kind=kind, max_step_nm=topo.pixel_size_nm)
+        x, y, ok = refine_extremum(
+            surface, float(x0), float(y0), kind=kind, max_step_nm=topo.pixel_size_nm
+        )
         if not ok or math.hypot(x - x0, y - y0) > 2 * topo.pixel_size_nm:
             continue
         z = float(surface.height_nm(np.array([x]), np.array([y]))[0])

@@ -13,14 +13,18 @@ from spm_scan.topography import Topography
 PARTICLES_PX = ((20.3, 22.6, 40.0, 2.2), (44.7, 18.2, 25.0, 2.6), (30.1, 47.4, 60.0, 3.0))
 
 
-def particle_image(n: int = 64, pixel_nm: float = 10.0, noise_nm: float = 0.0, seed: int = 0) -> Topography:
+def particle_image(
+    n: int = 64, pixel_nm: float = 10.0, noise_nm: float = 0.0, seed: int = 0
+) -> Topography:
     """Gaussian particles (row, col, height nm, sigma px) on a flat substrate."""
     ii, jj = np.mgrid[0:n, 0:n].astype(float)
     h = np.zeros((n, n))
     for r, c, a, s in PARTICLES_PX:
         h += a * np.exp(-((ii - r) ** 2 + (jj - c) ** 2) / (2 * s * s))
     h += np.random.default_rng(seed).normal(0, noise_nm, h.shape) if noise_nm else 0.0
-    return Topography(height_nm=h, pixel_size_nm=pixel_nm, metadata=MappingProxyType({"source": "synthetic"}))
+    return Topography(
+        height_nm=h, pixel_size_nm=pixel_nm, metadata=MappingProxyType({"source": "synthetic"})
+    )
 
 
 @pytest.fixture(scope="session")

@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -65,7 +66,7 @@ def hub(hub_factory: Callable[..., CanHub]) -> CanHub:
 def bus_factory() -> Iterator[Callable[..., can.BusABC]]:
     buses: list[can.BusABC] = []
 
-    def make(port: int, channel: str = "vcan0", **kwargs: object) -> can.BusABC:
+    def make(port: int, channel: str = "vcan0", **kwargs: Any) -> can.BusABC:
         bus = can.Bus(
             interface="socketcand", host="127.0.0.1", port=port, channel=channel, **kwargs
         )
@@ -624,11 +625,12 @@ def _start_hub_process(*args: str) -> tuple[subprocess.Popen[str], int]:
         stderr=subprocess.PIPE,
         text=True,
     )
+    assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], 20.0)
     if not ready:
         proc.kill()
         raise AssertionError("hub process printed nothing within 20 s")
-    line = proc.stdout.readline()  # type: ignore[union-attr]
+    line = proc.stdout.readline()
     m = re.fullmatch(r"listening on 127\.0\.0\.1:(\d+)\n", line)
     if m is None:
         proc.kill()

@@ -35,7 +35,9 @@ class PerTick:
 
 def _setup(noise: float = 0.3):
     surf = RadialSurface("gaussian", amplitude_nm=50.0, width_nm=30.0, half_width_nm=200.0)
-    cc = ControllerConfig(gains=Gains(k1_rad_s=20.0, k2_s_nm=0.05), speed_nm_s=200.0, dt_s=1e-3, estimator_tau_s=2e-3)
+    cc = ControllerConfig(
+        gains=Gains(k1_rad_s=20.0, k2_s_nm=0.05), speed_nm_s=200.0, dt_s=1e-3, estimator_tau_s=2e-3
+    )
     plant = PlantConfig(height_noise_nm=noise, sensor_noise_nm=0.1)
     return surf, cc, plant
 
@@ -54,7 +56,18 @@ def test_compiled_and_per_tick_paths_are_bit_identical():
             assert err is None
         else:
             s = stage.surface
-            done = climb_direct(cs, cp, stage.state, stage.params, s.kernel, s.data, s.params, stage.noise.take(n), 0, out)
+            done = climb_direct(
+                cs,
+                cp,
+                stage.state,
+                stage.params,
+                s.kernel,
+                s.data,
+                s.params,
+                stage.noise.take(n),
+                0,
+                out,
+            )
         assert done == n
         rows.append(out)
     np.testing.assert_array_equal(rows[0], rows[1])
@@ -67,7 +80,18 @@ def test_climb_rises_and_heading_follows_law():
     cp = controller_params(cc)
     out = np.empty((3000, 8))
     s = stage.surface
-    climb_direct(cs, cp, stage.state, stage.params, s.kernel, s.data, s.params, stage.noise.take(3000), 0, out)
+    climb_direct(
+        cs,
+        cp,
+        stage.state,
+        stage.params,
+        s.kernel,
+        s.data,
+        s.params,
+        stage.noise.take(3000),
+        0,
+        out,
+    )
     # the height rises from the seed (ascend)
     assert out[-1, 5] > out[0, 5] + 20.0
     # heading increments are omega*dt with omega = K1 (1 - K2 dS/dt) of the recorded estimate
@@ -81,13 +105,25 @@ def test_climb_rises_and_heading_follows_law():
 
 def test_leaving_the_sample_stops_the_block():
     surf = RadialSurface("cone", half_width_nm=10.0)
-    cc = ControllerConfig(law="descend", gains=Gains(k1_rad_s=0.001, k2_s_nm=1e-6), speed_nm_s=1000.0, dt_s=1e-3)
+    cc = ControllerConfig(
+        law="descend", gains=Gains(k1_rad_s=0.001, k2_s_nm=1e-6), speed_nm_s=1000.0, dt_s=1e-3
+    )
     stage = DirectStage(surf, dt_s=cc.dt_s, seed=0)
     cs = controller_state(0.0, 0.0, 0.0)
     out = np.empty((100, 8))
     s = stage.surface
-    done = climb_direct(cs, controller_params(cc), stage.state, stage.params, s.kernel, s.data, s.params,
-                        stage.noise.take(100), 0, out)
+    done = climb_direct(
+        cs,
+        controller_params(cc),
+        stage.state,
+        stage.params,
+        s.kernel,
+        s.data,
+        s.params,
+        stage.noise.take(100),
+        0,
+        out,
+    )
     # 1 nm per tick straight along +x: x = 0..10 nm is on the sample, x = 11 nm is not
     assert done == 11
     assert math.isclose(out[done - 1, 1], 10.0, rel_tol=1e-6)

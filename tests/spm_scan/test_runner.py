@@ -26,7 +26,13 @@ def _planner(start=(60.0, -40.0)):
 def test_stops_on_lock_near_the_maximum_and_parks():
     stage = DirectStage(SURF, dt_s=CC.dt_s, seed=0)
     sink = MemorySink()
-    res = run_scan(_planner(), stage, StopRules(max_path_nm=1e5), step_nm=CC.speed_nm_s * CC.dt_s, sinks=(sink,))
+    res = run_scan(
+        _planner(),
+        stage,
+        StopRules(max_path_nm=1e5),
+        step_nm=CC.speed_nm_s * CC.dt_s,
+        sinks=(sink,),
+    )
     assert res.stop == "lock" and res.exit_status == "success"
     assert stage.parked
     assert sink.exit_status == "success" and sink.lock is not None
@@ -38,7 +44,13 @@ def test_stops_on_lock_near_the_maximum_and_parks():
 def test_path_budget_is_exact():
     stage = DirectStage(SURF, dt_s=CC.dt_s, seed=0)
     sink = MemorySink()
-    res = run_scan(_planner(), stage, StopRules(max_path_nm=100.0, stop_on_lock=False), step_nm=0.2, sinks=(sink,))
+    res = run_scan(
+        _planner(),
+        stage,
+        StopRules(max_path_nm=100.0, stop_on_lock=False),
+        step_nm=0.2,
+        sinks=(sink,),
+    )
     assert res.stop == "budget"
     assert res.samples == 500 and math.isclose(res.path_nm, 100.0)
     assert sink.rows.shape[0] == 500
@@ -91,7 +103,8 @@ class FailingStage:
 
 
 @pytest.mark.parametrize(
-    ("exc", "status"), [(InstrumentTimeout("node 1 silent"), "fail"), (KeyboardInterrupt(), "abort")]
+    ("exc", "status"),
+    [(InstrumentTimeout("node 1 silent"), "fail"), (KeyboardInterrupt(), "abort")],
 )
 def test_errors_park_and_close_sinks_with_status(exc, status):
     stage = FailingStage(100, exc)
