@@ -532,19 +532,22 @@ class CanHub:
                 timeout = max(0.0, self._timers[0][0] - time.monotonic())
             for key, mask in sel.select(timeout):
                 data = key.data
-                if data == "listen":
+                if isinstance(data, _Client):
+                    try:
+                        if mask & read_ev and not data.closed:
+                            self._on_readable(data)
+                        if mask & write_ev and not data.closed:
+                            self._flush(data)
+                    except Exception:  # a bug must cost one client, not the bus
+                        log.exception("can hub: internal error serving %s", data.peer)
+                        self._close(data)
+                elif data == "listen":
                     self._accept()
-                elif data == "wake":
+                else:  # "wake"
                     try:
                         key.fileobj.recv(4096)  # type: ignore[union-attr]
                     except OSError:
                         pass
-                else:
-                    client: _Client = data
-                    if mask & read_ev and not client.closed:
-                        self._on_readable(client)
-                    if mask & write_ev and not client.closed:
-                        self._flush(client)
             if self._timers:
                 self._run_timers()
             if self._dirty:
@@ -573,7 +576,10 @@ class CanHub:
         timers = self._timers
         while timers and timers[0][0] <= now:
             _, _, fn = heapq.heappop(timers)
-            fn()
+            try:
+                fn()
+            except Exception:
+                log.exception("can hub: internal error in a timer")
 
     def _accept(self) -> None:
         assert self._lsock is not None and self._sel is not None
@@ -671,7 +677,7 @@ class CanHub:
     def _handle_line(self, c: _Client, line: bytes) -> None:
         text = line.decode("ascii")
         if len(text) < 5 or not text.startswith("< ") or not text.endswith(" >") or "<" in text[1:]:
-            self._reject(c, "syntax: a message is '< command args >'")
+            self._reject(c, "syntax: malformed message")
             return
         tokens = text[2:-2].split()
         if not tokens:
@@ -690,7 +696,7 @@ class CanHub:
         elif cmd == "rawmode":
             self._on_rawmode(c, tokens)
         elif cmd == "send":
-            self._reject(c, "not in raw mode: send '< open BUS >' then '< rawmode >'")
+            self._reject(c, "not in raw mode: open a bus, then rawmode")
         elif cmd in _UNSUPPORTED:
             self._reject(c, f"unsupported command {cmd}: this hub implements raw mode only")
         else:
@@ -713,7 +719,7 @@ class CanHub:
             self._reject(c, "syntax: rawmode takes no arguments")
             return
         if c.state is _State.HANDSHAKE:
-            self._reject(c, "no bus open: send '< open BUS >' first")
+            self._reject(c, "no bus open: open a bus first")
             return
         if c.state is _State.RAW:
             self._queue(c, b"< ok >")
@@ -737,7 +743,7 @@ class CanHub:
 
     def _on_send(self, c: _Client, tokens: list[str]) -> None:
         if len(tokens) < 3:
-            self._reject(c, "syntax: expected '< send ID DLC B0 ... >'")
+            self._reject(c, "syntax: expected send ID DLC B0 ...")
             return
         id_tok, dlc_tok = tokens[1], tokens[2]
         if _STD_ID.fullmatch(id_tok):

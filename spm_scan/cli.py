@@ -173,12 +173,18 @@ def _cmd_scan(a: argparse.Namespace) -> int:
 def _cmd_gains(a: argparse.Namespace) -> int:
     from spm_scan.jobs import gains_report
 
+    from spm_scan.control import Gains
+
+    if (a.k1 is None) != (a.k2 is None):
+        raise ConfigError("gains: give both --k1 and --k2 to check gains, or neither to design them")
+    given = Gains(k1_rad_s=a.k1, k2_s_nm=a.k2) if a.k1 is not None else None
     x0, y0, x1, y1 = a.region
     rep = gains_report(
         _sample_spec(a),
         (x0, y0, x1, y1),
         speed_nm_s=a.speed_nm_s,
         extremum="min" if a.law == "descend" else "max",
+        given=given,
     )
     d = rep.to_dict()
     if a.json:
@@ -190,10 +196,11 @@ def _cmd_gains(a: argparse.Namespace) -> int:
     )
     print(f"sigma (grad >=)   {d['sigma']:.4g} nm/nm   (5% quantile of |grad S|)")
     print(f"eta (curv <=)     {d['eta_per_nm']:.4g} 1/nm   (95% quantile of |kappa_S|, |kappa_Q|)")
-    print(f"flat (<{rep.bounds.flat_slope:g})       {100 * d['flat_fraction']:.1f}% of the region")
+    print(f"{'flat':<18}{100 * d['flat_fraction']:.1f}% of the region (slope < {rep.bounds.flat_slope:.3g})")
     print(f"speed V           {d['speed_nm_s']:.4g} nm/s")
-    print(f"K1                {d['k1_rad_s']:.4g} rad/s  (Theorem 1: >= Theta*sqrt(2)*V*eta)")
-    print(f"K2                {d['k2_s_nm']:.4g} s/nm   (Theorem 1: >= (1 + V*eta/K1)/(V*sigma))")
+    what = "given" if given is not None else "designed"
+    print(f"{'K1 (' + what + ')':<18}{d['k1_rad_s']:.4g} rad/s  (Theorem 1: >= Theta*sqrt(2)*V*eta)")
+    print(f"{'K2 (' + what + ')':<18}{d['k2_s_nm']:.4g} s/nm   (Theorem 1: >= (1 + V*eta/K1)/(V*sigma))")
     print(f"orbit radius V/K1 {d['orbit_radius_nm']:.4g} nm")
     if d["violations"]:
         print("assumptions that fail:")
@@ -333,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
     )
     p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
+    p.add_argument("--k1", type=_positive, metavar="RAD_S", help="check these gains instead of designing (with --k2)")
+    p.add_argument("--k2", type=_positive, metavar="S_NM", help="check these gains instead of designing (with --k1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_gains)
 

@@ -90,22 +90,22 @@ class Gains:
         K2, s/nm (the trapping region regulates dS/dt toward ``1 / K2``).
     theta1, theta2 : float
         Proposition 1's factors for the moving-source law (1 for the plain law).
-    gradient_nm_nm : float
-        Known gradient magnitude M for law (25), nm/nm (0: unused).
+    known_slope : float
+        Known gradient magnitude M (a slope, nm/nm) for law (25) (0: unused).
     """
 
     k1_rad_s: float
     k2_s_nm: float
     theta1: float = 1.0
     theta2: float = 1.0
-    gradient_nm_nm: float = 0.0
+    known_slope: float = 0.0
 
     def __post_init__(self) -> None:
         check_positive("k1_rad_s", self.k1_rad_s)
         check_positive("k2_s_nm", self.k2_s_nm)
         check_positive("theta1", self.theta1)
         check_positive("theta2", self.theta2)
-        check_positive("gradient_nm_nm", self.gradient_nm_nm, allow_zero=True)
+        check_positive("known_slope", self.known_slope, allow_zero=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,8 +138,8 @@ class ControllerConfig:
         check_positive("speed_nm_s", self.speed_nm_s)
         check_positive("dt_s", self.dt_s)
         check_positive("estimator_tau_s", self.estimator_tau_s, allow_zero=True)
-        if self.law == "known-gradient" and self.gains.gradient_nm_nm <= 0:
-            raise ConfigError("gradient_nm_nm: the known-gradient law (25) needs M > 0, got 0")
+        if self.law == "known-gradient" and self.gains.known_slope <= 0:
+            raise ConfigError("known_slope: the known-gradient law (25) needs M > 0, got 0")
         # the unicycle must turn well below the control rate, else the discrete loop aliases
         turn = self.gains.k1_rad_s * self.gains.theta1 * self.dt_s
         if turn > 0.5:
@@ -165,7 +165,13 @@ class ControllerConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         a, b, s = self.coefficients()
-        d.update(a_rad_s=a, b_s_nm=b, sign=s, orbit_radius_nm=self.orbit_radius_nm)
+        d.update(
+            a_rad_s=a,
+            b_s_nm=b,
+            sign=s,
+            orbit_radius_nm=self.orbit_radius_nm,
+            estimator="first-order low-pass (time constant estimator_tau_s) of the finite difference",
+        )
         return d
 
 
@@ -183,7 +189,7 @@ def law_coefficients(law: str, gains: Gains, speed_nm_s: float) -> tuple[float, 
     if law == "track":
         return gains.k1_rad_s * gains.theta1, gains.k2_s_nm * gains.theta2, 1.0
     if law == "known-gradient":
-        return gains.k1_rad_s, 1.0 / (speed_nm_s * gains.gradient_nm_nm), 1.0
+        return gains.k1_rad_s, 1.0 / (speed_nm_s * gains.known_slope), 1.0
     raise ConfigError(f"law: expected one of {', '.join(LAWS)}, got {law!r}")
 
 

@@ -149,10 +149,16 @@ def gains_report(
     *,
     speed_nm_s: float,
     extremum: str = "max",
+    given: Gains | None = None,
 ) -> GainsReport:
-    """The ``spm-scan gains`` job."""
+    """The ``spm-scan gains`` job: design gains, or check ``given`` gains, over a region."""
     _, surface = load_sample(spec)
-    return auto_gains(surface, region_nm, speed_nm_s=speed_nm_s, extremum=extremum)
+    rep = auto_gains(surface, region_nm, speed_nm_s=speed_nm_s, extremum=extremum)
+    if given is None:
+        return rep
+    b = rep.bounds
+    chk = check_gains(given, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction)
+    return GainsReport(bounds=b, gains=given, speed_nm_s=speed_nm_s, violations=chk.violations)
 
 
 @dataclass(frozen=True, kw_only=True)
