@@ -150,6 +150,54 @@ def codec_us() -> dict[str, float]:
     }
 
 
+HUB_TARGET = 2_000
+
+HUB_NODE = """
+import json, sys
+from instruments.can import open_bus
+from instruments.node import serve
+from spm_scan.surface import RadialSurface
+a = json.loads(sys.argv[1])
+bus = open_bus("socketcand", "vcan0", {"host": "127.0.0.1", "port": a["port"]})
+print("ready", flush=True)
+serve(bus, RadialSurface("gaussian", amplitude_nm=6.0, width_nm=30.0, half_width_nm=1e6), dt_s=1e-4)
+bus.shutdown()
+"""
+
+
+def hub_cycles(n: int, repeat: int) -> list[float]:
+    """Lock-step cycles/s with the node in another process, through our socketcand hub."""
+    import json
+    import subprocess
+    import sys
+
+    from instruments.can import open_bus
+    from instruments.hub import CanHub
+
+    with CanHub() as hub:
+        host, port = hub.address
+        proc = subprocess.Popen([sys.executable, "-c", HUB_NODE, json.dumps({"port": port})],
+                                stdout=subprocess.PIPE, text=True)
+        try:
+            assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+            bus = open_bus("socketcand", "vcan0", {"host": host, "port": port})
+            stage = CanStage(bus, dt_s=1e-4, timeout_s=2.0)
+            stage.enable("lockstep")
+            pts = _setpoints(n)
+            rates = []
+            for _ in range(repeat):
+                t = time.perf_counter()
+                for x, y in pts:
+                    stage.step(x, y)
+                rates.append(n / (time.perf_counter() - t))
+            stage.park()
+            bus.shutdown()
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+    return rates
+
+
 def _summary(name: str, rates: list[float]) -> float:
     best, med = max(rates), statistics.median(rates)
     print(f"{name:<44s} best {best:10,.0f}/s   median {med:10,.0f}/s")
@@ -196,6 +244,15 @@ def main() -> None:
         f"median {med / TARGET:.2f}x"
     )
     print(f"ratio to the bare virtual ping-pong:         best {best / raw:.2f}x")
+    print()
+    hub_rates = hub_cycles(max(2000, args.cycles // 4), args.repeat)
+    hbest = _summary("CanStage <-> hub <-> node process, lock-step", hub_rates)
+    hmed = statistics.median(hub_rates)
+    print(
+        f"hub: ratio to the 1 Mbit/s ceiling (3-frame cycles): best {hbest / ceiling:.2f}x, "
+        f"median {hmed / ceiling:.2f}x; to the target {HUB_TARGET:,}/s: best {hbest / HUB_TARGET:.2f}x, "
+        f"median {hmed / HUB_TARGET:.2f}x"
+    )
     if args.profile:
         can_cycles(args.cycles, profile=True)
 

@@ -25,8 +25,8 @@ import pytest
 if __name__ == "__main__":  # run as a script from a checkout: make the packages importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from reconstruction.grid import METHODS, GridSpec, reconstruct  # noqa: E402
-from reconstruction.metrics import rmse  # noqa: E402
+from reconstruction.grid import METHODS, GridSpec, reconstruct
+from reconstruction.metrics import rmse
 
 pytestmark = pytest.mark.benchmark
 

@@ -26,10 +26,11 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import sys
 import time
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, NoReturn
 
 import can
 
@@ -94,7 +95,9 @@ def open_bus(
     config : dict or None
         Further keyword arguments of the interface (``host``/``port`` for socketcand,
         ``bitrate``, ``receive_own_messages`` ...).  For socketcand the optional key
-        ``connect_timeout_s`` (default 2) bounds a quick reachability probe of host:port.
+        ``connect_timeout_s`` (default 2) bounds a quick reachability probe of host:port
+        (python-can's client would retry for 10 s), and ``tcp_tune`` defaults to True
+        (TCP_NODELAY: 20 -> ~5,000 lock-step cycles/s on loopback; not on Windows).
 
     Returns
     -------
@@ -119,6 +122,9 @@ def open_bus(
                 f"got {sorted(kwargs)}"
             )
         _probe_tcp(kwargs["host"], kwargs["port"], timeout_s)
+        # TCP_NODELAY/QUICKACK: without them Nagle + delayed ACKs cap a lock-step loop at
+        # ~20 cycles/s on loopback (measured); python-can offers them off Windows only
+        kwargs.setdefault("tcp_tune", sys.platform != "win32")
     try:
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except can.CanInterfaceNotImplementedError as exc:
@@ -154,6 +160,13 @@ class CanStage:
     The constructor does not talk to the node: call :meth:`enable` (handshake, timing mode)
     before the first :meth:`step`.  A set-point sent to a node that is not enabled is
     answered by a Fault frame, raised here as :class:`InstrumentFault`.
+
+    Statistics (:attr:`stats`, also in :meth:`describe`): ``stale``, ``duplicate``, ``lost``
+    as above, ``faults``, ``error_frames``, ``heartbeats``/``heartbeats_missed`` (gaps in the
+    Status counter), ``foreign`` (frames of other nodes or kinds).  In real-time mode the node
+    repeats its read-backs every period until the next set-point arrives, so ``duplicate``
+    grows there by design; in lock-step mode any nonzero stale/duplicate count is a transport
+    anomaly.
 
     Parameters
     ----------
@@ -203,6 +216,7 @@ class CanStage:
         self._tick: int | None = None  # node tick, unwrapped
         self._parked = False
         self._closed = False
+        self._silent = False  # the node missed a deadline: park without awaiting its answer
         self.last_status: Status | None = None
         self._last_status_t: float | None = None
         self.stats: dict[str, int] = {
@@ -315,7 +329,7 @@ class CanStage:
             if msg is None:
                 continue
             if writer is not None:
-                writer.on_message_received(msg)
+                self._log_frame(msg)
             aid = msg.arbitration_id
             if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
                 self._odd_frame(msg, f"waiting for set-point {c}")
@@ -380,6 +394,9 @@ class CanStage:
         try:
             self._send_command(CommandCode.PARK)
             k = self._send_command(CommandCode.DISABLE)
+            if self._silent:  # a node that missed a deadline gets no second one to wait for
+                log.info("node %d: park sent to a silent node; not waiting for its answer", self._node_id)
+                return
             st = self._await_ack(k, CommandCode.DISABLE)
             log.info("node %d: parked (%s)", self._node_id, st.as_dict())
         except Exception as exc:  # the safe-state path never raises (see docstring)
@@ -448,6 +465,7 @@ class CanStage:
         if st.state != State.ENABLED:
             raise InstrumentFault(f"node {self._node_id}: not enabled; status {st.as_dict()}")
         self._parked = False
+        self._silent = False
         self._tick = st.tick
         log.info("node %d: enabled (%s)", self._node_id, st.as_dict())
         return st
@@ -555,7 +573,7 @@ class CanStage:
         self._last_status_t = time.monotonic()
         self.stats["heartbeats"] += 1
 
-    def _raise_fault(self, f: Fault, when: str) -> None:
+    def _raise_fault(self, f: Fault, when: str) -> NoReturn:
         self.stats["faults"] += 1
         err = InstrumentFault(f"node {self._node_id}: {f.describe()} {when}")
         err.fault = f  # type: ignore[attr-defined]
@@ -574,8 +592,9 @@ class CanStage:
 
     def _lost(
         self, c: int, t0: float, pos: PositionReadback | None, hgt: HeightReadback | None
-    ) -> None:
+    ) -> NoReturn:
         self.stats["lost"] += 1
+        self._silent = True
         missing = [n for n, v in (("PositionReadback", pos), ("HeightReadback", hgt)) if v is None]
         hb = self.heartbeat_age_s
         hb_txt = f"last heartbeat {hb:.3f} s ago" if hb is not None else "no heartbeat seen"
@@ -594,7 +613,7 @@ class CanStage:
                 f"{getattr(self._bus, 'channel_info', self._bus)}: {exc}"
             ) from exc
         if self._writer is not None:
-            self._writer.on_message_received(msg)
+            self._log_frame(msg)
 
     def _recv(self, timeout_s: float) -> can.Message | None:
         try:
@@ -602,8 +621,18 @@ class CanStage:
         except (can.CanError, OSError, ValueError) as exc:
             raise InstrumentError(f"node {self._node_id}: bus receive failed: {exc}") from exc
         if msg is not None and self._writer is not None:
-            self._writer.on_message_received(msg)
+            self._log_frame(msg)
         return msg
+
+    def _log_frame(self, msg: can.Message) -> None:
+        w = self._writer
+        if w is None:
+            return
+        try:
+            w.on_message_received(msg)
+        except (OSError, ValueError) as exc:  # a full disk must not stop the stage
+            log.error("CAN log %s: write failed (%s); logging stops", self._can_log, exc)
+            self._close_log()
 
     def _close_log(self) -> None:
         w, self._writer = self._writer, None

@@ -50,7 +50,7 @@ from instruments.protocol import (
     Status,
 )
 from instruments.sim import N_NOISE, PlantConfig, plant_arrays, plant_step
-from spm_scan.errors import ProtocolError, check_finite, check_positive
+from spm_scan.errors import ConfigError, ProtocolError, check_finite, check_positive
 from spm_scan.surface import Surface
 
 __all__ = ["SimulatedStageNode", "serve"]
@@ -242,7 +242,20 @@ class SimulatedStageNode:
         """Make the node report a fault (thread-safe; executed by the node's loop).
 
         With ``latch`` the node enters the fault state until a Command reset.
+
+        Parameters
+        ----------
+        code : int
+            Fault code, 0..255 (see :class:`~instruments.protocol.FaultCode`).
+        detail : int
+            Code-specific detail, a signed 32-bit integer.
+        latch : bool
+            Enter the fault state.
         """
+        if not (isinstance(code, int) and 0 <= code <= 255):
+            raise ConfigError(f"code: expected an integer 0..255, got {code!r}")
+        if not (isinstance(detail, int) and -(2**31) <= detail < 2**31):
+            raise ConfigError(f"detail: expected a signed 32-bit integer, got {detail!r}")
         self._pending.append((int(code), int(detail), bool(latch)))
 
     def describe(self) -> dict[str, Any]:

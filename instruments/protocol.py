@@ -35,6 +35,7 @@ arithmetic and range rule; the tests check both agree bit for bit.  Either raise
 from __future__ import annotations
 
 import math
+import numbers
 from enum import IntEnum
 from importlib import resources
 from typing import Any, NamedTuple
@@ -296,11 +297,8 @@ def _range_error(message: str, signal: str, value: Any) -> ProtocolError:
 
 def _type_error(message: str, frame: Any) -> ProtocolError:
     for name, value in zip(frame._fields, frame, strict=True):
-        if not isinstance(value, int | float):
-            try:
-                float(value)
-            except (TypeError, ValueError):
-                return ProtocolError(f"{message}.{name}: expected a number, got {value!r}")
+        if not isinstance(value, numbers.Real):
+            return ProtocolError(f"{message}.{name}: expected a number, got {value!r}")
     return ProtocolError(f"{message}: cannot encode {frame!r}")
 
 
@@ -430,7 +428,7 @@ def reference_encode(frame: Frame) -> bytes:
     except (cantools.database.EncodeError, ValueError, OverflowError, TypeError, KeyError) as exc:
         for sig in DATABASE.get_message_by_name(name).signals:
             v = values.get(sig.name)
-            if not isinstance(v, int | float):
+            if not isinstance(v, numbers.Real):
                 raise ProtocolError(f"{name}.{sig.name}: expected a number, got {v!r}") from exc
             tol = abs(sig.conversion.scale) * 1e-6
             if not (math.isfinite(v) and sig.minimum - tol <= v <= sig.maximum + tol):

@@ -528,8 +528,7 @@ def _plan_blocks(
     )
 
 
-def _chunks(n: int, size: int) -> list[slice]:
-    return [slice(s, min(s + size, n)) for s in range(0, n, size)]
+_CHUNK_PIXELS = 8192  # pixels per batched step (bounds temporary memory, keeps it in cache)
 
 
 def _pixel_chunks(block: np.ndarray, n_blocks: int, max_pixels: int) -> list[tuple[slice, slice]]:
@@ -545,15 +544,85 @@ def _pixel_chunks(block: np.ndarray, n_blocks: int, max_pixels: int) -> list[tup
     return out
 
 
+def _merge_cells(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_nm: float, origin_nm: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Merge the samples of each square cell of side ``cell_nm`` (corner at ``origin_nm``).
+
+    Returns
+    -------
+    points : ndarray, shape (m, 2)
+        Mean position per occupied cell, nm (a lone sample keeps its position exactly).
+    z : ndarray, shape (m,)
+        Mean height, nm.
+    count : ndarray, shape (m,)
+        Samples merged.
+    spread2 : ndarray, shape (m,)
+        Mean squared distance of the cell's samples from their mean position, nm**2.
+    """
+    ix = np.floor((x - origin_nm[0]) / cell_nm).astype(np.int64)
+    iy = np.floor((y - origin_nm[1]) / cell_nm).astype(np.int64)
+    ix -= ix.min()
+    iy -= iy.min()
+    key = iy * (int(ix.max()) + 1) + ix
+    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    m = count.size
+    if m == x.size:  # nothing to merge
+        order = np.argsort(inv)
+        return np.column_stack([x, y])[order], z[order], np.ones(m), np.zeros(m)
+    # offsets from the cell corner keep the spread free of cancellation
+    ox = x - (origin_nm[0] + (ix + ix.min()) * 0.0 + np.floor((x - origin_nm[0]) / cell_nm) * cell_nm)
+    oy = y - (origin_nm[1] + np.floor((y - origin_nm[1]) / cell_nm) * cell_nm)
+    mx = np.bincount(inv, weights=ox, minlength=m) / count
+    my = np.bincount(inv, weights=oy, minlength=m) / count
+    sxx = np.bincount(inv, weights=ox * ox + oy * oy, minlength=m) / count
+    spread2 = np.maximum(sxx - mx * mx - my * my, 0.0)
+    corner_x = np.bincount(inv, weights=x - ox, minlength=m) / count
+    corner_y = np.bincount(inv, weights=y - oy, minlength=m) / count
+    mz = np.bincount(inv, weights=z, minlength=m) / count
+    pts = np.column_stack([corner_x + mx, corner_y + my])
+    lone = count == 1
+    if lone.any():  # exact positions for cells holding one sample
+        first = np.full(m, -1)
+        first[inv] = np.arange(x.size)
+        pts[lone] = np.column_stack([x, y])[first[lone]]
+        spread2[lone] = 0.0
+    return pts, mz, count.astype(float), spread2
+
+
 # --------------------------------------------------------------------------------------
 # thin-plate spline
 # --------------------------------------------------------------------------------------
-def _tps(r: np.ndarray) -> np.ndarray:
-    """Thin-plate kernel ``r**2 log r`` (0 at r = 0), r in nm."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = r * r * np.log(r)
-    out[r == 0] = 0.0
+def _tps_sq(d2: np.ndarray) -> np.ndarray:
+    """Thin-plate kernel ``r**2 log r = d2 log(d2) / 2`` of squared distances (0 at 0), nm."""
+    out = np.zeros_like(d2)
+    np.log(d2, out=out, where=d2 > 0)
+    out *= d2
+    out *= 0.5
     return out
+
+
+def _pairwise_sq(loc: np.ndarray) -> np.ndarray:
+    """Squared distances within each neighbourhood: ``(b, k, 2)`` -> ``(b, k, k)``, nm**2."""
+    lx = np.ascontiguousarray(loc[..., 0])
+    ly = np.ascontiguousarray(loc[..., 1])
+    d2 = lx[:, :, None] - lx[:, None, :]
+    dy = ly[:, :, None] - ly[:, None, :]
+    d2 *= d2
+    dy *= dy
+    d2 += dy
+    return d2
+
+
+def _to_neighbours_sq(p: np.ndarray, loc: np.ndarray) -> np.ndarray:
+    """Squared distances from points ``(q, 2)`` to their neighbourhoods ``(q, k, 2)``."""
+    d2 = p[:, 0, None] - loc[..., 0]
+    dy = p[:, 1, None] - loc[..., 1]
+    d2 *= d2
+    dy *= dy
+    d2 += dy
+    return d2
 
 
 _COLLINEAR = 1e-6  # minor/major spread below which a neighbourhood counts as a straight line
@@ -647,14 +716,14 @@ def reconstruct_rbf(
     blocks = _plan_blocks(grid, valid, tree, k)
     nb = blocks.centres.shape[0]
     out = np.empty(blocks.rows.size)
-    for pix, blk in _pixel_chunks(blocks.block, nb, 65536):
+    for pix, blk in _pixel_chunks(blocks.block, nb, _CHUNK_PIXELS):
         ctr = blocks.centres[blk]  # (b, 2)
         nbr = blocks.neighbours[blk]  # (b, k)
         loc = pts[nbr] - ctr[:, None, :]  # (b, k, 2) nm relative to block centre
         basis, flat = _principal_axes(loc)  # (b, 2, 2) scaled axes, (b,) collinear?
         m = loc.shape[0]
         lhs = np.zeros((m, k + 3, k + 3))
-        lhs[:, :k, :k] = _tps(np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1))
+        lhs[:, :k, :k] = _tps_sq(_pairwise_sq(loc))
         lhs[:, np.arange(k), np.arange(k)] += lam
         poly = np.concatenate([np.ones((m, k, 1)), loc @ basis], axis=2)
         poly[flat, :, 2] = 0.0  # no slope across a straight track: fix that coefficient to 0
@@ -666,10 +735,9 @@ def reconstruct_rbf(
         coef = _solve_batched(lhs, rhs)
         b = blocks.block[pix] - blk.start
         p = grid._centres_of(blocks.rows[pix], blocks.cols[pix]) - ctr[b]  # (q, 2)
-        r = np.linalg.norm(p[:, None, :] - loc[b], axis=-1)  # (q, k)
         ps = np.einsum("qi,qij->qj", p, basis[b])
         out[pix] = (
-            np.einsum("qk,qk->q", _tps(r), coef[b, :k])
+            np.einsum("qk,qk->q", _tps_sq(_to_neighbours_sq(p, loc[b])), coef[b, :k])
             + coef[b, k]
             + ps[:, 0] * coef[b, k + 1]
             + ps[:, 1] * coef[b, k + 2]
@@ -809,85 +877,44 @@ def _fit_subsample(pts: np.ndarray, n_fit: int, rng: np.random.Generator) -> np.
     return np.concatenate([chosen, extra])
 
 
-def fit_kriging(
-    x_nm: Any,
-    y_nm: Any,
-    z_nm: Any,
-    *,
-    kernel: str = "matern52",
-    n_fit: int = 600,
-    length_scale_nm: float | None = None,
-    noise_nm: float | None = None,
-    rng: np.random.Generator | int = 0,
-) -> KrigingParams:
-    """Fit the covariance of the heights around their least-squares plane.
+def _fit_kernel(
+    kernel: str,
+    dist: np.ndarray,
+    r: np.ndarray,
+    extent: float,
+    fixed_l: float | None,
+    fixed_noise: float | None,
+) -> tuple[KrigingParams, float]:
+    """Maximum-likelihood covariance of one family on a subsample; returns it and its NLL.
 
-    Maximum likelihood on a subsample of ``n_fit`` samples (half at random, half in clusters
-    of 10 nearest neighbours); the variance is profiled out analytically, ``log`` length scale
-    and ``log`` noise-to-signal ratio are found by a grid search refined by Nelder-Mead.
-
-    Parameters
-    ----------
-    x_nm, y_nm, z_nm : array_like, shape (n,)
-        Sample positions and heights, nm.
-    kernel : str
-        One of :data:`KRIGING_KERNELS`.
-    n_fit : int
-        Samples used by the likelihood (cost ``n_fit**3`` per evaluation; >= 10).
-    length_scale_nm, noise_nm : float, optional
-        Fix these instead of fitting them.
-    rng : numpy.random.Generator or int
-        Random generator (or seed) for the subsample.
-
-    Returns
-    -------
-    KrigingParams
+    ``dist`` (n, n) pairwise distances, nm; ``r`` (n,) residual heights, nm.  With the noise
+    free, the variance is profiled out and ``(log length, log noise/signal variance)`` are
+    searched; with the noise fixed, ``(log length, log variance)``.  A coarse grid search is
+    refined by Nelder-Mead.
     """
-    if kernel not in KRIGING_KERNELS:
-        raise ConfigError(f"kernel: expected one of {KRIGING_KERNELS}, got {kernel!r}")
-    n_fit = _integer("n_fit", n_fit, 10)
-    fixed_l = None if length_scale_nm is None else check_positive("length_scale_nm", length_scale_nm)
-    fixed_noise = None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
-    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
-    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    resid = z - _plane(x, y, z)(x, y)
-    pts = np.column_stack([x, y])
-    extent = float(np.hypot(np.ptp(x), np.ptp(y)))
-    scale_z = max(float(np.abs(z).max()), float(np.ptp(z)), 1e-300)
-    if float(np.abs(resid).max()) <= 1e-10 * scale_z:
-        logger.info("kriging: the samples lie on a plane; the field is the plane")
-        return KrigingParams(
-            kernel=kernel,
-            variance_nm2=0.0,
-            length_scale_nm=fixed_l if fixed_l is not None else max(extent, 1e-300),
-            noise_nm=fixed_noise if fixed_noise is not None else 0.0,
-        )
-    sel = _fit_subsample(pts, n_fit, gen)
-    p = pts[sel]
-    r = resid[sel]
     n = r.size
-    dist = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
     eye = np.eye(n)
     var_r = float(r @ r) / n
 
-    def nll(log_l: float, log_tau: float) -> float:
-        """Negative log-likelihood with the variance profiled out (tau = noise/signal var)."""
-        c = _correlation(kernel, dist / math.exp(log_l)) + (math.exp(log_tau) + 1e-10) * eye
+    def chol_of(c: np.ndarray) -> np.ndarray | None:
         try:
-            chol = cholesky(c, lower=True, check_finite=False)
+            return cholesky(c, lower=True, check_finite=False)
         except (ScipyLinAlgError, np.linalg.LinAlgError):
+            return None
+
+    def nll_profiled(log_l: float, log_tau: float) -> float:
+        chol = chol_of(_correlation(kernel, dist / math.exp(log_l)) + (math.exp(log_tau) + 1e-10) * eye)
+        if chol is None:
             return math.inf
         a = solve_triangular(chol, r, lower=True, check_finite=False)
         sig2 = max(float(a @ a) / n, 1e-300)
-        return 0.5 * n * math.log(sig2) + float(np.log(np.diag(chol)).sum())
+        return 0.5 * n * (math.log(sig2) + 1.0) + float(np.log(np.diag(chol)).sum())
 
     def nll_fixed_noise(log_l: float, log_s2: float) -> float:
-        """Negative log-likelihood for a fixed noise variance."""
         s2 = math.exp(log_s2)
-        c = s2 * _correlation(kernel, dist / math.exp(log_l)) + (fixed_noise**2 + 1e-10 * s2) * eye
-        try:
-            chol = cholesky(c, lower=True, check_finite=False)
-        except (ScipyLinAlgError, np.linalg.LinAlgError):
+        cov = s2 * _correlation(kernel, dist / math.exp(log_l))
+        chol = chol_of(cov + (fixed_noise**2 + 1e-10 * s2) * eye)
+        if chol is None:
             return math.inf
         a = solve_triangular(chol, r, lower=True, check_finite=False)
         return 0.5 * float(a @ a) + float(np.log(np.diag(chol)).sum())
@@ -896,18 +923,17 @@ def fit_kriging(
     l_lo = max(float(positive.min()) if positive.size else extent * 1e-3, extent * 1e-4)
     l_hi = max(2.0 * extent, l_lo * 10)
     if fixed_noise is None:
-        second = np.log(np.logspace(-6, 0, 4))  # log tau
+        objective = nll_profiled
+        second = np.log(np.logspace(-6, 0, 4))
         second_bounds = (math.log(1e-8), math.log(1e2))
-        objective = nll
     else:
-        second = np.log(var_r * np.logspace(-2, 1, 4))  # log signal variance
-        second_bounds = (math.log(var_r * 1e-6), math.log(var_r * 1e3))
         objective = nll_fixed_noise
-    first = (
-        np.array([math.log(fixed_l)])
-        if fixed_l is not None
-        else np.log(np.geomspace(l_lo, l_hi, 10))
-    )
+        second = np.log(var_r * np.logspace(-2, 1, 4))
+        second_bounds = (math.log(var_r * 1e-6), math.log(var_r * 1e3))
+    if fixed_l is None:
+        first = np.log(np.geomspace(l_lo, l_hi, 10))
+    else:
+        first = np.array([math.log(fixed_l)])
     best = min(((objective(a, b), a, b) for a in first for b in second), key=lambda t: t[0])
     if not math.isfinite(best[0]):
         raise ConfigError("kriging: the likelihood could not be evaluated (degenerate samples)")
@@ -919,49 +945,105 @@ def fit_kriging(
             bounds=[(math.log(l_lo), math.log(l_hi)), second_bounds],
             options={"xatol": 1e-2, "fatol": 1e-2, "maxfev": 150},
         )
-        log_l, second_opt = float(res.x[0]), float(res.x[1])
+        log_l, opt2, value = float(res.x[0]), float(res.x[1]), float(res.fun)
     else:
         res = optimize.minimize_scalar(
-            lambda t: objective(math.log(fixed_l), t), bounds=second_bounds, method="bounded"
+            lambda t: objective(first[0], t), bounds=second_bounds, method="bounded"
         )
-        log_l, second_opt = math.log(fixed_l), float(res.x)
+        log_l, opt2, value = float(first[0]), float(res.x), float(res.fun)
     ell = math.exp(log_l)
     if fixed_noise is None:
-        tau = math.exp(second_opt)
-        c = _correlation(kernel, dist / ell) + (tau + 1e-10) * eye
-        chol = cholesky(c, lower=True, check_finite=False)
+        tau = math.exp(opt2)
+        chol = chol_of(_correlation(kernel, dist / ell) + (tau + 1e-10) * eye)
         a = solve_triangular(chol, r, lower=True, check_finite=False)
         s2 = float(a @ a) / n
         noise = math.sqrt(tau * s2)
     else:
-        s2 = math.exp(second_opt)
-        noise = fixed_noise
+        s2, noise = math.exp(opt2), fixed_noise
     params = KrigingParams(kernel=kernel, variance_nm2=s2, length_scale_nm=ell, noise_nm=noise)
+    return params, value
+
+
+def fit_kriging(
+    x_nm: Any,
+    y_nm: Any,
+    z_nm: Any,
+    *,
+    kernel: str = "auto",
+    n_fit: int = 300,
+    length_scale_nm: float | None = None,
+    noise_nm: float | None = None,
+    rng: np.random.Generator | int = 0,
+) -> KrigingParams:
+    """Fit the covariance of the heights around their least-squares plane.
+
+    Maximum likelihood on a subsample of ``n_fit`` samples (half at random, half in clusters
+    of 10 nearest neighbours): variance, length scale and noise of one covariance family, or,
+    with ``kernel="auto"``, of each of :data:`KRIGING_KERNELS`, keeping the family of highest
+    likelihood (same number of parameters, same data: a fair comparison).
+
+    Parameters
+    ----------
+    x_nm, y_nm, z_nm : array_like, shape (n,)
+        Sample positions and heights, nm.
+    kernel : str
+        ``"auto"`` or one of :data:`KRIGING_KERNELS`.
+    n_fit : int
+        Samples used by the likelihood (cost ``n_fit**3`` per evaluation; >= 10).
+    length_scale_nm, noise_nm : float, optional
+        Fix these instead of fitting them.
+    rng : numpy.random.Generator or int
+        Random generator (or seed) for the subsample.
+
+    Returns
+    -------
+    KrigingParams
+    """
+    if kernel != "auto" and kernel not in KRIGING_KERNELS:
+        raise ConfigError(
+            f"kernel: expected 'auto' or one of {KRIGING_KERNELS}, got {kernel!r}"
+        )
+    n_fit = _integer("n_fit", n_fit, 10)
+    fixed_l = None if length_scale_nm is None else check_positive("length_scale_nm", length_scale_nm)
+    fixed_noise = None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
+    x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    resid = z - _plane(x, y, z)(x, y)
+    pts = np.column_stack([x, y])
+    extent = max(float(np.hypot(np.ptp(x), np.ptp(y))), 1e-300)
+    kernels = KRIGING_KERNELS if kernel == "auto" else (kernel,)
+    scale_z = max(float(np.abs(z).max()), float(np.ptp(z)), 1e-300)
+    if float(np.abs(resid).max()) <= 1e-10 * scale_z:
+        logger.info("kriging: the samples lie on a plane; the field is the plane")
+        return KrigingParams(
+            kernel=kernels[0],
+            variance_nm2=0.0,
+            length_scale_nm=fixed_l if fixed_l is not None else extent,
+            noise_nm=fixed_noise if fixed_noise is not None else 0.0,
+        )
+    sel = _fit_subsample(pts, n_fit, gen)
+    p = pts[sel]
+    dist = np.sqrt(_pairwise_sq(p[None])[0])
+    fits = [_fit_kernel(k, dist, resid[sel], extent, fixed_l, fixed_noise) for k in kernels]
+    for params, value in fits:
+        logger.debug(
+            "kriging: %s: sd %.4g nm, length %.4g nm, noise %.4g nm, -log L %.6g",
+            params.kernel,
+            math.sqrt(params.variance_nm2),
+            params.length_scale_nm,
+            params.noise_nm,
+            value,
+        )
+    params, _ = min(fits, key=lambda t: t[1])
     logger.info(
         "kriging: fitted %s on %d samples: sd %.4g nm, length %.4g nm, noise %.4g nm",
-        kernel,
-        n,
-        math.sqrt(s2),
-        ell,
-        noise,
+        params.kernel,
+        sel.size,
+        math.sqrt(params.variance_nm2),
+        params.length_scale_nm,
+        params.noise_nm,
     )
     return params
-
-
-def _aggregate(
-    x: np.ndarray, y: np.ndarray, z: np.ndarray, cell_nm: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Merge samples per square cell: mean position ``(m, 2)``, mean height, count."""
-    ix = np.floor((x - x.min()) / cell_nm).astype(np.int64)
-    iy = np.floor((y - y.min()) / cell_nm).astype(np.int64)
-    key = iy * (int(ix.max()) + 1) + ix
-    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    m = count.size
-    mx = np.bincount(inv, weights=x, minlength=m) / count
-    my = np.bincount(inv, weights=y, minlength=m) / count
-    mz = np.bincount(inv, weights=z, minlength=m) / count
-    return np.column_stack([mx, my]), mz, count.astype(float)
 
 
 def reconstruct_kriging(
@@ -972,10 +1054,10 @@ def reconstruct_kriging(
     *,
     max_gap_nm: float | None = None,
     params: KrigingParams | None = None,
-    kernel: str = "matern52",
+    kernel: str = "auto",
     neighbors: int = 64,
-    cells_per_length: float = 6.0,
-    n_fit: int = 600,
+    cells_per_length: float = 12.0,
+    n_fit: int = 300,
     return_std: bool = False,
     rng: np.random.Generator | int = 0,
 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -993,7 +1075,8 @@ def reconstruct_kriging(
         Covariance; fitted by :func:`fit_kriging` (with ``kernel``, ``n_fit``, ``rng``) if
         not given.
     kernel : str
-        Covariance family for the fit, one of :data:`KRIGING_KERNELS`.
+        Covariance family for the fit: ``"auto"`` (highest likelihood) or one of
+        :data:`KRIGING_KERNELS`.
     neighbors : int
         Merged cells per local system (>= 3).
     cells_per_length : float
@@ -1042,17 +1125,15 @@ def reconstruct_kriging(
     nb = blocks.centres.shape[0]
     out = np.empty(blocks.rows.size)
     out_var = np.empty(blocks.rows.size) if return_std else None
-    max_pixels = 4096 if return_std else 65536
+    max_pixels = 2048 if return_std else _CHUNK_PIXELS
     for pix, blk in _pixel_chunks(blocks.block, nb, max_pixels):
         nbr = blocks.neighbours[blk]  # (b, k)
         loc = cells[nbr]  # (b, k, 2)
-        cov = s2 * _correlation(
-            params.kernel, np.linalg.norm(loc[:, :, None, :] - loc[:, None, :, :], axis=-1) / ell
-        )
+        cov = s2 * _correlation(params.kernel, np.sqrt(_pairwise_sq(loc)) / ell)
         cov[:, np.arange(k), np.arange(k)] += noise_var[nbr]
         b = blocks.block[pix] - blk.start
         p = grid._centres_of(blocks.rows[pix], blocks.cols[pix])  # (q, 2)
-        kstar = s2 * _correlation(params.kernel, np.linalg.norm(p[:, None, :] - loc[b], axis=-1) / ell)
+        kstar = s2 * _correlation(params.kernel, np.sqrt(_to_neighbours_sq(p, loc[b])) / ell)
         if return_std:
             inv = np.linalg.inv(cov)  # (b, k, k)
             alpha = np.einsum("bij,bj->bi", inv, rz[nbr])

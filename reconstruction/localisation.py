@@ -200,7 +200,8 @@ def fit_quadratic_extremum(
     h = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
     g = np.array([c[1], c[2]])
     det = float(np.linalg.det(h))
-    if abs(det) < 1e-14 * max(1.0, float(np.abs(h).max()) ** 2):
+    hmax = float(np.abs(h).max())
+    if hmax == 0.0 or abs(det) < 1e-14 * hmax**2:
         return bad
     p = -np.linalg.solve(h, g)
     eig = np.linalg.eigvalsh(h)

@@ -92,6 +92,97 @@ def _add_sample_args(p: argparse.ArgumentParser, *, required: bool = True) -> No
     )
 
 
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(
+            f"expected a JSON object, got {text!r} ({exc.msg})"
+        ) from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return v
+
+
+def _add_plant_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("simulated instrument")
+    g.add_argument(
+        "--plant",
+        choices=["realistic", "ideal"],
+        default="realistic",
+        help="stage physics: realistic (1 kHz flexure, 20-bit DAC, sensor and height noise, z lag) "
+        "or ideal (the paper's: exact, noise-free)",
+    )
+    g.add_argument(
+        "--noise-nm",
+        type=_nonnegative,
+        metavar="SIGMA",
+        help="RMS height noise, nm (default: the plant's)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="noise seed")
+    g.add_argument(
+        "--dt-s",
+        type=_positive,
+        default=1e-3,
+        metavar="DT",
+        help="control period, s (default 0.001)",
+    )
+
+
+def _add_can_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("CAN bus (any python-can interface)")
+    g.add_argument(
+        "--can-interface",
+        default="virtual",
+        help="virtual (in-process, default), socketcand (our hub: spm-scan can-hub), socketcan "
+        "(vcan0/can0 on Linux), or any python-can interface",
+    )
+    g.add_argument(
+        "--can-channel",
+        help="channel (vcan0, can0, a virtual bus name; default: vcan0, or a fresh virtual bus)",
+    )
+    g.add_argument(
+        "--can-config",
+        type=_json_object,
+        default={},
+        metavar="JSON",
+        help='extra keyword arguments for can.Bus, e.g. \'{"host": "127.0.0.1", "port": 29536}\'',
+    )
+    g.add_argument("--node-id", type=int, default=1, help="stage node id, 1..127 (default 1)")
+    g.add_argument(
+        "--mode",
+        choices=["lockstep", "realtime"],
+        default="lockstep",
+        help="node timing: one period per set-point (deterministic) or its own clock",
+    )
+
+
+def _plant(a: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from instruments.sim import PlantConfig
+
+    plant = PlantConfig.realistic() if a.plant == "realistic" else PlantConfig()
+    return replace(plant, height_noise_nm=a.noise_nm) if a.noise_nm is not None else plant
+
+
+def _stage_config(a: argparse.Namespace) -> Any:
+    from instruments.factory import StageConfig
+
+    return StageConfig(
+        kind=a.stage,
+        plant=_plant(a),
+        interface=a.can_interface,
+        channel=a.can_channel,
+        bus_config=a.can_config,
+        node_id=a.node_id,
+        embedded_node=None if not a.external_node else False,
+        mode=a.mode,
+        timeout_s=a.can_timeout_s,
+        can_log=a.can_log,
+    )
+
+
 def _sample_spec(a: argparse.Namespace) -> Any:
     from spm_scan.jobs import SampleSpec
     from spm_scan.levelling import Preprocessing
@@ -128,7 +219,7 @@ def _cmd_scan(a: argparse.Namespace) -> int:
     if a.gains != "auto":
         raise ConfigError(f"--gains: expected 'auto' (or give --k1 and --k2), got {a.gains!r}")
     job = ScanJob(
-        sample=_sample_spec(a),
+        sample=_sample_spec(a) if a.sample is not None else None,
         start_nm=(a.start[0], a.start[1]),
         heading_rad=a.heading,
         law=a.law,
@@ -141,8 +232,8 @@ def _cmd_scan(a: argparse.Namespace) -> int:
         max_path_nm=a.max_path_nm,
         max_time_s=a.max_time_s,
         stop_on_lock=not a.no_stop_on_lock,
-        noise_nm=a.noise_nm,
         seed=a.seed,
+        stage=_stage_config(a),
         out=a.out,
         overwrite=a.overwrite,
     )
@@ -171,12 +262,13 @@ def _cmd_scan(a: argparse.Namespace) -> int:
 
 
 def _cmd_gains(a: argparse.Namespace) -> int:
+    from spm_scan.control import Gains
     from spm_scan.jobs import gains_report
 
-    from spm_scan.control import Gains
-
     if (a.k1 is None) != (a.k2 is None):
-        raise ConfigError("gains: give both --k1 and --k2 to check gains, or neither to design them")
+        raise ConfigError(
+            "gains: give both --k1 and --k2 to check gains, or neither to design them"
+        )
     given = Gains(k1_rad_s=a.k1, k2_s_nm=a.k2) if a.k1 is not None else None
     x0, y0, x1, y1 = a.region
     rep = gains_report(
@@ -196,11 +288,17 @@ def _cmd_gains(a: argparse.Namespace) -> int:
     )
     print(f"sigma (grad >=)   {d['sigma']:.4g} nm/nm   (5% quantile of |grad S|)")
     print(f"eta (curv <=)     {d['eta_per_nm']:.4g} 1/nm   (95% quantile of |kappa_S|, |kappa_Q|)")
-    print(f"{'flat':<18}{100 * d['flat_fraction']:.1f}% of the region (slope < {rep.bounds.flat_slope:.3g})")
+    print(
+        f"{'flat':<18}{100 * d['flat_fraction']:.1f}% of the region (slope < {rep.bounds.flat_slope:.3g})"
+    )
     print(f"speed V           {d['speed_nm_s']:.4g} nm/s")
     what = "given" if given is not None else "designed"
-    print(f"{'K1 (' + what + ')':<18}{d['k1_rad_s']:.4g} rad/s  (Theorem 1: >= Theta*sqrt(2)*V*eta)")
-    print(f"{'K2 (' + what + ')':<18}{d['k2_s_nm']:.4g} s/nm   (Theorem 1: >= (1 + V*eta/K1)/(V*sigma))")
+    print(
+        f"{'K1 (' + what + ')':<18}{d['k1_rad_s']:.4g} rad/s  (Theorem 1: >= Theta*sqrt(2)*V*eta)"
+    )
+    print(
+        f"{'K2 (' + what + ')':<18}{d['k2_s_nm']:.4g} s/nm   (Theorem 1: >= (1 + V*eta/K1)/(V*sigma))"
+    )
     print(f"orbit radius V/K1 {d['orbit_radius_nm']:.4g} nm")
     if d["violations"]:
         print("assumptions that fail:")
@@ -223,6 +321,54 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
         )
     print(f"figures in {a.out}")
     return 0 if all(r["holds"] for r in rows) else 1
+
+
+def _cmd_stage_sim(a: argparse.Namespace) -> int:
+    from instruments.can import open_bus
+    from instruments.factory import StageConfig
+    from instruments.node import serve
+    from spm_scan.jobs import load_sample
+
+    topo, surface = load_sample(_sample_spec(a))
+    cfg = StageConfig(
+        kind="can",
+        interface=a.can_interface,
+        channel=a.can_channel,
+        bus_config=a.can_config,
+        node_id=a.node_id,
+        mode=a.mode,
+        plant=_plant(a),
+    )
+    x0, x1, y0, y1 = topo.extent_nm
+    start = (a.start[0], a.start[1]) if a.start is not None else (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+    channel = cfg.resolved_channel()
+    bus = open_bus(cfg.interface, channel, cfg.bus_config)
+    try:
+        print(
+            f"node {cfg.node_id} ready on {cfg.interface}:{channel} ({a.mode}, plant {a.plant})",
+            flush=True,
+        )
+        stats = serve(
+            bus,
+            surface,
+            node_id=cfg.node_id,
+            dt_s=a.dt_s,
+            plant=cfg.plant,
+            seed=a.seed,
+            mode=cfg.mode,
+            start_nm=start,
+        )
+    finally:
+        bus.shutdown()
+    log.info("stage-sim stopped: %s", stats)
+    return 0
+
+
+def _cmd_can_hub(a: argparse.Namespace) -> int:
+    from instruments.hub import main as hub_main
+
+    argv = ["--host", a.host, "--port", str(a.port), "--max-clients", str(a.max_clients)]
+    return hub_main([*argv, "--allow-remote"] if a.allow_remote else argv)
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
@@ -251,9 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "scan",
         help="climb to an extremum from a seed and record the scan",
-        description="Run one reactive climb on a simulated sample and stream it to HDF5.",
+        description="Run one reactive climb on a simulated sample and stream it to HDF5. With --stage can "
+        "and an external node, SAMPLE may be left out (the node carries it; give --k1 and --k2).",
     )
-    _add_sample_args(p)
+    _add_sample_args(p, required=False)
     p.add_argument(
         "--start",
         nargs=2,
@@ -298,13 +445,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="tip speed, nm/s (default 1000)",
     )
     p.add_argument(
-        "--dt-s",
-        type=_positive,
-        default=1e-3,
-        metavar="DT",
-        help="control period, s (default 0.001)",
-    )
-    p.add_argument(
         "--tau-s",
         type=_nonnegative,
         default=0.0,
@@ -313,14 +453,65 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
     p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
     p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
-    p.add_argument(
-        "--noise-nm", type=_nonnegative, default=0.0, metavar="SIGMA", help="RMS height noise, nm"
-    )
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    _add_plant_args(p)
+    g = p.add_argument_group("stage")
+    g.add_argument(
+        "--stage",
+        choices=["direct", "can"],
+        default="direct",
+        help="direct: the plant in-process (fast); can: the CAN driver and a stage node over a bus",
+    )
+    g.add_argument(
+        "--external-node",
+        action="store_true",
+        help="the node runs elsewhere (spm-scan stage-sim, hardware); default for non-virtual buses",
+    )
+    g.add_argument(
+        "--can-timeout-s", type=_positive, default=0.5, help="driver deadline per step, s"
+    )
+    g.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="log all CAN traffic (.blf, .asc, .log: python-can loggers)",
+    )
+    _add_can_args(p)
     p.set_defaults(func=_cmd_scan)
+
+    p = sub.add_parser(
+        "stage-sim",
+        help="run a simulated stage node on a CAN bus (a separate process)",
+        description="Serve a simulated piezo stage with SAMPLE under its probe on a python-can bus until "
+        "Ctrl-C or SIGTERM. Prints 'node N ready on INTERFACE:CHANNEL' first.",
+    )
+    _add_sample_args(p)
+    _add_plant_args(p)
+    _add_can_args(p)
+    p.add_argument(
+        "--start",
+        nargs=2,
+        type=_finite,
+        metavar=("X_NM", "Y_NM"),
+        default=None,
+        help="initial stage position (default: the image centre)",
+    )
+    p.set_defaults(func=_cmd_stage_sim)
+
+    p = sub.add_parser(
+        "can-hub",
+        help="run the socketcand hub on 127.0.0.1 (CAN between processes without kernel CAN)",
+        description="A socketcand-protocol relay: python-can's socketcand clients on the same bus name "
+        "exchange frames, like CAN_RAW. Prints 'listening on HOST:PORT' first.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
+    p.add_argument("--port", type=int, default=0, help="TCP port (0: any free port)")
+    p.add_argument("--max-clients", type=int, default=64, help="connected clients at most")
+    p.add_argument(
+        "--allow-remote", action="store_true", help="allow binding a non-loopback address"
+    )
+    p.set_defaults(func=_cmd_can_hub)
 
     p = sub.add_parser(
         "gains",
@@ -340,8 +531,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
     )
     p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
-    p.add_argument("--k1", type=_positive, metavar="RAD_S", help="check these gains instead of designing (with --k2)")
-    p.add_argument("--k2", type=_positive, metavar="S_NM", help="check these gains instead of designing (with --k1)")
+    p.add_argument(
+        "--k1",
+        type=_positive,
+        metavar="RAD_S",
+        help="check these gains instead of designing (with --k2)",
+    )
+    p.add_argument(
+        "--k2",
+        type=_positive,
+        metavar="S_NM",
+        help="check these gains instead of designing (with --k1)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_gains)
 

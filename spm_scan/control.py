@@ -141,7 +141,7 @@ class ControllerConfig:
         if self.law == "known-gradient" and self.gains.known_slope <= 0:
             raise ConfigError("known_slope: the known-gradient law (25) needs M > 0, got 0")
         # the unicycle must turn well below the control rate, else the discrete loop aliases
-        turn = self.gains.k1_rad_s * self.gains.theta1 * self.dt_s
+        turn = self.coefficients()[0] * self.dt_s
         if turn > 0.5:
             raise ConfigError(
                 f"dt_s: K1*dt = {turn:.3g} rad per tick is too coarse (expected <= 0.5); "
@@ -150,13 +150,13 @@ class ControllerConfig:
 
     @property
     def orbit_radius_nm(self) -> float:
-        """Corollary 1's limit-orbit radius ``V / (K1 Theta1)``, nm."""
-        return orbit_radius_nm(self.speed_nm_s, self.gains.k1_rad_s * self.gains.theta1)
+        """Corollary 1's limit-orbit radius ``V / A`` (A = K1, or K1 Theta1 when tracking), nm."""
+        return orbit_radius_nm(self.speed_nm_s, self.coefficients()[0])
 
     @property
     def loop_period_s(self) -> float:
-        """Period of one orbit, ``2 pi / (K1 Theta1)``, s (exact for any closed orbit)."""
-        return 2.0 * math.pi / (self.gains.k1_rad_s * self.gains.theta1)
+        """Period of one orbit, ``2 pi / A``, s (exact for any closed orbit)."""
+        return 2.0 * math.pi / self.coefficients()[0]
 
     def coefficients(self) -> tuple[float, float, float]:
         """``(A, B, sign)`` of ``omega = A (1 - B sign dS/dt)``."""

@@ -5,8 +5,9 @@ The bundled image is an Asylum Cypher AFM map of a PbTiO3 film with isolated par
 rows-aligns, plane-levels and lightly smooths it (1 px), places a seed three pixels from
 each of the most prominent particles -- the prior knowledge a user has from an overview
 image -- and lets the reactive law climb from there with gains designed from the image
-around the seed.  The controller sees only the noisy height readings of the simulated
-probe.  Each climb is recorded to its own HDF5 file; a PNG shows the trajectories over the
+around the seed.  The stage is a simulated node with realistic piezo physics on a python-can
+``virtual`` bus, driven by the CAN driver; the controller sees only its readings (measured
+position and noisy height).  Each climb is recorded to its own HDF5 file; a PNG shows the trajectories over the
 map; the printed table compares each lock with the ground-truth maximum of the continuous
 surface (evaluation only).
 """
@@ -18,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from instruments.factory import StageConfig
+from instruments.sim import PlantConfig
 from spm_scan.jobs import SampleSpec, ScanJob, load_sample, run_scan_job
 from spm_scan.levelling import Preprocessing
 from spm_scan.registry import dataset_path
@@ -28,7 +31,6 @@ __all__ = ["DEMO_SAMPLE", "run_demo"]
 DEMO_SAMPLE = "pto_110_virgin.gsf"
 DEMO_FEATURES = 6
 DEMO_PROMINENCE_NM = 20.0
-DEMO_NOISE_NM = 0.2
 SEED_OFFSET_PX = 3.0
 
 
@@ -58,6 +60,15 @@ def run_demo(
         f"{'#':>2} {'truth x,y (nm)':>20} {'lock x,y (nm)':>20} {'error nm':>9} {'error px':>9} "
         f"{'+- nm':>7} {'path nm':>9}  file",
     ]
+    plant = PlantConfig.realistic()
+    stage = StageConfig(kind="can", interface="virtual", plant=plant)
+    lines.insert(
+        1,
+        f"stage   CanStage over python-can 'virtual' <-> SimulatedStageNode (lock-step); plant: "
+        f"f0 {plant.f0_hz:g} Hz, zeta {plant.damping_ratio:g}, {plant.dac_bits}-bit DAC, "
+        f"sensor noise {plant.sensor_noise_nm:g} nm, height noise {plant.height_noise_nm:g} nm, "
+        f"z bandwidth {plant.z_bandwidth_hz:g} Hz",
+    )
     runs = []
     for k, t in enumerate(truth):
         ang = 2.399963 * k  # golden angle: seeds on all sides
@@ -70,8 +81,8 @@ def run_demo(
             sample=spec,
             start_nm=start,
             heading_rad=ang + 2.0,
-            noise_nm=DEMO_NOISE_NM,
             seed=k,
+            stage=stage,
             out=str(path),
             overwrite=overwrite,
         )
@@ -93,7 +104,7 @@ def run_demo(
     if errs:
         lines.append(
             f"locked {len(errs)}/{len(runs)}; median error {np.median(errs):.2f} nm = "
-            f"{np.median(errs) / px:.3f} px (height noise {DEMO_NOISE_NM:g} nm RMS)"
+            f"{np.median(errs) / px:.3f} px"
         )
     fig = out / "trajectories.png"
     _figure(topo, runs, fig)

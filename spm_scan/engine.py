@@ -10,6 +10,11 @@ unicycle (paper eqs. 8, 9) and moves the set-point one step ``V dt`` along the n
   :func:`instruments.sim.plant_step` inline (a :class:`instruments.direct.DirectStage`);
 * :func:`climb_stage` calls any :class:`instruments.stage.Stage` once per tick (CAN).
 
+Open-loop baselines (raster, serpentine, spiral) follow a precomputed set-point path with
+:func:`follow_tick`, driven the same two ways (:func:`follow_direct`, :func:`follow_stage`);
+they record the same columns, with the path's direction as heading and the same dS/dt
+estimator.
+
 Both give bit-identical rows for the same stage, seed and configuration (tested).
 
 Row layout (``ROW``): ``t_s, x_set_nm, y_set_nm, x_nm, y_nm, z_nm, heading_rad, dsdt_nm_s``
@@ -34,6 +39,9 @@ __all__ = [
     "controller_params",
     "controller_state",
     "controller_tick",
+    "follow_direct",
+    "follow_stage",
+    "follow_tick",
 ]
 
 ROW = ("t_s", "x_set_nm", "y_set_nm", "x_nm", "y_nm", "z_nm", "heading_rad", "dsdt_nm_s")
@@ -156,4 +164,88 @@ def climb_stage(
         if not r.on_sample:
             return k, None
         controller_tick(cs, cp, r.t_s, r.x_nm, r.y_nm, r.z_nm, out[k])
+    return n, None
+
+
+@njit(cache=True)
+def follow_tick(
+    cs: np.ndarray,
+    cp: np.ndarray,
+    t_s: float,
+    x_nm: float,
+    y_nm: float,
+    z_nm: float,
+    x_next: float,
+    y_next: float,
+    row: np.ndarray,
+) -> None:
+    """Record an open-loop tick: the set-point ``cs[C_X], cs[C_Y]`` was executed; move to the next."""
+    if cs[C_HASPREV] > 0.0:
+        cs[C_DSDT] = estimate_dsdt(z_nm, cs[C_ZPREV], cs[C_DSDT], cp[K_ALPHA], cp[K_DT])
+    cs[C_ZPREV] = z_nm
+    cs[C_HASPREV] = 1.0
+    dx = x_next - cs[C_X]
+    dy = y_next - cs[C_Y]
+    if dx != 0.0 or dy != 0.0:
+        cs[C_HEADING] = math.atan2(dy, dx)
+    row[0] = t_s
+    row[1] = cs[C_X]
+    row[2] = cs[C_Y]
+    row[3] = x_nm
+    row[4] = y_nm
+    row[5] = z_nm
+    row[6] = cs[C_HEADING]
+    row[7] = cs[C_DSDT]
+    cs[C_X] = x_next
+    cs[C_Y] = y_next
+
+
+@njit(cache=True)
+def follow_direct(
+    cs: np.ndarray,
+    cp: np.ndarray,
+    ps: np.ndarray,
+    pp: np.ndarray,
+    kernel: object,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    noise: np.ndarray,
+    tick0: int,
+    xs_next: np.ndarray,
+    ys_next: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    """Follow a set-point path against the in-process plant; ``xs_next[k]`` follows tick k."""
+    meas = np.empty(3)
+    dt = cp[K_DT]
+    n = out.shape[0]
+    for k in range(n):
+        if not plant_step(ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas):
+            return k
+        follow_tick(
+            cs, cp, (tick0 + k + 1) * dt, meas[0], meas[1], meas[2], xs_next[k], ys_next[k], out[k]
+        )
+    return n
+
+
+def follow_stage(
+    stage: Stage,
+    cs: np.ndarray,
+    cp: np.ndarray,
+    xs_next: np.ndarray,
+    ys_next: np.ndarray,
+    out: np.ndarray,
+) -> tuple[int, BaseException | None]:
+    """Follow a set-point path against any :class:`Stage`; errors handed back as in :func:`climb_stage`."""
+    n = out.shape[0]
+    for k in range(n):
+        try:
+            r = stage.step(float(cs[C_X]), float(cs[C_Y]))
+        except BaseException as exc:  # re-raised by the runner after recording
+            return k, exc
+        if not r.on_sample:
+            return k, None
+        follow_tick(
+            cs, cp, r.t_s, r.x_nm, r.y_nm, r.z_nm, float(xs_next[k]), float(ys_next[k]), out[k]
+        )
     return n, None

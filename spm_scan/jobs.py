@@ -14,9 +14,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from instruments.direct import DirectStage
-from instruments.sim import PlantConfig
-from instruments.stage import Stage
+from instruments.factory import StageConfig, open_stage
 from spm_scan.control import ControllerConfig, Gains, check_gains, design_gains
 from spm_scan.errors import ConfigError, check_positive
 from spm_scan.levelling import Preprocessing, preprocess
@@ -157,7 +155,9 @@ def gains_report(
     if given is None:
         return rep
     b = rep.bounds
-    chk = check_gains(given, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction)
+    chk = check_gains(
+        given, sigma=b.sigma, eta=b.eta, speed_nm_s=speed_nm_s, flat_fraction=b.flat_fraction
+    )
     return GainsReport(bounds=b, gains=given, speed_nm_s=speed_nm_s, violations=chk.violations)
 
 
@@ -167,8 +167,8 @@ class ScanJob:
 
     Attributes
     ----------
-    sample : SampleSpec
-        The image the simulated stage carries.
+    sample : SampleSpec or None
+        The image the simulated stage carries (None: an external CAN node carries it).
     start_nm : (float, float)
         Seed position.
     heading_rad : float
@@ -189,15 +189,16 @@ class ScanJob:
         RMS height noise of the probe.
     seed : int
         Noise generator seed.
-    plant : PlantConfig
-        Stage physics.
+    stage : StageConfig
+        Which stage (direct or CAN, transport, node) and its physics; ``noise_nm``, when
+        given, replaces the plant's height noise.
     out : str
         HDF5 file to write.
     overwrite : bool
         Replace an existing file.
     """
 
-    sample: SampleSpec
+    sample: SampleSpec | None
     start_nm: tuple[float, float]
     heading_rad: float = 0.0
     law: str = "ascend"
@@ -212,7 +213,7 @@ class ScanJob:
     stop_on_lock: bool = True
     noise_nm: float = 0.0
     seed: int = 0
-    plant: PlantConfig = field(default_factory=PlantConfig)
+    stage: StageConfig = field(default_factory=StageConfig)
     out: str = "scan.h5"
     overwrite: bool = False
 
@@ -224,6 +225,10 @@ class ScanJob:
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
         if self.orbit_radius_nm is not None:
             check_positive("orbit_radius_nm", self.orbit_radius_nm)
+        if self.sample is None and self.k1_rad_s is None:
+            raise ConfigError(
+                "gains: without a SAMPLE (external node) give --k1 and --k2; auto gains need the image"
+            )
 
 
 def _auto_region(
@@ -254,28 +259,30 @@ def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gai
     return rep.gains, {"gains": "auto", **rep.to_dict()}
 
 
-def run_scan_job(
-    job: ScanJob, *, stage: Stage | None = None, keep_rows: bool = False
-) -> tuple[ScanResult, MemorySink | None]:
-    """The ``spm-scan scan`` job: load, design, climb, record.
+def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, MemorySink | None]:
+    """The ``spm-scan scan`` job: load, design, connect, climb, record.
 
     Parameters
     ----------
     job : ScanJob
         What to do.
-    stage : Stage, optional
-        A stage to drive instead of the in-process plant (e.g. a CAN stage).
     keep_rows : bool
         Also keep every row in memory (for figures) and return that sink.
     """
-    topo, surface = load_sample(job.sample)
-    if not surface.contains(*job.start_nm):
-        b = surface.bounds_nm
-        raise ConfigError(
-            f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
-            f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
-        )
-    gains, gains_info = resolve_gains(job, topo, surface)
+    topo: Topography | None = None
+    surface: Surface | None = None
+    if job.sample is not None:
+        topo, surface = load_sample(job.sample)
+        if not surface.contains(*job.start_nm):
+            b = surface.bounds_nm
+            raise ConfigError(
+                f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
+                f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
+            )
+        gains, gains_info = resolve_gains(job, topo, surface)
+    else:
+        assert job.k1_rad_s is not None and job.k2_s_nm is not None
+        gains, gains_info = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
     controller = ControllerConfig(
         law=job.law,
         gains=gains,
@@ -285,7 +292,8 @@ def run_scan_job(
     )
     max_path = job.max_path_nm
     if max_path is None and job.max_time_s is None:
-        max_path = 400.0 * 2.0 * math.pi * controller.orbit_radius_nm + 2.0 * max(topo.size_nm)
+        extra = 2.0 * max(topo.size_nm) if topo is not None else 0.0
+        max_path = 400.0 * 2.0 * math.pi * controller.orbit_radius_nm + extra
     rules = StopRules(
         max_path_nm=max_path, max_time_s=job.max_time_s, stop_on_lock=job.stop_on_lock
     )
@@ -297,30 +305,43 @@ def run_scan_job(
             lock=LockConfig(),
         )
     )
-    plant = replace(job.plant, height_noise_nm=job.noise_nm) if job.noise_nm else job.plant
-    if stage is None:
-        stage = DirectStage(
-            surface, dt_s=job.dt_s, config=plant, seed=job.seed, start_nm=job.start_nm
-        )
+    stage_cfg = job.stage
+    if job.noise_nm:
+        stage_cfg = replace(stage_cfg, plant=replace(stage_cfg.plant, height_noise_nm=job.noise_nm))
     config = {"job": _jsonable(asdict(job)), "rules": asdict(rules), "gains_design": gains_info}
-    sinks: list[Sink] = []
-    writer = ScanWriter(
-        Path(job.out),
-        config=config,
-        instrument=stage.describe(),
-        sample=sample_record(topo),
-        controller={
-            "law": job.law,
-            **_flat(controller.to_dict()),
-            "planner": json.dumps(planner.describe()),
-        },
-        overwrite=job.overwrite,
+    sample_info = (
+        sample_record(topo)
+        if topo is not None
+        else {"source": "carried by the external stage node"}
     )
-    sinks.append(writer)
-    memory = MemorySink() if keep_rows else None
-    if memory is not None:
-        sinks.append(memory)
-    result = run_scan(planner, stage, rules, step_nm=job.speed_nm_s * job.dt_s, sinks=tuple(sinks))
+    with open_stage(
+        stage_cfg, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=job.start_nm
+    ) as stage:
+        instrument = {
+            **stage.describe(),
+            "transport": "in-process" if stage_cfg.kind == "direct" else stage_cfg.interface,
+            "embedded_node": stage_cfg.embedded,
+            "stage_config": json.dumps(_jsonable(asdict(stage_cfg))),
+        }
+        writer = ScanWriter(
+            Path(job.out),
+            config=config,
+            instrument=instrument,
+            sample=sample_info,
+            controller={
+                "law": job.law,
+                **_flat(controller.to_dict()),
+                "planner": json.dumps(planner.describe()),
+            },
+            overwrite=job.overwrite,
+        )
+        sinks: list[Sink] = [writer]
+        memory = MemorySink() if keep_rows else None
+        if memory is not None:
+            sinks.append(memory)
+        result = run_scan(
+            planner, stage, rules, step_nm=job.speed_nm_s * job.dt_s, sinks=tuple(sinks)
+        )
     return result, memory
 
 

@@ -1,7 +1,10 @@
 """Planners: what set-point to send next.
 
 * :class:`ReactivePlanner` -- the closed-loop climb of the paper (law, estimator, unicycle),
-  with lock detection on the way.
+  with lock detection on the way;
+* :class:`PathPlanner` -- open-loop baselines along a precomputed path at the same tip speed
+  and sampling rate: :func:`raster_path` (trace lines with fly-back), :func:`serpentine_path`
+  and :func:`spiral_path` (Archimedean).
 
 Every planner has ``advance(stage, n) -> (rows, on_sample, error)``: it runs up to ``n``
 ticks against the stage and returns the recorded rows (``engine.ROW`` layout); ``on_sample``
@@ -22,11 +25,28 @@ import numpy as np
 from instruments.direct import DirectStage
 from instruments.stage import Stage
 from spm_scan.control import ControllerConfig
-from spm_scan.engine import climb_direct, climb_stage, controller_params, controller_state
+from spm_scan.engine import (
+    climb_direct,
+    climb_stage,
+    controller_params,
+    controller_state,
+    follow_direct,
+    follow_stage,
+)
 from spm_scan.errors import ConfigError, check_finite
 from spm_scan.lock import LockConfig, LockDetector, LockResult
 
-__all__ = ["ClimbConfig", "Planner", "ReactivePlanner"]
+__all__ = [
+    "ClimbConfig",
+    "PathPlanner",
+    "Planner",
+    "ReactivePlanner",
+    "heading_grid",
+    "raster_path",
+    "resample_polyline",
+    "serpentine_path",
+    "spiral_path",
+]
 
 
 class Planner(Protocol):
@@ -39,6 +59,11 @@ class Planner(Protocol):
 
     @property
     def lock(self) -> LockResult | None: ...
+
+    @property
+    def finished(self) -> bool:
+        """True when an open-loop path has been executed to its end."""
+        ...
 
     def describe(self) -> dict[str, Any]: ...
 
@@ -98,6 +123,10 @@ class ReactivePlanner:
     def lock(self) -> LockResult | None:
         return self.detector.result
 
+    @property
+    def finished(self) -> bool:
+        return False
+
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
         out = np.empty((n, 8))
         error = None
@@ -137,3 +166,173 @@ class ReactivePlanner:
 def heading_grid(n: int) -> np.ndarray:
     """``n`` initial headings evenly spread over [0, 2 pi), rad."""
     return np.arange(n) * (2.0 * math.pi / n)
+
+
+# --------------------------------------------------------------------------------------
+# open-loop baselines
+# --------------------------------------------------------------------------------------
+def resample_polyline(points_nm: np.ndarray, step_nm: float) -> np.ndarray:
+    """Points every ``step_nm`` of arc length along a polyline, shape ``(n, 2)``, nm."""
+    p = np.asarray(points_nm, float)
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.concatenate([[True], seg > 0])
+    p, s = p[keep], s[keep]
+    t = np.arange(0.0, s[-1] + 1e-9 * step_nm, step_nm)
+    return np.column_stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])])
+
+
+def _check_region(
+    region_nm: tuple[float, float, float, float], lines: int
+) -> tuple[float, float, float, float]:
+    x0, y0, x1, y1 = (float(v) for v in region_nm)
+    if not (x1 > x0 and y1 > y0 and all(map(math.isfinite, (x0, y0, x1, y1)))):
+        raise ConfigError(f"region: expected finite X0 < X1 and Y0 < Y1, got {region_nm}")
+    if not isinstance(lines, int | np.integer) or lines < 2:
+        raise ConfigError(f"lines: expected an integer >= 2, got {lines!r}")
+    return x0, y0, x1, y1
+
+
+def raster_path(region_nm: tuple[float, float, float, float], lines: int) -> np.ndarray:
+    """Raster vertices: ``lines`` trace lines (+x) at pixel-centre heights, each followed by
+    a fly-back along the same line and a step to the next (the fly-back costs path and time,
+    as on an instrument).  Returns ``(m, 2)`` polyline vertices, nm."""
+    x0, y0, x1, y1 = _check_region(region_nm, lines)
+    h = (y1 - y0) / lines
+    ys = y0 + (np.arange(lines) + 0.5) * h
+    pts = []
+    for k, y in enumerate(ys):
+        pts += [(x0, y), (x1, y)]
+        if k < lines - 1:
+            pts += [(x0, y)]
+    return np.asarray(pts)
+
+
+def serpentine_path(region_nm: tuple[float, float, float, float], lines: int) -> np.ndarray:
+    """Serpentine (boustrophedon) vertices: lines alternately +x and -x, no fly-back."""
+    x0, y0, x1, y1 = _check_region(region_nm, lines)
+    h = (y1 - y0) / lines
+    pts = []
+    for k in range(lines):
+        y = y0 + (k + 0.5) * h
+        pts += [(x0, y), (x1, y)] if k % 2 == 0 else [(x1, y), (x0, y)]
+    return np.asarray(pts)
+
+
+def spiral_path(
+    centre_nm: tuple[float, float], radius_nm: float, pitch_nm: float, step_nm: float
+) -> np.ndarray:
+    """Archimedean spiral ``r = pitch * theta / (2 pi)`` from the centre out to ``radius_nm``,
+    as dense vertices (spacing well below ``step_nm``)."""
+    check = [("radius_nm", radius_nm), ("pitch_nm", pitch_nm), ("step_nm", step_nm)]
+    for name, v in check:
+        if not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"{name}: expected a finite number > 0, got {v!r}")
+    b = pitch_nm / (2 * math.pi)
+    theta_max = radius_nm / b
+    # arc length s(theta) = b/2 (theta sqrt(1+theta^2) + asinh theta): sample theta densely in s
+    theta = np.linspace(
+        0.0, theta_max, max(1000, int(20 * theta_max * radius_nm / step_nm / max(theta_max, 1)))
+    )
+    s = 0.5 * b * (theta * np.sqrt(1 + theta**2) + np.arcsinh(theta))
+    ts = np.interp(np.arange(0.0, s[-1], 0.25 * step_nm), s, theta)
+    r = b * ts
+    return np.column_stack([centre_nm[0] + r * np.cos(ts), centre_nm[1] + r * np.sin(ts)])
+
+
+class PathPlanner:
+    """Follows a set-point path at tip speed V, one set-point per control period (open loop).
+
+    Parameters
+    ----------
+    vertices_nm : ndarray, shape (m, 2)
+        The path as polyline vertices; resampled every ``V dt``.
+    speed_nm_s, dt_s : float
+        Tip speed and control period (the same as the reactive scan it is compared with).
+    estimator_tau_s : float
+        dS/dt estimator time constant (recorded column, as for the climb).
+    kind : str
+        Name recorded with the scan (``raster``, ``serpentine``, ``spiral``).
+    """
+
+    def __init__(
+        self,
+        vertices_nm: np.ndarray,
+        *,
+        speed_nm_s: float,
+        dt_s: float,
+        estimator_tau_s: float = 0.0,
+        kind: str = "path",
+    ) -> None:
+        cc = ControllerConfig(speed_nm_s=speed_nm_s, dt_s=dt_s, estimator_tau_s=estimator_tau_s)
+        self.kind = kind
+        self.points = resample_polyline(vertices_nm, speed_nm_s * dt_s)
+        self.cparams = controller_params(cc)
+        p0 = self.points[0]
+        self.cstate = controller_state(float(p0[0]), float(p0[1]), 0.0)
+        self.pos = 0  # index of the set-point being executed next
+        self.vertices = np.asarray(vertices_nm, float)
+
+    @property
+    def n_ticks(self) -> int:
+        """Ticks the whole path takes."""
+        return int(self.points.shape[0])
+
+    @property
+    def path_nm(self) -> float:
+        """Length of the path, nm."""
+        return float(np.sum(np.hypot(*np.diff(self.points, axis=0).T)))
+
+    @property
+    def block_ticks(self) -> int:
+        return 4096
+
+    @property
+    def lock(self) -> LockResult | None:
+        return None
+
+    @property
+    def finished(self) -> bool:
+        return self.pos >= self.n_ticks
+
+    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
+        n = min(n, self.n_ticks - self.pos)
+        nxt = self.points[min(self.pos + 1, self.n_ticks - 1) : self.pos + 1 + n]
+        if nxt.shape[0] < n:  # the last tick holds the final point
+            nxt = np.vstack([nxt, np.repeat(self.points[-1:], n - nxt.shape[0], axis=0)])
+        xs, ys = np.ascontiguousarray(nxt[:, 0]), np.ascontiguousarray(nxt[:, 1])
+        out = np.empty((n, 8))
+        error = None
+        if isinstance(stage, DirectStage):
+            s = stage.surface
+            done = follow_direct(
+                self.cstate,
+                self.cparams,
+                stage.state,
+                stage.params,
+                s.kernel,
+                s.data,
+                s.params,
+                stage.noise.take(n),
+                stage.tick,
+                xs,
+                ys,
+                out,
+            )
+            stage.tick += min(done + 1, n)
+        else:
+            done, error = follow_stage(stage, self.cstate, self.cparams, xs, ys, out)
+        self.pos += done
+        return out[:done], done == n or error is not None, error
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "planner": self.kind,
+            "vertices_nm": self.vertices.tolist()
+            if self.vertices.shape[0] <= 4096
+            else "omitted (> 4096 vertices)",
+            "path_nm": self.path_nm,
+            "ticks": self.n_ticks,
+            "speed_nm_s": float(self.cparams[3]),
+            "dt_s": float(self.cparams[4]),
+        }

@@ -177,6 +177,10 @@ def run_scan(
                 where = f" after ({last[1]:.6g}, {last[2]:.6g}) nm" if last is not None else ""
                 stop, reason, status = "left-sample", f"the tip left the sample{where}", "success"
                 break
+            if planner.finished:
+                stop, status = "path-complete", "success"
+                reason = f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
+                break
             if planner.lock is not None and rules.stop_on_lock:
                 lk = planner.lock
                 stop, status = "lock", "success"

@@ -114,8 +114,12 @@ def image_kernel(
     v = (y_nm - params[1]) / px - 0.5
     nx = params[3]
     ny = params[4]
-    if not (u >= 0.0 and v >= 0.0 and u <= nx - 1.0 and v <= ny - 1.0):
+    # the domain is the rectangle of pixel centres; allow for rounding at its edges
+    tol = 1e-9
+    if not (u >= -tol and v >= -tol and u <= nx - 1.0 + tol and v <= ny - 1.0 + tol):
         return False
+    u = min(max(u, 0.0), nx - 1.0)
+    v = min(max(v, 0.0), ny - 1.0)
     j0 = min(int(u), int(nx) - 2)
     i0 = min(int(v), int(ny) - 2)
     wu = np.empty(4)

@@ -147,15 +147,6 @@ def test_image_surface_reproduces_interior_pixel_values_awkward_grid(image_case)
     np.testing.assert_allclose(s.height_nm(x, y), t.height_nm[1:-1, 1:-1], rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "BUG: surface.image_kernel (surface.py:111) tests the domain with exact comparisons "
-        "u >= 0, u <= nx-1 on u = (x-x0)/px - 0.5; for a non-dyadic pixel size/origin the "
-        "edge pixel centres (and the corners in bounds_nm) round to u = -5e-16 and return "
-        "NaN although contains() says True"
-    ),
-)
 def test_edge_pixel_centres_are_inside_the_domain(image_case) -> None:
     t, s = image_case
     ny, nx = t.height_nm.shape
@@ -308,7 +299,9 @@ def test_radial_values_match_the_profile(profile) -> None:
     s = RadialSurface(profile, centre_nm=c, amplitude_nm=a, width_nm=w, half_width_nm=30.0)
     x, y = inner_points(s, 300, seed=31, margin=0.0)
     r = np.hypot(x - c[0], y - c[1])
-    np.testing.assert_allclose(s.height_nm(x, y), _profile_value(profile, r, a, w), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(
+        s.height_nm(x, y), _profile_value(profile, r, a, w), rtol=1e-13, atol=1e-13
+    )
 
 
 def test_paper26_with_unit_parameters_is_the_papers_field() -> None:
@@ -410,11 +403,11 @@ def test_plane_image_curvatures_vanish_in_the_interior() -> None:
     np.testing.assert_allclose(kq, 0.0, atol=1e-6)
 
 
-def _parabolic_cylinder(a: float, c: float, beta: float, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _parabolic_cylinder(
+    a: float, c: float, beta: float, u: np.ndarray, v: np.ndarray
+) -> np.ndarray:
     """Derivatives of S = a u + c v^2 in the frame rotated by beta, returned in (x, y)."""
     cb, sb = math.cos(beta), math.sin(beta)
-    x = u * cb - v * sb
-    y = u * sb + v * cb
     d = np.empty((6, u.size))
     d[0] = a * u + c * v * v
     d[1] = a * cb - 2 * c * v * sb  # S_x = S_u u_x + S_v v_x, u_x = cos, v_x = -sin
@@ -422,7 +415,6 @@ def _parabolic_cylinder(a: float, c: float, beta: float, u: np.ndarray, v: np.nd
     d[3] = 2 * c * sb * sb
     d[4] = -2 * c * sb * cb
     d[5] = 2 * c * cb * cb
-    assert x.shape == y.shape
     return d
 
 
@@ -445,7 +437,7 @@ def test_tilted_parabolic_cylinder_hand_values() -> None:
     np.testing.assert_allclose(ks, 2 * c * a * a / mm**3, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(kq, -4 * a * c * c * v / mm**3, rtol=1e-12, atol=1e-15)
     # at the axis v = 0 the isoline (a parabola) has curvature 2c/a, the streamline none
-    m0, ks0, kq0 = curvatures(_parabolic_cylinder(a, c, beta, np.array([0.0]), np.array([0.0])))
+    _, ks0, kq0 = curvatures(_parabolic_cylinder(a, c, beta, np.array([0.0]), np.array([0.0])))
     assert ks0[0] == pytest.approx(2 * c / a, rel=1e-12)
     assert kq0[0] == pytest.approx(0.0, abs=1e-15)
 
@@ -503,7 +495,9 @@ def test_eq10_phi_dot_along_a_unicycle_path(which) -> None:
     if which == "image":
         s = image_surface(topo(smooth_field(), px=1.5, origin=(-10.0, 4.0)))
     else:
-        s = RadialSurface(which, centre_nm=(2.0, 1.0), amplitude_nm=3.0, width_nm=6.0, half_width_nm=40.0)
+        s = RadialSurface(
+            which, centre_nm=(2.0, 1.0), amplitude_nm=3.0, width_nm=6.0, half_width_nm=40.0
+        )
     rng = np.random.default_rng(61)
     x, y = inner_points(s, 60, seed=62, margin=2.0)
     m0, _, _ = curvatures(s.derivatives(x, y))
@@ -530,7 +524,9 @@ def test_eq10_phi_dot_along_a_unicycle_path(which) -> None:
     np.testing.assert_allclose(dphi, predicted, rtol=0, atol=1e-5 * (1 + np.abs(predicted).max()))
     # and eq. (6): dS/dt = -V M sin(phi)
     dsdt = (d_p[0] - d_m[0]) / (2 * dt)
-    np.testing.assert_allclose(dsdt, -speed * m * np.sin(phi0), rtol=0, atol=1e-6 * (1 + speed * m.max()))
+    np.testing.assert_allclose(
+        dsdt, -speed * m * np.sin(phi0), rtol=0, atol=1e-6 * (1 + speed * m.max())
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -564,7 +560,9 @@ def test_field_bounds_paper26_quantile_zero_is_the_extreme(paper_field) -> None:
 
 def test_field_bounds_excluded_radius_controls_eta(paper_field) -> None:
     for rad in (2.0, 4.0, 10.0):
-        fb = estimate_field_bounds(paper_field, (-40.0, -40.0, 40.0, 40.0), excluded_radius_nm=rad, quantile=0.0)
+        fb = estimate_field_bounds(
+            paper_field, (-40.0, -40.0, 40.0, 40.0), excluded_radius_nm=rad, quantile=0.0
+        )
         assert fb.excluded_radius_nm == rad
         assert fb.eta == pytest.approx(1 / rad, rel=0.1)
         assert fb.eta <= 1 / rad + 1e-12
