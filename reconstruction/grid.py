@@ -560,34 +560,31 @@ def _merge_cells(
     spread2 : ndarray, shape (m,)
         Mean squared distance of the cell's samples from their mean position, nm**2.
     """
-    ix = np.floor((x - origin_nm[0]) / cell_nm).astype(np.int64)
-    iy = np.floor((y - origin_nm[1]) / cell_nm).astype(np.int64)
-    ix -= ix.min()
-    iy -= iy.min()
-    key = iy * (int(ix.max()) + 1) + ix
-    _, inv, count = np.unique(key, return_inverse=True, return_counts=True)
+    fx = np.floor((x - origin_nm[0]) / cell_nm)
+    fy = np.floor((y - origin_nm[1]) / cell_nm)
+    ix = (fx - fx.min()).astype(np.int64)
+    iy = (fy - fy.min()).astype(np.int64)
+    _, first, inv, count = np.unique(
+        iy * (int(ix.max()) + 1) + ix, return_index=True, return_inverse=True, return_counts=True
+    )
     inv = inv.ravel()
     m = count.size
-    if m == x.size:  # nothing to merge
-        order = np.argsort(inv)
-        return np.column_stack([x, y])[order], z[order], np.ones(m), np.zeros(m)
-    # offsets from the cell corner keep the spread free of cancellation
-    ox = x - (origin_nm[0] + (ix + ix.min()) * 0.0 + np.floor((x - origin_nm[0]) / cell_nm) * cell_nm)
-    oy = y - (origin_nm[1] + np.floor((y - origin_nm[1]) / cell_nm) * cell_nm)
+    if m == x.size:  # one sample per cell: nothing to merge
+        return np.column_stack([x, y]), z.copy(), np.ones(m), np.zeros(m)
+    # offsets from the cell corner keep the means and the spread free of cancellation
+    cx = origin_nm[0] + fx * cell_nm
+    cy = origin_nm[1] + fy * cell_nm
+    ox = x - cx
+    oy = y - cy
     mx = np.bincount(inv, weights=ox, minlength=m) / count
     my = np.bincount(inv, weights=oy, minlength=m) / count
-    sxx = np.bincount(inv, weights=ox * ox + oy * oy, minlength=m) / count
-    spread2 = np.maximum(sxx - mx * mx - my * my, 0.0)
-    corner_x = np.bincount(inv, weights=x - ox, minlength=m) / count
-    corner_y = np.bincount(inv, weights=y - oy, minlength=m) / count
+    m2 = np.bincount(inv, weights=ox * ox + oy * oy, minlength=m) / count
+    spread2 = np.maximum(m2 - mx * mx - my * my, 0.0)
     mz = np.bincount(inv, weights=z, minlength=m) / count
-    pts = np.column_stack([corner_x + mx, corner_y + my])
+    pts = np.column_stack([cx[first] + mx, cy[first] + my])
     lone = count == 1
-    if lone.any():  # exact positions for cells holding one sample
-        first = np.full(m, -1)
-        first[inv] = np.arange(x.size)
-        pts[lone] = np.column_stack([x, y])[first[lone]]
-        spread2[lone] = 0.0
+    pts[lone] = np.column_stack([x[first[lone]], y[first[lone]]])  # exact, no round-off
+    spread2[lone] = 0.0
     return pts, mz, count.astype(float), spread2
 
 
@@ -679,13 +676,21 @@ def reconstruct_rbf(
     max_gap_nm: float | None = None,
     neighbors: int = 50,
     smoothing: float = 0.0,
+    merge_nm: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Local thin-plate spline with a degree-1 polynomial.
 
     The interpolant of ``RBFInterpolator(kernel="thin_plate_spline", degree=1,
     smoothing=smoothing)`` through the ``neighbors`` nearest samples of each pixel block (see
-    the module docstring), evaluated on valid pixels only.  A neighbourhood whose samples are
-    collinear (a straight track) has no unique plane: its system is solved by least squares.
+    the module docstring), evaluated on valid pixels only.
+
+    Samples sharing a cell of ``merge_nm`` (default: the pixels of ``grid``) are first merged
+    into one at their mean position and height: along a densely sampled track the 50 nearest
+    samples would otherwise span a few nm of one nearly straight curve, whose along-track
+    curvature the spline turns into a spurious slope across the track (errors of the order
+    of the bump heights 3 px off a spiral arc in the tests).  Lone samples are kept exactly,
+    so data with at most one sample per pixel is interpolated exactly.  A neighbourhood whose
+    samples are collinear (a straight track) has no slope across it: that coefficient is 0.
 
     Parameters
     ----------
@@ -699,6 +704,9 @@ def reconstruct_rbf(
         Samples per local system (>= 3; capped at n).
     smoothing : float
         Added to the kernel matrix diagonal, nm**2 (0: interpolate exactly).
+    merge_nm : float, optional
+        Side of the merging cells (aligned with the grid), nm; default the pixel size, 0: no
+        merging.
 
     Returns
     -------
@@ -710,9 +718,18 @@ def reconstruct_rbf(
     gap = _max_gap(max_gap_nm, grid)
     k = min(_integer("neighbors", neighbors, 3), x.size)
     lam = check_positive("smoothing", smoothing, allow_zero=True)
-    pts = np.column_stack([x, y])
+    cell = (
+        grid.pixel_size_nm
+        if merge_nm is None
+        else check_positive("merge_nm", merge_nm, allow_zero=True)
+    )
+    valid, _ = _near_mask(cKDTree(np.column_stack([x, y])), grid, gap)
+    if cell > 0:
+        pts, z, _, _ = _merge_cells(x, y, z, cell, grid.origin_nm)
+    else:
+        pts = np.column_stack([x, y])
+    k = min(k, pts.shape[0])
     tree = cKDTree(pts)
-    valid, _ = _near_mask(tree, grid, gap)
     blocks = _plan_blocks(grid, valid, tree, k)
     nb = blocks.centres.shape[0]
     out = np.empty(blocks.rows.size)
@@ -831,6 +848,12 @@ class KrigingParams:
             self, "length_scale_nm", check_positive("length_scale_nm", self.length_scale_nm)
         )
         object.__setattr__(self, "noise_nm", check_positive("noise_nm", self.noise_nm, allow_zero=True))
+
+
+# Variance of (mean of f over a cell's samples) - f(their mean position), in units of the
+# signal variance: kappa * (spread2 / length**2) ** power, from the kernel's expansion at 0
+# (exact for samples spread uniformly along a line, the worst case; see reconstruct_kriging).
+_MERGE_ERROR = {"gaussian": (0.75, 2.0), "matern52": (6.25, 2.0), "matern32": (2.7, 1.5)}
 
 
 def _correlation(kernel: str, d: np.ndarray) -> np.ndarray:
@@ -1117,9 +1140,12 @@ def reconstruct_kriging(
         return (img, valid, std_img) if return_std else (img, valid)
     ell = params.length_scale_nm
     resid = z - plane(x, y)
-    cells, rz, count = _aggregate(x, y, resid, ell / cpl)
+    cells, rz, count, spread2 = _merge_cells(x, y, resid, ell / cpl, grid.origin_nm)
     k = min(k_max, cells.shape[0])
-    noise_var = params.noise_nm**2 / count + 1e-10 * s2  # per merged cell, + jitter
+    kappa, power = _MERGE_ERROR[params.kernel]
+    noise_var = (  # per merged cell: averaged noise + merging error + jitter
+        params.noise_nm**2 / count + kappa * s2 * (spread2 / ell**2) ** power + 1e-10 * s2
+    )
     tree = cKDTree(cells)
     blocks = _plan_blocks(grid, valid, tree, k)
     nb = blocks.centres.shape[0]
