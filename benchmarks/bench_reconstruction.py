@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -33,8 +34,10 @@ pytestmark = pytest.mark.benchmark
 TARGET_S = 2.0
 
 
-def bump_surface(size_nm: float, n_bumps: int, seed: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """A smooth surface: a tilt plus ``n_bumps`` Gaussians of width 10-25 % of ``size_nm``/4."""
+def bump_surface(
+    size_nm: float, n_bumps: int, seed: int
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A smooth surface: a tilt plus ``n_bumps`` Gaussians (sd 10-24 % of ``size_nm``, +-5 nm)."""
     rng = np.random.default_rng(seed)
     cx, cy = rng.uniform(0.1 * size_nm, 0.9 * size_nm, (2, n_bumps))
     w = rng.uniform(0.1, 0.24, n_bumps) * size_nm
@@ -77,8 +80,12 @@ def track_positions(size_nm: float, step_nm: float, seed: int) -> tuple[np.ndarr
     return p[inside, 0], p[inside, 1]
 
 
-def timing(n_samples: int = 100_000, n_pixels: int = 512) -> dict[str, float]:
-    """Seconds per method: ``n_samples`` (60 % on tracks, 40 % random) onto a square grid."""
+def timing(n_samples: int = 100_000, n_pixels: int = 512, repeat: int = 3) -> dict[str, float]:
+    """Best-of-``repeat`` seconds per method: ``n_samples`` (60 % on tracks) onto a square grid.
+
+    The best of several runs is the figure least disturbed by other load on the machine (the
+    load average is printed alongside).
+    """
     size = float(n_pixels)
     rng = np.random.default_rng(0)
     tx, ty = track_positions(size, 0.05, 1)
@@ -88,42 +95,64 @@ def timing(n_samples: int = 100_000, n_pixels: int = 512) -> dict[str, float]:
     y = np.r_[ty[pick], ry]
     z = bump_surface(size, 40, 2)(x, y) + rng.normal(0.0, 0.05, x.size)
     grid = GridSpec(x0_nm=0.0, y0_nm=0.0, pixel_size_nm=1.0, nx=n_pixels, ny=n_pixels)
-    print(f"{x.size} samples -> {n_pixels} x {n_pixels}; target for linear: {TARGET_S:g} s")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    print(
+        f"{x.size} samples -> {n_pixels} x {n_pixels}; best of {repeat}; "
+        f"target for linear: {TARGET_S:g} s; load average {load:.2f} on {os.cpu_count()} CPUs"
+    )
     times = {}
     for method in METHODS:
-        t0 = time.perf_counter()
-        _, valid = reconstruct(x, y, z, grid, method)
-        times[method] = time.perf_counter() - t0
-        print(
-            f"{method:>10s}: {times[method]:7.2f} s  ratio to target {times[method] / TARGET_S:5.2f}"
-            f"  valid {valid.mean():.3f}"
-        )
+        runs = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            _, valid = reconstruct(x, y, z, grid, method)
+            runs.append(time.perf_counter() - t0)
+        times[method] = min(runs)
+        ratio = times[method] / TARGET_S
+        print(f"{method:>10s}: {times[method]:7.2f} s  ratio to target {ratio:5.2f}", end="")
+        print(f"  (worst {max(runs):.2f} s)  valid {valid.mean():.3f}")
     return times
 
 
-def accuracy(max_gaps_px: tuple[float, ...] = (3.0, 12.0)) -> dict[float, dict[str, float]]:
-    """RMSE (nm) per method on sparse tracks, over the pixels valid for every method."""
+def accuracy(
+    max_gaps_px: tuple[float, ...] = (3.0, 12.0), seeds: tuple[int, ...] = (0, 1, 2)
+) -> dict[float, dict[str, float]]:
+    """Mean RMSE (nm) per method on sparse noisy tracks, over pixels valid for every method.
+
+    One scene per seed: :func:`bump_surface` with 12 bumps on 128 x 128 px of 1 nm, sampled
+    every 0.25 nm along :func:`track_positions`, noise sd 0.05 nm.  ``kriging`` fits its
+    covariance family (it picks the Gaussian kernel here, the shape of the bumps);
+    ``kriging/m52`` is forced to Matern 5/2, a prior that does not match the surface.
+    """
     size = 128.0
-    height = bump_surface(size, 12, 3)
-    x, y = track_positions(size, 0.25, 4)
-    rng = np.random.default_rng(5)
-    z = height(x, y) + rng.normal(0.0, 0.05, x.size)
     grid = GridSpec(x0_nm=0.0, y0_nm=0.0, pixel_size_nm=1.0, nx=128, ny=128)
     gx, gy = grid.centres()
-    truth = height(gx, gy)
-    print(f"{x.size} track samples, noise sd 0.05 nm, 128 x 128 px of 1 nm")
-    table: dict[float, dict[str, float]] = {}
-    for gap in max_gaps_px:
-        images = {m: reconstruct(x, y, z, grid, m, max_gap_nm=gap) for m in METHODS}
-        common = np.logical_and.reduce([v for _, v in images.values()])
-        row = {m: rmse(img, truth, common) for m, (img, _) in images.items()}
-        row["baseline"] = rmse(np.full(grid.shape, z.mean()), truth, common)
-        row["coverage"] = float(common.mean())
-        table[gap] = row
-        print(f"max_gap {gap:g} px: {common.mean():.1%} of pixels valid for all methods")
-        for name, value in row.items():
-            if name != "coverage":
-                print(f"  {name:>10s}: RMSE {value:.4f} nm")
+    names = (*METHODS, "kriging/m52", "baseline")
+    table = {g: dict.fromkeys((*names, "coverage", "samples"), 0.0) for g in max_gaps_px}
+    for seed in seeds:
+        height = bump_surface(size, 12, 10 + seed)
+        x, y = track_positions(size, 0.25, 20 + seed)
+        z = height(x, y) + np.random.default_rng(30 + seed).normal(0.0, 0.05, x.size)
+        truth = height(gx, gy)
+        for gap in max_gaps_px:
+            images = {m: reconstruct(x, y, z, grid, m, max_gap_nm=gap) for m in METHODS}
+            images["kriging/m52"] = reconstruct(
+                x, y, z, grid, "kriging", max_gap_nm=gap, kernel="matern52"
+            )
+            common = np.logical_and.reduce([v for _, v in images.values()])
+            row = {m: rmse(img, truth, common) for m, (img, _) in images.items()}
+            row["baseline"] = rmse(np.full(grid.shape, z.mean()), truth, common)
+            row["coverage"] = float(common.mean())
+            row["samples"] = float(x.size)
+            print(f"seed {seed}, max_gap {gap:g} px, {x.size} samples, {common.mean():.1%} valid:")
+            print("   " + "  ".join(f"{m} {row[m]:.4f}" for m in names))
+            for key, value in row.items():
+                table[gap][key] += value / len(seeds)
+    print(f"mean over {len(seeds)} scenes (RMSE nm on the pixels valid for every method):")
+    for gap, row in table.items():
+        print(f"  max_gap {gap:g} px ({row['coverage']:.1%} valid, {row['samples']:.0f} samples):")
+        for m in names:
+            print(f"    {m:>12s}: {row[m]:.4f}")
     return table
 
 
@@ -139,8 +168,9 @@ if __name__ == "__main__":
     parser.add_argument("--accuracy", action="store_true", help="print the sparse-track RMSE table")
     parser.add_argument("--samples", type=int, default=100_000)
     parser.add_argument("--pixels", type=int, default=512)
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     if args.accuracy:
         accuracy()
     else:
-        timing(args.samples, args.pixels)
+        timing(args.samples, args.pixels, args.repeat)

@@ -16,8 +16,9 @@ Methods (:data:`METHODS`; each is also a function ``reconstruct_<method>``):
 ``rbf``
     Local thin-plate spline with a degree-1 polynomial (the system of
     ``scipy.interpolate.RBFInterpolator(kernel="thin_plate_spline", degree=1)``) on the
-    ``neighbors`` nearest samples, with optional ``smoothing``.  scipy's per-pixel
-    ``neighbors=`` mode costs ~70 us per pixel (18 s for 512 x 512); here pixels are grouped
+    ``neighbors`` nearest samples (after merging the samples of each pixel), with optional
+    ``smoothing``.  scipy's per-pixel ``neighbors=`` mode costs ~70 us per pixel (18 s for
+    512 x 512) and fails on straight tracks (singular systems); here pixels are grouped
     in quadtree blocks small enough that a block's neighbourhood contains every pixel's own
     near samples (block half-diagonal <= half the neighbourhood radius), and all blocks'
     systems are solved in one batched LAPACK call.  With all samples in one neighbourhood the
@@ -25,40 +26,49 @@ Methods (:data:`METHODS`; each is also a function ``reconstruct_<method>``):
 ``biharmonic``
     Samples binned per pixel (mean), empty pixels filled by
     ``skimage.restoration.inpaint_biharmonic``.  Valid: within ``max_gap_nm`` of a sample.
+    Its sparse LU solve dominates: about 2 x the time of ``linear`` at 1e5 samples / 512^2.
 ``kriging``
-    Gaussian-process regression (simple kriging around a least-squares plane) with a Matern
-    covariance whose variance, length scale and noise are fitted by maximum likelihood on a
-    subsample (:func:`fit_kriging`).  It scales to 1e5 samples by (1) merging samples into
-    cells of ``length_scale / 6`` (mean position and height, noise variance divided by the
-    count: no information is lost at scales the fitted field can carry) and (2) local
-    neighbourhoods: the ``neighbors`` nearest cells of each quadtree block of pixels.  It
-    can return the posterior standard deviation (``return_std=True``).
+    Gaussian-process regression: simple kriging of the residuals from the least-squares
+    plane, with a Gaussian, Matern 5/2 or Matern 3/2 covariance whose variance, length scale
+    and noise are fitted by maximum likelihood on a subsample of 300 (:func:`fit_kriging`;
+    ``kernel="auto"`` keeps the family of highest likelihood).  It scales to 1e5 samples by
+    merging samples into cells of ``length_scale / 12`` (mean position and height; the
+    cell's noise variance is divided by its count, and the error of the merge, from the
+    kernel's expansion at 0, is added to it) and by local neighbourhoods: the 128 nearest
+    cells of each quadtree block of pixels.  It can return the posterior standard deviation
+    (:func:`reconstruct_kriging` with ``return_std=True``).
 
-Why kriging is the method to use for tracks.  Every other method has a fixed notion of
-smoothness and no notion of noise: ``linear``/``cubic`` draw long thin Delaunay triangles
-between tracks, ``rbf`` picks its 50 nearest samples from the one nearest track (a 1-D
-neighbourhood, extrapolated sideways), ``biharmonic`` first snaps samples to pixel centres,
-and all of them interpolate the noise exactly.  Kriging estimates from the data how far
-heights stay correlated (the length scale) and how much of the scatter is noise, weights
-every sample accordingly and reverts to the trend where the data say nothing.  Measured with
-``python benchmarks/bench_reconstruction.py --accuracy`` (sum of 12 Gaussian bumps of width
-13-31 px and height up to 5 nm plus a tilt, 128 x 128 px of 1 nm, 2 spirals + 3 circles + 3
-lines sampled every 0.25 nm, 9,800 samples, noise sd 0.05 nm; RMSE in nm against the true
-surface on the pixels valid for every method):
+Why kriging is the method for tracks.  The other methods have a fixed notion of smoothness
+and none of noise: ``linear``/``cubic`` stretch long thin Delaunay triangles between tracks
+and Clough-Tocher's gradient estimates amplify noise; ``rbf``'s 50 nearest samples come from
+one stretch of the nearest track (a nearly 1-D neighbourhood, extrapolated sideways);
+``biharmonic`` first snaps samples to pixel centres; and all of them reproduce the noise.
+Kriging estimates from the data how far heights stay correlated and how much of the scatter
+is noise, weights every sample accordingly (averaging the noise along a track) and reverts to
+the trend where the data say nothing.  Measured with ``python
+benchmarks/bench_reconstruction.py --accuracy``: three scenes of 12 Gaussian bumps (sd 13-31
+nm, +-5 nm) on a tilt, 128 x 128 px of 1 nm, each sampled every 0.25 nm along 2 spirals, 3
+circles and 3 lines (4,204 samples on average), noise sd 0.05 nm; mean RMSE in nm against the
+true surface over the pixels valid for every method:
 
-=========  ================  ===============
-method     max_gap = 3 px    max_gap = 12 px
-=========  ================  ===============
-nearest    __NEAREST3__      __NEAREST12__
-linear     __LINEAR3__       __LINEAR12__
-cubic      __CUBIC3__        __CUBIC12__
-rbf        __RBF3__          __RBF12__
-biharmonic __BIHARM3__       __BIHARM12__
-kriging    __KRIG3__         __KRIG12__
-=========  ================  ===============
+==================  ==============  ===============
+method              max_gap 3 px    max_gap 12 px
+==================  ==============  ===============
+nearest             0.156           0.385
+linear              0.104           0.227
+cubic               0.257           0.626
+rbf                 0.041           0.121
+biharmonic          0.083           0.163
+kriging (auto)      0.0098          0.030
+kriging (Matern52)  0.014           0.030
+constant baseline   2.51            2.66
+==================  ==============  ===============
 
-(__COVER3__ and __COVER12__ of the pixels valid; the constant baseline scores
-__BASE3__ and __BASE12__ nm.)
+(28 % and 50 % of the pixels are valid.)  ``auto`` picks the Gaussian kernel here, the shape
+of the bumps; forced to Matern 5/2, a prior that does not match, kriging is as good at 12 px.
+Without noise the margin narrows but stays: on the test surface of
+``tests/reconstruction/test_grid.py`` (tracks, max_gap 8 px) kriging scores 0.063 nm against
+0.12 for the best other method.
 
 The valid mask.  "Within ``max_gap_nm`` of a sample" (default 3 px) is the same rule for
 every method, so methods are compared on the same pixels.  For tracks the right value is a
@@ -223,7 +233,9 @@ def _as_1d(name: str, value: Any) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ConfigError(f"{name}: expected a 1-D array of numbers, got {type(value).__name__}") from None
+        raise ConfigError(
+            f"{name}: expected a 1-D array of numbers, got {type(value).__name__}"
+        ) from None
     if arr.ndim != 1:
         raise ConfigError(f"{name}: expected a 1-D array, got shape {arr.shape}")
     return arr
@@ -418,7 +430,14 @@ def _triangulated(
     valid &= _hull_mask(pts, grid)
     tri = _delaunay(pts)
     rows, cols = np.nonzero(valid)
-    values = np.asarray(make(tri, z)(grid._centres_of(rows, cols)), dtype=float).ravel()
+    p = grid._centres_of(rows, cols)
+    # Both interpolants reproduce planes; interpolating the residual from the least-squares
+    # plane makes that exact to rounding (Clough-Tocher's gradient iteration stops at a
+    # relative tolerance: 3e-7 nm off a plane of 10 nm), otherwise the result is the same.
+    plane = _plane(x, y, z)
+    values = np.asarray(make(tri, z - plane(x, y))(p), dtype=float).ravel() + plane(
+        p[:, 0], p[:, 1]
+    )
     ok = np.isfinite(values)  # pixel centres exactly on the hull may fall outside by rounding
     valid[rows[~ok], cols[~ok]] = False
     return _image_from(values[ok], valid), valid
@@ -847,7 +866,9 @@ class KrigingParams:
         object.__setattr__(
             self, "length_scale_nm", check_positive("length_scale_nm", self.length_scale_nm)
         )
-        object.__setattr__(self, "noise_nm", check_positive("noise_nm", self.noise_nm, allow_zero=True))
+        object.__setattr__(
+            self, "noise_nm", check_positive("noise_nm", self.noise_nm, allow_zero=True)
+        )
 
 
 # Variance of (mean of f over a cell's samples) - f(their mean position), in units of the
@@ -867,7 +888,9 @@ def _correlation(kernel: str, d: np.ndarray) -> np.ndarray:
     return np.exp(-0.5 * d * d)
 
 
-def _plane(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def _plane(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """Least-squares plane through the samples, as a function of ``(x_nm, y_nm)``."""
     xc, yc = float(x.mean()), float(y.mean())
     s = max(float(np.ptp(x)), float(np.ptp(y)), 1e-300)
@@ -926,7 +949,9 @@ def _fit_kernel(
             return None
 
     def nll_profiled(log_l: float, log_tau: float) -> float:
-        chol = chol_of(_correlation(kernel, dist / math.exp(log_l)) + (math.exp(log_tau) + 1e-10) * eye)
+        chol = chol_of(
+            _correlation(kernel, dist / math.exp(log_l)) + (math.exp(log_tau) + 1e-10) * eye
+        )
         if chol is None:
             return math.inf
         a = solve_triangular(chol, r, lower=True, check_finite=False)
@@ -1023,12 +1048,14 @@ def fit_kriging(
     KrigingParams
     """
     if kernel != "auto" and kernel not in KRIGING_KERNELS:
-        raise ConfigError(
-            f"kernel: expected 'auto' or one of {KRIGING_KERNELS}, got {kernel!r}"
-        )
+        raise ConfigError(f"kernel: expected 'auto' or one of {KRIGING_KERNELS}, got {kernel!r}")
     n_fit = _integer("n_fit", n_fit, 10)
-    fixed_l = None if length_scale_nm is None else check_positive("length_scale_nm", length_scale_nm)
-    fixed_noise = None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
+    fixed_l = (
+        None if length_scale_nm is None else check_positive("length_scale_nm", length_scale_nm)
+    )
+    fixed_noise = (
+        None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
+    )
     x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     resid = z - _plane(x, y, z)(x, y)
@@ -1069,6 +1096,24 @@ def fit_kriging(
     return params
 
 
+def _quadratic_forms(mats: np.ndarray, owner: np.ndarray, vecs: np.ndarray) -> np.ndarray:
+    """``vecs[i] @ mats[owner[i]] @ vecs[i]`` for every row ``i`` (``owner`` sorted).
+
+    Rows of one matrix are stacked into a padded batch so that each matrix is used by one
+    batched ``matmul`` instead of being copied once per row.
+    """
+    nm = mats.shape[0]
+    counts = np.bincount(owner, minlength=nm)
+    pos = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    qmax = int(counts.max())
+    if nm * qmax > 4 * owner.size:  # very uneven groups: padding would waste memory
+        return np.einsum("qi,qij,qj->q", vecs, mats[owner], vecs)
+    pad = np.zeros((nm, qmax, vecs.shape[1]))
+    pad[owner, pos] = vecs
+    forms = np.einsum("bqi,bqi->bq", pad @ mats, pad)
+    return forms[owner, pos]
+
+
 def reconstruct_kriging(
     x_nm: Any,
     y_nm: Any,
@@ -1078,13 +1123,24 @@ def reconstruct_kriging(
     max_gap_nm: float | None = None,
     params: KrigingParams | None = None,
     kernel: str = "auto",
-    neighbors: int = 64,
+    neighbors: int = 128,
     cells_per_length: float = 12.0,
     n_fit: int = 300,
     return_std: bool = False,
     rng: np.random.Generator | int = 0,
 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gaussian-process regression (simple kriging around the least-squares plane).
+
+    The heights are the least-squares plane plus a zero-mean Gaussian field with covariance
+    ``params`` plus white noise.  Samples are merged per cell of ``length_scale_nm /
+    cells_per_length`` (grid-aligned): the cell holds the mean position and height, its
+    noise variance is ``noise_nm**2 / count`` plus the variance of the merge error,
+    ``kappa * variance * (spread**2 / length**2) ** p`` with ``spread**2`` the samples' mean
+    squared distance from their mean and ``(kappa, p)`` from the kernel's expansion at 0
+    (exact for samples spread evenly along a line).  Each quadtree block of pixels is then
+    predicted from its ``neighbors`` nearest cells, all blocks' systems solved in batches.
+    With every cell in one neighbourhood and no merging this is exact simple kriging (tested
+    against the dense formulas).
 
     Parameters
     ----------
@@ -1107,7 +1163,9 @@ def reconstruct_kriging(
     n_fit : int
         Subsample size of the likelihood fit.
     return_std : bool
-        Also return the posterior standard deviation of the height (without noise).
+        Also return the posterior standard deviation of the height (without noise), under
+        the fitted model; it grows from about ``noise_nm / sqrt(count)`` on a track to
+        ``sqrt(variance_nm2)`` far from data.
     rng : numpy.random.Generator or int
         Random generator (or seed) for the fit's subsample.
 
@@ -1151,7 +1209,7 @@ def reconstruct_kriging(
     nb = blocks.centres.shape[0]
     out = np.empty(blocks.rows.size)
     out_var = np.empty(blocks.rows.size) if return_std else None
-    max_pixels = 2048 if return_std else _CHUNK_PIXELS
+    max_pixels = _CHUNK_PIXELS // 4 if return_std else _CHUNK_PIXELS
     for pix, blk in _pixel_chunks(blocks.block, nb, max_pixels):
         nbr = blocks.neighbours[blk]  # (b, k)
         loc = cells[nbr]  # (b, k, 2)
@@ -1163,8 +1221,7 @@ def reconstruct_kriging(
         if return_std:
             inv = np.linalg.inv(cov)  # (b, k, k)
             alpha = np.einsum("bij,bj->bi", inv, rz[nbr])
-            w = np.einsum("qij,qj->qi", inv[b], kstar)
-            out_var[pix] = np.maximum(s2 - np.einsum("qi,qi->q", w, kstar), 0.0)
+            out_var[pix] = np.maximum(s2 - _quadratic_forms(inv, b, kstar), 0.0)
         else:
             alpha = _solve_batched(cov, rz[nbr])
         out[pix] = np.einsum("qk,qk->q", kstar, alpha[b])
@@ -1230,6 +1287,11 @@ def reconstruct(
         raise ConfigError(f"grid: expected a GridSpec, got {type(grid).__name__}")
     if method not in METHODS:
         raise ConfigError(f"method: expected one of {METHODS}, got {method!r}")
+    if "return_std" in options:
+        raise ConfigError(
+            "return_std: reconstruct() returns (image_nm, valid_mask); call "
+            "reconstruct_kriging(..., return_std=True) for the standard-deviation map"
+        )
     allowed = _options_of(method)
     unknown = sorted(set(options) - set(allowed))
     if unknown:

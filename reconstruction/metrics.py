@@ -46,7 +46,9 @@ def _arrays(a: Any, b: Any, mask: Any) -> tuple[np.ndarray, np.ndarray, np.ndarr
     for name, arr in (("a", a), ("b", b)):
         bad = int(np.count_nonzero(~np.isfinite(arr[m])))
         if bad:
-            raise ConfigError(f"{name}: expected finite values inside the mask, got {bad} non-finite")
+            raise ConfigError(
+                f"{name}: expected finite values inside the mask, got {bad} non-finite"
+            )
     return a, b, m
 
 
@@ -215,7 +217,9 @@ def coverage(valid_mask: Any, roi_mask: Any = None) -> float:
         )
     n_roi = int(np.count_nonzero(r))
     if n_roi == 0:
-        raise ConfigError("roi_mask: expected at least one pixel in the region of interest, got none")
+        raise ConfigError(
+            "roi_mask: expected at least one pixel in the region of interest, got none"
+        )
     return int(np.count_nonzero(v & r)) / n_roi
 
 
@@ -255,7 +259,8 @@ def compare_maps(
     for name, arr in (("roi_mask", roi), ("valid_mask", valid)):
         if arr.dtype != bool or arr.shape != rec.shape:
             raise ConfigError(
-                f"{name}: expected a boolean array of shape {rec.shape}, got {arr.dtype} {arr.shape}"
+                f"{name}: expected a boolean array of shape {rec.shape}, "
+                f"got {arr.dtype} {arr.shape}"
             )
     m = roi & valid
     n = int(np.count_nonzero(m))

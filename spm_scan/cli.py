@@ -371,6 +371,114 @@ def _cmd_can_hub(a: argparse.Namespace) -> int:
     return hub_main([*argv, "--allow-remote"] if a.allow_remote else argv)
 
 
+def _cmd_raster(a: argparse.Namespace) -> int:
+    from spm_scan.jobs import RasterJob, run_raster_job
+
+    x0, y0, x1, y1 = a.region
+    job = RasterJob(
+        sample=_sample_spec(a),
+        region_nm=(x0, y0, x1, y1),
+        lines=a.lines,
+        pattern=a.pattern,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        seed=a.seed,
+        stage=_stage_config(a),
+        out=a.out,
+        overwrite=a.overwrite,
+    )
+    r = run_raster_job(job)
+    if a.json:
+        print(
+            json.dumps(
+                {
+                    "path_nm": r.path_nm,
+                    "samples": r.samples,
+                    "exit_status": r.exit_status,
+                    "out": a.out,
+                }
+            )
+        )
+    else:
+        print(f"{r.exit_status}: {r.reason}")
+        print(f"{r.samples} samples, {r.path_nm:.6g} nm path, {r.time_s:.6g} s -> {a.out}")
+    return 0
+
+
+def _cmd_reconstruct(a: argparse.Namespace) -> int:
+    from spm_scan.jobs import ReconstructJob, run_reconstruct_job
+
+    region = tuple(a.region) if a.region is not None else None
+    d = run_reconstruct_job(
+        ReconstructJob(
+            scan=a.scan,
+            method=a.method,
+            pixel_size_nm=a.pixel_size_nm,
+            region_nm=region,
+            max_gap_nm=a.max_gap_nm,
+            out=a.out,
+            gsf=a.gsf,
+            overwrite=a.overwrite,
+        )
+    )
+    if a.json:
+        print(json.dumps(d))
+    else:
+        print(
+            f"{d['method']}: {d['shape'][0]}x{d['shape'][1]} px of {d['pixel_size_nm']:g} nm, "
+            f"{100 * d['coverage']:.1f}% valid -> {', '.join(d['files'])}"
+        )
+    return 0
+
+
+def _cmd_compare(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from spm_scan.compare import CompareConfig, compare_sample, read_seeds
+    from spm_scan.report import format_table, write_figures, write_report
+
+    if a.features == "auto":
+        features = None
+    else:
+        try:
+            features = int(a.features)
+        except ValueError:
+            raise ConfigError(
+                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
+            ) from None
+    cfg = CompareConfig(
+        features=features,
+        prominence_nm=a.prominence_nm,
+        seed_radius_px=a.seed_radius_px,
+        seed_offset_px=a.seed_offset_px,
+        plant=_plant(a),
+        seed=a.seed,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        reconstruction_method=a.method,
+    )
+    seeds = read_seeds(a.seeds) if a.seeds else None
+    bar = tqdm(total=0, unit="feature", desc="compare", disable=a.json or not sys.stderr.isatty())
+
+    def progress(k: int, n: int) -> None:
+        bar.total = n
+        bar.update(1)
+
+    cmp = compare_sample(_sample_spec(a), cfg, seeds=seeds, progress=progress)
+    bar.close()
+    write_report(cmp, a.out, overwrite=a.overwrite)
+    figures = write_figures(cmp, a.figures) if a.figures else []
+    if a.json:
+        print(json.dumps(cmp.to_json()))
+        return 0
+    for line in format_table(cmp):
+        print(line)
+    print(f"report  {a.out}")
+    for p in figures:
+        print(f"figure  {p}")
+    return 0
+
+
 def _cmd_demo(a: argparse.Namespace) -> int:
     from spm_scan.demo import run_demo
 
@@ -554,6 +662,114 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
     p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser(
+        "raster",
+        help="open-loop baseline scan (raster, serpentine, spiral) with the same record layout",
+        description="Scan a region open-loop at the same tip speed and sampling as a climb; same HDF5 columns.",
+    )
+    _add_sample_args(p)
+    p.add_argument(
+        "--region",
+        nargs=4,
+        type=_finite,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        required=True,
+        help="region, nm",
+    )
+    p.add_argument("--lines", type=int, required=True, help="line count (spiral: turns)")
+    p.add_argument(
+        "--pattern",
+        choices=["raster", "serpentine", "spiral"],
+        default="raster",
+        help="raster: trace lines with fly-back (default); serpentine; Archimedean spiral",
+    )
+    p.add_argument(
+        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+    )
+    p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--json", action="store_true")
+    _add_plant_args(p)
+    g = p.add_argument_group("stage")
+    g.add_argument("--stage", choices=["direct", "can"], default="direct")
+    g.add_argument("--external-node", action="store_true")
+    g.add_argument("--can-timeout-s", type=_positive, default=0.5)
+    g.add_argument("--can-log", metavar="FILE")
+    _add_can_args(p)
+    p.set_defaults(func=_cmd_raster)
+
+    p = sub.add_parser(
+        "reconstruct",
+        help="grid the samples of a scan record into a map (NeXus HDF5, optional Gwyddion GSF)",
+        description="Rebuild the surface from a scan's scattered samples.",
+    )
+    p.add_argument("scan", metavar="SCAN.h5", help="scan record")
+    p.add_argument(
+        "--method",
+        default="linear",
+        help="nearest, linear, cubic, rbf, biharmonic or kriging (default linear)",
+    )
+    p.add_argument("--pixel-size-nm", type=_positive, help="output pixel (default: the sample's)")
+    p.add_argument(
+        "--region",
+        nargs=4,
+        type=_finite,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        help="output region, nm (default: the samples' bounding box)",
+    )
+    p.add_argument(
+        "--max-gap-nm", type=_positive, help="pixels farther from every sample are invalid"
+    )
+    p.add_argument("--out", required=True, metavar="MAP.h5")
+    p.add_argument(
+        "--gsf", metavar="MAP.gsf", help="also write the map (and MAP.mask.gsf) for Gwyddion"
+    )
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_reconstruct)
+
+    p = sub.add_parser(
+        "compare",
+        help="non-raster versus raster on every prominent maximum: report.h5, figures, table",
+        description="For each target maximum: a climb from a seed, rasters over the region the same prior "
+        "demands with matched path, and a sweep of line counts for the raster path at equal error.",
+    )
+    _add_sample_args(p)
+    p.add_argument(
+        "--features",
+        default="auto",
+        help="'auto' (all prominent maxima) or N (the N most prominent)",
+    )
+    p.add_argument(
+        "--seeds", metavar="FILE", help="seeds (CSV x_nm,y_nm or JSON); default: simulated"
+    )
+    p.add_argument(
+        "--prominence-nm", type=_positive, default=20.0, help="dynamic a target needs (default 20)"
+    )
+    p.add_argument(
+        "--seed-radius-px",
+        type=_positive,
+        default=4.0,
+        help="prior: the feature is within this radius of its seed (raster half-width), px",
+    )
+    p.add_argument(
+        "--seed-offset-px", type=_nonnegative, default=3.0, help="simulated seeds' distance, px"
+    )
+    p.add_argument(
+        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+    )
+    p.add_argument(
+        "--method", default="linear", help="gridding for the neighbourhood maps (default linear)"
+    )
+    p.add_argument("--out", required=True, metavar="REPORT.h5")
+    p.add_argument("--figures", metavar="DIR", help="write PNG figures here")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--json", action="store_true", help='print {"features": [...], "aggregate": {...}}'
+    )
+    _add_plant_args(p)
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser(
         "demo",

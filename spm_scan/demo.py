@@ -1,15 +1,19 @@
-"""``spm-scan demo``: climb to several features of the bundled real image.
+"""``spm-scan demo``: the whole pipeline on the bundled real image.
 
 The bundled image is an Asylum Cypher AFM map of a PbTiO3 film with isolated particles
-(``datasets/pto_110_virgin.gsf``, MIT licence, see ``datasets/PROVENANCE.md``).  The demo
-rows-aligns, plane-levels and lightly smooths it (1 px), places a seed three pixels from
-each of the most prominent particles -- the prior knowledge a user has from an overview
-image -- and lets the reactive law climb from there with gains designed from the image
-around the seed.  The stage is a simulated node with realistic piezo physics on a python-can
-``virtual`` bus, driven by the CAN driver; the controller sees only its readings (measured
-position and noisy height).  Each climb is recorded to its own HDF5 file; a PNG shows the trajectories over the
-map; the printed table compares each lock with the ground-truth maximum of the continuous
-surface (evaluation only).
+(``datasets/pto_110_virgin.gsf``, MIT licence, see ``datasets/PROVENANCE.md``), row-aligned,
+plane-levelled and lightly smoothed (1 px).  The demo
+
+1. climbs to the most prominent particles from seeds three pixels away -- over the CAN
+   driver and a simulated stage node with realistic piezo physics on a python-can
+   ``virtual`` bus -- and records each climb to HDF5;
+2. reconstructs the first climb's samples into a map (NeXus HDF5 and Gwyddion GSF);
+3. compares non-raster with raster on every particle (``spm-scan compare``: matched-path
+   rasters and a sweep of line counts) and writes ``report.h5`` and the figures;
+4. prints the comparison table.
+
+The controller sees only what the instrument measures; the ground truth (the maxima of the
+continuous surface) is used for the evaluation only.
 """
 
 from __future__ import annotations
@@ -21,12 +25,21 @@ import numpy as np
 
 from instruments.factory import StageConfig
 from instruments.sim import PlantConfig
-from spm_scan.jobs import SampleSpec, ScanJob, load_sample, run_scan_job
+from spm_scan.compare import CompareConfig, compare_sample
+from spm_scan.jobs import (
+    ReconstructJob,
+    SampleSpec,
+    ScanJob,
+    load_sample,
+    run_reconstruct_job,
+    run_scan_job,
+)
 from spm_scan.levelling import Preprocessing
 from spm_scan.registry import dataset_path
+from spm_scan.report import format_table, write_figures, write_report
 from spm_scan.truth import prominent_extrema
 
-__all__ = ["DEMO_SAMPLE", "run_demo"]
+__all__ = ["DEMO_SAMPLE", "demo_sample", "run_demo"]
 
 DEMO_SAMPLE = "pto_110_virgin.gsf"
 DEMO_FEATURES = 6
@@ -43,7 +56,11 @@ def demo_sample() -> SampleSpec:
 
 
 def run_demo(
-    out_dir: str | Path, *, overwrite: bool = True, features: int = DEMO_FEATURES
+    out_dir: str | Path,
+    *,
+    overwrite: bool = True,
+    features: int = DEMO_FEATURES,
+    compare: bool = True,
 ) -> list[str]:
     """Run the demo into ``out_dir``; return the lines of its printed report."""
     out = Path(out_dir)
@@ -54,21 +71,20 @@ def run_demo(
     truth = prominent_extrema(topo, surface, prominence_nm=DEMO_PROMINENCE_NM, border_px=8)[
         :features
     ]
+    plant = PlantConfig.realistic()
+    stage = StageConfig(kind="can", interface="virtual", plant=plant)
     lines = [
         f"sample  {DEMO_SAMPLE}: {topo.shape[0]}x{topo.shape[1]} px, {px:.4g} nm/px, "
         f"{len(truth)} most prominent maxima (dynamic >= {DEMO_PROMINENCE_NM:g} nm)",
-        f"{'#':>2} {'truth x,y (nm)':>20} {'lock x,y (nm)':>20} {'error nm':>9} {'error px':>9} "
-        f"{'+- nm':>7} {'path nm':>9}  file",
-    ]
-    plant = PlantConfig.realistic()
-    stage = StageConfig(kind="can", interface="virtual", plant=plant)
-    lines.insert(
-        1,
         f"stage   CanStage over python-can 'virtual' <-> SimulatedStageNode (lock-step); plant: "
         f"f0 {plant.f0_hz:g} Hz, zeta {plant.damping_ratio:g}, {plant.dac_bits}-bit DAC, "
         f"sensor noise {plant.sensor_noise_nm:g} nm, height noise {plant.height_noise_nm:g} nm, "
         f"z bandwidth {plant.z_bandwidth_hz:g} Hz",
-    )
+        "",
+        "1. climbs (HDF5 records)",
+        f"{'#':>2} {'truth x,y (nm)':>20} {'lock x,y (nm)':>20} {'error nm':>9} {'error px':>9} "
+        f"{'+- nm':>7} {'path nm':>9}  file",
+    ]
     runs = []
     for k, t in enumerate(truth):
         ang = 2.399963 * k  # golden angle: seeds on all sides
@@ -106,9 +122,37 @@ def run_demo(
             f"locked {len(errs)}/{len(runs)}; median error {np.median(errs):.2f} nm = "
             f"{np.median(errs) / px:.3f} px"
         )
-    fig = out / "trajectories.png"
+    fig = out / "climbs.png"
     _figure(topo, runs, fig)
     lines.append(f"figure  {fig}")
+    d = run_reconstruct_job(
+        ReconstructJob(
+            scan=str(out / "climb_01.h5"),
+            method="kriging",
+            pixel_size_nm=px / 4,
+            out=str(out / "climb_01_map.h5"),
+            gsf=str(out / "climb_01_map.gsf"),
+            overwrite=overwrite,
+        )
+    )
+    lines += [
+        "",
+        "2. reconstruction of climb 1 (kriging, pixel = 1/4 of the image's)",
+        f"map     {d['shape'][0]}x{d['shape'][1]} px, {100 * d['coverage']:.0f}% valid -> {', '.join(d['files'])}",
+    ]
+    if compare:
+        cmp = compare_sample(
+            spec, CompareConfig(features=features, prominence_nm=DEMO_PROMINENCE_NM)
+        )
+        report = write_report(cmp, out / "report.h5", overwrite=overwrite)
+        figs = write_figures(cmp, out)
+        lines += [
+            "",
+            "3. non-raster versus raster (same instrument, same prior: feature within 4 px of its seed)",
+        ]
+        lines += format_table(cmp)
+        lines.append(f"report  {report}")
+        lines += [f"figure  {p}" for p in figs]
     return lines
 
 
@@ -138,7 +182,6 @@ def _figure(topo, runs, path: Path) -> None:  # type: ignore[no-untyped-def]
     ax.set_title("climbs over the levelled map (whole image)")
     ax.set_xlabel("x (nm)")
     ax.set_ylabel("y (nm)")
-    # zoom on the first feature: the approach and the orbit
     ax = axes[1]
     t, start, result, rows = runs[0]
     half = 6 * topo.pixel_size_nm

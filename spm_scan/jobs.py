@@ -26,12 +26,18 @@ from spm_scan.surface import FieldBounds, Surface, estimate_field_bounds, image_
 from spm_scan.topography import Topography, load_topography
 
 __all__ = [
+    "PATTERNS",
     "GainsReport",
+    "RasterJob",
+    "ReconstructJob",
     "SampleSpec",
     "ScanJob",
     "auto_gains",
     "gains_report",
     "load_sample",
+    "path_vertices",
+    "run_raster_job",
+    "run_reconstruct_job",
     "run_scan_job",
 ]
 
@@ -358,3 +364,231 @@ def _flat(d: dict[str, Any]) -> dict[str, Any]:
 
 def _jsonable(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=str))
+
+
+PATTERNS = ("raster", "serpentine", "spiral")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RasterJob:
+    """An open-loop baseline scan over a region (same record layout as a climb).
+
+    Attributes
+    ----------
+    sample : SampleSpec
+        The image the simulated stage carries.
+    region_nm : (x0, y0, x1, y1)
+        Region to cover, nm.
+    lines : int
+        Line count (raster, serpentine) or turns (spiral: pitch = width / lines).
+    pattern : str
+        ``raster`` (trace lines with fly-back), ``serpentine`` or ``spiral``.
+    speed_nm_s, dt_s, seed, stage, out, overwrite
+        As for :class:`ScanJob`.
+    """
+
+    sample: SampleSpec
+    region_nm: tuple[float, float, float, float]
+    lines: int
+    pattern: str = "raster"
+    speed_nm_s: float = 1000.0
+    dt_s: float = 1e-3
+    seed: int = 0
+    stage: StageConfig = field(default_factory=StageConfig)
+    out: str = "raster.h5"
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if self.pattern not in PATTERNS:
+            raise ConfigError(
+                f"pattern: expected one of {', '.join(PATTERNS)}, got {self.pattern!r}"
+            )
+        if not isinstance(self.lines, int) or self.lines < 2:
+            raise ConfigError(f"--lines: expected an integer >= 2, got {self.lines!r}")
+        check_positive("speed_nm_s", self.speed_nm_s)
+        check_positive("dt_s", self.dt_s)
+
+
+def path_vertices(
+    pattern: str, region_nm: tuple[float, float, float, float], lines: int, step_nm: float
+) -> Any:
+    """Vertices of a baseline path over a region."""
+    from spm_scan.planners import raster_path, serpentine_path, spiral_path
+
+    if pattern == "raster":
+        return raster_path(region_nm, lines)
+    if pattern == "serpentine":
+        return serpentine_path(region_nm, lines)
+    x0, y0, x1, y1 = region_nm
+    half = 0.5 * min(x1 - x0, y1 - y0)
+    return spiral_path((0.5 * (x0 + x1), 0.5 * (y0 + y1)), half, 2 * half / lines, step_nm)
+
+
+def run_raster_job(job: RasterJob) -> ScanResult:
+    """The ``spm-scan raster`` job."""
+    from spm_scan.planners import PathPlanner
+
+    topo, surface = load_sample(job.sample)
+    step = job.speed_nm_s * job.dt_s
+    planner = PathPlanner(
+        path_vertices(job.pattern, job.region_nm, job.lines, step),
+        speed_nm_s=job.speed_nm_s,
+        dt_s=job.dt_s,
+        kind=job.pattern,
+    )
+    for p in (planner.points[0], planner.points[-1]):
+        if not surface.contains(float(p[0]), float(p[1])):
+            b = surface.bounds_nm
+            raise ConfigError(
+                f"--region: {job.region_nm} is not inside the sample, whose surface spans x {b[0]:g}..{b[1]:g} nm, "
+                f"y {b[2]:g}..{b[3]:g} nm"
+            )
+    rules = StopRules(max_path_nm=planner.path_nm + 10 * step, stop_on_lock=False)
+    start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
+    config = {"job": _jsonable(asdict(job)), "rules": asdict(rules)}
+    with open_stage(
+        job.stage, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=start
+    ) as stage:
+        writer = ScanWriter(
+            Path(job.out),
+            config=config,
+            instrument={
+                **stage.describe(),
+                "transport": "in-process" if job.stage.kind == "direct" else job.stage.interface,
+            },
+            sample=sample_record(topo),
+            controller={
+                "law": "open-loop " + job.pattern,
+                "planner": json.dumps(planner.describe()),
+            },
+            overwrite=job.overwrite,
+        )
+        return run_scan(planner, stage, rules, step_nm=step, sinks=(writer,))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReconstructJob:
+    """Grid the samples of a scan record.
+
+    Attributes
+    ----------
+    scan : str
+        Scan record (``spm-scan scan`` / ``raster``).
+    method : str
+        One of ``reconstruction.grid.METHODS``.
+    pixel_size_nm : float or None
+        Output pixel (default: the sample's pixel size recorded in the scan).
+    region_nm : (x0, y0, x1, y1) or None
+        Output region (default: the samples' bounding box).
+    max_gap_nm : float or None
+        Pixels farther than this from every sample are invalid (default: 3 pixels).
+    out : str
+        Map file (NeXus HDF5).
+    gsf : str or None
+        Also export for Gwyddion: the map (invalid pixels set to the lowest valid height) and
+        ``<stem>.mask.gsf`` (1 = valid).
+    overwrite : bool
+        Replace existing outputs.
+    """
+
+    scan: str
+    method: str = "linear"
+    pixel_size_nm: float | None = None
+    region_nm: tuple[float, float, float, float] | None = None
+    max_gap_nm: float | None = None
+    out: str = "map.h5"
+    gsf: str | None = None
+    overwrite: bool = False
+
+
+def run_reconstruct_job(job: ReconstructJob) -> dict[str, Any]:
+    """The ``spm-scan reconstruct`` job; returns a summary (pixels, coverage, files)."""
+    import numpy as np
+
+    from reconstruction.grid import METHODS, GridSpec, reconstruct
+    from spm_scan.recording import read_scan
+    from spm_scan.report import write_map
+    from spm_scan.topography import write_gsf
+
+    if job.method not in METHODS:
+        raise ConfigError(f"--method: expected one of {', '.join(METHODS)}, got {job.method!r}")
+    rec = read_scan(job.scan)
+    if rec.n_committed < 3:
+        raise ConfigError(
+            f"{job.scan}: {rec.n_committed} committed samples; a map needs at least 3"
+        )
+    x, y, z = rec.columns["x_nm"], rec.columns["y_nm"], rec.columns["z_nm"]
+    px = job.pixel_size_nm
+    if px is None:
+        px = rec.sample.get("pixel_size_nm")
+        if px is None:
+            raise ConfigError(f"{job.scan}: no sample pixel size recorded; give --pixel-size-nm")
+        px = float(np.asarray(px))
+    check_positive("pixel_size_nm", px)
+    x0, y0, x1, y1 = (
+        job.region_nm if job.region_nm is not None else (x.min(), y.min(), x.max(), y.max())
+    )
+    nx, ny = max(1, math.ceil((x1 - x0) / px)), max(1, math.ceil((y1 - y0) / px))
+    if nx * ny > 2**24:
+        raise ConfigError(
+            f"--pixel-size-nm: {px:g} nm gives a {ny}x{nx} map; choose a larger pixel"
+        )
+    grid = GridSpec(x0_nm=float(x0), y0_nm=float(y0), pixel_size_nm=px, nx=nx, ny=ny)
+    opts = {"max_gap_nm": job.max_gap_nm} if job.max_gap_nm is not None else {}
+    img, valid = reconstruct(x, y, z, grid, job.method, **opts)
+    meta = {
+        "scan": str(job.scan),
+        "scan_run_uid": rec.run_uid,
+        "method": job.method,
+        "pixel_size_nm": px,
+        "samples": rec.n_committed,
+        "sample": rec.sample,
+        **opts,
+    }
+    write_map(
+        job.out,
+        img,
+        valid,
+        x0_nm=float(x0),
+        y0_nm=float(y0),
+        pixel_size_nm=px,
+        metadata=meta,
+        overwrite=job.overwrite,
+    )
+    files = [job.out]
+    if job.gsf is not None:
+        if not valid.any():
+            raise ConfigError(f"{job.scan}: no valid pixel to export")
+        filled = np.where(valid, img, np.nanmin(img[valid]))
+        gsf = Path(job.gsf)
+        mask_path = gsf.with_name(gsf.stem + ".mask.gsf")
+        for p in (gsf, mask_path):
+            if p.exists() and not job.overwrite:
+                raise ConfigError(f"{p}: exists; pass --overwrite to replace it")
+        md = {
+            "source": str(job.scan),
+            "processing": [{"step": "reconstruct", "method": job.method}],
+        }
+        write_gsf(
+            gsf,
+            Topography(
+                height_nm=filled, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
+            ),
+        )
+        write_gsf(
+            mask_path,
+            Topography(
+                height_nm=valid.astype(float),
+                pixel_size_nm=px,
+                origin_nm=(float(x0), float(y0)),
+                metadata=md,
+            ),
+        )
+        files += [str(gsf), str(mask_path)]
+    return {
+        "shape": [ny, nx],
+        "pixel_size_nm": px,
+        "coverage": float(valid.mean()),
+        "files": files,
+        "method": job.method,
+    }

@@ -280,8 +280,9 @@ class PathPlanner:
 
     @property
     def path_nm(self) -> float:
-        """Length of the path, nm."""
-        return float(np.sum(np.hypot(*np.diff(self.points, axis=0).T)))
+        """Path as time x tip speed (``ticks * V * dt``), nm -- the runner's measure; corners
+        make the set-point chords slightly shorter."""
+        return float(self.n_ticks * self.cparams[3] * self.cparams[4])
 
     @property
     def block_ticks(self) -> int:

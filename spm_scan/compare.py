@@ -1,0 +1,619 @@
+"""Non-raster versus raster: localisation error against path length, per feature.
+
+The method (also in the README):
+
+* **Targets** are the prominent maxima of the sample (dynamic >= ``prominence_nm``), refined
+  to sub-pixel on the continuous surface (:mod:`spm_scan.truth`; evaluation only).
+* **Prior knowledge** is a seed per feature and a radius ``seed_radius_px``: the user knows
+  the feature lies within that radius of the seed (from an overview image, or from a seeds
+  file).  Simulated seeds lie ``seed_offset_px`` from the truth in a direction set by the run's
+  seed.  Both methods get the same prior and the same simulated instrument (plant, noise,
+  tip speed, control period).
+* **Non-raster**: the reactive climb from the seed, automatic gains, until lock (or its path
+  budget); its estimate is the orbit centre (:mod:`spm_scan.lock`), its path the path to
+  lock.
+* **Raster**: trace lines (+x) with fly-back over the square the prior demands (half-width
+  ``seed_radius_px`` around the seed), at the same speed and sampling.  The samples make
+  the raster image as an instrument does (per-pixel mean, pixel = line spacing); the
+  extremum is the image's argmax refined by a
+  local quadratic fit to the raw samples within ``raster_fit_radius_px`` image pixels of it
+  (at least 1.5 line spacings) -- the paraboloid an analyst fits to the top of a peak.  At
+  fine line spacing a 3x3 fit on the grid would see less curvature than noise (the top 2 nm
+  of a 150 nm-wide particle drop by 0.05 nm); the 3x3 grid refinement
+  (:func:`reconstruction.localisation.subpixel_peak`) is the fallback when the fit fails.
+  - *matched*: the line count whose path is closest to the non-raster path;
+  - *sweep*: line counts ``sweep_lines``; the raster path at equal error is interpolated
+    (log-log) between the first sweep point at or below the non-raster error and the one
+    before it; if no sweep point reaches it, the value is reported as a lower bound (the
+    longest sweep path) and flagged ``censored``.
+* **Neighbourhood reconstruction**: the samples of each run, gridded with
+  ``reconstruction_method`` on a grid of the image's pixel size, against the continuous
+  surface over the disc of ``roi_radius_px`` around the truth: RMSE, MAE, PSNR, SSIM and
+  coverage (:func:`reconstruction.metrics.compare_maps`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from instruments.direct import DirectStage
+from instruments.sim import PlantConfig
+from reconstruction.grid import GridSpec, reconstruct
+from reconstruction.localisation import fit_quadratic_extremum, subpixel_peak
+from reconstruction.metrics import compare_maps
+from spm_scan.control import ControllerConfig
+from spm_scan.errors import ConfigError, check_positive
+from spm_scan.jobs import SampleSpec, ScanJob, load_sample, resolve_gains
+from spm_scan.lock import LockConfig
+from spm_scan.planners import ClimbConfig, PathPlanner, ReactivePlanner, raster_path
+from spm_scan.runner import MemorySink, StopRules, run_scan
+from spm_scan.surface import Surface, pixel_to_xy, xy_to_pixel
+from spm_scan.topography import Topography
+from spm_scan.truth import Extremum, prominent_extrema
+
+__all__ = ["CompareConfig", "Comparison", "FeatureResult", "RunResult", "compare_sample"]
+
+log = logging.getLogger(__name__)
+
+GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class CompareConfig:
+    """How a comparison is run (every field is recorded in the report).
+
+    Attributes
+    ----------
+    features : int or None
+        Compare the N most prominent maxima (None: all of them).
+    prominence_nm : float
+        Dynamic a maximum needs to be a target, nm.
+    border_px : int
+        Targets closer than this to the image border are left out.
+    seed_offset_px, seed_radius_px : float
+        Simulated seeds' distance from the truth; the prior radius (raster region half-width).
+    speed_nm_s, dt_s : float
+        Tip speed and control period of every run.
+    plant : PlantConfig
+        Instrument physics (noise included).
+    noise_nm : float or None
+        Height noise overriding the plant's.
+    seed : int
+        Random seed: seed directions and instrument noise.
+    max_path_nm : float or None
+        Non-raster path budget (default: 100 orbit circumferences + 4 seed radii).
+    sweep_lines : tuple of int
+        Raster line counts of the sweep.
+    roi_radius_px : float
+        Radius of the neighbourhood scored for reconstruction, px.
+    reconstruction_method : str
+        Gridding for the neighbourhood maps (``reconstruction.grid.METHODS``).
+    raster_fit_radius_px : float
+        Radius of the raster's local quadratic fit around its argmax, image px.
+    """
+
+    features: int | None = None
+    prominence_nm: float = 20.0
+    border_px: int = 8
+    seed_offset_px: float = 3.0
+    seed_radius_px: float = 4.0
+    speed_nm_s: float = 1000.0
+    dt_s: float = 1e-3
+    plant: PlantConfig = field(default_factory=PlantConfig.realistic)
+    noise_nm: float | None = None
+    seed: int = 0
+    max_path_nm: float | None = None
+    sweep_lines: tuple[int, ...] = (4, 6, 8, 11, 16, 23, 32, 45, 64, 91, 128)
+    roi_radius_px: float = 3.0
+    reconstruction_method: str = "linear"
+    raster_fit_radius_px: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.features is not None and (not isinstance(self.features, int) or self.features < 1):
+            raise ConfigError(
+                f"features: expected 'auto' or an integer >= 1, got {self.features!r}"
+            )
+        check_positive("prominence_nm", self.prominence_nm)
+        check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
+        check_positive("seed_radius_px", self.seed_radius_px)
+        if self.seed_offset_px >= self.seed_radius_px:
+            raise ConfigError(
+                f"seed_offset_px: the simulated seeds must lie inside the prior radius "
+                f"({self.seed_radius_px:g} px), got {self.seed_offset_px:g}"
+            )
+        check_positive("speed_nm_s", self.speed_nm_s)
+        check_positive("dt_s", self.dt_s)
+        check_positive("roi_radius_px", self.roi_radius_px)
+        if not self.sweep_lines or any(not isinstance(n, int) or n < 2 for n in self.sweep_lines):
+            raise ConfigError(f"sweep_lines: expected integers >= 2, got {self.sweep_lines!r}")
+
+    @property
+    def effective_plant(self) -> PlantConfig:
+        return (
+            replace(self.plant, height_noise_nm=self.noise_nm)
+            if self.noise_nm is not None
+            else self.plant
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunResult:
+    """One run (non-raster climb or raster) and how well it localised the target."""
+
+    method: str
+    x_nm: float
+    y_nm: float
+    error_nm: float
+    path_nm: float
+    samples: int
+    time_s: float
+    ok: bool
+    lines: int = 0
+    uncertainty_nm: float = math.nan
+    reconstruction: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "x_nm": self.x_nm,
+            "y_nm": self.y_nm,
+            "error_nm": self.error_nm,
+            "path_nm": self.path_nm,
+        }
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureResult:
+    """Everything measured for one target."""
+
+    index: int
+    truth: Extremum
+    seed_nm: tuple[float, float]
+    region_nm: tuple[float, float, float, float]
+    nonraster: RunResult
+    raster: RunResult
+    sweep: tuple[RunResult, ...]
+    raster_path_for_equal_error_nm: float
+    censored: bool
+    rows: dict[str, np.ndarray]
+    maps: dict[str, Any]
+
+    @property
+    def path_ratio(self) -> float:
+        """Raster path needed for the non-raster error, over the non-raster path."""
+        return self.raster_path_for_equal_error_nm / self.nonraster.path_nm
+
+    def to_json(self, pixel_size_nm: float) -> dict[str, Any]:
+        return {
+            "truth_x_nm": self.truth.x_nm,
+            "truth_y_nm": self.truth.y_nm,
+            "prominence_nm": self.truth.prominence_nm,
+            "seed_x_nm": self.seed_nm[0],
+            "seed_y_nm": self.seed_nm[1],
+            "nonraster": {
+                **self.nonraster.summary(),
+                "error_px": self.nonraster.error_nm / pixel_size_nm,
+                "locked": self.nonraster.ok,
+                "samples": self.nonraster.samples,
+            },
+            "raster": {
+                **self.raster.summary(),
+                "error_px": self.raster.error_nm / pixel_size_nm,
+                "lines": self.raster.lines,
+                "samples": self.raster.samples,
+            },
+            "raster_path_for_equal_error_nm": self.raster_path_for_equal_error_nm,
+            "raster_path_for_equal_error_censored": self.censored,
+            "path_ratio_at_equal_error": self.path_ratio,
+            "reconstruction_nonraster": self.nonraster.reconstruction,
+            "reconstruction_raster": self.raster.reconstruction,
+        }
+
+
+@dataclass(frozen=True, kw_only=True)
+class Comparison:
+    """A whole comparison on one sample."""
+
+    config: CompareConfig
+    sample: SampleSpec
+    topography: Topography
+    features: tuple[FeatureResult, ...]
+
+    @property
+    def pixel_size_nm(self) -> float:
+        return float(self.topography.pixel_size_nm)
+
+    def aggregate(self) -> dict[str, float]:
+        """Median and 90th percentile of the per-feature numbers."""
+        px = self.pixel_size_nm
+        if not self.features:
+            return {"features": 0}
+        cols = {
+            "nonraster_error_nm": [f.nonraster.error_nm for f in self.features],
+            "raster_error_nm": [f.raster.error_nm for f in self.features],
+            "nonraster_path_nm": [f.nonraster.path_nm for f in self.features],
+            "raster_path_nm": [f.raster.path_nm for f in self.features],
+            "raster_path_for_equal_error_nm": [
+                f.raster_path_for_equal_error_nm for f in self.features
+            ],
+            "path_ratio_at_equal_error": [f.path_ratio for f in self.features],
+            "nonraster_rmse_nm": [
+                f.nonraster.reconstruction.get("rmse", math.nan) for f in self.features
+            ],
+            "raster_rmse_nm": [
+                f.raster.reconstruction.get("rmse", math.nan) for f in self.features
+            ],
+        }
+        out: dict[str, float] = {
+            "features": len(self.features),
+            "locked": sum(f.nonraster.ok for f in self.features),
+            "censored": sum(f.censored for f in self.features),
+        }
+        for k, v in cols.items():
+            a = np.asarray(v, float)
+            out[f"{k}_median"] = float(np.nanmedian(a)) if np.isfinite(a).any() else math.nan
+            out[f"{k}_p90"] = float(np.nanpercentile(a, 90)) if np.isfinite(a).any() else math.nan
+        out["nonraster_error_px_median"] = out["nonraster_error_nm_median"] / px
+        out["raster_error_px_median"] = out["raster_error_nm_median"] / px
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "features": [f.to_json(self.pixel_size_nm) for f in self.features],
+            "aggregate": self.aggregate(),
+        }
+
+
+# --------------------------------------------------------------------------------------
+def _raster_lines_for_path(width_nm: float, path_nm: float) -> int:
+    """Line count whose raster path over a square of side ``width_nm`` is closest to ``path_nm``."""
+    best, best_d = 2, math.inf
+    for n in range(2, 4097):
+        p = n * width_nm + (n - 1) * (width_nm + width_nm / n)
+        d = abs(p - path_nm)
+        if d < best_d:
+            best, best_d = n, d
+        if p > path_nm:
+            break
+    return best
+
+
+def _direct_stage(
+    surface: Surface, cfg: CompareConfig, start: tuple[float, float], seed: int
+) -> DirectStage:
+    return DirectStage(
+        surface, dt_s=cfg.dt_s, config=cfg.effective_plant, seed=seed, start_nm=start
+    )
+
+
+def run_raster(
+    surface: Surface,
+    cfg: CompareConfig,
+    region: tuple[float, float, float, float],
+    lines: int,
+    truth: Extremum,
+    seed: int,
+    px_image: float,
+) -> tuple[RunResult, np.ndarray, tuple[np.ndarray, np.ndarray, GridSpec]]:
+    """One raster over ``region`` and its localisation; returns ``(result, rows, (image, valid, grid))``."""
+    planner = PathPlanner(
+        raster_path(region, lines), speed_nm_s=cfg.speed_nm_s, dt_s=cfg.dt_s, kind="raster"
+    )
+    start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
+    stage = _direct_stage(surface, cfg, start, seed)
+    sink = MemorySink()
+    res = run_scan(
+        planner,
+        stage,
+        StopRules(max_path_nm=planner.path_nm + 10 * cfg.speed_nm_s * cfg.dt_s, stop_on_lock=False),
+        step_nm=cfg.speed_nm_s * cfg.dt_s,
+        sinks=(sink,),
+    )
+    rows = sink.rows
+    x0, y0, x1, y1 = region
+    h = (y1 - y0) / lines
+    grid = GridSpec(x0_nm=x0, y0_nm=y0, pixel_size_nm=h, nx=max(1, round((x1 - x0) / h)), ny=lines)
+    img, valid = raster_image(rows, grid)
+    r, c, ok = subpixel_peak(img, extremum=truth.kind)
+    x, y = pixel_to_xy(r, c, h, (x0, y0))
+    rad = max(cfg.raster_fit_radius_px * px_image, 1.5 * h)
+    near = np.hypot(rows[:, 3] - x, rows[:, 4] - y) <= rad
+    fit = fit_quadratic_extremum(rows[near, 3], rows[near, 4], rows[near, 5])
+    if fit.ok and fit.kind == truth.kind and math.hypot(fit.x_nm - x, fit.y_nm - y) <= rad:
+        x, y, ok = fit.x_nm, fit.y_nm, True
+    err = math.hypot(float(x) - truth.x_nm, float(y) - truth.y_nm)
+    return (
+        RunResult(
+            method="raster",
+            x_nm=float(x),
+            y_nm=float(y),
+            error_nm=err,
+            path_nm=res.path_nm,
+            samples=res.samples,
+            time_s=res.time_s,
+            ok=ok,
+            lines=lines,
+        ),
+        rows,
+        (img, valid, grid),
+    )
+
+
+def raster_image(rows: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The raster image an instrument makes: the mean of the samples in each pixel (NaN: none)."""
+    r, c = xy_to_pixel(rows[:, 3], rows[:, 4], grid.pixel_size_nm, (grid.x0_nm, grid.y0_nm))
+    i, j = np.rint(r).astype(int), np.rint(c).astype(int)
+    inside = (i >= 0) & (i < grid.ny) & (j >= 0) & (j < grid.nx)
+    lin = i[inside] * grid.nx + j[inside]
+    count = np.bincount(lin, minlength=grid.nx * grid.ny).reshape(grid.ny, grid.nx)
+    total = np.bincount(lin, weights=rows[inside, 5], minlength=grid.nx * grid.ny).reshape(
+        grid.ny, grid.nx
+    )
+    valid = count > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(valid, total / np.maximum(count, 1), np.nan), valid
+
+
+def equal_error_path(sweep: list[RunResult], target_error_nm: float) -> tuple[float, bool]:
+    """Raster path reaching ``target_error_nm``, log-log interpolated on the sweep; ``(path, censored)``."""
+    pts = sorted(sweep, key=lambda r: r.path_nm)
+    for k, r in enumerate(pts):
+        if r.error_nm <= target_error_nm:
+            if k == 0:
+                return r.path_nm, False
+            a = pts[k - 1]
+            if a.error_nm <= 0 or r.error_nm <= 0 or a.error_nm == r.error_nm:
+                return r.path_nm, False
+            t = (math.log(target_error_nm) - math.log(a.error_nm)) / (
+                math.log(r.error_nm) - math.log(a.error_nm)
+            )
+            t = min(max(t, 0.0), 1.0)
+            return math.exp(
+                math.log(a.path_nm) + t * (math.log(r.path_nm) - math.log(a.path_nm))
+            ), False
+    return pts[-1].path_nm, True
+
+
+def neighbourhood_metrics(
+    rows: np.ndarray,
+    surface: Surface,
+    truth: Extremum,
+    pixel_size_nm: float,
+    radius_nm: float,
+    method: str,
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """Reconstruction of the samples around the truth, scored on the disc of ``radius_nm``."""
+    half = radius_nm + pixel_size_nm
+    n = max(4, math.ceil(2 * half / pixel_size_nm))
+    x0 = truth.x_nm - 0.5 * n * pixel_size_nm
+    y0 = truth.y_nm - 0.5 * n * pixel_size_nm
+    grid = GridSpec(x0_nm=x0, y0_nm=y0, pixel_size_nm=pixel_size_nm, nx=n, ny=n)
+    gx, gy = grid.centres()
+    true_map = surface.height_nm(gx, gy)
+    roi = (np.hypot(gx - truth.x_nm, gy - truth.y_nm) <= radius_nm) & np.isfinite(true_map)
+    near = np.hypot(rows[:, 3] - truth.x_nm, rows[:, 4] - truth.y_nm) <= half + 4 * pixel_size_nm
+    sel = rows[near]
+    if sel.shape[0] < 8:
+        return {"rmse": math.nan, "coverage": 0.0}, {}
+    img, valid = reconstruct(
+        sel[:, 3], sel[:, 4], sel[:, 5], grid, method, max_gap_nm=pixel_size_nm
+    )
+    m = compare_maps(img, true_map, roi, valid)
+    return m, {
+        "image_nm": img,
+        "valid": valid,
+        "truth_nm": true_map,
+        "roi": roi,
+        "x0_nm": np.array(x0),
+        "y0_nm": np.array(y0),
+        "pixel_size_nm": np.array(pixel_size_nm),
+    }
+
+
+def compare_feature(
+    index: int,
+    truth: Extremum,
+    seed_nm: tuple[float, float],
+    topo: Topography,
+    surface: Surface,
+    cfg: CompareConfig,
+    sample: SampleSpec,
+) -> FeatureResult:
+    """Both methods on one target."""
+    px = float(topo.pixel_size_nm)
+    noise_seed = cfg.seed * 1000 + index
+    # non-raster: the reactive climb with gains designed around the seed
+    job = ScanJob(
+        sample=sample,
+        start_nm=seed_nm,
+        speed_nm_s=cfg.speed_nm_s,
+        dt_s=cfg.dt_s,
+        seed=noise_seed,
+        law="ascend" if truth.kind == "max" else "descend",
+    )
+    gains, _ = resolve_gains(job, topo, surface)
+    cc = ControllerConfig(law=job.law, gains=gains, speed_nm_s=cfg.speed_nm_s, dt_s=cfg.dt_s)
+    budget = cfg.max_path_nm or (
+        100 * 2 * math.pi * cc.orbit_radius_nm + 4 * cfg.seed_radius_px * px
+    )
+    heading = (GOLDEN_ANGLE * (index + 1) + cfg.seed) % (2 * math.pi)
+    planner = ReactivePlanner(
+        ClimbConfig(start_nm=seed_nm, heading_rad=heading, controller=cc, lock=LockConfig())
+    )
+    sink = MemorySink()
+    res = run_scan(
+        planner,
+        _direct_stage(surface, cfg, seed_nm, noise_seed),
+        StopRules(max_path_nm=budget),
+        step_nm=cfg.speed_nm_s * cfg.dt_s,
+        sinks=(sink,),
+    )
+    nr_rows = sink.rows
+    if res.lock is not None:
+        ex, ey, ok, unc = res.lock.x_nm, res.lock.y_nm, True, res.lock.uncertainty_nm
+        nr_path = res.lock.path_to_lock_nm
+    else:  # no lock: the best the run can say is where the tip ended
+        ex, ey, ok, unc = float(nr_rows[-1, 3]), float(nr_rows[-1, 4]), False, math.nan
+        nr_path = res.path_nm
+    rec_nr, map_nr = neighbourhood_metrics(
+        nr_rows, surface, truth, px, cfg.roi_radius_px * px, cfg.reconstruction_method
+    )
+    nonraster = RunResult(
+        method="nonraster",
+        x_nm=ex,
+        y_nm=ey,
+        error_nm=math.hypot(ex - truth.x_nm, ey - truth.y_nm),
+        path_nm=nr_path,
+        samples=res.samples,
+        time_s=res.time_s,
+        ok=ok,
+        uncertainty_nm=unc,
+        reconstruction=rec_nr,
+    )
+    # raster over the square the prior demands
+    r = cfg.seed_radius_px * px
+    region = (seed_nm[0] - r, seed_nm[1] - r, seed_nm[0] + r, seed_nm[1] + r)
+    n_match = _raster_lines_for_path(2 * r, nr_path)
+    matched, r_rows, _ = run_raster(surface, cfg, region, n_match, truth, noise_seed + 500, px)
+    rec_r, map_r = neighbourhood_metrics(
+        r_rows, surface, truth, px, cfg.roi_radius_px * px, cfg.reconstruction_method
+    )
+    matched = replace(matched, method="raster-matched", reconstruction=rec_r)
+    sweep = [
+        run_raster(surface, cfg, region, n, truth, noise_seed + 500 + n, px)[0]
+        for n in cfg.sweep_lines
+    ]
+    eq_path, censored = equal_error_path(sweep, nonraster.error_nm)
+    return FeatureResult(
+        index=index,
+        truth=truth,
+        seed_nm=seed_nm,
+        region_nm=region,
+        nonraster=nonraster,
+        raster=matched,
+        sweep=tuple(sweep),
+        raster_path_for_equal_error_nm=eq_path,
+        censored=censored,
+        rows={"nonraster": nr_rows, "raster": r_rows},
+        maps={"nonraster": map_nr, "raster": map_r},
+    )
+
+
+def simulated_seeds(
+    truths: list[Extremum], cfg: CompareConfig, pixel_size_nm: float
+) -> list[tuple[float, float]]:
+    """Seeds ``seed_offset_px`` from each target, directions from the run's seed."""
+    rng = np.random.default_rng(cfg.seed)
+    d = cfg.seed_offset_px * pixel_size_nm
+    out = []
+    for t in truths:
+        a = rng.uniform(0, 2 * math.pi)
+        out.append((t.x_nm + d * math.cos(a), t.y_nm + d * math.sin(a)))
+    return out
+
+
+def assign_seeds(
+    truths: list[Extremum], seeds: list[tuple[float, float]], radius_nm: float
+) -> list[tuple[Extremum, tuple[float, float]]]:
+    """Each user seed's target: the nearest prominent extremum within the prior radius."""
+    pairs = []
+    for s in seeds:
+        if not truths:
+            break
+        d = [math.hypot(t.x_nm - s[0], t.y_nm - s[1]) for t in truths]
+        k = int(np.argmin(d))
+        if d[k] <= radius_nm:
+            pairs.append((truths[k], s))
+        else:
+            log.warning(
+                "seed (%.6g, %.6g) nm: no prominent extremum within %.4g nm; skipped",
+                s[0],
+                s[1],
+                radius_nm,
+            )
+    return pairs
+
+
+def compare_sample(
+    sample: SampleSpec,
+    cfg: CompareConfig,
+    *,
+    seeds: list[tuple[float, float]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Comparison:
+    """Run the comparison on every target of a sample."""
+    topo, surface = load_sample(sample)
+    truths = prominent_extrema(
+        topo, surface, prominence_nm=cfg.prominence_nm, border_px=cfg.border_px
+    )
+    if seeds is None:
+        if cfg.features is not None:
+            truths = truths[: cfg.features]
+        pairs = list(zip(truths, simulated_seeds(truths, cfg, topo.pixel_size_nm), strict=True))
+    else:
+        pairs = assign_seeds(truths, seeds, cfg.seed_radius_px * topo.pixel_size_nm)
+    if not pairs:
+        raise ConfigError(
+            f"compare: no target on {sample.path}: no maximum with a dynamic >= {cfg.prominence_nm:g} nm "
+            f"at least {cfg.border_px} px from the border"
+            + (" near the given seeds" if seeds else "")
+        )
+    results = []
+    for k, (t, s) in enumerate(pairs):
+        results.append(compare_feature(k, t, s, topo, surface, cfg, sample))
+        if progress is not None:
+            progress(k + 1, len(pairs))
+    return Comparison(config=cfg, sample=sample, topography=topo, features=tuple(results))
+
+
+def config_dict(cfg: CompareConfig) -> dict[str, Any]:
+    """JSON-serialisable configuration."""
+    d = asdict(cfg)
+    d["plant"] = cfg.plant.to_dict()
+    d["sweep_lines"] = list(cfg.sweep_lines)
+    return d
+
+
+def read_seeds(path: str) -> list[tuple[float, float]]:
+    """Seeds from a file: JSON (``[[x, y], ...]`` or ``[{"x_nm": .., "y_nm": ..}, ...]``) or CSV
+    (two columns ``x_nm,y_nm``, optional header)."""
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"--seeds: cannot read {path} ({exc.strerror or exc})") from None
+    seeds: list[tuple[float, float]] = []
+    try:
+        if p.suffix.lower() == ".json":
+            data = json.loads(text)
+            for item in data:
+                if isinstance(item, dict):
+                    seeds.append((float(item["x_nm"]), float(item["y_nm"])))
+                else:
+                    seeds.append((float(item[0]), float(item[1])))
+        else:
+            for k, line in enumerate(text.splitlines()):
+                parts = [v.strip() for v in line.split(",")]
+                if not line.strip() or line.lstrip().startswith("#"):
+                    continue
+                try:
+                    seeds.append((float(parts[0]), float(parts[1])))
+                except (ValueError, IndexError):
+                    if k == 0 and seeds == []:
+                        continue  # a header line
+                    raise
+    except (ValueError, KeyError, IndexError, TypeError) as exc:
+        raise ConfigError(
+            f"--seeds: {path}: expected x_nm,y_nm pairs ({type(exc).__name__}: {exc})"
+        ) from None
+    if not seeds or not all(math.isfinite(v) for s in seeds for v in s):
+        raise ConfigError(f"--seeds: {path}: no finite x_nm,y_nm pair found")
+    return seeds

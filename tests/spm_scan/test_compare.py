@@ -1,0 +1,129 @@
+"""The non-raster vs raster comparison and its report, on a synthetic image with known maxima."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from spm_scan.compare import CompareConfig, RunResult, compare_sample, equal_error_path, read_seeds
+from spm_scan.jobs import SampleSpec
+from spm_scan.levelling import Preprocessing
+from spm_scan.report import feature_table, format_table, write_figures, write_report
+from spm_scan.topography import write_gsf
+from tests.conftest import PARTICLES_PX, particle_image
+
+CFG = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8, 16, 32), seed=1)
+
+
+@pytest.fixture(scope="module")
+def comparison(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cmp") / "particles.gsf"
+    write_gsf(path, particle_image())
+    spec = SampleSpec(path=str(path), preprocessing=Preprocessing())
+    return compare_sample(spec, CFG)
+
+
+def test_every_particle_is_a_target_and_locked(comparison):
+    truths = sorted(
+        (round(f.truth.y_nm / 10 - 0.5, 1), round(f.truth.x_nm / 10 - 0.5, 1))
+        for f in comparison.features
+    )
+    expect = sorted((r, c) for r, c, _, _ in PARTICLES_PX)
+    np.testing.assert_allclose(
+        truths, expect, atol=0.05
+    )  # refined maxima of the continuous surface
+    assert all(f.nonraster.ok for f in comparison.features)
+    # the climbs localise to a fraction of a pixel
+    assert max(f.nonraster.error_nm for f in comparison.features) < 0.3 * 10.0
+
+
+def test_raster_matches_path_and_sweep_is_consistent(comparison):
+    for f in comparison.features:
+        # the matched raster's path is the closest a whole line count gets to the climb's
+        assert abs(f.raster.path_nm - f.nonraster.path_nm) < 0.5 * f.nonraster.path_nm
+        paths = [r.path_nm for r in f.sweep]
+        assert paths == sorted(paths)
+        # denser rasters localise better, overall
+        assert f.sweep[-1].error_nm < f.sweep[0].error_nm
+        eq, censored = equal_error_path(list(f.sweep), f.nonraster.error_nm)
+        assert eq == f.raster_path_for_equal_error_nm and censored == f.censored
+        if not censored:
+            assert min(paths) <= eq <= max(paths)
+
+
+def test_equal_error_interpolation():
+    def run(p, e):
+        return RunResult(
+            method="raster", x_nm=0, y_nm=0, error_nm=e, path_nm=p, samples=0, time_s=0, ok=True
+        )
+
+    sweep = [run(1000, 10.0), run(10000, 1.0), run(100000, 0.1)]
+    p, c = equal_error_path(sweep, 0.316227766)
+    assert not c and math.isclose(p, 31622.7766, rel_tol=1e-6)
+    p, c = equal_error_path(sweep, 0.01)
+    assert c and p == 100000
+
+
+def test_report_file_layout_and_json(comparison, tmp_path):
+    out = write_report(comparison, tmp_path / "report.h5")
+    with h5py.File(out, "r") as f:
+        assert f["summary"].attrs["NX_class"] == "NXentry"
+        cols = f["summary/features"]
+        n = len(comparison.features)
+        assert all(cols[k].shape == (n,) for k in cols)
+        assert cols["nonraster_error_nm"].attrs["units"] == "nm"
+        cfg = json.loads(f["summary/config_json"][()])
+        assert cfg["sweep_lines"] == [4, 8, 16, 32]
+        e = f["feature_01_nonraster"]
+        assert e["reconstruction"].attrs["signal"] == "image_nm"
+        assert e["reconstruction/image_nm"].shape == (
+            e["reconstruction/y_nm"].shape[0],
+            e["reconstruction/x_nm"].shape[0],
+        )
+        assert e["samples/z_nm"].shape[0] == comparison.features[0].nonraster.samples
+        assert f["summary/aggregate"].attrs["features"] == n
+    d = comparison.to_json()
+    row = d["features"][0]
+    assert set(row) >= {
+        "truth_x_nm",
+        "truth_y_nm",
+        "nonraster",
+        "raster",
+        "raster_path_for_equal_error_nm",
+    }
+    assert set(row["nonraster"]) >= {"x_nm", "y_nm", "error_nm", "path_nm"}
+    json.dumps(d)
+    with pytest.raises(Exception, match="overwrite"):
+        write_report(comparison, tmp_path / "report.h5")
+
+
+def test_figures_and_table(comparison, tmp_path):
+    paths = write_figures(comparison, tmp_path)
+    assert [p.name for p in paths] == [
+        "trajectories.png",
+        "reconstructions.png",
+        "error_vs_path.png",
+    ]
+    assert all(p.stat().st_size > 20_000 for p in paths)
+    lines = format_table(comparison)
+    assert len(lines) == len(comparison.features) + 3
+    assert "median" in lines[-2]
+    table = feature_table(comparison)
+    assert np.all(table["nonraster_locked"] == 1)
+
+
+def test_seeds_file_formats(tmp_path):
+    p = tmp_path / "s.csv"
+    p.write_text("x_nm,y_nm\n1.5,2\n3,4\n")
+    assert read_seeds(str(p)) == [(1.5, 2.0), (3.0, 4.0)]
+    j = tmp_path / "s.json"
+    j.write_text(json.dumps([{"x_nm": 1, "y_nm": 2}, [3, 4]]))
+    assert read_seeds(str(j)) == [(1.0, 2.0), (3.0, 4.0)]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("1,2\nfoo,bar\n")
+    with pytest.raises(Exception, match="--seeds"):
+        read_seeds(str(bad))
