@@ -209,7 +209,8 @@ def format_table(cmp: Comparison) -> list[str]:
             f"{f.nonraster.error_nm:>6.2f} nm {f.nonraster.error_nm / px:>4.2f}px {f.nonraster.path_nm:>7,.0f} | "
             f"{f.raster.error_nm:>6.2f} nm {f.raster.lines:>5d} {f.raster.path_nm:>7,.0f} | {eq:>23} "
             f"{('>' if f.censored else '') + format(f.path_ratio, '.1f'):>6} | "
-            f"{f.nonraster.reconstruction.get('rmse', math.nan):>6.2f}/{f.raster.reconstruction.get('rmse', math.nan):<6.2f}"
+            f"{f.nonraster.reconstruction.get('rmse', math.nan):>6.2f}/"
+            f"{f.raster.reconstruction.get('rmse', math.nan):<6.2f}"
         )
     a = cmp.aggregate()
     lines.append(
