@@ -21,15 +21,19 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import pytest
+
+try:
+    import pytest
+except ImportError:  # a plain script run without the dev extras
+    pass
+else:
+    pytestmark = pytest.mark.benchmark
 
 if __name__ == "__main__":  # run as a script from a checkout: make the packages importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from reconstruction.grid import METHODS, GridSpec, reconstruct
 from reconstruction.metrics import rmse
-
-pytestmark = pytest.mark.benchmark
 
 TARGET_S = 2.0
 
@@ -156,9 +160,8 @@ def accuracy(
     return table
 
 
-@pytest.mark.benchmark
 def test_benchmark_timing() -> None:
-    """Timing run (prints; no timed assert)."""
+    """Timing run under ``pytest -m benchmark`` (prints; no timed assert)."""
     times = timing()
     assert all(math.isfinite(t) for t in times.values())
 

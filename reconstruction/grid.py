@@ -20,8 +20,8 @@ Methods (:data:`METHODS`; each is also a function ``reconstruct_<method>``):
     ``smoothing``.  scipy's per-pixel ``neighbors=`` mode costs ~70 us per pixel (18 s for
     512 x 512) and fails on straight tracks (singular systems); here pixels are grouped
     in quadtree blocks small enough that a block's neighbourhood contains every pixel's own
-    near samples (block half-diagonal <= half the neighbourhood radius), and all blocks'
-    systems are solved in one batched LAPACK call.  With all samples in one neighbourhood the
+    near samples (block half-diagonal <= half the neighbourhood radius), and the blocks'
+    systems are solved in batched LAPACK calls.  With all samples in one neighbourhood the
     result equals ``RBFInterpolator`` to rounding (tested).
 ``biharmonic``
     Samples binned per pixel (mean), empty pixels filled by
@@ -66,12 +66,14 @@ constant baseline   2.51            2.66
 
 (28 % and 50 % of the pixels are valid.)  ``auto`` picks the Gaussian kernel here, the shape
 of the bumps; forced to Matern 5/2, a prior that does not match, kriging is as good at 12 px.
-Without noise the margin narrows but stays: on the test surface of
-``tests/reconstruction/test_grid.py`` (tracks, max_gap 8 px) kriging scores 0.063 nm against
-0.12 for the best other method.
+Without noise the margin narrows but stays: on the tracks of
+``tests/reconstruction/test_grid.py`` (max_gap 8 px, 53 % valid) kriging scores 0.047 nm
+against 0.120 for the best other method (cubic; rbf 0.121), and 0.035 against 0.120 with
+noise sd 0.02 nm.
 
 The valid mask.  "Within ``max_gap_nm`` of a sample" (default 3 px) is the same rule for
-every method, so methods are compared on the same pixels.  For tracks the right value is a
+every method (the triangulation methods also need the convex hull), so methods are compared
+on nearly the same pixels.  For tracks the right value is a
 property of the scan, not of the method: the midline between two tracks ``g`` apart is valid
 only if ``max_gap_nm >= g / 2``, and the centre of an orbit of radius ``r`` (often the very
 extremum the scan was after) only if ``max_gap_nm >= r``.  Pass a value fitted to the scan's
@@ -958,10 +960,12 @@ def _fit_kernel(
         sig2 = max(float(a @ a) / n, 1e-300)
         return 0.5 * n * (math.log(sig2) + 1.0) + float(np.log(np.diag(chol)).sum())
 
+    noise2 = 0.0 if fixed_noise is None else fixed_noise**2
+
     def nll_fixed_noise(log_l: float, log_s2: float) -> float:
         s2 = math.exp(log_s2)
         cov = s2 * _correlation(kernel, dist / math.exp(log_l))
-        chol = chol_of(cov + (fixed_noise**2 + 1e-10 * s2) * eye)
+        chol = chol_of(cov + (noise2 + 1e-10 * s2) * eye)
         if chol is None:
             return math.inf
         a = solve_triangular(chol, r, lower=True, check_finite=False)
@@ -970,6 +974,7 @@ def _fit_kernel(
     positive = dist[dist > 0]
     l_lo = max(float(positive.min()) if positive.size else extent * 1e-3, extent * 1e-4)
     l_hi = max(2.0 * extent, l_lo * 10)
+    objective: Callable[[float, float], float]
     if fixed_noise is None:
         objective = nll_profiled
         second = np.log(np.logspace(-6, 0, 4))
@@ -999,7 +1004,7 @@ def _fit_kernel(
             lambda t: objective(first[0], t), bounds=second_bounds, method="bounded"
         )
         log_l, opt2, value = float(first[0]), float(res.x), float(res.fun)
-    ell = math.exp(log_l)
+    ell = fixed_l if fixed_l is not None else math.exp(log_l)
     if fixed_noise is None:
         tau = math.exp(opt2)
         chol = chol_of(_correlation(kernel, dist / ell) + (tau + 1e-10) * eye)
@@ -1007,7 +1012,7 @@ def _fit_kernel(
         s2 = float(a @ a) / n
         noise = math.sqrt(tau * s2)
     else:
-        s2, noise = math.exp(opt2), fixed_noise
+        s2, noise = math.exp(opt2), math.sqrt(noise2)
     params = KrigingParams(kernel=kernel, variance_nm2=s2, length_scale_nm=ell, noise_nm=noise)
     return params, value
 
@@ -1208,7 +1213,7 @@ def reconstruct_kriging(
     blocks = _plan_blocks(grid, valid, tree, k)
     nb = blocks.centres.shape[0]
     out = np.empty(blocks.rows.size)
-    out_var = np.empty(blocks.rows.size) if return_std else None
+    out_var = np.empty(blocks.rows.size if return_std else 0)
     max_pixels = _CHUNK_PIXELS // 4 if return_std else _CHUNK_PIXELS
     for pix, blk in _pixel_chunks(blocks.block, nb, max_pixels):
         nbr = blocks.neighbours[blk]  # (b, k)

@@ -232,6 +232,7 @@ def _cmd_scan(a: argparse.Namespace) -> int:
         max_path_nm=a.max_path_nm,
         max_time_s=a.max_time_s,
         stop_on_lock=not a.no_stop_on_lock,
+        refine=tuple(a.refine),
         seed=a.seed,
         stage=_stage_config(a),
         out=a.out,
@@ -561,6 +562,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
     p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
     p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
+    p.add_argument("--refine", type=_positive, nargs="*", default=[2.0], metavar="F",
+                   help="after each lock multiply K1 by F (orbit shrinks by F) and lock again; "
+                        "default one halving; --refine with no value: the paper's single lock")
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")

@@ -10,8 +10,8 @@ The method (also in the README):
   seed.  Both methods get the same prior and the same simulated instrument (plant, noise,
   tip speed, control period).
 * **Non-raster**: the reactive climb from the seed, automatic gains, until lock (or its path
-  budget); its estimate is the orbit centre (:mod:`spm_scan.lock`), its path the path to
-  lock.
+  budget), then one orbit refinement (K1 doubled, orbit halved, lock again: ``refine``); its
+  estimate is the final orbit centre (:mod:`spm_scan.lock`), its path the path to that lock.
 * **Raster**: trace lines (+x) with fly-back over the square the prior demands (half-width
   ``seed_radius_px`` around the seed), at the same speed and sampling.  The samples make
   the raster image as an instrument does (per-pixel mean, pixel = line spacing); the
@@ -96,6 +96,8 @@ class CompareConfig:
         Gridding for the neighbourhood maps (``reconstruction.grid.METHODS``).
     raster_fit_radius_px : float
         Radius of the raster's local quadratic fit around its argmax, image px.
+    refine : tuple of float
+        The climb's orbit shrink factors after lock (:class:`spm_scan.planners.ClimbConfig`).
     """
 
     features: int | None = None
@@ -113,6 +115,7 @@ class CompareConfig:
     roi_radius_px: float = 3.0
     reconstruction_method: str = "linear"
     raster_fit_radius_px: float = 0.5
+    refine: tuple[float, ...] = (2.0,)
 
     def __post_init__(self) -> None:
         if self.features is not None and (not isinstance(self.features, int) or self.features < 1):
@@ -443,7 +446,7 @@ def compare_feature(
     )
     heading = (GOLDEN_ANGLE * (index + 1) + cfg.seed) % (2 * math.pi)
     planner = ReactivePlanner(
-        ClimbConfig(start_nm=seed_nm, heading_rad=heading, controller=cc, lock=LockConfig())
+        ClimbConfig(start_nm=seed_nm, heading_rad=heading, controller=cc, lock=LockConfig(), refine=cfg.refine)
     )
     sink = MemorySink()
     res = run_scan(

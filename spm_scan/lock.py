@@ -124,6 +124,8 @@ class LockDetector:
         Tolerances.
     loop_ticks : int
         Ticks in one loop (sizes the bounded history).
+    tick_offset : int
+        Ticks of the scan before this detector started (after an orbit refinement).
     """
 
     def __init__(
@@ -134,6 +136,7 @@ class LockDetector:
         extremum: str,
         config: LockConfig,
         loop_ticks: int,
+        tick_offset: int = 0,
     ) -> None:
         self.r0 = check_positive("orbit_radius_nm", orbit_radius_nm)
         self.step_nm = step_nm
@@ -141,7 +144,7 @@ class LockDetector:
         self.config = config
         self.capacity = max(4096, config.history_loops * loop_ticks)
         self.history = np.empty((0, 8))
-        self.n_seen = 0
+        self.n_seen = tick_offset  # ticks of the scan so far (the path to lock counts them all)
         self.result: LockResult | None = None
 
     @property

@@ -26,6 +26,7 @@ from instruments.direct import DirectStage
 from instruments.stage import Stage
 from spm_scan.control import ControllerConfig
 from spm_scan.engine import (
+    K_A,
     climb_direct,
     climb_stage,
     controller_params,
@@ -82,14 +83,23 @@ class ClimbConfig:
         Law, gains, speed, control period, estimator.
     lock : LockConfig
         Lock detector tolerances.
+    refine : tuple of float
+        Orbit shrink factors applied at successive locks: after a lock, K1 (the turn-rate
+        coefficient) is multiplied by the factor, so the orbit ``V/K1`` shrinks by it, and the
+        lock is sought again.  A smaller orbit samples the peak closer to its top, where an
+        asymmetric peak biases the orbit centre less.  The reported lock is the last one.
     """
 
     start_nm: tuple[float, float]
     heading_rad: float = 0.0
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     lock: LockConfig = field(default_factory=LockConfig)
+    refine: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        for f in self.refine:
+            if not (math.isfinite(f) and 1.0 < f <= 8.0):
+                raise ConfigError(f"refine: each orbit shrink factor must be in (1, 8], got {f!r}")
         if len(self.start_nm) != 2:
             raise ConfigError(f"start_nm: expected (x, y), got {self.start_nm!r}")
         check_finite("start x_nm", self.start_nm[0])
@@ -105,13 +115,26 @@ class ReactivePlanner:
         c = config.controller
         self.cparams = controller_params(c)
         self.cstate = controller_state(config.start_nm[0], config.start_nm[1], config.heading_rad)
-        self.loop_ticks = max(1, round(c.loop_period_s / c.dt_s))
+        turn = c.coefficients()[0] * math.prod(config.refine) * c.dt_s
+        if turn > 0.5:
+            raise ConfigError(
+                f"refine: the refined orbit turns {turn:.3g} rad per tick (expected <= 0.5); lower the factors or dt_s"
+            )
+        self.locks: list[LockResult] = []  # every lock, refinements included
+        self._pending = list(config.refine)
+        self._ticks = 0
+        self._new_detector(c.orbit_radius_nm, c.loop_period_s)
+
+    def _new_detector(self, orbit_radius_nm: float, loop_period_s: float) -> None:
+        c = self.config.controller
+        self.loop_ticks = max(1, round(loop_period_s / c.dt_s))
         self.detector = LockDetector(
-            orbit_radius_nm=c.orbit_radius_nm,
+            orbit_radius_nm=orbit_radius_nm,
             step_nm=c.speed_nm_s * c.dt_s,
             extremum="min" if c.law == "descend" else "max",
-            config=config.lock,
+            config=self.config.lock,
             loop_ticks=self.loop_ticks,
+            tick_offset=self._ticks,
         )
 
     @property
@@ -121,7 +144,8 @@ class ReactivePlanner:
 
     @property
     def lock(self) -> LockResult | None:
-        return self.detector.result
+        """The final lock (after every refinement), or None."""
+        return self.locks[-1] if len(self.locks) == 1 + len(self.config.refine) else None
 
     @property
     def finished(self) -> bool:
@@ -148,7 +172,15 @@ class ReactivePlanner:
         else:
             done, error = climb_stage(stage, self.cstate, self.cparams, out)
         rows = out[:done]
-        self.detector.observe(rows)
+        self._ticks += done
+        new = self.detector.observe(rows)
+        if new is not None:
+            self.locks.append(new)
+            if self._pending:  # shrink the orbit and lock again
+                f = self._pending.pop(0)
+                self.cparams[K_A] *= f
+                r0 = self.detector.r0 / f
+                self._new_detector(r0, 2.0 * math.pi * r0 / self.config.controller.speed_nm_s)
         return rows, done == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
@@ -160,6 +192,7 @@ class ReactivePlanner:
             "controller": c.to_dict(),
             "loop_period_s": c.loop_period_s,
             "lock": self.config.lock.__dict__.copy(),
+            "refine": list(self.config.refine),
         }
 
 

@@ -198,6 +198,17 @@ def test_kriging_recovers_the_noise_level() -> None:
     assert 2.0 < params.length_scale_nm < 100.0
 
 
+def test_kriging_fit_keeps_fixed_parameters() -> None:
+    x, y = tracks()
+    z = bumps(x, y) + np.random.default_rng(6).normal(0.0, 0.05, x.size)
+    fixed_noise = fit_kriging(x, y, z, kernel="matern52", noise_nm=0.05)
+    assert fixed_noise.noise_nm == 0.05 and fixed_noise.kernel == "matern52"
+    assert 2.0 < fixed_noise.length_scale_nm < 100.0
+    fixed_length = fit_kriging(x, y, z, kernel="gaussian", length_scale_nm=9.0)
+    assert fixed_length.length_scale_nm == 9.0
+    assert 0.035 < fixed_length.noise_nm < 0.065
+
+
 def test_kriging_std_grows_away_from_the_samples() -> None:
     x, y = tracks()
     z = bumps(x, y) + np.random.default_rng(7).normal(0.0, 0.02, x.size)

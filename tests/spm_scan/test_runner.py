@@ -116,3 +116,23 @@ def test_errors_park_and_close_sinks_with_status(exc, status):
     # every row answered before the failure reached the sink
     assert sink.rows.shape[0] == 100
     np.testing.assert_array_equal(sink.rows[:, 0], np.arange(1, 101) * 1e-3)
+
+
+def test_orbit_refinement_shrinks_the_orbit_and_keeps_the_path_count():
+    base = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC))
+    refined = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(2.0,)))
+    r0 = run_scan(base, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2)
+    r1 = run_scan(refined, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2)
+    assert len(refined.locks) == 2 and r1.lock is refined.locks[-1]
+    # the first lock is the unrefined one, identical to the plain climb's
+    assert refined.locks[0].x_nm == r0.lock.x_nm and refined.locks[0].path_to_lock_nm == r0.lock.path_to_lock_nm
+    assert abs(r1.lock.orbit_radius_nm / (CC.orbit_radius_nm / 2) - 1) < 0.3
+    assert r1.lock.path_to_lock_nm > r0.lock.path_to_lock_nm
+    assert math.isclose(r1.path_nm, r1.samples * 0.2)
+
+
+def test_refinement_factors_are_validated():
+    with pytest.raises(ConfigError, match="refine"):
+        ClimbConfig(start_nm=(0.0, 0.0), controller=CC, refine=(0.5,))
+    with pytest.raises(ConfigError, match="refine"):
+        ReactivePlanner(ClimbConfig(start_nm=(0.0, 0.0), controller=CC, refine=(8.0, 8.0, 8.0)))
