@@ -562,7 +562,8 @@ def _axis_step(state: np.ndarray, params: np.ndarray, a: int, u_set: float) -> N
         state[S_VX + a] = params[P_PHI10] * x + params[P_PHI11] * v + params[P_GAM1] * m
 
 
-@njit(cache=True)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def plant_step(
     state: np.ndarray,
     params: np.ndarray,
@@ -627,7 +628,8 @@ def _flat_kernel(
     return True
 
 
-@njit(cache=True)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def _response_loop(
     state: np.ndarray, params: np.ndarray, u: np.ndarray, kernel: object
 ) -> np.ndarray:

@@ -119,7 +119,8 @@ def controller_tick(
     cs[C_Y] += step * math.sin(h)
 
 
-@njit(cache=True)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def climb_direct(
     cs: np.ndarray,
     cp: np.ndarray,
@@ -200,7 +201,8 @@ def follow_tick(
     cs[C_Y] = y_next
 
 
-@njit(cache=True)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def follow_direct(
     cs: np.ndarray,
     cp: np.ndarray,

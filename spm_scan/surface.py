@@ -219,7 +219,8 @@ def radial_kernel(
     return True
 
 
-@njit(cache=True)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def _evaluate_many(
     kernel: Any, data: np.ndarray, params: np.ndarray, x: np.ndarray, y: np.ndarray
 ) -> np.ndarray:
