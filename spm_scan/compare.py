@@ -11,7 +11,8 @@ The method (also in the README):
   tip speed, control period).
 * **Non-raster**: the reactive climb from the seed, automatic gains, until lock (or its path
   budget), then one orbit refinement (K1 doubled, orbit halved, lock again: ``refine``); its
-  estimate is the final orbit centre (:mod:`spm_scan.lock`), its path the path to that lock.
+  estimate is the last orbit centre (:mod:`spm_scan.lock`), its path the whole path up to the
+  stop (a refinement that was given up counts).
 * **Raster**: trace lines (+x) with fly-back over the square the prior demands (half-width
   ``seed_radius_px`` around the seed), at the same speed and sampling.  The samples make
   the raster image as an instrument does (per-pixel mean, pixel = line spacing); the
@@ -459,7 +460,7 @@ def compare_feature(
     nr_rows = sink.rows
     if res.lock is not None:
         ex, ey, ok, unc = res.lock.x_nm, res.lock.y_nm, True, res.lock.uncertainty_nm
-        nr_path = res.lock.path_to_lock_nm
+        nr_path = res.path_nm  # up to the stop: a given-up refinement's path counts too
     else:  # no lock: the best the run can say is where the tip ended
         ex, ey, ok, unc = float(nr_rows[-1, 3]), float(nr_rows[-1, 4]), False, math.nan
         nr_path = res.path_nm

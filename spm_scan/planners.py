@@ -62,6 +62,11 @@ class Planner(Protocol):
     def lock(self) -> LockResult | None: ...
 
     @property
+    def locked(self) -> bool:
+        """True when the planner's final lock is reached (the runner may stop)."""
+        ...
+
+    @property
     def finished(self) -> bool:
         """True when an open-loop path has been executed to its end."""
         ...
@@ -86,7 +91,8 @@ class ClimbConfig:
     refine : tuple of float
         Orbit shrink factors applied at successive locks: after a lock, K1 (the turn-rate
         coefficient) is multiplied by the factor, so the orbit ``V/K1`` shrinks by it, and the
-        lock is sought again.  A smaller orbit samples the peak closer to its top, where an
+        lock is sought again, for at most ``REFINE_BUDGET_LOOPS`` loops of the smaller orbit (a
+        refinement that does not settle is given up and the last lock kept).  A smaller orbit samples the peak closer to its top, where an
         asymmetric peak biases the orbit centre less.  The reported lock is the last one.
     """
 
@@ -107,6 +113,10 @@ class ClimbConfig:
         check_finite("heading_rad", self.heading_rad)
 
 
+#: loops of the smaller orbit a refinement may take to lock before it is given up
+REFINE_BUDGET_LOOPS = 40
+
+
 class ReactivePlanner:
     """The closed-loop climb of eq. (11) (or (25), (28)) with lock detection."""
 
@@ -123,6 +133,8 @@ class ReactivePlanner:
         self.locks: list[LockResult] = []  # every lock, refinements included
         self._pending = list(config.refine)
         self._ticks = 0
+        self._final = False
+        self._refine_deadline: int | None = None  # tick by which a refinement must lock
         self._new_detector(c.orbit_radius_nm, c.loop_period_s)
 
     def _new_detector(self, orbit_radius_nm: float, loop_period_s: float) -> None:
@@ -144,8 +156,13 @@ class ReactivePlanner:
 
     @property
     def lock(self) -> LockResult | None:
-        """The final lock (after every refinement), or None."""
-        return self.locks[-1] if len(self.locks) == 1 + len(self.config.refine) else None
+        """The latest lock (the most refined orbit reached), or None."""
+        return self.locks[-1] if self.locks else None
+
+    @property
+    def locked(self) -> bool:
+        """Every refinement done, or the pending one given up (its budget spent)."""
+        return self._final
 
     @property
     def finished(self) -> bool:
@@ -181,6 +198,13 @@ class ReactivePlanner:
                 self.cparams[K_A] *= f
                 r0 = self.detector.r0 / f
                 self._new_detector(r0, 2.0 * math.pi * r0 / self.config.controller.speed_nm_s)
+                self._refine_deadline = self._ticks + REFINE_BUDGET_LOOPS * self.loop_ticks
+            else:
+                self._final = True
+        elif self._refine_deadline is not None and self._ticks > self._refine_deadline and not self._final:
+            # the smaller orbit did not settle (its dS/dt signal is too weak for the noise):
+            # keep the last lock rather than spend the budget
+            self._final = True
         return rows, done == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
@@ -324,6 +348,10 @@ class PathPlanner:
     @property
     def lock(self) -> LockResult | None:
         return None
+
+    @property
+    def locked(self) -> bool:
+        return False
 
     @property
     def finished(self) -> bool:

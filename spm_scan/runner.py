@@ -181,7 +181,7 @@ def run_scan(
                 stop, status = "path-complete", "success"
                 reason = f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
                 break
-            if planner.lock is not None and rules.stop_on_lock:
+            if planner.locked and rules.stop_on_lock:
                 lk = planner.lock
                 stop, status = "lock", "success"
                 reason = (

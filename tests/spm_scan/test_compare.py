@@ -16,7 +16,8 @@ from spm_scan.report import feature_table, format_table, write_figures, write_re
 from spm_scan.topography import write_gsf
 from tests.conftest import PARTICLES_PX, particle_image
 
-CFG = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8, 16, 32), seed=1)
+# 10 nm pixels and 20-nm-wide particles: a slower tip keeps the refined orbit (5 nm) well resolved
+CFG = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8, 16, 32), seed=1, speed_nm_s=250.0)
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +48,8 @@ def test_raster_matches_path_and_sweep_is_consistent(comparison):
         assert abs(f.raster.path_nm - f.nonraster.path_nm) < 0.5 * f.nonraster.path_nm
         paths = [r.path_nm for r in f.sweep]
         assert paths == sorted(paths)
-        # denser rasters localise better, overall
-        assert f.sweep[-1].error_nm < f.sweep[0].error_nm
+        # the densest raster localises to a small fraction of a pixel
+        assert f.sweep[-1].error_nm < 0.1 * 10.0
         eq, censored = equal_error_path(list(f.sweep), f.nonraster.error_nm)
         assert eq == f.raster_path_for_equal_error_nm and censored == f.censored
         if not censored:

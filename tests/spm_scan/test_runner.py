@@ -136,3 +136,16 @@ def test_refinement_factors_are_validated():
         ClimbConfig(start_nm=(0.0, 0.0), controller=CC, refine=(0.5,))
     with pytest.raises(ConfigError, match="refine"):
         ReactivePlanner(ClimbConfig(start_nm=(0.0, 0.0), controller=CC, refine=(8.0, 8.0, 8.0)))
+
+
+def test_a_refinement_that_cannot_settle_is_given_up_keeping_the_lock():
+    from instruments.sim import PlantConfig
+
+    # heavy height noise: the 4x smaller orbit's dS/dt signal drowns, the coarse lock stays
+    noisy = PlantConfig(height_noise_nm=0.5)
+    planner = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(8.0,)))
+    res = run_scan(planner, DirectStage(SURF, dt_s=CC.dt_s, config=noisy, seed=0), StopRules(max_path_nm=1e5),
+                   step_nm=0.2)
+    assert res.stop == "lock" and len(planner.locks) == 1
+    assert res.lock is planner.locks[0]
+    assert res.path_nm < 1e5  # it did not spend the whole budget
