@@ -55,8 +55,8 @@ capacitive sensors, as used under AFM samples (closed-loop tube scanners are sim
   IEEE Trans. Control Syst. Technol. 15(5), 2007); 1 kHz is typical of a loaded 100 um stage.
 - ``damping_ratio = 0.05`` (Q = 10): undamped piezo structures have zeta of about 0.01-0.1
   (sharp, lightly damped resonances, same survey).
-- travel ``-50 000 .. +50 000 nm``: 100 um, driven bipolar so that images placed at the origin
-  (the project's convention) are inside the travel.
+- travel ``0 .. 100 000 nm``: 100 um, unipolar like most closed-loop flexure stages, so that
+  images placed at the origin (the project's convention) up to 100 um wide are inside it.
 - ``dac_bits = 20``: digital piezo controllers use 16-20-bit (and wider) converters; 20 bits
   over 100 um is an LSB of 0.095 nm, below the sensor noise, as a design should be.
 - ``sensor_noise_nm = 0.3`` RMS per sample: capacitive sensors resolve about 0.05-0.5 nm RMS at
@@ -345,8 +345,8 @@ class PlantConfig:
         return cls(
             f0_hz=1000.0,
             damping_ratio=0.05,
-            travel_min_nm=-50_000.0,
-            travel_max_nm=50_000.0,
+            travel_min_nm=0.0,
+            travel_max_nm=100_000.0,
             dac_bits=20,
             sensor_noise_nm=0.3,
             height_noise_nm=0.1,

@@ -435,29 +435,10 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
 def _cmd_compare(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from spm_scan.compare import CompareConfig, compare_sample, read_seeds
+    from spm_scan.compare import compare_sample, read_seeds
     from spm_scan.report import format_table, write_figures, write_report
 
-    if a.features == "auto":
-        features = None
-    else:
-        try:
-            features = int(a.features)
-        except ValueError:
-            raise ConfigError(
-                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
-            ) from None
-    cfg = CompareConfig(
-        features=features,
-        prominence_nm=a.prominence_nm,
-        seed_radius_px=a.seed_radius_px,
-        seed_offset_px=a.seed_offset_px,
-        plant=_plant(a),
-        seed=a.seed,
-        speed_nm_s=a.speed_nm_s,
-        dt_s=a.dt_s,
-        reconstruction_method=a.method,
-    )
+    cfg = _compare_config(a)
     seeds = read_seeds(a.seeds) if a.seeds else None
     bar = tqdm(total=0, unit="feature", desc="compare", disable=a.json or not sys.stderr.isatty())
 
@@ -477,6 +458,123 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     print(f"report  {a.out}")
     for p in figures:
         print(f"figure  {p}")
+    return 0
+
+
+def _compare_config(a: argparse.Namespace) -> Any:
+    from spm_scan.compare import CompareConfig
+
+    if a.features == "auto":
+        features = None
+    else:
+        try:
+            features = int(a.features)
+        except ValueError:
+            raise ConfigError(
+                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
+            ) from None
+    return CompareConfig(
+        features=features,
+        prominence_nm=a.prominence_nm,
+        seed_radius_px=a.seed_radius_px,
+        seed_offset_px=a.seed_offset_px,
+        plant=_plant(a),
+        seed=a.seed,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        reconstruction_method=a.method,
+    )
+
+
+def _add_compare_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("comparison")
+    g.add_argument(
+        "--features",
+        default="auto",
+        help="'auto' (all prominent maxima) or N (the N most prominent)",
+    )
+    g.add_argument(
+        "--prominence-nm", type=_positive, default=20.0, help="dynamic a target needs (default 20)"
+    )
+    g.add_argument(
+        "--seed-radius-px",
+        type=_positive,
+        default=4.0,
+        help="prior: the feature is within this radius of its seed (raster half-width), px",
+    )
+    g.add_argument(
+        "--seed-offset-px", type=_nonnegative, default=3.0, help="simulated seeds' distance, px"
+    )
+    g.add_argument(
+        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+    )
+    g.add_argument(
+        "--method", default="linear", help="gridding for the neighbourhood maps (default linear)"
+    )
+
+
+def _cmd_batch(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from spm_scan.batch import BatchJob, expand_inputs, run_batch
+
+    cfg = _compare_config(a)
+    spec = _sample_spec(argparse.Namespace(**{**vars(a), "sample": "-"}))
+    items = expand_inputs(a.inputs)
+    jobs = [
+        BatchJob(
+            name=name,
+            path=path,
+            channel=channel or a.channel,
+            pixel_size_nm=px or a.pixel_size_nm,
+            preprocessing=spec.preprocessing,
+            compare=cfg,
+            figures=not a.no_figures,
+        )
+        for name, path, channel, px in items
+    ]
+    bar = tqdm(total=len(jobs), unit="image", desc="batch", disable=a.json)
+
+    def progress(r: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.set_postfix_str(
+            f"{r['name']}: {r.get('status')}, {len(r.get('features', []))} features"
+        )
+
+    res = run_batch(
+        jobs, a.out, workers=a.jobs, scheduler=a.scheduler, resume=a.resume, progress=progress
+    )
+    bar.update(len(res.skipped))
+    bar.close()
+    if a.json:
+        print(
+            json.dumps(
+                {
+                    "images": len(res.results),
+                    "skipped": list(res.skipped),
+                    "failed": [{"name": r["name"], "error": r.get("error")} for r in res.failed],
+                    "seconds": res.seconds,
+                    "summary": list(res.summary_files),
+                }
+            )
+        )
+        return 0
+    print(
+        f"{'image':<28} {'status':<7} {'features':>8} {'nr err px':>10} {'raster px':>10} {'ratio':>7} {'s':>6}"
+    )
+    for r in res.results:
+        agg = r.get("aggregate", {})
+        print(
+            f"{r['name']:<28} {r.get('status', ''):<7} {len(r.get('features', [])):>8} "
+            f"{agg.get('nonraster_error_px_median', math.nan):>10.3f} {agg.get('raster_error_px_median', math.nan):>10.3f} "
+            f"{agg.get('path_ratio_at_equal_error_median', math.nan):>7.1f} {r.get('seconds', math.nan):>6.1f}"
+            + (f"  {r.get('error')}" if r.get("error") else "")
+        )
+    print(
+        f"{len(res.results)} images ({len(res.skipped)} resumed, {len(res.failed)} failed) in {res.seconds:.1f} s"
+    )
+    for p in res.summary_files:
+        print(f"summary {p}")
     return 0
 
 
@@ -562,9 +660,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
     p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
     p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
-    p.add_argument("--refine", type=_positive, nargs="*", default=[2.0], metavar="F",
-                   help="after each lock multiply K1 by F (orbit shrinks by F) and lock again; "
-                        "default one halving; --refine with no value: the paper's single lock")
+    p.add_argument(
+        "--refine",
+        type=_positive,
+        nargs="*",
+        default=[2.0],
+        metavar="F",
+        help="after each lock multiply K1 by F (orbit shrinks by F) and lock again; "
+        "default one halving; --refine with no value: the paper's single lock",
+    )
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
@@ -741,30 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sample_args(p)
     p.add_argument(
-        "--features",
-        default="auto",
-        help="'auto' (all prominent maxima) or N (the N most prominent)",
-    )
-    p.add_argument(
         "--seeds", metavar="FILE", help="seeds (CSV x_nm,y_nm or JSON); default: simulated"
-    )
-    p.add_argument(
-        "--prominence-nm", type=_positive, default=20.0, help="dynamic a target needs (default 20)"
-    )
-    p.add_argument(
-        "--seed-radius-px",
-        type=_positive,
-        default=4.0,
-        help="prior: the feature is within this radius of its seed (raster half-width), px",
-    )
-    p.add_argument(
-        "--seed-offset-px", type=_nonnegative, default=3.0, help="simulated seeds' distance, px"
-    )
-    p.add_argument(
-        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
-    )
-    p.add_argument(
-        "--method", default="linear", help="gridding for the neighbourhood maps (default linear)"
     )
     p.add_argument("--out", required=True, metavar="REPORT.h5")
     p.add_argument("--figures", metavar="DIR", help="write PNG figures here")
@@ -772,8 +853,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--json", action="store_true", help='print {"features": [...], "aggregate": {...}}'
     )
+    _add_compare_args(p)
     _add_plant_args(p)
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser(
+        "batch",
+        help="compare on many images (paths, globs, registry names), in parallel, resumable",
+        description="Runs compare on every image: per-image reports in OUT/<name>/, a dataset summary "
+        "(summary.csv, summary.h5, summary.png). A failing image is reported and does not stop the others.",
+    )
+    p.add_argument(
+        "inputs", nargs="+", metavar="INPUT", help="image paths, globs or registry names"
+    )
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run on a dask.distributed cluster (tcp://host:port)"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip images already finished with the same configuration",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the per-image figures")
+    p.add_argument("--json", action="store_true")
+    sp = p.add_argument_group("sample preparation (for every image)")
+    sp.add_argument("--pixel-size-nm", type=_positive)
+    sp.add_argument("--channel")
+    sp.add_argument("--level", default="plane")
+    sp.add_argument(
+        "--align-rows", choices=["none", "median", "mean", "median_diff"], default="median"
+    )
+    sp.add_argument("--tip-radius-nm", type=_nonnegative, default=0.0)
+    sp.add_argument("--smooth-px", type=_nonnegative, default=1.0)
+    _add_compare_args(p)
+    _add_plant_args(p)
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser(
         "demo",

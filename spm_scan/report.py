@@ -206,7 +206,7 @@ def format_table(cmp: Comparison) -> list[str]:
         eq = f"{'>' if f.censored else ''}{f.raster_path_for_equal_error_nm:,.0f} nm"
         lines.append(
             f"{f.index + 1:>2} {f.truth.x_nm:>9.1f},{f.truth.y_nm:<9.1f} | "
-            f"{f.nonraster.error_nm:>6.2f} nm {f.nonraster.error_nm / px:>4.2f}px {f.nonraster.path_nm:>7,.0f} | "
+            f"{f.nonraster.error_nm:>6.2f} nm {f.nonraster.error_nm / px:>5.3f}px {f.nonraster.path_nm:>7,.0f} | "
             f"{f.raster.error_nm:>6.2f} nm {f.raster.lines:>5d} {f.raster.path_nm:>7,.0f} | {eq:>23} "
             f"{('>' if f.censored else '') + format(f.path_ratio, '.1f'):>6} | "
             f"{f.nonraster.reconstruction.get('rmse', math.nan):>6.2f}/"

@@ -54,6 +54,7 @@ from spm_scan.truth import Extremum, refine_extremum
 
 __all__ = [
     "ATOM_SIGMA_FRACTION",
+    "DENSE_PARTICLES",
     "GENERATORS",
     "MAX_VACANCY_FRACTION",
     "MIN_N_PX",
@@ -104,8 +105,15 @@ class HeightField(Protocol):
     ``(6, *x.shape)`` (nm, nm/nm, 1/nm).
     """
 
-    bounds_nm: tuple[float, float, float, float]
-    description: str
+    @property
+    def bounds_nm(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the region of interest, nm."""
+        ...
+
+    @property
+    def description(self) -> str:
+        """Human-readable description."""
+        ...
 
     def derivatives(self, x_nm: Any, y_nm: Any) -> np.ndarray:
         """``(S, S_x, S_y, S_xx, S_xy, S_yy)`` at the points."""
@@ -590,8 +598,8 @@ def _place_centres(
         if len(pts) < n and attempts >= max_attempts:
             raise ConfigError(
                 f"min_separation_px: expected a separation at which {n} particles can be "
-                f"placed at random in the {side:g} px square inside the border; only "
-                f"{len(pts)} placed after {attempts} attempts at {min_sep:g} px"
+                f"placed at random in the {side:g} px square inside the border, got "
+                f"{min_sep:g} (only {len(pts)} placed after {attempts} attempts)"
             )
     return pts
 
@@ -623,7 +631,9 @@ def gaussian_particles(
     pixel_size_nm : float
         Pixel side, nm.
     n_particles : int
-        Number of particles (>= 0).
+        Number of particles (>= 0).  Beyond ``DENSE_PARTICLES`` each Gaussian is summed
+        within ``GAUSSIAN_CUTOFF_SIGMAS`` sigmas of its centre (error < 1.3e-14 of its
+        amplitude); below, everywhere.
     height_nm : float or (float, float)
         Range of the amplitudes ``A_k``, nm.
     sigma_px : float or (float, float)
@@ -634,12 +644,11 @@ def gaussian_particles(
         Standard deviation of the white pixel noise, nm (>= 0).
     min_separation_px : float or None
         Smallest distance between centres, px; ``None`` means ``4 * max(sigma_px)``, at
-        which every particle keeps its own maximum within a small fraction of a pixel of
-        its centre.  Pass 0 for free overlap (merged particles then share one maximum).
+        which every particle keeps its own maximum and a neighbour moves it by less than
+        0.05 px for the default ranges.  Pass 0 for free overlap (a swallowed particle
+        then has no maximum of its own).
     border_px : float
         Margin between the centres and the image's outer pixel centres, px.
-        (With more than ``DENSE_PARTICLES`` particles each Gaussian is summed within
-        ``GAUSSIAN_CUTOFF_SIGMAS`` sigmas, an error below 1.3e-14 of its amplitude.)
     seed : int
         Seed of the layout and of the noise.
 
@@ -739,7 +748,6 @@ def gaussian_particles(
                     kind="max",
                 )
             )
-    # extrema are re-sorted by prominence in _build; own[] order is already descending
     features = {
         "min_separation_px": min_sep,
         "plane_reference_nm": [float(xc), float(yc)],

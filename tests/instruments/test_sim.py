@@ -301,8 +301,8 @@ def test_realistic_hysteresis_loop_width_is_documented_range() -> None:
     c = PlantConfig.realistic(hysteresis=True)
     c = dataclasses.replace(c, f0_hz=math.inf, dac_bits=0)  # the static loop alone
     n = 2000
-    u = _triangle(50_000.0, n, 4)
-    x = plant_response(c, 1e-4, u, x0_nm=0.0)
+    u = 50_000.0 + _triangle(50_000.0, n, 4)  # the full 0..100 um travel
+    x = plant_response(c, 1e-4, u, x0_nm=50_000.0)
     up = x[-2 * n : -n]
     down = x[-n:][::-1]
     width = np.max(down - up) / (x[-2 * n :].max() - x[-2 * n :].min())
@@ -409,11 +409,14 @@ def test_config_is_frozen_and_json_round_trips() -> None:
 
 
 def test_plant_arrays_layout_and_validation() -> None:
-    params, state = plant_arrays(PlantConfig.realistic(), 1e-4, 12.0, -7.0)
+    params, state = plant_arrays(PlantConfig.realistic(), 1e-4, 12.0, 7.0)
     assert params.shape == (N_PARAMS,) and state.shape == (N_STATE,)
     assert params.dtype == state.dtype == np.float64
     lsb = PlantConfig.realistic().dac_lsb_nm
-    assert abs(state[S_X] - 12.0) <= lsb / 2 and abs(state[S_Y] + 7.0) <= lsb / 2
+    assert abs(state[S_X] - 12.0) <= lsb / 2 and abs(state[S_Y] - 7.0) <= lsb / 2
+    # a start outside the 0..100 um travel is clipped to it
+    _, clipped = plant_arrays(PlantConfig.realistic(), 1e-4, -5.0, 2e5)
+    assert clipped[S_X] == 0.0 and abs(clipped[S_Y] - 100_000.0) <= lsb
     with pytest.raises(ConfigError, match="dt_s"):
         plant_arrays(PlantConfig(), 0.0, 0.0, 0.0)
     with pytest.raises(ConfigError, match="x0_nm"):
