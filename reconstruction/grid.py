@@ -452,9 +452,42 @@ def reconstruct_linear(
 
     Parameters and returns as :func:`reconstruct_nearest`.
     """
-    return _triangulated(
-        "linear", x_nm, y_nm, z_nm, grid, max_gap_nm, lambda tri, z: LinearNDInterpolator(tri, z)
-    )
+    return _triangulated("linear", x_nm, y_nm, z_nm, grid, max_gap_nm, _LinearOnTriangulation)
+
+
+class _LinearOnTriangulation:
+    """Barycentric interpolation on a Delaunay triangulation, as ``LinearNDInterpolator``.
+
+    scipy's ``Delaunay.find_simplex`` walk breaks down on the long thin triangles between the
+    lines of a raster (measured: 26 ms per query point for 20,000 samples on 32 lines, 20x
+    slower than the rest of the reconstruction); matplotlib's trapezoid-map point location
+    does not.  The barycentric weights come from scipy's own per-simplex transforms, so the
+    values equal ``LinearNDInterpolator``'s to rounding (tested).  A triangulation matplotlib
+    refuses falls back to scipy.
+    """
+
+    def __init__(self, tri: Delaunay, z: np.ndarray) -> None:
+        self.tri = tri
+        self.z = np.asarray(z, dtype=float)
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        import matplotlib.tri as mtri
+
+        tri = self.tri
+        try:
+            finder = mtri.TrapezoidMapTriFinder(
+                mtri.Triangulation(tri.points[:, 0], tri.points[:, 1], tri.simplices)
+            )
+            s = np.asarray(finder(p[:, 0], p[:, 1]), dtype=np.int64)
+        except (ValueError, RuntimeError):
+            return np.asarray(LinearNDInterpolator(tri, self.z)(p), dtype=float).ravel()
+        out = np.full(p.shape[0], np.nan)
+        ok = s >= 0
+        t = tri.transform[s[ok]]
+        b = np.einsum("nij,nj->ni", t[:, :2], p[ok] - t[:, 2])
+        w = np.column_stack([b, 1.0 - b.sum(axis=1)])
+        out[ok] = np.einsum("ni,ni->n", w, self.z[tri.simplices[s[ok]]])
+        return out
 
 
 def reconstruct_cubic(

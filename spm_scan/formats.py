@@ -17,7 +17,8 @@ suffix                    format                       read by
 ``.sxm``                  Nanonis scan                 ``nanonispy2``
 ``.ibw``                  Igor binary wave (Asylum)    ``igor2``
 ``.gwy``                  Gwyddion 2 (``GWYP``)        ``gwyfile`` (the reader in
-                                                       :mod:`spm_scan.topography`)
+                                                       :mod:`spm_scan.topography`), after a
+                                                       bounds check of the object tree here
 ``.gwy``                  Gwyddion 1 (``GWYO``)        a small bounds-checked parser here: no
                                                        maintained Python library reads it
 ``.dat``                  SPIEPy demo raw image        a few lines here (two uint32 + float64)
@@ -64,6 +65,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.metadata
+import io
 import logging
 import math
 import re
@@ -446,9 +448,11 @@ def _read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
     """
     binarywave = _require("igor2.binarywave", "igor2", path, "Igor .ibw")
     blob = _read_blob(path)
-    import io
-
+    igor_log = logging.getLogger("igor2")
+    level = igor_log.level
     try:
+        # igor2 logs a failed reshape with the whole data buffer in the message: mute it
+        igor_log.setLevel(logging.CRITICAL)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             d = binarywave.load(io.BytesIO(blob))
@@ -460,8 +464,10 @@ def _read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
         detail = f": {exc}" if str(exc) else ""
         raise TopographyError(
             f"{path}: not a readable Igor binary wave (igor2 failed with "
-            f"{type(exc).__name__}{detail})"
+            f"{type(exc).__name__}{detail[:300]})"
         ) from None
+    finally:
+        igor_log.setLevel(level)
     if version != 5:
         raise TopographyError(
             f"{path}: Igor binary wave version {version} holds 1-D data only; an image needs "
@@ -582,8 +588,10 @@ def _read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
 # objects inside (GwyDataField, GwySIUnit) already use the Gwyddion 2 component layout.  The
 # parser below reads exactly that, checks every length against the bytes that are there, and
 # caps nesting, so a corrupt file gives a TopographyError, never a crash, a hang or a huge
-# allocation.
+# allocation.  The same walk checks Gwyddion 2 files before gwyfile (which can hang on a
+# truncated one) reads them.
 _GWYO_MAGIC = b"GWYO"
+_GWYP_MAGIC = b"GWYP"
 _GTYPE = {20: "b", 16: "c", 24: "i", 40: "q", 60: "d", 64: "s", 80: "o"}  # GType << 2 ids
 _GWY_SCALAR = {"b": (1, "<?"), "c": (1, "<B"), "i": (4, "<i"), "q": (8, "<q"), "d": (8, "<d")}
 _GWY_ARRAY = {"C": "<u1", "I": "<i4", "Q": "<i8", "D": "<f8"}
@@ -803,7 +811,27 @@ def _read_gwy_any(path: Path, *, pixel_size_nm: float | None, channel: str | Non
         magic = f.read(4)
     if magic == _GWYO_MAGIC:
         return _read_gwyo(path, pixel_size_nm=pixel_size_nm, channel=channel)
+    if magic == _GWYP_MAGIC:
+        _require("gwyfile", "gwyfile", path, ".gwy")
+        _check_gwyp(path)
     return _topo._read_gwy(path, pixel_size_nm=pixel_size_nm, channel=channel)
+
+
+def _check_gwyp(path: Path) -> None:
+    """Walk a Gwyddion 2 file's object tree with bounds checks before gwyfile reads it.
+
+    gwyfile trusts every size and terminator: on a truncated file it can loop for ever
+    (a missing NUL makes a component of size 0).  The same bounds-checked walk as for GWYO
+    (Gwyddion 2 objects have the component layout parsed above) rejects such files first.
+    """
+    blob = _read_blob(path)
+    try:
+        cur = _Cursor(blob, len(_GWYP_MAGIC), len(blob))
+        _gwy_object(cur, 0)
+    except _GwyoError as exc:
+        raise TopographyError(
+            f"{path}: not a readable Gwyddion 2 .gwy file (truncated or corrupt: {exc})"
+        ) from None
 
 
 # --------------------------------------------------------------------------------------
