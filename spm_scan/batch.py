@@ -119,7 +119,9 @@ def expand_inputs(inputs: Iterable[str]) -> list[tuple[str, str, str | None, flo
                 raise ConfigError(f"batch input {item!r}: no such file or glob match")
             path, channel, px = resolve(item)
             if not Path(path).is_file():
-                raise ConfigError(f"batch input {item!r}: no such file, glob match or registry name")
+                raise ConfigError(
+                    f"batch input {item!r}: no such file, glob match or registry name"
+                )
             entries = [(item if str(path) != item else Path(item).stem, str(path), channel, px)]
         for name, path, channel, px in entries:
             key = str(Path(path).resolve()) + f"#{channel}"

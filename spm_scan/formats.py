@@ -118,6 +118,14 @@ def _lib_version(dist: str) -> str:
         return dist
 
 
+def _detail(exc: BaseException) -> str:
+    """``": message"`` of a library's exception, cut to 300 characters ("" if empty)."""
+    msg = str(exc)
+    if len(msg) > 300:
+        msg = msg[:300] + "..."
+    return f": {msg}" if msg else ""
+
+
 def _read_blob(path: Path) -> bytes:
     """The file's bytes; an empty file is an error."""
     if path.stat().st_size == 0:
@@ -259,9 +267,8 @@ def _read_sxm(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
             return {}
 
     def lib_error(exc: Exception, what: str) -> TopographyError:
-        detail = f": {exc}" if str(exc) else ""
         return TopographyError(
-            f"{path}: {what} (nanonispy2 failed with {type(exc).__name__}{detail})"
+            f"{path}: {what} (nanonispy2 failed with {type(exc).__name__}{_detail(exc)})"
         )
 
     with warnings.catch_warnings(record=True) as caught:
@@ -461,10 +468,9 @@ def _read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
         wh = wave["wave_header"]
         data = np.asarray(wave["wData"])
     except Exception as exc:
-        detail = f": {exc}" if str(exc) else ""
         raise TopographyError(
             f"{path}: not a readable Igor binary wave (igor2 failed with "
-            f"{type(exc).__name__}{detail[:300]})"
+            f"{type(exc).__name__}{_detail(exc)})"
         ) from None
     finally:
         igor_log.setLevel(level)
@@ -990,10 +996,9 @@ def _afm_call(path: Path, fn: Callable[[], Any], what: str) -> Any:
     except SpmScanError:
         raise
     except Exception as exc:
-        detail = f": {exc}" if str(exc) else ""
         raise TopographyError(
             f"{path}: not a readable {what} file (AFMReader failed with "
-            f"{type(exc).__name__}{detail})"
+            f"{type(exc).__name__}{_detail(exc)})"
         ) from None
 
 

@@ -51,7 +51,7 @@ class SampleSpec:
     Attributes
     ----------
     path : str
-        Topography file.
+        Topography file, or the name of a bundled dataset (``spm-scan datasets list``).
     pixel_size_nm : float or None
         Pixel size for files that do not store one (``.npy`` without sidecar).
     channel : str or None
@@ -68,7 +68,10 @@ class SampleSpec:
 
 def load_sample(spec: SampleSpec) -> tuple[Topography, Surface]:
     """Load, preprocess and make the continuous surface of a sample."""
-    topo = load_topography(spec.path, pixel_size_nm=spec.pixel_size_nm, channel=spec.channel)
+    from spm_scan.registry import resolve_sample
+
+    path, channel, px = resolve_sample(spec.path)  # a registry name or a path
+    topo = load_topography(path, pixel_size_nm=spec.pixel_size_nm or px, channel=spec.channel or channel)
     topo = preprocess(topo, spec.preprocessing)
     return topo, image_surface(topo)
 

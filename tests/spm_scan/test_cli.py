@@ -154,3 +154,24 @@ def test_scan_file_columns_are_consistent(particles_gsf, tmp_path):
     assert all(len(v) == n for v in rec.columns.values())
     step = np.hypot(np.diff(rec.columns["x_set_nm"]), np.diff(rec.columns["y_set_nm"]))
     np.testing.assert_allclose(step, 1000.0 * 1e-3, rtol=1e-9)
+
+
+def test_datasets_list_and_show(tmp_path, capsys):
+    assert main(["datasets", "list", "--json"]) == 0
+    names = {d["name"] for d in json.loads(capsys.readouterr().out)}
+    assert {"pto-particles", "chip"} <= names
+    png = tmp_path / "p.png"
+    assert main(["datasets", "show", "pto-particles", "--json", "--preview", str(png)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["shape"] == [256, 256] and abs(d["pixel_size_nm"] - 39.2157) < 1e-3
+    assert d["z_max_nm"] > 100 and d["channel"] == "HeightRetrace"
+    assert png.stat().st_size > 10_000
+    assert main(["datasets", "show", "no-such-dataset"]) == 2
+    assert "no-such-dataset" in capsys.readouterr().err
+
+
+def test_a_registry_name_is_a_sample(tmp_path, capsys):
+    out = tmp_path / "r.h5"
+    assert main(["scan", "pto-particles", "--start", "9674", "4132", "--out", str(out), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["exit_status"] == "success" and d["lock"] is not None
