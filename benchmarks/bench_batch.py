@@ -1,0 +1,47 @@
+"""Wall time of ``spm-scan batch`` over the bundled real images with 1 and 2 worker processes.
+
+    python benchmarks/bench_batch.py [--features 4]
+
+Prints each run's seconds and the speed-up ratio (jobs 2 / jobs 1); the results of both runs
+are compared for equality (they must be identical: every job is seeded by its configuration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+from spm_scan.batch import BatchJob, expand_inputs, run_batch
+from spm_scan.compare import CompareConfig
+from spm_scan.levelling import Preprocessing
+from spm_scan.registry import list_datasets
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--features", type=int, default=4)
+    args = ap.parse_args()
+    names = [e.name for e in list_datasets() if "maxima" in e.features]
+    items = expand_inputs(names)
+    cfg = CompareConfig(features=args.features)
+    pre = Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0)
+    jobs = [BatchJob(name=n, path=p, channel=c, pixel_size_nm=px, preprocessing=pre, compare=cfg, figures=False)
+            for n, p, c, px in items]
+    print(f"{len(jobs)} images: {', '.join(names)}; {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    runs = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            t = time.perf_counter()
+            res = run_batch(jobs, d, workers=workers)
+            runs[workers] = (time.perf_counter() - t, [{k: v for k, v in r.items() if k != "seconds"}
+                                                      for r in res.results])
+        print(f"--jobs {workers}: {runs[workers][0]:7.1f} s ({len(res.failed)} failed)")
+    same = json.dumps(runs[1][1], sort_keys=True) == json.dumps(runs[2][1], sort_keys=True)
+    print(f"speed-up jobs 2 / jobs 1: {runs[1][0] / runs[2][0]:.2f}x; identical results: {same}")
+
+
+if __name__ == "__main__":
+    main()
