@@ -38,7 +38,7 @@ import math
 import numbers
 from enum import IntEnum
 from importlib import resources
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar, cast
 
 import can
 import cantools
@@ -86,7 +86,8 @@ DBC_NAME = "spm_stage.dbc"
 
 def _load_database() -> cantools.database.can.Database:
     text = resources.files("instruments").joinpath(DBC_NAME).read_text(encoding="utf-8")
-    return cantools.database.load_string(text, database_format="dbc", strict=True)
+    db = cantools.database.load_string(text, database_format="dbc", strict=True)
+    return cast("cantools.database.can.Database", db)  # a DBC always loads as a CAN database
 
 
 #: the cantools database, loaded once
@@ -257,9 +258,11 @@ class Status(NamedTuple):
 
 
 Frame = Fault | Command | SetPoint | PositionReadback | HeightReadback | Status
+#: one frame type (``decode_payload(Status, data)`` is a :class:`Status`)
+F = TypeVar("F", bound=Frame)
 
 #: frame class by DBC message name
-FRAME_TYPES: dict[str, type] = {
+FRAME_TYPES: dict[str, type[Frame]] = {
     "Fault": Fault,
     "Command": Command,
     "SetPoint": SetPoint,
@@ -302,7 +305,7 @@ def _type_error(message: str, frame: Any) -> ProtocolError:
     return ProtocolError(f"{message}: cannot encode {frame!r}")
 
 
-def _generate(msg: Any, cls: type) -> tuple[Any, Any]:
+def _generate(msg: Any, cls: type[Frame]) -> tuple[Any, Any]:
     """Source-generate ``encode(frame) -> bytes`` and ``decode(data) -> frame`` for one message."""
     signals = list(msg.signals)
     names = [s.name for s in signals]
@@ -395,7 +398,7 @@ def encode_payload(frame: Frame) -> bytes:
     return enc(frame)
 
 
-def decode_payload(frame_type: type, data: bytes | bytearray) -> Frame:
+def decode_payload(frame_type: type[F], data: bytes | bytearray) -> F:
     """Frame of type ``frame_type`` from its payload (generated codec).
 
     Raises
@@ -431,16 +434,22 @@ def reference_encode(frame: Frame) -> bytes:
             if not isinstance(v, numbers.Real):
                 raise ProtocolError(f"{name}.{sig.name}: expected a number, got {v!r}") from exc
             tol = abs(sig.conversion.scale) * 1e-6
-            if not (math.isfinite(v) and sig.minimum - tol <= v <= sig.maximum + tol):
+            # minimum/maximum are given (checked by _generate); typeshed's Real lacks float's
+            # comparisons, hence the casts
+            lo, hi = cast(float, sig.minimum), cast(float, sig.maximum)
+            if not (math.isfinite(v) and lo - tol <= cast(float, v) <= hi + tol):
                 raise _range_error(name, sig.name, v) from exc
         raise ProtocolError(f"{name}: cannot encode {values}: {exc!r}") from exc
 
 
-def reference_decode(frame_type: type, data: bytes | bytearray) -> Frame:
+def reference_decode(frame_type: type[F], data: bytes | bytearray) -> F:
     """Frame of type ``frame_type`` decoded by cantools (raw enum values, no choice names)."""
     name = _NAMES[frame_type]
     try:
-        values = DATABASE.decode_message(name, bytes(data), decode_choices=False)
+        # a plain message (decode_containers=False): a signal -> value dict
+        values = cast(
+            "dict[str, Any]", DATABASE.decode_message(name, bytes(data), decode_choices=False)
+        )
     except (cantools.database.DecodeError, ValueError) as exc:
         raise ProtocolError(f"{name}: cannot decode {bytes(data).hex()}: {exc}") from exc
     return frame_type(**values)
@@ -475,7 +484,7 @@ def make_message(arbitration_id: int, data: bytes, *, timestamp: float = 0.0) ->
         dlc=len(data),
         data=None,
     )
-    msg.data = bytes(data)
+    msg.data = bytes(data)  # type: ignore[assignment]  # bytes on purpose, see above
     return msg
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -156,7 +157,7 @@ def run_demo(
     return lines
 
 
-def _figure(topo, runs, path: Path) -> None:  # type: ignore[no-untyped-def]
+def _figure(topo: Any, runs: list[Any], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -123,13 +123,13 @@ def _feature_entry(f: h5py.File, feat: FeatureResult, which: str) -> None:
     e.attrs["method"] = run.method
     e.attrs["truth_x_nm"] = feat.truth.x_nm
     e.attrs["truth_y_nm"] = feat.truth.y_nm
-    s = e.create_group("samples")
-    s.attrs["NX_class"] = "NXdata"
-    s.attrs["signal"] = "z_nm"
-    s.attrs["axes"] = ["x_nm", "y_nm"]
+    g = e.create_group("samples")
+    g.attrs["NX_class"] = "NXdata"
+    g.attrs["signal"] = "z_nm"
+    g.attrs["axes"] = ["x_nm", "y_nm"]
     rows = feat.rows[which]
-    for k, name in enumerate(ROW):
-        ds = s.create_dataset(name, data=rows[:, k], compression="gzip", shuffle=True, chunks=True)
+    for col, name in enumerate(ROW):
+        ds = g.create_dataset(name, data=rows[:, col], compression="gzip", shuffle=True, chunks=True)
         ds.attrs["units"] = _units(name) or "nm"
     m = feat.maps.get(which) or {}
     if m:

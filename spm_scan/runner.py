@@ -181,8 +181,8 @@ def run_scan(
                 stop, status = "path-complete", "success"
                 reason = f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
                 break
-            if planner.locked and rules.stop_on_lock:
-                lk = planner.lock
+            lk = planner.lock
+            if planner.locked and rules.stop_on_lock and lk is not None:
                 stop, status = "lock", "success"
                 reason = (
                     f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"

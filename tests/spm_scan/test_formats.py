@@ -162,19 +162,16 @@ def _row_aligned(a: np.ndarray) -> np.ndarray:
     return a - np.median(a, axis=1, keepdims=True)
 
 
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.corrcoef(_row_aligned(a).ravel(), _row_aligned(b).ravel())[0, 1])
-
-
-def _best_shift(a: np.ndarray, b: np.ndarray, max_shift: int = 10) -> int:
-    """Column shift of ``b`` that correlates best with ``a``."""
-    m = max_shift
+def _best_match(a: np.ndarray, b: np.ndarray) -> tuple[int, float]:
+    """``(column shift, correlation)`` of ``b`` best matching ``a``, shifts up to nx/8."""
+    m = a.shape[1] // 8
     a = _row_aligned(a)[:, m:-m].ravel()
     scores = {
         s: float(np.corrcoef(a, _row_aligned(np.roll(b, s, axis=1))[:, m:-m].ravel())[0, 1])
         for s in range(-m, m + 1)
     }
-    return max(scores, key=scores.__getitem__)
+    best = max(scores, key=scores.__getitem__)
+    return best, scores[best]
 
 
 @pytest.mark.parametrize(
@@ -193,9 +190,13 @@ def test_sxm_forward_and_backward_coincide(rel: str, channel: str) -> None:
     assert bw.metadata["direction"] == "backward"
     assert bw.metadata["orientation"]["flipped_cols"] is True
     assert fw.metadata["orientation"]["flipped_cols"] is False
-    assert _corr(fw.height_nm, bw.height_nm) > 0.5
-    assert _corr(fw.height_nm, bw.height_nm[:, ::-1]) < 0.1  # what an unmirrored read gives
-    assert abs(_best_shift(fw.height_nm, bw.height_nm)) <= 3  # same feature, same column
+    # the same features, up to the forward/backward lag of the feedback loop (1-20 px here)
+    shift, corr = _best_match(fw.height_nm, bw.height_nm)
+    assert corr > 0.85
+    assert abs(shift) < fw.shape[1] // 8
+    # what an unmirrored read would give: no match at any small shift
+    _, corr_raw = _best_match(fw.height_nm, bw.height_nm[:, ::-1])
+    assert corr_raw < corr - 0.4
 
 
 def test_sxm_rows_follow_scan_dir() -> None:
