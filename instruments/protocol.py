@@ -259,7 +259,7 @@ class Status(NamedTuple):
 
 Frame = Fault | Command | SetPoint | PositionReadback | HeightReadback | Status
 #: one frame type (``decode_payload(Status, data)`` is a :class:`Status`)
-F = TypeVar("F", bound=Frame)
+FrameT = TypeVar("FrameT", bound=Frame)
 
 #: frame class by DBC message name
 FRAME_TYPES: dict[str, type[Frame]] = {
@@ -398,7 +398,7 @@ def encode_payload(frame: Frame) -> bytes:
     return enc(frame)
 
 
-def decode_payload(frame_type: type[F], data: bytes | bytearray) -> F:
+def decode_payload(frame_type: type[FrameT], data: bytes | bytearray) -> FrameT:
     """Frame of type ``frame_type`` from its payload (generated codec).
 
     Raises
@@ -442,7 +442,7 @@ def reference_encode(frame: Frame) -> bytes:
         raise ProtocolError(f"{name}: cannot encode {values}: {exc!r}") from exc
 
 
-def reference_decode(frame_type: type[F], data: bytes | bytearray) -> F:
+def reference_decode(frame_type: type[FrameT], data: bytes | bytearray) -> FrameT:
     """Frame of type ``frame_type`` decoded by cantools (raw enum values, no choice names)."""
     name = _NAMES[frame_type]
     try:

@@ -385,7 +385,7 @@ class PlantConfig:
             raise ConfigError(
                 f"plant: expected fields among {sorted(names)}, got unknown {unknown}"
             )
-        kw = {k: float(v) if v in ("inf", "-inf") else v for k, v in d.items()}
+        kw: dict[str, Any] = {k: float(v) if v in ("inf", "-inf") else v for k, v in d.items()}
         return cls(**kw)
 
 
@@ -480,7 +480,7 @@ def _command(
         return u_prev
     c = min(max(u, tmin), tmax)
     if lsb > 0.0:
-        code = math.floor((c - tmin) / lsb + 0.5)
+        code: float = math.floor((c - tmin) / lsb + 0.5)
         code = min(max(code, 0.0), maxcode)
         c = tmin + code * lsb
     return c
@@ -570,7 +570,7 @@ def plant_step(
     x_set_nm: float,
     y_set_nm: float,
     noise: np.ndarray,
-    kernel: object,
+    kernel: Any,  # the surface's compiled kernel (callers hold it as a plain object)
     sdata: np.ndarray,
     sparams: np.ndarray,
     out3: np.ndarray,
