@@ -260,7 +260,7 @@ def _read_sxm(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
             f"{path}: nanonispy2 reads only names ending in lower-case '.sxm'; rename the file"
         )
 
-    class _HeaderOnly(nread.Scan):  # type: ignore[misc,name-defined]
+    class _HeaderOnly(nread.Scan):  # type: ignore[name-defined]
         """nanonispy2's Scan without the data load: the header is checked first."""
 
         def _load_data(self) -> dict[str, Any]:

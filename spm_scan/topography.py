@@ -18,7 +18,10 @@ pixel size, too small for a bicubic surface, unknown units -- raises
 Coordinates follow the project convention (see :func:`spm_scan.surface.pixel_to_xy`, the one
 place where pixels become nm): pixel ``(i, j)`` has its centre at
 ``x = x0 + (j + 0.5) * px``, ``y = y0 + (i + 0.5) * px``; row 0 is the first row stored in
-the file and has the smallest ``y``.  Files are never flipped on reading.
+the file and has the smallest ``y`` for the built-in readers; native readers
+(:mod:`spm_scan.formats`) flip or mirror where a format stores lines in acquisition order
+(Nanonis ``SCAN_DIR = down`` frames, backward channels), so that row 0 means the same for
+every format.
 
 Units.  Heights and lengths are converted to nm on reading.  Length units accepted (case
 sensitive, as written by SPM software): ``m`` with any SI prefix (``km`` ... ``qm``; micro as
@@ -964,3 +967,6 @@ def _read_gwy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
 register_reader(".gsf", _read_gsf)
 register_reader(".npy", _read_npy)
 register_reader(".gwy", _read_gwy)
+
+
+import spm_scan.formats  # noqa: E402, F401  (registers the native readers; keep last)
