@@ -495,7 +495,8 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
         help="'auto' (all prominent maxima) or N (the N most prominent)",
     )
     g.add_argument(
-        "--prominence-nm", type=_positive, default=20.0, help="dynamic a target needs (default 20)"
+        "--prominence-nm", type=_positive, default=None,
+        help="dynamic a target needs, nm (default: 20%% of the image's height range)",
     )
     g.add_argument(
         "--seed-radius-px",

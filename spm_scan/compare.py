@@ -73,8 +73,12 @@ class CompareConfig:
     ----------
     features : int or None
         Compare the N most prominent maxima (None: all of them).
-    prominence_nm : float
-        Dynamic a maximum needs to be a target, nm.
+    prominence_nm : float or None
+        Dynamic a maximum needs to be a target, nm; None: ``prominence_fraction`` of the
+        image's robust height range (0.5th to 99.9th percentile), so that atomic-scale and
+        micrometre images are handled alike.
+    prominence_fraction : float
+        See ``prominence_nm``.
     border_px : int
         Targets closer than this to the image border are left out.
     seed_offset_px, seed_radius_px : float
@@ -102,7 +106,8 @@ class CompareConfig:
     """
 
     features: int | None = None
-    prominence_nm: float = 20.0
+    prominence_nm: float | None = None
+    prominence_fraction: float = 0.2
     border_px: int = 8
     seed_offset_px: float = 3.0
     seed_radius_px: float = 4.0
@@ -123,7 +128,10 @@ class CompareConfig:
             raise ConfigError(
                 f"features: expected 'auto' or an integer >= 1, got {self.features!r}"
             )
-        check_positive("prominence_nm", self.prominence_nm)
+        if self.prominence_nm is not None:
+            check_positive("prominence_nm", self.prominence_nm)
+        if not 0 < self.prominence_fraction < 1:
+            raise ConfigError(f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}")
         check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
         check_positive("seed_radius_px", self.seed_radius_px)
         if self.seed_offset_px >= self.seed_radius_px:
@@ -227,6 +235,7 @@ class Comparison:
     sample: SampleSpec
     topography: Topography
     features: tuple[FeatureResult, ...]
+    prominence_nm: float = math.nan
 
     @property
     def pixel_size_nm(self) -> float:
@@ -255,6 +264,7 @@ class Comparison:
         }
         out: dict[str, float] = {
             "features": len(self.features),
+            "prominence_nm": self.prominence_nm,
             "locked": sum(f.nonraster.ok for f in self.features),
             "censored": sum(f.censored for f in self.features),
         }
@@ -552,9 +562,8 @@ def compare_sample(
 ) -> Comparison:
     """Run the comparison on every target of a sample."""
     topo, surface = load_sample(sample)
-    truths = prominent_extrema(
-        topo, surface, prominence_nm=cfg.prominence_nm, border_px=cfg.border_px
-    )
+    prominence = target_prominence_nm(topo, cfg)
+    truths = prominent_extrema(topo, surface, prominence_nm=prominence, border_px=cfg.border_px)
     if seeds is None:
         if cfg.features is not None:
             truths = truths[: cfg.features]
@@ -563,7 +572,7 @@ def compare_sample(
         pairs = assign_seeds(truths, seeds, cfg.seed_radius_px * topo.pixel_size_nm)
     if not pairs:
         raise ConfigError(
-            f"compare: no target on {sample.path}: no maximum with a dynamic >= {cfg.prominence_nm:g} nm "
+            f"compare: no target on {sample.path}: no maximum with a dynamic >= {prominence:.4g} nm "
             f"at least {cfg.border_px} px from the border"
             + (" near the given seeds" if seeds else "")
         )
@@ -572,7 +581,18 @@ def compare_sample(
         results.append(compare_feature(k, t, s, topo, surface, cfg, sample))
         if progress is not None:
             progress(k + 1, len(pairs))
-    return Comparison(config=cfg, sample=sample, topography=topo, features=tuple(results))
+    return Comparison(config=cfg, sample=sample, topography=topo, features=tuple(results), prominence_nm=prominence)
+
+
+def target_prominence_nm(topo: Topography, cfg: CompareConfig) -> float:
+    """The dynamic a maximum needs to be a target (given, or a fraction of the height range)."""
+    if cfg.prominence_nm is not None:
+        return cfg.prominence_nm
+    lo, hi = np.percentile(topo.height_nm, [0.5, 99.9])
+    p = cfg.prominence_fraction * float(hi - lo)
+    if not p > 0:
+        raise ConfigError(f"compare: the image {topo.metadata.get('source', '')} is flat; nothing to localise")
+    return p
 
 
 def config_dict(cfg: CompareConfig) -> dict[str, Any]:
