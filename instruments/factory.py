@@ -22,7 +22,7 @@ from instruments.stage import Stage
 from spm_scan.errors import ConfigError, check_positive
 from spm_scan.surface import Surface
 
-__all__ = ["StageConfig", "open_stage"]
+__all__ = ["StageConfig", "fit_travel", "open_stage"]
 
 STAGE_KINDS = ("direct", "can")
 MODES = ("lockstep", "realtime")
@@ -98,6 +98,28 @@ class StageConfig:
         return None
 
 
+def fit_travel(plant: PlantConfig, bounds_nm: tuple[float, float, float, float]) -> PlantConfig:
+    """The plant with its travel window moved, if needed, so that the sample lies inside it.
+
+    A simulated sample can sit anywhere in its file's coordinates (Nanonis frames are
+    centred on the origin); a real sample is mounted inside the stage's travel.  The window
+    keeps its width; a sample wider than the travel is an error.
+    """
+    from dataclasses import replace
+
+    x0, x1, y0, y1 = bounds_nm
+    lo, hi = plant.travel_min_nm, plant.travel_max_nm
+    if min(x0, y0) >= lo and max(x1, y1) <= hi:
+        return plant
+    width = hi - lo
+    if max(x1 - x0, y1 - y0) > width:
+        raise ConfigError(
+            f"plant: the sample spans {max(x1 - x0, y1 - y0):.6g} nm, more than the stage travel ({width:.6g} nm)"
+        )
+    centre = 0.5 * (min(x0, y0) + max(x1, y1))
+    return replace(plant, travel_min_nm=centre - 0.5 * width, travel_max_nm=centre + 0.5 * width)
+
+
 @contextmanager
 def open_stage(
     config: StageConfig,
@@ -125,9 +147,10 @@ def open_stage(
     if config.kind == "direct" or config.embedded:
         if surface is None:
             raise ConfigError("SAMPLE: the direct stage and an embedded node need a sample file")
+    plant = fit_travel(config.plant, surface.bounds_nm) if surface is not None else config.plant
     if config.kind == "direct":
         assert surface is not None
-        yield DirectStage(surface, dt_s=dt_s, config=config.plant, seed=seed, start_nm=start_nm)
+        yield DirectStage(surface, dt_s=dt_s, config=plant, seed=seed, start_nm=start_nm)
         return
     from instruments.can import CanStage, open_bus
     from instruments.node import SimulatedStageNode
@@ -146,7 +169,7 @@ def open_stage(
                 surface,
                 node_id=config.node_id,
                 dt_s=dt_s,
-                plant=config.plant,
+                plant=plant,
                 seed=seed,
                 mode=config.mode,
                 start_nm=start_nm,

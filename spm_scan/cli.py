@@ -327,7 +327,7 @@ def _cmd_reproduce(a: argparse.Namespace) -> int:
 
 def _cmd_stage_sim(a: argparse.Namespace) -> int:
     from instruments.can import open_bus
-    from instruments.factory import StageConfig
+    from instruments.factory import StageConfig, fit_travel
     from instruments.node import serve
     from spm_scan.jobs import load_sample
 
@@ -355,7 +355,7 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
             surface,
             node_id=cfg.node_id,
             dt_s=a.dt_s,
-            plant=cfg.plant,
+            plant=fit_travel(cfg.plant, surface.bounds_nm),
             seed=a.seed,
             mode=cfg.mode,
             start_nm=start,
@@ -484,6 +484,7 @@ def _compare_config(a: argparse.Namespace) -> Any:
         speed_nm_s=a.speed_nm_s,
         dt_s=a.dt_s,
         reconstruction_method=a.method,
+        survey_spacing_px=a.survey_spacing_px,
     )
 
 
@@ -495,8 +496,17 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
         help="'auto' (all prominent maxima) or N (the N most prominent)",
     )
     g.add_argument(
-        "--prominence-nm", type=_positive, default=None,
+        "--prominence-nm",
+        type=_positive,
+        default=None,
         help="dynamic a target needs, nm (default: 20%% of the image's height range)",
+    )
+    g.add_argument(
+        "--survey-spacing-px",
+        type=_positive,
+        default=None,
+        help="find the seeds by a coarse serpentine survey with this line spacing (px); its path "
+        "counts in both methods' paths",
     )
     g.add_argument(
         "--seed-radius-px",
@@ -508,7 +518,11 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
         "--seed-offset-px", type=_nonnegative, default=3.0, help="simulated seeds' distance, px"
     )
     g.add_argument(
-        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
     )
     g.add_argument(
         "--method", default="linear", help="gridding for the neighbourhood maps (default linear)"
@@ -734,9 +748,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--speed-nm-s",
         type=_positive,
-        default=1000.0,
+        default=None,
         metavar="V",
-        help="tip speed, nm/s (default 1000)",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
     )
     p.add_argument(
         "--tau-s",
@@ -831,7 +845,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="region, nm",
     )
     p.add_argument(
-        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
     )
     p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
     p.add_argument(
@@ -880,7 +898,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="raster: trace lines with fly-back (default); serpentine; Archimedean spiral",
     )
     p.add_argument(
-        "--speed-nm-s", type=_positive, default=1000.0, metavar="V", help="tip speed, nm/s"
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
     )
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true")

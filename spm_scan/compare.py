@@ -6,7 +6,9 @@ The method (also in the README):
   to sub-pixel on the continuous surface (:mod:`spm_scan.truth`; evaluation only).
 * **Prior knowledge** is a seed per feature and a radius ``seed_radius_px``: the user knows
   the feature lies within that radius of the seed (from an overview image, or from a seeds
-  file).  Simulated seeds lie ``seed_offset_px`` from the truth in a direction set by the run's
+  file), or a cheap coarse survey found it (``survey_spacing_px``: a serpentine over the
+  whole image whose maxima are the seeds, prior radius = the spacing, and whose path is
+  shared out over the features and counted in both methods' paths).  Simulated seeds lie ``seed_offset_px`` from the truth in a direction set by the run's
   seed.  Both methods get the same prior and the same simulated instrument (plant, noise,
   tip speed, control period).
 * **Non-raster**: the reactive climb from the seed, automatic gains, until lock (or its path
@@ -44,13 +46,14 @@ from typing import Any
 import numpy as np
 
 from instruments.direct import DirectStage
+from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
 from reconstruction.grid import GridSpec, reconstruct
 from reconstruction.localisation import fit_quadratic_extremum, subpixel_peak
 from reconstruction.metrics import compare_maps
 from spm_scan.control import ControllerConfig
 from spm_scan.errors import ConfigError, check_positive
-from spm_scan.jobs import SampleSpec, ScanJob, load_sample, resolve_gains
+from spm_scan.jobs import SampleSpec, ScanJob, default_speed_nm_s, load_sample, resolve_gains
 from spm_scan.lock import LockConfig
 from spm_scan.planners import ClimbConfig, PathPlanner, ReactivePlanner, raster_path
 from spm_scan.runner import MemorySink, StopRules, run_scan
@@ -84,7 +87,7 @@ class CompareConfig:
     seed_offset_px, seed_radius_px : float
         Simulated seeds' distance from the truth; the prior radius (raster region half-width).
     speed_nm_s, dt_s : float
-        Tip speed and control period of every run.
+        Tip speed (None: 25 image pixels per second) and control period of every run.
     plant : PlantConfig
         Instrument physics (noise included).
     noise_nm : float or None
@@ -103,6 +106,11 @@ class CompareConfig:
         Radius of the raster's local quadratic fit around its argmax, image px.
     refine : tuple of float
         The climb's orbit shrink factors after lock (:class:`spm_scan.planners.ClimbConfig`).
+    survey_spacing_px : float or None
+        Find the seeds by a coarse serpentine survey of the whole image with this line
+        spacing (px) instead of simulating them: its maxima are the seeds, the prior radius
+        becomes the spacing, and the survey's path is shared out over the features and added
+        to both methods' paths.
     """
 
     features: int | None = None
@@ -111,7 +119,7 @@ class CompareConfig:
     border_px: int = 8
     seed_offset_px: float = 3.0
     seed_radius_px: float = 4.0
-    speed_nm_s: float = 1000.0
+    speed_nm_s: float | None = None
     dt_s: float = 1e-3
     plant: PlantConfig = field(default_factory=PlantConfig.realistic)
     noise_nm: float | None = None
@@ -122,6 +130,7 @@ class CompareConfig:
     reconstruction_method: str = "linear"
     raster_fit_radius_px: float = 0.5
     refine: tuple[float, ...] = (2.0,)
+    survey_spacing_px: float | None = None
 
     def __post_init__(self) -> None:
         if self.features is not None and (not isinstance(self.features, int) or self.features < 1):
@@ -131,7 +140,9 @@ class CompareConfig:
         if self.prominence_nm is not None:
             check_positive("prominence_nm", self.prominence_nm)
         if not 0 < self.prominence_fraction < 1:
-            raise ConfigError(f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}")
+            raise ConfigError(
+                f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}"
+            )
         check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
         check_positive("seed_radius_px", self.seed_radius_px)
         if self.seed_offset_px >= self.seed_radius_px:
@@ -139,7 +150,8 @@ class CompareConfig:
                 f"seed_offset_px: the simulated seeds must lie inside the prior radius "
                 f"({self.seed_radius_px:g} px), got {self.seed_offset_px:g}"
             )
-        check_positive("speed_nm_s", self.speed_nm_s)
+        if self.speed_nm_s is not None:
+            check_positive("speed_nm_s", self.speed_nm_s)
         check_positive("dt_s", self.dt_s)
         check_positive("roi_radius_px", self.roi_radius_px)
         if not self.sweep_lines or any(not isinstance(n, int) or n < 2 for n in self.sweep_lines):
@@ -236,6 +248,7 @@ class Comparison:
     topography: Topography
     features: tuple[FeatureResult, ...]
     prominence_nm: float = math.nan
+    survey_path_nm: float = 0.0
 
     @property
     def pixel_size_nm(self) -> float:
@@ -272,6 +285,7 @@ class Comparison:
             a = np.asarray(v, float)
             out[f"{k}_median"] = float(np.nanmedian(a)) if np.isfinite(a).any() else math.nan
             out[f"{k}_p90"] = float(np.nanpercentile(a, 90)) if np.isfinite(a).any() else math.nan
+        out["survey_path_nm"] = self.survey_path_nm
         out["nonraster_error_px_median"] = out["nonraster_error_nm_median"] / px
         out["raster_error_px_median"] = out["raster_error_nm_median"] / px
         return out
@@ -300,9 +314,8 @@ def _raster_lines_for_path(width_nm: float, path_nm: float) -> int:
 def _direct_stage(
     surface: Surface, cfg: CompareConfig, start: tuple[float, float], seed: int
 ) -> DirectStage:
-    return DirectStage(
-        surface, dt_s=cfg.dt_s, config=cfg.effective_plant, seed=seed, start_nm=start
-    )
+    plant = fit_travel(cfg.effective_plant, surface.bounds_nm)
+    return DirectStage(surface, dt_s=cfg.dt_s, config=plant, seed=seed, start_nm=start)
 
 
 def run_raster(
@@ -457,7 +470,13 @@ def compare_feature(
     )
     heading = (GOLDEN_ANGLE * (index + 1) + cfg.seed) % (2 * math.pi)
     planner = ReactivePlanner(
-        ClimbConfig(start_nm=seed_nm, heading_rad=heading, controller=cc, lock=LockConfig(), refine=cfg.refine)
+        ClimbConfig(
+            start_nm=seed_nm,
+            heading_rad=heading,
+            controller=cc,
+            lock=LockConfig(),
+            refine=cfg.refine,
+        )
     )
     sink = MemorySink()
     res = run_scan(
@@ -518,6 +537,53 @@ def compare_feature(
     )
 
 
+def survey_seeds(
+    topo: Topography, surface: Surface, cfg: CompareConfig, prominence_nm: float
+) -> tuple[list[tuple[float, float]], float]:
+    """Seeds from a coarse serpentine survey of the whole image: ``(seeds, survey path nm)``."""
+    from skimage.morphology import h_maxima
+
+    from spm_scan.planners import serpentine_path
+
+    px = float(topo.pixel_size_nm)
+    spacing = float(cfg.survey_spacing_px) * px
+    bx0, bx1, by0, by1 = surface.bounds_nm
+    inset = 0.25 * px  # DAC quantisation must not put the tip a hair outside the domain
+    x0, x1, y0, y1 = bx0 + inset, bx1 - inset, by0 + inset, by1 - inset
+    lines = max(2, math.ceil((y1 - y0) / spacing))
+    planner = PathPlanner(
+        serpentine_path((x0, y0, x1, y1), lines),
+        speed_nm_s=cfg.speed_nm_s,
+        dt_s=cfg.dt_s,
+        kind="survey",
+    )
+    stage = _direct_stage(
+        surface, cfg, (float(planner.points[0, 0]), float(planner.points[0, 1])), cfg.seed + 7
+    )
+    sink = MemorySink()
+    res = run_scan(
+        planner,
+        stage,
+        StopRules(max_path_nm=planner.path_nm + 10 * cfg.speed_nm_s * cfg.dt_s, stop_on_lock=False),
+        step_nm=cfg.speed_nm_s * cfg.dt_s,
+        sinks=(sink,),
+    )
+    h = (y1 - y0) / lines
+    grid = GridSpec(
+        x0_nm=x0, y0_nm=y0, pixel_size_nm=h, nx=max(1, math.ceil((x1 - x0) / h)), ny=lines
+    )
+    img, valid = raster_image(sink.rows, grid)
+    filled = np.where(valid, img, np.nanmin(img) if valid.any() else 0.0)
+    labels = h_maxima(filled, prominence_nm)
+    rr, cc = np.nonzero(labels)
+    seeds = []
+    for r, c in zip(rr, cc, strict=True):
+        x, y = pixel_to_xy(r, c, h, (x0, y0))
+        if all(math.hypot(float(x) - a, float(y) - b) > h for a, b in seeds):
+            seeds.append((float(x), float(y)))
+    return seeds, res.path_nm
+
+
 def simulated_seeds(
     truths: list[Extremum], cfg: CompareConfig, pixel_size_nm: float
 ) -> list[tuple[float, float]]:
@@ -562,14 +628,23 @@ def compare_sample(
 ) -> Comparison:
     """Run the comparison on every target of a sample."""
     topo, surface = load_sample(sample)
+    cfg = replace(cfg, speed_nm_s=default_speed_nm_s(cfg.speed_nm_s, topo))
     prominence = target_prominence_nm(topo, cfg)
     truths = prominent_extrema(topo, surface, prominence_nm=prominence, border_px=cfg.border_px)
+    survey_path = 0.0
+    if seeds is None and cfg.survey_spacing_px is not None:
+        seeds, survey_path = survey_seeds(topo, surface, cfg, prominence)
+        cfg = replace(
+            cfg, seed_radius_px=max(cfg.seed_radius_px, cfg.survey_spacing_px), seed_offset_px=0.0
+        )
     if seeds is None:
         if cfg.features is not None:
             truths = truths[: cfg.features]
         pairs = list(zip(truths, simulated_seeds(truths, cfg, topo.pixel_size_nm), strict=True))
     else:
         pairs = assign_seeds(truths, seeds, cfg.seed_radius_px * topo.pixel_size_nm)
+        if cfg.features is not None:
+            pairs = pairs[: cfg.features]
     if not pairs:
         raise ConfigError(
             f"compare: no target on {sample.path}: no maximum with a dynamic >= {prominence:.4g} nm "
@@ -577,11 +652,28 @@ def compare_sample(
             + (" near the given seeds" if seeds else "")
         )
     results = []
+    share = survey_path / max(len(pairs), 1)
     for k, (t, s) in enumerate(pairs):
-        results.append(compare_feature(k, t, s, topo, surface, cfg, sample))
+        f = compare_feature(k, t, s, topo, surface, cfg, sample)
+        if share:  # both methods relied on the survey: each feature carries its share
+            f = replace(
+                f,
+                nonraster=replace(f.nonraster, path_nm=f.nonraster.path_nm + share),
+                raster=replace(f.raster, path_nm=f.raster.path_nm + share),
+                sweep=tuple(replace(r, path_nm=r.path_nm + share) for r in f.sweep),
+                raster_path_for_equal_error_nm=f.raster_path_for_equal_error_nm + share,
+            )
+        results.append(f)
         if progress is not None:
             progress(k + 1, len(pairs))
-    return Comparison(config=cfg, sample=sample, topography=topo, features=tuple(results), prominence_nm=prominence)
+    return Comparison(
+        config=cfg,
+        sample=sample,
+        topography=topo,
+        features=tuple(results),
+        prominence_nm=prominence,
+        survey_path_nm=survey_path,
+    )
 
 
 def target_prominence_nm(topo: Topography, cfg: CompareConfig) -> float:
@@ -591,7 +683,9 @@ def target_prominence_nm(topo: Topography, cfg: CompareConfig) -> float:
     lo, hi = np.percentile(topo.height_nm, [0.5, 99.9])
     p = cfg.prominence_fraction * float(hi - lo)
     if not p > 0:
-        raise ConfigError(f"compare: the image {topo.metadata.get('source', '')} is flat; nothing to localise")
+        raise ConfigError(
+            f"compare: the image {topo.metadata.get('source', '')} is flat; nothing to localise"
+        )
     return p
 
 

@@ -71,7 +71,9 @@ def load_sample(spec: SampleSpec) -> tuple[Topography, Surface]:
     from spm_scan.registry import resolve_sample
 
     path, channel, px = resolve_sample(spec.path)  # a registry name or a path
-    topo = load_topography(path, pixel_size_nm=spec.pixel_size_nm or px, channel=spec.channel or channel)
+    topo = load_topography(
+        path, pixel_size_nm=spec.pixel_size_nm or px, channel=spec.channel or channel
+    )
     topo = preprocess(topo, spec.preprocessing)
     return topo, image_surface(topo)
 
@@ -154,12 +156,13 @@ def gains_report(
     spec: SampleSpec,
     region_nm: tuple[float, float, float, float],
     *,
-    speed_nm_s: float,
+    speed_nm_s: float | None,
     extremum: str = "max",
     given: Gains | None = None,
 ) -> GainsReport:
     """The ``spm-scan gains`` job: design gains, or check ``given`` gains, over a region."""
-    _, surface = load_sample(spec)
+    topo, surface = load_sample(spec)
+    speed_nm_s = default_speed_nm_s(speed_nm_s, topo)
     rep = auto_gains(surface, region_nm, speed_nm_s=speed_nm_s, extremum=extremum)
     if given is None:
         return rep
@@ -189,7 +192,8 @@ class ScanJob:
     orbit_radius_nm : float or None
         With automatic gains: the desired orbit radius (default: one pixel).
     speed_nm_s, dt_s, estimator_tau_s : float
-        Tip speed, control period, dS/dt low-pass time constant.
+        Tip speed (None: ``DEFAULT_SPEED_PX_S`` pixels of the image per second, 1000 nm/s
+        without an image), control period, dS/dt low-pass time constant.
     max_path_nm, max_time_s : float or None
         Budgets (default: 400 orbit circumferences of path if neither is given).
     stop_on_lock : bool
@@ -218,7 +222,7 @@ class ScanJob:
     k1_rad_s: float | None = None
     k2_s_nm: float | None = None
     orbit_radius_nm: float | None = None
-    speed_nm_s: float = 1000.0
+    speed_nm_s: float | None = None
     dt_s: float = 1e-3
     estimator_tau_s: float = 0.0
     max_path_nm: float | None = None
@@ -234,7 +238,8 @@ class ScanJob:
     def __post_init__(self) -> None:
         if (self.k1_rad_s is None) != (self.k2_s_nm is None):
             raise ConfigError("gains: give both --k1 and --k2, or --gains auto")
-        check_positive("speed_nm_s", self.speed_nm_s)
+        if self.speed_nm_s is not None:
+            check_positive("speed_nm_s", self.speed_nm_s)
         check_positive("dt_s", self.dt_s)
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
         if self.orbit_radius_nm is not None:
@@ -243,6 +248,17 @@ class ScanJob:
             raise ConfigError(
                 "gains: without a SAMPLE (external node) give --k1 and --k2; auto gains need the image"
             )
+
+
+#: default tip speed, image pixels per second (1000 nm/s on the bundled 39 nm-pixel image)
+DEFAULT_SPEED_PX_S = 25.0
+
+
+def default_speed_nm_s(speed_nm_s: float | None, topo: Topography | None) -> float:
+    """The given tip speed, or ``DEFAULT_SPEED_PX_S`` pixels per second (1000 nm/s without an image)."""
+    if speed_nm_s is not None:
+        return speed_nm_s
+    return DEFAULT_SPEED_PX_S * float(topo.pixel_size_nm) if topo is not None else 1000.0
 
 
 def _auto_region(
@@ -293,8 +309,10 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
                 f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
                 f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
             )
+        job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, topo))
         gains, gains_info = resolve_gains(job, topo, surface)
     else:
+        job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, None))
         assert job.k1_rad_s is not None and job.k2_s_nm is not None
         gains, gains_info = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
     controller = ControllerConfig(
@@ -400,7 +418,7 @@ class RasterJob:
     region_nm: tuple[float, float, float, float]
     lines: int
     pattern: str = "raster"
-    speed_nm_s: float = 1000.0
+    speed_nm_s: float | None = None
     dt_s: float = 1e-3
     seed: int = 0
     stage: StageConfig = field(default_factory=StageConfig)
@@ -414,7 +432,8 @@ class RasterJob:
             )
         if not isinstance(self.lines, int) or self.lines < 2:
             raise ConfigError(f"--lines: expected an integer >= 2, got {self.lines!r}")
-        check_positive("speed_nm_s", self.speed_nm_s)
+        if self.speed_nm_s is not None:
+            check_positive("speed_nm_s", self.speed_nm_s)
         check_positive("dt_s", self.dt_s)
 
 
@@ -438,6 +457,8 @@ def run_raster_job(job: RasterJob) -> ScanResult:
     from spm_scan.planners import PathPlanner
 
     topo, surface = load_sample(job.sample)
+    job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, topo))
+    assert job.speed_nm_s is not None
     step = job.speed_nm_s * job.dt_s
     planner = PathPlanner(
         path_vertices(job.pattern, job.region_nm, job.lines, step),

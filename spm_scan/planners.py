@@ -201,7 +201,11 @@ class ReactivePlanner:
                 self._refine_deadline = self._ticks + REFINE_BUDGET_LOOPS * self.loop_ticks
             else:
                 self._final = True
-        elif self._refine_deadline is not None and self._ticks > self._refine_deadline and not self._final:
+        elif (
+            self._refine_deadline is not None
+            and self._ticks > self._refine_deadline
+            and not self._final
+        ):
             # the smaller orbit did not settle (its dS/dt signal is too weak for the noise):
             # keep the last lock rather than spend the budget
             self._final = True

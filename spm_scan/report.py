@@ -129,7 +129,9 @@ def _feature_entry(f: h5py.File, feat: FeatureResult, which: str) -> None:
     g.attrs["axes"] = ["x_nm", "y_nm"]
     rows = feat.rows[which]
     for col, name in enumerate(ROW):
-        ds = g.create_dataset(name, data=rows[:, col], compression="gzip", shuffle=True, chunks=True)
+        ds = g.create_dataset(
+            name, data=rows[:, col], compression="gzip", shuffle=True, chunks=True
+        )
         ds.attrs["units"] = _units(name) or "nm"
     m = feat.maps.get(which) or {}
     if m:

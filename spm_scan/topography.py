@@ -577,16 +577,13 @@ def _read_gsf(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
     pad = blob[nul:data_start]
     if pad.strip(b"\0"):
         raise TopographyError(
-            f"{path}: GSF header padding holds non-NUL bytes before the data at offset "
-            f"{data_start}"
+            f"{path}: GSF header padding holds non-NUL bytes before the data at offset {data_start}"
         )
 
     assumed: list[str] = []
     xy_units = hdr.get("XYUnits")
     z_units = hdr.get("ZUnits")
-    fxy = _unit_factor(
-        xy_units, what="lateral (XYUnits)", path=path, lateral=True, assumed=assumed
-    )
+    fxy = _unit_factor(xy_units, what="lateral (XYUnits)", path=path, lateral=True, assumed=assumed)
     fz = _unit_factor(z_units, what="height (ZUnits)", path=path, lateral=False, assumed=assumed)
     xreal = _gsf_float(path, hdr, "XReal")
     yreal = _gsf_float(path, hdr, "YReal")
@@ -800,8 +797,7 @@ def _read_npy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
             ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in o)
             if not ok or not all(math.isfinite(v) for v in o):
                 raise TopographyError(
-                    f"{path}: sidecar {sidecar.name}: origin_nm: expected [x0, y0] in nm, "
-                    f"got {o!r}"
+                    f"{path}: sidecar {sidecar.name}: origin_nm: expected [x0, y0] in nm, got {o!r}"
                 )
             x0, y0 = float(o[0]), float(o[1])
         if "z_units" in side:
@@ -810,9 +806,7 @@ def _read_npy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
                 raise TopographyError(
                     f"{path}: sidecar {sidecar.name}: z_units: expected a string, got {zu!r}"
                 )
-            fz = _unit_factor(
-                zu, what="height (z_units)", path=path, lateral=False, assumed=[]
-            )
+            fz = _unit_factor(zu, what="height (z_units)", path=path, lateral=False, assumed=[])
             meta["z_units_in_file"] = zu
         if "channel" in side:
             meta["channel"] = str(side["channel"])
@@ -888,8 +882,7 @@ def _read_gwy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
         ) from None
     if not isinstance(obj, gwyfile.objects.GwyContainer):
         raise TopographyError(
-            f"{path}: not a Gwyddion .gwy data container (top object is "
-            f"{type(obj).__name__})"
+            f"{path}: not a Gwyddion .gwy data container (top object is {type(obj).__name__})"
         )
     fields: list[tuple[int, str, Any]] = []
     for key in obj:

@@ -96,6 +96,7 @@ def _job(stage: StageConfig, out: Path, **kw: object) -> ScanJob:
         sample=None if stage.kind == "can" else _sample(),
         start_nm=START,
         k1_rad_s=30.0,
+        speed_nm_s=1000.0,
         k2_s_nm=0.05,
         seed=3,
         out=str(out),

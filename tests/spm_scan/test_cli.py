@@ -143,6 +143,8 @@ def test_scan_file_columns_are_consistent(particles_gsf, tmp_path):
                 "--max-path-nm",
                 "3000",
                 "--no-stop-on-lock",
+                "--speed-nm-s",
+                "1000",
                 "--out",
                 str(out),
             ]

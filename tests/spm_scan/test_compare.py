@@ -128,3 +128,19 @@ def test_seeds_file_formats(tmp_path):
     bad.write_text("1,2\nfoo,bar\n")
     with pytest.raises(Exception, match="--seeds"):
         read_seeds(str(bad))
+
+
+def test_survey_seeding_finds_the_particles_and_charges_its_path(tmp_path):
+    path = tmp_path / "p.gsf"
+    write_gsf(path, particle_image())
+    spec = SampleSpec(path=str(path), preprocessing=Preprocessing())
+    cfg = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8), seed=1, speed_nm_s=250.0,
+                        survey_spacing_px=3.0)
+    cmp = compare_sample(spec, cfg)
+    assert len(cmp.features) == 3 and cmp.survey_path_nm > 0
+    share = cmp.survey_path_nm / 3
+    for f in cmp.features:
+        assert f.nonraster.ok and f.nonraster.error_nm < 3.0
+        assert f.nonraster.path_nm > share and f.raster.path_nm > share
+        # the seed came from the survey: within one spacing of the truth
+        assert math.hypot(f.seed_nm[0] - f.truth.x_nm, f.seed_nm[1] - f.truth.y_nm) <= 3.0 * 10.0
