@@ -121,6 +121,15 @@ class ScanResult:
         }
 
 
+def _instrument_statistics(stage: Stage) -> dict[str, Any]:
+    """The stage's counters at the end of the scan (CAN: frames, stale, duplicate, lost), if any."""
+    try:
+        stats = stage.describe().get("stats")
+    except Exception:  # a dead bus must not mask the scan's own outcome
+        return {}
+    return {k: v for k, v in stats.items() if isinstance(v, int | float)} if isinstance(stats, dict) else {}
+
+
 def run_scan(
     planner: Planner,
     stage: Stage,
@@ -201,9 +210,12 @@ def run_scan(
         except Exception as exc:  # parking must not mask the scan's own outcome
             log.warning("parking the stage failed: %s", exc)
         lock = planner.lock
+        end_stats = _instrument_statistics(stage)
         for s in sinks:
             if lock is not None:
                 s.set_lock(lock.to_dict())
+            if end_stats and hasattr(s, "set_extra"):
+                s.set_extra("instrument_end", end_stats)
             s.close(status, reason)
     if planner.lock is not None and stop != "lock":
         reason += f"; locked on ({planner.lock.x_nm:.6g}, {planner.lock.y_nm:.6g}) nm"
