@@ -582,7 +582,8 @@ def _cmd_batch(a: argparse.Namespace) -> int:
         agg = r.get("aggregate", {})
         print(
             f"{r['name']:<28} {r.get('status', ''):<7} {len(r.get('features', [])):>8} "
-            f"{agg.get('nonraster_error_px_median', math.nan):>10.3f} {agg.get('raster_error_px_median', math.nan):>10.3f} "
+            f"{agg.get('nonraster_error_px_median', math.nan):>10.3f} "
+            f"{agg.get('raster_error_px_median', math.nan):>10.3f} "
             f"{agg.get('path_ratio_at_equal_error_median', math.nan):>7.1f} {r.get('seconds', math.nan):>6.1f}"
             + (f"  {r.get('error')}" if r.get("error") else "")
         )

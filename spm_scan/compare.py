@@ -8,7 +8,8 @@ The method (also in the README):
   the feature lies within that radius of the seed (from an overview image, or from a seeds
   file), or a cheap coarse survey found it (``survey_spacing_px``: a serpentine over the
   whole image whose maxima are the seeds, prior radius = the spacing, and whose path is
-  shared out over the features and counted in both methods' paths).  Simulated seeds lie ``seed_offset_px`` from the truth in a direction set by the run's
+  shared out over the features and counted in both methods' paths).
+  Simulated seeds lie ``seed_offset_px`` from the truth in a direction set by the run's
   seed.  Both methods get the same prior and the same simulated instrument (plant, noise,
   tip speed, control period).
 * **Non-raster**: the reactive climb from the seed, automatic gains, until lock (or its path

@@ -92,7 +92,8 @@ class ClimbConfig:
         Orbit shrink factors applied at successive locks: after a lock, K1 (the turn-rate
         coefficient) is multiplied by the factor, so the orbit ``V/K1`` shrinks by it, and the
         lock is sought again, for at most ``REFINE_BUDGET_LOOPS`` loops of the smaller orbit (a
-        refinement that does not settle is given up and the last lock kept).  A smaller orbit samples the peak closer to its top, where an
+        refinement that does not settle is given up and the last lock kept).  A smaller orbit
+        samples the peak closer to its top, where an
         asymmetric peak biases the orbit centre less.  The reported lock is the last one.
     """
 
