@@ -388,6 +388,8 @@ def write_summary(results: tuple[dict[str, Any], ...], out: Path) -> list[Path]:
     """``summary.csv``, ``summary.h5`` and ``summary.png`` (atomic writes)."""
     import h5py
 
+    from spm_scan.report import atomic_h5
+
     rows = feature_rows(results)
     csv_path = out / "summary.csv"
     tmp = csv_path.with_name(".summary.csv.partial")
@@ -399,8 +401,7 @@ def write_summary(results: tuple[dict[str, Any], ...], out: Path) -> list[Path]:
     os.replace(tmp, csv_path)
 
     h5_path = out / "summary.h5"
-    tmp = h5_path.with_name(".summary.h5.partial")
-    with h5py.File(tmp, "w") as f:
+    with atomic_h5(h5_path, True, "the batch summary") as f:
         e = f.create_group("summary")
         e.attrs["NX_class"] = "NXentry"
         t = e.create_group("features")
@@ -432,7 +433,6 @@ def write_summary(results: tuple[dict[str, Any], ...], out: Path) -> list[Path]:
             a.attrs[k] = v
         a.attrs["images"] = len(results)
         a.attrs["images_failed"] = sum(r.get("status") != "done" for r in results)
-    os.replace(tmp, h5_path)
 
     png = out / "summary.png"
     _summary_figure(rows, results, png)

@@ -158,6 +158,41 @@ def _add_can_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_stage_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("stage")
+    g.add_argument(
+        "--stage",
+        choices=["direct", "can"],
+        default="direct",
+        help="direct: the plant in-process (fast); can: the CAN driver and a stage node over a bus",
+    )
+    g.add_argument(
+        "--external-node",
+        action="store_true",
+        help="the node runs elsewhere (spm-scan stage-sim, hardware); default for non-virtual buses",
+    )
+    g.add_argument(
+        "--can-timeout-s", type=_positive, default=0.5, help="driver deadline per step, s"
+    )
+    g.add_argument(
+        "--can-log",
+        metavar="FILE",
+        help="log all CAN traffic (.blf, .asc, .log: python-can loggers)",
+    )
+    _add_can_args(p)
+
+
+def _add_region_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--region",
+        nargs=4,
+        type=_finite,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        required=True,
+        help="region, nm",
+    )
+
+
 def _plant(a: argparse.Namespace) -> Any:
     from dataclasses import replace
 
@@ -775,27 +810,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
     _add_plant_args(p)
-    g = p.add_argument_group("stage")
-    g.add_argument(
-        "--stage",
-        choices=["direct", "can"],
-        default="direct",
-        help="direct: the plant in-process (fast); can: the CAN driver and a stage node over a bus",
-    )
-    g.add_argument(
-        "--external-node",
-        action="store_true",
-        help="the node runs elsewhere (spm-scan stage-sim, hardware); default for non-virtual buses",
-    )
-    g.add_argument(
-        "--can-timeout-s", type=_positive, default=0.5, help="driver deadline per step, s"
-    )
-    g.add_argument(
-        "--can-log",
-        metavar="FILE",
-        help="log all CAN traffic (.blf, .asc, .log: python-can loggers)",
-    )
-    _add_can_args(p)
+    _add_stage_args(p)
     p.set_defaults(func=_cmd_scan)
 
     p = sub.add_parser(
@@ -837,14 +852,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Estimate the field's geometry over a region, design gains, say what fails.",
     )
     _add_sample_args(p)
-    p.add_argument(
-        "--region",
-        nargs=4,
-        type=_finite,
-        metavar=("X0", "Y0", "X1", "Y1"),
-        required=True,
-        help="region, nm",
-    )
+    _add_region_arg(p)
     p.add_argument(
         "--speed-nm-s",
         type=_positive,
@@ -883,14 +891,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Scan a region open-loop at the same tip speed and sampling as a climb; same HDF5 columns.",
     )
     _add_sample_args(p)
-    p.add_argument(
-        "--region",
-        nargs=4,
-        type=_finite,
-        metavar=("X0", "Y0", "X1", "Y1"),
-        required=True,
-        help="region, nm",
-    )
+    _add_region_arg(p)
     p.add_argument("--lines", type=int, required=True, help="line count (spiral: turns)")
     p.add_argument(
         "--pattern",
@@ -909,12 +910,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true")
     _add_plant_args(p)
-    g = p.add_argument_group("stage")
-    g.add_argument("--stage", choices=["direct", "can"], default="direct")
-    g.add_argument("--external-node", action="store_true")
-    g.add_argument("--can-timeout-s", type=_positive, default=0.5)
-    g.add_argument("--can-log", metavar="FILE")
-    _add_can_args(p)
+    _add_stage_args(p)
     p.set_defaults(func=_cmd_raster)
 
     p = sub.add_parser(

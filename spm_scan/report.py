@@ -21,6 +21,8 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +33,7 @@ from spm_scan.compare import Comparison, FeatureResult, config_dict
 from spm_scan.engine import ROW
 from spm_scan.errors import RecordingError
 
-__all__ = ["feature_table", "format_table", "write_figures", "write_report"]
+__all__ = ["atomic_h5", "feature_table", "format_table", "write_figures", "write_map", "write_report"]
 
 UNITS = {"t_s": "s", "heading_rad": "rad", "dsdt_nm_s": "nm/s"}
 
@@ -144,9 +146,9 @@ def _feature_entry(f: h5py.File, feat: FeatureResult, which: str) -> None:
             g.attrs[k] = float(v)
 
 
-def write_report(cmp: Comparison, path: str | Path, *, overwrite: bool = False) -> Path:
-    """Write ``report.h5``; returns its path."""
-    out = Path(path)
+@contextmanager
+def atomic_h5(out: Path, overwrite: bool, what: str) -> Iterator[h5py.File]:
+    """An HDF5 file written under a temporary name and renamed into place when complete."""
     if out.exists() and not overwrite:
         raise RecordingError(f"{out}: exists; pass --overwrite to replace it")
     if not out.parent.is_dir():
@@ -154,46 +156,55 @@ def write_report(cmp: Comparison, path: str | Path, *, overwrite: bool = False) 
     tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs["default"] = "summary"
-            s = f.create_group("summary")
-            s.attrs["NX_class"] = "NXentry"
-            s.create_dataset("program_name", data="spm-scan")
-            s.create_dataset("config_json", data=json.dumps(config_dict(cmp.config)))
-            samp = s.create_group("sample")
-            samp.attrs["NX_class"] = "NXsample"
-            md = dict(cmp.topography.metadata)
-            samp.create_dataset("source", data=str(md.get("source", cmp.sample.path)))
-            samp.create_dataset("sha256", data=str(md.get("sha256", "")))
-            samp.create_dataset("pixel_size_nm", data=cmp.pixel_size_nm).attrs["units"] = "nm"
-            samp.create_dataset(
-                "processing", data=json.dumps(list(md.get("processing", [])), default=str)
-            )
-            t = s.create_group("features")
-            t.attrs["NX_class"] = "NXcollection"
-            _columns(t, feature_table(cmp))
-            a = s.create_group("aggregate")
-            a.attrs["NX_class"] = "NXcollection"
-            for k, v in cmp.aggregate().items():
-                a.attrs[k] = float(v)
-            sw = s.create_group("sweep")
-            sw.attrs["NX_class"] = "NXcollection"
-            feats = [(fe.index + 1, r) for fe in cmp.features for r in fe.sweep]
-            _columns(
-                sw,
-                {
-                    "feature": np.array([k for k, _ in feats], dtype=np.int64),
-                    "lines": np.array([r.lines for _, r in feats], dtype=np.int64),
-                    "path_nm": np.array([r.path_nm for _, r in feats]),
-                    "error_nm": np.array([r.error_nm for _, r in feats]),
-                },
-            )
-            for fe in cmp.features:
-                _feature_entry(f, fe, "nonraster")
-                _feature_entry(f, fe, "raster")
+            yield f
         os.replace(tmp, out)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise RecordingError(f"{out}: cannot write the report ({exc})") from exc
+        raise RecordingError(f"{out}: cannot write {what} ({exc})") from exc
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_report(cmp: Comparison, path: str | Path, *, overwrite: bool = False) -> Path:
+    """Write ``report.h5``; returns its path."""
+    out = Path(path)
+    with atomic_h5(out, overwrite, "the report") as f:
+        f.attrs["default"] = "summary"
+        s = f.create_group("summary")
+        s.attrs["NX_class"] = "NXentry"
+        s.create_dataset("program_name", data="spm-scan")
+        s.create_dataset("config_json", data=json.dumps(config_dict(cmp.config)))
+        samp = s.create_group("sample")
+        samp.attrs["NX_class"] = "NXsample"
+        md = dict(cmp.topography.metadata)
+        samp.create_dataset("source", data=str(md.get("source", cmp.sample.path)))
+        samp.create_dataset("sha256", data=str(md.get("sha256", "")))
+        samp.create_dataset("pixel_size_nm", data=cmp.pixel_size_nm).attrs["units"] = "nm"
+        samp.create_dataset(
+            "processing", data=json.dumps(list(md.get("processing", [])), default=str)
+        )
+        t = s.create_group("features")
+        t.attrs["NX_class"] = "NXcollection"
+        _columns(t, feature_table(cmp))
+        a = s.create_group("aggregate")
+        a.attrs["NX_class"] = "NXcollection"
+        for k, v in cmp.aggregate().items():
+            a.attrs[k] = float(v)
+        sw = s.create_group("sweep")
+        sw.attrs["NX_class"] = "NXcollection"
+        feats = [(fe.index + 1, r) for fe in cmp.features for r in fe.sweep]
+        _columns(
+            sw,
+            {
+                "feature": np.array([k for k, _ in feats], dtype=np.int64),
+                "lines": np.array([r.lines for _, r in feats], dtype=np.int64),
+                "path_nm": np.array([r.path_nm for _, r in feats]),
+                "error_nm": np.array([r.error_nm for _, r in feats]),
+            },
+        )
+        for fe in cmp.features:
+            _feature_entry(f, fe, "nonraster")
+            _feature_entry(f, fe, "raster")
     return out
 
 
@@ -427,22 +438,12 @@ def write_map(
 ) -> Path:
     """A reconstructed map as NeXus: ``/entry/map`` (NXdata ``image_nm``, axes ``y_nm``, ``x_nm``, ``valid``)."""
     out = Path(path)
-    if out.exists() and not overwrite:
-        raise RecordingError(f"{out}: exists; pass --overwrite to replace it")
-    if not out.parent.is_dir():
-        raise RecordingError(f"{out}: folder {out.parent} does not exist")
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["default"] = "entry"
-            e = f.create_group("entry")
-            e.attrs["NX_class"] = "NXentry"
-            e.attrs["default"] = "map"
-            e.create_dataset("program_name", data="spm-scan")
-            e.create_dataset("config_json", data=json.dumps(metadata, default=str))
-            _image(e, "map", image_nm, x0_nm, y0_nm, pixel_size_nm, valid=valid.astype(np.uint8))
-        os.replace(tmp, out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise RecordingError(f"{out}: cannot write the map ({exc})") from exc
+    with atomic_h5(out, overwrite, "the map") as f:
+        f.attrs["default"] = "entry"
+        e = f.create_group("entry")
+        e.attrs["NX_class"] = "NXentry"
+        e.attrs["default"] = "map"
+        e.create_dataset("program_name", data="spm-scan")
+        e.create_dataset("config_json", data=json.dumps(metadata, default=str))
+        _image(e, "map", image_nm, x0_nm, y0_nm, pixel_size_nm, valid=valid.astype(np.uint8))
     return out
