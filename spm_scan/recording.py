@@ -488,7 +488,10 @@ class ScanWriter:
         if path.exists() and not overwrite:
             raise RecordingError(f"{path}: exists; pass --overwrite to replace it")
         try:
-            f = h5py.File(path, "w" if overwrite else "x", libver=("v110", "v110"))
+            # No raw-data chunk cache: pages are whole chunks, written once; under SWMR with
+            # gzip the default cache kept every compressed chunk resident (measured: +30 B per
+            # row, 300 MB per 10^7 rows; with rdcc_nbytes=0, +3.6 B per row).
+            f = h5py.File(path, "w" if overwrite else "x", libver=("v110", "v110"), rdcc_nbytes=0)
         except FileExistsError:
             raise RecordingError(f"{path}: exists; pass --overwrite to replace it") from None
         except OSError as exc:
