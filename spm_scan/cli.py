@@ -715,6 +715,42 @@ def _preview(topo: Any, path: str) -> None:
         plt.close(fig)
 
 
+def _cmd_inspect(a: argparse.Namespace) -> int:
+    from spm_scan.recording import read_scan
+
+    rec = read_scan(a.file)
+    state = "complete" if rec.complete else "incomplete"
+    d = {
+        "file": a.file,
+        "state": state,
+        "exit_status": rec.exit_status,
+        "reason": rec.reason,
+        "rows_committed": rec.n_committed,
+        "rows_on_disk": rec.n_rows_on_disk,
+        "start_time": rec.start_time,
+        "end_time": rec.end_time,
+        "lock": rec.lock,
+    }
+    if a.json:
+        print(json.dumps(d, default=str))
+        return 0
+    print(
+        f"{a.file}: {state}, {rec.n_committed} rows committed"
+        + (
+            f", exit_status {rec.exit_status}: {rec.reason}"
+            if rec.complete
+            else " (no exit status: running or crashed)"
+        )
+    )
+    if rec.lock:
+        lk = rec.lock
+        print(
+            f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
+            f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
+        )
+    return 0
+
+
 def _cmd_demo(a: argparse.Namespace) -> int:
     from spm_scan.demo import run_demo
 
@@ -1020,6 +1056,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--preview", metavar="FILE.png", help="write a picture of the image")
     q.set_defaults(func=_cmd_datasets_show)
+
+    p = sub.add_parser(
+        "inspect",
+        help="state of a scan record: complete or incomplete, rows, exit status, lock",
+        description="Opens a scan record (also one still being written or left by a crash) "
+        "and reports what it holds.",
+    )
+    p.add_argument("file", metavar="FILE.h5")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_inspect)
 
     p = sub.add_parser(
         "demo",

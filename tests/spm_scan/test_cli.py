@@ -177,3 +177,20 @@ def test_a_registry_name_is_a_sample(tmp_path, capsys):
     assert main(["scan", "pto-particles", "--start", "9674", "4132", "--out", str(out), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["exit_status"] == "success" and d["lock"] is not None
+
+
+def test_inspect_reports_complete_and_crashed_records(tmp_path, capsys):
+    crashed = tmp_path / "crashed.h5"
+    code = (
+        "import os, numpy as np\n"
+        "from spm_scan.recording import ScanWriter\n"
+        f"w = ScanWriter({str(crashed)!r}, config={{}}, instrument={{}}, sample={{}}, controller={{}})\n"
+        "w.append(np.ones((1000, 8))); w.flush()\n"
+        "os._exit(9)  # dies without closing, like kill -9\n"
+    )
+    subprocess.run([sys.executable, "-c", code], timeout=60)
+    assert main(["inspect", str(crashed), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["state"] == "incomplete" and d["rows_committed"] == 1000 and d["exit_status"] is None
+    assert main(["inspect", str(tmp_path / "missing.h5")]) == 2
+    assert "missing.h5" in capsys.readouterr().err
