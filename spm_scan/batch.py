@@ -471,7 +471,9 @@ def _summary_figure(
     ratios = np.array([r["path_ratio"] for r in rows], float)
     if ratios.size:
         ax.hist(np.log10(np.clip(ratios, 1e-2, 1e4)), bins=20, color="tab:blue")
-    ax.axvline(1.0, color="k", ls=":", lw=1)
+    ax.axvline(0.0, color="k", ls=":", lw=1, label="equal path (1x)")
+    ax.axvline(1.0, color="tab:red", ls="--", lw=1, label="10x")
+    ax.legend(fontsize=8)
     ax.set_xlabel("log10(raster path for equal error / non-raster path)")
     ax.set_ylabel("features")
     failed = [r["name"] for r in results if r.get("status") != "done"]
