@@ -269,6 +269,7 @@ def _cmd_scan(a: argparse.Namespace) -> int:
         max_time_s=a.max_time_s,
         stop_on_lock=not a.no_stop_on_lock,
         refine=tuple(a.refine),
+        strict=a.strict,
         seed=a.seed,
         stage=_stage_config(a),
         out=a.out,
@@ -833,6 +834,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
     p.add_argument("--max-time-s", type=_positive, metavar="T", help="time budget, s")
     p.add_argument("--no-stop-on-lock", action="store_true", help="keep orbiting after the lock")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="given gains outside Theorem 1's bounds are an error, not a warning",
+    )
     p.add_argument(
         "--refine",
         type=_positive,

@@ -198,6 +198,8 @@ class ScanJob:
         Budgets (default: 400 orbit circumferences of path if neither is given).
     stop_on_lock : bool
         Stop at lock.
+    strict : bool
+        Given gains outside Theorem 1's bounds are an error (default: a warning).
     refine : tuple of float
         Orbit shrink factors after each lock (ours, not the paper's: see
         :class:`spm_scan.planners.ClimbConfig`); default one halving, which on the bundled
@@ -229,6 +231,7 @@ class ScanJob:
     max_time_s: float | None = None
     stop_on_lock: bool = True
     refine: tuple[float, ...] = (2.0,)
+    strict: bool = False
     noise_nm: float = 0.0
     seed: int = 0
     stage: StageConfig = field(default_factory=StageConfig)
@@ -274,12 +277,31 @@ def _auto_region(
 
 
 def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gains, dict[str, Any]]:
-    """The job's gains: given, or designed around the seed; and how they were obtained."""
-    if job.k1_rad_s is not None and job.k2_s_nm is not None:
-        return Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
-    radius = job.orbit_radius_nm if job.orbit_radius_nm is not None else topo.pixel_size_nm
+    """The job's gains: given, or designed around the seed; and how they were obtained.
+
+    Given gains are checked against Theorem 1 over the same region: each violated bound is a
+    warning, or with ``strict`` an error naming the bound.
+    """
     region = _auto_region(topo, job.start_nm, 10.0 * topo.pixel_size_nm)
     extremum = "min" if job.law == "descend" else "max"
+    if job.k1_rad_s is not None and job.k2_s_nm is not None:
+        given = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm)
+        b = estimate_field_bounds(surface, region, extremum=extremum)
+        assert job.speed_nm_s is not None
+        chk = check_gains(
+            given,
+            sigma=b.sigma,
+            eta=b.eta,
+            speed_nm_s=job.speed_nm_s,
+            flat_fraction=b.flat_fraction,
+        )
+        bounds = [v for v in chk.violations if v.startswith(("K1", "K2"))]
+        if bounds and job.strict:
+            raise ConfigError(f"gains (--strict): {bounds[0]} over the region around the seed")
+        for v in bounds:
+            log.warning("given gains: %s", v)
+        return given, {"gains": "given", "violations": list(chk.violations)}
+    radius = job.orbit_radius_nm if job.orbit_radius_nm is not None else topo.pixel_size_nm
     rep = auto_gains(
         surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius
     )

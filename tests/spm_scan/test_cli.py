@@ -194,3 +194,14 @@ def test_inspect_reports_complete_and_crashed_records(tmp_path, capsys):
     assert d["state"] == "incomplete" and d["rows_committed"] == 1000 and d["exit_status"] is None
     assert main(["inspect", str(tmp_path / "missing.h5")]) == 2
     assert "missing.h5" in capsys.readouterr().err
+
+
+def test_given_gains_outside_theorem1_warn_or_fail_with_strict(tmp_path, capsys, caplog):
+    args = ["scan", "pto-particles", "--start", "9674", "4132", "--k1", "5", "--k2", "0.001", "--max-path-nm", "100"]
+    assert main([*args, "--out", str(tmp_path / "a.h5"), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "--strict" in err and "K1 = 5 rad/s is below Theorem 1's bound (12)" in err
+    assert not (tmp_path / "a.h5").exists()
+    with caplog.at_level("WARNING"):
+        assert main([*args, "--out", str(tmp_path / "b.h5")]) == 0
+    assert any("bound (13)" in r.getMessage() for r in caplog.records)
