@@ -35,6 +35,7 @@ from spm_scan.control import ControllerConfig, estimate_dsdt, estimator_alpha, o
 __all__ = [
     "ROW",
     "climb_direct",
+    "climb_many",
     "climb_stage",
     "controller_params",
     "controller_state",
@@ -146,6 +147,44 @@ def climb_direct(
             return k
         controller_tick(cs, cp, (tick0 + k + 1) * dt, meas[0], meas[1], meas[2], out[k])
     return n
+
+
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
+def climb_many(
+    cs: np.ndarray,
+    cp: np.ndarray,
+    ps: np.ndarray,
+    pp: np.ndarray,
+    kernel: object,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    noise: np.ndarray,
+    tick0: np.ndarray,
+    n: np.ndarray,
+    out: np.ndarray,
+    done: np.ndarray,
+) -> None:
+    """Many independent climbs on one surface: probe ``p`` runs up to ``n[p]`` ticks.
+
+    Row ``p`` of ``cs, cp, ps, pp`` is probe ``p``'s controller and plant; ``noise[p]`` its
+    draws; ``out[p, :done[p]]`` receives its rows.  The per-tick math is
+    :func:`controller_tick` and the plant step, exactly as in :func:`climb_direct`.
+    """
+    meas = np.empty(3)
+    for p in range(cs.shape[0]):
+        dt = cp[p, K_DT]
+        m = n[p]
+        done[p] = m
+        for k in range(m):
+            if not plant_step(
+                ps[p], pp[p], cs[p, C_X], cs[p, C_Y], noise[p, k], kernel, sdata, sparams, meas
+            ):
+                done[p] = k
+                break
+            controller_tick(
+                cs[p], cp[p], (tick0[p] + k + 1) * dt, meas[0], meas[1], meas[2], out[p, k]
+            )
 
 
 def climb_stage(

@@ -190,7 +190,12 @@ class ReactivePlanner:
         else:
             done, error = climb_stage(stage, self.cstate, self.cparams, out)
         rows = out[:done]
-        self._ticks += done
+        self.after_block(rows)
+        return rows, done == n or error is not None, error
+
+    def after_block(self, rows: np.ndarray) -> None:
+        """Book-keeping after a block of ticks: lock detection and orbit refinement."""
+        self._ticks += rows.shape[0]
         new = self.detector.observe(rows)
         if new is not None:
             self.locks.append(new)
@@ -210,7 +215,6 @@ class ReactivePlanner:
             # the smaller orbit did not settle (its dS/dt signal is too weak for the noise):
             # keep the last lock rather than spend the budget
             self._final = True
-        return rows, done == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
         c = self.config.controller

@@ -1,0 +1,68 @@
+"""The batch engine gives exactly the single-climb results."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from instruments.direct import DirectStage
+from instruments.factory import fit_travel
+from instruments.sim import PlantConfig
+from spm_scan.control import ControllerConfig, Gains
+from spm_scan.planners import ClimbConfig, ReactivePlanner
+from spm_scan.runner import StopRules, run_scan
+from spm_scan.surface import RadialSurface
+from spm_scan.swarm import run_climbs
+
+SURF = RadialSurface("gaussian", amplitude_nm=50.0, width_nm=30.0, half_width_nm=200.0)
+PLANT = fit_travel(PlantConfig.realistic(), SURF.bounds_nm)  # the sample straddles the origin
+
+
+def _climbs(m: int):
+    rng = np.random.default_rng(3)
+    out = []
+    for p in range(m):
+        k1 = float(rng.uniform(15, 30))
+        cc = ControllerConfig(
+            gains=Gains(k1_rad_s=k1, k2_s_nm=float(rng.uniform(0.03, 0.1))),
+            speed_nm_s=200.0,
+            dt_s=1e-3,
+        )
+        start = (float(rng.uniform(-80, 80)), float(rng.uniform(-80, 80)))
+        cfg = ClimbConfig(
+            start_nm=start,
+            heading_rad=float(rng.uniform(0, 6.28)),
+            controller=cc,
+            refine=(2.0,) if p % 2 else (),
+        )
+        out.append((cfg, start, p))
+    return out
+
+
+def test_batch_engine_equals_single_climbs_bit_for_bit():
+    rules = StopRules(max_path_nm=3000.0)
+    specs = _climbs(12)
+    single = []
+    for cfg, start, seed in specs:
+        r = run_scan(
+            ReactivePlanner(cfg),
+            DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start),
+            rules,
+            step_nm=0.2,
+        )
+        single.append(r)
+    planners = [ReactivePlanner(cfg) for cfg, _, _ in specs]
+    stages = [
+        DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+        for _, start, seed in specs
+    ]
+    many = run_climbs(planners, stages, rules)
+    assert any(r.stop == "lock" for r in single)
+    for a, b in zip(single, many, strict=True):
+        assert (a.samples, a.stop) == (b.samples, b.stop)
+        assert math.isclose(a.path_nm, b.path_nm)
+        if a.lock is None:
+            assert b.lock is None
+        else:
+            assert a.lock == b.lock  # every field, to the bit
