@@ -79,7 +79,7 @@ from typing import Any
 import numpy as np
 
 from spm_scan import topography as _topo
-from spm_scan.errors import FormatNotSupportedError, SpmScanError, TopographyError, check_positive
+from spm_scan.errors import FormatNotSupportedError, SpmScanError, TopographyError
 from spm_scan.topography import Topography, length_unit_to_nm, register_reader
 
 __all__ = [
@@ -901,30 +901,15 @@ def _read_spiepy_dat(path: Path, *, pixel_size_nm: float | None, channel: str | 
     if side:
         meta["sidecar"] = str(sidecar)
         meta["sidecar_sha256"] = _topo._sha256_file(sidecar)
-        if "pixel_size_nm" in side:
-            try:
-                side_px = check_positive("pixel_size_nm", side["pixel_size_nm"])
-            except SpmScanError as exc:
-                raise TopographyError(f"{path}: sidecar {sidecar.name}: {exc}") from None
-        if "origin_nm" in side:
-            o = side["origin_nm"]
-            ok = isinstance(o, list | tuple) and len(o) == 2
-            ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in o)
-            if not ok or not all(math.isfinite(v) for v in o):
-                raise TopographyError(
-                    f"{path}: sidecar {sidecar.name}: origin_nm: expected [x0, y0] in nm, got {o!r}"
-                )
-            x0, y0 = float(o[0]), float(o[1])
-        if "z_units" in side:
-            z_units = side["z_units"]
-            if not isinstance(z_units, str):
-                raise TopographyError(
-                    f"{path}: sidecar {sidecar.name}: z_units: expected a string, got {z_units!r}"
-                )
-        if "channel" in side:
-            meta["channel"] = str(side["channel"])
-        if "description" in side:
-            meta["description"] = str(side["description"])
+        sc = _topo.parse_sidecar(path, sidecar, side)
+        side_px = sc.pixel_size_nm
+        if sc.origin_nm is not None:
+            x0, y0 = sc.origin_nm
+        z_units = sc.z_units
+        if sc.channel is not None:
+            meta["channel"] = sc.channel
+        if sc.description is not None:
+            meta["description"] = sc.description
     if z_units is None:
         log.info("%s: SPIEPy raw image: heights assumed to be in metres", path.name)
         assumed.append("height: m")

@@ -66,6 +66,7 @@ __all__ = [
     "Topography",
     "length_unit_to_nm",
     "load_topography",
+    "parse_sidecar",
     "register_reader",
     "supported_suffixes",
     "write_gsf",
@@ -732,6 +733,57 @@ def _read_sidecar(path: Path, sidecar: Path) -> dict[str, Any]:
     return doc
 
 
+@dataclass(frozen=True)
+class Sidecar:
+    """The validated keys of a JSON sidecar (``<stem>.json``) beside a raw image file."""
+
+    pixel_size_nm: float | None
+    origin_nm: tuple[float, float] | None
+    z_units: str | None
+    channel: str | None
+    description: str | None
+
+
+SIDECAR_KEYS = ("pixel_size_nm", "origin_nm", "z_units", "channel", "description")
+
+
+def parse_sidecar(path: Path, sidecar: Path, side: Mapping[str, Any]) -> Sidecar:
+    """Validate a sidecar's keys; errors name the image file, the sidecar and the key."""
+    extra = sorted(set(side) - set(SIDECAR_KEYS))
+    if extra:
+        log.warning("%s: ignoring unknown sidecar keys %s", sidecar.name, extra)
+    px = None
+    if "pixel_size_nm" in side:
+        try:
+            px = check_positive("pixel_size_nm", side["pixel_size_nm"])
+        except SpmScanError as exc:
+            raise TopographyError(f"{path}: sidecar {sidecar.name}: {exc}") from None
+    origin = None
+    if "origin_nm" in side:
+        o = side["origin_nm"]
+        ok = isinstance(o, list | tuple) and len(o) == 2
+        ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in o)
+        if not ok or not all(math.isfinite(v) for v in o):
+            raise TopographyError(
+                f"{path}: sidecar {sidecar.name}: origin_nm: expected [x0, y0] in nm, got {o!r}"
+            )
+        origin = (float(o[0]), float(o[1]))
+    zu = None
+    if "z_units" in side:
+        zu = side["z_units"]
+        if not isinstance(zu, str):
+            raise TopographyError(
+                f"{path}: sidecar {sidecar.name}: z_units: expected a string, got {zu!r}"
+            )
+    return Sidecar(
+        pixel_size_nm=px,
+        origin_nm=origin,
+        z_units=zu,
+        channel=str(side["channel"]) if "channel" in side else None,
+        description=str(side["description"]) if "description" in side else None,
+    )
+
+
 def _read_npy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -> Topography:
     """Reader for ``.npy`` height arrays (nm, unless the sidecar's ``z_units`` says otherwise).
 
@@ -782,36 +834,18 @@ def _read_npy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
     if side:
         meta["sidecar"] = str(sidecar)
         meta["sidecar_sha256"] = _sha256_file(sidecar)
-        known = {"pixel_size_nm", "origin_nm", "z_units", "channel", "description"}
-        extra = sorted(set(side) - known)
-        if extra:
-            log.warning("%s: ignoring unknown sidecar keys %s", sidecar.name, extra)
-        if "pixel_size_nm" in side:
-            try:
-                side_px = check_positive("pixel_size_nm", side["pixel_size_nm"])
-            except SpmScanError as exc:
-                raise TopographyError(f"{path}: sidecar {sidecar.name}: {exc}") from None
-        if "origin_nm" in side:
-            o = side["origin_nm"]
-            ok = isinstance(o, list | tuple) and len(o) == 2
-            ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in o)
-            if not ok or not all(math.isfinite(v) for v in o):
-                raise TopographyError(
-                    f"{path}: sidecar {sidecar.name}: origin_nm: expected [x0, y0] in nm, got {o!r}"
-                )
-            x0, y0 = float(o[0]), float(o[1])
-        if "z_units" in side:
-            zu = side["z_units"]
-            if not isinstance(zu, str):
-                raise TopographyError(
-                    f"{path}: sidecar {sidecar.name}: z_units: expected a string, got {zu!r}"
-                )
+        sc = parse_sidecar(path, sidecar, side)
+        side_px = sc.pixel_size_nm
+        if sc.origin_nm is not None:
+            x0, y0 = sc.origin_nm
+        if sc.z_units is not None:
+            zu = sc.z_units
             fz = _unit_factor(zu, what="height (z_units)", path=path, lateral=False, assumed=[])
             meta["z_units_in_file"] = zu
-        if "channel" in side:
-            meta["channel"] = str(side["channel"])
-        if "description" in side:
-            meta["description"] = str(side["description"])
+        if sc.channel is not None:
+            meta["channel"] = sc.channel
+        if sc.description is not None:
+            meta["description"] = sc.description
     if channel is not None and channel != meta["channel"]:
         raise TopographyError(
             f"{path}: channel {channel!r} not found; a .npy file holds one channel: "
