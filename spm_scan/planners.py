@@ -50,6 +50,12 @@ __all__ = [
 ]
 
 
+def _plant_args(stage: DirectStage, n: int) -> tuple[Any, ...]:
+    """The in-process plant's arrays and the next ``n`` noise rows, in the compiled loops' order."""
+    s = stage.surface
+    return stage.state, stage.params, s.kernel, s.data, s.params, stage.noise.take(n), stage.tick
+
+
 class Planner(Protocol):
     """What the runner drives."""
 
@@ -173,20 +179,8 @@ class ReactivePlanner:
         out = np.empty((n, 8))
         error = None
         if isinstance(stage, DirectStage):
-            s = stage.surface
-            done = climb_direct(
-                self.cstate,
-                self.cparams,
-                stage.state,
-                stage.params,
-                s.kernel,
-                s.data,
-                s.params,
-                stage.noise.take(n),
-                stage.tick,
-                out,
-            )
-            stage.tick += min(done + 1, n)
+            done = climb_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)
+            stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
         else:
             done, error = climb_stage(stage, self.cstate, self.cparams, out)
         rows = out[:done]
@@ -375,22 +369,8 @@ class PathPlanner:
         out = np.empty((n, 8))
         error = None
         if isinstance(stage, DirectStage):
-            s = stage.surface
-            done = follow_direct(
-                self.cstate,
-                self.cparams,
-                stage.state,
-                stage.params,
-                s.kernel,
-                s.data,
-                s.params,
-                stage.noise.take(n),
-                stage.tick,
-                xs,
-                ys,
-                out,
-            )
-            stage.tick += min(done + 1, n)
+            done = follow_direct(self.cstate, self.cparams, *_plant_args(stage, n), xs, ys, out)
+            stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
         else:
             done, error = follow_stage(stage, self.cstate, self.cparams, xs, ys, out)
         self.pos += done
