@@ -726,40 +726,13 @@ def _read_gwyo(path: Path, *, pixel_size_nm: float | None, channel: str | None) 
         if m and isinstance(v, dict) and v.get("__type__") == "GwyDataField":
             n = int(m.group(1))
             fields.append((n, str(items.get(f"/{n}/data/title", f"channel {n}")), v))
-    fields.sort(key=lambda t: t[0])
     if not fields:
         raise TopographyError(
             f"{path}: the old Gwyddion 1 container (GWYO) holds no image (data field)"
         )
-    titles = [t for _, t, _ in fields]
-    if channel is not None:
-        pick = [f for f in fields if f[1] == channel] or [
-            f for f in fields if f[1].lower() == channel.strip().lower()
-        ]
-        if not pick:
-            raise _not_found(path, channel, titles)
-    else:
-        pick = [f for f in fields if "height" in f[1].lower()] or fields
-        log.info("%s: reading channel %r (of %s)", path.name, pick[0][1], titles)
-    num, title, df = pick[0]
-    try:
-        nx, ny = int(df["xres"]), int(df["yres"])
-        xreal, yreal = float(df["xreal"]), float(df["yreal"])
-        xoff, yoff = float(df.get("xoff", 0.0)), float(df.get("yoff", 0.0))
-        raw = np.asarray(df["data"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise TopographyError(f"{path}: channel {title!r} is malformed ({exc!r})") from None
-    _topo._check_dims(path, nx, ny)
-    if raw.size != nx * ny:
-        raise TopographyError(
-            f"{path}: channel {title!r}: {raw.size} data values do not match "
-            f"yres x xres = {ny}x{nx}"
-        )
-    for name, v in (("xreal", xreal), ("yreal", yreal)):
-        if not (math.isfinite(v) and v > 0):
-            raise TopographyError(f"{path}: channel {title!r}: {name} = {v!r} must be > 0")
-    if not (math.isfinite(xoff) and math.isfinite(yoff)):
-        raise TopographyError(f"{path}: channel {title!r}: xoff/yoff are not finite")
+    fld = _topo.gwy_data_field(path, fields, channel)
+    num, title, df, titles = fld.index, fld.title, fld.field, fld.titles
+    nx, ny, xreal, yreal, xoff, yoff = fld.nx, fld.ny, fld.xreal, fld.yreal, fld.xoff, fld.yoff
     assumed: list[str] = []
     xy_units = _gwyo_unit(df.get("si_unit_xy"))
     z_units = _gwyo_unit(df.get("si_unit_z"))
@@ -801,7 +774,7 @@ def _read_gwyo(path: Path, *, pixel_size_nm: float | None, channel: str | None) 
         meta["original_filename"] = str(items["/filename"])
     return _finish(
         path,
-        z=raw.reshape(ny, nx),
+        z=fld.data.astype(np.float64),
         fz=fz,
         dx_nm=xreal * 1e9 / nx,
         dy_nm=yreal * 1e9 / ny,

@@ -873,6 +873,77 @@ def _read_npy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
 _GWY_CHANNEL_KEY = re.compile(r"^/(\d+)/data$")
 
 
+@dataclass(frozen=True)
+class GwyField:
+    """A Gwyddion data field picked from a container (GWYP or the old GWYO), checked."""
+
+    index: int
+    title: str
+    field: Any
+    titles: list[str]
+    nx: int
+    ny: int
+    xreal: float
+    yreal: float
+    xoff: float
+    yoff: float
+    data: np.ndarray
+
+
+def gwy_data_field(path: Path, fields: list[tuple[int, str, Any]], channel: str | None) -> GwyField:
+    """Pick a channel among a Gwyddion container's ``(index, title, field)`` data fields.
+
+    By title (exact, else case-insensitive), default the first whose title holds "height",
+    else the first; its sizes, extents and offsets are validated, its data shaped (ny, nx).
+    """
+    fields = sorted(fields, key=lambda t: t[0])
+    titles = [t for _, t, _ in fields]
+    if channel is not None:
+        pick = [f for f in fields if f[1] == channel] or [
+            f for f in fields if f[1].lower() == channel.strip().lower()
+        ]
+        if not pick:
+            raise TopographyError(
+                f"{path}: channel {channel!r} not found; available channels: "
+                f"{', '.join(repr(t) for t in titles)}"
+            )
+    else:
+        pick = [f for f in fields if "height" in f[1].lower()] or fields
+        log.info("%s: reading channel %r (of %s)", path.name, pick[0][1], titles)
+    num, title, df = pick[0]
+    try:
+        nx, ny = int(df["xres"]), int(df["yres"])
+        xreal, yreal = float(df["xreal"]), float(df["yreal"])
+        xoff, yoff = float(df.get("xoff", 0.0)), float(df.get("yoff", 0.0))
+        raw = np.asarray(df["data"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TopographyError(f"{path}: channel {title!r} is malformed ({exc!r})") from None
+    _check_dims(path, nx, ny)
+    if raw.size != nx * ny:
+        raise TopographyError(
+            f"{path}: channel {title!r}: {raw.size} data values do not match "
+            f"yres x xres = {ny}x{nx}"
+        )
+    for name, v in (("xreal", xreal), ("yreal", yreal)):
+        if not (math.isfinite(v) and v > 0):
+            raise TopographyError(f"{path}: channel {title!r}: {name} = {v!r} must be > 0")
+    if not (math.isfinite(xoff) and math.isfinite(yoff)):
+        raise TopographyError(f"{path}: channel {title!r}: xoff/yoff are not finite")
+    return GwyField(
+        index=num,
+        title=title,
+        field=df,
+        titles=titles,
+        nx=nx,
+        ny=ny,
+        xreal=xreal,
+        yreal=yreal,
+        xoff=xoff,
+        yoff=yoff,
+        data=raw.reshape(ny, nx),
+    )  # stored flat, row 0 first
+
+
 def _gwy_unit(obj: Any) -> str | None:
     """The unit string of a GwySIUnit (``None`` if absent or unitless)."""
     if obj is None:
@@ -924,40 +995,12 @@ def _read_gwy(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
         if m and isinstance(obj[key], gwyfile.objects.GwyDataField):
             n = int(m.group(1))
             fields.append((n, str(obj.get(f"/{n}/data/title", f"channel {n}")), obj[key]))
-    fields.sort(key=lambda t: t[0])
     if not fields:
         raise TopographyError(f"{path}: the .gwy file holds no image (data field)")
-    titles = [t for _, t, _ in fields]
-    if channel is not None:
-        pick = [f for f in fields if f[1] == channel] or [
-            f for f in fields if f[1].lower() == channel.lower()
-        ]
-        if not pick:
-            raise TopographyError(
-                f"{path}: channel {channel!r} not found; available channels: "
-                f"{', '.join(repr(t) for t in titles)}"
-            )
-    else:
-        pick = [f for f in fields if "height" in f[1].lower()] or fields
-        log.info("%s: reading channel %r (of %s)", path.name, pick[0][1], titles)
-    num, title, df = pick[0]
-    try:
-        nx, ny = int(df["xres"]), int(df["yres"])
-        xreal, yreal = float(df["xreal"]), float(df["yreal"])
-        xoff, yoff = float(df.get("xoff", 0.0)), float(df.get("yoff", 0.0))
-        raw = np.asarray(df["data"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise TopographyError(f"{path}: channel {title!r} is malformed ({exc})") from None
-    _check_dims(path, nx, ny)
-    if raw.size != nx * ny:
-        raise TopographyError(
-            f"{path}: channel {title!r}: {raw.size} data values do not match "
-            f"yres x xres = {ny}x{nx}"
-        )
-    data = raw.reshape(ny, nx)  # stored flat, row by row (row 0 first)
-    for name, v in (("xreal", xreal), ("yreal", yreal)):
-        if not (math.isfinite(v) and v > 0):
-            raise TopographyError(f"{path}: channel {title!r}: {name} = {v!r} must be > 0")
+    fld = gwy_data_field(path, fields, channel)
+    num, title, df, titles = fld.index, fld.title, fld.field, fld.titles
+    nx, ny, xreal, yreal, xoff, yoff = fld.nx, fld.ny, fld.xreal, fld.yreal, fld.xoff, fld.yoff
+    data = fld.data
     assumed: list[str] = []
     xy_units = _gwy_unit(df.get("si_unit_xy"))
     z_units = _gwy_unit(df.get("si_unit_z"))
