@@ -44,6 +44,22 @@ settled at the height under the first on-sample position.  Measured values:
 ``x_meas = x + sensor_noise_nm * n0``, ``y_meas = y + sensor_noise_nm * n1``,
 ``z_meas = z + height_noise_nm * n2``.
 
+**Sample drift** (optional: thermal drift, creep of the sample mount).  The sample moves under
+the tip by a displacement ``d(t)`` and the probe reads ``S(x - d_x(t), y - d_y(t))`` at the
+actual stage position ``(x, y)``; ``t = S_TICK * dt_s`` is the plant's own clock (the time of
+the reading, as recorded in the scan rows).  The position sensors measure the stage, not the
+sample, so the controller sees the drift only through the heights.  ``d(t)`` is the sum of
+
+* a velocity ``v0 = drift_nm_s`` turning at ``w = drift_turn_rad_s`` (the paper's omega_t,
+  Fig. 7): ``v(t) = R(w t) v0``, integrated exactly, ``d = [[sin wt, cos wt - 1],
+  [1 - cos wt, sin wt]] v0 / w`` (``d = v0 t`` for ``w = 0``);
+* a measured profile ``drift_profile``: displacement breakpoints ``(t_s, dx_nm, dy_nm)``
+  interpolated linearly and held at the first and last value outside their span
+  (:func:`load_drift_profile` reads them from CSV or JSON).
+
+Without drift the kernel is evaluated at ``(x, y)`` exactly as before.
+:func:`drift_displacement_nm` is ``d(t)`` for evaluation (ground truth, never the controller).
+
 Realistic defaults (:meth:`PlantConfig.realistic`) and their sources
 --------------------------------------------------------------------
 The instrument modelled is a closed-loop XY flexure nanopositioner of 100 um travel with
@@ -101,6 +117,9 @@ Vector layouts
     16 P_N_CREEP       active creep poles            17 P_CREEP_GAIN  creep per decade
     18 .. 23 P_CREEP_A + k   1 - exp(-dt / tau_k)    24 P_Z_ALPHA  1 - exp(-2 pi f_z dt)
     25 P_DT            control period, s
+    26 P_DRIFT_ON      1.0: the sample drifts       27 P_DRIFT_VX, 28 P_DRIFT_VY  nm/s
+    29 P_DRIFT_W       drift turn rate, rad/s       30 P_DRIFT_N  profile breakpoints used
+    31 .. 31 + 3 * MAX_DRIFT_POINTS - 1  P_DRIFT_PTS + 3 k + (0, 1, 2): t_s, dx_nm, dy_nm
 
 ``state`` (length ``N_STATE``; axis ``a`` = 0 for x, 1 for y)::
 
@@ -112,12 +131,16 @@ Vector layouts
     14 .. 19 S_CY + k  creep filter states f_k of y, nm
     20 S_Z             z-feedback output (filtered height), nm
     21 S_Z_READY       1.0 once the z filter has been initialised on the sample
+    22 S_TICK          plant steps done; the plant's clock is ``S_TICK * dt_s``
 """
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -128,10 +151,14 @@ from spm_scan.errors import ConfigError, check_finite, check_positive
 
 __all__ = [
     "MAX_CREEP_POLES",
+    "MAX_DRIFT_POINTS",
     "N_NOISE",
     "N_PARAMS",
     "N_STATE",
     "PlantConfig",
+    "drift_displacement_nm",
+    "drift_max_speed_nm_s",
+    "load_drift_profile",
     "plant_arrays",
     "plant_response",
     "plant_step",
@@ -142,6 +169,9 @@ N_NOISE = 3
 
 #: most creep poles per axis (decades of creep time constants)
 MAX_CREEP_POLES = 6
+
+#: most breakpoints of a piecewise-linear drift profile
+MAX_DRIFT_POINTS = 64
 
 # parameter vector layout
 P_SENSOR_NOISE = 0
@@ -165,7 +195,14 @@ P_CREEP_GAIN = 17
 P_CREEP_A = 18
 P_Z_ALPHA = P_CREEP_A + MAX_CREEP_POLES
 P_DT = P_Z_ALPHA + 1
-N_PARAMS = P_DT + 1
+# sample drift (fixed length for every config: the batch engine stacks parameter vectors)
+P_DRIFT_ON = P_DT + 1  # 1.0 when any drift is configured
+P_DRIFT_VX = P_DRIFT_ON + 1  # initial drift velocity, nm/s
+P_DRIFT_VY = P_DRIFT_VX + 1
+P_DRIFT_W = P_DRIFT_VY + 1  # turn rate of the drift velocity, rad/s
+P_DRIFT_N = P_DRIFT_W + 1  # breakpoints of the displacement profile in use
+P_DRIFT_PTS = P_DRIFT_N + 1  # (t_s, dx_nm, dy_nm) per breakpoint, MAX_DRIFT_POINTS of them
+N_PARAMS = P_DRIFT_PTS + 3 * MAX_DRIFT_POINTS
 
 # state vector layout (x at index i, y at index i + 1 for the per-axis pairs)
 S_X = 0  # actual position, nm
@@ -180,7 +217,8 @@ S_CX = 8  # creep filter states of x, nm
 S_CY = S_CX + MAX_CREEP_POLES
 S_Z = S_CY + MAX_CREEP_POLES  # filtered height, nm
 S_Z_READY = S_Z + 1
-N_STATE = S_Z_READY + 1
+S_TICK = S_Z_READY + 1  # plant steps done (plant time = S_TICK * P_DT, the sample's drift clock)
+N_STATE = S_TICK + 1
 
 _INF_FIELDS = ("f0_hz", "z_bandwidth_hz")
 
@@ -241,6 +279,13 @@ class PlantConfig:
         Time constant of the fastest creep pole, s.
     creep_decades : int
         Number of decade-spaced creep poles, 1 .. ``MAX_CREEP_POLES`` (1 = one slow pole).
+    drift_nm_s : (float, float)
+        Initial drift velocity of the sample, nm/s (0, 0: none).
+    drift_turn_rad_s : float
+        Turn rate of the drift velocity, rad/s (constant speed, rotating direction).
+    drift_profile : tuple of (t_s, dx_nm, dy_nm)
+        Measured drift displacement breakpoints, at most ``MAX_DRIFT_POINTS``, times >= 0
+        strictly increasing; added to the velocity part.
     """
 
     f0_hz: float = math.inf
@@ -257,6 +302,9 @@ class PlantConfig:
     creep_per_decade: float = 0.0
     creep_tau_min_s: float = 0.1
     creep_decades: int = 3
+    drift_nm_s: tuple[float, float] = (0.0, 0.0)
+    drift_turn_rad_s: float = 0.0
+    drift_profile: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -310,6 +358,9 @@ class PlantConfig:
             )
         set_(self, "creep_per_decade", g)
         set_(self, "creep_tau_min_s", check_positive("creep_tau_min_s", self.creep_tau_min_s))
+        set_(self, "drift_nm_s", _check_drift_velocity(self.drift_nm_s))
+        set_(self, "drift_turn_rad_s", check_finite("drift_turn_rad_s", self.drift_turn_rad_s))
+        set_(self, "drift_profile", _check_drift_profile(self.drift_profile))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -361,6 +412,13 @@ class PlantConfig:
         return self.f0_hz == 0.0 or math.isinf(self.f0_hz)
 
     @property
+    def drifts(self) -> bool:
+        """True when the sample is displaced at some time (a drift velocity or a profile)."""
+        return self.drift_nm_s != (0.0, 0.0) or any(
+            (dx, dy) != (0.0, 0.0) for _, dx, dy in self.drift_profile
+        )
+
+    @property
     def dac_lsb_nm(self) -> float:
         """DAC step, nm: ``(travel_max - travel_min) / 2**dac_bits``; 0 without quantisation."""
         if self.dac_bits == 0:
@@ -385,8 +443,152 @@ class PlantConfig:
             raise ConfigError(
                 f"plant: expected fields among {sorted(names)}, got unknown {unknown}"
             )
-        kw: dict[str, Any] = {k: float(v) if v in ("inf", "-inf") else v for k, v in d.items()}
+        kw: dict[str, Any] = {
+            k: float(v) if isinstance(v, str) and v in ("inf", "-inf") else v for k, v in d.items()
+        }
         return cls(**kw)
+
+
+def _check_drift_velocity(value: Any) -> tuple[float, float]:
+    try:
+        vx, vy = value
+    except (TypeError, ValueError):
+        raise ConfigError(f"drift_nm_s: expected (vx, vy) in nm/s, got {value!r}") from None
+    return check_finite("drift_nm_s[0]", vx), check_finite("drift_nm_s[1]", vy)
+
+
+def _check_drift_profile(value: Any) -> tuple[tuple[float, float, float], ...]:
+    """Breakpoints ``(t_s, dx_nm, dy_nm)`` as a tuple of float triples, validated."""
+    try:
+        rows = [tuple(r) for r in value]
+    except TypeError:
+        raise ConfigError(
+            f"drift_profile: expected a sequence of (t_s, dx_nm, dy_nm), got {value!r}"
+        ) from None
+    if len(rows) > MAX_DRIFT_POINTS:
+        raise ConfigError(
+            f"drift_profile: expected at most {MAX_DRIFT_POINTS} breakpoints, got {len(rows)}"
+        )
+    out: list[tuple[float, float, float]] = []
+    for k, r in enumerate(rows):
+        if len(r) != 3:
+            raise ConfigError(f"drift_profile[{k}]: expected (t_s, dx_nm, dy_nm), got {r!r}")
+        t, dx, dy = (check_finite(f"drift_profile[{k}]", v) for v in r)
+        if t < 0 or (out and not t > out[-1][0]):
+            prev = f" > {out[-1][0]!r}" if out else " >= 0"
+            raise ConfigError(
+                f"drift_profile[{k}]: expected a time{prev} (times >= 0, strictly increasing), got {t!r}"
+            )
+        out.append((t, dx, dy))
+    return tuple(out)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def load_drift_profile(path: str | Path) -> tuple[tuple[float, float, float], ...]:
+    """Read drift breakpoints ``(t_s, dx_nm, dy_nm)`` from a CSV or JSON file.
+
+    CSV: three columns per line, comma-separated, optional header line (``t_s,dx_nm,dy_nm``),
+    ``#`` comments.  JSON: ``{"t_s": [...], "dx_nm": [...], "dy_nm": [...]}`` or a list of
+    triples.  Errors name the file and the line or key.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"drift profile {p}: cannot read ({exc.strerror or exc})") from None
+    rows: list[Any]
+    if p.suffix.lower() == ".json":
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"drift profile {p}: not valid JSON ({exc})") from None
+        if isinstance(obj, dict):
+            try:
+                cols = [list(obj[k]) for k in ("t_s", "dx_nm", "dy_nm")]
+            except (KeyError, TypeError) as exc:
+                raise ConfigError(
+                    f"drift profile {p}: expected keys t_s, dx_nm, dy_nm (lists), missing or bad {exc}"
+                ) from None
+            if len({len(c) for c in cols}) != 1:
+                raise ConfigError(
+                    f"drift profile {p}: expected t_s, dx_nm, dy_nm of equal length, "
+                    f"got {[len(c) for c in cols]}"
+                )
+            rows = list(zip(*cols, strict=True))
+        elif isinstance(obj, list):
+            rows = obj
+        else:
+            raise ConfigError(
+                f"drift profile {p}: expected an object or a list, got {type(obj).__name__}"
+            )
+    else:
+        rows = []
+        header = False
+        for n, line in enumerate(text.splitlines(), 1):
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            parts = [v.strip() for v in line.replace(";", ",").split(",")]
+            try:
+                if len(parts) != 3:
+                    raise ValueError
+                rows.append(tuple(float(v) for v in parts))
+            except ValueError:
+                if not rows and not header and not all(map(_is_number, parts)):  # the header
+                    header = True
+                    continue
+                raise ConfigError(
+                    f"drift profile {p}, line {n}: expected three numbers t_s, dx_nm, dy_nm, got {line!r}"
+                ) from None
+    if not rows:
+        raise ConfigError(f"drift profile {p}: expected at least one breakpoint, got none")
+    try:
+        return _check_drift_profile(rows)
+    except ConfigError as exc:
+        raise ConfigError(f"drift profile {p}: {exc}") from None
+
+
+def drift_max_speed_nm_s(config: PlantConfig) -> float:
+    """Upper bound of the sample's drift speed, nm/s: ``|v0|`` plus the profile's fastest segment."""
+    v = math.hypot(*config.drift_nm_s)
+    prof = config.drift_profile
+    fastest = 0.0
+    for (t0, x0, y0), (t1, x1, y1) in itertools.pairwise(prof):
+        fastest = max(fastest, math.hypot(x1 - x0, y1 - y0) / (t1 - t0))
+    return v + fastest
+
+
+def _drift_params(config: PlantConfig, p: np.ndarray) -> None:
+    """Fill the drift slots of a parameter vector (all zero: no drift)."""
+    if not config.drifts:
+        return
+    p[P_DRIFT_ON] = 1.0
+    p[P_DRIFT_VX], p[P_DRIFT_VY] = config.drift_nm_s
+    p[P_DRIFT_W] = config.drift_turn_rad_s
+    p[P_DRIFT_N] = len(config.drift_profile)
+    for k, triple in enumerate(config.drift_profile):
+        p[P_DRIFT_PTS + 3 * k : P_DRIFT_PTS + 3 * k + 3] = triple
+
+
+def drift_displacement_nm(config: PlantConfig, t_s: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth sample displacement ``(dx_nm, dy_nm)`` at times ``t_s`` (evaluation only).
+
+    The very function the compiled plant evaluates (:func:`_drift_at`), so truth and
+    simulation cannot disagree.
+    """
+    t = np.asarray(t_s, dtype=float)
+    p = np.zeros(N_PARAMS)
+    _drift_params(config, p)
+    flat = np.ascontiguousarray(t.ravel())
+    dx, dy = _drift_many(p, flat)
+    return dx.reshape(t.shape), dy.reshape(t.shape)
 
 
 # --------------------------------------------------------------------------------------
@@ -457,6 +659,7 @@ def plant_arrays(
     else:
         p[P_Z_ALPHA] = -math.expm1(-2.0 * math.pi * c.z_bandwidth_hz * dt_s)
     p[P_DT] = dt_s
+    _drift_params(c, p)
 
     s = np.zeros(N_STATE)
     for a, u0 in enumerate((x0_nm, y0_nm)):
@@ -562,6 +765,54 @@ def _axis_step(state: np.ndarray, params: np.ndarray, a: int, u_set: float) -> N
         state[S_VX + a] = params[P_PHI10] * x + params[P_PHI11] * v + params[P_GAM1] * m
 
 
+@njit(cache=True)
+def _drift_at(params: np.ndarray, t_s: float) -> tuple[float, float]:
+    """Sample displacement ``(dx_nm, dy_nm)`` at plant time ``t_s`` (module docstring)."""
+    vx = params[P_DRIFT_VX]
+    vy = params[P_DRIFT_VY]
+    w = params[P_DRIFT_W]
+    if w == 0.0:
+        dx = vx * t_s
+        dy = vy * t_s
+    else:
+        s = math.sin(w * t_s) / w
+        c = 2.0 * math.sin(0.5 * w * t_s) ** 2 / w  # (1 - cos wt) / w, no cancellation
+        dx = vx * s - vy * c
+        dy = vx * c + vy * s
+    n = int(params[P_DRIFT_N])
+    if n > 0:
+        b = P_DRIFT_PTS
+        if t_s <= params[b]:
+            k = 0
+            f = 0.0
+        elif t_s >= params[b + 3 * (n - 1)]:
+            k = n - 1
+            f = 0.0
+        else:
+            k = 0
+            while params[b + 3 * (k + 1)] <= t_s:
+                k += 1
+            t0 = params[b + 3 * k]
+            f = (t_s - t0) / (params[b + 3 * (k + 1)] - t0)
+        i = b + 3 * k
+        if f > 0.0:
+            dx += params[i + 1] + f * (params[i + 4] - params[i + 1])
+            dy += params[i + 2] + f * (params[i + 5] - params[i + 2])
+        else:
+            dx += params[i + 1]
+            dy += params[i + 2]
+    return dx, dy
+
+
+@njit(cache=True)
+def _drift_many(params: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    dx = np.empty(t_s.size)
+    dy = np.empty(t_s.size)
+    for k in range(t_s.size):
+        dx[k], dy[k] = _drift_at(params, t_s[k])
+    return dx, dy
+
+
 # not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
 @njit(cache=False)
 def plant_step(
@@ -599,8 +850,13 @@ def plant_step(
     """
     _axis_step(state, params, 0, x_set_nm)
     _axis_step(state, params, 1, y_set_nm)
+    state[S_TICK] += 1.0
     buf = np.empty(6)
-    on = kernel(sdata, sparams, state[S_X], state[S_Y], buf)
+    if params[P_DRIFT_ON] != 0.0:  # the sample has moved by d(t) under the tip
+        dx, dy = _drift_at(params, state[S_TICK] * params[P_DT])
+        on = kernel(sdata, sparams, state[S_X] - dx, state[S_Y] - dy, buf)
+    else:
+        on = kernel(sdata, sparams, state[S_X], state[S_Y], buf)
     out3[0] = state[S_X] + params[P_SENSOR_NOISE] * noise[0]
     out3[1] = state[S_Y] + params[P_SENSOR_NOISE] * noise[1]
     if on:

@@ -16,9 +16,14 @@ from instruments.sim import (
     N_NOISE,
     N_PARAMS,
     N_STATE,
+    P_DRIFT_ON,
+    S_TICK,
     S_X,
     S_Y,
     PlantConfig,
+    drift_displacement_nm,
+    drift_max_speed_nm_s,
+    load_drift_profile,
     plant_arrays,
     plant_response,
     plant_step,
@@ -445,3 +450,116 @@ def test_direct_stage_runs_the_plant() -> None:
 
 def test_noise_stream_width_follows_n_noise() -> None:
     assert NoiseStream(0).take(4).shape == (4, N_NOISE)
+
+
+# --------------------------------------------------------------------------------------
+# sample drift (thermal drift, creep of the mount): invisible to the position sensors
+# --------------------------------------------------------------------------------------
+def test_drift_displacement_constant_velocity_turn_and_profile() -> None:
+    t = np.linspace(0.0, 50.0, 501)
+    dx, dy = drift_displacement_nm(PlantConfig(drift_nm_s=(0.3, -0.1)), t)
+    np.testing.assert_allclose(dx, 0.3 * t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dy, -0.1 * t, rtol=0, atol=1e-12)
+    # turning drift: constant speed, the velocity turns at w, a full turn comes back home
+    w = 0.1
+    c = PlantConfig(drift_nm_s=(0.5, 0.0), drift_turn_rad_s=w)
+    tt = np.linspace(0.0, 2 * math.pi / w, 20001)
+    dx, dy = drift_displacement_nm(c, tt)
+    speed = np.hypot(np.diff(dx), np.diff(dy)) / np.diff(tt)
+    np.testing.assert_allclose(speed, 0.5, rtol=1e-6)
+    heading = np.unwrap(np.arctan2(np.diff(dy), np.diff(dx)))
+    np.testing.assert_allclose(heading, w * 0.5 * (tt[1:] + tt[:-1]), atol=1e-6)
+    assert math.hypot(dx[-1], dy[-1]) < 1e-9
+    # radius of the drift circle: |v| / w
+    np.testing.assert_allclose(np.hypot(dx, dy - 0.5 / w).max(), 0.5 / w, rtol=1e-9)
+    # profile: linear between breakpoints, held outside, added to the velocity part
+    prof = ((1.0, 0.0, 0.0), (3.0, 4.0, -2.0), (5.0, 4.0, 6.0))
+    c = PlantConfig(drift_profile=prof)
+    dx, dy = drift_displacement_nm(c, np.array([0.0, 1.0, 2.0, 3.0, 4.5, 5.0, 9.0]))
+    np.testing.assert_allclose(dx, [0, 0, 2, 4, 4, 4, 4])
+    np.testing.assert_allclose(dy, [0, 0, -1, -2, 4, 6, 6])
+    both = PlantConfig(drift_nm_s=(1.0, 0.0), drift_profile=prof)
+    bx, _ = drift_displacement_nm(both, np.array([2.0]))
+    assert bx[0] == pytest.approx(2.0 + 2.0)
+    assert drift_max_speed_nm_s(both) == pytest.approx(
+        1.0 + 4.0
+    )  # |v0| + fastest segment (8 nm / 2 s)
+
+
+def test_drift_moves_the_sample_under_a_still_stage() -> None:
+    """The stage stands still; the probe reads the surface at (x, y) - d(t); sensors read (x, y)."""
+    surf = RadialSurface("gaussian", amplitude_nm=5.0, width_nm=20.0, half_width_nm=100.0)
+    dt = 1e-3
+    c = PlantConfig(drift_nm_s=(2.0, 1.0), drift_turn_rad_s=0.3)
+    stage = DirectStage(surf, dt_s=dt, config=c, start_nm=(10.0, -5.0))
+    readings = [stage.step(10.0, -5.0) for _ in range(3000)]
+    t = np.array([r.t_s for r in readings])
+    dx, dy = drift_displacement_nm(c, t)
+    expect = surf.height_nm(10.0 - dx, -5.0 - dy)
+    np.testing.assert_array_equal([r.z_nm for r in readings], expect)
+    assert {(r.x_nm, r.y_nm) for r in readings} == {(10.0, -5.0)}
+    assert stage.state[S_TICK] == 3000
+    # the sample drifts off under the tip: off-sample is judged in the sample's frame
+    far = PlantConfig(drift_nm_s=(-1e6, 0.0))  # 1 um in the first 1 ms tick
+    assert not DirectStage(surf, dt_s=dt, config=far).step(0.0, 0.0).on_sample
+
+
+def test_no_drift_leaves_the_plant_untouched() -> None:
+    params, _ = plant_arrays(PlantConfig(drift_turn_rad_s=0.2), 1e-4, 0.0, 0.0)
+    assert params[P_DRIFT_ON] == 0.0 and params.shape == (N_PARAMS,)
+    p2, _ = plant_arrays(PlantConfig(drift_profile=((0.0, 1.0, 0.0),)), 1e-4, 0.0, 0.0)
+    assert p2[P_DRIFT_ON] == 1.0  # a constant offset is a displacement too
+    surf = RadialSurface("gaussian", amplitude_nm=5.0, width_nm=20.0, half_width_nm=100.0)
+    a = DirectStage(surf, dt_s=1e-4, config=PlantConfig.realistic(), seed=1)
+    b = DirectStage(
+        surf,
+        dt_s=1e-4,
+        config=dataclasses.replace(PlantConfig.realistic(), drift_turn_rad_s=1.0),
+        seed=1,
+    )
+    ra = [a.step(0.1 * k, 0.0) for k in range(200)]
+    rb = [b.step(0.1 * k, 0.0) for k in range(200)]
+    assert ra == rb
+
+
+@pytest.mark.parametrize(
+    ("field", "kw"),
+    [
+        ("drift_nm_s", {"drift_nm_s": (1.0,)}),
+        ("drift_nm_s[1]", {"drift_nm_s": (1.0, math.inf)}),
+        ("drift_turn_rad_s", {"drift_turn_rad_s": math.nan}),
+        ("drift_profile[1]", {"drift_profile": ((0.0, 0.0, 0.0), (0.0, 1.0, 1.0))}),
+        ("drift_profile[0]", {"drift_profile": ((-1.0, 0.0, 0.0),)}),
+        ("drift_profile[0]", {"drift_profile": ((0.0, 1.0),)}),
+        ("drift_profile", {"drift_profile": tuple((float(k), 0.0, 0.0) for k in range(65))}),
+    ],
+)
+def test_drift_validation_names_field(field: str, kw: dict) -> None:
+    with pytest.raises(ConfigError) as exc:
+        PlantConfig(**kw)
+    msg = str(exc.value)
+    assert msg.startswith(field + ":") and "expected" in msg and "got" in msg
+
+
+def test_drift_profile_files_and_json_round_trip(tmp_path) -> None:
+    csv = tmp_path / "drift.csv"
+    csv.write_text("# measured on the AFM\nt_s,dx_nm,dy_nm\n0, 0, 0\n60, 3.5, -1\n120, 5, -1.5\n")
+    prof = load_drift_profile(csv)
+    assert prof == ((0.0, 0.0, 0.0), (60.0, 3.5, -1.0), (120.0, 5.0, -1.5))
+    js = tmp_path / "drift.json"
+    js.write_text(json.dumps({"t_s": [0, 60, 120], "dx_nm": [0, 3.5, 5], "dy_nm": [0, -1, -1.5]}))
+    assert load_drift_profile(js) == prof
+    c = PlantConfig(drift_nm_s=(0.1, 0.2), drift_turn_rad_s=0.01, drift_profile=prof)
+    assert PlantConfig.from_dict(json.loads(json.dumps(c.to_dict(), allow_nan=False))) == c
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,dx_nm,dy_nm\n0,0,0\n1,2\n")
+    with pytest.raises(ConfigError, match=r"bad.csv, line 3: expected three numbers"):
+        load_drift_profile(bad)
+    bad.write_text("0,0,0\n0,1,1\n")
+    with pytest.raises(ConfigError, match=r"bad.csv: drift_profile\[1\]: expected a time > 0.0"):
+        load_drift_profile(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_drift_profile(tmp_path / "missing.csv")
+    (tmp_path / "k.json").write_text('{"t_s": [0, 1]}')
+    with pytest.raises(ConfigError, match="expected keys t_s, dx_nm, dy_nm"):
+        load_drift_profile(tmp_path / "k.json")
