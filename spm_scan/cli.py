@@ -54,6 +54,16 @@ def _nonnegative(text: str) -> float:
     return v
 
 
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
+
+
 def _add_sample_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
     p.add_argument(
         "sample",
@@ -565,6 +575,69 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _cmd_sweep(a: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from spm_scan.sweep import SweepConfig, parse_param, run_sweep
+    from spm_scan.sweep_report import format_sweep_table, read_sweep, sweep_figure
+
+    if a.features == "auto":
+        features = None
+    else:
+        try:
+            features = int(a.features)
+        except ValueError:
+            raise ConfigError(
+                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
+            ) from None
+    cfg = SweepConfig(
+        grid=tuple(parse_param(t) for t in a.param),
+        seeds_per_point=a.seeds,
+        seed_radius_px=a.seed_radius_px,
+        features=features,
+        prominence_nm=a.prominence_nm,
+        kind=a.extremum,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        estimator_tau_s=a.tau_s,
+        plant=_plant(argparse.Namespace(**{**vars(a), "noise_nm": None})),
+        noise_nm=a.noise_nm,
+        max_path_nm=a.max_path_nm,
+        batch_size=a.batch_size,
+        seed=a.seed,
+    )
+    bar = tqdm(total=0, unit="climb", desc="sweep", disable=a.json or not sys.stderr.isatty())
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    res = run_sweep(_sample_spec(a), cfg, a.out, overwrite=a.overwrite, progress=progress)
+    bar.close()
+    figure = None
+    if a.figures:
+        Path(a.figures).mkdir(parents=True, exist_ok=True)
+        figure = sweep_figure(
+            read_sweep(a.out, climbs=not cfg.names),
+            Path(a.figures) / (Path(a.out).stem + ".png"),
+            title=f"{a.sample}: {res.climbs} climbs, {cfg.seeds_per_point} per point",
+        )
+    if a.json:
+        print(json.dumps({**res.to_json(), "figure": str(figure) if figure else None}))
+        return 0
+    for line in format_sweep_table(res.points, list(cfg.names)):
+        print(line)
+    print(
+        f"{res.climbs} climbs ({res.ticks:,} ticks) near {res.targets} targets in {res.seconds:.1f} s"
+    )
+    print(f"sweep   {a.out}")
+    if figure is not None:
+        print(f"figure  {figure}")
+    elif a.figures:
+        print("figure  none: more than 6 combinations of the parameters beyond the first two")
+    return 0
+
+
 def _cmd_batch(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -749,6 +822,24 @@ def _cmd_inspect(a: argparse.Namespace) -> int:
             f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
             f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
         )
+    return 0
+
+
+def _cmd_recover(a: argparse.Namespace) -> int:
+    from spm_scan.recording import recover_scan
+
+    r = recover_scan(a.file)
+    rec = r.record
+    done = (
+        f"cleared the open-for-write flags (0x{r.flags_before:02x})"
+        if r.cleared
+        else "nothing to clear"
+    )
+    state = "complete" if rec.complete else "incomplete"
+    print(
+        f"{a.file}: {done}; {state}, {rec.n_committed} rows committed, "
+        f"{rec.n_rows_on_disk} on disk (rows beyond n_committed kept, untrusted)"
+    )
     return 0
 
 
@@ -1006,6 +1097,75 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser(
+        "sweep",
+        help="gain/noise study: lock rate, error and path to lock over a parameter grid",
+        description="At every point of the grid (the product of the --param values), N climbs from "
+        "random seeds near the sample's prominent features, through the batch engine; per point the "
+        "lock rate (Wilson 95%%), median/p90 error and median path to lock (bootstrap 95%%). "
+        "Parameters: k1 (rad/s), k2 (s/nm), k1_scale, k2_scale (x the designed gains), noise_nm, "
+        "speed_nm_s, tau_s. Values: v1,v2,..., START:STOP:COUNT or log:START:STOP:COUNT.",
+    )
+    _add_sample_args(p)
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUES",
+        help="a swept parameter, e.g. k1=10,20,40 or noise_nm=0:1:5 or k2=log:0.01:1:5 "
+        "(repeatable; none: one point at the designed gains)",
+    )
+    p.add_argument(
+        "--seeds", type=_count, default=16, metavar="N", help="climbs per grid point (default 16)"
+    )
+    p.add_argument("--out", required=True, metavar="SWEEP.h5")
+    p.add_argument("--figures", metavar="DIR", help="write the heat-map PNG here")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--json", action="store_true", help='print {"points": [...], ...}')
+    g = p.add_argument_group("climbs")
+    g.add_argument(
+        "--features", default="auto", help="'auto' (all targets) or N (the N most prominent)"
+    )
+    g.add_argument(
+        "--prominence-nm",
+        type=_positive,
+        default=None,
+        help="dynamic a target needs, nm (default: 20%% of the image's height range)",
+    )
+    g.add_argument(
+        "--seed-radius-px",
+        type=_nonnegative,
+        default=3.0,
+        help="seeds are uniform within this radius of a target, px (default 3)",
+    )
+    g.add_argument(
+        "--extremum", choices=["max", "min"], default="max", help="targets (default max)"
+    )
+    g.add_argument(
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
+    )
+    g.add_argument(
+        "--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s"
+    )
+    g.add_argument(
+        "--max-path-nm",
+        type=_positive,
+        default=None,
+        help="path budget per climb (default: 100 one-pixel orbits + 4 seed radii)",
+    )
+    g.add_argument(
+        "--batch-size",
+        type=_count,
+        default=256,
+        help="climbs advanced together (memory, default 256)",
+    )
+    _add_plant_args(p)
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
         "batch",
         help="compare on many images (paths, globs, registry names), in parallel, resumable",
         description="Runs compare on every image: per-image reports in OUT/<name>/, a dataset summary "
@@ -1072,6 +1232,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE.h5")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser(
+        "recover",
+        help="make a crashed scan record openable without SWMR (like h5clear --status)",
+        description="Clears the superblock's open-for-write flags a killed writer leaves, so "
+        "plain HDF5 readers (h5dump, h5py without swmr) open the file.  Changes nothing else: "
+        "no row is removed; rows beyond n_committed stay untrusted.  Exit 0 when the file "
+        "opens afterwards, 2 otherwise.",
+    )
+    p.add_argument("file", metavar="FILE.h5")
+    p.set_defaults(func=_cmd_recover)
 
     p = sub.add_parser(
         "demo",

@@ -276,13 +276,20 @@ def _auto_region(
     )
 
 
+def gain_region_nm(
+    topo: Topography, start_nm: tuple[float, float]
+) -> tuple[float, float, float, float]:
+    """The region around a seed over which gains are designed and checked: 10 px each way, nm."""
+    return _auto_region(topo, start_nm, 10.0 * topo.pixel_size_nm)
+
+
 def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gains, dict[str, Any]]:
     """The job's gains: given, or designed around the seed; and how they were obtained.
 
     Given gains are checked against Theorem 1 over the same region: each violated bound is a
     warning, or with ``strict`` an error naming the bound.
     """
-    region = _auto_region(topo, job.start_nm, 10.0 * topo.pixel_size_nm)
+    region = gain_region_nm(topo, job.start_nm)
     extremum = "min" if job.law == "descend" else "max"
     if job.k1_rad_s is not None and job.k2_s_nm is not None:
         given = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm)
