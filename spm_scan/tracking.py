@@ -1,0 +1,732 @@
+"""Drift tracking: lock onto a feature of a drifting sample, stay locked, measure the drift.
+
+Paper Section IV-B tracks a moving source with law (28), ``omega = K1 Theta1 (1 - K2 Theta2
+dS/dt)``, with Theorem 1's K1, K2 and Proposition 1's factors (39, 40) for a source slower
+than ``Vmax < V``.  On a microscope the feature moves because the sample drifts (thermal
+drift, creep of the mount), so the tracker is a drift meter:
+
+1. :class:`TrackingPlanner` climbs with law (28) (driving the compiled tick loop through a
+   :class:`~spm_scan.planners.ReactivePlanner`, so it runs over any stage, CAN included) and
+   never stops at the lock: it keeps orbiting the feature as it moves.
+2. Every whole loop (a heading gain of 2 pi) gives one **orbit centre**: the mean of the
+   loop's measured positions.  On a circle of constant speed carried by a drift ``v`` that
+   mean is the feature position at the loop's mid time, unbiased by the drift (a circle fit
+   to the trochoid would not be).  Its radius is the mean distance to it.
+3. **Acquisition and loss.**  A loop is *good* when its radius is within
+   ``radius_tolerance`` of Corollary 1's ``r0 = V / (K1 Theta1)`` and its centre moved from the
+   previous one by at most ``centre_tolerance r0 + Vmax T_loop``.  ``acquire_loops`` good loops
+   in a row acquire the feature; after that, ``lost_loops`` bad loops in a row, or no loop
+   completed within ``lost_loops`` loop periods (the tip ran off straight), is a **loss of
+   lock**, reported with its time; the tracker may acquire again.
+4. **Drift estimate.**  An ordinary least-squares line through the centres (uniform weights)
+   of the last ``window_loops`` good loops gives the current drift velocity and its standard
+   error from the residual scatter (:func:`fit_drift`); the same fit over every good loop
+   since acquisition gives the constant-drift estimate, whose error falls as ``T^-1.5``.  A
+   line through the unwrapped direction of the windowed velocities estimates a turn rate.
+
+The controller sees only what the stage measures; the true drift is used by evaluation only
+(:func:`instruments.sim.drift_displacement_nm`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from instruments.factory import StageConfig, open_stage
+from instruments.sim import PlantConfig, drift_max_speed_nm_s, load_drift_profile
+from instruments.stage import Stage
+from spm_scan.control import (
+    ControllerConfig,
+    Gains,
+    check_drift_admissible,
+    default_vmax_nm_s,
+    tracking_thetas,
+)
+from spm_scan.errors import ConfigError, check_finite, check_positive
+from spm_scan.lock import LockConfig, LockResult
+from spm_scan.planners import ClimbConfig, ReactivePlanner
+from spm_scan.recording import ScanWriter
+from spm_scan.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
+
+__all__ = [
+    "DriftEstimate",
+    "TrackConfig",
+    "TrackJob",
+    "TrackResult",
+    "TrackingPlanner",
+    "fit_drift",
+    "fit_turn_rate",
+    "run_track_job",
+]
+
+log = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * math.pi
+
+
+# --------------------------------------------------------------------------------------
+# the estimator: pure functions
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class DriftEstimate:
+    """A drift velocity fitted to orbit centres (nm/s), with standard errors, at time ``t_s``."""
+
+    vx_nm_s: float
+    vy_nm_s: float
+    vx_se_nm_s: float
+    vy_se_nm_s: float
+    t_s: float
+    n: int
+
+
+def fit_drift(
+    t_s: np.ndarray, x_nm: np.ndarray, y_nm: np.ndarray, weights: np.ndarray | None = None
+) -> DriftEstimate:
+    """Weighted least-squares line ``p(t) = p0 + v t`` through centres; velocity and its error.
+
+    Parameters
+    ----------
+    t_s, x_nm, y_nm : ndarray, shape (n,)
+        Centre times (s) and positions (nm).
+    weights : ndarray, shape (n,), optional
+        Relative weights (default uniform).
+
+    Returns
+    -------
+    DriftEstimate
+        ``v`` (nm/s), its standard errors from the residual scatter (``n - 2`` degrees of
+        freedom; NaN for fewer than 3 centres), at the weighted mean time.
+    """
+    t = np.asarray(t_s, float)
+    x = np.asarray(x_nm, float)
+    y = np.asarray(y_nm, float)
+    n = t.size
+    if n < 2:
+        return DriftEstimate(
+            vx_nm_s=math.nan,
+            vy_nm_s=math.nan,
+            vx_se_nm_s=math.nan,
+            vy_se_nm_s=math.nan,
+            t_s=float(t.mean()) if n else math.nan,
+            n=n,
+        )
+    w = np.ones(n) if weights is None else np.asarray(weights, float) / np.mean(weights)
+    tm = float(np.sum(w * t) / np.sum(w))
+    dt = t - tm
+    stt = float(np.sum(w * dt * dt))
+    out = []
+    for p in (x, y):
+        pm = float(np.sum(w * p) / np.sum(w))
+        v = float(np.sum(w * dt * (p - pm)) / stt) if stt > 0 else math.nan
+        if n > 2 and stt > 0:
+            res = p - pm - v * dt
+            se = math.sqrt(float(np.sum(w * res * res)) / (n - 2) / stt)
+        else:
+            se = math.nan
+        out.append((v, se))
+    return DriftEstimate(
+        vx_nm_s=out[0][0],
+        vy_nm_s=out[1][0],
+        vx_se_nm_s=out[0][1],
+        vy_se_nm_s=out[1][1],
+        t_s=tm,
+        n=n,
+    )
+
+
+def fit_turn_rate(t_s: np.ndarray, vx_nm_s: np.ndarray, vy_nm_s: np.ndarray) -> tuple[float, float]:
+    """Turn rate of the drift velocity (rad/s) and its standard error: a line through the
+    unwrapped direction of the velocity estimates.  NaN for fewer than 3 estimates."""
+    t = np.asarray(t_s, float)
+    ok = np.isfinite(t) & np.isfinite(vx_nm_s) & np.isfinite(vy_nm_s)
+    if ok.sum() < 3:
+        return math.nan, math.nan
+    ang = np.unwrap(np.arctan2(np.asarray(vy_nm_s)[ok], np.asarray(vx_nm_s)[ok]))
+    est = fit_drift(t[ok], ang, np.zeros_like(ang))
+    return est.vx_nm_s, est.vx_se_nm_s
+
+
+# --------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class TrackConfig:
+    """A tracking run: where it starts, the law's gains, Proposition 1's Vmax, the estimator.
+
+    Attributes
+    ----------
+    start_nm : (float, float)
+        Initial tip position, nm.
+    heading_rad : float
+        Initial heading, rad.
+    gains : Gains
+        Theorem 1's K1 (rad/s), K2 (s/nm); Theta1, Theta2 are set here from ``vmax_nm_s``.
+    speed_nm_s, dt_s, estimator_tau_s : float
+        Tip speed V (nm/s), control period (s), dS/dt low-pass time constant (s).
+    vmax_nm_s : float
+        Proposition 1's bound on the source (drift) speed, ``0 <= Vmax < V``, nm/s.
+    theta : float
+        Margin ``Theta > 1`` in (39, 40).
+    acquire_loops, lost_loops : int
+        Good loops in a row that acquire the feature; bad loops in a row that lose it.
+    radius_tolerance, centre_tolerance : float
+        Fractions of ``r0`` for a good loop (module docstring).
+    window_loops : int
+        Loops in the sliding window of the drift fit.
+    """
+
+    start_nm: tuple[float, float]
+    heading_rad: float = 0.0
+    gains: Gains
+    speed_nm_s: float
+    dt_s: float = 1e-3
+    estimator_tau_s: float = 0.0
+    vmax_nm_s: float
+    theta: float = 1.05
+    acquire_loops: int = 3
+    lost_loops: int = 3
+    radius_tolerance: float = 0.5
+    centre_tolerance: float = 0.5
+    window_loops: int = 16
+
+    def __post_init__(self) -> None:
+        if len(self.start_nm) != 2:
+            raise ConfigError(f"start_nm: expected (x, y), got {self.start_nm!r}")
+        check_finite("start x_nm", self.start_nm[0])
+        check_finite("start y_nm", self.start_nm[1])
+        check_finite("heading_rad", self.heading_rad)
+        v = check_positive("speed_nm_s", self.speed_nm_s)
+        vmax = check_positive("vmax_nm_s", self.vmax_nm_s, allow_zero=True)
+        if not vmax < v:
+            raise ConfigError(
+                f"vmax_nm_s: Proposition 1 needs Vmax below the tip speed V = {v:.4g} nm/s, "
+                f"got {vmax:.4g} nm/s"
+            )
+        if not self.theta > 1:
+            raise ConfigError(f"theta: expected Theta > 1, got {self.theta!r}")
+        for name, lo in (("acquire_loops", 2), ("lost_loops", 1), ("window_loops", 3)):
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, int) or val < lo:
+                raise ConfigError(f"{name}: expected an integer >= {lo}, got {val!r}")
+        check_positive("radius_tolerance", self.radius_tolerance)
+        check_positive("centre_tolerance", self.centre_tolerance)
+        self.controller  # validates K1 Theta1 dt  # noqa: B018
+
+    @property
+    def thetas(self) -> tuple[float, float]:
+        """Proposition 1's ``(Theta1, Theta2)`` (39, 40) for ``Vmax / V``."""
+        return tracking_thetas(self.vmax_nm_s / self.speed_nm_s, self.theta)
+
+    @property
+    def controller(self) -> ControllerConfig:
+        """Law (28) with Theorem 1's gains and Proposition 1's factors."""
+        th1, th2 = self.thetas
+        return ControllerConfig(
+            law="track",
+            gains=replace(self.gains, theta1=th1, theta2=th2),
+            speed_nm_s=self.speed_nm_s,
+            dt_s=self.dt_s,
+            estimator_tau_s=self.estimator_tau_s,
+        )
+
+
+# --------------------------------------------------------------------------------------
+# the planner
+# --------------------------------------------------------------------------------------
+#: per-loop columns of the track record
+LOOP_COLUMNS = ("t_s", "x_nm", "y_nm", "radius_nm", "good", "acquired")
+#: per-loop columns of the sliding-window drift estimate
+ESTIMATE_COLUMNS = ("est_t_s", "vx_nm_s", "vy_nm_s", "vx_se_nm_s", "vy_se_nm_s")
+
+
+class TrackingPlanner:
+    """Law (28) climb that never stops at the lock: per-loop orbit centres and the drift.
+
+    Follows the :class:`~spm_scan.planners.Planner` protocol; ``locked`` stays False (a track
+    runs to its time budget), ``lock`` is the latest orbit centre once acquired.
+    """
+
+    def __init__(self, config: TrackConfig) -> None:
+        self.config = config
+        cc = config.controller
+        # the climb engine: no refinement, the static lock detector's tolerances are not used
+        self.inner = ReactivePlanner(
+            ClimbConfig(
+                start_nm=config.start_nm,
+                heading_rad=config.heading_rad,
+                controller=cc,
+                lock=LockConfig(),
+            )
+        )
+        self.r0_nm = cc.orbit_radius_nm
+        self.loop_period_s = cc.loop_period_s
+        self.loops: list[tuple[float, float, float, float, bool, bool]] = []
+        self.estimates: list[tuple[float, float, float, float, float]] = []
+        self.events: list[tuple[float, str]] = []  # (t_s, "acquired" | "lost")
+        self._acquired = False
+        self._run = 0  # good (or, once acquired, bad) loops in a row
+        self._good_idx: list[int] = []  # good loops since the last acquisition
+        self._frozen_idx: list[int] = []  # the good loops of the lock that was lost
+        self._buf: list[np.ndarray] = []  # rows of the loop in progress
+        self._h0: float | None = None
+        self._t_last_loop = 0.0
+        self._t_acquired: float | None = None
+        self._path_at_acquired = math.nan
+        self._ticks = 0
+
+    # Planner protocol --------------------------------------------------------------
+    @property
+    def block_ticks(self) -> int:
+        return self.inner.block_ticks
+
+    @property
+    def locked(self) -> bool:
+        return False
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    @property
+    def acquired(self) -> bool:
+        """Currently locked on the feature (acquired and not lost since)."""
+        return self._acquired
+
+    @property
+    def lock(self) -> LockResult | None:
+        """The latest orbit centre while acquired (or the last before a loss), else None."""
+        if self._t_acquired is None or not self._est_idx:
+            return None
+        _, x, y, r, _, _ = self.loops[self._est_idx[-1]]
+        # one centre's scatter about the window's drift line (2-D RMS), nm
+        c = self._good_centres(self.config.window_loops)
+        se = math.nan
+        if c.shape[0] > 2:
+            e = fit_drift(c[:, 0], c[:, 1], c[:, 2])
+            dt = c[:, 0] - e.t_s
+            rx = c[:, 1] - c[:, 1].mean() - e.vx_nm_s * dt
+            ry = c[:, 2] - c[:, 2].mean() - e.vy_nm_s * dt
+            se = math.sqrt(float(np.sum(rx * rx + ry * ry)) / (c.shape[0] - 2))
+        return LockResult(
+            x_nm=x,
+            y_nm=y,
+            orbit_radius_nm=r,
+            uncertainty_nm=se if math.isfinite(se) else math.nan,
+            t_lock_s=self._t_acquired,
+            path_to_lock_nm=self._path_at_acquired,
+            circle_x_nm=x,
+            circle_y_nm=y,
+            quadratic_x_nm=math.nan,
+            quadratic_y_nm=math.nan,
+            loops=len(self._est_idx),
+        )
+
+    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
+        rows, on_sample, error = self.inner.advance(stage, n)
+        self.observe(rows)
+        return rows, on_sample, error
+
+    def describe(self) -> dict[str, Any]:
+        c = self.config
+        th1, th2 = c.thetas
+        return {
+            "planner": "track",
+            "law": "track (28)",
+            "start_nm": list(c.start_nm),
+            "heading_rad": c.heading_rad,
+            "controller": c.controller.to_dict(),
+            "vmax_nm_s": c.vmax_nm_s,
+            "theta1": th1,
+            "theta2": th2,
+            "orbit_radius_nm": self.r0_nm,
+            "loop_period_s": self.loop_period_s,
+            "acquire_loops": c.acquire_loops,
+            "lost_loops": c.lost_loops,
+            "radius_tolerance": c.radius_tolerance,
+            "centre_tolerance": c.centre_tolerance,
+            "window_loops": c.window_loops,
+            "centre": "mean of each whole loop's measured positions",
+            "estimator": "least-squares line through the centres (uniform weights)",
+        }
+
+    # the loop book-keeping ---------------------------------------------------------
+    def observe(self, rows: np.ndarray) -> None:
+        """Cut a block of rows (``engine.ROW``) into whole loops and judge each one."""
+        if rows.shape[0] == 0:
+            return
+        self._ticks += rows.shape[0]
+        start = 0
+        if self._h0 is None:
+            self._h0 = float(rows[0, 6])
+            self._t_last_loop = float(rows[0, 0])
+        while True:
+            h = rows[start:, 6]
+            hit = np.flatnonzero(h >= self._h0 + TWO_PI)
+            if hit.size == 0:
+                self._buf.append(rows[start:])
+                break
+            end = start + int(hit[0])
+            self._buf.append(rows[start : end + 1])
+            self._close_loop(np.concatenate(self._buf))
+            self._buf = [rows[end : end + 1]]  # the closing sample starts the next loop
+            self._h0 = float(rows[end, 6])
+            start = end + 1
+            if start >= rows.shape[0]:
+                break
+        self._buf = [np.concatenate(self._buf)] if len(self._buf) > 1 else self._buf
+        # a loop that never closes: the tip runs straight away from the feature
+        t_now = float(rows[-1, 0])
+        if (
+            self._acquired
+            and t_now - self._t_last_loop > self.config.lost_loops * self.loop_period_s
+        ):
+            self._lose(t_now, f"no loop closed within {self.config.lost_loops} loop periods")
+
+    def _close_loop(self, seg: np.ndarray) -> None:
+        c = self.config
+        t = float(seg[:, 0].mean())
+        x = float(seg[:, 3].mean())
+        y = float(seg[:, 4].mean())
+        r = float(np.hypot(seg[:, 3] - x, seg[:, 4] - y).mean())
+        self._t_last_loop = float(seg[-1, 0])
+        good = abs(r - self.r0_nm) <= c.radius_tolerance * self.r0_nm
+        if good and self.loops:
+            tp, xp, yp = self.loops[-1][:3]
+            step = math.hypot(x - xp, y - yp)
+            good = step <= c.centre_tolerance * self.r0_nm + c.vmax_nm_s * (t - tp)
+        self.loops.append((t, x, y, r, good, self._acquired))
+        idx = len(self.loops) - 1
+        if not self._acquired:
+            self._run = self._run + 1 if good else 0
+            if good:
+                self._good_idx.append(idx)
+            else:
+                self._good_idx = []
+            if self._run >= c.acquire_loops:
+                self._acquired = True
+                self._run = 0
+                self._good_idx = self._good_idx[-c.acquire_loops :]
+                self._t_acquired = t
+                self._path_at_acquired = self._ticks * c.speed_nm_s * c.dt_s
+                self.events.append((t, "acquired"))
+                log.info("track: acquired at t = %.4g s, (%.6g, %.6g) nm", t, x, y)
+                self.loops[-1] = (t, x, y, r, good, True)
+        else:
+            if good:
+                self._run = 0
+                self._good_idx.append(idx)
+            else:
+                self._run += 1
+                if self._run >= c.lost_loops:
+                    self._lose(t, f"{c.lost_loops} loops in a row off the orbit")
+                    return
+        if self._acquired and good:
+            self.estimates.append(self._window_estimate())
+
+    def _lose(self, t_s: float, why: str) -> None:
+        self._acquired = False
+        self._run = 0
+        self.events.append((t_s, "lost"))
+        log.warning("track: lock lost at t = %.4g s: %s", t_s, why)
+        self._frozen_idx = self._good_idx  # the estimates keep the loops before the loss
+        self._good_idx = []
+
+    @property
+    def _est_idx(self) -> list[int]:
+        """Good loops the estimates use: the current lock's, else the lost lock's."""
+        return self._good_idx if self._acquired else self._frozen_idx
+
+    def _good_centres(self, last: int | None = None) -> np.ndarray:
+        idx = self._est_idx if last is None else self._est_idx[-last:]
+        return np.asarray([self.loops[i][:3] for i in idx]).reshape(-1, 3)
+
+    def _window_estimate(self) -> tuple[float, float, float, float, float]:
+        c = self._good_centres(self.config.window_loops)
+        e = fit_drift(c[:, 0], c[:, 1], c[:, 2])
+        return (e.t_s, e.vx_nm_s, e.vy_nm_s, e.vx_se_nm_s, e.vy_se_nm_s)
+
+    # results -------------------------------------------------------------------------
+    def current_estimate(self) -> DriftEstimate:
+        """The sliding-window drift estimate at the latest good loop."""
+        c = self._good_centres(self.config.window_loops)
+        return fit_drift(c[:, 0], c[:, 1], c[:, 2])
+
+    def overall_estimate(self) -> DriftEstimate:
+        """Constant-drift fit over every good loop since the (last) acquisition."""
+        c = self._good_centres()
+        return fit_drift(c[:, 0], c[:, 1], c[:, 2])
+
+    @property
+    def lost(self) -> bool:
+        """True if the lock was lost at least once after an acquisition."""
+        return any(kind == "lost" for _, kind in self.events)
+
+    def summary(self) -> dict[str, Any]:
+        """Scalars of the track: acquisition, loss, drift estimates with standard errors."""
+        cur = self.current_estimate()
+        tot = self.overall_estimate()
+        est = np.asarray(self.estimates).reshape(-1, 5)
+        w, w_se = fit_turn_rate(est[:, 0], est[:, 1], est[:, 2])
+        t_lost = [t for t, k in self.events if k == "lost"]
+        return {
+            "acquired": self._t_acquired is not None,
+            "locked_at_end": self._acquired,
+            "t_acquired_s": self._t_acquired if self._t_acquired is not None else math.nan,
+            "lost": bool(t_lost),
+            "t_lost_s": t_lost[0] if t_lost else math.nan,
+            "losses": len(t_lost),
+            "loops": len(self.loops),
+            "good_loops": len(self._est_idx),
+            "orbit_radius_nm": self.r0_nm,
+            "loop_period_s": self.loop_period_s,
+            "drift_vx_nm_s": tot.vx_nm_s,
+            "drift_vy_nm_s": tot.vy_nm_s,
+            "drift_vx_se_nm_s": tot.vx_se_nm_s,
+            "drift_vy_se_nm_s": tot.vy_se_nm_s,
+            "window_vx_nm_s": cur.vx_nm_s,
+            "window_vy_nm_s": cur.vy_nm_s,
+            "window_vx_se_nm_s": cur.vx_se_nm_s,
+            "window_vy_se_nm_s": cur.vy_se_nm_s,
+            "window_t_s": cur.t_s,
+            "drift_turn_rad_s": w,
+            "drift_turn_se_rad_s": w_se,
+        }
+
+    def record(self) -> dict[str, Any]:
+        """What ``/entry/track`` holds: per-loop columns, windowed estimates, the summary."""
+        loops = np.asarray(self.loops, dtype=float).reshape(-1, len(LOOP_COLUMNS))
+        est = np.asarray(self.estimates, dtype=float).reshape(-1, len(ESTIMATE_COLUMNS))
+        out: dict[str, Any] = {k: loops[:, i] for i, k in enumerate(LOOP_COLUMNS)}
+        out |= {k: est[:, i] for i, k in enumerate(ESTIMATE_COLUMNS)}
+        ev = self.events
+        out["event_t_s"] = np.asarray([t for t, _ in ev], dtype=float)
+        out["event"] = json.dumps([k for _, k in ev])
+        out |= {
+            k: float(v) if isinstance(v, bool | int | float) else v
+            for k, v in self.summary().items()
+        }
+        return out
+
+
+class TrackRecordSink:
+    """Wraps the HDF5 writer: passes rows through and writes ``/entry/track`` at close."""
+
+    def __init__(self, writer: ScanWriter, planner: TrackingPlanner) -> None:
+        self.writer = writer
+        self.planner = planner
+
+    def append(self, block: np.ndarray) -> None:
+        self.writer.append(block)
+
+    def set_lock(self, lock: dict[str, Any]) -> None:
+        self.writer.set_lock(lock)
+
+    def set_extra(self, group: str, items: dict[str, Any]) -> None:
+        self.writer.set_extra(group, items)
+
+    def close(self, exit_status: str, reason: str = "") -> None:
+        try:
+            self.writer.set_extra("track", self.planner.record())
+        finally:
+            self.writer.close(exit_status, reason)
+
+
+# --------------------------------------------------------------------------------------
+# the job behind `spm-scan track`
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class TrackJob:
+    """One tracking run on a (simulated) drifting sample.
+
+    Attributes
+    ----------
+    sample : SampleSpec or None
+        The image the simulated stage carries (None: an external CAN node carries it, and
+        its own drift).
+    start_nm, heading_rad
+        Seed position (nm) and heading (rad).
+    drift_nm_s, drift_turn_rad_s, drift_profile
+        The sample's drift applied in the simulated plant (velocity nm/s, turn rate rad/s,
+        profile file CSV/JSON); also the expected drift that sets the default Vmax.
+    vmax_nm_s : float or None
+        Proposition 1's Vmax (default :func:`spm_scan.control.default_vmax_nm_s`).
+    k1_rad_s, k2_s_nm : float or None
+        Theorem 1 gains; None: designed from the sample around the seed.
+    orbit_radius_nm, speed_nm_s, dt_s, estimator_tau_s
+        As for ``scan``.
+    duration_s : float
+        Tracking time, s.
+    window_loops : int
+        Loops of the sliding drift fit.
+    noise_nm, seed, stage, out, overwrite, strict
+        As for ``scan``.
+    """
+
+    sample: Any
+    start_nm: tuple[float, float]
+    heading_rad: float = 0.0
+    drift_nm_s: tuple[float, float] = (0.0, 0.0)
+    drift_turn_rad_s: float = 0.0
+    drift_profile: str | None = None
+    vmax_nm_s: float | None = None
+    k1_rad_s: float | None = None
+    k2_s_nm: float | None = None
+    orbit_radius_nm: float | None = None
+    speed_nm_s: float | None = None
+    dt_s: float = 1e-3
+    estimator_tau_s: float = 0.0
+    duration_s: float = 60.0
+    window_loops: int = 16
+    strict: bool = False
+    noise_nm: float = 0.0
+    seed: int = 0
+    stage: StageConfig = field(default_factory=StageConfig)
+    out: str = "track.h5"
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        check_positive("duration_s", self.duration_s)
+        if self.vmax_nm_s is not None:
+            check_positive("vmax_nm_s", self.vmax_nm_s)
+        if self.sample is None and self.k1_rad_s is None:
+            raise ConfigError(
+                "gains: without a SAMPLE (external node) give --k1 and --k2; auto gains need the image"
+            )
+
+    def drifting_plant(self) -> PlantConfig:
+        """The stage's plant with this job's drift applied."""
+        prof = load_drift_profile(self.drift_profile) if self.drift_profile else ()
+        return replace(
+            self.stage.plant,
+            drift_nm_s=self.drift_nm_s,
+            drift_turn_rad_s=self.drift_turn_rad_s,
+            drift_profile=prof,
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackResult:
+    """How a track ended: the scan's result and the track summary."""
+
+    scan: ScanResult
+    track: dict[str, Any]
+    vmax_nm_s: float
+    out: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **self.scan.to_dict(),
+            "track": self.track,
+            "vmax_nm_s": self.vmax_nm_s,
+            "out": self.out,
+        }
+
+
+def run_track_job(
+    job: TrackJob, *, keep_rows: bool = False
+) -> tuple[TrackResult, MemorySink | None]:
+    """The ``spm-scan track`` job: load, design (Theorem 1 + Proposition 1), connect, track, record."""
+    from spm_scan.jobs import (
+        ScanJob,
+        _jsonable,
+        default_speed_nm_s,
+        load_sample,
+        resolve_gains,
+        sample_record,
+    )
+
+    plant = job.drifting_plant()
+    topo = surface = None
+    if job.sample is not None:
+        topo, surface = load_sample(job.sample)
+        if not surface.contains(*job.start_nm):
+            b = surface.bounds_nm
+            raise ConfigError(
+                f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose "
+                f"surface spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
+            )
+    speed = default_speed_nm_s(job.speed_nm_s, topo)
+    vt = drift_max_speed_nm_s(plant)
+    vmax = job.vmax_nm_s if job.vmax_nm_s is not None else default_vmax_nm_s(vt, speed)
+    check_drift_admissible(vt, vmax, speed)
+    if topo is not None and surface is not None:
+        scan_like = ScanJob(
+            sample=job.sample,
+            start_nm=job.start_nm,
+            k1_rad_s=job.k1_rad_s,
+            k2_s_nm=job.k2_s_nm,
+            orbit_radius_nm=job.orbit_radius_nm,
+            speed_nm_s=speed,
+            dt_s=job.dt_s,
+            strict=job.strict,
+        )
+        gains, gains_info = resolve_gains(scan_like, topo, surface)
+    else:
+        assert job.k1_rad_s is not None and job.k2_s_nm is not None
+        gains, gains_info = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
+    cfg = TrackConfig(
+        start_nm=job.start_nm,
+        heading_rad=job.heading_rad,
+        gains=gains,
+        speed_nm_s=speed,
+        dt_s=job.dt_s,
+        estimator_tau_s=job.estimator_tau_s,
+        vmax_nm_s=vmax,
+        window_loops=job.window_loops,
+    )
+    planner = TrackingPlanner(cfg)
+    rules = StopRules(max_time_s=job.duration_s, stop_on_lock=False)
+    stage_cfg = replace(job.stage, plant=plant)
+    if job.noise_nm:
+        stage_cfg = replace(stage_cfg, plant=replace(plant, height_noise_nm=job.noise_nm))
+    if stage_cfg.kind == "can" and stage_cfg.embedded_node is False and plant.drifts:
+        log.warning(
+            "track: the external node carries its own drift (stage-sim --drift-nm-s); "
+            "--drift-nm-s here only sets the expected drift for Vmax"
+        )
+    config = {
+        "job": _jsonable(asdict(job)),
+        "rules": asdict(rules),
+        "gains_design": gains_info,
+        "proposition1": {"drift_speed_nm_s": vt, "vmax_nm_s": vmax, "speed_nm_s": speed},
+    }
+    sample_info = (
+        sample_record(topo)
+        if topo is not None
+        else {"source": "carried by the external stage node"}
+    )
+    with open_stage(
+        stage_cfg, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=job.start_nm
+    ) as stage:
+        instrument = {
+            **stage.describe(),
+            "transport": "in-process" if stage_cfg.kind == "direct" else stage_cfg.interface,
+            "stage_config": json.dumps(_jsonable(asdict(stage_cfg))),
+        }
+        writer = ScanWriter(
+            Path(job.out),
+            config=config,
+            instrument=instrument,
+            sample=sample_info,
+            controller={
+                "law": "track",
+                **{k: v for k, v in cfg.controller.to_dict().items() if not isinstance(v, dict)},
+                **{f"gain_{k}": v for k, v in asdict(cfg.controller.gains).items()},
+                "vmax_nm_s": vmax,
+                "planner": json.dumps(planner.describe()),
+            },
+            overwrite=job.overwrite,
+        )
+        sinks: list[Sink] = [TrackRecordSink(writer, planner)]
+        memory = MemorySink() if keep_rows else None
+        if memory is not None:
+            sinks.append(memory)
+        res = run_scan(planner, stage, rules, step_nm=speed * job.dt_s, sinks=tuple(sinks))
+    return TrackResult(scan=res, track=planner.summary(), vmax_nm_s=vmax, out=job.out), memory
