@@ -14,6 +14,17 @@ the HeightReadback that echo *that* counter.  On the way it
   :class:`~spm_scan.errors.InstrumentError` on a CAN error frame or a failing bus, and
   :class:`~spm_scan.errors.ProtocolError` on a malformed frame or an unencodable set-point.
 
+Fault handling (README, "Bus faults"): a step whose read-backs do not arrive within
+``retry_s`` resends the *same* set-point with the *same* counter, up to ``retries`` times
+within ``timeout_s`` (a lock-step node answers a repeated counter with its previous
+read-backs, so the plant never advances twice); malformed (wrong DLC) and out-of-range
+read-backs (:func:`instruments.protocol.invalid_value`) are counted and treated as lost; a
+node refusing a corrupted set-point is answered by a resend; error frames are counted and
+fault the stage after ``error_frame_budget`` of them without a completed step; a bus-off
+error frame extends the step's deadline by ``bus_off_recovery_s`` and faults the stage if
+the bus does not recover; a node that restarted (boot-up Status) or left the enabled state
+faults the stage at once: its plant lost its state, the scan cannot continue.
+
 It never waits without a deadline.  Optionally every frame sent and received is written to a
 python-can log file (``.asc``, ``.blf``, ``.log``, ... chosen by suffix).
 
@@ -35,10 +46,12 @@ from typing import Any, NoReturn
 import can
 
 from instruments import protocol as proto
+from instruments.faults import CAN_ERR_BUSOFF
 from instruments.protocol import (
     Command,
     CommandCode,
     Fault,
+    FaultCode,
     FaultSource,
     HeightReadback,
     Mode,
@@ -53,6 +66,7 @@ from spm_scan.errors import (
     InstrumentError,
     InstrumentFault,
     InstrumentTimeout,
+    ProtocolError,
     SpmScanError,
     check_positive,
 )
@@ -162,8 +176,13 @@ class CanStage:
     answered by a Fault frame, raised here as :class:`InstrumentFault`.
 
     Statistics (:attr:`stats`, also in :meth:`describe`): ``stale``, ``duplicate``, ``lost``
-    as above, ``faults``, ``error_frames``, ``heartbeats``/``heartbeats_missed`` (gaps in the
-    Status counter), ``foreign`` (frames of other nodes or kinds).  In real-time mode the node
+    (steps abandoned) as above, ``retries`` (set-points resent), ``recovered`` (steps that
+    completed after a resend: the lost cycles of a scan), ``malformed`` (wrong DLC),
+    ``out_of_range`` (reserved codes), ``refused`` (set-points or commands the node refused
+    as corrupted), ``command_retries``, ``faults``, ``error_frames``, ``bus_off``,
+    ``node_restarts``, ``heartbeats``/``heartbeats_missed`` (gaps in the Status counter),
+    ``stale_status`` (a Status older than the last one), ``foreign`` (frames of other nodes
+    or kinds).  In real-time mode the node
     repeats its read-backs every period until the next set-point arrives, so ``duplicate``
     grows there by design; in lock-step mode any nonzero stale/duplicate count is a transport
     anomaly.
@@ -177,7 +196,17 @@ class CanStage:
     dt_s : float
         Control period of the node, s (instrument time = node tick * dt_s).
     timeout_s : float
-        Deadline of one step / one command handshake, s.
+        Deadline of one step / one command handshake, s (resends included).
+    retries : int
+        Resends of a set-point (or command) whose answer is missing, >= 0.
+    retry_s : float or None
+        Wait for an answer before resending, s; None: ``timeout_s / (retries + 1)``.
+    error_frame_budget : int
+        CAN error frames tolerated without a completed step in between, >= 0; one more
+        raises :class:`InstrumentError`.
+    bus_off_recovery_s : float
+        After a bus-off error frame, how long the step keeps resending before
+        :class:`InstrumentFault`, s.
     can_log : str, Path or None
         python-can log file for every frame sent and received (suffix picks the format:
         ``.asc``, ``.blf``, ``.log``, ...); closed by :meth:`park` / :meth:`close`.
@@ -192,6 +221,10 @@ class CanStage:
         node_id: int = 1,
         dt_s: float,
         timeout_s: float = 0.5,
+        retries: int = 3,
+        retry_s: float | None = None,
+        error_frame_budget: int = 8,
+        bus_off_recovery_s: float = 1.0,
         can_log: str | Path | None = None,
         owns_bus: bool = False,
     ) -> None:
@@ -202,6 +235,20 @@ class CanStage:
         self._node_id = node_id
         self._dt_s = check_positive("dt_s", dt_s)
         self._timeout_s = check_positive("timeout_s", timeout_s)
+        for name, value in (("retries", retries), ("error_frame_budget", error_frame_budget)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name}: expected an int >= 0, got {value!r}")
+        self._retries = retries
+        self._retry_s = (
+            check_positive("retry_s", retry_s)
+            if retry_s is not None
+            else self._timeout_s / (retries + 1)
+        )
+        self._error_budget = error_frame_budget
+        self._error_run = 0  # error frames since the last completed step
+        self._bus_off_s = check_positive("bus_off_recovery_s", bus_off_recovery_s)
+        self._restart_seen: str | None = None
+        self._enabled = False  # enable() succeeded and no park/disable since
         self._owns_bus = owns_bus
         ids = self._protocol.ids
         self._id_setpoint = ids[SetPoint]
@@ -225,10 +272,19 @@ class CanStage:
             "stale": 0,
             "duplicate": 0,
             "lost": 0,
+            "retries": 0,
+            "recovered": 0,
+            "malformed": 0,
+            "out_of_range": 0,
+            "refused": 0,
+            "command_retries": 0,
             "faults": 0,
             "error_frames": 0,
+            "bus_off": 0,
+            "node_restarts": 0,
             "heartbeats": 0,
             "heartbeats_missed": 0,
+            "stale_status": 0,
             "foreign": 0,
         }
         self._can_log = Path(can_log) if can_log is not None else None
@@ -303,25 +359,47 @@ class CanStage:
             A CAN error frame was received, or the bus failed.
         """
         c = (self._counter + 1) & 0xFF
-        data = proto.encode_payload(SetPoint(x_set_nm, y_set_nm, c))
+        sp = SetPoint(x_set_nm, y_set_nm, c)
+        data = proto.encode_payload(sp)
+        bad = proto.invalid_value(sp)
+        if bad is not None:
+            raise ProtocolError(f"node {self._node_id}: set-point not sent: {bad}")
         self._counter = c
-        self._send(proto.make_message(self._id_setpoint, data, timestamp=time.time()))
-        self.stats["setpoints"] += 1
-        t0 = time.monotonic()
+        out = proto.make_message(self._id_setpoint, data, timestamp=time.time())
+        self._send(out)
+        stats = self.stats
+        stats["setpoints"] += 1
+        retries0 = stats["retries"]
+        monotonic = time.monotonic
+        t0 = monotonic()
         deadline = t0 + self._timeout_s
+        retry_s = self._retry_s
+        attempt_end = min(t0 + retry_s, deadline)
+        resends = 0
+        bus_off_until = -math.inf
         pos: PositionReadback | None = None
         hgt: HeightReadback | None = None
+        bad_seen: str | None = None  # the last malformed / out-of-range read-back
         recv = self._bus.recv
         writer = self._writer
-        stats = self.stats
         done = self._done
         id_pos, id_hgt = self._id_position, self._id_height
         while pos is None or hgt is None:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                self._lost(c, t0, pos, hgt)
+            now = monotonic()
+            if now >= attempt_end:
+                in_bus_off = now < bus_off_until
+                if now >= deadline or (resends >= self._retries and not in_bus_off):
+                    self._lost(c, t0, pos, hgt, bad_seen, bus_off=bus_off_until > t0)
+                # same set-point, same counter: a lock-step node answers it again from memory
+                if not in_bus_off:
+                    resends += 1
+                stats["retries"] += 1
+                out.timestamp = time.time()
+                self._send(out)
+                attempt_end = min(now + retry_s, deadline)
+                continue
             try:
-                msg = recv(remaining)
+                msg = recv(attempt_end - now)
             except (can.CanError, OSError, ValueError) as exc:
                 raise InstrumentError(
                     f"node {self._node_id}: bus receive failed waiting for set-point {c}: {exc}"
@@ -332,43 +410,65 @@ class CanStage:
                 self._log_frame(msg)
             aid = msg.arbitration_id
             if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
-                self._odd_frame(msg, f"waiting for set-point {c}")
+                if self._odd_frame(msg, f"waiting for set-point {c}"):
+                    bus_off_until = monotonic() + self._bus_off_s
+                    deadline = max(deadline, bus_off_until)
                 continue
-            if aid == id_pos:
-                p = proto.decode_payload(PositionReadback, msg.data)
-                if p.counter == c:
-                    if pos is None:
-                        pos = p
+            if aid == id_pos or aid == id_hgt:
+                try:
+                    r: PositionReadback | HeightReadback = (
+                        proto.decode_payload(PositionReadback, msg.data)
+                        if aid == id_pos
+                        else proto.decode_payload(HeightReadback, msg.data)
+                    )
+                except ProtocolError as exc:  # wrong DLC: as good as lost
+                    stats["malformed"] += 1
+                    bad_seen = str(exc)
+                    continue
+                if r.counter == c:
+                    problem = proto.invalid_value(r)
+                    if problem is not None:  # out of range: as good as lost
+                        stats["out_of_range"] += 1
+                        bad_seen = problem
+                    elif aid == id_pos:
+                        if pos is None:
+                            pos = r  # type: ignore[assignment]
+                        else:
+                            stats["duplicate"] += 1
+                    elif hgt is None:
+                        hgt = r  # type: ignore[assignment]
                     else:
                         stats["duplicate"] += 1
-                elif p.counter == done:
-                    stats["duplicate"] += 1
-                else:
-                    stats["stale"] += 1
-            elif aid == id_hgt:
-                h = proto.decode_payload(HeightReadback, msg.data)
-                if h.counter == c:
-                    if hgt is None:
-                        hgt = h
-                    else:
-                        stats["duplicate"] += 1
-                elif h.counter == done:
+                elif r.counter == done:
                     stats["duplicate"] += 1
                 else:
                     stats["stale"] += 1
             elif aid == self._id_status:
-                self._on_status(proto.decode_payload(Status, msg.data))
+                st = self._status_frame(msg)
+                if st is not None and self._enabled and (st.state != State.ENABLED or st.parked):
+                    self._node_lost_state(st, f"at set-point counter {c}")
             elif aid == self._id_fault:
-                f = proto.decode_payload(Fault, msg.data)
+                f = self._fault_frame(msg)
+                if f is None:
+                    continue
                 if f.source == FaultSource.SETPOINT and f.ref_counter != c:
                     stats["stale"] += 1
                     log.debug("node %d: stale %s", self._node_id, f.describe())
+                elif f.source == FaultSource.SETPOINT and f.code == FaultCode.BAD_FRAME:
+                    stats["refused"] += 1  # the set-point arrived corrupted: resend now
+                    attempt_end = monotonic()
                 elif f.source == FaultSource.COMMAND:
                     log.info("node %d: %s (while stepping)", self._node_id, f.describe())
                 else:
-                    self._raise_fault(f, f"at set-point counter {c}")
+                    hint = ""
+                    if f.code == FaultCode.NOT_ENABLED:
+                        hint = "; " + (self._restart_seen or "the node left the enabled state")
+                    self._raise_fault(f, f"at set-point counter {c}{hint}")
             else:
                 stats["foreign"] += 1
+        if stats["retries"] != retries0:
+            stats["recovered"] += 1  # a lost cycle, made good by resending
+        self._error_run = 0
         self._done = c
         stats["readings"] += 1
         raw = hgt.tick
@@ -391,13 +491,16 @@ class CanStage:
         if self._parked:
             return
         self._parked = True
+        self._enabled = False
         try:
             self._send_command(CommandCode.PARK)
-            k = self._send_command(CommandCode.DISABLE)
+            k, msg = self._send_command(CommandCode.DISABLE)
             if self._silent:  # a node that missed a deadline gets no second one to wait for
-                log.info("node %d: park sent to a silent node; not waiting for its answer", self._node_id)
+                log.info(
+                    "node %d: park sent to a silent node; not waiting for its answer", self._node_id
+                )
                 return
-            st = self._await_ack(k, CommandCode.DISABLE)
+            st = self._await_ack(k, CommandCode.DISABLE, msg)
             log.info("node %d: parked (%s)", self._node_id, st.as_dict())
         except Exception as exc:  # the safe-state path never raises (see docstring)
             log.warning("node %d: park incomplete: %s", self._node_id, exc)
@@ -416,6 +519,10 @@ class CanStage:
             "node_id": self._node_id,
             "dt_s": self._dt_s,
             "timeout_s": self._timeout_s,
+            "retries": self._retries,
+            "retry_s": self._retry_s,
+            "error_frame_budget": self._error_budget,
+            "bus_off_recovery_s": self._bus_off_s,
             "protocol": {
                 "dbc": proto.DBC_NAME,
                 "version": proto.DATABASE.version,
@@ -466,12 +573,15 @@ class CanStage:
             raise InstrumentFault(f"node {self._node_id}: not enabled; status {st.as_dict()}")
         self._parked = False
         self._silent = False
+        self._restart_seen = None
+        self._enabled = True
         self._tick = st.tick
         log.info("node %d: enabled (%s)", self._node_id, st.as_dict())
         return st
 
     def disable(self) -> Status:
         """Disable the node's outputs (Command disable); returns its Status."""
+        self._enabled = False
         return self._command(CommandCode.DISABLE)
 
     def reset(self) -> Status:
@@ -503,47 +613,78 @@ class CanStage:
         self.close()
 
     def _command(self, code: CommandCode, mode: Mode = Mode.LOCKSTEP) -> Status:
-        return self._await_ack(self._send_command(code, mode), code)
+        k, msg = self._send_command(code, mode)
+        return self._await_ack(k, code, msg)
 
-    def _send_command(self, code: CommandCode, mode: Mode = Mode.LOCKSTEP) -> int:
+    def _send_command(
+        self, code: CommandCode, mode: Mode = Mode.LOCKSTEP
+    ) -> tuple[int, can.Message]:
         k = (self._cmd_counter + 1) & 0xFF
         self._cmd_counter = k
         msg = self._protocol.message(Command(int(code), int(mode), k), timestamp=time.time())
         self._send(msg)
-        return k
+        return k, msg
 
-    def _await_ack(self, k: int, code: CommandCode) -> Status:
-        """The Status answering command counter ``k``; raise on a fault or after timeout_s."""
+    def _await_ack(self, k: int, code: CommandCode, msg: can.Message | None = None) -> Status:
+        """The Status answering command counter ``k``; raise on a fault or after timeout_s.
+
+        With ``msg`` (the command frame) a missing answer is resent, same counter, every
+        ``retry_s`` up to ``retries`` times (commands are idempotent on the node).
+        """
         t0 = time.monotonic()
         deadline = t0 + self._timeout_s
+        attempt_end = min(t0 + self._retry_s, deadline) if msg is not None else deadline
+        resends = 0
+        what = f"answering command {code.name.lower()}"
         while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                raise InstrumentTimeout(
-                    f"node {self._node_id}: no Status answering command {code.name.lower()} "
-                    f"(command counter {k}) within {self._timeout_s:g} s "
-                    f"(waited {time.monotonic() - t0:.3f} s) on "
-                    f"{getattr(self._bus, 'channel_info', self._bus)}"
-                )
-            msg = self._recv(remaining)
-            if msg is None:
+            now = time.monotonic()
+            if now >= attempt_end:
+                if now >= deadline or msg is None or resends >= self._retries:
+                    raise InstrumentTimeout(
+                        f"node {self._node_id}: no Status answering command {code.name.lower()} "
+                        f"(command counter {k}) within {self._timeout_s:g} s "
+                        f"(waited {now - t0:.3f} s, {resends} resends) on "
+                        f"{getattr(self._bus, 'channel_info', self._bus)}"
+                    )
+                resends += 1
+                self.stats["command_retries"] += 1
+                self._send(msg)
+                attempt_end = min(now + self._retry_s, deadline)
                 continue
-            if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
-                self._odd_frame(msg, f"waiting for the answer to command {code.name.lower()}")
+            frame = self._recv(attempt_end - now)
+            if frame is None:
                 continue
-            aid = msg.arbitration_id
+            if frame.is_error_frame or frame.is_extended_id or frame.is_remote_frame:
+                if self._odd_frame(frame, f"waiting for the answer to command {code.name.lower()}"):
+                    deadline = max(deadline, time.monotonic() + self._bus_off_s)
+                continue
+            aid = frame.arbitration_id
             if aid == self._id_status:
-                st = proto.decode_payload(Status, msg.data)
-                self._on_status(st)
-                if st.ack and st.cmd_counter == k:
+                st = self._status_frame(frame)
+                if st is not None and st.ack and st.cmd_counter == k:
+                    self._error_run = 0
                     return st
             elif aid == self._id_fault:
-                f = proto.decode_payload(Fault, msg.data)
-                if (f.source == FaultSource.COMMAND and f.ref_counter == k) or (
+                f = self._fault_frame(frame)
+                if f is None:
+                    continue
+                if (
+                    f.source == FaultSource.COMMAND
+                    and f.ref_counter == k
+                    and f.code
+                    in (
+                        FaultCode.BAD_FRAME,
+                        FaultCode.BAD_COMMAND,
+                    )
+                ):
+                    self.stats["refused"] += 1  # the command arrived corrupted: resend now
+                    attempt_end = time.monotonic()
+                elif (f.source == FaultSource.COMMAND and f.ref_counter == k) or (
                     f.source == FaultSource.NODE
                 ):
-                    self._raise_fault(f, f"answering command {code.name.lower()}")
-                log.debug("node %d: ignored %s", self._node_id, f.describe())
+                    self._raise_fault(f, what)
+                else:
+                    log.debug("node %d: ignored %s", self._node_id, f.describe())
             elif aid in (self._id_position, self._id_height):
                 self.stats["stale"] += 1
             else:
@@ -558,50 +699,135 @@ class CanStage:
             if msg.arbitration_id == self._id_status and not (
                 msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame
             ):
-                self._on_status(proto.decode_payload(Status, msg.data))
+                self._status_frame(msg)
 
     # ----------------------------------------------------------------------------------
     # frames
     # ----------------------------------------------------------------------------------
-    def _on_status(self, st: Status) -> None:
+    def _status_frame(self, msg: can.Message) -> Status | None:
+        """Decode and track a Status; None when malformed, out of range or older than the last."""
+        try:
+            st = proto.decode_payload(Status, msg.data)
+        except ProtocolError as exc:
+            self.stats["malformed"] += 1
+            log.debug("node %d: %s", self._node_id, exc)
+            return None
+        problem = proto.invalid_value(st)
+        if problem is not None:
+            self.stats["out_of_range"] += 1
+            log.debug("node %d: %s", self._node_id, problem)
+            return None
         last = self.last_status
-        if last is not None:
-            gap = (st.counter - last.counter - 1) & 0xFF
-            if gap and gap < 128:
-                self.stats["heartbeats_missed"] += gap
+        if st.counter == 0 and st.tick == 0 and last is not None:
+            # the boot-up Status of a restarted node: its plant and counters are gone
+            self.stats["node_restarts"] += 1
+            self._restart_seen = (
+                f"the node restarted (boot-up Status after tick {last.tick}): its plant lost "
+                "its state"
+            )
+            log.warning("node %d: %s", self._node_id, self._restart_seen)
+        elif last is not None:
+            gap = (st.counter - last.counter) & 0xFF
+            if gap == 0 or gap >= 128 or st.tick < last.tick:
+                self.stats["stale_status"] += 1  # duplicated or overtaken: keep the newer one
+                return None
+            if gap > 1:
+                self.stats["heartbeats_missed"] += gap - 1
         self.last_status = st
         self._last_status_t = time.monotonic()
         self.stats["heartbeats"] += 1
+        return st
+
+    def _fault_frame(self, msg: can.Message) -> Fault | None:
+        """Decode a Fault frame; None (counted) when malformed."""
+        try:
+            return proto.decode_payload(Fault, msg.data)
+        except ProtocolError as exc:
+            self.stats["malformed"] += 1
+            log.debug("node %d: %s", self._node_id, exc)
+            return None
+
+    def _node_lost_state(self, st: Status, when: str) -> NoReturn:
+        self.stats["faults"] += 1
+        self._enabled = False
+        self._silent = True  # do not wait for a node that forgot us
+        why = self._restart_seen or "the node left the enabled state"
+        raise InstrumentFault(
+            f"node {self._node_id}: {why} {when} (status {st.as_dict()}); stopping safely"
+        )
 
     def _raise_fault(self, f: Fault, when: str) -> NoReturn:
         self.stats["faults"] += 1
+        if f.latched:
+            self._enabled = False
         err = InstrumentFault(f"node {self._node_id}: {f.describe()} {when}")
         err.fault = f  # type: ignore[attr-defined]
         err.code = f.code  # type: ignore[attr-defined]
         err.detail = f.detail  # type: ignore[attr-defined]
         raise err
 
-    def _odd_frame(self, msg: can.Message, when: str) -> None:
-        if msg.is_error_frame:
-            self.stats["error_frames"] += 1
-            raise InstrumentError(
-                f"node {self._node_id}: CAN error frame on "
-                f"{getattr(self._bus, 'channel_info', self._bus)} {when}: {msg}"
+    def _odd_frame(self, msg: can.Message, when: str) -> bool:
+        """Count an error, extended or remote frame; True for a bus-off error frame.
+
+        Raises
+        ------
+        InstrumentError
+            More than ``error_frame_budget`` error frames without a completed step.
+        """
+        if not msg.is_error_frame:
+            self.stats["foreign"] += 1  # extended or remote frames are not ours
+            return False
+        self.stats["error_frames"] += 1
+        self._error_run += 1
+        where = getattr(self._bus, "channel_info", self._bus)
+        if msg.arbitration_id & CAN_ERR_BUSOFF:
+            self.stats["bus_off"] += 1
+            log.warning(
+                "node %d: bus-off reported on %s %s; recovering", self._node_id, where, when
             )
-        self.stats["foreign"] += 1  # extended or remote frames are not ours
+            return True
+        if self._error_run > self._error_budget:
+            raise InstrumentError(
+                f"node {self._node_id}: {self._error_run} CAN error frames on {where} without a "
+                f"completed step (budget {self._error_budget}) {when}; last error class "
+                f"0x{msg.arbitration_id:08X}"
+            )
+        log.info("node %d: CAN error frame on %s %s", self._node_id, where, when)
+        return False
 
     def _lost(
-        self, c: int, t0: float, pos: PositionReadback | None, hgt: HeightReadback | None
+        self,
+        c: int,
+        t0: float,
+        pos: PositionReadback | None,
+        hgt: HeightReadback | None,
+        bad: str | None = None,
+        *,
+        bus_off: bool = False,
     ) -> NoReturn:
         self.stats["lost"] += 1
         self._silent = True
         missing = [n for n, v in (("PositionReadback", pos), ("HeightReadback", hgt)) if v is None]
         hb = self.heartbeat_age_s
         hb_txt = f"last heartbeat {hb:.3f} s ago" if hb is not None else "no heartbeat seen"
+        waited = time.monotonic() - t0
+        where = getattr(self._bus, "channel_info", self._bus)
+        if bus_off:
+            raise InstrumentFault(
+                f"node {self._node_id}: bus-off on {where}: no recovery within "
+                f"{self._bus_off_s:g} s (set-point counter {c}, waited {waited:.3f} s); "
+                "stopping safely"
+            )
+        if bad is not None:
+            raise ProtocolError(
+                f"node {self._node_id}: no valid {' and '.join(missing)} for set-point counter "
+                f"{c} within {self._timeout_s:g} s and {self._retries} resends; last bad frame: "
+                f"{bad}"
+            )
         raise InstrumentTimeout(
             f"node {self._node_id}: no {' and '.join(missing)} for set-point counter {c} "
-            f"within {self._timeout_s:g} s (waited {time.monotonic() - t0:.3f} s; {hb_txt}) on "
-            f"{getattr(self._bus, 'channel_info', self._bus)}"
+            f"within {self._timeout_s:g} s and {self._retries} resends (waited {waited:.3f} s; "
+            f"{hb_txt}) on {where}"
         )
 
     def _send(self, msg: can.Message) -> None:

@@ -18,11 +18,19 @@ Behaviour (frames in :mod:`instruments.protocol`):
 - a SetPoint while disabled, parked or faulted is answered by a Fault frame, never a
   read-back; Command park holds the stage (set-points refused until the next enable);
 - every command is answered at once by a Status (``ack=1``); a Status heartbeat goes out
-  every ``heartbeat_s``.
+  every ``heartbeat_s``;
+- lock-step: a SetPoint repeating the counter of the one just executed (the driver resends
+  when a read-back was lost) is answered by the *same* read-backs again; the plant does not
+  advance twice for one counter;
+- optional :class:`~instruments.faults.BusFaults` act on everything the node transmits
+  (drops, duplicates, reordering, delays, corrupted payloads, error frames, bus-off,
+  silence, a restart: state, plant, noise and counters reset, announced by a boot-up Status
+  with counter 0 and tick 0).
 """
 
 from __future__ import annotations
 
+import heapq
 import logging
 import signal
 import threading
@@ -36,6 +44,7 @@ import numpy as np
 
 from instruments import protocol as proto
 from instruments.direct import NoiseStream
+from instruments.faults import BusFaults, Emission, FaultInjector
 from instruments.protocol import (
     Command,
     CommandCode,
@@ -106,6 +115,8 @@ class SimulatedStageNode:
         Initial stage position, nm.
     heartbeat_s : float
         Period of the Status heartbeat, s.
+    faults : BusFaults or None
+        Faults applied to every frame the node transmits (None: a healthy node).
     """
 
     def __init__(
@@ -120,6 +131,7 @@ class SimulatedStageNode:
         mode: str | Mode = "lockstep",
         start_nm: tuple[float, float] = (0.0, 0.0),
         heartbeat_s: float = 0.1,
+        faults: BusFaults | None = None,
     ) -> None:
         self._bus = bus
         self.surface = surface
@@ -162,6 +174,14 @@ class SimulatedStageNode:
         self._target = self.start_nm  # real-time: the set-point being held
         self._target_counter: int | None = None
         self._pending: list[tuple[int, int, bool]] = []  # injected faults
+        if faults is not None and not isinstance(faults, BusFaults):
+            raise ConfigError(f"faults: expected a BusFaults or None, got {faults!r}")
+        self.faults = faults
+        #: the fault injector on the transmit side (None without faults)
+        self.injector = FaultInjector(faults) if faults is not None and faults.active else None
+        self._outq: list[tuple[float, int, Emission]] = []  # delayed frames (due, seq, frame)
+        self._outseq = 0
+        self._last_reply: tuple[int, bytes, bytes] | None = None  # lock-step: counter, payloads
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         ids = self.protocol.ids
@@ -181,6 +201,8 @@ class SimulatedStageNode:
             "error_frames": 0,
             "overruns": 0,
             "send_errors": 0,
+            "replies_repeated": 0,
+            "restarts": 0,
         }
 
     # ----------------------------------------------------------------------------------
@@ -272,6 +294,8 @@ class SimulatedStageNode:
             "surface": self.surface.description,
             "frame_ids": self.protocol.id_table(),
             "stats": dict(self.stats),
+            "faults": self.faults.to_dict() if self.faults is not None else None,
+            "faults_injected": dict(self.injector.stats) if self.injector is not None else None,
         }
 
     # ----------------------------------------------------------------------------------
@@ -291,8 +315,17 @@ class SimulatedStageNode:
             dt,
             getattr(self._bus, "channel_info", self._bus),
         )
+        inj = self.injector
+        outq = self._outq
         while not self._stop.is_set():
             now = monotonic()
+            if inj is not None and inj.restart_pending:
+                inj.take_restart()
+                self._restart()
+                next_hb = now + hb
+                next_tick = None
+            if outq:
+                self._flush_due(now)
             if self._pending:
                 self._apply_injected()
             if now >= next_hb:
@@ -311,6 +344,8 @@ class SimulatedStageNode:
                 wake = min(wake, next_tick)
             else:
                 next_tick = None
+            if outq:
+                wake = min(wake, outq[0][0])
             timeout = min(max(wake - monotonic(), 0.0), POLL_S)
             try:
                 msg = recv(timeout)
@@ -335,6 +370,11 @@ class SimulatedStageNode:
             except ProtocolError as exc:
                 log.warning("node %d: %s", self.node_id, exc)
                 self._fault(FaultCode.BAD_FRAME, FaultSource.SETPOINT, 0, len(msg.data))
+                return
+            bad = proto.invalid_value(sp)
+            if bad is not None:  # refused, not executed: the driver resends
+                log.warning("node %d: %s", self.node_id, bad)
+                self._fault(FaultCode.BAD_FRAME, FaultSource.SETPOINT, sp.counter, len(msg.data))
                 return
             self._on_setpoint(sp)
         elif aid == self._id_command:
@@ -367,6 +407,13 @@ class SimulatedStageNode:
         if self.mode is Mode.REALTIME:
             self._target = (sp.x_set_nm, sp.y_set_nm)
             self._target_counter = sp.counter
+            return
+        last = self._last_reply
+        if last is not None and last[0] == sp.counter:
+            # the driver resent: a read-back was lost; answer again, never advance twice
+            self.stats["replies_repeated"] += 1
+            self._send(self._id_position, last[1])
+            self._send(self._id_height, last[2])
             return
         if self._advance(sp.x_set_nm, sp.y_set_nm):
             self._publish(sp.counter)
@@ -418,6 +465,7 @@ class SimulatedStageNode:
             log.error("node %d: read-back does not fit the protocol: %s", self.node_id, exc)
             self._fault(FaultCode.READBACK_RANGE, FaultSource.NODE, counter, 0, latch=True)
             return
+        self._last_reply = (counter, pos, hgt)
         self._send(self._id_position, pos)
         self._send(self._id_height, hgt)
         self.stats["readbacks"] += 1
@@ -438,6 +486,7 @@ class SimulatedStageNode:
                 self.state = State.ENABLED
                 self.parked = False
                 self._target_counter = None
+                self._last_reply = None
         elif code == CommandCode.DISABLE:
             if self.state is State.ENABLED:
                 self.state = State.DISABLED
@@ -493,9 +542,52 @@ class SimulatedStageNode:
             code, detail, latch = self._pending.pop(0)
             self._fault(code, FaultSource.NODE, 0, detail, latch=latch)
 
+    def _restart(self) -> None:
+        """Power-cycle: state, plant, noise and counters as at construction; boot-up Status."""
+        log.warning("node %d: restarting (injected) after %d periods", self.node_id, self.tick)
+        self.stats["restarts"] += 1
+        self.state = State.DISABLED
+        self.parked = False
+        self.fault_code = 0
+        self.tick = 0
+        self.params, self.plant_state = plant_arrays(self.config, self._dt_s, *self.start_nm)
+        self.noise = NoiseStream(self.seed)
+        self._on = True
+        self._hb_counter = 0
+        self._cmd_counter = 0
+        self._target = self.start_nm
+        self._target_counter = None
+        self._last_reply = None
+        self._send_status(ack=False)  # counter 0, tick 0: the boot-up Status
+
     def _send(self, arbitration_id: int, data: bytes) -> None:
+        inj = self.injector
+        if inj is None:
+            self._put(arbitration_id, data, False)
+            return
+        now = time.monotonic()
+        for e in inj.process(arbitration_id, data, now):
+            if e.due_s <= now:
+                self._put(e.arbitration_id, e.data, e.error)
+            else:
+                self._outseq += 1
+                heapq.heappush(self._outq, (e.due_s, self._outseq, e))
+
+    def _flush_due(self, now: float) -> None:
+        outq = self._outq
+        while outq and outq[0][0] <= now:
+            e = heapq.heappop(outq)[2]
+            self._put(e.arbitration_id, e.data, e.error)
+
+    def _put(self, arbitration_id: int, data: bytes, error: bool) -> None:
+        if error:
+            msg = can.Message(
+                arbitration_id=arbitration_id, is_error_frame=True, is_extended_id=True, dlc=0
+            )
+        else:
+            msg = proto.make_message(arbitration_id, data)
         try:
-            self._bus.send(proto.make_message(arbitration_id, data))
+            self._bus.send(msg)
         except (can.CanError, OSError, ValueError) as exc:
             self.stats["send_errors"] += 1
             log.warning(

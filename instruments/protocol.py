@@ -70,9 +70,11 @@ __all__ = [
     "SetPoint",
     "State",
     "Status",
+    "corrupt_range",
     "decode_payload",
     "encode_payload",
     "frame_id",
+    "invalid_value",
     "make_message",
     "next_counter",
     "quantise_nm",
@@ -383,6 +385,13 @@ for _name, _cls in FRAME_TYPES.items():
 del _name, _cls, _msg
 
 
+_BY_BASE: dict[int, type] = {base: cls for cls, base in BASE_IDS.items()}
+_FIRST_SIGNAL: dict[type, Signal] = {
+    cls: min(DATABASE.get_message_by_name(name).signals, key=lambda s: s.start)
+    for name, cls in FRAME_TYPES.items()
+}
+
+
 def encode_payload(frame: Frame) -> bytes:
     """Payload bytes of a frame (generated codec; bit-identical to :func:`reference_encode`).
 
@@ -486,6 +495,66 @@ def make_message(arbitration_id: int, data: bytes, *, timestamp: float = 0.0) ->
     )
     msg.data = bytes(data)  # type: ignore[assignment]  # bytes on purpose, see above
     return msg
+
+
+#: the most negative position code: reserved as "invalid / sensor saturated", never a value
+POSITION_INVALID_NM = POSITION_RANGE_NM[0]
+#: the most negative height code: reserved likewise
+HEIGHT_INVALID_NM = HEIGHT_RANGE_NM[0]
+_STATES = frozenset(int(s) for s in State)
+
+
+def invalid_value(frame: Frame) -> str | None:
+    """Why a decoded frame carries a value no healthy node or controller sends; None if none.
+
+    The codec accepts every bit pattern (every raw value lies inside its DBC range), so the
+    *meaning* is checked here, in one place: positions and heights at their reserved most
+    negative code (``POSITION_INVALID_NM``, ``HEIGHT_INVALID_NM``: a saturated or corrupted
+    reading, far outside any scanner's travel), a height that is not 0 while ``on_sample`` is
+    0 (the DBC's rule), and a Status whose state is not a :class:`State`.
+
+    Parameters
+    ----------
+    frame : Frame
+        A decoded frame.
+
+    Returns
+    -------
+    str or None
+        A one-line reason naming the message and the signal, or None for a valid frame.
+    """
+    if isinstance(frame, PositionReadback | SetPoint):
+        for name, v in zip(frame._fields[:2], frame[:2], strict=True):
+            if v <= POSITION_INVALID_NM:
+                return f"{_NAMES[type(frame)]}.{name}: reserved invalid code {v!r} nm"
+    elif isinstance(frame, HeightReadback):
+        if frame.z_nm <= HEIGHT_INVALID_NM:
+            return f"HeightReadback.z_nm: reserved invalid code {frame.z_nm!r} nm"
+        if not frame.on_sample and frame.z_nm != 0.0:
+            return f"HeightReadback.z_nm: {frame.z_nm!r} nm while on_sample is 0 (must be 0)"
+    elif isinstance(frame, Status) and frame.state not in _STATES:
+        return f"Status.state: {frame.state} is not a node state"
+    return None
+
+
+def corrupt_range(arbitration_id: int, data: bytes) -> bytes:
+    """``data`` with its first signal set to the field's reserved extreme code (fault injection).
+
+    Signed first signals (positions, heights) get their most negative code, unsigned ones
+    (state, code, command) their largest; the frame type is found from the id's DBC base
+    (``id & ~0x7F``).  Unknown ids get their first byte set to 0xFF.
+    """
+    if not data:
+        return data
+    cls = _BY_BASE.get(arbitration_id & ~0x7F)
+    if cls is None:
+        return b"\xff" + bytes(data[1:])
+    sig = _FIRST_SIGNAL[cls]
+    mask = (1 << sig.length) - 1
+    code = 1 << (sig.length - 1) if sig.is_signed else mask
+    v = int.from_bytes(data, "little")
+    v = (v & ~(mask << sig.start)) | (code << sig.start)
+    return (v & ((1 << (8 * len(data))) - 1)).to_bytes(len(data), "little")
 
 
 def check_node_id(node_id: int) -> int:

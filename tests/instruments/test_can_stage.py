@@ -290,14 +290,17 @@ def test_timeout_then_late_frames_are_stale(make_rig) -> None:
     with pytest.raises(InstrumentTimeout):
         rig.stage.step(1.0, 1.0)  # counter 2 lost
     # late answers for counter 2: two injected, then the node's own when it comes back (its
-    # receive queue still holds set-point 2), then the answer to counter 3
+    # receive queue still holds set-point 2, sent once and resent 3 times: executed once,
+    # answered 4 times), then the answer to counter 3
     rig.inject(PositionReadback(1.0, 1.0, 2))
     rig.inject(HeightReadback(1.0, 2, 1, 2))
     rig.node.start()
     r = rig.stage.step(2.0, 2.0)
     assert abs(r.x_nm - 2.0) < 0.5
     stats = rig.stage.describe()["stats"]
-    assert stats["stale"] == 4 and stats["lost"] == 1 and stats["duplicate"] == 0
+    assert stats["retries"] == 3 and rig.node.stats["replies_repeated"] == 3
+    assert rig.node.tick == 3  # counters 1, 2, 3: the repeats did not advance the plant
+    assert stats["stale"] == 2 + 2 * 4 and stats["lost"] == 1 and stats["duplicate"] == 0
 
 
 def test_fault_frame_raises_instrument_fault(make_rig) -> None:
@@ -336,23 +339,31 @@ def test_latched_node_fault_needs_reset(make_rig) -> None:
     assert rig.stage.step(1.0, 1.0).on_sample
 
 
-def test_error_frame_raises_instrument_error(make_rig) -> None:
+def test_error_frames_beyond_the_budget_raise_instrument_error(make_rig) -> None:
     rig = make_rig()
     rig.stage.step(0.0, 0.0)
     rig.injector.send(can.Message(is_error_frame=True, arbitration_id=0, dlc=0))
-    with pytest.raises(InstrumentError, match="error frame") as info:
+    rig.stage.step(1.0, 1.0)  # one error frame: counted, within the budget (8)
+    assert rig.stage.describe()["stats"]["error_frames"] == 1
+    for _ in range(9):
+        rig.injector.send(can.Message(is_error_frame=True, arbitration_id=0, dlc=0))
+    with pytest.raises(InstrumentError, match="9 CAN error frames .*budget 8") as info:
         rig.stage.step(1.0, 1.0)
     assert type(info.value) is InstrumentError
-    assert rig.stage.describe()["stats"]["error_frames"] == 1
+    assert rig.stage.describe()["stats"]["error_frames"] == 10
 
 
-def test_malformed_readback_is_a_protocol_error(make_rig) -> None:
-    rig = make_rig()
+def test_malformed_readback_is_counted_and_treated_as_lost(make_rig) -> None:
+    rig = make_rig(timeout_s=0.2)
     rig.stage.step(0.0, 0.0)
     fid = rig.protocol.ids[PositionReadback]
     rig.injector.send(can.Message(arbitration_id=fid, data=b"\x01\x02", is_extended_id=False))
+    rig.stage.step(1.0, 1.0)  # the node's own answer follows: the step completes
+    assert rig.stage.describe()["stats"]["malformed"] == 1
+    rig.node.stop()  # now the malformed frame is the only answer: ProtocolError, not a timeout
+    rig.injector.send(can.Message(arbitration_id=fid, data=b"\x01\x02", is_extended_id=False))
     with pytest.raises(ProtocolError, match="PositionReadback: expected 8 data bytes"):
-        rig.stage.step(1.0, 1.0)
+        rig.stage.step(2.0, 2.0)
 
 
 def test_setpoints_while_disabled_raise_instrument_fault(make_rig) -> None:
