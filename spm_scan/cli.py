@@ -64,6 +64,73 @@ def _count(text: str) -> int:
     return v
 
 
+def _probability(text: str) -> float:
+    v = _finite(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return v
+
+
+def _frames(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return v
+
+
+def _add_fault_args(p: argparse.ArgumentParser, *, who: str, node: bool = True) -> None:
+    """Bus-fault injection flags (instruments.faults.BusFaults); see README "Bus faults"."""
+    g = p.add_argument_group(f"fault injection (every frame {who} sends; default: none)")
+    for flag, what in (
+        ("--drop-p", "probability a frame is lost"),
+        ("--duplicate-p", "probability a frame arrives twice"),
+        ("--reorder-p", "probability a frame is overtaken by the next ones"),
+        ("--corrupt-dlc-p", "probability a frame is truncated (wrong DLC)"),
+        ("--corrupt-range-p", "probability a frame's first signal gets its reserved code"),
+        ("--error-frame-p", "probability a frame is preceded by a CAN error frame"),
+    ):
+        g.add_argument(flag, type=_probability, default=0.0, metavar="P", help=what)
+    g.add_argument("--delay-s", type=_nonnegative, default=0.0, help="added latency, s")
+    g.add_argument("--jitter-s", type=_nonnegative, default=0.0, help="extra uniform latency, s")
+    g.add_argument(
+        "--bus-off-after-frames", type=_frames, metavar="N", help="go bus-off once after N frames"
+    )
+    g.add_argument("--bus-off-s", type=_positive, default=0.1, help="bus-off duration, s")
+    g.add_argument(
+        "--silence-after-frames", type=_frames, metavar="N", help="fall silent after N frames"
+    )
+    if node:
+        g.add_argument(
+            "--restart-after-frames", type=_frames, metavar="N", help="restart after N frames"
+        )
+    g.add_argument("--fault-seed", type=int, default=0, help="seed of the fault generator")
+
+
+def _bus_faults(a: argparse.Namespace) -> Any:
+    """The BusFaults the flags ask for, or None when they ask for none."""
+    from instruments.faults import BusFaults
+
+    faults = BusFaults(
+        drop_p=a.drop_p,
+        duplicate_p=a.duplicate_p,
+        reorder_p=a.reorder_p,
+        delay_s=a.delay_s,
+        jitter_s=a.jitter_s,
+        corrupt_dlc_p=a.corrupt_dlc_p,
+        corrupt_range_p=a.corrupt_range_p,
+        error_frame_p=a.error_frame_p,
+        bus_off_after_frames=a.bus_off_after_frames,
+        bus_off_s=a.bus_off_s,
+        silence_after_frames=a.silence_after_frames,
+        restart_after_frames=getattr(a, "restart_after_frames", None),
+        seed=a.fault_seed,
+    )
+    return faults if faults.active else None
+
+
 def _add_sample_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
     p.add_argument(
         "sample",
@@ -185,11 +252,24 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
         "--can-timeout-s", type=_positive, default=0.5, help="driver deadline per step, s"
     )
     g.add_argument(
+        "--can-retries",
+        type=_frames,
+        default=3,
+        help="resends of a set-point whose read-backs are missing (default 3)",
+    )
+    g.add_argument(
+        "--can-retry-s",
+        type=_positive,
+        default=None,
+        help="wait before a resend, s (default: timeout / (retries + 1))",
+    )
+    g.add_argument(
         "--can-log",
         metavar="FILE",
         help="log all CAN traffic (.blf, .asc, .log: python-can loggers)",
     )
     _add_can_args(p)
+    _add_fault_args(p, who="an embedded stage node (--stage can on virtual)")
 
 
 def _add_region_arg(p: argparse.ArgumentParser) -> None:
@@ -209,7 +289,40 @@ def _plant(a: argparse.Namespace) -> Any:
     from instruments.sim import PlantConfig
 
     plant = PlantConfig.realistic() if a.plant == "realistic" else PlantConfig()
+    if getattr(a, "drift_nm_s", None) is not None:  # track, stage-sim: the sample drifts
+        from instruments.sim import load_drift_profile
+
+        plant = replace(
+            plant,
+            drift_nm_s=(a.drift_nm_s[0], a.drift_nm_s[1]),
+            drift_turn_rad_s=a.drift_turn_rad_s,
+            drift_profile=load_drift_profile(a.drift_profile) if a.drift_profile else (),
+        )
     return replace(plant, height_noise_nm=a.noise_nm) if a.noise_nm is not None else plant
+
+
+def _add_drift_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("sample drift (simulated; the controller does not see it)")
+    g.add_argument(
+        "--drift-nm-s",
+        nargs=2,
+        type=_finite,
+        default=[0.0, 0.0],
+        metavar=("VX", "VY"),
+        help="drift velocity of the sample, nm/s (default 0 0)",
+    )
+    g.add_argument(
+        "--drift-turn-rad-s",
+        type=_finite,
+        default=0.0,
+        metavar="W",
+        help="turn rate of the drift velocity, rad/s (the paper's omega_t; default 0)",
+    )
+    g.add_argument(
+        "--drift-profile",
+        metavar="FILE",
+        help="measured drift displacement t_s,dx_nm,dy_nm (CSV or JSON), added to the velocity",
+    )
 
 
 def _stage_config(a: argparse.Namespace) -> Any:
@@ -225,6 +338,9 @@ def _stage_config(a: argparse.Namespace) -> Any:
         embedded_node=None if not a.external_node else False,
         mode=a.mode,
         timeout_s=a.can_timeout_s,
+        retries=a.can_retries,
+        retry_s=a.can_retry_s,
+        node_faults=_bus_faults(a),
         can_log=a.can_log,
     )
 
@@ -306,6 +422,126 @@ def _cmd_scan(a: argparse.Namespace) -> int:
         print(
             f"{result.samples} samples, {result.path_nm:.6g} nm path, {result.time_s:.6g} s -> {a.out}"
         )
+    return 0
+
+
+def _cmd_track(a: argparse.Namespace) -> int:
+    from spm_scan.tracking import TrackJob, run_track_job
+
+    if (a.k1 is None) != (a.k2 is None):
+        raise ConfigError("gains: give both --k1 and --k2, or neither (automatic gains)")
+    job = TrackJob(
+        sample=_sample_spec(a) if a.sample is not None else None,
+        start_nm=(a.start[0], a.start[1]),
+        heading_rad=a.heading,
+        drift_nm_s=(a.drift_nm_s[0], a.drift_nm_s[1]),
+        drift_turn_rad_s=a.drift_turn_rad_s,
+        drift_profile=a.drift_profile,
+        vmax_nm_s=a.vmax_nm_s,
+        k1_rad_s=a.k1,
+        k2_s_nm=a.k2,
+        orbit_radius_nm=a.orbit_radius_nm,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        estimator_tau_s=a.tau_s,
+        duration_s=a.duration_s,
+        window_loops=a.window_loops,
+        strict=a.strict,
+        seed=a.seed,
+        stage=_stage_config(a),
+        out=a.out,
+        overwrite=a.overwrite,
+    )
+    result, _ = run_track_job(job)
+    t = result.track
+    if a.json:
+        d = result.to_dict()
+        keys = ("lock", "track", "vmax_nm_s", "samples", "exit_status", "stop", "reason", "out")
+        print(json.dumps({k: d[k] for k in keys}))
+        return 0
+    print(f"{result.scan.exit_status}: {result.scan.reason}")
+    if not t["acquired"]:
+        print(f"never locked on the feature in {result.scan.time_s:.6g} s ({t['loops']} loops)")
+    else:
+        print(
+            f"locked at t = {t['t_acquired_s']:.4g} s; "
+            + (f"LOST at t = {t['t_lost_s']:.4g} s" if t["lost"] else "stayed locked")
+            + f"; {t['good_loops']} loops of radius {t['orbit_radius_nm']:.4g} nm"
+        )
+        print(
+            f"drift ({t['drift_vx_nm_s']:.4g} +- {t['drift_vx_se_nm_s']:.2g}, "
+            f"{t['drift_vy_nm_s']:.4g} +- {t['drift_vy_se_nm_s']:.2g}) nm/s over the track; "
+            f"last {a.window_loops} loops ({t['window_vx_nm_s']:.4g}, {t['window_vy_nm_s']:.4g}) nm/s; "
+            f"turn {t['drift_turn_rad_s']:.3g} +- {t['drift_turn_se_rad_s']:.2g} rad/s"
+        )
+    print(f"Vmax {result.vmax_nm_s:.4g} nm/s (Proposition 1) -> {a.out}")
+    return 0
+
+
+def _fraction(text: str) -> float:
+    v = _finite(text)
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
+    return v
+
+
+def _cmd_contour(a: argparse.Namespace) -> int:
+    from spm_scan.contour import ContourJob, run_contour_job
+
+    if a.stage == "can" and a.external_node:
+        raise ConfigError("--external-node: contour needs the sample here (truth and gains)")
+    job = ContourJob(
+        sample=_sample_spec(a),
+        start_nm=(a.start[0], a.start[1]),
+        level_nm=a.level_nm,
+        fraction=a.fraction,
+        heading_rad=a.heading,
+        side=-1 if a.higher_side == "right" else 1,
+        speed_nm_s=a.speed_nm_s,
+        dt_s=a.dt_s,
+        estimator_tau_s=a.tau_s,
+        eta_per_nm=a.eta_per_nm,
+        slope=a.slope,
+        close_radius_nm=a.close_radius_nm,
+        max_path_nm=a.max_path_nm,
+        seed=a.seed,
+        stage=_stage_config(a),
+        out=a.out,
+        overwrite=a.overwrite,
+        figures=a.figures,
+    )
+    rep = run_contour_job(job)
+    if a.json:
+        print(json.dumps(rep.to_dict(), default=float))
+        return 0
+    c, e = rep.contour, rep.errors
+    state = "closed" if c.closed else "open"
+    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state}; {rep.scan.reason}")
+    line = f"length {c.length_nm:.6g} nm"
+    if c.closed:
+        line += (
+            f", area {c.area_nm2:.6g} nm^2, equivalent diameter {c.equivalent_diameter_nm:.6g} nm"
+        )
+    print(line)
+    print(
+        f"level error (measured z - c): mean {c.level_error_mean_nm:.3g}, rms "
+        f"{c.level_error_rms_nm:.3g}, max {c.level_error_max_nm:.3g} nm"
+    )
+    if e:
+        msg = f"vs surface contour: mean distance {e['mean_distance_nm']:.3g} nm, Hausdorff {e['hausdorff_nm']:.3g} nm"
+        if "length_error" in e:
+            msg += f", length {100 * e['length_error']:+.2f} %, area {100 * e['area_error']:+.2f} %"
+        print(msg)
+    f = rep.feature
+    if "base_nm" in f:
+        print(
+            f"feature: base {f['base_nm']:.4g} nm, peak {f['peak_nm']:.4g} nm (measured on the climb), "
+            f"level {f['level_nm']:.4g} nm = {100 * f['fraction']:g} %"
+        )
+    print(
+        f"{rep.scan.samples} samples, {rep.scan.path_nm:.6g} nm path, {rep.scan.time_s:.6g} s -> "
+        + ", ".join(rep.files)
+    )
     return 0
 
 
@@ -405,6 +641,7 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
             seed=a.seed,
             mode=cfg.mode,
             start_nm=start,
+            faults=_bus_faults(a),
         )
     finally:
         bus.shutdown()
@@ -416,7 +653,8 @@ def _cmd_can_hub(a: argparse.Namespace) -> int:
     from instruments.hub import main as hub_main
 
     argv = ["--host", a.host, "--port", str(a.port), "--max-clients", str(a.max_clients)]
-    return hub_main([*argv, "--allow-remote"] if a.allow_remote else argv)
+    argv += ["--max-frames-per-s", str(a.max_frames_per_s)]
+    return hub_main([*argv, "--allow-remote"] if a.allow_remote else argv, faults=_bus_faults(a))
 
 
 def _cmd_raster(a: argparse.Namespace) -> int:
@@ -947,6 +1185,127 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_scan)
 
     p = sub.add_parser(
+        "contour",
+        help="follow a contour (isoline) of the surface and close the loop (our law)",
+        description="Approach the level C with the paper's climb law, then follow the contour S = C "
+        "with our isoline law (omega = side (omega0 - kp e - kd dS/dt - ki int e), not the paper's) "
+        "until the loop closes; report the polyline, its length and enclosed area in /entry/contour. "
+        "With --fraction F: climb to the feature first and trace it at base + F (peak - base), "
+        "base and peak as measured on the climb (start on the substrate next to the feature).",
+    )
+    _add_sample_args(p)
+    p.add_argument(
+        "--start",
+        nargs=2,
+        type=_finite,
+        metavar=("X_NM", "Y_NM"),
+        required=True,
+        help="seed position, nm",
+    )
+    lv = p.add_mutually_exclusive_group(required=True)
+    lv.add_argument("--level-nm", type=_finite, metavar="C", help="contour height, nm")
+    lv.add_argument(
+        "--fraction",
+        type=_fraction,
+        metavar="F",
+        help="climb to the feature, then trace it at this fraction of its measured height",
+    )
+    p.add_argument(
+        "--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad (0 = +x)"
+    )
+    p.add_argument(
+        "--higher-side",
+        choices=["left", "right"],
+        default="left",
+        help="keep the higher ground on this side (left: counter-clockwise around a particle)",
+    )
+    p.add_argument(
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
+    )
+    p.add_argument(
+        "--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s"
+    )
+    p.add_argument(
+        "--eta-per-nm",
+        type=_positive,
+        metavar="ETA",
+        help="contour curvature bound for the gain design, 1/nm (default: 1/(5 pixels))",
+    )
+    p.add_argument(
+        "--slope",
+        type=_positive,
+        metavar="SIGMA",
+        help="gradient magnitude on the contour for the gains, nm/nm (default: measured)",
+    )
+    p.add_argument(
+        "--close-radius-nm",
+        type=_positive,
+        metavar="R",
+        help="loop closure radius, nm (default: one pixel)",
+    )
+    p.add_argument("--max-path-nm", type=_positive, metavar="L", help="path budget, nm")
+    p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
+    p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
+    p.add_argument("--figures", metavar="DIR", help="write contour.png and level_error.png here")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    _add_plant_args(p)
+    _add_stage_args(p)
+    p.set_defaults(func=_cmd_contour)
+
+    p = sub.add_parser(
+        "track",
+        help="lock onto a feature of a drifting sample, stay locked, measure the drift",
+        description="Track a feature with law (28) and Proposition 1's gains (39, 40): the lock centre "
+        "over time goes to /entry/track/{t_s,x_nm,y_nm,...} with the drift velocity estimated from it. "
+        "The drift flags move the simulated sample (an external node carries its own drift).",
+    )
+    _add_sample_args(p, required=False)
+    p.add_argument(
+        "--start", nargs=2, type=_finite, metavar=("X_NM", "Y_NM"), required=True, help="seed, nm"
+    )
+    p.add_argument("--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad")
+    _add_drift_args(p)
+    p.add_argument(
+        "--vmax-nm-s",
+        type=_positive,
+        metavar="VMAX",
+        help="Proposition 1's bound on the drift speed, drift < Vmax < V (default: twice the "
+        "drift, at least 1%% of V)",
+    )
+    p.add_argument("--k1", type=_positive, metavar="RAD_S", help="Theorem 1 K1, rad/s; with --k2")
+    p.add_argument("--k2", type=_positive, metavar="S_NM", help="Theorem 1 K2, s/nm; with --k1")
+    p.add_argument(
+        "--orbit-radius-nm", type=_positive, help="with automatic gains: orbit radius (default 1 px)"
+    )
+    p.add_argument(
+        "--speed-nm-s", type=_positive, metavar="V", help="tip speed, nm/s (default 25 px/s)"
+    )
+    p.add_argument(
+        "--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s"
+    )
+    p.add_argument(
+        "--duration-s", type=_positive, default=60.0, metavar="T", help="tracking time, s (60)"
+    )
+    p.add_argument(
+        "--window-loops",
+        type=int,
+        default=16,
+        metavar="N",
+        help="loops in the sliding drift fit (default 16)",
+    )
+    p.add_argument("--strict", action="store_true", help="gains outside Theorem 1 are an error")
+    p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 record to create")
+    p.add_argument("--overwrite", action="store_true", help="replace FILE.h5 if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    _add_plant_args(p)
+    _add_stage_args(p)
+    p.set_defaults(func=_cmd_track)
+
+    p = sub.add_parser(
         "stage-sim",
         help="run a simulated stage node on a CAN bus (a separate process)",
         description="Serve a simulated piezo stage with SAMPLE under its probe on a python-can bus until "
@@ -954,6 +1313,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sample_args(p)
     _add_plant_args(p)
+    _add_drift_args(p)
     _add_can_args(p)
     p.add_argument(
         "--start",
@@ -963,6 +1323,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="initial stage position (default: the image centre)",
     )
+    _add_fault_args(p, who="the node")
     p.set_defaults(func=_cmd_stage_sim)
 
     p = sub.add_parser(
@@ -977,6 +1338,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--allow-remote", action="store_true", help="allow binding a non-loopback address"
     )
+    p.add_argument(
+        "--max-frames-per-s",
+        type=_positive,
+        default=50_000.0,
+        help="frames per second a client may send (excess discarded; default 50000)",
+    )
+    _add_fault_args(p, who="the hub relays", node=False)
     p.set_defaults(func=_cmd_can_hub)
 
     p = sub.add_parser(

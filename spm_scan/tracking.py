@@ -241,7 +241,7 @@ class TrackConfig:
 # the planner
 # --------------------------------------------------------------------------------------
 #: per-loop columns of the track record
-LOOP_COLUMNS = ("t_s", "x_nm", "y_nm", "radius_nm", "good", "acquired")
+LOOP_COLUMNS = ("t_s", "x_nm", "y_nm", "radius_nm", "good", "locked")
 #: per-loop columns of the sliding-window drift estimate
 ESTIMATE_COLUMNS = ("est_t_s", "vx_nm_s", "vy_nm_s", "vx_se_nm_s", "vy_se_nm_s")
 
