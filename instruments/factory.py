@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from instruments.direct import DirectStage
+from instruments.faults import BusFaults
 from instruments.sim import PlantConfig
 from instruments.stage import Stage
 from spm_scan.errors import ConfigError, check_positive
@@ -53,6 +54,12 @@ class StageConfig:
         Node timing: ``lockstep`` (one period per set-point) or ``realtime``.
     timeout_s : float
         Driver deadline per step / command, s.
+    retries : int
+        Driver resends of a set-point or command whose answer is missing.
+    retry_s : float or None
+        Driver wait before a resend, s (None: ``timeout_s / (retries + 1)``).
+    node_faults : BusFaults or None
+        Faults injected by an embedded node (tests, demos); None: a healthy node.
     can_log : str or None
         python-can log of all traffic (``.asc``, ``.blf``, ``.log``).
     """
@@ -66,6 +73,9 @@ class StageConfig:
     embedded_node: bool | None = None
     mode: str = "lockstep"
     timeout_s: float = 0.5
+    retries: int = 3
+    retry_s: float | None = None
+    node_faults: BusFaults | None = None
     can_log: str | None = None
 
     def __post_init__(self) -> None:
@@ -78,6 +88,12 @@ class StageConfig:
         if not isinstance(self.bus_config, dict):
             raise ConfigError(f"can_config: expected a JSON object, got {self.bus_config!r}")
         check_positive("timeout_s", self.timeout_s)
+        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or self.retries < 0:
+            raise ConfigError(f"retries: expected an int >= 0, got {self.retries!r}")
+        if self.retry_s is not None:
+            check_positive("retry_s", self.retry_s)
+        if self.node_faults is not None and not isinstance(self.node_faults, BusFaults):
+            raise ConfigError(f"node_faults: expected a BusFaults or None, got {self.node_faults!r}")
 
     @property
     def embedded(self) -> bool:
@@ -173,12 +189,15 @@ def open_stage(
                 seed=seed,
                 mode=config.mode,
                 start_nm=start_nm,
+                faults=config.node_faults,
             ).start()
         stage = CanStage(
             bus,
             node_id=config.node_id,
             dt_s=dt_s,
             timeout_s=config.timeout_s,
+            retries=config.retries,
+            retry_s=config.retry_s,
             can_log=Path(config.can_log) if config.can_log else None,
         )
         stage.enable(config.mode)

@@ -28,21 +28,25 @@ CAN FD, RTR or error frames; no BCM, ISO-TP or control mode.
 The hub binds 127.0.0.1 by default and refuses non-loopback addresses unless
 ``allow_remote=True``.  Every line is validated; overlong lines, non-ASCII/control bytes,
 too many clients, frame floods (token bucket per client) and slow readers (bounded output
-queue) are handled without unbounded memory.  Optional :class:`HubFaults` drop, duplicate and
-delay relayed frames for fault-injection tests.
+queue) are handled without unbounded memory.  Input is only ever parsed (regular
+expressions, ``int(..., 16)``): never evaluated or executed.  Optional
+:class:`~instruments.faults.BusFaults` act on every relayed frame (drops, duplicates,
+reordering, delays, truncated or out-of-range payloads, error frames -- sent as socketcand
+``< error ID SEC.USEC >`` messages, which python-can reads as error frames --, a bus-off
+and a silent bus) for fault-injection tests.
 
-Only the standard library is used (``selectors``, one thread).
+Only the standard library is used (``selectors``, one thread), plus the project's fault model.
 """
 
 from __future__ import annotations
 
 import argparse
 import enum
+import functools
 import heapq
 import ipaddress
 import logging
 import math
-import random
 import re
 import selectors
 import signal
@@ -55,9 +59,10 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any
 
+from instruments.faults import BusFaults, FaultInjector
 from spm_scan.errors import ConfigError, InstrumentError, SpmScanError, check_finite
 
-__all__ = ["CanHub", "HubFaults", "HubStats", "main"]
+__all__ = ["CanHub", "HubStats", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -81,61 +86,6 @@ _LINGER_S = 1.0  # a client being closed may drain our last message for this lon
 _MIN_LINE_BYTES = 64  # "< send 1FFFFFFF 8 ff ff ff ff ff ff ff ff >" is 43 bytes
 
 
-@dataclass(frozen=True, kw_only=True)
-class HubFaults:
-    """Faults the hub injects into relayed frames (fault-injection tests).
-
-    Decisions are taken once per frame sent (not per receiver), like a disturbance on the
-    bus itself, from a private :class:`random.Random` seeded with ``seed``.  Delays keep
-    the frame order of each bus (a delayed frame holds back the frames sent after it).
-
-    Parameters
-    ----------
-    drop_probability : float
-        Probability in [0, 1] that a frame is lost for every receiver.
-    duplicate_probability : float
-        Probability in [0, 1] that a (not dropped) frame is delivered twice.
-    delay_s : float
-        Fixed extra latency added to every frame, s (>= 0).
-    jitter_s : float
-        Extra latency drawn uniformly from [0, ``jitter_s``] per frame, s (>= 0).
-    seed : int or None
-        Seed of the fault generator; None draws one from the OS.
-    """
-
-    drop_probability: float = 0.0
-    duplicate_probability: float = 0.0
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    seed: int | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("drop_probability", "duplicate_probability"):
-            value = check_finite(f"HubFaults.{name}", getattr(self, name))
-            if not 0.0 <= value <= 1.0:
-                raise ConfigError(
-                    f"HubFaults.{name}: expected a probability in [0, 1], "
-                    f"got {getattr(self, name)!r}"
-                )
-            object.__setattr__(self, name, value)
-        for name in ("delay_s", "jitter_s"):
-            value = check_finite(f"HubFaults.{name}", getattr(self, name))
-            if value < 0.0:
-                raise ConfigError(
-                    f"HubFaults.{name}: expected a finite number >= 0, got {getattr(self, name)!r}"
-                )
-            object.__setattr__(self, name, value)
-        if self.seed is not None and (
-            isinstance(self.seed, bool) or not isinstance(self.seed, int)
-        ):
-            raise ConfigError(f"HubFaults.seed: expected an int or None, got {self.seed!r}")
-
-    @property
-    def delays(self) -> bool:
-        """True when frames are delayed (``delay_s`` or ``jitter_s`` > 0)."""
-        return self.delay_s > 0.0 or self.jitter_s > 0.0
-
-
 @dataclass(frozen=True, slots=True)
 class HubStats:
     """A snapshot of the hub's counters (see :attr:`CanHub.stats`).
@@ -155,13 +105,16 @@ class HubStats:
     frames_relayed : int
         Frames queued to receivers (one per receiver and copy).
     frames_dropped_fault : int
-        Frames lost on purpose by :class:`HubFaults`.
+        Frames lost on purpose by the fault model (dropped, silenced, during bus-off).
     frames_duplicated : int
-        Frames duplicated on purpose by :class:`HubFaults`.
+        Frames duplicated on purpose by the fault model.
     frames_rate_limited : int
         Frames discarded because their sender exceeded its rate limit.
     bad_lines : int
         Rejected lines (answered with ``< error ... >``).
+    faults_injected : dict of str to int
+        Every counter of the hub's :class:`~instruments.faults.FaultInjector` (empty
+        without faults).
     """
 
     clients: int
@@ -174,6 +127,7 @@ class HubStats:
     frames_duplicated: int
     frames_rate_limited: int
     bad_lines: int
+    faults_injected: dict[str, int] = field(default_factory=dict)
 
     @property
     def frames_dropped(self) -> int:
@@ -261,8 +215,10 @@ class CanHub:
     max_line_bytes : int
         Longest accepted message, bytes; a client sending a longer one gets an error and is
         disconnected.
-    faults : HubFaults or None
-        Faults injected into relayed frames; None relays faithfully.
+    faults : BusFaults or None
+        Faults injected into relayed frames, decided once per frame sent (not per receiver),
+        like a disturbance on the bus itself; None relays faithfully.  ``restart_after_frames``
+        is refused (only a node can restart).
     allow_remote : bool
         Allow binding a non-loopback address (exposes an unauthenticated bus to the network).
     max_frames_per_s : float
@@ -294,7 +250,7 @@ class CanHub:
         *,
         max_clients: int = 64,
         max_line_bytes: int = 256,
-        faults: HubFaults | None = None,
+        faults: BusFaults | None = None,
         allow_remote: bool = False,
         max_frames_per_s: float = 50_000.0,
         burst_frames: int | None = None,
@@ -306,8 +262,13 @@ class CanHub:
         self._port = _check_int("port", port, 0, 65535)
         self._max_clients = _check_int("max_clients", max_clients, 1, 4096)
         self._max_line = _check_int("max_line_bytes", max_line_bytes, _MIN_LINE_BYTES, 65536)
-        if faults is not None and not isinstance(faults, HubFaults):
-            raise ConfigError(f"faults: expected a HubFaults or None, got {faults!r}")
+        if faults is not None and not isinstance(faults, BusFaults):
+            raise ConfigError(f"faults: expected a BusFaults or None, got {faults!r}")
+        if faults is not None and faults.restart_after_frames is not None:
+            raise ConfigError(
+                "faults.restart_after_frames: expected None at the hub (only a node restarts), "
+                f"got {faults.restart_after_frames!r}"
+            )
         rate = check_finite("max_frames_per_s", max_frames_per_s)
         if rate <= 0:
             raise ConfigError(f"max_frames_per_s: expected a number > 0, got {max_frames_per_s!r}")
@@ -328,8 +289,7 @@ class CanHub:
             literal = None  # a host name: checked once resolved, in start()
         if literal is not None:
             self._check_loopback(literal)
-        self._faults = faults
-        self._rng = random.Random(faults.seed if faults is not None else None)
+        self._injector = FaultInjector(faults) if faults is not None and faults.active else None
 
         self._lock = threading.Lock()
         self._sel: selectors.BaseSelector | None = None
@@ -349,7 +309,6 @@ class CanHub:
         self._dirty: set[_Client] = set()
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._timer_seq = 0
-        self._last_due: dict[str, float] = {}
         self._n = _Counters()
 
     # ------------------------------------------------------------------ public API
@@ -439,6 +398,7 @@ class CanHub:
             frames_duplicated=n.frames_duplicated,
             frames_rate_limited=n.frames_rate_limited,
             bad_lines=n.bad_lines,
+            faults_injected=dict(self._injector.stats) if self._injector is not None else {},
         )
 
     def serve_forever(self) -> None:
@@ -795,40 +755,49 @@ class CanHub:
     def _relay(self, sender: _Client, id_str: str, data_hex: str) -> None:
         bus = sender.bus
         assert bus is not None
-        copies = 1
-        faults = self._faults
-        if faults is not None:
-            rng = self._rng
-            if faults.drop_probability > 0.0 and rng.random() < faults.drop_probability:
-                self._n.frames_dropped_fault += 1
-                return
-            if faults.duplicate_probability > 0.0 and rng.random() < faults.duplicate_probability:
-                self._n.frames_duplicated += 1
-                copies = 2
-            if faults.delays:
-                delay = faults.delay_s
-                if faults.jitter_s > 0.0:
-                    delay += rng.uniform(0.0, faults.jitter_s)
-                due = max(time.monotonic() + delay, self._last_due.get(bus, 0.0))
-                self._last_due[bus] = due
-                self._schedule(due, lambda: self._deliver(bus, sender, id_str, data_hex, copies))
-                return
-        self._deliver(bus, sender, id_str, data_hex, copies)
+        inj = self._injector
+        if inj is None:
+            self._deliver(bus, sender, self._frame_line(id_str, data_hex))
+            return
+        now = time.monotonic()
+        n = inj.stats
+        lost0 = n["dropped"] + n["silenced"] + n["bus_off_dropped"] + n["bus_off"]
+        dup0 = n["duplicated"]
+        for e in inj.process(int(id_str, 16), bytes.fromhex(data_hex), now):
+            if e.error:  # python-can's client reads "< error ID SEC.USEC >" as an error frame
+                sec, usec = self._stamp()
+                line = f"< error {e.arbitration_id:08X} {sec}.{usec:06d} >".encode("ascii")
+            else:
+                width = 3 if len(id_str) == 3 else 8
+                line = self._frame_line(f"{e.arbitration_id:0{width}X}", e.data.hex().upper())
+            if e.due_s <= now:
+                self._deliver(bus, sender, line)
+            else:
+                self._schedule(e.due_s, functools.partial(self._deliver, bus, sender, line))
+        self._n.frames_dropped_fault += (
+            n["dropped"] + n["silenced"] + n["bus_off_dropped"] + n["bus_off"] - lost0
+        )
+        self._n.frames_duplicated += n["duplicated"] - dup0
 
-    def _deliver(self, bus: str, sender: _Client, id_str: str, data_hex: str, copies: int) -> None:
+    @staticmethod
+    def _stamp() -> tuple[int, int]:
+        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
+        return sec, nsec // 1000
+
+    def _frame_line(self, id_str: str, data_hex: str) -> bytes:
+        sec, usec = self._stamp()
+        return f"< frame {id_str} {sec}.{usec:06d} {data_hex} >".encode("ascii")
+
+    def _deliver(self, bus: str, sender: _Client, line: bytes) -> None:
         members = self._buses.get(bus)
         if not members:
             return
-        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
-        line = f"< frame {id_str} {sec}.{nsec // 1000:06d} {data_hex} >".encode("ascii")
-        if copies > 1:
-            line *= copies
         slow: list[_Client] = []
         for r in members:
             if r is sender:
                 continue
             r.outbuf += line
-            self._n.frames_relayed += copies
+            self._n.frames_relayed += 1
             if len(r.outbuf) > self._max_queue:
                 self._flush(r)  # over the cap: write now; still over means a slow reader
                 if not r.closed and len(r.outbuf) > self._max_queue:
@@ -900,7 +869,6 @@ class CanHub:
                 members.discard(c)
                 if not members:
                     del self._buses[c.bus]
-                    self._last_due.pop(c.bus, None)
 
     def _begin_close(self, c: _Client, reason: str) -> None:
         """Disconnect gracefully: flush our last message, FIN, discard input, then close."""
@@ -933,7 +901,7 @@ class CanHub:
         c.outbuf.clear()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, faults: BusFaults | None = None) -> int:
     """Run a hub as a process: ``spm-scan can-hub [--host H] [--port P] [--max-clients N]``.
 
     Prints ``listening on HOST:PORT`` as the first line of stdout (flushed at once), then
@@ -943,6 +911,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ----------
     argv : sequence of str or None
         Command-line arguments after the subcommand; None reads ``sys.argv[1:]``.
+    faults : BusFaults or None
+        Faults to inject into relayed frames (``spm-scan can-hub --drop-p ...``).
 
     Returns
     -------
@@ -956,6 +926,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (loopback)")
     parser.add_argument("--port", type=int, default=0, help="TCP port, 0 = any free port")
     parser.add_argument("--max-clients", type=int, default=64, help="connections at once")
+    parser.add_argument(
+        "--max-frames-per-s", type=float, default=50_000.0, help="frames/s per client at most"
+    )
     parser.add_argument(
         "--allow-remote", action="store_true", help="allow a non-loopback --host (no auth!)"
     )
@@ -971,7 +944,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     try:
         hub = CanHub(
-            args.host, args.port, max_clients=args.max_clients, allow_remote=args.allow_remote
+            args.host,
+            args.port,
+            max_clients=args.max_clients,
+            allow_remote=args.allow_remote,
+            max_frames_per_s=args.max_frames_per_s,
+            faults=faults,
         )
     except SpmScanError as exc:
         print(f"spm-scan can-hub: {exc}", file=sys.stderr)

@@ -92,6 +92,19 @@ def _plant_entry(args: tuple[Any, ...]) -> Callable[..., bool]:
     return entry
 
 
+def _spoilt(inj: FaultInjector) -> int:
+    """Frames the injector kept from arriving intact (lost, truncated or out of range)."""
+    st = inj.stats
+    return (
+        st["dropped"]
+        + st["corrupt_dlc"]
+        + st["corrupt_range"]
+        + st["silenced"]
+        + st["bus_off_dropped"]
+        + st["bus_off"]
+    )
+
+
 class SimulatedStageNode:
     """A simulated stage on a CAN bus.
 
@@ -202,6 +215,7 @@ class SimulatedStageNode:
             "overruns": 0,
             "send_errors": 0,
             "replies_repeated": 0,
+            "replies_lost": 0,
             "restarts": 0,
         }
 
@@ -412,8 +426,7 @@ class SimulatedStageNode:
         if last is not None and last[0] == sp.counter:
             # the driver resent: a read-back was lost; answer again, never advance twice
             self.stats["replies_repeated"] += 1
-            self._send(self._id_position, last[1])
-            self._send(self._id_height, last[2])
+            self._send_reply(last[1], last[2])
             return
         if self._advance(sp.x_set_nm, sp.y_set_nm):
             self._publish(sp.counter)
@@ -466,9 +479,17 @@ class SimulatedStageNode:
             self._fault(FaultCode.READBACK_RANGE, FaultSource.NODE, counter, 0, latch=True)
             return
         self._last_reply = (counter, pos, hgt)
+        self._send_reply(pos, hgt)
+        self.stats["readbacks"] += 1
+
+    def _send_reply(self, pos: bytes, hgt: bytes) -> None:
+        """Both read-backs; counts ``replies_lost`` when the injector spoilt either."""
+        inj = self.injector
+        before = _spoilt(inj) if inj is not None else 0
         self._send(self._id_position, pos)
         self._send(self._id_height, hgt)
-        self.stats["readbacks"] += 1
+        if inj is not None and _spoilt(inj) != before:
+            self.stats["replies_lost"] += 1
 
     # ----------------------------------------------------------------------------------
     # commands, status, faults

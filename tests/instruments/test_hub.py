@@ -20,7 +20,8 @@ from typing import Any
 import can
 import pytest
 
-from instruments.hub import CanHub, HubFaults, _error_line, main
+from instruments.faults import BusFaults
+from instruments.hub import CanHub, _error_line, main
 from spm_scan.errors import ConfigError, InstrumentError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -472,7 +473,7 @@ def test_slow_reader_is_dropped_not_buffered(hub_factory, raw_factory, bus_facto
 
 
 def test_fault_drop_all(hub_factory, bus_factory) -> None:
-    hub = hub_factory(faults=HubFaults(drop_probability=1.0))
+    hub = hub_factory(faults=BusFaults(drop_p=1.0))
     a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
     for i in range(5):
         a.send(can.Message(arbitration_id=i, data=b"", is_extended_id=False))
@@ -481,7 +482,7 @@ def test_fault_drop_all(hub_factory, bus_factory) -> None:
 
 
 def test_fault_duplicate_all(hub_factory, bus_factory) -> None:
-    hub = hub_factory(faults=HubFaults(duplicate_probability=1.0))
+    hub = hub_factory(faults=BusFaults(duplicate_p=1.0))
     a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
     a.send(can.Message(arbitration_id=0x33, data=b"\x33", is_extended_id=False))
     assert recv_or_fail(b).arbitration_id == 0x33
@@ -491,7 +492,7 @@ def test_fault_duplicate_all(hub_factory, bus_factory) -> None:
 
 
 def test_fault_delay_and_jitter_keep_order(hub_factory, bus_factory) -> None:
-    hub = hub_factory(faults=HubFaults(delay_s=0.2, jitter_s=0.05, seed=3))
+    hub = hub_factory(faults=BusFaults(delay_s=0.2, jitter_s=0.05, seed=3))
     a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
     t0 = time.monotonic()
     for i in range(30):
@@ -504,7 +505,7 @@ def test_fault_delay_and_jitter_keep_order(hub_factory, bus_factory) -> None:
 
 def test_fault_seed_is_deterministic(hub_factory, raw_factory) -> None:
     def run() -> list[bytes]:
-        hub = hub_factory(faults=HubFaults(drop_probability=0.5, seed=1234), join_grace_s=0.0)
+        hub = hub_factory(faults=BusFaults(drop_p=0.5, seed=1234), join_grace_s=0.0)
         rx = raw_factory(hub.address[1])
         tx = raw_factory(hub.address[1])
         tx.send(b"".join(b"< send %03X 0  >" % i for i in range(40)) + b"< echo >")
@@ -522,16 +523,16 @@ def test_fault_seed_is_deterministic(hub_factory, raw_factory) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [
-        ({"drop_probability": 1.5}, "drop_probability"),
-        ({"duplicate_probability": -0.1}, "duplicate_probability"),
+        ({"drop_p": 1.5}, "drop_p"),
+        ({"duplicate_p": -0.1}, "duplicate_p"),
         ({"delay_s": -1.0}, "delay_s"),
         ({"jitter_s": float("nan")}, "jitter_s"),
         ({"seed": 1.5}, "seed"),
     ],
 )
 def test_faults_are_validated(kwargs: dict[str, object], field: str) -> None:
-    with pytest.raises(ConfigError, match=f"HubFaults.{field}"):
-        HubFaults(**kwargs)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=f"BusFaults.{field}"):
+        BusFaults(**kwargs)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- configuration, life
