@@ -26,8 +26,10 @@ One scan is one HDF5 file.  Its paths are an external contract (outside tools re
 
 Writing protocol
 ----------------
-The file is created (exclusively unless ``overwrite``) with ``libver=('v110', 'v110')``, the
-whole layout above is created, then SWMR mode is switched on.  From then on the writer only
+The file is created with ``libver=('v110', 'v110')`` as a sibling ``<name>.<run_uid>.creating``,
+the whole layout above is created, SWMR mode is switched on, and only then is the file moved
+to its name (exclusively, by a hard link, unless ``overwrite``): a crash while the layout is
+built leaves an orphan ``*.creating`` file, never an unreadable record.  From then on the writer only
 appends along unlimited dimensions and overwrites existing data, the two operations SWMR
 permits.  Rows are buffered in RAM up to ``page_rows`` and written as a page; every page
 write is ``columns -> flush -> n_committed -> flush``, so ``n_committed`` never claims a row
@@ -42,7 +44,8 @@ How absence is represented (and why)
 ------------------------------------
 SWMR forbids creating objects once it is on, and a file that HDF5 had open for writing
 *without* SWMR is unreadable after a crash (its superblock keeps the "open for write" flag;
-only the ``h5clear`` tool removes it - measured with HDF5 2.0).  Re-opening the file in
+only ``h5clear --status`` or :func:`recover_scan` (``spm-scan recover``) removes it - measured
+with HDF5 2.0).  Re-opening the file in
 ``r+`` at the end to add the final items would therefore turn a crash during close into a
 lost record.  So:
 
@@ -64,7 +67,9 @@ lost record.  So:
   twice its size on disk for that moment), paid only by runs that add such groups.
 
 Readers must open with ``swmr=True`` (as :func:`read_scan` does) while a run is being
-written and after a crash: HDF5 refuses a plain read-only open of such a file.
+written and after a crash: HDF5 refuses a plain read-only open of such a file until
+:func:`recover_scan` (``spm-scan recover FILE.h5``) has cleared the superblock's status flags
+(nothing else is changed: rows from ``n_committed`` on stay in the file, untrusted).
 
 Only this module (and report writing) imports :mod:`h5py`.
 """
@@ -72,6 +77,7 @@ Only this module (and report writing) imports :mod:`h5py`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -95,9 +101,11 @@ __all__ = [
     "EXIT_STATUSES",
     "LOCK_FIELDS",
     "UNITS",
+    "Recovery",
     "ScanRecord",
     "ScanWriter",
     "read_scan",
+    "recover_scan",
 ]
 
 logger = logging.getLogger(__name__)
@@ -385,6 +393,40 @@ def _optional_string_dataset(group: h5py.Group, name: str, nbytes: int) -> h5py.
     )
 
 
+_NO_SPACE = {errno.ENOSPC: "ENOSPC", errno.EFBIG: "EFBIG", errno.EDQUOT: "EDQUOT"}
+
+
+def _space_hint(exc: BaseException) -> str:
+    """`` (disk full ...)`` when ``exc`` says the disk, the quota or the file-size limit is full."""
+    text = str(exc)
+    for code, name in _NO_SPACE.items():
+        if getattr(exc, "errno", None) == code or f"errno = {code}," in text:
+            return f" (disk full or file-size limit reached: {name})"
+    return ""
+
+
+def _publish(creating: Path, path: Path, overwrite: bool) -> None:
+    """Move the freshly created record ``creating`` to ``path`` (exclusively unless ``overwrite``)."""
+    try:
+        if overwrite:
+            os.replace(creating, path)
+            return
+        try:
+            os.link(creating, path)  # atomic and exclusive
+        except FileExistsError:
+            raise RecordingError(f"{path}: exists; pass --overwrite to replace it") from None
+        except OSError:  # no hard links on this file system: check, then rename
+            if path.exists():
+                raise RecordingError(f"{path}: exists; pass --overwrite to replace it") from None
+            os.replace(creating, path)
+            return
+        creating.unlink()
+    except RecordingError:
+        raise
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot create the scan file: {exc}") from exc
+
+
 def _set_one(ds: h5py.Dataset, value: Any) -> None:
     """Resize a 0-or-1 dataset to one element and store ``value`` (SWMR-safe)."""
     if ds.shape[0] != 1:
@@ -467,6 +509,7 @@ class ScanWriter:
         self._lock: dict[str, float] | None = None
         self._extras: dict[str, tuple[str, dict[str, Any]]] = {}
         self._closed = False
+        self._write_failed = False
         self._run_uid = uuid.uuid4().hex
         self._file = self._create(overwrite, config_json, instrument, sample, controller)
         self._last_flush = _clock()
@@ -487,23 +530,27 @@ class ScanWriter:
             raise RecordingError(f"{path}: folder {path.parent} does not exist")
         if path.exists() and not overwrite:
             raise RecordingError(f"{path}: exists; pass --overwrite to replace it")
+        # The layout is built in a sibling file and published under ``path`` only once SWMR
+        # is on: a crash while the layout is created (HDF5 open without SWMR) leaves an
+        # orphan ``*.creating`` file, never an unreadable ``path``.  The open file keeps
+        # its descriptor across the rename.
+        creating = path.with_name(f"{path.name}.{self._run_uid}.creating")
         try:
             # No raw-data chunk cache: pages are whole chunks, written once; under SWMR with
             # gzip the default cache kept every compressed chunk resident (measured: +30 B per
             # row, 300 MB per 10^7 rows; with rdcc_nbytes=0, +3.6 B per row).
-            f = h5py.File(path, "w" if overwrite else "x", libver=("v110", "v110"), rdcc_nbytes=0)
-        except FileExistsError:
-            raise RecordingError(f"{path}: exists; pass --overwrite to replace it") from None
+            f = h5py.File(creating, "x", libver=("v110", "v110"), rdcc_nbytes=0)
         except OSError as exc:
             raise RecordingError(f"{path}: cannot create the scan file: {exc}") from exc
         try:
             self._layout(f, config_json, instrument, sample, controller)
             f.swmr_mode = True
             f.flush()
+            _publish(creating, path, overwrite)
         except BaseException:
             f.close()
             with contextlib.suppress(OSError):
-                path.unlink()
+                creating.unlink()
             raise
         return f
 
@@ -687,7 +734,11 @@ class ScanWriter:
             self._ds_committed[()] = np.int64(n0 + m)
             self._file.flush()
         except (OSError, ValueError, RuntimeError) as exc:
-            raise RecordingError(f"{self._path}: cannot write samples: {exc}") from exc
+            self._write_failed = True
+            raise RecordingError(
+                f"{self._path}: cannot write samples{_space_hint(exc)}; the record keeps the "
+                f"{n0} rows committed before ({_one_line(str(exc))})"
+            ) from exc
         self._n_committed = n0 + m
         self._last_flush = _clock()
         logger.debug("%s: committed %d rows (total %d)", self._path, m, self._n_committed)
@@ -796,10 +847,17 @@ class ScanWriter:
                 f.close()
             if needs_new_objects:
                 self._finish_with_new_objects(exit_status, lock_extra)
-        except RecordingError:
-            raise
         except (OSError, ValueError, RuntimeError, KeyError) as exc:
-            raise RecordingError(f"{self._path}: cannot finish the record: {exc}") from exc
+            if self._write_failed:
+                # The write error already went to the caller (and ends the run): do not
+                # replace it by this consequence of it (a full disk fails the close too).
+                logger.info("%s: cannot finish the record either: %s", self._path, exc)
+                return
+            if isinstance(exc, RecordingError):
+                raise
+            raise RecordingError(
+                f"{self._path}: cannot finish the record{_space_hint(exc)}: {exc}"
+            ) from exc
         logger.info(
             "%s: closed (%s) with %d rows%s",
             self._path,
@@ -980,7 +1038,7 @@ def read_scan(path: str | os.PathLike[str]) -> ScanRecord:
     except OSError as exc:
         raise RecordingError(
             f"{p}: cannot open the scan file ({exc}); a file left open by a writer without "
-            "SWMR needs `h5clear -s` first"
+            "SWMR needs `spm-scan recover` (or `h5clear -s`) first"
         ) from exc
     try:
         with f:
@@ -1039,3 +1097,169 @@ def _read_record(p: Path, f: h5py.File) -> ScanRecord:
         start_time=_read_optional_string(entry, "start_time") or "",
         end_time=_read_optional_string(entry, "end_time"),
     )
+
+
+# -- recovery (the ``h5clear --status`` of a crashed record) ----------------------------------
+
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_M32 = 0xFFFFFFFF
+
+
+def _rot32(x: int, k: int) -> int:
+    return ((x << k) | (x >> (32 - k))) & _M32
+
+
+def _lookup3(data: bytes, initval: int = 0) -> int:
+    """Bob Jenkins' lookup3 ``hashlittle``: the checksum HDF5 puts on superblocks v2/v3."""
+    length = len(data)
+    a = b = c = (0xDEADBEEF + length + initval) & _M32
+    i = 0
+    while length > 12:
+        a = (a + int.from_bytes(data[i : i + 4], "little")) & _M32
+        b = (b + int.from_bytes(data[i + 4 : i + 8], "little")) & _M32
+        c = (c + int.from_bytes(data[i + 8 : i + 12], "little")) & _M32
+        a = (a - c) & _M32
+        a ^= _rot32(c, 4)
+        c = (c + b) & _M32
+        b = (b - a) & _M32
+        b ^= _rot32(a, 6)
+        a = (a + c) & _M32
+        c = (c - b) & _M32
+        c ^= _rot32(b, 8)
+        b = (b + a) & _M32
+        a = (a - c) & _M32
+        a ^= _rot32(c, 16)
+        c = (c + b) & _M32
+        b = (b - a) & _M32
+        b ^= _rot32(a, 19)
+        a = (a + c) & _M32
+        c = (c - b) & _M32
+        c ^= _rot32(b, 4)
+        b = (b + a) & _M32
+        i += 12
+        length -= 12
+    if length == 0:
+        return c
+    tail = data[i:] + bytes(12 - length)
+    a = (a + int.from_bytes(tail[0:4], "little")) & _M32
+    b = (b + int.from_bytes(tail[4:8], "little")) & _M32
+    c = (c + int.from_bytes(tail[8:12], "little")) & _M32
+    for x, y, k in (
+        (2, 1, 14),
+        (0, 2, 11),
+        (1, 0, 25),
+        (2, 1, 16),
+        (0, 2, 4),
+        (1, 0, 14),
+        (2, 1, 24),
+    ):
+        v = [a, b, c]
+        v[x] ^= v[y]
+        v[x] = (v[x] - _rot32(v[y], k)) & _M32
+        a, b, c = v
+    return c
+
+
+def _find_superblock(fh: Any, size: int) -> tuple[int, bytes]:
+    """Offset and bytes of a v2/v3 superblock (HDF5 looks at 0, 512, 1024, 2048, ...)."""
+    offset = 0
+    while offset + 48 <= size:
+        fh.seek(offset)
+        head = fh.read(12)
+        if head[:8] == _HDF5_SIGNATURE:
+            version, size_of_offsets = head[8], head[9]
+            if version not in (2, 3) or size_of_offsets not in (2, 4, 8):
+                raise RecordingError(
+                    f"superblock version {version} (offsets of {size_of_offsets} B): "
+                    "not a record written by spm-scan (expected version 2 or 3)"
+                )
+            n = 12 + 4 * size_of_offsets + 4
+            fh.seek(offset)
+            return offset, fh.read(n)
+        offset = 512 if offset == 0 else offset * 2
+    raise RecordingError("not an HDF5 file (no superblock signature)")
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What :func:`recover_scan` did.
+
+    Attributes
+    ----------
+    flags_before : int
+        The superblock's status flags before (bit 0: open for write, bit 2: SWMR write).
+    cleared : bool
+        Whether they were set (and are now cleared).
+    record : ScanRecord
+        The record as read after the recovery (``n_committed`` rows trusted).
+    """
+
+    flags_before: int
+    cleared: bool
+    record: ScanRecord
+
+
+def recover_scan(path: str | os.PathLike[str]) -> Recovery:
+    """Make a crashed record openable by any HDF5 reader (``h5clear --status`` equivalent).
+
+    A writer killed with the file open leaves the superblock's "open for write" flags set;
+    SWMR readers (:func:`read_scan`) read the file anyway, plain readers (``h5dump``,
+    ``h5py.File(path, "r")``) refuse it.  This clears those flags and rewrites the
+    superblock checksum, in place, and changes nothing else: no row is removed or added,
+    rows at and beyond ``n_committed`` stay in the file and stay untrusted (readers cap at
+    ``n_committed``).  If the file then does not open as a scan record without SWMR, the
+    original superblock is put back and :class:`RecordingError` is raised.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The record.  Its writer must be gone (a live writer's flags are cleared too).
+
+    Returns
+    -------
+    Recovery
+        The flags found and the record read afterwards.
+
+    Raises
+    ------
+    RecordingError
+        Missing file, not HDF5, superblock checksum wrong (corrupt: not repaired), or still
+        unreadable after clearing the flags.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such scan file")
+    try:
+        with open(p, "r+b") as fh:
+            try:
+                offset, sb = _find_superblock(fh, p.stat().st_size)
+            except RecordingError as exc:
+                raise RecordingError(f"{p}: {exc}") from None
+            body, stored = sb[:-4], int.from_bytes(sb[-4:], "little")
+            if _lookup3(body) != stored:
+                raise RecordingError(f"{p}: superblock checksum mismatch: the file is corrupt")
+            flags = body[11]
+            if flags:
+                new_body = body[:11] + b"\x00" + body[12:]
+                fh.seek(offset)
+                fh.write(new_body + _lookup3(new_body).to_bytes(4, "little"))
+                fh.flush()
+                os.fsync(fh.fileno())
+    except OSError as exc:
+        if isinstance(exc, RecordingError):
+            raise
+        raise RecordingError(f"{p}: cannot recover: {exc}") from exc
+    try:
+        with h5py.File(p, "r"):
+            pass
+        record = read_scan(p)
+    except (OSError, RecordingError) as exc:
+        if flags:
+            with open(p, "r+b") as fh:
+                fh.seek(offset)
+                fh.write(sb)
+        raise RecordingError(
+            f"{p}: still unreadable after clearing the status flags (restored): {exc}"
+        ) from exc
+    logger.info("%s: status flags 0x%02x cleared", p, flags)
+    return Recovery(flags_before=flags, cleared=bool(flags), record=record)

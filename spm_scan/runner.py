@@ -9,9 +9,14 @@ instrument error, Ctrl-C -- the stage is parked and every sink is closed with an
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from types import FrameType
 from typing import Any, Protocol
 
 import numpy as np
@@ -24,6 +29,37 @@ from spm_scan.planners import Planner
 __all__ = ["MemorySink", "ScanResult", "Sink", "StopRules", "run_scan"]
 
 log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _sigint_latch() -> Iterator[Callable[[], bool]]:
+    """Turn Ctrl-C into a ``KeyboardInterrupt`` raised by the tick loop between blocks.
+
+    Python's own handler raises wherever the signal lands; inside a weakref callback or
+    ``__del__`` (h5py runs many) the exception is printed as "Exception ignored" and lost, and
+    the scan ran on (measured: 2 of 5 SIGINTs during HDF5 writes).  So the first Ctrl-C only
+    sets the latch, which the loop checks before each block (blocks last milliseconds and
+    every instrument wait has a deadline); a second Ctrl-C raises at once.  Installed only in
+    the main thread over Python's default handler.
+    """
+    hit = threading.Event()
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield hit.is_set
+        return
+
+    def on_sigint(signum: int, frame: FrameType | None) -> None:
+        if hit.is_set():
+            raise KeyboardInterrupt
+        hit.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield hit.is_set
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 class Sink(Protocol):
@@ -163,8 +199,12 @@ def run_scan(
     ticks = 0
     t_s = 0.0
     status, stop, reason = "fail", "error", ""
+    latch = _sigint_latch()
+    interrupted = latch.__enter__()
     try:
         while True:
+            if interrupted():
+                raise KeyboardInterrupt
             n = min(planner.block_ticks, budget - ticks)
             if n <= 0:
                 stop, reason = (
@@ -205,6 +245,7 @@ def run_scan(
         reason = f"{type(exc).__name__}: {exc}".splitlines()[0]
         raise
     finally:
+        latch.__exit__(None, None, None)
         try:
             stage.park()
         except Exception as exc:  # parking must not mask the scan's own outcome
