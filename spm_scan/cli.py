@@ -1380,7 +1380,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "reproduce-paper",
         help="regenerate the paper's figures and check its claims",
-        description="Figure 3 and the claims of Theorem 1, Corollaries 1 and 2, measured.",
+        description="Figures 3, 5-7 and the claims of Theorem 1, Corollaries 1 and 2 and "
+        "Proposition 1 (a moving source, gains (39, 40)), measured.",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
     p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
