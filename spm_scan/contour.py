@@ -356,7 +356,8 @@ class ContourPlanner:
         out = np.empty((n, 8))
         error = None
         if isinstance(stage, DirectStage):
-            done = contour_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)
+            # numba's Dispatcher stub does not know the compiled signature
+            done = contour_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)  # type: ignore[call-arg]
             stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
         else:
             done, error = contour_stage(stage, self.cstate, self.cparams, out)
@@ -953,8 +954,9 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     contour = tp.result()
     if not contour.reached:
         raise AssumptionViolated(
-            f"the tip never reached the level {contour.level_nm:g} nm ({result.reason}): flat region "
-            f"or no such contour near the start; record kept in {job.out}"
+            f"Assumption violated: the tip never reached the level {contour.level_nm:g} nm "
+            f"({result.reason}): flat region (|grad S| = 0) or no such contour near the start; "
+            f"record kept in {job.out}"
         )
     errors: dict[str, float] = {}
     truth = None
@@ -1006,13 +1008,15 @@ def contour_figures(
 
     folder.mkdir(parents=True, exist_ok=True)
     x, y = rows[:, 3], rows[:, 4]
-    m = 10.0 * px
+    span = max(float(np.ptp(x)), float(np.ptp(y)))
+    mx = max(10.0 * px, 0.5 * (0.4 * span - float(np.ptp(x))))  # never thinner than 40 %
+    my = max(10.0 * px, 0.5 * (0.4 * span - float(np.ptp(y))))
     bx0, bx1, by0, by1 = surface.bounds_nm
     reg = (
-        max(bx0, x.min() - m),
-        min(bx1, x.max() + m),
-        max(by0, y.min() - m),
-        min(by1, y.max() + m),
+        max(bx0, x.min() - mx),
+        min(bx1, x.max() + mx),
+        max(by0, y.min() - my),
+        min(by1, y.max() + my),
     )
     gx, gy = surface.grid(0.25 * px, reg)
     z = surface.height_nm(gx, gy)
@@ -1041,7 +1045,7 @@ def contour_figures(
     )
     ax.set_xlabel("x / nm")
     ax.set_ylabel("y / nm")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="best")
     p1 = folder / "contour.png"
     fig.savefig(p1, dpi=120)
     plt.close(fig)
