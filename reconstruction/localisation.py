@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = ["CircleFit", "QuadraticFit", "fit_circle", "fit_quadratic_extremum", "subpixel_peak"]
 
@@ -49,63 +50,154 @@ class CircleFit:
     ok: bool
 
 
-def fit_circle(x_nm: np.ndarray, y_nm: np.ndarray, iterations: int = 10) -> CircleFit:
-    """Geometric least-squares circle through points ``(x, y)``, shape ``(n,)``."""
-    x = np.asarray(x_nm, float)
-    y = np.asarray(y_nm, float)
+@njit(cache=True)
+def _solve3(m: np.ndarray, r: np.ndarray, out: np.ndarray) -> bool:
+    """Solve the symmetric 3x3 system ``m out = r`` by Cholesky; False if not positive definite."""
+    l00 = m[0, 0]
+    if not l00 > 0.0:
+        return False
+    l00 = math.sqrt(l00)
+    l10 = m[1, 0] / l00
+    l20 = m[2, 0] / l00
+    d1 = m[1, 1] - l10 * l10
+    if not d1 > 0.0:
+        return False
+    l11 = math.sqrt(d1)
+    l21 = (m[2, 1] - l20 * l10) / l11
+    d2 = m[2, 2] - l20 * l20 - l21 * l21
+    if not d2 > 0.0:
+        return False
+    l22 = math.sqrt(d2)
+    z0 = r[0] / l00
+    z1 = (r[1] - l10 * z0) / l11
+    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
+    out[2] = z2 / l22
+    out[1] = (z1 - l21 * out[2]) / l11
+    out[0] = (z0 - l10 * out[1] - l20 * out[2]) / l00
+    return True
+
+
+@njit(cache=True)
+def _circle_normal(
+    u: np.ndarray, v: np.ndarray, a: float, b: float, r: float, m: np.ndarray, g: np.ndarray
+) -> bool:
+    """Gauss-Newton normal equations ``J^T J``, ``-J^T res`` of the geometric fit at (a, b, r).
+
+    False if a point sits exactly on the centre (its distance's gradient is undefined).
+    """
+    m[:] = 0.0
+    g[:] = 0.0
+    for k in range(u.size):
+        du = u[k] - a
+        dv = v[k] - b
+        d = math.hypot(du, dv)
+        if d == 0.0:
+            return False
+        j0 = -du / d
+        j1 = -dv / d
+        res = d - r
+        m[0, 0] += j0 * j0
+        m[1, 0] += j1 * j0
+        m[1, 1] += j1 * j1
+        m[2, 0] -= j0
+        m[2, 1] -= j1
+        g[0] -= j0 * res
+        g[1] -= j1 * res
+        g[2] += res
+    m[2, 2] = u.size
+    m[0, 1] = m[1, 0]
+    m[0, 2] = m[2, 0]
+    m[1, 2] = m[2, 1]
+    return True
+
+
+@njit(cache=True)
+def _fit_circle(
+    x: np.ndarray, y: np.ndarray, iterations: int
+) -> tuple[float, float, float, float, float, bool]:
+    """Compiled core of :func:`fit_circle`: ``(x, y, r, rms, stderr, ok)``."""
     n = x.size
-    bad = CircleFit(
-        x_nm=math.nan,
-        y_nm=math.nan,
-        radius_nm=math.nan,
-        rms_nm=math.nan,
-        stderr_nm=math.nan,
-        n=n,
-        ok=False,
-    )
-    if n < 3:
-        return bad
-    mx, my = x.mean(), y.mean()
-    u, v = x - mx, y - my
-    # algebraic (Kasa) fit: u^2 + v^2 = 2 a u + 2 b v + c
-    a_mat = np.column_stack([2 * u, 2 * v, np.ones(n)])
-    sol, *_ = np.linalg.lstsq(a_mat, u * u + v * v, rcond=None)
+    nan = math.nan
+    mx = x.mean()
+    my = y.mean()
+    u = x - mx
+    v = y - my
+    # algebraic (Kasa) fit: u^2 + v^2 = 2 a u + 2 b v + c, by its normal equations
+    m = np.zeros((3, 3))
+    g = np.zeros(3)
+    for k in range(n):
+        f0 = 2.0 * u[k]
+        f1 = 2.0 * v[k]
+        w = u[k] * u[k] + v[k] * v[k]
+        m[0, 0] += f0 * f0
+        m[1, 0] += f1 * f0
+        m[1, 1] += f1 * f1
+        m[2, 0] += f0
+        m[2, 1] += f1
+        g[0] += f0 * w
+        g[1] += f1 * w
+        g[2] += w
+    m[2, 2] = n
+    m[0, 1] = m[1, 0]
+    m[0, 2] = m[2, 0]
+    m[1, 2] = m[2, 1]
+    sol = np.empty(3)
+    if not _solve3(m, g, sol):
+        return nan, nan, nan, nan, nan, False
     a, b = sol[0], sol[1]
     r = math.sqrt(max(sol[2] + a * a + b * b, 0.0))
     # Gauss-Newton on the geometric distances
     for _ in range(iterations):
-        du, dv = u - a, v - b
-        d = np.hypot(du, dv)
-        if np.any(d == 0):
+        if not _circle_normal(u, v, a, b, r, m, g):
             break
-        res = d - r
-        jac = np.column_stack([-du / d, -dv / d, -np.ones(n)])
-        step, *_ = np.linalg.lstsq(jac, -res, rcond=None)
-        a, b, r = a + step[0], b + step[1], r + step[2]
-        if np.abs(step).max() < 1e-12 * max(1.0, abs(r)):
+        if not _solve3(m, g, sol):
             break
-    du, dv = u - a, v - b
-    d = np.hypot(du, dv)
-    res = d - r
-    if not (np.isfinite(a) and np.isfinite(b) and r > 0):
-        return bad
-    rms = float(np.sqrt(np.mean(res**2)))
-    dof = max(n - 3, 1)
-    s2 = float(np.sum(res**2)) / dof
-    jac = np.column_stack([-du / d, -dv / d, -np.ones(n)])
-    try:
-        cov = s2 * np.linalg.inv(jac.T @ jac)
-        se = math.sqrt(max(0.5 * (cov[0, 0] + cov[1, 1]), 0.0))
-    except np.linalg.LinAlgError:
-        se = math.nan
+        a, b, r = a + sol[0], b + sol[1], r + sol[2]
+        if max(abs(sol[0]), abs(sol[1]), abs(sol[2])) < 1e-12 * max(1.0, abs(r)):
+            break
+    if not (math.isfinite(a) and math.isfinite(b) and r > 0):
+        return nan, nan, nan, nan, nan, False
+    ssr = 0.0
+    for k in range(n):
+        e = math.hypot(u[k] - a, v[k] - b) - r
+        ssr += e * e
+    rms = math.sqrt(ssr / n)
+    se = nan
+    if _circle_normal(u, v, a, b, r, m, g):
+        # cov = s^2 (J^T J)^-1: the centre's two diagonal entries
+        s2 = ssr / max(n - 3, 1)
+        e0 = np.array([1.0, 0.0, 0.0])
+        e1 = np.array([0.0, 1.0, 0.0])
+        c0 = np.empty(3)
+        c1 = np.empty(3)
+        if _solve3(m, e0, c0) and _solve3(m, e1, c1):
+            se = math.sqrt(max(0.5 * s2 * (c0[0] + c1[1]), 0.0))
+    return a + mx, b + my, r, rms, se, True
+
+
+def fit_circle(x_nm: np.ndarray, y_nm: np.ndarray, iterations: int = 10) -> CircleFit:
+    """Geometric least-squares circle through points ``(x, y)``, shape ``(n,)``.
+
+    The algebraic (Kasa) fit starts up to ``iterations`` Gauss-Newton steps on the geometric
+    distances; coordinates are centred first.  Compiled (the lock detector calls it on every
+    candidate lock); the 3x3 normal equations are solved by Cholesky.
+    """
+    x = np.ascontiguousarray(x_nm, dtype=float)
+    y = np.ascontiguousarray(y_nm, dtype=float)
+    n = x.size
+    if n < 3:
+        cx = cy = r = rms = se = math.nan
+        ok = False
+    else:
+        cx, cy, r, rms, se, ok = _fit_circle(x, y, iterations)
     return CircleFit(
-        x_nm=float(a + mx),
-        y_nm=float(b + my),
+        x_nm=float(cx),
+        y_nm=float(cy),
         radius_nm=float(r),
-        rms_nm=rms,
-        stderr_nm=se,
+        rms_nm=float(rms),
+        stderr_nm=float(se),
         n=n,
-        ok=True,
+        ok=bool(ok),
     )
 
 

@@ -30,7 +30,6 @@ from numba import njit, prange
 
 from instruments.sim import plant_step
 from instruments.stage import Stage
-from spm_scan.lock import history_push, lock_precheck
 from spm_scan.control import (
     ContourConfig,
     ControllerConfig,
@@ -40,6 +39,7 @@ from spm_scan.control import (
     isoline_omega_rad_s,
     omega_rad_s,
 )
+from spm_scan.lock import history_push, lock_precheck
 
 __all__ = [
     "ROW",
@@ -170,6 +170,18 @@ EV_NOISE = 1  # its noise draws are used up: refill and call again
 EV_BLOCK_END = 2  # a block ended that needs the planner: lock possible, deadline or budget
 EV_LEFT = 3  # the tip left the sample (the failing tick executed, not recorded)
 
+# counters of each probe of the batch engine (int64 columns)
+B_TICKS = 0  # ticks recorded so far
+B_BUDGET = 1  # tick budget
+B_BLOCK = 2  # ticks per block (the planner's block_ticks)
+B_IN_BLOCK = 3  # ticks into the current block
+B_HORIZON = 4  # a block ending beyond this tick count needs the planner (refine deadline)
+B_STAGE_TICK = 5  # the stage's tick counter (the failing tick counts)
+B_NOISE_POS = 6  # next noise row
+B_NOISE_LEN = 7  # noise rows held
+B_LOOPS = 8  # loops of the lock test
+N_COUNTERS = 9
+
 
 @njit(cache=False)
 def _climb_probe(
@@ -204,8 +216,9 @@ def _climb_probe(
         if c[B_NOISE_POS] >= c[B_NOISE_LEN]:
             code = EV_NOISE
             break
+        row_noise = noise[p, c[B_NOISE_POS]]
         on = plant_step(
-            ps[p], pp[p], cs[p, C_X], cs[p, C_Y], noise[p, c[B_NOISE_POS]], kernel, sdata, sparams, meas
+            ps[p], pp[p], cs[p, C_X], cs[p, C_Y], row_noise, kernel, sdata, sparams, meas
         )
         c[B_NOISE_POS] += 1
         c[B_STAGE_TICK] += 1
@@ -225,19 +238,6 @@ def _climb_probe(
             elif check[p] and lock_precheck(ring, meta, c[B_LOOPS], closure_nm[p]):
                 code = EV_BLOCK_END
     ev[p] = code
-
-
-# counters of each probe of the batch engine (int64 columns)
-B_TICKS = 0  # ticks recorded so far
-B_BUDGET = 1  # tick budget
-B_BLOCK = 2  # ticks per block (the planner's block_ticks)
-B_IN_BLOCK = 3  # ticks into the current block
-B_HORIZON = 4  # a block ending beyond this tick count needs the planner (refine deadline)
-B_STAGE_TICK = 5  # the stage's tick counter (the failing tick counts)
-B_NOISE_POS = 6  # next noise row
-B_NOISE_LEN = 7  # noise rows held
-B_LOOPS = 8  # loops of the lock test
-N_COUNTERS = 9
 
 
 # not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)

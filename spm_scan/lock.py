@@ -29,16 +29,31 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from reconstruction.localisation import fit_circle, fit_quadratic_extremum
 from spm_scan.errors import ConfigError, check_positive
 
-__all__ = ["LockConfig", "LockDetector", "LockResult", "loop_starts"]
+__all__ = [
+    "HISTORY_COLUMNS",
+    "LockConfig",
+    "LockDetector",
+    "LockResult",
+    "history_push",
+    "lock_precheck",
+    "loop_starts",
+]
 
 TWO_PI = 2.0 * math.pi
 
-# history columns kept by the detector
-_T, _X, _Y, _Z, _H = 0, 3, 4, 5, 6
+# history columns kept by the detector (a ring buffer), taken from the ROW layout
+HISTORY_COLUMNS = ("t_s", "x_nm", "y_nm", "z_nm", "heading_rad")
+_T, _X, _Y, _Z, _H = 0, 1, 2, 3, 4
+_ROW_T, _ROW_X, _ROW_Y, _ROW_Z, _ROW_H = 0, 3, 4, 5, 6
+# the compiled closure pre-check rejects only beyond this relative margin over the exact
+# test's limit, so that a last-bit difference between two hypot implementations cannot
+# make it reject a block the exact test would accept
+_PRECHECK_MARGIN = 1e-9
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -88,6 +103,83 @@ class LockResult:
         return asdict(self)
 
 
+@njit(cache=True)
+def history_push(ring: np.ndarray, meta: np.ndarray, row: np.ndarray) -> None:
+    """Append one row (``ROW`` layout) to a ring-buffer history.
+
+    ``ring`` has shape ``(capacity, 5)`` (:data:`HISTORY_COLUMNS`); ``meta = [next slot,
+    rows held]`` (int64).  Once full, the oldest row is overwritten.
+    """
+    i = meta[0]
+    ring[i, _T] = row[_ROW_T]
+    ring[i, _X] = row[_ROW_X]
+    ring[i, _Y] = row[_ROW_Y]
+    ring[i, _Z] = row[_ROW_Z]
+    ring[i, _H] = row[_ROW_H]
+    cap = ring.shape[0]
+    meta[0] = i + 1 if i + 1 < cap else 0
+    if meta[1] < cap:
+        meta[1] += 1
+
+
+@njit(cache=True)
+def _push_block(ring: np.ndarray, meta: np.ndarray, rows: np.ndarray) -> None:
+    for k in range(rows.shape[0]):
+        history_push(ring, meta, rows[k])
+
+
+@njit(cache=True)
+def _loop_bounds(
+    hist: np.ndarray, col: int, last: int, count: int, loops: int, out: np.ndarray
+) -> bool:
+    """Physical indices where each of the last ``loops`` loops starts (``out[:loops]``, oldest
+    first) and of the last row (``out[loops]``), in a ring of ``count`` rows ending at ``last``.
+
+    Loop ``m`` (counted back from the end) starts at the newest row whose heading (column
+    ``col``) is at most ``2 pi m`` below the final heading.  False if fewer than ``loops``
+    whole loops are held.  Scans backwards from the newest row, stopping at the oldest loop.
+    """
+    if count < 2:
+        return False
+    cap = hist.shape[0]
+    h_end = hist[last, col]
+    out[loops] = last
+    j = last
+    seen = 1  # rows looked at so far, j included
+    for m in range(1, loops + 1):
+        thr = h_end - TWO_PI * m
+        while hist[j, col] > thr:
+            if seen == count:
+                return False
+            j = j - 1 if j > 0 else cap - 1
+            seen += 1
+        out[loops - m] = j
+    return True
+
+
+@njit(cache=True)
+def lock_precheck(ring: np.ndarray, meta: np.ndarray, loops: int, closure_limit_nm: float) -> bool:
+    """Cheap necessary condition of a lock: ``loops`` whole loops held, each closing on itself.
+
+    False means the exact test (:meth:`LockDetector.estimate`) would reject this history too
+    (it checks the same loops and the same closure before its circle fits), so callers skip
+    it; True means "run the exact test".
+    """
+    count = meta[1]
+    if count < 2:
+        return False
+    last = meta[0] - 1 if meta[0] > 0 else ring.shape[0] - 1
+    b = np.empty(loops + 1, dtype=np.int64)
+    if not _loop_bounds(ring, _H, last, count, loops, b):
+        return False
+    limit = closure_limit_nm * (1.0 + _PRECHECK_MARGIN)
+    for k in range(loops):
+        i, j = b[k], b[k + 1]
+        if math.hypot(ring[j, _X] - ring[i, _X], ring[j, _Y] - ring[i, _Y]) > limit:
+            return False
+    return True
+
+
 def loop_starts(heading_rad: np.ndarray, loops: int) -> np.ndarray | None:
     """Indices where each of the last ``loops`` whole loops starts, oldest first.
 
@@ -95,18 +187,12 @@ def loop_starts(heading_rad: np.ndarray, loops: int) -> np.ndarray | None:
     heading was still ``2 pi m`` below its final value.  Returns None if there are fewer
     than ``loops`` whole loops.
     """
-    h = np.asarray(heading_rad)
-    n = h.size
-    if n < 2:
+    h = np.ascontiguousarray(heading_rad, dtype=float).reshape(-1, 1)
+    n = h.shape[0]
+    out = np.empty(loops + 1, dtype=np.int64)
+    if n < 2 or not _loop_bounds(h, 0, n - 1, n, loops, out):
         return None
-    rev_min = np.minimum.accumulate(h[::-1])
-    starts = []
-    for m in range(loops, 0, -1):
-        hit = rev_min <= h[-1] - TWO_PI * m
-        if not hit.any():
-            return None
-        starts.append(n - 1 - int(np.argmax(hit)))
-    return np.asarray(starts)
+    return out[:loops]
 
 
 class LockDetector:
@@ -143,7 +229,11 @@ class LockDetector:
         self.extremum = extremum
         self.config = config
         self.capacity = max(4096, config.history_loops * loop_ticks)
-        self.history = np.empty((0, 8))
+        # bounded history: a ring of the last ``capacity`` rows (HISTORY_COLUMNS), written by
+        # :meth:`observe` or, in the batch engine, by the compiled loop itself
+        self.ring = np.empty((self.capacity, len(HISTORY_COLUMNS)))
+        self.meta = np.zeros(2, dtype=np.int64)  # next slot, rows held
+        self.closure_limit_nm = config.closure_tolerance * self.r0
         self.n_seen = tick_offset  # ticks of the scan so far (the path to lock counts them all)
         self.result: LockResult | None = None
 
@@ -151,16 +241,37 @@ class LockDetector:
     def locked(self) -> bool:
         return self.result is not None
 
+    @property
+    def history(self) -> np.ndarray:
+        """The rows held, oldest first, shape ``(n, 5)`` (:data:`HISTORY_COLUMNS`); a copy."""
+        pos, count = int(self.meta[0]), int(self.meta[1])
+        if count < self.capacity:
+            return self.ring[:count].copy()
+        return np.concatenate([self.ring[pos:], self.ring[:pos]])
+
     def observe(self, rows: np.ndarray) -> LockResult | None:
         """Add a block of rows (``ROW`` layout); return the lock when first detected."""
-        if rows.shape[0] == 0:
+        self.push(rows)
+        return self.observed(rows.shape[0])
+
+    def push(self, rows: np.ndarray) -> None:
+        """Append a block of rows (``ROW`` layout) to the history, without checking for the lock."""
+        if rows.shape[0]:
+            _push_block(self.ring, self.meta, np.ascontiguousarray(rows, dtype=float))
+
+    def observed(self, n: int) -> LockResult | None:
+        """The block's ``n`` rows are in the ring already: check for the lock, as :meth:`observe`."""
+        if n == 0:
             return None
-        self.history = np.concatenate([self.history, rows])[-self.capacity :]
-        self.n_seen += rows.shape[0]
+        self.n_seen += n
         if self.result is None:
-            self.result = self.estimate()
+            self.result = self.estimate() if self.maybe_locked() else None
             return self.result
         return None
+
+    def maybe_locked(self) -> bool:
+        """The compiled pre-check (:func:`lock_precheck`): False rules the lock out."""
+        return bool(lock_precheck(self.ring, self.meta, self.config.loops, self.closure_limit_nm))
 
     def estimate(self) -> LockResult | None:
         """Check the lock criteria on the history; if they hold, estimate the extremum."""

@@ -189,8 +189,27 @@ class ReactivePlanner:
 
     def after_block(self, rows: np.ndarray) -> None:
         """Book-keeping after a block of ticks: lock detection and orbit refinement."""
-        self._ticks += rows.shape[0]
-        new = self.detector.observe(rows)
+        self.detector.push(rows)
+        self.after_pushed(rows.shape[0])
+
+    def ticks_to_deadline(self) -> int | None:
+        """Ticks left before a pending refinement is given up (None: no deadline pending).
+
+        The batch engine must hand the block that crosses it to :meth:`after_pushed`.
+        """
+        if self._refine_deadline is None or self._final:
+            return None
+        return self._refine_deadline - self._ticks
+
+    def after_pushed(self, n: int) -> None:
+        """:meth:`after_block` for ``n`` ticks whose rows are already in the detector's history.
+
+        The batch engine writes rows into the history itself and calls this only at a block
+        end where :func:`spm_scan.lock.lock_precheck` passes, a deadline is crossed or the
+        climb ends (at every other block end the lock is ruled out and nothing happens).
+        """
+        self._ticks += n
+        new = self.detector.observed(n)
         if new is not None:
             self.locks.append(new)
             if self._pending:  # shrink the orbit and lock again

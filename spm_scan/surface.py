@@ -81,23 +81,31 @@ def xy_to_pixel(
 # compiled point kernels
 # --------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _bspline_weights(t: float, w: np.ndarray, dw: np.ndarray, ddw: np.ndarray) -> None:
-    """Cubic B-spline weights (and 1st, 2nd derivatives) for the 4 knots around ``t`` in [0, 1]."""
+def _bspline_weights(t: float) -> tuple[float, float, float, float]:
+    """Cubic B-spline weights of the 4 knots around ``t`` in [0, 1]."""
     t2 = t * t
     t3 = t2 * t
     s = 1.0 - t
-    w[0] = s * s * s / 6.0
-    w[1] = (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0
-    w[2] = (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
-    w[3] = t3 / 6.0
-    dw[0] = -0.5 * s * s
-    dw[1] = 1.5 * t2 - 2.0 * t
-    dw[2] = -1.5 * t2 + t + 0.5
-    dw[3] = 0.5 * t2
-    ddw[0] = s
-    ddw[1] = 3.0 * t - 2.0
-    ddw[2] = -3.0 * t + 1.0
-    ddw[3] = t
+    return (
+        s * s * s / 6.0,
+        (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0,
+        (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0,
+        t3 / 6.0,
+    )
+
+
+@njit(cache=True, inline="always")
+def _bspline_slopes(t: float) -> tuple[float, float, float, float]:
+    """First derivatives (per knot spacing) of :func:`_bspline_weights`."""
+    t2 = t * t
+    s = 1.0 - t
+    return -0.5 * s * s, 1.5 * t2 - 2.0 * t, -1.5 * t2 + t + 0.5, 0.5 * t2
+
+
+@njit(cache=True, inline="always")
+def _bspline_curvatures(t: float) -> tuple[float, float, float, float]:
+    """Second derivatives (per knot spacing squared) of :func:`_bspline_weights`."""
+    return 1.0 - t, 3.0 * t - 2.0, -3.0 * t + 1.0, t
 
 
 @njit(cache=True)
@@ -107,7 +115,8 @@ def image_kernel(
     """Bicubic B-spline height and derivatives at one point.
 
     ``data`` holds the B-spline coefficients padded by 2 on each side (mirror);
-    ``params = [x0_nm, y0_nm, pixel_size_nm, nx, ny]``.
+    ``params = [x0_nm, y0_nm, pixel_size_nm, nx, ny]``.  No heap allocation: the weights
+    are scalars (this runs once per simulated tick).
     """
     px = params[2]
     u = (x_nm - params[0]) / px - 0.5
@@ -122,14 +131,12 @@ def image_kernel(
     v = min(max(v, 0.0), ny - 1.0)
     j0 = min(int(u), int(nx) - 2)
     i0 = min(int(v), int(ny) - 2)
-    wu = np.empty(4)
-    dwu = np.empty(4)
-    ddwu = np.empty(4)
-    wv = np.empty(4)
-    dwv = np.empty(4)
-    ddwv = np.empty(4)
-    _bspline_weights(u - j0, wu, dwu, ddwu)
-    _bspline_weights(v - i0, wv, dwv, ddwv)
+    wu = _bspline_weights(u - j0)
+    dwu = _bspline_slopes(u - j0)
+    ddwu = _bspline_curvatures(u - j0)
+    wv = _bspline_weights(v - i0)
+    dwv = _bspline_slopes(v - i0)
+    ddwv = _bspline_curvatures(v - i0)
     s = 0.0
     su = 0.0
     sv = 0.0

@@ -1,14 +1,23 @@
 """Many climbs at once on one surface: the batch engine behind sweeps.
 
 :func:`run_climbs` advances independent reactive climbs (different seeds, headings, gains,
-noise) block by block through one compiled call (:func:`spm_scan.engine.climb_many`), which
-shares the surface and runs the very same per-tick math as a single climb; lock detection
-and orbit refinement are each climb's own :class:`~spm_scan.planners.ReactivePlanner`.  So a
-climb gives the same rows, lock and stop here as through :func:`spm_scan.runner.run_scan`
-on a :class:`~instruments.direct.DirectStage` with the same seed (tested bit for bit).
+noise) through one compiled call (:func:`spm_scan.engine.climb_many`), which shares the
+surface and runs the very same per-tick math as a single climb.  The batch holds every
+climb's controller and plant state in persistent arrays (the planners and stages hold views
+of their rows), and the compiled loop writes each climb's rows straight into its lock
+detector's ring-buffer history.  At the end of each block (cut as
+:func:`spm_scan.runner.run_scan` cuts them) the loop runs the compiled lock pre-check
+(:func:`spm_scan.lock.lock_precheck`); only when it passes -- or a refine deadline or the
+budget is reached -- does the climb come back to Python, where its own
+:class:`~spm_scan.planners.ReactivePlanner` runs the exact lock test and the orbit
+refinement.  The pre-check is a necessary condition of that test, so a climb gives the same
+rows, lock and stop here as through :func:`spm_scan.runner.run_scan` on a
+:class:`~instruments.direct.DirectStage` with the same seed (tested bit for bit).
 
-Memory is bounded by the batch: one block of rows per climb, and each climb's bounded lock
-history.
+Memory is bounded by the batch: each climb's bounded lock history and a page of noise draws
+(``noise_page`` rows of 3 floats); rows are not kept.  Each stage's noise stream is drawn a
+page ahead, so after the call it may have handed out up to a page more than was used (a
+stage is finished with its climb).
 """
 
 from __future__ import annotations
@@ -16,14 +25,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import get_num_threads, set_num_threads
+from numba.typed import List
 
 from instruments.direct import DirectStage
-from spm_scan.engine import climb_many
+from spm_scan import engine as eng
 from spm_scan.lock import LockResult
 from spm_scan.planners import ReactivePlanner
 from spm_scan.runner import StopRules
 
 __all__ = ["ClimbOutcome", "run_climbs"]
+
+_NEVER = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,64 +51,115 @@ class ClimbOutcome:
     last_y_nm: float
 
 
+def _sync(c: np.ndarray, planner: ReactivePlanner) -> None:
+    """Copy the planner's block length and refine deadline into a probe's counters."""
+    c[eng.B_BLOCK] = planner.block_ticks
+    c[eng.B_LOOPS] = planner.config.lock.loops
+    left = planner.ticks_to_deadline()
+    c[eng.B_HORIZON] = _NEVER if left is None else c[eng.B_TICKS] + left
+
+
 def run_climbs(
-    planners: list[ReactivePlanner], stages: list[DirectStage], rules: StopRules
+    planners: list[ReactivePlanner],
+    stages: list[DirectStage],
+    rules: StopRules,
+    *,
+    threads: int | None = None,
+    noise_page: int = 2048,
 ) -> list[ClimbOutcome]:
-    """Run every ``planners[p]`` on ``stages[p]`` (all on one surface) until its stop rule fires."""
+    """Run every ``planners[p]`` on ``stages[p]`` (all on one surface) until its stop rule fires.
+
+    Parameters
+    ----------
+    planners, stages : list
+        One fresh :class:`ReactivePlanner` per :class:`DirectStage`, all stages on one Surface.
+    rules : StopRules
+        Budgets and lock rule, shared by every climb.
+    threads : int, optional
+        Spread the climbs over this many numba threads (``prange``); default one thread
+        (the serial loop).  Results do not depend on it.
+    noise_page : int
+        Noise rows drawn ahead per climb (memory: ``24 * noise_page`` bytes per climb).
+    """
     if len(planners) != len(stages) or not planners:
         raise ValueError("run_climbs: one DirectStage per planner, at least one")
     surface = stages[0].surface
     if any(s.surface is not surface for s in stages):
         raise ValueError("run_climbs: every stage must share one Surface object")
+    if threads is not None and threads < 1:
+        raise ValueError(f"run_climbs: threads: expected an integer >= 1, got {threads!r}")
+    if noise_page < 1:
+        raise ValueError(f"run_climbs: noise_page: expected an integer >= 1, got {noise_page!r}")
     m = len(planners)
     steps = np.array([p.config.controller.speed_nm_s * p.config.controller.dt_s for p in planners])
-    budgets = np.array([rules.max_ticks(st, s.dt_s) for st, s in zip(steps, stages, strict=True)])
-    ticks = np.zeros(m, dtype=np.int64)
-    active = np.ones(m, dtype=bool)
-    stop = [""] * m
+    # persistent batch arrays; planners and stages hold views of their rows from here on
+    cs = np.stack([p.cstate for p in planners])
+    cp = np.stack([p.cparams for p in planners])
+    ps = np.stack([s.state for s in stages])
+    pp = np.stack([s.params for s in stages])
+    for i in range(m):
+        planners[i].cstate, planners[i].cparams = cs[i], cp[i]
+        stages[i].state = ps[i]
+    counters = np.zeros((m, eng.N_COUNTERS), dtype=np.int64)
+    noise = np.zeros((m, noise_page, stages[0].noise._width))
+    check = np.zeros(m, dtype=np.bool_)
+    closure = np.zeros(m)
     last = np.zeros((m, 2))
-    while active.any():
-        idx = np.flatnonzero(active)
-        n = np.array(
-            [min(planners[i].block_ticks, budgets[i] - ticks[i]) for i in idx], dtype=np.int64
-        )
-        for i, k in zip(idx, n, strict=True):
-            if k <= 0:
-                active[i] = False
-                stop[i] = "budget"
-        keep = n > 0
-        idx, n = idx[keep], n[keep]
-        if idx.size == 0:
-            break
-        width = int(n.max())
-        cs = np.stack([planners[i].cstate for i in idx])
-        cp = np.stack([planners[i].cparams for i in idx])
-        ps = np.stack([stages[i].state for i in idx])
-        pp = np.stack([stages[i].params for i in idx])
-        noise = np.zeros((idx.size, width, stages[idx[0]].noise._width))
-        for j, i in enumerate(idx):
-            noise[j, : n[j]] = stages[i].noise.take(int(n[j]))
-        tick0 = np.array([stages[i].tick for i in idx], dtype=np.int64)
-        out = np.empty((idx.size, width, 8))
-        done = np.zeros(idx.size, dtype=np.int64)
-        climb_many(
-            cs, cp, ps, pp, surface.kernel, surface.data, surface.params, noise, tick0, n, out, done
-        )
-        for j, i in enumerate(idx):
-            pl, st = planners[i], stages[i]
-            pl.cstate[:] = cs[j]
-            st.state[:] = ps[j]
-            d = int(done[j])
-            st.tick += min(d + 1, int(n[j]))
-            rows = out[j, :d]
-            pl.after_block(rows)
-            ticks[i] += d
-            if d:
-                last[i] = rows[-1, 3:5]
-            if d < n[j]:
-                active[i], stop[i] = False, "left-sample"
-            elif pl.locked and rules.stop_on_lock:
-                active[i], stop[i] = False, "lock"
+    ev = np.zeros(m, dtype=np.int64)
+    rings, metas = List(), List()
+    stop = [""] * m
+    for i, (pl, st) in enumerate(zip(planners, stages, strict=True)):
+        c = counters[i]
+        c[eng.B_BUDGET] = rules.max_ticks(steps[i], st.dt_s)
+        c[eng.B_STAGE_TICK] = st.tick
+        _sync(c, pl)
+        check[i] = pl.detector.result is None
+        closure[i] = pl.detector.closure_limit_nm
+        rings.append(pl.detector.ring)
+        metas.append(pl.detector.meta)
+        ev[i] = eng.EV_NOISE  # its first page is drawn before the first call
+        if c[eng.B_BUDGET] <= 0:
+            ev[i], stop[i] = eng.EV_IDLE, "budget"
+    synced = np.zeros(m, dtype=np.int64)  # ticks handed to each planner so far
+    run = eng.climb_many if threads is None else eng.climb_many_parallel
+    saved = get_num_threads()
+    if threads is not None:
+        set_num_threads(threads)
+    try:
+        while (ev != eng.EV_IDLE).any():
+            for i in np.flatnonzero(ev == eng.EV_NOISE).tolist():  # refill used-up pages
+                c = counters[i]
+                k = int(min(noise_page, c[eng.B_BUDGET] - c[eng.B_TICKS]))
+                noise[i, :k] = stages[i].noise.take(k)
+                c[eng.B_NOISE_POS], c[eng.B_NOISE_LEN] = 0, k
+                ev[i] = 0
+            run(
+                cs, cp, ps, pp, surface.kernel, surface.data, surface.params, noise, counters,
+                check, closure, rings, metas, last, ev,
+            )  # fmt: skip
+            for i in np.flatnonzero((ev == eng.EV_BLOCK_END) | (ev == eng.EV_LEFT)).tolist():
+                pl, c = planners[i], counters[i]
+                pl.after_pushed(int(c[eng.B_TICKS] - synced[i]))
+                synced[i] = c[eng.B_TICKS]
+                if ev[i] == eng.EV_LEFT:
+                    ev[i], stop[i] = eng.EV_IDLE, "left-sample"
+                elif pl.locked and rules.stop_on_lock:
+                    ev[i], stop[i] = eng.EV_IDLE, "lock"
+                elif c[eng.B_TICKS] >= c[eng.B_BUDGET]:
+                    ev[i], stop[i] = eng.EV_IDLE, "budget"
+                else:
+                    ev[i] = 0
+                    _sync(c, pl)
+                    det = pl.detector
+                    check[i] = det.result is None
+                    closure[i] = det.closure_limit_nm
+                    rings[i], metas[i] = det.ring, det.meta  # a refinement makes a new one
+    finally:
+        if threads is not None:
+            set_num_threads(saved)
+        for i, st in enumerate(stages):
+            st.tick = int(counters[i, eng.B_STAGE_TICK])
+    ticks = counters[:, eng.B_TICKS]
     return [
         ClimbOutcome(
             samples=int(ticks[i]),
