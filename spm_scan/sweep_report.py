@@ -186,35 +186,41 @@ def _heat(
     fmt: str,
 ) -> None:
     a, b = names
+    import matplotlib
     from matplotlib.patches import Rectangle
 
     va, vb = grid[a], grid[b]
     img = np.full((va.size, vb.size), np.nan)
     bad = np.zeros_like(img, dtype=bool)
+    counts: dict[tuple[int, int], str] = {}
     for i in np.flatnonzero(sel):
         r = int(np.flatnonzero(va == pts[a][i])[0])
         c = int(np.flatnonzero(vb == pts[b][i])[0])
         v = pts[metric][i]
         img[r, c] = v / 1000.0 if metric.endswith("_nm_median") else v
         bad[r, c] = pts["theorem1_ok_fraction"][i] < 0.5
+        counts[r, c] = f"{int(pts['locked'][i])}/{int(pts['climbs'][i])}"
     kw = {"vmin": 0.0, "vmax": 1.0} if metric == "lock_rate" else {}
-    im = ax.imshow(img, origin="lower", cmap=cmap, aspect="auto", **kw)
+    cm = matplotlib.colormaps[cmap].with_extremes(bad="0.88")  # no locked climb: no value
+    im = ax.imshow(img, origin="lower", cmap=cm, aspect="auto", **kw)
     fig.colorbar(im, ax=ax, shrink=0.85)
     finite = img[np.isfinite(img)]
     mid = 0.5 * (finite.min() + finite.max()) if finite.size else 0.0
     for r in range(img.shape[0]):
         for c in range(img.shape[1]):
-            txt = "n/a" if not np.isfinite(img[r, c]) else fmt.format(img[r, c])
+            txt = "no lock" if not np.isfinite(img[r, c]) else fmt.format(img[r, c])
+            if metric == "lock_rate" and (r, c) in counts:
+                txt += "\n" + counts[r, c]
             dark = np.isfinite(img[r, c]) and (img[r, c] > mid) == cmap.endswith("_r")
             ax.text(
-                c, r, txt, ha="center", va="center", fontsize=7, color="white" if dark else "black"
+                c, r, txt, ha="center", va="center", fontsize=9, color="white" if dark else "black"
             )
             if bad[r, c]:
                 ax.add_patch(
                     Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, ec="red", lw=1.5, ls="--")
                 )
-    ax.set_xticks(range(vb.size), [_tick(v) for v in vb], fontsize=7, rotation=45)
-    ax.set_yticks(range(va.size), [_tick(v) for v in va], fontsize=7)
+    ax.set_xticks(range(vb.size), [_tick(v) for v in vb], fontsize=9)
+    ax.set_yticks(range(va.size), [_tick(v) for v in va], fontsize=9)
     ax.set_xlabel(_label(b))
     ax.set_ylabel(_label(a))
     ax.set_title(title, fontsize=9)
@@ -351,7 +357,7 @@ def format_sweep_table(points: dict[str, np.ndarray], names: list[str]) -> list[
             f"{vals}{int(points['locked'][i]):>5}/{int(points['climbs'][i]):<4} "
             f"{points['lock_rate'][i]:>5.2f} [{points['lock_rate_lo'][i]:.2f}-{points['lock_rate_hi'][i]:.2f}] "
             f"{points['error_px_median'][i]:>8.3f} "
-            f"[{points['error_nm_median_lo'][i]:>6.3g}-{points['error_nm_median_hi'][i]:<6.3g}nm] "
+            f"[{points['error_px_median_lo'][i]:>6.3f}-{points['error_px_median_hi'][i]:<6.3f}] "
             f"{points['error_px_p90'][i]:>8.3f} {points['path_to_lock_nm_median'][i] / 1000:>8.2f} "
             f"{points['theorem1_ok_fraction'][i]:>6.2f}"
         )

@@ -205,3 +205,56 @@ def test_cli_exit_codes(sample, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["sweep", sample.path, "--seeds", "0", "--out", str(out)])
     assert exc.value.code == 2 and "--seeds" in capsys.readouterr().err
+
+
+def test_three_parameters_one_row_per_extra_value(sample, tmp_path):
+    cfg = SweepConfig(
+        grid=(("k1_scale", (1.0, 0.5)), ("k2_scale", (1.0,)), ("noise_nm", (0.05, 0.1))),
+        seeds_per_point=1,
+        max_path_nm=1500.0,
+        **TARGETS,
+    )
+    run_sweep(sample, cfg, str(tmp_path / "three.h5"))
+    d = read_sweep(tmp_path / "three.h5")
+    assert d["points"]["point"].size == 4
+    assert sweep_figure(d, tmp_path / "three.png").exists()
+    many = SweepConfig(grid=(("k1_scale", (1.0,)), ("k2_scale", (1.0,)), ("tau_s", range_(7))))
+    assert len(many.points()) == 7  # 7 extra values: too many rows for one figure
+    d["params"], d["points"] = (
+        list(many.names),
+        {
+            "point": np.arange(7.0),
+            "tau_s": np.arange(7.0),
+            "k1_scale": np.ones(7),
+            "k2_scale": np.ones(7),
+        },
+    )
+    assert sweep_figure(d, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def range_(n):
+    return tuple(0.001 * k for k in range(n))
+
+
+def test_memory_is_bounded_by_the_batch(sample, tmp_path, monkeypatch):
+    """No engine call gets more than batch_size climbs, and points finish as they complete."""
+    import spm_scan.sweep as sweep_mod
+
+    sizes = []
+    real = sweep_mod.run_climbs
+
+    def spy(planners, stages, rules):
+        sizes.append(len(planners))
+        return real(planners, stages, rules)
+
+    monkeypatch.setattr(sweep_mod, "run_climbs", spy)
+    cfg = SweepConfig(
+        grid=(("k1_scale", (1.0, 0.8, 0.6)),),
+        seeds_per_point=3,
+        batch_size=4,
+        max_path_nm=1500.0,
+        **TARGETS,
+    )
+    res = run_sweep(sample, cfg, str(tmp_path / "b.h5"))
+    assert sizes == [4, 4, 1] and res.climbs == 9
+    assert read_sweep(tmp_path / "b.h5")["points"]["point"].tolist() == [0.0, 1.0, 2.0]
