@@ -159,6 +159,7 @@ class _Client:
     write_shut: bool = False
     closed: bool = False
     bad_lines: int = 0
+    in_garbage: bool = False  # the last input ended inside text outside a message
     limited: int = 0
     limit_log_t: float = -math.inf
 
@@ -608,10 +609,13 @@ class CanHub:
             if buf[pos] != _LT:
                 nxt = buf.find(b"<", pos)
                 pos = n if nxt < 0 else nxt
-                self._reject(c, "syntax: text outside a message")
+                if not c.in_garbage:  # one error per run of garbage, however it arrives
+                    self._reject(c, "syntax: text outside a message")
+                c.in_garbage = nxt < 0
                 if c.closed:
                     return
                 continue
+            c.in_garbage = False
             end = buf.find(b">", pos, pos + max_line)
             if end < 0:
                 if n - pos >= max_line:
