@@ -21,8 +21,10 @@ drift, creep of the mount), so the tracker is a drift meter:
 4. **Drift estimate.**  An ordinary least-squares line through the centres (uniform weights)
    of the last ``window_loops`` good loops gives the current drift velocity and its standard
    error from the residual scatter (:func:`fit_drift`); the same fit over every good loop
-   since acquisition gives the constant-drift estimate, whose error falls as ``T^-1.5``.  A
-   line through the unwrapped direction of the windowed velocities estimates a turn rate.
+   since acquisition gives the constant-drift estimate, whose error falls as ``T^-1.5``.  The
+   window's line at the latest loop is the reported feature position (``lock``; it smooths
+   the per-loop scatter of the centres).  A line through the unwrapped direction of the
+   windowed velocities estimates a turn rate.
 
 The controller sees only what the stage measures; the true drift is used by evaluation only
 (:func:`instruments.sim.drift_displacement_nm`).
@@ -76,14 +78,24 @@ TWO_PI = 2.0 * math.pi
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True, kw_only=True)
 class DriftEstimate:
-    """A drift velocity fitted to orbit centres (nm/s), with standard errors, at time ``t_s``."""
+    """A drift line fitted to orbit centres: position ``(x_nm, y_nm)`` at the mean time ``t_s``,
+    velocity (nm/s) with standard errors."""
 
+    x_nm: float
+    y_nm: float
     vx_nm_s: float
     vy_nm_s: float
     vx_se_nm_s: float
     vy_se_nm_s: float
     t_s: float
     n: int
+    stt_s2: float = math.nan
+
+    def position_nm(self, t_s: float) -> tuple[float, float, float]:
+        """The line's position at ``t_s`` and its standard error (2-D), nm."""
+        d = t_s - self.t_s
+        se2 = (self.vx_se_nm_s**2 + self.vy_se_nm_s**2) * (self.stt_s2 / self.n + d * d)
+        return self.x_nm + self.vx_nm_s * d, self.y_nm + self.vy_nm_s * d, math.sqrt(se2)
 
 
 def fit_drift(
@@ -110,6 +122,8 @@ def fit_drift(
     n = t.size
     if n < 2:
         return DriftEstimate(
+            x_nm=float(x.mean()) if n else math.nan,
+            y_nm=float(y.mean()) if n else math.nan,
             vx_nm_s=math.nan,
             vy_nm_s=math.nan,
             vx_se_nm_s=math.nan,
@@ -130,14 +144,17 @@ def fit_drift(
             se = math.sqrt(float(np.sum(w * res * res)) / (n - 2) / stt)
         else:
             se = math.nan
-        out.append((v, se))
+        out.append((v, se, pm))
     return DriftEstimate(
+        x_nm=out[0][2],
+        y_nm=out[1][2],
         vx_nm_s=out[0][0],
         vy_nm_s=out[1][0],
         vx_se_nm_s=out[0][1],
         vy_se_nm_s=out[1][1],
         t_s=tm,
         n=n,
+        stt_s2=stt,
     )
 
 
@@ -242,8 +259,19 @@ class TrackConfig:
 # --------------------------------------------------------------------------------------
 #: per-loop columns of the track record
 LOOP_COLUMNS = ("t_s", "x_nm", "y_nm", "radius_nm", "good", "locked")
-#: per-loop columns of the sliding-window drift estimate
-ESTIMATE_COLUMNS = ("est_t_s", "vx_nm_s", "vy_nm_s", "vx_se_nm_s", "vy_se_nm_s")
+#: per-loop columns of the sliding-window drift estimate: its velocity (at the window's mean
+#: time est_t_s) and the fitted position at the latest loop (pos_t_s), with standard errors
+ESTIMATE_COLUMNS = (
+    "est_t_s",
+    "vx_nm_s",
+    "vy_nm_s",
+    "vx_se_nm_s",
+    "vy_se_nm_s",
+    "pos_t_s",
+    "pos_x_nm",
+    "pos_y_nm",
+    "pos_se_nm",
+)
 
 
 class TrackingPlanner:
@@ -268,7 +296,7 @@ class TrackingPlanner:
         self.r0_nm = cc.orbit_radius_nm
         self.loop_period_s = cc.loop_period_s
         self.loops: list[tuple[float, float, float, float, bool, bool]] = []
-        self.estimates: list[tuple[float, float, float, float, float]] = []
+        self.estimates: list[tuple[float, ...]] = []
         self.events: list[tuple[float, str]] = []  # (t_s, "acquired" | "lost")
         self._acquired = False
         self._run = 0  # good (or, once acquired, bad) loops in a row
@@ -301,19 +329,14 @@ class TrackingPlanner:
 
     @property
     def lock(self) -> LockResult | None:
-        """The latest orbit centre while acquired (or the last before a loss), else None."""
+        """Where the feature is now: the window's drift line at the latest good loop (the raw
+        centre of that loop in ``circle_*``), while acquired or after a loss; else None."""
         if self._t_acquired is None or not self._est_idx:
             return None
-        _, x, y, r, _, _ = self.loops[self._est_idx[-1]]
-        # one centre's scatter about the window's drift line (2-D RMS), nm
-        c = self._good_centres(self.config.window_loops)
-        se = math.nan
-        if c.shape[0] > 2:
-            e = fit_drift(c[:, 0], c[:, 1], c[:, 2])
-            dt = c[:, 0] - e.t_s
-            rx = c[:, 1] - c[:, 1].mean() - e.vx_nm_s * dt
-            ry = c[:, 2] - c[:, 2].mean() - e.vy_nm_s * dt
-            se = math.sqrt(float(np.sum(rx * rx + ry * ry)) / (c.shape[0] - 2))
+        t, cx, cy, r, _, _ = self.loops[self._est_idx[-1]]
+        # the window's drift line at the latest loop: smooths the per-loop scatter
+        e = self.current_estimate()
+        x, y, se = e.position_nm(t) if e.n > 2 else (cx, cy, math.nan)
         return LockResult(
             x_nm=x,
             y_nm=y,
@@ -321,8 +344,8 @@ class TrackingPlanner:
             uncertainty_nm=se if math.isfinite(se) else math.nan,
             t_lock_s=self._t_acquired,
             path_to_lock_nm=self._path_at_acquired,
-            circle_x_nm=x,
-            circle_y_nm=y,
+            circle_x_nm=cx,
+            circle_y_nm=cy,
             quadratic_x_nm=math.nan,
             quadratic_y_nm=math.nan,
             loops=len(self._est_idx),
@@ -447,10 +470,12 @@ class TrackingPlanner:
         idx = self._est_idx if last is None else self._est_idx[-last:]
         return np.asarray([self.loops[i][:3] for i in idx]).reshape(-1, 3)
 
-    def _window_estimate(self) -> tuple[float, float, float, float, float]:
+    def _window_estimate(self) -> tuple[float, ...]:
         c = self._good_centres(self.config.window_loops)
         e = fit_drift(c[:, 0], c[:, 1], c[:, 2])
-        return (e.t_s, e.vx_nm_s, e.vy_nm_s, e.vx_se_nm_s, e.vy_se_nm_s)
+        t = float(c[-1, 0])
+        x, y, se = e.position_nm(t) if c.shape[0] > 2 else (c[-1, 1], c[-1, 2], math.nan)
+        return (e.t_s, e.vx_nm_s, e.vy_nm_s, e.vx_se_nm_s, e.vy_se_nm_s, t, x, y, se)
 
     # results -------------------------------------------------------------------------
     def current_estimate(self) -> DriftEstimate:
@@ -472,7 +497,7 @@ class TrackingPlanner:
         """Scalars of the track: acquisition, loss, drift estimates with standard errors."""
         cur = self.current_estimate()
         tot = self.overall_estimate()
-        est = np.asarray(self.estimates).reshape(-1, 5)
+        est = np.asarray(self.estimates).reshape(-1, len(ESTIMATE_COLUMNS))
         w, w_se = fit_turn_rate(est[:, 0], est[:, 1], est[:, 2])
         t_lost = [t for t, k in self.events if k == "lost"]
         return {
