@@ -1,0 +1,133 @@
+"""Isoline following (our law) on the bundled images: measured level error and contour errors.
+
+Run: ``python benchmarks/bench_contour.py [--plant realistic|ideal] [--noise-nm S] [--tau-s T]
+[--figures DIR]``
+
+For each case it runs ``spm-scan contour ... --json`` (the command line itself) and
+prints: closed or open, level error of the measured heights over the loop (rms, max), the
+traced contour against ``skimage.measure.find_contours`` of the continuous surface (mean
+distance, Hausdorff, length and area errors), the path and the simulated time, and the wall
+time.  Particles of ``pto-particles`` at least 50 nm high are traced at 50 % of their height by climbing first
+(``--fraction 0.5``, base and peak from the heights measured on the climb); one line edge of
+``bipm-grating`` (plane-levelled) is traced at its mid height 0 nm (an open contour: it
+leaves the image).  Nothing here is asserted; the numbers are what was measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from spm_scan.cli import main as cli
+from spm_scan.jobs import SampleSpec, load_sample
+from spm_scan.surface import pixel_to_xy
+
+
+def particle_seeds(min_peak_nm: float = 50.0) -> list[tuple[str, float, float]]:
+    """Seeds at the foot of each ``pto-particles`` particle at least ``min_peak_nm`` high.
+
+    From the image, as a user picks seeds on a preview: below each particle's top pixel
+    (-y), the first pixel lower than 10 % of its height.  The climb then starts on the
+    substrate's edge of the particle, so the measured base is near the substrate.
+    """
+    topo, _ = load_sample(SampleSpec(path="pto-particles"))
+    h = topo.height_nm
+    lab, n = ndimage.label(h > 20.0)
+    out = []
+    for k in range(1, n + 1):
+        i, j = np.unravel_index(np.argmax(np.where(lab == k, h, -np.inf)), h.shape)
+        if h[i, j] < min_peak_nm:
+            continue
+        ii = i
+        while ii > 0 and h[ii, j] > 0.1 * h[i, j]:
+            ii -= 1
+        if ii <= 1:
+            continue
+        x, y = pixel_to_xy(ii, j, topo.pixel_size_nm, topo.origin_nm)
+        px, py = pixel_to_xy(i, j, topo.pixel_size_nm, topo.origin_nm)
+        out.append((f"pto particle ({px:.0f}, {py:.0f})", float(x), float(y)))
+    return out
+
+
+def run(argv: list[str]) -> dict:
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli([*argv, "--json"])
+    if rc != 0:
+        raise RuntimeError(f"exit {rc}")
+    return json.loads(buf.getvalue())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plant", choices=["realistic", "ideal"], default="realistic")
+    ap.add_argument("--noise-nm", type=float, help="height noise, nm (default: the plant's)")
+    ap.add_argument("--tau-s", type=float, default=0.0, help="dS/dt low-pass, s")
+    ap.add_argument("--figures", help="folder for each case's figures")
+    a = ap.parse_args()
+    cases = [
+        (name, ["pto-particles", "--start", f"{x:.1f}", f"{y:.1f}", "--fraction", "0.5"])
+        for name, x, y in particle_seeds()
+    ]
+    cases += [
+        ("pto rim at 50 nm", ["pto-particles", "--start", "9549", "3900", "--level-nm", "50"]),
+        ("bipm-grating line edge", ["bipm-grating", "--start", "1000", "2500", "--level-nm", "0"]),
+    ]
+    extra = ["--plant", a.plant, "--tau-s", str(a.tau_s)]
+    if a.noise_nm is not None:
+        extra += ["--noise-nm", str(a.noise_nm)]
+    print(f"plant: {a.plant}, noise: {a.noise_nm or 'the plant default'}, tau_s: {a.tau_s}")
+    print(
+        f"{'case':28s} {'state':6s} {'level':>7s} {'rms':>6s} {'max':>6s} {'dmean':>6s} "
+        f"{'haus':>6s} {'dL %':>6s} {'dA %':>6s} {'d_eq':>7s} {'path':>8s} {'t_sim':>6s} {'wall':>5s}"
+    )
+    print(" " * 36 + "(nm)   (nm)   (nm)   (nm)   (nm)                  (nm)     (nm)    (s)   (s)")
+    rms, dA, dL = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, (name, args) in enumerate(cases):
+            argv = ["contour", *args, *extra, "--out", str(Path(tmp) / f"c{k}.h5")]
+            if a.figures:
+                argv += ["--figures", str(Path(a.figures) / f"case{k}")]
+            t0 = time.perf_counter()
+            try:
+                d = run(argv)
+            except Exception as exc:  # report and go on: a benchmark prints what happened
+                print(f"{name:28s} failed: {exc}")
+                continue
+            wall = time.perf_counter() - t0
+            c, e = d["contour"], d["errors_vs_surface"]
+            pct = {
+                key: 100 * e[key] if key in e else math.nan
+                for key in ("length_error", "area_error")
+            }
+            print(
+                f"{name:28s} {'closed' if c['closed'] else 'open':6s} {c['level_nm']:7.2f} "
+                f"{c['level_error_rms_nm']:6.3f} {c['level_error_max_nm']:6.3f} "
+                f"{e.get('mean_distance_nm', math.nan):6.3f} {e.get('hausdorff_nm', math.nan):6.2f} "
+                f"{pct['length_error']:6.2f} {pct['area_error']:6.2f} "
+                f"{c['equivalent_diameter_nm']:7.1f} {d['scan']['path_nm']:8.0f} "
+                f"{d['scan']['time_s']:6.2f} {wall:5.1f}"
+            )
+            if c["closed"]:
+                rms.append(c["level_error_rms_nm"])
+                dA.append(abs(pct["area_error"]))
+                dL.append(abs(pct["length_error"]))
+    if rms:
+        print(
+            f"closed loops: {len(rms)}; median level rms {np.median(rms):.3f} nm; "
+            f"median |area error| {np.median(dA):.2f} %, max {np.max(dA):.2f} %; "
+            f"median |length error| {np.median(dL):.2f} %, max {np.max(dL):.2f} %"
+        )
+
+
+if __name__ == "__main__":
+    main()
