@@ -174,3 +174,55 @@ def test_cli_track_rejects_drift_beyond_vmax_in_one_line(tmp_path, capsys) -> No
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "drift 3 nm/s exceeds Vmax 2.5 nm/s of Proposition 1" in err[0]
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_track_over_can_matches_the_direct_stage(tmp_path) -> None:
+    """The tracker runs over the CAN driver and a simulated node carrying the drifting sample."""
+    common = {
+        "sample": SampleSpec(path=PTO),
+        "start_nm": (9674.0, 4132.0),
+        "drift_nm_s": (1.0, 0.5),
+        "duration_s": 20.0,
+    }
+    plant = PlantConfig(sensor_noise_nm=0.05, height_noise_nm=0.02)
+    direct, _ = run_track_job(
+        TrackJob(**common, stage=StageConfig(plant=plant), out=str(tmp_path / "d.h5"))
+    )
+    can, _ = run_track_job(
+        TrackJob(
+            **common,
+            stage=StageConfig(kind="can", plant=plant, timeout_s=5.0),
+            out=str(tmp_path / "c.h5"),
+        )
+    )
+    d, c = direct.track, can.track
+    assert c["acquired"] and not c["lost"]
+    assert abs(c["drift_vx_nm_s"] - 1.0) < 4 * c["drift_vx_se_nm_s"] + 0.01
+    assert abs(c["drift_vy_nm_s"] - 0.5) < 4 * c["drift_vy_se_nm_s"] + 0.01
+    # the node's readings agree with the direct plant to the protocol's 1 pm
+    assert abs(c["drift_vx_nm_s"] - d["drift_vx_nm_s"]) < 0.02
+    assert abs(c["drift_vy_nm_s"] - d["drift_vy_nm_s"]) < 0.02
+
+
+def test_cli_track_json_and_stage_sim_drift_flags(tmp_path, capsys) -> None:
+    out = tmp_path / "t.h5"
+    rc = main(
+        ["track", PTO, "--start", "9674", "4132", "--drift-nm-s", "0.5", "0", "--duration-s", "20",
+         "--out", str(out), "--json"]
+    )  # fmt: skip
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["track"]["acquired"] and d["lock"] is not None and d["exit_status"] == "success"
+    t = d["track"]
+    assert abs(t["drift_vx_nm_s"] - 0.5) < 4 * t["drift_vx_se_nm_s"] + 0.01
+    from spm_scan.cli import _plant, build_parser
+
+    prof = tmp_path / "p.csv"
+    prof.write_text("t_s,dx_nm,dy_nm\n0,0,0\n10,5,0\n")
+    a = build_parser().parse_args(
+        ["stage-sim", PTO, "--drift-nm-s", "1", "2", "--drift-turn-rad-s", "0.1",
+         "--drift-profile", str(prof)]
+    )  # fmt: skip
+    p = _plant(a)
+    assert p.drift_nm_s == (1.0, 2.0) and p.drift_turn_rad_s == 0.1
+    assert p.drift_profile == ((0.0, 0.0, 0.0), (10.0, 5.0, 0.0))
