@@ -115,7 +115,8 @@ def part_tracking(ctx, quick):
     _, surf, px, v, gains, p0 = ctx
     duration = 40.0 if quick else 80.0
     print(
-        f"\n1. tracking on pto-particles (V = {v:.4g} nm/s, orbit {px:.3g} nm = 1 px, realistic stage)"
+        f"\n1. tracking on pto-particles, realistic stage: V = {v:.4g} nm/s, automatic Theorem 1 gains "
+        f"K1 = {gains.k1_rad_s:.4g} rad/s, K2 = {gains.k2_s_nm:.4g} s/nm"
     )
     hdr = (
         "drift nm/s | acquired s | centre err RMS/max nm | known-position err RMS nm, raw centre / drift line "
@@ -155,7 +156,7 @@ def part_tracking(ctx, quick):
             f"{vt:10g} | {s['t_acquired_s']:10.3g} | {math.sqrt(np.mean(err**2)):8.3g} / {err.max():7.3g} "
             f"| {rms_h:7.3g} / {rms_x:6.3g} | "
             + ", ".join(cells)
-            + f"   ({wall:.1f} s wall, lost: {s['lost']})"
+            + f"   (orbit {pl.r0_nm:.3g} nm, lost: {s['lost']}, {wall:.1f} s wall)"
         )
         out[vt] = (rms_h, rms_x)
     return out
@@ -200,8 +201,8 @@ def part_beyond(ctx, quick):
         f"gains for Vmax = {low:g} nm/s, and for the default Vmax (2x the drift, below V)"
     )
     print(
-        f"drift nm/s | Vmax={low:g}: lost at s, max centre err after 6 s nm, final tip-feature nm "
-        "| default Vmax: Vmax, lost at s, max centre err nm, final tip-feature nm"
+        f"drift nm/s | Vmax={low:g}: first loss s, state at end, max centre err after 6 s nm, final "
+        "tip-feature distance nm | default Vmax: Vmax, the same"
     )
     speeds = (20.0, 200.0, 1500.0) if quick else (20.0, 100.0, 200.0, 500.0, 900.0, 1500.0)
     for vt in speeds:
@@ -223,9 +224,14 @@ def part_beyond(ctx, quick):
             fx, fy = truth_at(plant, p0, np.array([res.time_s]))
             dist = math.hypot(stage.state[0] - fx[0], stage.state[1] - fy[0])
             e = f"{err.max():.3g}" if err.size else "no good loop"
+            th1, th2 = pl.config.thetas
+            head = f"{vmax:.4g} (Th1 {th1:.3g}, Th2 {th2:.3g}), " if vmax != low else ""
+            if not s["acquired"]:
+                cells.append(head + f"never locked (orbit {pl.r0_nm:.3g} nm)")
+                continue
             cells.append(
-                (f"{vmax:.4g}, " if vmax != low else "")
-                + f"{s['t_lost_s']:.3g}, {e}, {dist:.4g}"
+                head
+                + f"{s['t_lost_s']:.3g}, {'locked' if s['locked_at_end'] else 'unlocked'} at end, {e}, {dist:.4g}"
                 + ("" if res.stop == "budget" else f" ({res.stop})")
             )
         if len(cells) == 1:
