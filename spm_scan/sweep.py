@@ -30,7 +30,8 @@ The method:
 
 Memory is bounded by the batch size: climbs run through :func:`spm_scan.swarm.run_climbs`
 ``batch_size`` at a time, each batch's per-climb records are appended to the output file
-and dropped, and a grid point's statistics are kept only until its last climb is done.
+and dropped; of a grid point only its climbs' scores (11 numbers per climb) are kept, until
+its last climb is done.
 """
 
 from __future__ import annotations
@@ -313,7 +314,13 @@ def bootstrap_median_ci(
         return math.nan, math.nan
     if v.size == 1:
         return float(v[0]), float(v[0])
-    med = np.median(v[rng.integers(0, v.size, (resamples, v.size))], axis=1)
+    per = max(1, 2**20 // v.size)  # resamples per chunk: about 8 MB of indices at a time
+    med = np.concatenate(
+        [
+            np.median(v[rng.integers(0, v.size, (min(per, resamples - k), v.size))], axis=1)
+            for k in range(0, resamples, per)
+        ]
+    )
     a = 50.0 * (1.0 - level)
     lo, hi = np.percentile(med, [a, 100.0 - a])
     return float(lo), float(hi)
@@ -485,6 +492,22 @@ CLIMB_COLUMNS = (
     "path_to_lock_nm",
     "samples",
     "stop",
+)
+
+
+#: the per-climb columns a grid point's statistics need (kept until the point completes)
+STAT_COLUMNS = (
+    "point",
+    "locked",
+    "nearest_is_target",
+    "error_nm",
+    "error_px",
+    "path_nm",
+    "path_to_lock_nm",
+    "samples",
+    "theorem1_ok",
+    "k1_rad_s",
+    "k2_s_nm",
 )
 
 
@@ -734,9 +757,9 @@ def run_sweep(
             writer.append_climbs(rec)
             done += len(batch)
             ticks += int(rec["samples"].sum())
-            pending.append(rec)
+            pending.append({k: rec[k] for k in STAT_COLUMNS})
             # grid points whose last climb is in: their statistics, then drop their rows
-            merged = {k: np.concatenate([r[k] for r in pending]) for k in CLIMB_COLUMNS}
+            merged = {k: np.concatenate([r[k] for r in pending]) for k in STAT_COLUMNS}
             last = done // cfg.seeds_per_point  # points complete so far
             first = len(rows)
             for p in range(first, last):

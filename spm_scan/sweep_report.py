@@ -298,7 +298,7 @@ def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> 
         axes[1].set_xlabel("path to lock (um)")
         r = pts["lock_rate"][0]
         fig.suptitle(
-            f"{title}: default gains, {int(pts['locked'][0])}/{int(pts['climbs'][0])} locked "
+            f"{title}: designed gains, {int(pts['locked'][0])}/{int(pts['climbs'][0])} locked "
             f"({r:.2f}, 95 % {pts['lock_rate_lo'][0]:.2f}-{pts['lock_rate_hi'][0]:.2f})",
             fontsize=10,
         )
