@@ -58,6 +58,60 @@ def particle_seeds(min_peak_nm: float = 50.0) -> list[tuple[str, float, float]]:
     return out
 
 
+def synthetic(plant_name: str, tau_s: float) -> None:
+    """Exact circles: contours of a Gaussian bump (a = 50 nm, w = 30 nm) at three levels."""
+    from instruments.direct import DirectStage
+    from instruments.sim import PlantConfig
+    from spm_scan.contour import ContourPlanner
+    from spm_scan.control import ContourConfig, isoline_bandwidth_rad_s
+    from spm_scan.runner import MemorySink, StopRules, run_scan
+    from spm_scan.surface import RadialSurface
+
+    a_nm, w_nm, v, dt = 50.0, 30.0, 200.0, 1e-3
+    surf = RadialSurface("gaussian", amplitude_nm=a_nm, width_nm=w_nm, half_width_nm=200.0)
+    from instruments.factory import fit_travel
+
+    plant = PlantConfig.realistic() if plant_name == "realistic" else PlantConfig()
+    plant = fit_travel(plant, surf.bounds_nm)  # the realistic stage travels 0..100 um
+    print(f"Gaussian bump a = {a_nm:g} nm, w = {w_nm:g} nm, V = {v:g} nm/s, plant {plant_name}")
+    print(
+        f"{'level':>6s} {'r_true':>7s} {'rms':>6s} {'max':>6s} {'dr max':>7s} {'dL %':>6s} {'dA %':>6s} {'gap':>5s}"
+    )
+    for level in (10.0, 25.0, 40.0):
+        r = w_nm * math.sqrt(2 * math.log(a_nm / level))
+        cfg = ContourConfig(
+            level_nm=level,
+            bandwidth_rad_s=isoline_bandwidth_rad_s(v, 1.0 / r, dt),
+            approach_k1_rad_s=20.0,
+            approach_k2_s_nm=0.05,
+            speed_nm_s=v,
+            dt_s=dt,
+            estimator_tau_s=tau_s,
+        )
+        start = (r + 25.0, 0.0)
+        planner = ContourPlanner(
+            cfg, start_nm=start, heading_rad=2.0, close_radius_nm=2.0, polyline_step_nm=2.0
+        )
+        mem = MemorySink()
+        stage = DirectStage(surf, dt_s=dt, config=plant, seed=3, start_nm=start)
+        run_scan(
+            planner,
+            stage,
+            StopRules(max_path_nm=5e4, stop_on_lock=False),
+            step_nm=v * dt,
+            sinks=(mem,),
+        )
+        c = planner.result()
+        loop = mem.rows[c.loop_rows[0] : c.loop_rows[1]]
+        dr = np.abs(np.hypot(loop[:, 3], loop[:, 4]) - r).max()
+        print(
+            f"{level:6.1f} {r:7.3f} {c.level_error_rms_nm:6.3f} {c.level_error_max_nm:6.3f} {dr:7.3f} "
+            f"{100 * (c.length_nm / (2 * math.pi * r) - 1):6.3f} {100 * (c.area_nm2 / (math.pi * r * r) - 1):6.3f} "
+            f"{c.closure_gap_nm:5.2f}"
+        )
+    print()
+
+
 def run(argv: list[str]) -> dict:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -74,6 +128,7 @@ def main() -> None:
     ap.add_argument("--tau-s", type=float, default=0.0, help="dS/dt low-pass, s")
     ap.add_argument("--figures", help="folder for each case's figures")
     a = ap.parse_args()
+    synthetic(a.plant, a.tau_s)
     cases = [
         (name, ["pto-particles", "--start", f"{x:.1f}", f"{y:.1f}", "--fraction", "0.5"])
         for name, x, y in particle_seeds()

@@ -516,7 +516,7 @@ def _cmd_contour(a: argparse.Namespace) -> int:
         return 0
     c, e = rep.contour, rep.errors
     state = "closed" if c.closed else "open"
-    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state}; {rep.scan.reason}")
+    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state} ({rep.stop})")
     line = f"length {c.length_nm:.6g} nm"
     if c.closed:
         line += (

@@ -69,6 +69,7 @@ __all__ = [
     "ContourPlanner",
     "ContourResult",
     "FeaturePlanner",
+    "chunk_means",
     "contour_errors",
     "contour_result",
     "feature_level",
@@ -106,12 +107,17 @@ def polygon_area_nm2(x_nm: np.ndarray, y_nm: np.ndarray) -> float:
     return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
-def _decimate(n: int, stride: int) -> np.ndarray:
-    """Indices ``0, stride, 2 stride, ...`` and always the last one."""
-    idx = np.arange(0, n, max(1, stride))
-    if n and idx[-1] != n - 1:
-        idx = np.append(idx, n - 1)
-    return idx
+def chunk_means(values: np.ndarray, stride: int) -> np.ndarray:
+    """Means of consecutive chunks of ``stride`` values (the last chunk may be shorter).
+
+    A polyline vertex is the mean of the measured positions of ``stride`` consecutive
+    samples: sensor noise (sigma per sample) then lengthens a segment ``s`` by only about
+    ``sigma^2 / (stride s)`` relative, instead of ``sigma^2 / s^2`` for single samples.
+    """
+    v = np.asarray(values, float)
+    starts = np.arange(0, v.size, max(1, stride))
+    counts = np.diff(np.append(starts, v.size))
+    return np.add.reduceat(v, starts) / counts
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,7 +131,7 @@ class ContourResult:
     reached : bool
         The tip reached the level at all.
     x_nm, y_nm : ndarray
-        The polyline: measured positions every ``polyline_step_nm`` along the loop.
+        The polyline: means of the measured positions over each ``polyline_step_nm`` of the loop.
     length_nm : float
         Polyline length (closing segment included when closed).
     area_nm2 : float
@@ -168,7 +174,8 @@ class ContourResult:
         return 2.0 * math.sqrt(self.area_nm2 / math.pi) if self.closed else math.nan
 
     def to_record(self) -> dict[str, Any]:
-        """Items for ``/entry/contour`` (arrays and scalars; names carry the units)."""
+        """Items for ``/entry/contour`` (arrays and scalars; names carry the units, except
+        the gains ``gain_kp`` (rad/s/nm), ``gain_kd`` (rad/nm), ``gain_ki`` (rad/s^2/nm))."""
         return {
             "x_nm": self.x_nm,
             "y_nm": self.y_nm,
@@ -185,9 +192,11 @@ class ContourResult:
             "loop_end_row": self.loop_rows[1],
             "follow_first_row": self.follow_row,
             "slope_designed": self.slope,
-            "kp_rad_s_nm": self.gains[0],
-            "kd_rad_nm": self.gains[1],
-            "ki_rad_s2_nm": self.gains[2],
+            # units (rad/s/nm, rad/nm, rad/s^2/nm) in the docstring: the record's suffix rule
+            # would read "_s_nm" as s/nm
+            "gain_kp": self.gains[0],
+            "gain_kd": self.gains[1],
+            "gain_ki": self.gains[2],
             "closure_gap_nm": self.closure_gap_nm,
         }
 
@@ -215,9 +224,9 @@ def contour_result(
 ) -> ContourResult:
     """The contour from recorded rows (``engine.ROW``) and the loop's row range.
 
-    The polyline keeps the measured positions every ``polyline_step_nm`` of commanded path
-    (the sensor noise of every tick would otherwise lengthen it); the level error uses every
-    sample of the loop.
+    The polyline's vertices are the means of the measured positions over each
+    ``polyline_step_nm`` of commanded path (:func:`chunk_means`: the sensor noise of every
+    tick would otherwise lengthen it); the level error uses every sample of the loop.
     """
     check_positive("polyline_step_nm", polyline_step_nm)
     if loop is None or loop[1] - loop[0] < 2:
@@ -241,8 +250,8 @@ def contour_result(
         )
     seg = rows[loop[0] : loop[1]]
     step = float(np.median(np.hypot(np.diff(seg[:, 1]), np.diff(seg[:, 2])))) or polyline_step_nm
-    idx = _decimate(seg.shape[0], round(polyline_step_nm / step))
-    x, y = seg[idx, 3].copy(), seg[idx, 4].copy()
+    stride = max(1, round(polyline_step_nm / step))
+    x, y = chunk_means(seg[:, 3], stride), chunk_means(seg[:, 4], stride)
     e = seg[:, 5] - level_nm
     return ContourResult(
         closed=closed,
@@ -743,9 +752,11 @@ class ContourReport:
     errors: dict[str, float]
     feature: dict[str, float]
     files: list[str]
+    stop: str
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "stop": self.stop,
             "scan": self.scan.to_dict(),
             "contour": self.contour.summary(),
             "errors_vs_surface": self.errors,
@@ -757,7 +768,7 @@ class ContourReport:
 class _ContourSink:
     """Forwards rows to the writer and writes ``/entry/contour`` just before it closes."""
 
-    def __init__(self, writer: Any, finish: Callable[[], dict[str, Any]]) -> None:
+    def __init__(self, writer: Any, finish: Callable[[str], dict[str, Any]]) -> None:
         self.writer = writer
         self.finish = finish
 
@@ -772,9 +783,18 @@ class _ContourSink:
 
     def close(self, exit_status: str, reason: str = "") -> None:
         try:
-            self.writer.set_extra("contour", self.finish())
+            self.writer.set_extra("contour", self.finish(reason))
         finally:
             self.writer.close(exit_status, reason)
+
+
+def stop_reason(planner: ContourPlanner, runner_reason: str) -> str:
+    """Why the trace ended, in the contour's own words (the runner only sees a finished path)."""
+    if planner.finished and not planner.gave_up:
+        return "loop closed"
+    if planner.gave_up:
+        return f"level not reached within {planner.approach_max_nm:.6g} nm of approach"
+    return f"open: {runner_reason}"
 
 
 def run_contour_job(job: ContourJob) -> ContourReport:
@@ -909,11 +929,15 @@ def run_contour_job(job: ContourJob) -> ContourReport:
             )
         return d
 
-    def finish() -> dict[str, Any]:
+    def finish(reason: str) -> dict[str, Any]:
         tp = trace()
         if tp is None:
-            return {"reached": 0, "closed": 0, "reason": "the climb did not lock"}
-        return {**tp.result().to_record(), **{f"feature_{k}": v for k, v in feature().items()}}
+            return {"reached": 0, "closed": 0, "stop": f"the climb did not lock ({reason})"}
+        return {
+            **tp.result().to_record(),
+            "stop": stop_reason(tp, reason),
+            **{f"feature_{k}": v for k, v in feature().items()},
+        }
 
     config = {
         "job": _jsonable(asdict(job)),
@@ -986,7 +1010,12 @@ def run_contour_job(job: ContourJob) -> ContourReport:
             title=str(job.sample.path),
         )
     return ContourReport(
-        scan=result, contour=contour, errors=errors, feature=feature(), files=files
+        scan=result,
+        contour=contour,
+        errors=errors,
+        feature=feature(),
+        files=files,
+        stop=stop_reason(tp, result.reason),
     )
 
 
