@@ -825,6 +825,7 @@ def plant_step(
     sdata: np.ndarray,
     sparams: np.ndarray,
     out3: np.ndarray,
+    scratch6: np.ndarray | None = None,
 ) -> bool:
     """Advance one control period; write measured (x, y, z) to ``out3``; False if off the sample.
 
@@ -842,6 +843,9 @@ def plant_step(
         The surface's compiled point kernel and its arrays.
     out3 : ndarray, shape (3,)
         Receives measured ``(x_nm, y_nm, z_nm)``; ``z_nm`` is NaN off the sample.
+    scratch6 : ndarray, shape (6,), optional
+        The kernel's output buffer; compiled tick loops pass one so that a tick allocates
+        nothing (omitted: allocated here).
 
     Returns
     -------
@@ -851,7 +855,7 @@ def plant_step(
     _axis_step(state, params, 0, x_set_nm)
     _axis_step(state, params, 1, y_set_nm)
     state[S_TICK] += 1.0
-    buf = np.empty(6)
+    buf = np.empty(6) if scratch6 is None else scratch6
     if params[P_DRIFT_ON] != 0.0:  # the sample has moved by d(t) under the tip
         dx, dy = _drift_at(params, state[S_TICK] * params[P_DT])
         on = kernel(sdata, sparams, state[S_X] - dx, state[S_Y] - dy, buf)

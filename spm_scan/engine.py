@@ -155,10 +155,13 @@ def climb_direct(
     recorded: it has no height).
     """
     meas = np.empty(3)
+    scratch = np.empty(6)
     dt = cp[K_DT]
     n = out.shape[0]
     for k in range(n):
-        if not plant_step(ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas):
+        if not plant_step(
+            ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas, scratch
+        ):
             return k
         controller_tick(cs, cp, (tick0 + k + 1) * dt, meas[0], meas[1], meas[2], out[k])
     return n
@@ -208,34 +211,45 @@ def _climb_probe(
     c = counters[p]
     ring = rings[p]  # type: ignore[index]
     meta = metas[p]  # type: ignore[index]
+    # views of the probe's rows, taken once (a view made per tick costs two atomic refcounts)
+    csp = cs[p]
+    cpp = cp[p]
+    psp = ps[p]
+    ppp = pp[p]
+    noisep = noise[p]
+    lastp = last[p]
     row = np.empty(8)
     meas = np.empty(3)
-    dt = cp[p, K_DT]
+    scratch = np.empty(6)
+    dt = cpp[K_DT]
+    loops = c[B_LOOPS]
+    closure = closure_nm[p]
+    checking = check[p]
     code = 0
     while code == 0:
         if c[B_NOISE_POS] >= c[B_NOISE_LEN]:
             code = EV_NOISE
             break
-        row_noise = noise[p, c[B_NOISE_POS]]
+        row_noise = noisep[c[B_NOISE_POS]]
         on = plant_step(
-            ps[p], pp[p], cs[p, C_X], cs[p, C_Y], row_noise, kernel, sdata, sparams, meas
+            psp, ppp, csp[C_X], csp[C_Y], row_noise, kernel, sdata, sparams, meas, scratch
         )
         c[B_NOISE_POS] += 1
         c[B_STAGE_TICK] += 1
         if not on:
             code = EV_LEFT
             break
-        controller_tick(cs[p], cp[p], c[B_STAGE_TICK] * dt, meas[0], meas[1], meas[2], row)
+        controller_tick(csp, cpp, c[B_STAGE_TICK] * dt, meas[0], meas[1], meas[2], row)
         history_push(ring, meta, row)
-        last[p, 0] = meas[0]
-        last[p, 1] = meas[1]
+        lastp[0] = meas[0]
+        lastp[1] = meas[1]
         c[B_TICKS] += 1
         c[B_IN_BLOCK] += 1
         if c[B_IN_BLOCK] >= c[B_BLOCK] or c[B_TICKS] >= c[B_BUDGET]:  # a block ends
             c[B_IN_BLOCK] = 0
             if c[B_TICKS] >= c[B_BUDGET] or c[B_TICKS] > c[B_HORIZON]:
                 code = EV_BLOCK_END
-            elif check[p] and lock_precheck(ring, meta, c[B_LOOPS], closure_nm[p]):
+            elif checking and lock_precheck(ring, meta, loops, closure):
                 code = EV_BLOCK_END
     ev[p] = code
 
@@ -298,9 +312,9 @@ def climb_many_parallel(
     ev: np.ndarray,
 ) -> None:
     """:func:`climb_many` with the probes spread over numba's threads (``prange``)."""
-    for p in prange(cs.shape[0]):
+    for q in prange(cs.shape[0]):
         _climb_probe(
-            p, cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
+            np.int64(q), cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
             rings, metas, last, ev,
         )  # fmt: skip
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from instruments.direct import DirectStage
 from instruments.factory import fit_travel
@@ -66,3 +67,30 @@ def test_batch_engine_equals_single_climbs_bit_for_bit():
             assert b.lock is None
         else:
             assert a.lock == b.lock  # every field, to the bit
+
+
+def test_batch_engine_on_threads_equals_the_serial_loop():
+    rules = StopRules(max_path_nm=2000.0)
+    specs = _climbs(6)
+
+    def run(threads):
+        planners = [ReactivePlanner(cfg) for cfg, _, _ in specs]
+        stages = [
+            DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+            for _, start, seed in specs
+        ]
+        return run_climbs(planners, stages, rules, threads=threads, noise_page=333)
+
+    serial, threaded = run(None), run(2)
+    assert serial == threaded  # outcomes, locks included, to the bit
+
+
+def test_batch_engine_rejects_bad_arguments():
+    cfg, start, seed = _climbs(1)[0]
+    planner = ReactivePlanner(cfg)
+    stage = DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+    rules = StopRules(max_path_nm=100.0)
+    with pytest.raises(ValueError, match="threads"):
+        run_climbs([planner], [stage], rules, threads=0)
+    with pytest.raises(ValueError, match="noise_page"):
+        run_climbs([planner], [stage], rules, noise_page=0)
