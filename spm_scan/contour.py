@@ -327,7 +327,7 @@ class ContourPlanner:
         self.cparams = contour_params(config)
         self.cstate = contour_state(start_nm[0], start_nm[1], heading_rad)
         self.row_offset = row_offset
-        self._blocks: list[np.ndarray] = []
+        self._buf = np.empty((4096, 8))  # every row so far in [: self._n], grown by doubling
         self._n = 0  # rows seen by this planner
         self._follow: int | None = None  # index (own rows) of the first following row
         self._loop_start: int | None = None
@@ -389,16 +389,19 @@ class ContourPlanner:
     @property
     def rows(self) -> np.ndarray:
         """Every row this planner produced, shape ``(n, 8)``."""
-        if len(self._blocks) > 1:
-            self._blocks = [np.concatenate(self._blocks)]
-        return self._blocks[0] if self._blocks else np.empty((0, 8))
+        return self._buf[: self._n]
 
     def after_block(self, rows: np.ndarray) -> None:
         """Book-keeping after a block: find the following phase, the loop start, closure."""
         if rows.shape[0] == 0 or self._loop_end is not None:
             return
-        self._blocks.append(np.array(rows, copy=True))
-        self._n += rows.shape[0]
+        need = self._n + rows.shape[0]
+        if need > self._buf.shape[0]:
+            grown = np.empty((max(need, 2 * self._buf.shape[0]), 8))
+            grown[: self._n] = self._buf[: self._n]
+            self._buf = grown
+        self._buf[self._n : need] = rows
+        self._n = need
         if self._follow is None:
             t_switch = self.cstate[Q_SWITCH_T]
             if t_switch < 0:

@@ -148,6 +148,15 @@ def test_right_side_goes_clockwise():
     assert c.closed and loop[-1] - loop[0] == pytest.approx(-2 * math.pi, abs=0.2)
 
 
+def test_a_pit_is_traced_clockwise_with_the_higher_ground_on_the_left():
+    surf = RadialSurface("gaussian", amplitude_nm=-A, width_nm=W, half_width_nm=200.0)
+    r = W * math.sqrt(2 * math.log(2.0))
+    c, _, rows, _ = _trace(surf, _config(-25.0, r), (r + 25.0, 0.0))  # starts above: descends
+    loop = rows[c.loop_rows[0] : c.loop_rows[1], 6]
+    assert c.closed and loop[-1] - loop[0] == pytest.approx(-2 * math.pi, abs=0.2)
+    assert c.area_nm2 == pytest.approx(math.pi * r * r, rel=3e-3)
+
+
 def test_cone_with_noise_and_z_lag_keeps_the_level():
     # S = -a r: |grad S| = a everywhere, isolines are circles of curvature 1/r
     surf = RadialSurface("cone", amplitude_nm=0.5, half_width_nm=200.0)
