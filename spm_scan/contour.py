@@ -1,10 +1,40 @@
 """Isoline (contour) following with our law, loop closure, and feature size.
 
-The law is ours, not the paper's (the authors' isoline law is in their earlier paper, which
-we do not have): :func:`spm_scan.control.isoline_omega_rad_s`, derived from the paper's
-eq. (10) in :func:`spm_scan.control.check_isoline_gains`.  The compiled loop is
-:func:`spm_scan.engine.contour_tick` (approach with eq. 11, one probe loop that measures the
-slope, then follow).
+The law -- ours, not the paper's
+--------------------------------
+The authors' isoline law is in their earlier paper [1], which we do not have.  We derive one
+from the framework of the paper we have (eqs. 8-10), using only the measured height and its
+causal dS/dt estimate (never the gradient):
+
+* On the contour ``S = c`` the tip must keep ``dS/dt = 0``: its heading is tangent.  Let
+  ``psi`` be the heading minus the tangent that keeps the higher ground on the left, and
+  ``e = S - c``.  Eq. (10) at speed V gives ``de/dt = V M sin psi`` (``M = |grad S|``) and
+  ``dpsi/dt = omega - V kappa_S cos psi - V kappa_Q sin psi``.
+* Law (:func:`spm_scan.control.isoline_omega_rad_s`):
+  ``omega = side (omega0 - kp e - kd dS/dt - ki int e dt)``: PD on the level error with the
+  measured dS/dt as its derivative, a feed-forward turn ``omega0`` toward the higher side
+  (``side = -1`` keeps it on the right), and integral action.
+* Linearised about ``e = psi = 0`` (``sin psi = e' / (V M)``) and differentiated once:
+  ``e''' + (V M kd + V kappa_Q) e'' + V M kp e' + V M ki e = V M d/dt (omega0 - V kappa_S)``.
+  On a contour of constant curvature the right side vanishes: the integral removes the
+  steady error ``(omega0 - V kappa_S) / kp`` that PD alone leaves on a curved contour (on a
+  circle of radius r the tip must keep turning at ``V / r``).
+* Conditions (Routh-Hurwitz for every ``M >= sigma`` and ``|kappa_Q| <= eta``):
+  ``|grad S| >= sigma > 0`` along the contour (the level must be sensed: flat regions
+  violate it), bounded curvature, ``kp > 0``, ``ki > 0``, ``kd > eta / sigma`` and
+  ``ki < kp V (sigma kd - eta)`` (:func:`spm_scan.control.check_isoline_gains`).
+* Gain design (:func:`spm_scan.control.isoline_gains`): the three poles at ``-wn`` for
+  ``M = sigma``: ``kd = 3 wn / (V sigma)``, ``kp = 3 wn^2 / (V sigma)``,
+  ``ki = wn^3 / (V sigma)``, with ``wn = 4 V eta`` capped at ``0.05 / dt``
+  (:func:`spm_scan.control.isoline_bandwidth_rad_s`).  Then ``kd > eta / sigma`` and the
+  Routh condition hold for any ``wn > 3 V eta / 8``, on every steeper contour too (the
+  margin ``a2 a1 / a0`` is ``9 M / sigma``); checked in the tests.
+* sigma is measured, not looked up: once the approach (eq. 11) passes the level, one probe
+  loop at the constant turn rate K1 (radius ``r = V / K1``) spans the heights ``2 r M`` to
+  first order, so ``sigma = 0.5 (z_max - z_min) / (2 r)`` (the half is a margin for a
+  steeper crossing than the rest of the contour).
+
+The compiled loop is :func:`spm_scan.engine.contour_tick` (approach, probe loop, follow).
 
 * :class:`ContourPlanner` drives it (the :class:`spm_scan.planners.Planner` protocol) and
   detects loop closure: back within ``close_radius_nm`` of the loop's first point after the
