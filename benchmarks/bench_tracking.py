@@ -22,6 +22,7 @@ particle's maximum on the continuous surface (Newton-refined) carried by the tru
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import time
 from dataclasses import replace
@@ -112,11 +113,16 @@ def known_error(t_avail, t_ref, x, y, plant, p0, t0, t1, vx=None, vy=None, n=400
 
 # --------------------------------------------------------------------------------------
 def part_tracking(ctx, quick):
-    _, surf, px, v, gains, p0 = ctx
+    topo, surf, px, v, auto, p0 = ctx
     duration = 40.0 if quick else 80.0
+    # track --orbit-radius-nm 10: a smaller orbit samples the peak closer to its top
+    small = auto_gains(
+        surf, gain_region_nm(topo, SEED_NM), speed_nm_s=v, orbit_radius_nm=10.0
+    ).gains
     print(
         f"\n1. tracking on pto-particles, realistic stage: V = {v:.4g} nm/s, automatic Theorem 1 gains "
-        f"K1 = {gains.k1_rad_s:.4g} rad/s, K2 = {gains.k2_s_nm:.4g} s/nm"
+        f"K1 = {auto.k1_rad_s:.4g} rad/s, K2 = {auto.k2_s_nm:.4g} s/nm, and with --orbit-radius-nm 10 "
+        f"K1 = {small.k1_rad_s:.4g} rad/s, K2 = {small.k2_s_nm:.4g} s/nm"
     )
     hdr = (
         "drift nm/s | acquired s | centre err RMS/max nm | known-position err RMS nm, raw centre / drift line "
@@ -124,8 +130,8 @@ def part_tracking(ctx, quick):
     )
     Ts = (5.0, 10.0, 20.0, 40.0) if quick else (5.0, 10.0, 20.0, 40.0, 80.0)
     print(hdr, ", ".join(f"{T:g}" for T in Ts), "s")
-    out = {}
-    for vt in (0.05, 0.5, 2.0):
+    out: dict[float, list[tuple[float, float]]] = {}
+    for vt, gains in itertools.product((0.05, 0.5, 2.0), (auto, small)):
         plant = drifting(surf, vt)
         t0 = time.perf_counter()
         pl, _, _ = track(surf, v, gains, plant, default_vmax_nm_s(vt, v), duration)
@@ -158,7 +164,7 @@ def part_tracking(ctx, quick):
             + ", ".join(cells)
             + f"   (orbit {pl.r0_nm:.3g} nm, lost: {s['lost']}, {wall:.1f} s wall)"
         )
-        out[vt] = (rms_h, rms_x)
+        out.setdefault(vt, []).append((rms_h, rms_x))
     return out
 
 
@@ -255,18 +261,20 @@ def localise_frame(rows, region, lines, px_image):
     return float(x), float(y)
 
 
-def raster_frames(surf, v, plant, p0, lines, half_nm, px, duration_s):
-    """Repeated frames re-centred on the last estimate; per-frame (t_end, x, y, t_mid, err_mid)."""
+def raster_frames(surf, v, plant, p0, lines, half_nm, px, duration_s, first_half_nm):
+    """Repeated frames re-centred on the last estimate (the first of half-width
+    ``first_half_nm`` around the seed); per frame (t_end, x, y, t_mid, err_mid)."""
     stage = DirectStage(surf, dt_s=DT, config=plant, seed=0, start_nm=SEED_NM)
     centre = SEED_NM
     here = SEED_NM
     out = []
     while stage.tick * DT < duration_s:
+        h = first_half_nm if not out else half_nm
         region = (
-            centre[0] - half_nm,
-            centre[1] - half_nm,
-            centre[0] + half_nm,
-            centre[1] + half_nm,
+            centre[0] - h,
+            centre[1] - h,
+            centre[0] + h,
+            centre[1] + h,
         )
         verts = np.vstack([[here], raster_path(region, lines)])
         planner = PathPlanner(verts, speed_nm_s=v, dt_s=DT, kind="raster")
@@ -290,34 +298,38 @@ def raster_frames(surf, v, plant, p0, lines, half_nm, px, duration_s):
 
 def part_raster(ctx, quick, tracker_err):
     _, surf, px, v, _, p0 = ctx
-    half = 4.0 * px
+    prior = 4.0 * px
     duration = 60.0 if quick else 120.0
-    line_counts = (4, 8, 16, 32) if quick else (4, 8, 16, 32, 64)
     print(
-        f"\n4. raster re-imaging of the {2 * half:.0f} nm square around the particle at V = {v:.4g} nm/s "
-        f"(same tip speed, so the same path per second), {duration:g} s"
+        f"\n4. raster re-imaging at V = {v:.4g} nm/s (same tip speed, so the same path per second), "
+        f"{duration:g} s: the first frame over the prior square (half-width 4 px = {prior:.0f} nm), "
+        "then frames of half-width W re-centred on the last estimate"
     )
     print(
-        "drift nm/s | lines | frame period s | mid-frame err nm (median) | raster known-position err RMS nm, "
-        "held / 3-frame drift line | tracker, same | raster/tracker"
+        "drift nm/s | W px | lines | frame period s | mid-frame err nm (median) | raster known-position err RMS nm, "
+        "held / 3-frame drift line | tracker (drift line), orbit auto / 10 nm | raster (drift line) / tracker"
     )
     for vt in (0.5, 2.0):
         plant = drifting(surf, vt)
-        for n in line_counts:
-            fr = raster_frames(surf, v, plant, p0, n, half, px, duration)
+        cases = [(4.0, n) for n in (4, 8, 16, 32, 64)] + [(1.5, n) for n in (4, 8, 16, 32)]
+        if quick:
+            cases = [(4.0, 8), (4.0, 16), (1.5, 4), (1.5, 8)]
+        for w_px, n in cases:
+            fr = raster_frames(surf, v, plant, p0, n, w_px * px, px, duration, prior)
             period = float(np.diff(np.r_[0.0, fr[:, 0]]).mean()) if fr.shape[0] else math.nan
             if fr.shape[0] < 2:
-                print(f"{vt:10g} | {n:5d} | {period:14.3g} | one frame only in {duration:g} s")
+                print(f"{vt:10g} | {w_px:4g} | {n:5d} | {period:14.3g} | one frame only")
                 continue
             rms_h = known_error(
                 fr[:, 0], fr[:, 3], fr[:, 1], fr[:, 2], plant, p0, fr[0, 0], duration
             )
             lx, ly, lvx, lvy = line_estimates(fr[:, 3], fr[:, 1], fr[:, 2], 3)
             rms_x = known_error(fr[:, 0], fr[:, 3], lx, ly, plant, p0, fr[0, 0], duration, lvx, lvy)
-            th, tx = tracker_err.get(vt, (math.nan, math.nan))
+            t_big, t_small = (x for _, x in tracker_err[vt])
             print(
-                f"{vt:10g} | {n:5d} | {period:14.3g} | {np.median(fr[:, 4]):25.3g} | "
-                f"{rms_h:7.3g} / {rms_x:6.3g} | {th:7.3g} / {tx:6.3g} | {rms_h / th:.3g}x / {rms_x / tx:.3g}x"
+                f"{vt:10g} | {w_px:4g} | {n:5d} | {period:14.3g} | {np.median(fr[:, 4]):25.3g} | "
+                f"{rms_h:7.3g} / {rms_x:6.3g} | {t_big:6.3g} / {t_small:6.3g} | "
+                f"{rms_x / t_big:.3g}x / {rms_x / t_small:.3g}x"
             )
 
 

@@ -11,7 +11,8 @@ drift, creep of the mount), so the tracker is a drift meter:
 2. Every whole loop (a heading gain of 2 pi) gives one **orbit centre**: the mean of the
    loop's measured positions.  On a circle of constant speed carried by a drift ``v`` that
    mean is the feature position at the loop's mid time, unbiased by the drift (a circle fit
-   to the trochoid would not be).  Its radius is the mean distance to it.
+   to the trochoid would not be).  Its radius is the mean distance to it in the sample's
+   frame (the positions minus the drift estimated so far).
 3. **Acquisition and loss.**  A loop is *good* when its radius is within
    ``radius_tolerance`` of Corollary 1's ``r0 = V / (K1 Theta1)`` and its centre moved from the
    previous one by at most ``centre_tolerance r0 + Vmax T_loop``.  ``acquire_loops`` good loops
@@ -417,7 +418,11 @@ class TrackingPlanner:
         t = float(seg[:, 0].mean())
         x = float(seg[:, 3].mean())
         y = float(seg[:, 4].mean())
-        r = float(np.hypot(seg[:, 3] - x, seg[:, 4] - y).mean())
+        # radius in the sample's frame: take out the drift estimated so far (a drifting orbit
+        # is a trochoid in the stage's frame; its centroid is unbiased, its spread is not)
+        vx, vy = self._last_velocity()
+        dt = seg[:, 0] - t
+        r = float(np.hypot(seg[:, 3] - x - vx * dt, seg[:, 4] - y - vy * dt).mean())
         self._t_last_loop = float(seg[-1, 0])
         good = abs(r - self.r0_nm) <= c.radius_tolerance * self.r0_nm
         if good and self.loops:
@@ -452,6 +457,14 @@ class TrackingPlanner:
                     return
         if self._acquired and good:
             self.estimates.append(self._window_estimate())
+
+    def _last_velocity(self) -> tuple[float, float]:
+        """The latest windowed drift velocity (nm/s), 0 before any estimate."""
+        if self.estimates:
+            vx, vy = self.estimates[-1][1], self.estimates[-1][2]
+            if math.isfinite(vx) and math.isfinite(vy):
+                return vx, vy
+        return 0.0, 0.0
 
     def _lose(self, t_s: float, why: str) -> None:
         self._acquired = False
