@@ -1,20 +1,37 @@
-"""Probe-ticks per second of the batch engine against the single-climb loop.
+"""Probe-ticks per second of the batch engine against the single-climb loops, measured in one run.
 
     python benchmarks/bench_swarm.py [--probes 256] [--ticks 20000]
 
-Both run the same climbs (bundled image, realistic plant, no stop on lock, so every probe
-runs the full budget): the batch engine (:func:`spm_scan.swarm.run_climbs`) in one pass,
-and ``run_scan`` one climb after another.  Targets: >= 5,000,000 probe-ticks/s on one core
-and >= 20x the single-climb loop.
+Every path runs the same kind of climb (bundled image, realistic plant, no stop on lock, so
+every probe runs its whole budget, lock detection on throughout):
+
+* the batch engine (:func:`spm_scan.swarm.run_climbs`) on one core (numba threads = 1, the
+  process pinned to one CPU) and on all the cores it may use (``threads=``, ``prange``);
+* the single-climb whole runner, ``run_scan`` on a ``DirectStage`` (compiled), one climb
+  after another, on one core;
+* the naive per-tick Python loops of ``bench_climb.py`` (``map_coordinates`` and
+  ``RectBivariateSpline.ev`` once per tick), on one core.
+
+Targets (issue 7): >= 5,000,000 probe-ticks/s on one core and >= 20x the single-climb loop.
+Rates are wall clock (what a user waits); the CPU-time rate of the one-core batch is printed
+beside it, since on a shared machine the two differ.  BLAS is limited to one thread (the lock
+fits are small; OpenBLAS threads fighting over one pinned core cost far more than they give).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy is imported
+
+import argparse
+import importlib.util
 import time
+from pathlib import Path
 
 import numpy as np
+from numba import config as numba_config
+from numba import set_num_threads
 
 from instruments.direct import DirectStage
 from instruments.factory import fit_travel
@@ -26,49 +43,99 @@ from spm_scan.planners import ClimbConfig, ReactivePlanner
 from spm_scan.runner import StopRules, run_scan
 from spm_scan.swarm import run_climbs
 
+TARGET = 5_000_000
+CC = ControllerConfig(gains=Gains(k1_rad_s=25.5, k2_s_nm=0.06), speed_nm_s=1000.0, dt_s=1e-3)
+
+
+def _bench_climb():  # the naive baselines live in bench_climb.py, beside this file
+    spec = importlib.util.spec_from_file_location(
+        "bench_climb", Path(__file__).with_name("bench_climb.py")
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--probes", type=int, default=256)
     ap.add_argument("--ticks", type=int, default=20_000)
+    ap.add_argument("--single", type=int, default=8, help="climbs of the run_scan loop")
     a = ap.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
     _, surf = load_sample(demo_sample())
     plant = fit_travel(PlantConfig.realistic(), surf.bounds_nm)
     rng = np.random.default_rng(0)
-    cc = ControllerConfig(gains=Gains(k1_rad_s=25.5, k2_s_nm=0.06), speed_nm_s=1000.0, dt_s=1e-3)
     starts = [
         (9555.8 + rng.uniform(-100, 100), 4131.8 + rng.uniform(-100, 100)) for _ in range(a.probes)
     ]
     rules = StopRules(max_path_nm=a.ticks * 1.0, stop_on_lock=False)
 
     def make(k: int) -> tuple[ReactivePlanner, DirectStage]:
-        cfg = ClimbConfig(start_nm=starts[k], heading_rad=float(k), controller=cc)
+        cfg = ClimbConfig(start_nm=starts[k], heading_rad=float(k), controller=CC)
         return ReactivePlanner(cfg), DirectStage(
-            surf, dt_s=cc.dt_s, config=plant, seed=k, start_nm=starts[k]
+            surf, dt_s=CC.dt_s, config=plant, seed=k, start_nm=starts[k]
         )
 
+    def batch(threads: int | None) -> tuple[float, float]:
+        pairs = [make(k) for k in range(a.probes)]
+        t, c = time.perf_counter(), time.process_time()
+        res = run_climbs([p for p, _ in pairs], [s for _, s in pairs], rules, threads=threads)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        n = sum(r.samples for r in res)
+        assert n == a.probes * a.ticks, "every probe runs its whole budget"
+        return n / wall, n / cpu
+
+    # compile everything first (the engine's loops are compiled per surface kernel)
+    warm = [make(k) for k in range(4)]
     run_climbs(
-        *map(list, zip(*[make(k) for k in range(2)], strict=True)), StopRules(max_path_nm=500.0)
-    )  # compile
-    pairs = [make(k) for k in range(a.probes)]
-    t = time.perf_counter()
-    res = run_climbs([p for p, _ in pairs], [s for _, s in pairs], rules)
-    batch = sum(r.samples for r in res) / (time.perf_counter() - t)
-    n_single = max(4, a.probes // 16)
-    t = time.perf_counter()
-    total = 0
-    for k in range(n_single):
-        p, s = make(k)
-        total += run_scan(p, s, rules, step_nm=1.0).samples
-    single = total / (time.perf_counter() - t)
-    print(
-        f"batch engine, {a.probes} probes x {a.ticks} ticks: {batch:12,.0f} probe-ticks/s "
-        f"({batch / 5e6:.2f}x the 5,000,000 target)"
+        [p for p, _ in warm],
+        [s for _, s in warm],
+        StopRules(max_path_nm=20_000.0, stop_on_lock=False),
     )
-    print(f"single-climb run_scan loop ({n_single} climbs):      {single:12,.0f} ticks/s")
-    print(f"batch / single: {batch / single:.2f}x (target 20x)")
+    warm = [make(k) for k in range(4)]
+    run_climbs(
+        [p for p, _ in warm],
+        [s for _, s in warm],
+        StopRules(max_path_nm=2_000.0),
+        threads=len(cores),
+    )
+    run_scan(*make(0), StopRules(max_path_nm=2_000.0), step_nm=1.0)
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cores[0]})
+    set_num_threads(1)
+    one, one_cpu = batch(None)
+    t = time.perf_counter()
+    total = sum(run_scan(*make(k), rules, step_nm=1.0).samples for k in range(a.single))
+    single = total / (time.perf_counter() - t)
+    bc = _bench_climb()
+    naive_mc = bc.naive(20_000, "map_coordinates")
+    naive_ev = bc.naive(20_000, "ev")
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, set(cores))
+    set_num_threads(min(len(cores), numba_config.NUMBA_NUM_THREADS))
+    many, _ = batch(len(cores))
+
+    print(
+        f"{a.probes} probes x {a.ticks:,} ticks, realistic plant, lock detection on, bundled image"
+    )
+    print(
+        f"batch engine, 1 core:              {one:12,.0f} probe-ticks/s  ({one / TARGET:.2f}x the 5,000,000 target; "
+        f"{one_cpu:,.0f} per CPU-second)"
+    )
+    print(
+        f"batch engine, {len(cores)} cores (prange):     {many:12,.0f} probe-ticks/s  ({many / one:.2f}x one core)"
+    )
+    print(
+        f"single climbs, run_scan+DirectStage: {single:12,.0f} ticks/s  ({a.single} climbs one after another)"
+    )
+    print(f"naive per-tick loop, map_coordinates:{naive_mc:12,.0f} ticks/s")
+    print(f"naive per-tick loop, RectBivariateSpline.ev:{naive_ev:8,.0f} ticks/s")
+    print(f"batch (1 core) / single run_scan loop:   {one / single:8.2f}x  (target 20x)")
+    print(f"batch (1 core) / naive map_coordinates:  {one / naive_mc:8.1f}x")
+    print(f"batch (1 core) / naive RectBivariateSpline: {one / naive_ev:5.1f}x")
 
 
 if __name__ == "__main__":
