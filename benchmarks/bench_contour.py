@@ -81,7 +81,7 @@ def synthetic(plant_name: str, tau_s: float) -> None:
         r = w_nm * math.sqrt(2 * math.log(a_nm / level))
         cfg = ContourConfig(
             level_nm=level,
-            bandwidth_rad_s=isoline_bandwidth_rad_s(v, 1.0 / r, dt),
+            bandwidth_rad_s=isoline_bandwidth_rad_s(v, 1.0 / r, dt, tau_s),
             approach_k1_rad_s=20.0,
             approach_k2_s_nm=0.05,
             speed_nm_s=v,

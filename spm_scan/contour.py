@@ -451,11 +451,22 @@ class ContourPlanner:
         p0 = allr[self._loop_start]
         seg = allr[lo:]
         d = np.hypot(seg[:, 1] - p0[1], seg[:, 2] - p0[2])
-        turned = np.abs(seg[:, 6] - p0[6]) >= LOOP_TURN_RAD
+        turn = np.abs(seg[:, 6] - p0[6])
+        turned = turn >= LOOP_TURN_RAD
         # closest approach: within the radius, turned, and the next point is not closer
         cand = turned[:-1] & (d[:-1] <= self.close_radius_nm) & (d[1:] >= d[:-1])
         if cand.any():
             k = int(np.argmax(cand))
+            self._loop_end = lo + k + 1
+        elif turn[-1] >= TWO_PI + (TWO_PI - LOOP_TURN_RAD):
+            # a whole loop and more without coming within the radius (a wide lateral
+            # oscillation): close at the nearest approach of the first loop; the gap is reported
+            lo = self._loop_start + self._min_loop_ticks
+            seg = allr[lo:]
+            d = np.hypot(seg[:, 1] - p0[1], seg[:, 2] - p0[2])
+            turn = np.abs(seg[:, 6] - p0[6])
+            window = (turn >= LOOP_TURN_RAD) & (turn <= TWO_PI + (TWO_PI - LOOP_TURN_RAD))
+            k = int(np.argmin(np.where(window, d, np.inf)))
             self._loop_end = lo + k + 1
         else:
             self._scan_from = self._n - 1
@@ -881,7 +892,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     wn = (
         job.bandwidth_rad_s
         if job.bandwidth_rad_s is not None
-        else isoline_bandwidth_rad_s(speed, eta, job.dt_s)
+        else isoline_bandwidth_rad_s(speed, eta, job.dt_s, job.estimator_tau_s)
     )
     template = ContourConfig(
         level_nm=job.level_nm if job.level_nm is not None else 0.5 * (zmin + zmax),

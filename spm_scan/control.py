@@ -410,17 +410,24 @@ def isoline_gains(
     return 3.0 * wn * wn / g, 3.0 * wn / g, wn * wn * wn / g
 
 
-def isoline_bandwidth_rad_s(speed_nm_s: float, eta_per_nm: float, dt_s: float) -> float:
-    """The isoline loop's bandwidth ``wn = 4 V eta``, capped at ``0.05 / dt``, rad/s.
+def isoline_bandwidth_rad_s(
+    speed_nm_s: float, eta_per_nm: float, dt_s: float, estimator_tau_s: float = 0.0
+) -> float:
+    """The isoline loop's bandwidth ``wn = 4 V eta``, capped at ``0.05 / dt`` and ``0.25 / tau``, rad/s.
 
     ``4 V eta``: the lateral error settles within a quarter of the shortest radius of
-    curvature ``1/eta`` of the contour, so curvature changes are tracked; the cap keeps the
-    discrete loop (period ``dt``) a good approximation of the continuous one.
+    curvature ``1/eta`` of the contour, so curvature changes are tracked.  The caps keep the
+    discrete loop (period ``dt``) close to the continuous one and the dS/dt low-pass
+    (time constant ``tau``) from adding more than about 14 degrees of phase lag at ``wn``
+    (the linear analysis ignores that lag; measured: stable at ``tau wn = 0.2`` and 0.25,
+    limit-cycling at 0.4).
     """
     check_positive("speed_nm_s", speed_nm_s)
     check_positive("eta_per_nm", eta_per_nm)
     check_positive("dt_s", dt_s)
-    return min(4.0 * speed_nm_s * eta_per_nm, 0.05 / dt_s)
+    check_positive("estimator_tau_s", estimator_tau_s, allow_zero=True)
+    wn = min(4.0 * speed_nm_s * eta_per_nm, 0.05 / dt_s)
+    return min(wn, 0.25 / estimator_tau_s) if estimator_tau_s > 0 else wn
 
 
 def check_isoline_gains(

@@ -75,6 +75,12 @@ def test_gains_place_a_triple_pole_and_meet_routh_hurwitz(sigma, wn):
     assert check_isoline_gains(kp, kd, ki, sigma=3 * sigma, eta=eta, speed_nm_s=V) == ()
 
 
+def test_bandwidth_rule_and_its_caps():
+    assert isoline_bandwidth_rad_s(V, 0.01, DT) == pytest.approx(4 * V * 0.01)
+    assert isoline_bandwidth_rad_s(V, 10.0, DT) == pytest.approx(0.05 / DT)  # sampling cap
+    assert isoline_bandwidth_rad_s(V, 0.1, DT, 0.01) == pytest.approx(25.0)  # estimator-lag cap
+
+
 def test_conditions_name_what_fails():
     kp, kd, ki = isoline_gains(0.5, V, 20.0)
     (msg,) = check_isoline_gains(kp, kd, 100 * ki, sigma=0.5, eta=0.01, speed_nm_s=V)
