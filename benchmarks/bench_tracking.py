@@ -37,6 +37,7 @@ from reconstruction.localisation import fit_quadratic_extremum, subpixel_peak
 from spm_scan.compare import CompareConfig, raster_image
 from spm_scan.control import default_vmax_nm_s
 from spm_scan.jobs import SampleSpec, auto_gains, default_speed_nm_s, gain_region_nm, load_sample
+from spm_scan.levelling import Preprocessing
 from spm_scan.planners import PathPlanner, raster_path
 from spm_scan.runner import MemorySink, StopRules, run_scan
 from spm_scan.surface import pixel_to_xy
@@ -49,12 +50,14 @@ DIRECTION = math.radians(30.0)
 
 
 def setup() -> tuple:
-    topo, surf = load_sample(SampleSpec(path="pto-particles"))
+    # the image as `spm-scan track` prepares it by default (plane, median rows, 1 px smoothing)
+    pre = Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0)
+    topo, surf = load_sample(SampleSpec(path="pto-particles", preprocessing=pre))
     px = float(topo.pixel_size_nm)
     v = default_speed_nm_s(None, topo)
     region = gain_region_nm(topo, SEED_NM)
     gains = auto_gains(surf, region, speed_nm_s=v, orbit_radius_nm=px).gains
-    x, y, ok = refine_extremum(surf, 9585.0, 4116.0)
+    x, y, ok = refine_extremum(surf, 9586.0, 4115.0)
     assert ok
     return topo, surf, px, v, gains, (x, y)
 

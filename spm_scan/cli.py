@@ -471,7 +471,8 @@ def _cmd_track(a: argparse.Namespace) -> int:
         print(
             f"drift ({t['drift_vx_nm_s']:.4g} +- {t['drift_vx_se_nm_s']:.2g}, "
             f"{t['drift_vy_nm_s']:.4g} +- {t['drift_vy_se_nm_s']:.2g}) nm/s over the track; "
-            f"last {a.window_loops} loops ({t['window_vx_nm_s']:.4g}, {t['window_vy_nm_s']:.4g}) nm/s; "
+            f"last {a.window_loops} loops ({t['window_vx_nm_s']:.4g} +- {t['window_vx_se_nm_s']:.2g}, "
+            f"{t['window_vy_nm_s']:.4g} +- {t['window_vy_se_nm_s']:.2g}) nm/s; "
             f"turn {t['drift_turn_rad_s']:.3g} +- {t['drift_turn_se_rad_s']:.2g} rad/s"
         )
     print(f"Vmax {result.vmax_nm_s:.4g} nm/s (Proposition 1) -> {a.out}")
@@ -628,13 +629,13 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
     channel = cfg.resolved_channel()
     bus = open_bus(cfg.interface, channel, cfg.bus_config)
     try:
-        print(
-            f"node {cfg.node_id} ready on {cfg.interface}:{channel} ({a.mode}, plant {a.plant})",
-            flush=True,
-        )
         stats = serve(
             bus,
             surface,
+            on_ready=lambda node: print(
+                f"node {cfg.node_id} ready on {cfg.interface}:{channel} ({a.mode}, plant {a.plant})",
+                flush=True,
+            ),
             node_id=cfg.node_id,
             dt_s=a.dt_s,
             plant=fit_travel(cfg.plant, surface.bounds_nm),

@@ -159,14 +159,29 @@ def fit_drift(
     )
 
 
-def fit_turn_rate(t_s: np.ndarray, vx_nm_s: np.ndarray, vy_nm_s: np.ndarray) -> tuple[float, float]:
+def fit_turn_rate(
+    t_s: np.ndarray,
+    vx_nm_s: np.ndarray,
+    vy_nm_s: np.ndarray,
+    vx_se_nm_s: np.ndarray | None = None,
+    vy_se_nm_s: np.ndarray | None = None,
+) -> tuple[float, float]:
     """Turn rate of the drift velocity (rad/s) and its standard error: a line through the
-    unwrapped direction of the velocity estimates.  NaN for fewer than 3 estimates."""
+    unwrapped direction of the velocity estimates.
+
+    With standard errors given, only estimates whose speed exceeds three of them count (a
+    direction lost in the noise has no meaning); NaN with fewer than 3 such estimates.
+    """
     t = np.asarray(t_s, float)
-    ok = np.isfinite(t) & np.isfinite(vx_nm_s) & np.isfinite(vy_nm_s)
+    vx = np.asarray(vx_nm_s, float)
+    vy = np.asarray(vy_nm_s, float)
+    ok = np.isfinite(t) & np.isfinite(vx) & np.isfinite(vy)
+    if vx_se_nm_s is not None and vy_se_nm_s is not None:
+        se = np.hypot(vx_se_nm_s, vy_se_nm_s)
+        ok &= np.isfinite(se) & (np.hypot(vx, vy) > 3.0 * se)
     if ok.sum() < 3:
         return math.nan, math.nan
-    ang = np.unwrap(np.arctan2(np.asarray(vy_nm_s)[ok], np.asarray(vx_nm_s)[ok]))
+    ang = np.unwrap(np.arctan2(vy[ok], vx[ok]))
     est = fit_drift(t[ok], ang, np.zeros_like(ang))
     return est.vx_nm_s, est.vx_se_nm_s
 
@@ -511,7 +526,7 @@ class TrackingPlanner:
         cur = self.current_estimate()
         tot = self.overall_estimate()
         est = np.asarray(self.estimates).reshape(-1, len(ESTIMATE_COLUMNS))
-        w, w_se = fit_turn_rate(est[:, 0], est[:, 1], est[:, 2])
+        w, w_se = fit_turn_rate(est[:, 0], est[:, 1], est[:, 2], est[:, 3], est[:, 4])
         t_lost = [t for t, k in self.events if k == "lost"]
         return {
             "acquired": self._t_acquired is not None,
