@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from spm_scan.jobs import SampleSpec
+from spm_scan.levelling import Preprocessing
 from spm_scan.sweep import SweepConfig, parse_param, run_sweep
 
 TARGET_S = 60.0
@@ -39,13 +40,15 @@ def main() -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     grid = (parse_param(f"k1_scale={a.k1_scale}"), parse_param(f"k2_scale={a.k2_scale}"))
     cfg = SweepConfig(grid=grid, seeds_per_point=a.seeds, batch_size=a.batch_size)
-    spec = SampleSpec(path=a.sample)
+    # the preparation ``spm-scan sweep`` applies by default (plane, median row alignment, 1 px)
+    pre = Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0)
+    spec = SampleSpec(path=a.sample, preprocessing=pre)
     with tempfile.TemporaryDirectory() as d:
         warm = SweepConfig(seeds_per_point=2, max_path_nm=2000.0)
         run_sweep(spec, warm, str(Path(d) / "warm.h5"))  # numba compilation
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         res = run_sweep(spec, cfg, str(Path(d) / "sweep.h5"))
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
         size_mb = (Path(d) / "sweep.h5").stat().st_size / 1e6
     p = res.points
     print(
@@ -54,10 +57,13 @@ def main() -> None:
         f"{'all cores' if a.all_cores else 'one core'}"
     )
     print(f"  wall time        {wall:8.1f} s   (target {TARGET_S:.0f} s: {TARGET_S / wall:.2f}x)")
+    shared = "  (less than wall: the core was shared)" if cpu < 0.9 * wall else ""
+    print(f"  CPU time         {cpu:8.1f} s{shared}")
     print(f"  climbs/s         {res.climbs / wall:8.1f}")
     print(f"  probe-ticks      {res.ticks:>10,}  ({res.ticks / wall:,.0f} probe-ticks/s)")
     print(f"  locked           {int(p['locked'].sum())}/{res.climbs}")
     print(f"  output           {size_mb:.2f} MB HDF5")
+    print(f"  load average     {os.getloadavg()[0]:.1f} (other processes on this machine)")
 
 
 if __name__ == "__main__":
