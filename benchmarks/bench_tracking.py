@@ -116,7 +116,7 @@ def known_error(t_avail, t_ref, x, y, plant, p0, t0, t1, vx=None, vy=None, n=400
 
 # --------------------------------------------------------------------------------------
 def part_tracking(ctx, quick):
-    topo, surf, px, v, auto, p0 = ctx
+    topo, surf, _, v, auto, p0 = ctx
     duration = 40.0 if quick else 80.0
     # track --orbit-radius-nm 10: a smaller orbit samples the peak closer to its top
     small = auto_gains(
