@@ -1023,7 +1023,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     if not contour.reached:
         raise AssumptionViolated(
             f"Assumption violated: the tip never reached the level {contour.level_nm:g} nm "
-            f"({result.reason}): flat region (|grad S| = 0) or no such contour near the start; "
+            f"({stop_reason(tp, result.reason)}): flat region (|grad S| = 0) or no such contour near the start; "
             f"record kept in {job.out}"
         )
     errors: dict[str, float] = {}
