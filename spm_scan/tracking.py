@@ -739,7 +739,7 @@ def run_track_job(
     stage_cfg = replace(job.stage, plant=plant)
     if job.noise_nm:
         stage_cfg = replace(stage_cfg, plant=replace(plant, height_noise_nm=job.noise_nm))
-    if stage_cfg.kind == "can" and stage_cfg.embedded_node is False and plant.drifts:
+    if stage_cfg.kind == "can" and not stage_cfg.embedded and plant.drifts:
         log.warning(
             "track: the external node carries its own drift (stage-sim --drift-nm-s); "
             "--drift-nm-s here only sets the expected drift for Vmax"
