@@ -174,8 +174,9 @@ def _check_grid(grid: tuple[tuple[str, tuple[float, ...]], ...]) -> None:
     names = [n for n, _ in grid]
     for n, values in grid:
         if n not in PARAMETERS:
-            _canonical(n)
-            raise ConfigError(f"--param {n!r}: use the canonical name {_canonical(n)}")
+            raise ConfigError(
+                f"grid: expected canonical parameter names ({', '.join(PARAMETERS)}), got {n!r}"
+            )
         if not values:
             raise ConfigError(f"--param {n}: no values given")
         for v in values:
