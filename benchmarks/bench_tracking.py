@@ -240,7 +240,13 @@ def part_beyond(ctx, quick):
                 continue
             cells.append(
                 head
-                + f"{s['t_lost_s']:.3g}, {'locked' if s['locked_at_end'] else 'unlocked'} at end, {e}, {dist:.4g}"
+                + f"{s['t_lost_s']:.3g}, {'locked' if s['locked_at_end'] else 'unlocked'} at end"
+                + (
+                    f" (re-acquired {s['reacquire_jump_nm']:.3g} nm off the lost track)"
+                    if s["reacquisitions"]
+                    else ""
+                )
+                + f", {e}, {dist:.4g}"
                 + ("" if res.stop == "budget" else f" ({res.stop})")
             )
         if len(cells) == 1:

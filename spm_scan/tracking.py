@@ -314,6 +314,7 @@ class TrackingPlanner:
         self.loops: list[tuple[float, float, float, float, bool, bool]] = []
         self.estimates: list[tuple[float, ...]] = []
         self.events: list[tuple[float, str]] = []  # (t_s, "acquired" | "lost")
+        self.jumps_nm: list[float] = []  # per re-acquisition: distance from the lost track
         self._acquired = False
         self._run = 0  # good (or, once acquired, bad) loops in a row
         self._good_idx: list[int] = []  # good loops since the last acquisition
@@ -456,8 +457,11 @@ class TrackingPlanner:
                 self._acquired = True
                 self._run = 0
                 self._good_idx = self._good_idx[-c.acquire_loops :]
-                self._t_acquired = t
-                self._path_at_acquired = self._ticks * c.speed_nm_s * c.dt_s
+                if self._t_acquired is None:
+                    self._t_acquired = t
+                    self._path_at_acquired = self._ticks * c.speed_nm_s * c.dt_s
+                elif self._frozen_idx:
+                    self._note_reacquisition(t, x, y)
                 self.events.append((t, "acquired"))
                 log.info("track: acquired at t = %.4g s, (%.6g, %.6g) nm", t, x, y)
                 self.loops[-1] = (t, x, y, r, good, True)
@@ -472,6 +476,23 @@ class TrackingPlanner:
                     return
         if self._acquired and good:
             self.estimates.append(self._window_estimate())
+
+    def _note_reacquisition(self, t_s: float, x_nm: float, y_nm: float) -> None:
+        """After a loss: how far the new lock is from where the lost track said the feature
+        would be.  The tracker cannot tell features apart; a jump of many orbit radii means
+        it has most likely locked onto another one."""
+        f = np.asarray([self.loops[i][:3] for i in self._frozen_idx[-self.config.window_loops :]])
+        e = fit_drift(f[:, 0], f[:, 1], f[:, 2])
+        px, py = (e.position_nm(t_s)[:2]) if e.n > 2 else (float(f[-1, 1]), float(f[-1, 2]))
+        jump = math.hypot(x_nm - px, y_nm - py)
+        self.jumps_nm.append(jump)
+        if jump > 2.0 * self.r0_nm:
+            log.warning(
+                "track: re-acquired %.4g nm (%.3g orbit radii) from the lost track's prediction: "
+                "probably another feature",
+                jump,
+                jump / self.r0_nm,
+            )
 
     def _last_velocity(self) -> tuple[float, float]:
         """The latest windowed drift velocity (nm/s), 0 before any estimate."""
@@ -535,6 +556,8 @@ class TrackingPlanner:
             "lost": bool(t_lost),
             "t_lost_s": t_lost[0] if t_lost else math.nan,
             "losses": len(t_lost),
+            "reacquisitions": len(self.jumps_nm),
+            "reacquire_jump_nm": max(self.jumps_nm) if self.jumps_nm else math.nan,
             "loops": len(self.loops),
             "good_loops": len(self._est_idx),
             "orbit_radius_nm": self.r0_nm,
