@@ -425,12 +425,12 @@ class CanStage:
                     stats["malformed"] += 1
                     bad_seen = str(exc)
                     continue
-                if r.counter == c:
-                    problem = proto.invalid_value(r)
-                    if problem is not None:  # out of range: as good as lost
-                        stats["out_of_range"] += 1
-                        bad_seen = problem
-                    elif aid == id_pos:
+                problem = proto.invalid_value(r)
+                if problem is not None:  # out of range: as good as lost
+                    stats["out_of_range"] += 1
+                    bad_seen = problem
+                elif r.counter == c:
+                    if aid == id_pos:
                         if pos is None:
                             pos = r  # type: ignore[assignment]
                         else:
@@ -628,8 +628,9 @@ class CanStage:
     def _await_ack(self, k: int, code: CommandCode, msg: can.Message | None = None) -> Status:
         """The Status answering command counter ``k``; raise on a fault or after timeout_s.
 
-        With ``msg`` (the command frame) a missing answer is resent, same counter, every
-        ``retry_s`` up to ``retries`` times (commands are idempotent on the node).
+        With ``msg`` (the command frame) and ``retries`` > 0 a missing answer is resent, same
+        counter, every ``retry_s`` until ``timeout_s`` (commands are idempotent on the node, and
+        a node still starting up must not exhaust a count).
         """
         t0 = time.monotonic()
         deadline = t0 + self._timeout_s
@@ -639,7 +640,7 @@ class CanStage:
         while True:
             now = time.monotonic()
             if now >= attempt_end:
-                if now >= deadline or msg is None or resends >= self._retries:
+                if now >= deadline or msg is None or self._retries == 0:
                     raise InstrumentTimeout(
                         f"node {self._node_id}: no Status answering command {code.name.lower()} "
                         f"(command counter {k}) within {self._timeout_s:g} s "
@@ -722,8 +723,8 @@ class CanStage:
             # the boot-up Status of a restarted node: its plant and counters are gone
             self.stats["node_restarts"] += 1
             self._restart_seen = (
-                f"the node restarted (boot-up Status after tick {last.tick}): its plant lost "
-                "its state"
+                f"the node restarted (boot-up Status; the driver was at node tick {self._tick}): "
+                "its plant lost its state"
             )
             log.warning("node %d: %s", self._node_id, self._restart_seen)
         elif last is not None:

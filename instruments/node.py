@@ -175,6 +175,18 @@ class SimulatedStageNode:
                 np.empty(3),
             )
         )
+        # warm-up on copies: the first call still compiles the surface kernel's path (~1-2 s
+        # measured); a node must answer its first set-point within the driver's deadline
+        self._step(
+            self.plant_state.copy(),
+            self.params.copy(),
+            *self.start_nm,
+            np.zeros(N_NOISE),
+            surface.kernel,
+            surface.data,
+            surface.params,
+            np.empty(3),
+        )
         self.state = State.DISABLED
         self.parked = False
         #: latched fault code (a FaultCode value), 0 when none
@@ -215,7 +227,8 @@ class SimulatedStageNode:
             "overruns": 0,
             "send_errors": 0,
             "replies_repeated": 0,
-            "replies_lost": 0,
+            "readbacks_spoilt": 0,
+            "repeats_spoilt": 0,
             "restarts": 0,
         }
 
@@ -426,7 +439,7 @@ class SimulatedStageNode:
         if last is not None and last[0] == sp.counter:
             # the driver resent: a read-back was lost; answer again, never advance twice
             self.stats["replies_repeated"] += 1
-            self._send_reply(last[1], last[2])
+            self._send_reply(last[1], last[2], "repeats_spoilt")
             return
         if self._advance(sp.x_set_nm, sp.y_set_nm):
             self._publish(sp.counter)
@@ -479,17 +492,17 @@ class SimulatedStageNode:
             self._fault(FaultCode.READBACK_RANGE, FaultSource.NODE, counter, 0, latch=True)
             return
         self._last_reply = (counter, pos, hgt)
-        self._send_reply(pos, hgt)
+        self._send_reply(pos, hgt, "readbacks_spoilt")
         self.stats["readbacks"] += 1
 
-    def _send_reply(self, pos: bytes, hgt: bytes) -> None:
-        """Both read-backs; counts ``replies_lost`` when the injector spoilt either."""
+    def _send_reply(self, pos: bytes, hgt: bytes, spoilt: str) -> None:
+        """Both read-backs; counts ``spoilt`` when the injector spoilt either."""
         inj = self.injector
         before = _spoilt(inj) if inj is not None else 0
         self._send(self._id_position, pos)
         self._send(self._id_height, hgt)
         if inj is not None and _spoilt(inj) != before:
-            self.stats["replies_lost"] += 1
+            self.stats[spoilt] += 1
 
     # ----------------------------------------------------------------------------------
     # commands, status, faults
@@ -616,7 +629,13 @@ class SimulatedStageNode:
             )
 
 
-def serve(bus: can.BusABC, surface: Surface, **node_kwargs: Any) -> dict[str, Any]:
+def serve(
+    bus: can.BusABC,
+    surface: Surface,
+    *,
+    on_ready: Callable[[SimulatedStageNode], None] | None = None,
+    **node_kwargs: Any,
+) -> dict[str, Any]:
     """Run a :class:`SimulatedStageNode` on ``bus`` in the calling thread until interrupted.
 
     Returns cleanly on KeyboardInterrupt (Ctrl-C) or SIGTERM (the handler is installed only
@@ -628,6 +647,8 @@ def serve(bus: can.BusABC, surface: Surface, **node_kwargs: Any) -> dict[str, An
         The node's bus handle (not shut down here).
     surface : Surface
         The sample.
+    on_ready : callable or None
+        Called with the node once it is built (plant compiled), before it serves.
     **node_kwargs
         Keyword arguments of :class:`SimulatedStageNode` (``node_id``, ``dt_s``, ...).
 
@@ -637,6 +658,8 @@ def serve(bus: can.BusABC, surface: Surface, **node_kwargs: Any) -> dict[str, An
         The node's :meth:`~SimulatedStageNode.describe` at exit (statistics included).
     """
     node = SimulatedStageNode(bus, surface, **node_kwargs)
+    if on_ready is not None:
+        on_ready(node)
     previous: Any = None
     main = threading.current_thread() is threading.main_thread()
     if main:

@@ -674,7 +674,7 @@ def plant_arrays(
 # --------------------------------------------------------------------------------------
 # compiled physics
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _command(
     u: float, u_prev: float, tmin: float, tmax: float, lsb: float, maxcode: float
 ) -> float:
@@ -726,7 +726,7 @@ def _bouc_wen(h: float, du: float, alpha: float, beta: float, gamma: float) -> f
     return _bw_branch(h, a, beta + gamma, p)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # inlined: no call (and refcounts) per tick
 def _axis_step(state: np.ndarray, params: np.ndarray, a: int, u_set: float) -> None:
     """Advance axis ``a`` (0 = x, 1 = y) by one control period under set-point ``u_set``."""
     u = _command(
@@ -813,8 +813,9 @@ def _drift_many(params: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.nda
     return dx, dy
 
 
-# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
-@njit(cache=False)
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs);
+# inlined into the compiled tick loops (a call per tick costs more than the physics)
+@njit(cache=False, inline="always")
 def plant_step(
     state: np.ndarray,
     params: np.ndarray,

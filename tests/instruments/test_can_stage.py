@@ -347,7 +347,7 @@ def test_error_frames_beyond_the_budget_raise_instrument_error(make_rig) -> None
     assert rig.stage.describe()["stats"]["error_frames"] == 1
     for _ in range(9):
         rig.injector.send(can.Message(is_error_frame=True, arbitration_id=0, dlc=0))
-    with pytest.raises(InstrumentError, match="9 CAN error frames .*budget 8") as info:
+    with pytest.raises(InstrumentError, match=r"9 CAN error frames .*budget 8") as info:
         rig.stage.step(1.0, 1.0)
     assert type(info.value) is InstrumentError
     assert rig.stage.describe()["stats"]["error_frames"] == 10
