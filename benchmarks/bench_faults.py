@@ -148,7 +148,9 @@ def rig(transport: str, faults: BusFaults | None) -> Iterator[tuple[CanStage, An
 
 
 def climb(stage: CanStage, cycles: int) -> tuple[np.ndarray, BaseException | None, float]:
-    planner = ReactivePlanner(ClimbConfig(start_nm=START_NM, heading_rad=0.3, controller=CONTROLLER))
+    planner = ReactivePlanner(
+        ClimbConfig(start_nm=START_NM, heading_rad=0.3, controller=CONTROLLER)
+    )
     sink = MemorySink()
     t0 = time.perf_counter()
     error: BaseException | None = None
@@ -177,7 +179,9 @@ def main() -> None:
     ap.add_argument("--only", choices=["virtual", "hub"])
     a = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)  # the driver's recovery warnings are expected here
-    print(f"load average {os.getloadavg()[0]:.2f}; {a.cycles} lock-step cycles per run; driver {DRIVER}")
+    print(
+        f"load average {os.getloadavg()[0]:.2f}; {a.cycles} lock-step cycles per run; driver {DRIVER}"
+    )
     header = (
         f"{'transport':<9} {'fault':<17} {'rate':<11} {'cycles':>7} {'injected':>9} "
         f"{'detected':>9} {'lost cyc':>8}  {'outcome':<44} {'cost':>6}"

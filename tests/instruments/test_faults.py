@@ -300,9 +300,7 @@ def test_restarted_node_faults_the_stage(fault_rig, clean_rows) -> None:
 
 
 def test_error_frames_beyond_the_budget_stop_the_scan(fault_rig, clean_rows) -> None:
-    rig = fault_rig(
-        faults=BusFaults(error_frame_p=1.0, seed=1), error_frame_budget=1, enable=False
-    )
+    rig = fault_rig(faults=BusFaults(error_frame_p=1.0, seed=1), error_frame_budget=1, enable=False)
     deadline = time.monotonic() + 2.0  # the boot heartbeat (and its error frame) first
     while rig.node.stats["heartbeats"] == 0 and time.monotonic() < deadline:
         time.sleep(0.005)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import faulthandler
+import ipaddress
 import logging
 import os
 import re
@@ -20,7 +21,8 @@ from typing import Any
 import can
 import pytest
 
-from instruments.faults import BusFaults
+from instruments import protocol as proto
+from instruments.faults import CAN_ERR_BUSOFF, CAN_ERR_PROT, BusFaults
 from instruments.hub import CanHub, _error_line, main
 from spm_scan.errors import ConfigError, InstrumentError
 
@@ -704,3 +706,79 @@ def test_ping_pong_round_trips_per_second(bus_factory) -> None:
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
+
+
+def test_fault_error_frames_reach_python_can_as_error_frames(hub_factory, bus_factory) -> None:
+    hub = hub_factory(faults=BusFaults(error_frame_p=1.0))
+    a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
+    a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02", is_extended_id=False))
+    err, frame = recv_or_fail(b), recv_or_fail(b)
+    assert err.is_error_frame and err.arbitration_id == CAN_ERR_PROT
+    assert not frame.is_error_frame and frame.arbitration_id == 0x123 and frame.data == b"\x01\x02"
+    assert hub.stats.faults_injected["error_frames"] == 1
+
+
+def test_fault_wrong_dlc_and_out_of_range(hub_factory, bus_factory) -> None:
+    hub = hub_factory(faults=BusFaults(corrupt_dlc_p=1.0, seed=4))
+    a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
+    data = proto.encode_payload(proto.PositionReadback(1.0, 2.0, 3))
+    a.send(can.Message(arbitration_id=0x201, data=data, is_extended_id=False))
+    assert len(recv_or_fail(b).data) < 8
+    hub = hub_factory(faults=BusFaults(corrupt_range_p=1.0))
+    a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
+    a.send(can.Message(arbitration_id=0x201, data=data, is_extended_id=False))
+    got = proto.decode_payload(proto.PositionReadback, recv_or_fail(b).data)
+    assert proto.invalid_value(got) is not None and got.y_nm == 2.0 and got.counter == 3
+
+
+def test_fault_cut_bus_and_bus_off(hub_factory, bus_factory) -> None:
+    hub = hub_factory(faults=BusFaults(silence_after_frames=2))
+    a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
+    for i in range(5):
+        a.send(can.Message(arbitration_id=i, data=b"", is_extended_id=False))
+    assert [recv_or_fail(b).arbitration_id for _ in range(2)] == [0, 1]
+    assert b.recv(0.2) is None and hub.stats.frames_dropped_fault == 3
+    hub = hub_factory(faults=BusFaults(bus_off_after_frames=1, bus_off_s=0.3))
+    a, b = bus_factory(hub.address[1]), bus_factory(hub.address[1])
+    a.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False))
+    a.send(can.Message(arbitration_id=2, data=b"", is_extended_id=False))  # -> bus-off
+    a.send(can.Message(arbitration_id=3, data=b"", is_extended_id=False))  # lost in bus-off
+    assert recv_or_fail(b).arbitration_id == 1
+    err = recv_or_fail(b)
+    assert err.is_error_frame and err.arbitration_id & CAN_ERR_BUSOFF
+    assert b.recv(0.1) is None
+    time.sleep(0.3)
+    a.send(can.Message(arbitration_id=4, data=b"", is_extended_id=False))
+    assert recv_or_fail(b).arbitration_id == 4  # recovered
+
+
+def test_hub_cannot_restart_a_node() -> None:
+    with pytest.raises(ConfigError, match="restart_after_frames: expected None at the hub"):
+        CanHub(faults=BusFaults(restart_after_frames=10))
+
+
+def test_default_bind_is_loopback() -> None:
+    hub = CanHub()
+    try:
+        host, _ = hub.start()
+        assert ipaddress.ip_address(host).is_loopback
+    finally:
+        hub.stop()
+
+
+def test_hub_never_evaluates_input(hub: CanHub, raw_factory) -> None:
+    """The hub parses with regular expressions and int(); nothing evaluates or executes."""
+    import inspect
+    import re as re_
+
+    import instruments.hub as hub_module
+
+    src = inspect.getsource(hub_module)
+    for pattern in (r"(?<![.\w])eval\(", r"(?<![.\w])exec\(", r"(?<![.\w])compile\(", r"\bpickle\b", r"\bsubprocess\b",
+                    r"os\.system", r"__import__", r"\bmarshal\b", r"\bshelve\b"):  # fmt: skip
+        assert not re_.search(pattern, src), pattern
+    c = raw_factory(hub.address[1], handshake=None)
+    assert c.read_msg() == b"< hi >"
+    c.send(b"< open __import__('os').system('true') >< echo >")
+    assert c.read_msg().startswith(b"< error ")
+    assert c.read_msg() == b"< echo >"  # still served
