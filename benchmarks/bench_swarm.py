@@ -117,6 +117,14 @@ def main() -> None:
         os.sched_setaffinity(0, set(cores))
     set_num_threads(min(len(cores), numba_config.NUMBA_NUM_THREADS))
     many, _ = batch(len(cores))
+    # what the stages' own noise generators cost inside the batch figure (one core)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cores[0]})
+    fresh = [make(k)[1] for k in range(a.probes)]
+    t = time.perf_counter()
+    for st in fresh:
+        st.noise.take(a.ticks)
+    noise_s = time.perf_counter() - t
 
     print(
         f"{a.probes} probes x {a.ticks:,} ticks, realistic plant, lock detection on, bundled image"
@@ -124,6 +132,10 @@ def main() -> None:
     print(
         f"batch engine, 1 core:              {one:12,.0f} probe-ticks/s  ({one / TARGET:.2f}x the 5,000,000 target; "
         f"{one_cpu:,.0f} per CPU-second)"
+    )
+    print(
+        f"  of which the stages' noise draws (DirectStage's NoiseStream, pages of 65,536 rows): "
+        f"{noise_s:.2f} s of {a.probes * a.ticks / one:.2f} s"
     )
     print(
         f"batch engine, {len(cores)} cores (prange):     {many:12,.0f} probe-ticks/s  ({many / one:.2f}x one core)"
