@@ -726,7 +726,7 @@ class CanStage:
                 f"the node restarted (boot-up Status; the driver was at node tick {self._tick}): "
                 "its plant lost its state"
             )
-            log.warning("node %d: %s", self._node_id, self._restart_seen)
+            log.info("node %d: %s", self._node_id, self._restart_seen)
         elif last is not None:
             gap = (st.counter - last.counter) & 0xFF
             if gap == 0 or gap >= 128 or st.tick < last.tick:
@@ -783,9 +783,7 @@ class CanStage:
         where = getattr(self._bus, "channel_info", self._bus)
         if msg.arbitration_id & CAN_ERR_BUSOFF:
             self.stats["bus_off"] += 1
-            log.warning(
-                "node %d: bus-off reported on %s %s; recovering", self._node_id, where, when
-            )
+            log.info("node %d: bus-off reported on %s %s; recovering", self._node_id, where, when)
             return True
         if self._error_run > self._error_budget:
             raise InstrumentError(

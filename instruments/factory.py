@@ -93,7 +93,9 @@ class StageConfig:
         if self.retry_s is not None:
             check_positive("retry_s", self.retry_s)
         if self.node_faults is not None and not isinstance(self.node_faults, BusFaults):
-            raise ConfigError(f"node_faults: expected a BusFaults or None, got {self.node_faults!r}")
+            raise ConfigError(
+                f"node_faults: expected a BusFaults or None, got {self.node_faults!r}"
+            )
 
     @property
     def embedded(self) -> bool:

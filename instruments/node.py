@@ -578,7 +578,7 @@ class SimulatedStageNode:
 
     def _restart(self) -> None:
         """Power-cycle: state, plant, noise and counters as at construction; boot-up Status."""
-        log.warning("node %d: restarting (injected) after %d periods", self.node_id, self.tick)
+        log.info("node %d: restarting (injected) after %d periods", self.node_id, self.tick)
         self.stats["restarts"] += 1
         self.state = State.DISABLED
         self.parked = False

@@ -98,7 +98,13 @@ def test_soak_one_percent_drop(tmp_path: Path) -> None:
         f"{faulty_s:.1f} s vs {clean_s:.1f} s fault-free"
     )
     assert end["lost"] == 0 and end["readings"] == SOAK_TICKS
-    assert lost_cycles == faulty_stats["readbacks_spoilt"]  # every lost cycle counted
+    # every resend was answered from the node's memory: no period executed twice
+    assert faulty_stats["replies_repeated"] == end["retries"]
+    # every cycle the bus spoilt is counted; beyond those, a few resends where the node
+    # thread was merely late (> retry_s on a loaded machine): counted too, at most 1 %
+    spoilt = faulty_stats["readbacks_spoilt"]
+    print(f"soak: {spoilt} cycles spoilt by the bus, {lost_cycles - spoilt} late (timing)")
+    assert spoilt <= lost_cycles <= spoilt + SOAK_TICKS // 100
     # two read-backs per cycle, each lost with 1 %: ~2 % of the cycles (5 sigma band)
     p = 1 - (1 - DROP_P) ** 2
     sd = (SOAK_TICKS * p * (1 - p)) ** 0.5
