@@ -55,14 +55,27 @@ def _nonnegative(text: str) -> float:
     return v
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return v
+def _int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi] (counts, sizes, ids and seeds are bounded)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected an integer in [{lo}, {hi}], got {text!r}")
+        return v
+
+    parse.__name__ = f"_int_in_{lo}_{hi}"
+    return parse
+
+
+MAX_COUNT = 10**6
+"""Upper bound of counts given on the command line (seeds, batch sizes)."""
+
+_seed = _int_in(0, 2**63 - 1)
+_count = _int_in(1, MAX_COUNT)
 
 
 def _probability(text: str) -> float:
@@ -72,14 +85,7 @@ def _probability(text: str) -> float:
     return v
 
 
-def _frames(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return v
+_frames = _int_in(0, 10**12)
 
 
 def _add_fault_args(p: argparse.ArgumentParser, *, who: str, node: bool = True) -> None:
@@ -107,7 +113,7 @@ def _add_fault_args(p: argparse.ArgumentParser, *, who: str, node: bool = True) 
         g.add_argument(
             "--restart-after-frames", type=_frames, metavar="N", help="restart after N frames"
         )
-    g.add_argument("--fault-seed", type=int, default=0, help="seed of the fault generator")
+    g.add_argument("--fault-seed", type=_seed, default=0, help="seed of the fault generator")
 
 
 def _bus_faults(a: argparse.Namespace) -> Any:
@@ -198,7 +204,7 @@ def _add_plant_args(p: argparse.ArgumentParser) -> None:
         metavar="SIGMA",
         help="RMS height noise, nm (default: the plant's)",
     )
-    g.add_argument("--seed", type=int, default=0, help="noise seed")
+    g.add_argument("--seed", type=_seed, default=0, help="noise seed")
     g.add_argument(
         "--dt-s",
         type=_positive,
@@ -227,7 +233,7 @@ def _add_can_args(p: argparse.ArgumentParser) -> None:
         metavar="JSON",
         help='extra keyword arguments for can.Bus, e.g. \'{"host": "127.0.0.1", "port": 29536}\'',
     )
-    g.add_argument("--node-id", type=int, default=1, help="stage node id, 1..127 (default 1)")
+    g.add_argument("--node-id", type=_int_in(1, 127), default=1, help="stage node id, 1..127 (default 1)")
     g.add_argument(
         "--mode",
         choices=["lockstep", "realtime"],
@@ -1294,7 +1300,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--window-loops",
-        type=int,
+        type=_int_in(3, 10_000),
         default=16,
         metavar="N",
         help="loops in the sliding drift fit (default 16)",
@@ -1335,8 +1341,8 @@ def build_parser() -> argparse.ArgumentParser:
         "exchange frames, like CAN_RAW. Prints 'listening on HOST:PORT' first.",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
-    p.add_argument("--port", type=int, default=0, help="TCP port (0: any free port)")
-    p.add_argument("--max-clients", type=int, default=64, help="connected clients at most")
+    p.add_argument("--port", type=_int_in(0, 65535), default=0, help="TCP port (0: any free port)")
+    p.add_argument("--max-clients", type=_int_in(1, 4096), default=64, help="connected clients at most")
     p.add_argument(
         "--allow-remote", action="store_true", help="allow binding a non-loopback address"
     )
@@ -1396,7 +1402,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sample_args(p)
     _add_region_arg(p)
-    p.add_argument("--lines", type=int, required=True, help="line count (spiral: turns)")
+    p.add_argument("--lines", type=_int_in(1, 100_000), required=True, help="line count (spiral: turns)")
     p.add_argument(
         "--pattern",
         choices=["raster", "serpentine", "spiral"],
@@ -1546,7 +1552,7 @@ def build_parser() -> argparse.ArgumentParser:
         "inputs", nargs="+", metavar="INPUT", help="image paths, globs or registry names"
     )
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--jobs", type=_int_in(1, 256), default=1, help="local worker processes (default 1)")
     p.add_argument(
         "--scheduler", metavar="ADDRESS", help="run on a dask.distributed cluster (tcp://host:port)"
     )

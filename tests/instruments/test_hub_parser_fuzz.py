@@ -6,31 +6,28 @@ listener on the same bus, without the selector loop: any exception would escape 
 (the loop would hide it behind ``log.exception``).  Properties: no exception, bounded time
 (SIGALRM watchdog), the input buffer never holds a complete line or more than
 ``max_line_bytes``, every reply is a well-formed ``< ... >`` message, frames relayed to the
-listener are well-formed ``< frame ... >`` lines, and a client that sent garbage is closed or
-keeps a usable state.
+listener are well-formed ``< frame ... >`` lines and the listener is never dropped; a message
+split anywhere gets the same replies as in one piece.  The driver is ``fuzz/hub_driver.py``
+(shared with the atheris harness ``fuzz/fuzz_hub.py``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import re
+import importlib.util
 import signal
-import socket
-import time
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from instruments.hub import CanHub, _Client, _State
-
 FAST = settings(
     max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
 )
 LONG = settings(FAST, max_examples=5000)
-MESSAGE = re.compile(rb"< [\x20-\x7e]*? >")
-FRAME = re.compile(rb"< frame ([0-9A-F]{3}|[0-9A-F]{8}) \d+\.\d{6} (?:[0-9A-F]{2}){0,8} >")
 
 
 @contextlib.contextmanager
@@ -47,66 +44,18 @@ def within(seconds: float) -> Iterator[None]:
         signal.signal(signal.SIGALRM, old)
 
 
-def _client(hub: CanHub, name: str) -> tuple[_Client, socket.socket]:
-    ours, theirs = socket.socketpair()
-    ours.setblocking(False)
-    theirs.setblocking(False)
-    c = _Client(sock=ours, peer=name, tokens=hub._burst, refill_t=time.monotonic())
-    hub._clients[ours.fileno()] = c
-    return c, theirs
-
-
-def _drain(s: socket.socket) -> bytes:
-    out = b""
-    while True:
-        try:
-            chunk = s.recv(1 << 16)
-        except (BlockingIOError, InterruptedError):
-            return out
-        except OSError:
-            return out
-        if not chunk:
-            return out
-        out += chunk
+_spec = importlib.util.spec_from_file_location(
+    "hub_driver", Path(__file__).parents[2] / "fuzz" / "hub_driver.py"
+)
+assert _spec is not None and _spec.loader is not None
+hd = importlib.util.module_from_spec(_spec)
+sys.modules["hub_driver"] = hd
+_spec.loader.exec_module(hd)
 
 
 def _feed(chunks: list[bytes], *, join: bool) -> None:
-    hub = CanHub(max_line_bytes=64, join_grace_s=0.0, max_queue_bytes=4096)
-    listener, lsock = _client(hub, "listener")
-    fuzzer, fsock = _client(hub, "fuzzer")
-    try:
-        if join:  # both on bus vcan0 in raw mode, so fuzzed sends reach the listener
-            for c, s in ((listener, lsock), (fuzzer, fsock)):
-                s.sendall(b"< open vcan0 >< rawmode >")
-                hub._on_readable(c)
-                assert c.state is _State.RAW
-            _drain(lsock)
-            _drain(fsock)
-        replies = b""
-        with within(5.0):
-            for chunk in chunks:
-                if fuzzer.closed:
-                    break
-                try:
-                    fsock.sendall(chunk)
-                except OSError:
-                    break  # the hub closed the connection
-                hub._on_readable(fuzzer)
-                replies += _drain(fsock)
-                if not fuzzer.closed:
-                    assert len(fuzzer.inbuf) < 64
-                    assert b">" not in fuzzer.inbuf  # every complete message was handled
-                    assert len(fuzzer.outbuf) <= 4096
-        replies += bytes(fuzzer.outbuf)
-        assert MESSAGE.sub(b"", replies) == b"", replies
-        relayed = _drain(lsock) + bytes(listener.outbuf)
-        assert FRAME.sub(b"", relayed) == b"", relayed
-        assert not listener.closed
-    finally:
-        for c in (listener, fuzzer):
-            hub._close(c)
-        lsock.close()
-        fsock.close()
+    with within(5.0):
+        hd.feed(chunks, joined=join)
 
 
 TOKENS = st.sampled_from(
@@ -140,22 +89,6 @@ def test_arbitrary_bytes_and_lines_long(chunks: list[bytes], join: bool) -> None
 def test_a_message_split_anywhere_is_handled_once(line: bytes, cut: list[int]) -> None:
     """Byte-at-a-time or any split: the same replies as in one piece."""
 
-    def replies(chunks: list[bytes]) -> bytes:
-        hub = CanHub(max_line_bytes=64, join_grace_s=0.0)
-        c, s = _client(hub, "split")
-        out = b""
-        try:
-            for chunk in chunks:
-                if c.closed:
-                    break
-                s.sendall(chunk)
-                hub._on_readable(c)
-                out += _drain(s)
-            return out + bytes(c.outbuf)
-        finally:
-            hub._close(c)
-            s.close()
-
     pieces, pos = [], 0
     for k in cut * (len(line) // max(1, sum(cut)) + 1):
         if pos >= len(line):
@@ -164,20 +97,19 @@ def test_a_message_split_anywhere_is_handled_once(line: bytes, cut: list[int]) -
         pos += k
     if pos < len(line):
         pieces.append(line[pos:])
-    assert replies(pieces) == replies([line])
+    with within(5.0):
+        assert hd.replies_to(pieces) == hd.replies_to([line])
 
 
 def test_the_harness_sees_a_relayed_frame() -> None:
     """The properties can fail: a valid send reaches the listener as a frame line."""
-    hub = CanHub(max_line_bytes=64, join_grace_s=0.0)
-    a, sa = _client(hub, "a")
-    b, sb = _client(hub, "b")
-    for c, s in ((a, sa), (b, sb)):
-        s.sendall(b"< open vcan0 >< rawmode >")
-        hub._on_readable(c)
-    _drain(sb)
+    hub = hd.CanHub(max_line_bytes=64, join_grace_s=0.0)
+    a, sa = hd.client(hub, "a")
+    b, sb = hd.client(hub, "b")
+    hd.join(hub, a, sa)
+    hd.join(hub, b, sb)
     sa.sendall(b"< send 123 2 01 ff >")
     hub._on_readable(a)
     hub._flush(b)
-    got = _drain(sb)
-    assert FRAME.fullmatch(got) and b" 01FF >" in got
+    got = hd.drain(sb)
+    assert hd.FRAME.fullmatch(got) and b" 01FF >" in got
