@@ -155,6 +155,13 @@ class CompareConfig:
             check_positive("speed_nm_s", self.speed_nm_s)
         check_positive("dt_s", self.dt_s)
         check_positive("roi_radius_px", self.roi_radius_px)
+        if self.noise_nm is not None:
+            check_positive("noise_nm", self.noise_nm, allow_zero=True)
+        if self.max_path_nm is not None:
+            check_positive("max_path_nm", self.max_path_nm)
+        check_positive("raster_fit_radius_px", self.raster_fit_radius_px)
+        if self.survey_spacing_px is not None:
+            check_positive("survey_spacing_px", self.survey_spacing_px)
         if not self.sweep_lines or any(not isinstance(n, int) or n < 2 for n in self.sweep_lines):
             raise ConfigError(f"sweep_lines: expected integers >= 2, got {self.sweep_lines!r}")
 

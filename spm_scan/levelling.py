@@ -278,6 +278,10 @@ def smooth_gaussian(h: np.ndarray, sigma_px: float) -> np.ndarray:
     a = _image(h)
     if sigma == 0.0:
         return a.copy()
+    if sigma > max(a.shape):  # the kernel would dwarf the image (and scipy fails on it)
+        raise ConfigError(
+            f"sigma_px: expected at most the image side ({max(a.shape)} px), got {sigma_px!r}"
+        )
     return ndimage.gaussian_filter(a, sigma, mode="reflect")
 
 

@@ -146,7 +146,13 @@ class ReactivePlanner:
 
     def _new_detector(self, orbit_radius_nm: float, loop_period_s: float) -> None:
         c = self.config.controller
-        self.loop_ticks = max(1, round(loop_period_s / c.dt_s))
+        ticks = loop_period_s / c.dt_s
+        if not ticks <= MAX_LOOP_TICKS:
+            raise ConfigError(
+                f"dt_s: one orbit loop of {loop_period_s:.3g} s takes {ticks:.3g} ticks of "
+                f"{c.dt_s:.3g} s (limit {MAX_LOOP_TICKS:.0e}); raise dt_s or the speed"
+            )
+        self.loop_ticks = max(1, round(ticks))
         self.detector = LockDetector(
             orbit_radius_nm=orbit_radius_nm,
             step_nm=c.speed_nm_s * c.dt_s,
@@ -250,6 +256,12 @@ def heading_grid(n: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # open-loop baselines
 # --------------------------------------------------------------------------------------
+MAX_PATH_POINTS = 5 * 10**7
+"""Most points an open-loop path may have (two float64 columns: 800 MB)."""
+MAX_LOOP_TICKS = 10**7
+"""Most ticks one orbit loop may take (the lock detector keeps a loop's samples)."""
+
+
 def resample_polyline(points_nm: np.ndarray, step_nm: float) -> np.ndarray:
     """Points every ``step_nm`` of arc length along a polyline, shape ``(n, 2)``, nm."""
     p = np.asarray(points_nm, float)
@@ -257,6 +269,12 @@ def resample_polyline(points_nm: np.ndarray, step_nm: float) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     keep = np.concatenate([[True], seg > 0])
     p, s = p[keep], s[keep]
+    n = s[-1] / step_nm if step_nm > 0 else math.inf
+    if not n <= MAX_PATH_POINTS:  # refuse before allocating (also catches NaN)
+        raise ConfigError(
+            f"step_nm: a path of {s[-1]:.6g} nm at {step_nm:.3g} nm per tick needs {n:.3g} points "
+            f"(limit {MAX_PATH_POINTS:.0e}); raise the speed or dt_s"
+        )
     t = np.arange(0.0, s[-1] + 1e-9 * step_nm, step_nm)
     return np.column_stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])])
 

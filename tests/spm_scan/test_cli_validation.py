@@ -221,3 +221,76 @@ def test_validators_are_in_cli() -> None:
     """The validators the walker relies on exist (a rename would silently weaken it)."""
     for name in ("_finite", "_positive", "_nonnegative", "_count"):
         assert callable(getattr(cli, name))
+
+
+# -- configuration dataclasses: every float field refuses NaN, inf and (mostly) negatives ----
+
+SIGNED = {
+    ("PlantConfig", "travel_min_nm"),
+    ("PlantConfig", "travel_max_nm"),
+    ("PlantConfig", "hysteresis_gamma_per_nm"),  # Bouc-Wen gamma: either sign
+    ("PlantConfig", "drift_turn_rad_s"),
+}
+"""Float fields where a negative value is meaningful."""
+INFINITE_OK = {("PlantConfig", "f0_hz"), ("PlantConfig", "z_bandwidth_hz")}
+"""Float fields where ``inf`` is documented ("ideal": no resonance, no lag)."""
+
+
+def _config_classes() -> list[type]:
+    import dataclasses
+    import importlib
+    import pkgutil
+
+    import instruments
+    import spm_scan
+
+    found = []
+    for pkg in (spm_scan, instruments):
+        for m in pkgutil.iter_modules(pkg.__path__):
+            mod = importlib.import_module(f"{pkg.__name__}.{m.name}")
+            for obj in vars(mod).values():
+                if (
+                    isinstance(obj, type)
+                    and dataclasses.is_dataclass(obj)
+                    and obj.__module__ == mod.__name__
+                    and not obj.__name__.startswith("_")
+                ):
+                    try:
+                        obj()
+                    except Exception:
+                        continue  # needs arguments: covered by its own module's tests
+                    found.append(obj)
+    return sorted(found, key=lambda c: c.__name__)
+
+
+FLOAT_FIELDS = [
+    (cls, f.name)
+    for cls in _config_classes()
+    for f in __import__("dataclasses").fields(cls)
+    if f.type in ("float", "float | None")
+]
+
+
+def test_the_config_walker_finds_the_configs() -> None:
+    names = {cls.__name__ for cls, _ in FLOAT_FIELDS}
+    assert {"PlantConfig", "ControllerConfig", "LockConfig", "CompareConfig"} <= names
+
+
+@pytest.mark.parametrize(
+    ("cls", "field"), FLOAT_FIELDS, ids=[f"{c.__name__}.{f}" for c, f in FLOAT_FIELDS]
+)
+def test_config_float_fields_are_validated(cls: type, field: str) -> None:
+    import dataclasses
+    import math
+
+    from spm_scan.errors import ConfigError
+
+    bad = [math.nan, -math.inf]
+    if (cls.__name__, field) not in INFINITE_OK:
+        bad.append(math.inf)
+    if (cls.__name__, field) not in SIGNED:
+        bad.append(-1.0)
+    for value in bad:
+        with pytest.raises(ConfigError) as info:
+            dataclasses.replace(cls(), **{field: value})
+        assert field in str(info.value), (value, str(info.value))
