@@ -162,6 +162,7 @@ __all__ = [
     "plant_arrays",
     "plant_response",
     "plant_step",
+    "plant_step_into",
 ]
 
 #: standard normal draws consumed per tick: x sensor, y sensor, height
@@ -814,7 +815,7 @@ def _drift_many(params: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 # not cached: numba's cache does not track the kernel passed in (stale code, vanished refs);
-# inlined into the compiled tick loops (a call per tick costs more than the physics)
+# inlined into compiled callers (a call per tick costs more than the physics)
 @njit(cache=False, inline="always")
 def plant_step(
     state: np.ndarray,
@@ -853,10 +854,31 @@ def plant_step(
     bool
         False when the actual tip position is outside the surface's domain.
     """
+    buf = np.empty(6) if scratch6 is None else scratch6
+    return plant_step_into(
+        state, params, x_set_nm, y_set_nm, noise, kernel, sdata, sparams, out3, buf
+    )
+
+
+# the caller owns ``buf`` (shape (6,), the kernel's output), so a tick allocates nothing and
+# the batch engine's tick loop can run without reference counting (numba ``_nrt=False``)
+@njit(cache=False, inline="always")
+def plant_step_into(
+    state: np.ndarray,
+    params: np.ndarray,
+    x_set_nm: float,
+    y_set_nm: float,
+    noise: np.ndarray,
+    kernel: Any,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    out3: np.ndarray,
+    buf: np.ndarray,
+) -> bool:
+    """:func:`plant_step` with the kernel's scratch buffer given (the one implementation)."""
     _axis_step(state, params, 0, x_set_nm)
     _axis_step(state, params, 1, y_set_nm)
     state[S_TICK] += 1.0
-    buf = np.empty(6) if scratch6 is None else scratch6
     if params[P_DRIFT_ON] != 0.0:  # the sample has moved by d(t) under the tip
         dx, dy = _drift_at(params, state[S_TICK] * params[P_DT])
         on = kernel(sdata, sparams, state[S_X] - dx, state[S_Y] - dy, buf)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from instruments.sim import plant_step
+from instruments.sim import plant_step, plant_step_into
 from instruments.stage import Stage
 from spm_scan.control import (
     ContourConfig,
@@ -154,12 +154,31 @@ def climb_direct(
     Fewer than requested means the tip left the sample on the next tick (that tick is not
     recorded: it has no height).
     """
-    meas = np.empty(3)
-    scratch = np.empty(6)
+    return _climb_direct_ticks(
+        cs, cp, ps, pp, kernel, sdata, sparams, noise, tick0, out, np.empty(3), np.empty(6)
+    )
+
+
+@njit(cache=False, _nrt=False)
+def _climb_direct_ticks(
+    cs: np.ndarray,
+    cp: np.ndarray,
+    ps: np.ndarray,
+    pp: np.ndarray,
+    kernel: object,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    noise: np.ndarray,
+    tick0: int,
+    out: np.ndarray,
+    meas: np.ndarray,
+    scratch: np.ndarray,
+) -> int:
+    """:func:`climb_direct`'s loop, without reference counting (the caller owns every array)."""
     dt = cp[K_DT]
     n = out.shape[0]
     for k in range(n):
-        if not plant_step(
+        if not plant_step_into(
             ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas, scratch
         ):
             return k
@@ -186,6 +205,55 @@ B_LOOPS = 8  # loops of the lock test
 N_COUNTERS = 9
 
 
+@njit(cache=False, _nrt=False)
+def _climb_ticks(
+    csp: np.ndarray,
+    cpp: np.ndarray,
+    psp: np.ndarray,
+    ppp: np.ndarray,
+    kernel: object,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    noisep: np.ndarray,
+    c: np.ndarray,
+    checking: bool,
+    closure: float,
+    ring: np.ndarray,
+    meta: np.ndarray,
+    lastp: np.ndarray,
+    row: np.ndarray,
+    meas: np.ndarray,
+    scratch: np.ndarray,
+) -> int:
+    """The tick loop of one probe until its next event (no reference counting: the caller owns
+    every array for the whole call)."""
+    dt = cpp[K_DT]
+    loops = c[B_LOOPS]
+    while True:
+        if c[B_NOISE_POS] >= c[B_NOISE_LEN]:
+            return EV_NOISE
+        row_noise = noisep[c[B_NOISE_POS]]
+        on = plant_step_into(
+            psp, ppp, csp[C_X], csp[C_Y], row_noise, kernel, sdata, sparams, meas, scratch
+        )
+        c[B_NOISE_POS] += 1
+        c[B_STAGE_TICK] += 1
+        if not on:
+            return EV_LEFT
+        controller_tick(csp, cpp, c[B_STAGE_TICK] * dt, meas[0], meas[1], meas[2], row)
+        history_push(ring, meta, row)
+        lastp[0] = meas[0]
+        lastp[1] = meas[1]
+        c[B_TICKS] += 1
+        c[B_IN_BLOCK] += 1
+        if c[B_IN_BLOCK] >= c[B_BLOCK] or c[B_TICKS] >= c[B_BUDGET]:  # a block ends
+            c[B_IN_BLOCK] = 0
+            if c[B_TICKS] >= c[B_BUDGET] or c[B_TICKS] > c[B_HORIZON]:
+                return EV_BLOCK_END
+            if checking and lock_precheck(ring, meta, loops, closure):
+                return EV_BLOCK_END
+
+
 @njit(cache=False)
 def _climb_probe(
     p: int,
@@ -208,50 +276,10 @@ def _climb_probe(
     """Advance probe ``p`` of :func:`climb_many` until its next event."""
     if ev[p] == EV_IDLE:
         return
-    c = counters[p]
-    ring = rings[p]  # type: ignore[index]
-    meta = metas[p]  # type: ignore[index]
-    # views of the probe's rows, taken once (a view made per tick costs two atomic refcounts)
-    csp = cs[p]
-    cpp = cp[p]
-    psp = ps[p]
-    ppp = pp[p]
-    noisep = noise[p]
-    lastp = last[p]
-    row = np.empty(8)
-    meas = np.empty(3)
-    scratch = np.empty(6)
-    dt = cpp[K_DT]
-    loops = c[B_LOOPS]
-    closure = closure_nm[p]
-    checking = check[p]
-    code = 0
-    while code == 0:
-        if c[B_NOISE_POS] >= c[B_NOISE_LEN]:
-            code = EV_NOISE
-            break
-        row_noise = noisep[c[B_NOISE_POS]]
-        on = plant_step(
-            psp, ppp, csp[C_X], csp[C_Y], row_noise, kernel, sdata, sparams, meas, scratch
-        )
-        c[B_NOISE_POS] += 1
-        c[B_STAGE_TICK] += 1
-        if not on:
-            code = EV_LEFT
-            break
-        controller_tick(csp, cpp, c[B_STAGE_TICK] * dt, meas[0], meas[1], meas[2], row)
-        history_push(ring, meta, row)
-        lastp[0] = meas[0]
-        lastp[1] = meas[1]
-        c[B_TICKS] += 1
-        c[B_IN_BLOCK] += 1
-        if c[B_IN_BLOCK] >= c[B_BLOCK] or c[B_TICKS] >= c[B_BUDGET]:  # a block ends
-            c[B_IN_BLOCK] = 0
-            if c[B_TICKS] >= c[B_BUDGET] or c[B_TICKS] > c[B_HORIZON]:
-                code = EV_BLOCK_END
-            elif checking and lock_precheck(ring, meta, loops, closure):
-                code = EV_BLOCK_END
-    ev[p] = code
+    ev[p] = _climb_ticks(
+        cs[p], cp[p], ps[p], pp[p], kernel, sdata, sparams, noise[p], counters[p], check[p],
+        closure_nm[p], rings[p], metas[p], last[p], np.empty(8), np.empty(3), np.empty(6),
+    )  # fmt: skip
 
 
 # not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
