@@ -24,6 +24,7 @@ Row layout (``ROW``): ``t_s, x_set_nm, y_set_nm, x_nm, y_nm, z_nm, heading_rad, 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -61,6 +62,11 @@ __all__ = [
 ]
 
 ROW = ("t_s", "x_set_nm", "y_set_nm", "x_nm", "y_nm", "z_nm", "heading_rad", "dsdt_nm_s")
+
+# numba's (private, long-standing) option compiling a function without reference counting:
+# the tick loops take every array from their caller, which keeps it alive for the call, so
+# they need none, and the atomic increments per tick cost more than the physics
+NO_REFCOUNTS: dict[str, Any] = {"_nrt": False}
 
 # controller state vector
 C_X = 0  # current set-point, nm
@@ -159,7 +165,7 @@ def climb_direct(
     )
 
 
-@njit(cache=False, _nrt=False)
+@njit(cache=False, **NO_REFCOUNTS)
 def _climb_direct_ticks(
     cs: np.ndarray,
     cp: np.ndarray,
@@ -205,7 +211,7 @@ B_LOOPS = 8  # loops of the lock test
 N_COUNTERS = 9
 
 
-@njit(cache=False, _nrt=False)
+@njit(cache=False, **NO_REFCOUNTS)
 def _climb_ticks(
     csp: np.ndarray,
     cpp: np.ndarray,
@@ -268,8 +274,8 @@ def _climb_probe(
     counters: np.ndarray,
     check: np.ndarray,
     closure_nm: np.ndarray,
-    rings: object,
-    metas: object,
+    rings: Any,
+    metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
 ) -> None:
@@ -296,8 +302,8 @@ def climb_many(
     counters: np.ndarray,
     check: np.ndarray,
     closure_nm: np.ndarray,
-    rings: object,
-    metas: object,
+    rings: Any,
+    metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
 ) -> None:
@@ -334,15 +340,15 @@ def climb_many_parallel(
     counters: np.ndarray,
     check: np.ndarray,
     closure_nm: np.ndarray,
-    rings: object,
-    metas: object,
+    rings: Any,
+    metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
 ) -> None:
     """:func:`climb_many` with the probes spread over numba's threads (``prange``)."""
     for q in prange(cs.shape[0]):
         _climb_probe(
-            np.int64(q), cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
+            int(q), cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
             rings, metas, last, ev,
         )  # fmt: skip
 
