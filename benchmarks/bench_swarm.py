@@ -121,10 +121,10 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cores[0]})
     fresh = [make(k)[1] for k in range(a.probes)]
-    t = time.perf_counter()
+    c = time.process_time()
     for st in fresh:
         st.noise.take(a.ticks)
-    noise_s = time.perf_counter() - t
+    noise_cpu = time.process_time() - c
 
     print(
         f"{a.probes} probes x {a.ticks:,} ticks, realistic plant, lock detection on, bundled image"
@@ -135,7 +135,7 @@ def main() -> None:
     )
     print(
         f"  of which the stages' noise draws (DirectStage's NoiseStream, pages of 65,536 rows): "
-        f"{noise_s:.2f} s of {a.probes * a.ticks / one:.2f} s"
+        f"{noise_cpu:.2f} CPU-s of {a.probes * a.ticks / one_cpu:.2f} CPU-s"
     )
     print(
         f"batch engine, {len(cores)} cores (prange):     {many:12,.0f} probe-ticks/s  ({many / one:.2f}x one core)"

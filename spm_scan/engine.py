@@ -347,8 +347,9 @@ def climb_many_parallel(
 ) -> None:
     """:func:`climb_many` with the probes spread over numba's threads (``prange``)."""
     for q in prange(cs.shape[0]):
+        p: Any = np.int64(q)  # prange counts in uint64
         _climb_probe(
-            int(q), cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
+            p, cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
             rings, metas, last, ev,
         )  # fmt: skip
 
