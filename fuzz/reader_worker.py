@@ -5,8 +5,9 @@ JSON request per line (``{"path": ..., "kwargs": {...}}``), loads the file and a
 JSON line.  The parent waits at most ``timeout_s`` per input; a worker that does not answer
 in time is killed (outcome ``hang``), one that dies is restarted (outcome ``crash``).  The
 worker runs under ``RLIMIT_AS`` = its size after the imports + ``--memory-mb`` (default
-1536 MB), so a reader that tries to allocate for a header's claim instead of refusing it
-fails with ``MemoryError`` (outcome ``memory``) instead of taking the machine down.
+384 MB; the bundled files are at most 2.2 MB), so a reader that tries to allocate for a
+header's claim instead of refusing it fails with ``MemoryError`` (outcome ``memory``) instead
+of taking the machine down.
 
 Outcomes: ``ok`` (a valid Topography), ``error`` (an SpmScanError naming the file: the
 contract), and the failures ``bug`` (any other exception escaped), ``memory``, ``hang``,
@@ -162,7 +163,7 @@ def _serve(memory_mb: int) -> None:
 class ReaderWorker:
     """A reader worker process with a per-input deadline (see the module docstring)."""
 
-    def __init__(self, *, timeout_s: float = 10.0, memory_mb: int = 1536) -> None:
+    def __init__(self, *, timeout_s: float = 10.0, memory_mb: int = 384) -> None:
         self.timeout_s = timeout_s
         self.memory_mb = memory_mb
         self.restarts = 0
@@ -241,5 +242,5 @@ class ReaderWorker:
 
 
 if __name__ == "__main__":
-    mb = int(sys.argv[sys.argv.index("--memory-mb") + 1]) if "--memory-mb" in sys.argv else 1536
+    mb = int(sys.argv[sys.argv.index("--memory-mb") + 1]) if "--memory-mb" in sys.argv else 384
     _serve(mb)

@@ -407,6 +407,42 @@ def _read_sxm(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
 _IBW_BIN_HEADER5 = 64  # bytes of a version-5 BinHeader, before the wave header and data
 
 
+_IBW5_HEADER = struct.Struct("hhiiii4i4iiii")  # BinHeader5: version, checksum, then sizes
+_IBW5_HEADER_BYTES = 64
+
+
+def _ibw_check_sizes(path: Path, blob: bytes) -> None:
+    """Check an Igor v5 header's section sizes against the file before igor2 reads it.
+
+    igor2 allocates what the header claims (a 1.4 MB file claiming a 16 MB units string made
+    it allocate 680 MB, found by fuzzing); so every size must be >= 0 and their sum, after the
+    64-byte BinHeader5, must fit in the file.  Other versions are refused here: they hold
+    1-D waves only.
+    """
+    if len(blob) < _IBW5_HEADER_BYTES:
+        raise TopographyError(f"{path}: not a readable Igor binary wave (truncated header)")
+    for order in "<>":
+        (version,) = struct.unpack(order + "h", blob[:2])
+        if version in (1, 2, 3, 5):
+            break
+    else:
+        raise TopographyError(
+            f"{path}: not a readable Igor binary wave (version field {blob[:2].hex()})"
+        )
+    if version != 5:
+        raise TopographyError(
+            f"{path}: Igor binary wave version {version} holds 1-D data only; an image needs "
+            "version 5"
+        )
+    sizes = struct.unpack(order + _IBW5_HEADER.format, blob[:_IBW5_HEADER_BYTES])[2:]
+    claimed = _IBW5_HEADER_BYTES + sum(sizes)
+    if min(sizes) < 0 or claimed > len(blob):
+        raise TopographyError(
+            f"{path}: Igor binary wave is truncated or corrupt: its header claims "
+            f"{claimed} bytes (sizes {list(sizes)}), the file holds {len(blob)}"
+        )
+
+
 def _ibw_text(b: Any) -> str:
     if isinstance(b, bytes):
         return b.decode("latin-1").strip("\0 ")
@@ -455,6 +491,7 @@ def _read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) -
     """
     binarywave = _require("igor2.binarywave", "igor2", path, "Igor .ibw")
     blob = _read_blob(path)
+    _ibw_check_sizes(path, blob)
     igor_log = logging.getLogger("igor2")
     level = igor_log.level
     try:

@@ -447,3 +447,37 @@ def test_registered_suffixes() -> None:
     assert set(formats.NATIVE_SUFFIXES) | set(formats.AFMREADER_SUFFIXES) <= set(
         supported_suffixes()
     )
+
+
+def test_ibw_header_claiming_more_than_the_file_is_refused_before_igor2(tmp_path: Path) -> None:
+    """Found by fuzz/fuzz_readers.py: igor2 allocated 680 MB for a 1.4 MB file whose header
+    claimed a 16 MB data-units string; the sizes are now checked against the file first."""
+    import tracemalloc
+
+    pytest.importorskip("igor2")
+    blob = bytearray((DATA / "scifidatasets/IgorIBWReader_P0089OP0027.ibw").read_bytes())
+    struct.pack_into("<i", blob, 16, 16_711_680)  # BinHeader5.dataEUnitsSize
+    p = tmp_path / "claims.ibw"
+    p.write_bytes(bytes(blob))
+    tracemalloc.start()
+    try:
+        with within(5), pytest.raises(TopographyError, match="header claims 18044304 bytes"):
+            load_topography(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20e6  # the file itself is 1.4 MB
+
+
+def test_ibw_other_versions_and_negative_sizes(tmp_path: Path) -> None:
+    pytest.importorskip("igor2")
+    seed = (DATA / "scifidatasets/IgorIBWReader_P0089OP0027.ibw").read_bytes()
+    p = tmp_path / "v.ibw"
+    p.write_bytes(struct.pack("<h", 2) + seed[2:])
+    with pytest.raises(TopographyError, match="version 2 holds 1-D data only"):
+        load_topography(p)
+    neg = bytearray(seed)
+    struct.pack_into("<i", neg, 12, -5)  # noteSize
+    p.write_bytes(bytes(neg))
+    with pytest.raises(TopographyError, match="truncated or corrupt"):
+        load_topography(p)

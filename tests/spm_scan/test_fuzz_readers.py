@@ -1,10 +1,10 @@
 """Property-based fuzzing of every topography reader (hypothesis).
 
 Each input is loaded by ``load_topography`` in a worker process (``fuzz/reader_worker.py``)
-with a 10 s deadline and a 1.5 GB address-space limit: the contract is a Topography or an
-SpmScanError naming the file, never another exception, a hang, a dead worker or an attempt to
-allocate what a header claims.  The default run keeps a few dozen examples per reader; the
-``slow`` tests run hundreds.
+with a 10 s deadline and an address-space limit (its size after the imports + 384 MB): the
+contract is a Topography or an SpmScanError naming the file, never another exception, a hang,
+a dead worker or an attempt to allocate what a header claims.  The default run keeps a few
+dozen examples per reader; the ``slow`` tests run hundreds.
 """
 
 from __future__ import annotations
