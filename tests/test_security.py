@@ -164,6 +164,13 @@ def test_a_report_file_is_plain_hdf5(tmp_path: Path) -> None:
     assert _assert_plain_hdf5(out) == 1
 
 
+@pytest.mark.slow
+def test_a_compare_report_is_plain_hdf5(tmp_path: Path) -> None:
+    out = tmp_path / "report.h5"
+    assert main(["compare", "pto-particles", "--features", "1", "--out", str(out)]) == 0
+    assert _assert_plain_hdf5(out) > 50
+
+
 def test_the_plain_file_checker_can_fail(tmp_path: Path) -> None:
     p = tmp_path / "opaque.h5"
     with h5py.File(p, "w") as f:
