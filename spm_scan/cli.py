@@ -1604,7 +1604,9 @@ def build_parser() -> argparse.ArgumentParser:
         "inspect",
         help="state of a scan record: complete or incomplete, rows, exit status, lock",
         description="Opens a scan record (also one still being written or left by a crash) "
-        "and reports what it holds.",
+        "and reports what it holds: 'complete' (an exit status was written) or 'incomplete' "
+        "(running, or the writer was killed), with the rows committed.  Exit 0 for any readable "
+        "record, 2 if the file is not one.",
     )
     p.add_argument("file", metavar="FILE.h5")
     p.add_argument("--json", action="store_true")
