@@ -580,3 +580,72 @@ def test_set_extra_validates_early(tmp_path: Path) -> None:
             w.set_lock({"x_nm": "left"})  # type: ignore[dict-item]
     rec = read_scan(path)
     assert rec.complete and rec.extras == {} and rec.lock is None
+
+
+# -- publication and recovery ------------------------------------------------------------------
+
+
+def test_layout_failure_leaves_neither_the_record_nor_the_sibling(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(*args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("layout failed")
+
+    monkeypatch.setattr(ScanWriter, "_layout", broken)
+    with pytest.raises(RuntimeError, match="layout failed"):
+        make_writer(tmp_path / "scan.h5")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_record_appears_only_with_swmr_on(tmp_path: Path) -> None:
+    path = tmp_path / "scan.h5"
+    w = make_writer(path)
+    try:
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["scan.h5"]  # sibling gone
+        with h5py.File(path, "r", swmr=True) as f:  # a reader sees the whole layout at once
+            assert "n_committed" in f["entry/samples"] and "lock" in f["entry"]
+    finally:
+        w.close("success")
+
+
+def test_lookup3_matches_the_reference_vectors() -> None:
+    # Bob Jenkins' lookup3.c driver: hashlittle("", 0) and the "Four score" string
+    assert recording._lookup3(b"") == 0xDEADBEEF
+    assert recording._lookup3(b"Four score and seven years ago") == 0x17770551
+
+
+def test_recover_clears_the_flags_of_a_killed_writer_and_keeps_every_row(tmp_path: Path) -> None:
+    path = tmp_path / "crash.h5"
+    proc = run_python(CRASHER, str(path), "page")
+    assert proc.returncode == -9, proc.stderr
+    before = read_scan(path)
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    size = path.stat().st_size
+    result = recording.recover_scan(path)
+    assert result.cleared and result.flags_before & 0x01
+    assert path.stat().st_size == size  # nothing truncated
+    with h5py.File(path, "r") as f:  # a plain reader now opens it
+        assert int(f["entry/samples/n_committed"][()]) == before.n_committed
+        assert f["entry/samples/t_s"].shape[0] == before.n_rows_on_disk
+    after = result.record
+    assert after.n_committed == before.n_committed and not after.complete
+    for c in COLUMNS:
+        np.testing.assert_array_equal(after.columns[c], before.columns[c])
+    again = recording.recover_scan(path)
+    assert not again.cleared and again.flags_before == 0
+
+
+def test_recover_names_what_is_wrong(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="no such scan file"):
+        recording.recover_scan(tmp_path / "missing.h5")
+    text = tmp_path / "text.h5"
+    text.write_bytes(b"x" * 100)
+    with pytest.raises(RecordingError, match="not an HDF5 file"):
+        recording.recover_scan(text)
+
+
+def test_space_hint_names_the_errno() -> None:
+    assert "ENOSPC" in recording._space_hint(OSError(28, "No space left on device"))
+    assert "EFBIG" in recording._space_hint(RuntimeError("... errno = 27, error message = ..."))
+    assert recording._space_hint(OSError(13, "Permission denied")) == ""
