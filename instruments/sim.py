@@ -147,6 +147,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm
 
+from spm_scan.compiled import NO_REFCOUNTS
 from spm_scan.errors import ConfigError, check_finite, check_positive
 
 __all__ = [
@@ -675,7 +676,7 @@ def plant_arrays(
 # --------------------------------------------------------------------------------------
 # compiled physics
 # --------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True, **NO_REFCOUNTS)  # arrays are the caller's
 def _command(
     u: float, u_prev: float, tmin: float, tmax: float, lsb: float, maxcode: float
 ) -> float:
@@ -727,7 +728,7 @@ def _bouc_wen(h: float, du: float, alpha: float, beta: float, gamma: float) -> f
     return _bw_branch(h, a, beta + gamma, p)
 
 
-@njit(cache=True, inline="always")  # inlined: no call (and refcounts) per tick
+@njit(cache=True, **NO_REFCOUNTS)  # arrays are the caller's
 def _axis_step(state: np.ndarray, params: np.ndarray, a: int, u_set: float) -> None:
     """Advance axis ``a`` (0 = x, 1 = y) by one control period under set-point ``u_set``."""
     u = _command(
@@ -814,9 +815,8 @@ def _drift_many(params: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.nda
     return dx, dy
 
 
-# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs);
-# inlined into compiled callers (a call per tick costs more than the physics)
-@njit(cache=False, inline="always")
+# not cached: numba's cache does not track the kernel passed in (stale code, vanished refs)
+@njit(cache=False)
 def plant_step(
     state: np.ndarray,
     params: np.ndarray,
@@ -860,9 +860,9 @@ def plant_step(
     )
 
 
-# the caller owns ``buf`` (shape (6,), the kernel's output), so a tick allocates nothing and
-# the batch engine's tick loop can run without reference counting (numba ``_nrt=False``)
-@njit(cache=False, inline="always")
+# the caller owns ``buf`` (shape (6,), the kernel's output), so a tick allocates nothing, and
+# every array, so the step is compiled without reference counting (spm_scan.compiled)
+@njit(cache=False, **NO_REFCOUNTS)
 def plant_step_into(
     state: np.ndarray,
     params: np.ndarray,

@@ -31,6 +31,7 @@ from numba import njit, prange
 
 from instruments.sim import plant_step, plant_step_into
 from instruments.stage import Stage
+from spm_scan.compiled import NO_REFCOUNTS
 from spm_scan.control import (
     ContourConfig,
     ControllerConfig,
@@ -62,11 +63,6 @@ __all__ = [
 ]
 
 ROW = ("t_s", "x_set_nm", "y_set_nm", "x_nm", "y_nm", "z_nm", "heading_rad", "dsdt_nm_s")
-
-# numba's (private, long-standing) option compiling a function without reference counting:
-# the tick loops take every array from their caller, which keeps it alive for the call, so
-# they need none, and the atomic increments per tick cost more than the physics
-NO_REFCOUNTS: dict[str, Any] = {"_nrt": False}
 
 # controller state vector
 C_X = 0  # current set-point, nm
@@ -109,7 +105,7 @@ def controller_state(x0_nm: float, y0_nm: float, heading_rad: float) -> np.ndarr
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNTS)
 def controller_tick(
     cs: np.ndarray,
     cp: np.ndarray,
@@ -374,7 +370,7 @@ def climb_stage(
     return n, None
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNTS)
 def follow_tick(
     cs: np.ndarray,
     cp: np.ndarray,
@@ -425,10 +421,13 @@ def follow_direct(
 ) -> int:
     """Follow a set-point path against the in-process plant; ``xs_next[k]`` follows tick k."""
     meas = np.empty(3)
+    scratch = np.empty(6)
     dt = cp[K_DT]
     n = out.shape[0]
     for k in range(n):
-        if not plant_step(ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas):
+        if not plant_step_into(
+            ps, pp, cs[C_X], cs[C_Y], noise[k], kernel, sdata, sparams, meas, scratch
+        ):
             return k
         follow_tick(
             cs, cp, (tick0 + k + 1) * dt, meas[0], meas[1], meas[2], xs_next[k], ys_next[k], out[k]

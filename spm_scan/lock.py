@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from reconstruction.localisation import fit_circle, fit_quadratic_extremum
+from spm_scan.compiled import NO_REFCOUNTS
 from spm_scan.errors import ConfigError, check_positive
 
 __all__ = [
@@ -103,7 +104,7 @@ class LockResult:
         return asdict(self)
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNTS)  # arrays are the caller's
 def history_push(ring: np.ndarray, meta: np.ndarray, row: np.ndarray) -> None:
     """Append one row (``ROW`` layout) to a ring-buffer history.
 

@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
+from spm_scan.compiled import NO_REFCOUNTS
 from spm_scan.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -108,7 +109,7 @@ def _bspline_curvatures(t: float) -> tuple[float, float, float, float]:
     return 1.0 - t, 3.0 * t - 2.0, -3.0 * t + 1.0, t
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNTS)  # arrays are the caller's
 def image_kernel(
     data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray
 ) -> bool:
@@ -175,7 +176,7 @@ PROFILE_CONE = 1  # f = -a * r
 PROFILE_GAUSSIAN = 2  # f = a * exp(-r^2 / (2 w^2))
 
 
-@njit(cache=True)
+@njit(cache=True, **NO_REFCOUNTS)  # arrays are the caller's
 def radial_kernel(
     data: np.ndarray, params: np.ndarray, x_nm: float, y_nm: float, out: np.ndarray
 ) -> bool:
