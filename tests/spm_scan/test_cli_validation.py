@@ -79,10 +79,13 @@ def _values(action: argparse.Action, text: str) -> list[str]:
     return [text] * (n if isinstance(n, int) else 1)
 
 
+PARSER = build_parser()
+
+
 def _parse_error(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     """Parse only (a value that wrongly parses must not start a hub or a scan)."""
     with pytest.raises(SystemExit) as info:
-        build_parser().parse_args(args)
+        PARSER.parse_args(args)
     assert info.value.code == 2, args
     err = capsys.readouterr().err
     assert "Traceback" not in err
@@ -105,28 +108,28 @@ def test_no_bare_int_or_float(key: tuple, action: argparse.Action) -> None:
 
 
 @pytest.mark.parametrize(("key", "action"), OPTIONS, ids=IDS)
-@pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "1e400", "abc", ""])
 def test_non_numbers_are_refused_naming_the_option(
-    key: tuple, action: argparse.Action, bad: str, capsys: pytest.CaptureFixture[str]
+    key: tuple, action: argparse.Action, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, option = key
-    line = _parse_error([*path, option, *_values(action, bad)], capsys)
-    if bad.startswith("-") and action.nargs == "*":
-        # argparse takes "-inf" for an unknown option: the list of values ends before it
-        # and the parse fails on that (or first on the missing required options)
-        return
-    assert option in line or any(o in line for o in action.option_strings), line
-    assert "error" in line
+    for bad in ("nan", "inf", "-inf", "1e400", "abc", ""):
+        line = _parse_error([*path, option, *_values(action, bad)], capsys)
+        if bad.startswith("-") and action.nargs == "*":
+            # argparse takes "-inf" for an unknown option: the list of values ends before it
+            # and the parse fails on that (or first on the missing required options)
+            continue
+        assert option in line or any(o in line for o in action.option_strings), (bad, line)
+        assert "error" in line
 
 
 @pytest.mark.parametrize(("key", "action"), INT_OPTIONS, ids=INT_IDS)
-@pytest.mark.parametrize("bad", ["-1", "1.5", "100000000000000000000"])
 def test_integer_options_are_bounded(
-    key: tuple, action: argparse.Action, bad: str, capsys: pytest.CaptureFixture[str]
+    key: tuple, action: argparse.Action, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path, option = key
-    line = _parse_error([*path, option, *_values(action, bad)], capsys)
-    assert option in line or any(o in line for o in action.option_strings), line
+    for bad in ("-1", "1.5", "100000000000000000000"):
+        line = _parse_error([*path, option, *_values(action, bad)], capsys)
+        assert option in line or any(o in line for o in action.option_strings), (bad, line)
 
 
 # -- absurd values that parse: the run must still end cleanly --------------------------------
