@@ -233,7 +233,9 @@ def _add_can_args(p: argparse.ArgumentParser) -> None:
         metavar="JSON",
         help='extra keyword arguments for can.Bus, e.g. \'{"host": "127.0.0.1", "port": 29536}\'',
     )
-    g.add_argument("--node-id", type=_int_in(1, 127), default=1, help="stage node id, 1..127 (default 1)")
+    g.add_argument(
+        "--node-id", type=_int_in(1, 127), default=1, help="stage node id, 1..127 (default 1)"
+    )
     g.add_argument(
         "--mode",
         choices=["lockstep", "realtime"],
@@ -1076,14 +1078,15 @@ def _cmd_recover(a: argparse.Namespace) -> int:
 
     r = recover_scan(a.file)
     rec = r.record
-    done = (
-        f"cleared the open-for-write flags (0x{r.flags_before:02x})"
-        if r.cleared
-        else "nothing to clear"
-    )
+    done = []
+    if r.cleared:
+        done.append(f"cleared the open-for-write flags (0x{r.flags_before:02x})")
+    if r.eoa_after != r.eoa_before:
+        done.append(f"raised the end of allocation from {r.eoa_before} to {r.eoa_after} B")
     state = "complete" if rec.complete else "incomplete"
     print(
-        f"{a.file}: {done}; {state}, {rec.n_committed} rows committed, "
+        f"{a.file}: {' and '.join(done) or 'nothing to clear'}; {state}, "
+        f"{rec.n_committed} rows committed, "
         f"{rec.n_rows_on_disk} on disk (rows beyond n_committed kept, untrusted)"
     )
     return 0
@@ -1275,7 +1278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--start", nargs=2, type=_finite, metavar=("X_NM", "Y_NM"), required=True, help="seed, nm"
     )
-    p.add_argument("--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad")
+    p.add_argument(
+        "--heading", type=_finite, default=0.0, metavar="RAD", help="initial heading, rad"
+    )
     _add_drift_args(p)
     p.add_argument(
         "--vmax-nm-s",
@@ -1287,7 +1292,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k1", type=_positive, metavar="RAD_S", help="Theorem 1 K1, rad/s; with --k2")
     p.add_argument("--k2", type=_positive, metavar="S_NM", help="Theorem 1 K2, s/nm; with --k1")
     p.add_argument(
-        "--orbit-radius-nm", type=_positive, help="with automatic gains: orbit radius (default 1 px)"
+        "--orbit-radius-nm",
+        type=_positive,
+        help="with automatic gains: orbit radius (default 1 px)",
     )
     p.add_argument(
         "--speed-nm-s", type=_positive, metavar="V", help="tip speed, nm/s (default 25 px/s)"
@@ -1342,7 +1349,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
     p.add_argument("--port", type=_int_in(0, 65535), default=0, help="TCP port (0: any free port)")
-    p.add_argument("--max-clients", type=_int_in(1, 4096), default=64, help="connected clients at most")
+    p.add_argument(
+        "--max-clients", type=_int_in(1, 4096), default=64, help="connected clients at most"
+    )
     p.add_argument(
         "--allow-remote", action="store_true", help="allow binding a non-loopback address"
     )
@@ -1402,7 +1411,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sample_args(p)
     _add_region_arg(p)
-    p.add_argument("--lines", type=_int_in(1, 100_000), required=True, help="line count (spiral: turns)")
+    p.add_argument(
+        "--lines", type=_int_in(1, 100_000), required=True, help="line count (spiral: turns)"
+    )
     p.add_argument(
         "--pattern",
         choices=["raster", "serpentine", "spiral"],
@@ -1552,7 +1563,9 @@ def build_parser() -> argparse.ArgumentParser:
         "inputs", nargs="+", metavar="INPUT", help="image paths, globs or registry names"
     )
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--jobs", type=_int_in(1, 256), default=1, help="local worker processes (default 1)")
+    p.add_argument(
+        "--jobs", type=_int_in(1, 256), default=1, help="local worker processes (default 1)"
+    )
     p.add_argument(
         "--scheduler", metavar="ADDRESS", help="run on a dask.distributed cluster (tcp://host:port)"
     )

@@ -1190,12 +1190,17 @@ class Recovery:
         The superblock's status flags before (bit 0: open for write, bit 2: SWMR write).
     cleared : bool
         Whether they were set (and are now cleared).
+    eoa_before, eoa_after : int
+        The superblock's end-of-allocation address before and after (bytes): raised to the
+        file's size when a killed SWMR writer had written beyond the stored one.
     record : ScanRecord
         The record as read after the recovery (``n_committed`` rows trusted).
     """
 
     flags_before: int
     cleared: bool
+    eoa_before: int
+    eoa_after: int
     record: ScanRecord
 
 
@@ -1204,8 +1209,10 @@ def recover_scan(path: str | os.PathLike[str]) -> Recovery:
 
     A writer killed with the file open leaves the superblock's "open for write" flags set;
     SWMR readers (:func:`read_scan`) read the file anyway, plain readers (``h5dump``,
-    ``h5py.File(path, "r")``) refuse it.  This clears those flags and rewrites the
-    superblock checksum, in place, and changes nothing else: no row is removed or added,
+    ``h5py.File(path, "r")``) refuse it.  This clears those flags, raises the stored
+    end-of-allocation address to the file's size where the writer had already written past it
+    (measured: 1 of 20 kills; ``h5clear --increment=0`` does the same), rewrites the superblock
+    checksum, in place, and changes nothing else: no row is removed or added,
     rows at and beyond ``n_committed`` stay in the file and stay untrusted (readers cap at
     ``n_committed``).  If the file then does not open as a scan record without SWMR, the
     original superblock is put back and :class:`RecordingError` is raised.
@@ -1239,8 +1246,21 @@ def recover_scan(path: str | os.PathLike[str]) -> Recovery:
             if _lookup3(body) != stored:
                 raise RecordingError(f"{p}: superblock checksum mismatch: the file is corrupt")
             flags = body[11]
-            if flags:
-                new_body = body[:11] + b"\x00" + body[12:]
+            size_of_offsets = body[9]
+            eoa_at = 12 + 2 * size_of_offsets  # after base and superblock-extension addresses
+            base = int.from_bytes(body[12 : 12 + size_of_offsets], "little")
+            eoa = int.from_bytes(body[eoa_at : eoa_at + size_of_offsets], "little")
+            eof = p.stat().st_size - base
+            new_eoa = max(eoa, eof)
+            new_body = (
+                body[:11]
+                + b"\x00"
+                + body[12:eoa_at]
+                + new_eoa.to_bytes(size_of_offsets, "little")
+                + body[eoa_at + size_of_offsets :]
+            )
+            changed = new_body != body
+            if changed:
                 fh.seek(offset)
                 fh.write(new_body + _lookup3(new_body).to_bytes(4, "little"))
                 fh.flush()
@@ -1250,16 +1270,36 @@ def recover_scan(path: str | os.PathLike[str]) -> Recovery:
             raise
         raise RecordingError(f"{p}: cannot recover: {exc}") from exc
     try:
-        with h5py.File(p, "r"):
-            pass
+        _read_plainly(p)
         record = read_scan(p)
     except (OSError, RecordingError) as exc:
-        if flags:
+        if changed:
             with open(p, "r+b") as fh:
                 fh.seek(offset)
                 fh.write(sb)
         raise RecordingError(
             f"{p}: still unreadable after clearing the status flags (restored): {exc}"
         ) from exc
-    logger.info("%s: status flags 0x%02x cleared", p, flags)
-    return Recovery(flags_before=flags, cleared=bool(flags), record=record)
+    logger.info(
+        "%s: status flags 0x%02x cleared, end of allocation %d -> %d", p, flags, eoa, new_eoa
+    )
+    return Recovery(
+        flags_before=flags, cleared=bool(flags), eoa_before=eoa, eoa_after=new_eoa, record=record
+    )
+
+
+def _read_plainly(p: Path) -> None:
+    """Open without SWMR and read every committed row and the metadata (the recovery's proof)."""
+    with h5py.File(p, "r") as f:
+        samples = f["entry/samples"]
+        n = int(samples["n_committed"][()])
+        for c in COLUMNS:
+            np.asarray(samples[c][:n])
+        for name in ("instrument", "sample", "controller", "lock"):
+            g = f["entry"].get(name)
+            if isinstance(g, h5py.Group):
+                _read_items(g)
+        for name in ("run_uid", "start_time", "config_json", "exit_status", "reason", "end_time"):
+            ds = f["entry"].get(name)
+            if isinstance(ds, h5py.Dataset):
+                ds[()]

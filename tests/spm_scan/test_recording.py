@@ -649,3 +649,21 @@ def test_space_hint_names_the_errno() -> None:
     assert "ENOSPC" in recording._space_hint(OSError(28, "No space left on device"))
     assert "EFBIG" in recording._space_hint(RuntimeError("... errno = 27, error message = ..."))
     assert recording._space_hint(OSError(13, "Permission denied")) == ""
+
+
+def test_recover_raises_an_end_of_allocation_left_behind(tmp_path: Path) -> None:
+    """1 of 20 kills left the superblock's end-of-allocation below data already written
+    (plain readers then fail with "addr overflow"); recover raises it to the file's size."""
+    path = tmp_path / "crash.h5"
+    assert run_python(CRASHER, str(path), "page").returncode == -9
+    raw = bytearray(path.read_bytes())
+    assert raw[8] == 3 and raw[9] == 8  # superblock v3, 8-byte addresses
+    eoa = int.from_bytes(raw[28:36], "little")
+    assert eoa == len(raw)
+    raw[28:36] = (eoa - 4096).to_bytes(8, "little")  # as if the last growth was not recorded
+    raw[44:48] = recording._lookup3(bytes(raw[:44])).to_bytes(4, "little")
+    path.write_bytes(bytes(raw))
+    result = recording.recover_scan(path)
+    assert (result.eoa_before, result.eoa_after) == (eoa - 4096, eoa)
+    recording._read_plainly(path)
+    assert result.record.n_committed == 1500
