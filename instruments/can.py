@@ -384,6 +384,7 @@ class CanStage:
         writer = self._writer
         done = self._done
         id_pos, id_hgt = self._id_position, self._id_height
+        decode, invalid = proto.decode_payload, proto.invalid_value
         while pos is None or hgt is None:
             now = monotonic()
             if now >= attempt_end:
@@ -416,16 +417,15 @@ class CanStage:
                 continue
             if aid == id_pos or aid == id_hgt:
                 try:
-                    r: PositionReadback | HeightReadback = (
-                        proto.decode_payload(PositionReadback, msg.data)
-                        if aid == id_pos
-                        else proto.decode_payload(HeightReadback, msg.data)
-                    )
+                    if aid == id_pos:
+                        r: PositionReadback | HeightReadback = decode(PositionReadback, msg.data)
+                    else:
+                        r = decode(HeightReadback, msg.data)
                 except ProtocolError as exc:  # wrong DLC: as good as lost
                     stats["malformed"] += 1
                     bad_seen = str(exc)
                     continue
-                problem = proto.invalid_value(r)
+                problem = invalid(r)
                 if problem is not None:  # out of range: as good as lost
                     stats["out_of_range"] += 1
                     bad_seen = problem

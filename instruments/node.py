@@ -346,13 +346,14 @@ class SimulatedStageNode:
         outq = self._outq
         while not self._stop.is_set():
             now = monotonic()
-            if inj is not None and inj.restart_pending:
-                inj.take_restart()
-                self._restart()
-                next_hb = now + hb
-                next_tick = None
-            if outq:
-                self._flush_due(now)
+            if inj is not None:
+                if inj.restart_pending:
+                    inj.take_restart()
+                    self._restart()
+                    next_hb = now + hb
+                    next_tick = None
+                if outq:
+                    self._flush_due(now)
             if self._pending:
                 self._apply_injected()
             if now >= next_hb:
@@ -371,7 +372,7 @@ class SimulatedStageNode:
                 wake = min(wake, next_tick)
             else:
                 next_tick = None
-            if outq:
+            if inj is not None and outq:
                 wake = min(wake, outq[0][0])
             timeout = min(max(wake - monotonic(), 0.0), POLL_S)
             try:
@@ -498,10 +499,14 @@ class SimulatedStageNode:
     def _send_reply(self, pos: bytes, hgt: bytes, spoilt: str) -> None:
         """Both read-backs; counts ``spoilt`` when the injector spoilt either."""
         inj = self.injector
-        before = _spoilt(inj) if inj is not None else 0
+        if inj is None:
+            self._send(self._id_position, pos)
+            self._send(self._id_height, hgt)
+            return
+        before = _spoilt(inj)
         self._send(self._id_position, pos)
         self._send(self._id_height, hgt)
-        if inj is not None and _spoilt(inj) != before:
+        if _spoilt(inj) != before:
             self.stats[spoilt] += 1
 
     # ----------------------------------------------------------------------------------
@@ -597,7 +602,13 @@ class SimulatedStageNode:
     def _send(self, arbitration_id: int, data: bytes) -> None:
         inj = self.injector
         if inj is None:
-            self._put(arbitration_id, data, False)
+            try:
+                self._bus.send(proto.make_message(arbitration_id, data))
+            except (can.CanError, OSError, ValueError) as exc:
+                self.stats["send_errors"] += 1
+                log.warning(
+                    "node %d: send of frame 0x%03X failed: %s", self.node_id, arbitration_id, exc
+                )
             return
         now = time.monotonic()
         for e in inj.process(arbitration_id, data, now):

@@ -523,17 +523,22 @@ def invalid_value(frame: Frame) -> str | None:
     str or None
         A one-line reason naming the message and the signal, or None for a valid frame.
     """
-    if isinstance(frame, PositionReadback | SetPoint):
+    t = type(frame)  # exact types, cheapest first: this runs for every read-back
+    if t is PositionReadback or t is SetPoint:
+        if frame[0] > POSITION_INVALID_NM and frame[1] > POSITION_INVALID_NM:
+            return None
         for name, v in zip(frame._fields[:2], frame[:2], strict=True):
             if v <= POSITION_INVALID_NM:
-                return f"{_NAMES[type(frame)]}.{name}: reserved invalid code {v!r} nm"
-    elif isinstance(frame, HeightReadback):
-        if frame.z_nm <= HEIGHT_INVALID_NM:
-            return f"HeightReadback.z_nm: reserved invalid code {frame.z_nm!r} nm"
-        if not frame.on_sample and frame.z_nm != 0.0:
-            return f"HeightReadback.z_nm: {frame.z_nm!r} nm while on_sample is 0 (must be 0)"
-    elif isinstance(frame, Status) and frame.state not in _STATES:
-        return f"Status.state: {frame.state} is not a node state"
+                return f"{_NAMES[t]}.{name}: reserved invalid code {v!r} nm"
+    elif t is HeightReadback:
+        z = frame[0]
+        if z > HEIGHT_INVALID_NM and (frame[2] or z == 0.0):
+            return None
+        if z <= HEIGHT_INVALID_NM:
+            return f"HeightReadback.z_nm: reserved invalid code {z!r} nm"
+        return f"HeightReadback.z_nm: {z!r} nm while on_sample is 0 (must be 0)"
+    elif t is Status and frame[0] not in _STATES:
+        return f"Status.state: {frame[0]} is not a node state"
     return None
 
 
