@@ -4,11 +4,15 @@ A tick: the stage executes the current set-point and answers (measured x, y, z);
 controller updates its dS/dt estimate from the new height, evaluates the law, turns the
 unicycle (paper eqs. 8, 9) and moves the set-point one step ``V dt`` along the new heading.
 
-:func:`controller_tick` is that controller step.  Two drivers call it:
+:func:`controller_tick` is that controller step.  Three drivers call it:
 
-* :func:`climb_direct` runs the whole tick loop compiled, with the plant's
-  :func:`instruments.sim.plant_step` inline (a :class:`instruments.direct.DirectStage`);
+* :func:`climb_direct` runs the whole tick loop compiled, with the plant's step
+  (:func:`instruments.sim.plant_step_into`) in the loop (a :class:`instruments.direct.DirectStage`);
+* :func:`climb_many` (and :func:`climb_many_parallel`) does the same for many climbs at once,
+  each until its next event (the batch engine, :mod:`spm_scan.swarm`);
 * :func:`climb_stage` calls any :class:`instruments.stage.Stage` once per tick (CAN).
+
+The compiled tick loops run without reference counting (:mod:`spm_scan.compiled`).
 
 Open-loop baselines (raster, serpentine, spiral) follow a precomputed set-point path with
 :func:`follow_tick`, driven the same two ways (:func:`follow_direct`, :func:`follow_stage`);
