@@ -69,6 +69,7 @@ class Trial:
     killed_after_s: float = math.nan
     n_committed: int | None = None
     rows: np.ndarray | None = None
+    eoa_raised: bool = False
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -187,6 +188,7 @@ def check_record(trial: Trial, cli: Callable[..., subprocess.CompletedProcess[st
     if rec.returncode != 0:
         trial.problems.append(f"recover rc {rec.returncode}: {rec.stderr.strip()}")
         return
+    trial.eoa_raised = "raised the end of allocation" in rec.stdout
     try:
         with h5py.File(path, "r") as f:  # plain reader, no SWMR
             n2, _, rows2 = _columns(f, n)
@@ -259,6 +261,8 @@ def describe(t: Trial) -> str:
         else (f"{t.n_committed} rows committed")
     )
     verdict = "ok" if t.survived else "FAILED: " + "; ".join(t.problems)
+    if t.eoa_raised:
+        verdict += " (recover raised the end of allocation)"
     return f"{t.path.name}: {t.kind:9s} killed after {t.killed_after_s:6.3f} s: {state}: {verdict}"
 
 
@@ -278,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     kinds = {k: sum(t.kind == k for t in trials) for k in KINDS}
     print(
         f"kills survived: {ok}/{len(trials)} (during layout {kinds['creating']}, at publication "
-        f"{kinds['published']}, mid-scan {kinds['timed']}); {time.monotonic() - t0:.0f} s"
+        f"{kinds['published']}, mid-scan {kinds['timed']}); recover raised the end of "
+        f"allocation in {sum(t.eoa_raised for t in trials)}; {time.monotonic() - t0:.0f} s"
     )
     return 0 if ok == len(trials) else 1
 
