@@ -89,8 +89,8 @@ def scenarios(cycles: int, hub: bool) -> list[Scenario]:
                 drop_p=0.005, duplicate_p=0.005, reorder_p=0.005, delay_s=1e-4, jitter_s=1e-4,
                 corrupt_dlc_p=0.005, corrupt_range_p=0.005, error_frame_p=0.005, seed=8,
             ),
-            ("duplicated", "corrupt_dlc", "corrupt_range", "error_frames"),  # drops: lost cycles
-            ("duplicate", "malformed", "out_of_range", "refused", "error_frames"),
+            ("corrupt_dlc", "corrupt_range", "error_frames"),  # drops, duplicates: see lost cycles
+            ("malformed", "out_of_range", "refused", "error_frames"),
         ),
         Scenario(
             "bus-off 0.2 s", "once",

@@ -75,6 +75,9 @@ __all__ = ["CanStage", "open_bus"]
 
 log = logging.getLogger(__name__)
 
+#: payload lengths of the frames the driver sends (a node's BAD_FRAME detail is the length)
+SETPOINT_DLC = proto.DATABASE.get_message_by_name("SetPoint").length
+COMMAND_DLC = proto.DATABASE.get_message_by_name("Command").length
 #: most frames drained (read and dropped) before a command
 _DRAIN_LIMIT = 100_000
 _HALF_TICK = proto.TICK_MODULO // 2
@@ -451,12 +454,18 @@ class CanStage:
                 f = self._fault_frame(msg)
                 if f is None:
                     continue
-                if f.source == FaultSource.SETPOINT and f.ref_counter != c:
+                if (
+                    f.source == FaultSource.SETPOINT
+                    and f.code == FaultCode.BAD_FRAME
+                    and (f.ref_counter == c or f.detail != SETPOINT_DLC)
+                ):
+                    # our set-point arrived corrupted (out of range, or truncated: counter
+                    # unknown to the node): resend now
+                    stats["refused"] += 1
+                    attempt_end = monotonic()
+                elif f.source == FaultSource.SETPOINT and f.ref_counter != c:
                     stats["stale"] += 1
                     log.debug("node %d: stale %s", self._node_id, f.describe())
-                elif f.source == FaultSource.SETPOINT and f.code == FaultCode.BAD_FRAME:
-                    stats["refused"] += 1  # the set-point arrived corrupted: resend now
-                    attempt_end = monotonic()
                 elif f.source == FaultSource.COMMAND:
                     log.info("node %d: %s (while stepping)", self._node_id, f.describe())
                 else:
@@ -636,6 +645,7 @@ class CanStage:
         deadline = t0 + self._timeout_s
         attempt_end = min(t0 + self._retry_s, deadline) if msg is not None else deadline
         resends = 0
+        skip_acks = 0
         what = f"answering command {code.name.lower()}"
         while True:
             now = time.monotonic()
@@ -663,23 +673,23 @@ class CanStage:
             if aid == self._id_status:
                 st = self._status_frame(frame)
                 if st is not None and st.ack and st.cmd_counter == k:
+                    if skip_acks:
+                        skip_acks -= 1
+                        continue
                     self._error_run = 0
                     return st
             elif aid == self._id_fault:
                 f = self._fault_frame(frame)
                 if f is None:
                     continue
-                if (
-                    f.source == FaultSource.COMMAND
-                    and f.ref_counter == k
-                    and f.code
-                    in (
-                        FaultCode.BAD_FRAME,
-                        FaultCode.BAD_COMMAND,
-                    )
+                if f.source == FaultSource.COMMAND and (
+                    (f.ref_counter == k and f.code == FaultCode.BAD_COMMAND)
+                    or (f.code == FaultCode.BAD_FRAME and f.detail != COMMAND_DLC)
                 ):
                     self.stats["refused"] += 1  # the command arrived corrupted: resend now
                     attempt_end = time.monotonic()
+                    if f.code == FaultCode.BAD_COMMAND:
+                        skip_acks += 1  # the node acks the corrupted command too: not ours
                 elif (f.source == FaultSource.COMMAND and f.ref_counter == k) or (
                     f.source == FaultSource.NODE
                 ):

@@ -774,10 +774,12 @@ class CanHub:
             else:
                 width = 3 if len(id_str) == 3 else 8
                 line = self._frame_line(f"{e.arbitration_id:0{width}X}", e.data.hex().upper())
+            # an error frame is seen by every node on the bus, its transmitter included
+            to = None if e.error else sender
             if e.due_s <= now:
-                self._deliver(bus, sender, line)
+                self._deliver(bus, to, line)
             else:
-                self._schedule(e.due_s, functools.partial(self._deliver, bus, sender, line))
+                self._schedule(e.due_s, functools.partial(self._deliver, bus, to, line))
         self._n.frames_dropped_fault += (
             n["dropped"] + n["silenced"] + n["bus_off_dropped"] + n["bus_off"] - lost0
         )
@@ -792,7 +794,7 @@ class CanHub:
         sec, usec = self._stamp()
         return f"< frame {id_str} {sec}.{usec:06d} {data_hex} >".encode("ascii")
 
-    def _deliver(self, bus: str, sender: _Client, line: bytes) -> None:
+    def _deliver(self, bus: str, sender: _Client | None, line: bytes) -> None:
         members = self._buses.get(bus)
         if not members:
             return
