@@ -208,7 +208,8 @@ B_STAGE_TICK = 5  # the stage's tick counter (the failing tick counts)
 B_NOISE_POS = 6  # next noise row
 B_NOISE_LEN = 7  # noise rows held
 B_LOOPS = 8  # loops of the lock test
-N_COUNTERS = 9
+B_CAPTURED = 9  # rows written to the capture buffer since the caller last emptied it
+N_COUNTERS = 10
 
 
 @njit(cache=False, **NO_REFCOUNTS)
@@ -227,12 +228,15 @@ def _climb_ticks(
     ring: np.ndarray,
     meta: np.ndarray,
     lastp: np.ndarray,
+    capp: np.ndarray,
     row: np.ndarray,
     meas: np.ndarray,
     scratch: np.ndarray,
 ) -> int:
     """The tick loop of one probe until its next event (no reference counting: the caller owns
-    every array for the whole call)."""
+    every array for the whole call).  ``capp``: rows ``(k, len(ROW))`` receiving a copy of each
+    row (at ``c[B_CAPTURED]``), or ``k = 0`` for none; ``k`` at least the noise rows held."""
+    capture = capp.shape[0] > 0
     dt = cpp[K_DT]
     loops = c[B_LOOPS]
     while True:
@@ -248,6 +252,11 @@ def _climb_ticks(
             return EV_LEFT
         controller_tick(csp, cpp, c[B_STAGE_TICK] * dt, meas[0], meas[1], meas[2], row)
         history_push(ring, meta, row)
+        if capture:
+            k = c[B_CAPTURED]
+            for j in range(row.shape[0]):
+                capp[k, j] = row[j]
+            c[B_CAPTURED] = k + 1
         lastp[0] = meas[0]
         lastp[1] = meas[1]
         c[B_TICKS] += 1
@@ -278,13 +287,14 @@ def _climb_probe(
     metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
+    cap: np.ndarray,
 ) -> None:
     """Advance probe ``p`` of :func:`climb_many` until its next event."""
     if ev[p] == EV_IDLE:
         return
     ev[p] = _climb_ticks(
         cs[p], cp[p], ps[p], pp[p], kernel, sdata, sparams, noise[p], counters[p], check[p],
-        closure_nm[p], rings[p], metas[p], last[p], np.empty(8), np.empty(3), np.empty(6),
+        closure_nm[p], rings[p], metas[p], last[p], cap[p], np.empty(8), np.empty(3), np.empty(6),
     )  # fmt: skip
 
 
@@ -306,6 +316,7 @@ def climb_many(
     metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
+    cap: np.ndarray,
 ) -> None:
     """Many independent climbs on one surface, each run until its next event.
 
@@ -317,12 +328,15 @@ def climb_many(
     them) the compiled :func:`spm_scan.lock.lock_precheck` runs when ``check[p]``, and the
     probe is handed back (``ev[p] = EV_BLOCK_END``) only if it passes, the refine horizon is
     passed or the budget is spent.  ``ev[p]`` receives the event; ``last[p]`` the last
-    measured ``(x, y)``.  Probes with ``ev[p] == EV_IDLE`` are skipped.
+    measured ``(x, y)``.  Probes with ``ev[p] == EV_IDLE`` are skipped.  ``cap``, shape
+    ``(probes, k, len(ROW))``: with ``k > 0`` (at least the noise rows held) each probe's rows
+    are also copied to ``cap[p, c[B_CAPTURED]:]`` (the caller empties it after each call, setting
+    ``B_CAPTURED`` to 0); ``k = 0`` captures nothing.
     """
     for p in range(cs.shape[0]):
         _climb_probe(
             p, cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
-            rings, metas, last, ev,
+            rings, metas, last, ev, cap,
         )  # fmt: skip
 
 
@@ -344,13 +358,14 @@ def climb_many_parallel(
     metas: Any,
     last: np.ndarray,
     ev: np.ndarray,
+    cap: np.ndarray,
 ) -> None:
     """:func:`climb_many` with the probes spread over numba's threads (``prange``)."""
     for q in prange(cs.shape[0]):
         p: Any = np.int64(q)  # prange counts in uint64
         _climb_probe(
             p, cs, cp, ps, pp, kernel, sdata, sparams, noise, counters, check, closure_nm,
-            rings, metas, last, ev,
+            rings, metas, last, ev, cap,
         )  # fmt: skip
 
 

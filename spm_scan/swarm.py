@@ -15,14 +15,16 @@ rows, lock and stop here as through :func:`spm_scan.runner.run_scan` on a
 :class:`~instruments.direct.DirectStage` with the same seed (tested bit for bit).
 
 Memory is bounded by the batch: each climb's bounded lock history and a page of noise draws
-(``noise_page`` rows of 3 floats); rows are not kept.  Each stage's noise stream is drawn a
-page ahead, so after the call it may have handed out up to a page more than was used (a
-stage is finished with its climb).
+(``noise_page`` rows of 3 floats); rows are not kept unless the caller asks
+(``capture=True``: every row of every climb, in ``ROW`` layout, the caller's memory).  Each
+stage's noise stream is drawn a page ahead, so after the call it may have handed out up to a
+page more than was used (a stage is finished with its climb).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import get_num_threads, set_num_threads
@@ -41,7 +43,11 @@ _NEVER = np.iinfo(np.int64).max
 
 @dataclass(frozen=True, kw_only=True)
 class ClimbOutcome:
-    """How one climb of a batch ended (as :class:`spm_scan.runner.ScanResult`, without files)."""
+    """How one climb of a batch ended (as :class:`spm_scan.runner.ScanResult`, without files).
+
+    ``rows``: every recorded row (``engine.ROW`` layout, ``(samples, 8)``) when the climb ran
+    with ``capture=True``, else None (not part of equality).
+    """
 
     samples: int
     path_nm: float
@@ -49,6 +55,19 @@ class ClimbOutcome:
     lock: LockResult | None
     last_x_nm: float
     last_y_nm: float
+    rows: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def time_s(self) -> float:
+        """Time of the last recorded row, s (0 without rows), as ``ScanResult.time_s``."""
+        if self.rows is None or self.rows.shape[0] == 0:
+            return 0.0
+        return float(self.rows[-1, 0])
+
+
+def _joined(blocks: list[np.ndarray]) -> np.ndarray:
+    """One climb's captured blocks as one ``(samples, len(ROW))`` array."""
+    return np.concatenate(blocks) if blocks else np.empty((0, len(eng.ROW)))
 
 
 def _sync(c: np.ndarray, planner: ReactivePlanner) -> None:
@@ -62,10 +81,11 @@ def _sync(c: np.ndarray, planner: ReactivePlanner) -> None:
 def run_climbs(
     planners: list[ReactivePlanner],
     stages: list[DirectStage],
-    rules: StopRules,
+    rules: StopRules | Sequence[StopRules],
     *,
     threads: int | None = None,
     noise_page: int = 2048,
+    capture: bool = False,
 ) -> list[ClimbOutcome]:
     """Run every ``planners[p]`` on ``stages[p]`` (all on one surface) until its stop rule fires.
 
@@ -73,13 +93,17 @@ def run_climbs(
     ----------
     planners, stages : list
         One fresh :class:`ReactivePlanner` per :class:`DirectStage`, all stages on one Surface.
-    rules : StopRules
-        Budgets and lock rule, shared by every climb.
+    rules : StopRules or sequence of StopRules
+        Budgets and lock rule: one shared by every climb, or one per climb.
     threads : int, optional
         Spread the climbs over this many numba threads (``prange``); default one thread
         (the serial loop).  Results do not depend on it.
     noise_page : int
-        Noise rows drawn ahead per climb (memory: ``24 * noise_page`` bytes per climb).
+        Noise rows drawn ahead per climb (memory: ``24 * noise_page`` bytes per climb, and
+        ``64 * noise_page`` more with ``capture``).
+    capture : bool
+        Keep every row of every climb (:attr:`ClimbOutcome.rows`, the rows ``run_scan`` would
+        hand its sinks).  Off, the engine copies no row.
     """
     if len(planners) != len(stages) or not planners:
         raise ValueError("run_climbs: one DirectStage per planner, at least one")
@@ -91,6 +115,11 @@ def run_climbs(
     if noise_page < 1:
         raise ValueError(f"run_climbs: noise_page: expected an integer >= 1, got {noise_page!r}")
     m = len(planners)
+    per_climb = [rules] * m if isinstance(rules, StopRules) else list(rules)
+    if len(per_climb) != m:
+        raise ValueError(
+            f"run_climbs: rules: expected one StopRules or {m} (one per climb), got {len(per_climb)}"
+        )
     steps = np.array([p.config.controller.speed_nm_s * p.config.controller.dt_s for p in planners])
     # persistent batch arrays; planners and stages hold views of their rows from here on
     cs = np.stack([p.cstate for p in planners])
@@ -106,11 +135,13 @@ def run_climbs(
     closure = np.zeros(m)
     last = np.zeros((m, 2))
     ev = np.zeros(m, dtype=np.int64)
+    cap = np.zeros((m, noise_page if capture else 0, len(eng.ROW)))  # rows between two calls
+    blocks: list[list[np.ndarray]] = [[] for _ in range(m)]
     rings, metas = List(), List()
     stop = [""] * m
     for i, (pl, st) in enumerate(zip(planners, stages, strict=True)):
         c = counters[i]
-        c[eng.B_BUDGET] = rules.max_ticks(steps[i], st.dt_s)
+        c[eng.B_BUDGET] = per_climb[i].max_ticks(steps[i], st.dt_s)
         c[eng.B_STAGE_TICK] = st.tick
         _sync(c, pl)
         check[i] = pl.detector.result is None
@@ -135,15 +166,19 @@ def run_climbs(
                 ev[i] = 0
             run(
                 cs, cp, ps, pp, surface.kernel, surface.data, surface.params, noise, counters,
-                check, closure, rings, metas, last, ev,
+                check, closure, rings, metas, last, ev, cap,
             )  # fmt: skip
+            if capture:  # at most one page of rows since the last call: one per noise row
+                for i in np.flatnonzero(counters[:, eng.B_CAPTURED]).tolist():
+                    blocks[i].append(cap[i, : counters[i, eng.B_CAPTURED]].copy())
+                    counters[i, eng.B_CAPTURED] = 0
             for i in np.flatnonzero((ev == eng.EV_BLOCK_END) | (ev == eng.EV_LEFT)).tolist():
                 pl, c = planners[i], counters[i]
                 pl.after_pushed(int(c[eng.B_TICKS] - synced[i]))
                 synced[i] = c[eng.B_TICKS]
                 if ev[i] == eng.EV_LEFT:
                     ev[i], stop[i] = eng.EV_IDLE, "left-sample"
-                elif pl.locked and rules.stop_on_lock:
+                elif pl.locked and per_climb[i].stop_on_lock:
                     ev[i], stop[i] = eng.EV_IDLE, "lock"
                 elif c[eng.B_TICKS] >= c[eng.B_BUDGET]:
                     ev[i], stop[i] = eng.EV_IDLE, "budget"
@@ -168,6 +203,7 @@ def run_climbs(
             lock=planners[i].lock,
             last_x_nm=float(last[i, 0]),
             last_y_nm=float(last[i, 1]),
+            rows=_joined(blocks[i]) if capture else None,
         )
         for i in range(m)
     ]

@@ -12,7 +12,7 @@ from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
 from spm_scan.control import ControllerConfig, Gains
 from spm_scan.planners import ClimbConfig, ReactivePlanner
-from spm_scan.runner import StopRules, run_scan
+from spm_scan.runner import MemorySink, StopRules, run_scan
 from spm_scan.surface import RadialSurface
 from spm_scan.swarm import run_climbs
 
@@ -85,6 +85,42 @@ def test_batch_engine_on_threads_equals_the_serial_loop():
     assert serial == threaded  # outcomes, locks included, to the bit
 
 
+def test_batch_engine_captures_every_row_of_run_scan_with_per_climb_budgets():
+    specs = _climbs(8)
+    # budgets differ per climb; a small noise page makes the captured blocks cross many calls
+    rules = [StopRules(max_path_nm=400.0 + 300.0 * p) for p in range(len(specs))]
+    single = []
+    for (cfg, start, seed), r in zip(specs, rules, strict=True):
+        sink = MemorySink()
+        res = run_scan(
+            ReactivePlanner(cfg),
+            DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start),
+            r,
+            step_nm=0.2,
+            sinks=(sink,),
+        )
+        single.append((res, sink.rows))
+    planners = [ReactivePlanner(cfg) for cfg, _, _ in specs]
+    stages = [
+        DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+        for _, start, seed in specs
+    ]
+    many = run_climbs(planners, stages, rules, capture=True, noise_page=97)
+    assert {r.stop for r, _ in single} >= {"lock", "budget"}
+    for (a, rows), b in zip(single, many, strict=True):
+        assert (a.samples, a.stop, a.lock, a.time_s) == (b.samples, b.stop, b.lock, b.time_s)
+        assert b.rows is not None
+        np.testing.assert_array_equal(rows, b.rows)  # every column of every row, to the bit
+    # without capture nothing is kept, and the outcome is the same
+    planners = [ReactivePlanner(cfg) for cfg, _, _ in specs]
+    stages = [
+        DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+        for _, start, seed in specs
+    ]
+    plain = run_climbs(planners, stages, rules)
+    assert all(o.rows is None for o in plain) and plain == many
+
+
 def test_batch_engine_rejects_bad_arguments():
     cfg, start, seed = _climbs(1)[0]
     planner = ReactivePlanner(cfg)
@@ -94,3 +130,5 @@ def test_batch_engine_rejects_bad_arguments():
         run_climbs([planner], [stage], rules, threads=0)
     with pytest.raises(ValueError, match="noise_page"):
         run_climbs([planner], [stage], rules, noise_page=0)
+    with pytest.raises(ValueError, match="rules"):
+        run_climbs([planner], [stage], [rules, rules])
