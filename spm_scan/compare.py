@@ -55,10 +55,11 @@ from reconstruction.metrics import compare_maps
 from spm_scan.control import ControllerConfig
 from spm_scan.errors import ConfigError, check_positive
 from spm_scan.jobs import SampleSpec, ScanJob, default_speed_nm_s, load_sample, resolve_gains
-from spm_scan.lock import LockConfig
+from spm_scan.lock import LockConfig, LockResult
 from spm_scan.planners import ClimbConfig, PathPlanner, ReactivePlanner, raster_path
 from spm_scan.runner import MemorySink, StopRules, run_scan
 from spm_scan.surface import Surface, pixel_to_xy, xy_to_pixel
+from spm_scan.swarm import run_climbs
 from spm_scan.topography import Topography
 from spm_scan.truth import Extremum, prominent_extrema
 
@@ -450,7 +451,28 @@ def neighbourhood_metrics(
     }
 
 
-def compare_feature(
+@dataclass(frozen=True, kw_only=True)
+class ClimbSetup:
+    """One feature's climb: its configuration, noise seed and path budget (nm)."""
+
+    config: ClimbConfig
+    noise_seed: int
+    budget_nm: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClimbRun:
+    """One feature's climb as it ran: every row (``engine.ROW`` layout), and how it ended."""
+
+    rows: np.ndarray
+    samples: int
+    path_nm: float
+    time_s: float
+    stop: str
+    lock: LockResult | None
+
+
+def climb_setup(
     index: int,
     truth: Extremum,
     seed_nm: tuple[float, float],
@@ -458,17 +480,15 @@ def compare_feature(
     surface: Surface,
     cfg: CompareConfig,
     sample: SampleSpec,
-) -> FeatureResult:
-    """Both methods on one target."""
+) -> ClimbSetup:
+    """The climb on one target: gains designed around the seed, heading, noise seed, budget."""
     px = float(topo.pixel_size_nm)
-    noise_seed = cfg.seed * 1000 + index
-    # non-raster: the reactive climb with gains designed around the seed
     job = ScanJob(
         sample=sample,
         start_nm=seed_nm,
         speed_nm_s=cfg.speed_nm_s,
         dt_s=cfg.dt_s,
-        seed=noise_seed,
+        seed=cfg.seed * 1000 + index,
         law="ascend" if truth.kind == "max" else "descend",
     )
     gains, _ = resolve_gains(job, topo, surface)
@@ -477,24 +497,89 @@ def compare_feature(
         100 * 2 * math.pi * cc.orbit_radius_nm + 4 * cfg.seed_radius_px * px
     )
     heading = (GOLDEN_ANGLE * (index + 1) + cfg.seed) % (2 * math.pi)
-    planner = ReactivePlanner(
-        ClimbConfig(
-            start_nm=seed_nm,
-            heading_rad=heading,
-            controller=cc,
-            lock=LockConfig(),
-            refine=cfg.refine,
+    config = ClimbConfig(
+        start_nm=seed_nm, heading_rad=heading, controller=cc, lock=LockConfig(), refine=cfg.refine
+    )
+    return ClimbSetup(config=config, noise_seed=job.seed, budget_nm=budget)
+
+
+#: climbs advanced together by the batch engine in ``compare`` (bounds its page buffers)
+CLIMB_BATCH = 64
+
+
+def run_feature_climbs(
+    setups: list[ClimbSetup], surface: Surface, cfg: CompareConfig, *, batch: bool = True
+) -> list[ClimbRun]:
+    """Run the features' climbs on the in-process stage (:class:`DirectStage`).
+
+    ``batch``: through the batch engine (:func:`spm_scan.swarm.run_climbs`, rows captured),
+    ``CLIMB_BATCH`` at a time; otherwise one :func:`~spm_scan.runner.run_scan` after another.
+    Both give the same rows, locks and stops (tested bit for bit).
+    """
+    step = cfg.speed_nm_s * cfg.dt_s
+    out: list[ClimbRun] = []
+    if not batch:
+        for s in setups:
+            sink = MemorySink()
+            res = run_scan(
+                ReactivePlanner(s.config),
+                _direct_stage(surface, cfg, s.config.start_nm, s.noise_seed),
+                StopRules(max_path_nm=s.budget_nm),
+                step_nm=step,
+                sinks=(sink,),
+            )
+            out.append(
+                ClimbRun(
+                    rows=sink.rows,
+                    samples=res.samples,
+                    path_nm=res.path_nm,
+                    time_s=res.time_s,
+                    stop=res.stop,
+                    lock=res.lock,
+                )
+            )
+        return out
+    for k in range(0, len(setups), CLIMB_BATCH):
+        chunk = setups[k : k + CLIMB_BATCH]
+        outcomes = run_climbs(
+            [ReactivePlanner(s.config) for s in chunk],
+            [_direct_stage(surface, cfg, s.config.start_nm, s.noise_seed) for s in chunk],
+            [StopRules(max_path_nm=s.budget_nm) for s in chunk],
+            capture=True,
         )
-    )
-    sink = MemorySink()
-    res = run_scan(
-        planner,
-        _direct_stage(surface, cfg, seed_nm, noise_seed),
-        StopRules(max_path_nm=budget),
-        step_nm=cfg.speed_nm_s * cfg.dt_s,
-        sinks=(sink,),
-    )
-    nr_rows = sink.rows
+        for o in outcomes:
+            assert o.rows is not None  # captured
+            out.append(
+                ClimbRun(
+                    rows=o.rows,
+                    samples=o.samples,
+                    path_nm=o.path_nm,
+                    time_s=o.time_s,
+                    stop=o.stop,
+                    lock=o.lock,
+                )
+            )
+    return out
+
+
+def compare_feature(
+    index: int,
+    truth: Extremum,
+    seed_nm: tuple[float, float],
+    topo: Topography,
+    surface: Surface,
+    cfg: CompareConfig,
+    sample: SampleSpec,
+    climb: ClimbRun | None = None,
+) -> FeatureResult:
+    """Both methods on one target (``climb``: its climb, already run; None: run it here)."""
+    px = float(topo.pixel_size_nm)
+    noise_seed = cfg.seed * 1000 + index
+    if climb is None:
+        setup = climb_setup(index, truth, seed_nm, topo, surface, cfg, sample)
+        climb = run_feature_climbs([setup], surface, cfg, batch=False)[0]
+    res = climb
+    nr_rows = climb.rows
     if res.lock is not None:
         ex, ey, ok, unc = res.lock.x_nm, res.lock.y_nm, True, res.lock.uncertainty_nm
         nr_path = res.path_nm  # up to the stop: a given-up refinement's path counts too
@@ -661,8 +746,10 @@ def compare_sample(
         )
     results = []
     share = survey_path / max(len(pairs), 1)
+    setups = [climb_setup(k, t, s, topo, surface, cfg, sample) for k, (t, s) in enumerate(pairs)]
+    climbs = run_feature_climbs(setups, surface, cfg)  # the batch engine: the stage is direct
     for k, (t, s) in enumerate(pairs):
-        f = compare_feature(k, t, s, topo, surface, cfg, sample)
+        f = compare_feature(k, t, s, topo, surface, cfg, sample, climbs[k])
         if share:  # both methods relied on the survey: each feature carries its share
             f = replace(
                 f,

@@ -144,3 +144,49 @@ def test_survey_seeding_finds_the_particles_and_charges_its_path(tmp_path):
         assert f.nonraster.path_nm > share and f.raster.path_nm > share
         # the seed came from the survey: within one spacing of the truth
         assert math.hypot(f.seed_nm[0] - f.truth.x_nm, f.seed_nm[1] - f.truth.y_nm) <= 3.0 * 10.0
+
+
+def test_compare_climbs_on_the_batch_engine_equal_one_run_scan_each(tmp_path):
+    """compare's climbs through the batch engine give the run_scan path's rows, locks, stops."""
+    from dataclasses import replace
+
+    from spm_scan.compare import climb_setup, run_feature_climbs, simulated_seeds
+    from spm_scan.jobs import load_sample
+    from spm_scan.truth import prominent_extrema
+
+    path = tmp_path / "particles.gsf"
+    write_gsf(path, particle_image())
+    spec = SampleSpec(path=str(path), preprocessing=Preprocessing())
+    topo, surface = load_sample(spec)
+    truths = prominent_extrema(topo, surface, prominence_nm=10.0, border_px=6)
+    seeds = simulated_seeds(truths, CFG, topo.pixel_size_nm)
+    setups = [
+        climb_setup(k, t, s, topo, surface, CFG, spec)
+        for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
+    ]
+    # and one whose own short budget ends it: budgets differ within one engine call
+    setups.append(replace(setups[0], noise_seed=5, budget_nm=150.0))
+    one = run_feature_climbs(setups, surface, CFG, batch=False)
+    many = run_feature_climbs(setups, surface, CFG, batch=True)
+    assert sum(r.lock is not None for r in one) == len(truths) and one[-1].stop == "budget"
+    for a, b in zip(one, many, strict=True):
+        assert (a.samples, a.stop, a.lock) == (b.samples, b.stop, b.lock)
+        assert a.path_nm == b.path_nm and a.time_s == b.time_s
+        np.testing.assert_array_equal(a.rows, b.rows)
+
+
+def test_compare_features_equal_the_run_scan_path(comparison):
+    """compare_sample (batch engine) gives each feature the per-climb path's rows and errors."""
+    from spm_scan.compare import compare_feature
+    from spm_scan.jobs import load_sample
+
+    spec = comparison.sample
+    topo, surface = load_sample(spec)
+    for k, f in enumerate(comparison.features[:2]):
+        g = compare_feature(k, f.truth, f.seed_nm, topo, surface, comparison.config, spec)
+        for name in ("nonraster", "raster"):
+            np.testing.assert_array_equal(f.rows[name], g.rows[name])
+        for a, b in ((f.nonraster, g.nonraster), (f.raster, g.raster)):
+            assert (a.x_nm, a.y_nm, a.error_nm, a.path_nm) == (b.x_nm, b.y_nm, b.error_nm, b.path_nm)
+            assert (a.samples, a.time_s, a.ok) == (b.samples, b.time_s, b.ok)
+        assert f.raster_path_for_equal_error_nm == g.raster_path_for_equal_error_nm
