@@ -1272,7 +1272,7 @@ def recover_scan(path: str | os.PathLike[str]) -> Recovery:
     try:
         _read_plainly(p)
         record = read_scan(p)
-    except (OSError, RecordingError) as exc:
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         if changed:
             with open(p, "r+b") as fh:
                 fh.seek(offset)
