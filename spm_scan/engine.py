@@ -45,7 +45,7 @@ from spm_scan.control import (
     isoline_omega_rad_s,
     omega_rad_s,
 )
-from spm_scan.lock import history_push, lock_precheck
+from spm_scan.lock import history_push, lock_precheck_into
 
 __all__ = [
     "ROW",
@@ -229,6 +229,7 @@ def _climb_ticks(
     meta: np.ndarray,
     lastp: np.ndarray,
     capp: np.ndarray,
+    bounds: np.ndarray,
     row: np.ndarray,
     meas: np.ndarray,
     scratch: np.ndarray,
@@ -265,7 +266,7 @@ def _climb_ticks(
             c[B_IN_BLOCK] = 0
             if c[B_TICKS] >= c[B_BUDGET] or c[B_TICKS] > c[B_HORIZON]:
                 return EV_BLOCK_END
-            if checking and lock_precheck(ring, meta, loops, closure):
+            if checking and lock_precheck_into(ring, meta, loops, closure, bounds):
                 return EV_BLOCK_END
 
 
@@ -294,7 +295,8 @@ def _climb_probe(
         return
     ev[p] = _climb_ticks(
         cs[p], cp[p], ps[p], pp[p], kernel, sdata, sparams, noise[p], counters[p], check[p],
-        closure_nm[p], rings[p], metas[p], last[p], cap[p], np.empty(8), np.empty(3), np.empty(6),
+        closure_nm[p], rings[p], metas[p], last[p], cap[p],
+        np.empty(counters[p, B_LOOPS] + 1, dtype=np.int64), np.empty(8), np.empty(3), np.empty(6),
     )  # fmt: skip
 
 

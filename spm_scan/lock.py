@@ -166,11 +166,21 @@ def lock_precheck(ring: np.ndarray, meta: np.ndarray, loops: int, closure_limit_
     (it checks the same loops and the same closure before its circle fits), so callers skip
     it; True means "run the exact test".
     """
+    return lock_precheck_into(
+        ring, meta, loops, closure_limit_nm, np.empty(loops + 1, dtype=np.int64)
+    )
+
+
+@njit(cache=True)
+def lock_precheck_into(
+    ring: np.ndarray, meta: np.ndarray, loops: int, closure_limit_nm: float, b: np.ndarray
+) -> bool:
+    """:func:`lock_precheck` with the caller's scratch ``b`` (``loops + 1`` int64): allocates
+    nothing, so the loops compiled without reference counts may call it."""
     count = meta[1]
     if count < 2:
         return False
     last = meta[0] - 1 if meta[0] > 0 else ring.shape[0] - 1
-    b = np.empty(loops + 1, dtype=np.int64)
     if not _loop_bounds(ring, _H, last, count, loops, b):
         return False
     limit = closure_limit_nm * (1.0 + _PRECHECK_MARGIN)
