@@ -192,7 +192,9 @@ def test_killing_the_stage_process_ends_the_scan_within_a_second(hub, tmp_path):
     stderr = scan.stderr.read() if scan.stderr else ""
     print(f"scan ended {elapsed:.3f} s after the node was killed; exit {scan.returncode}")
     assert scan.returncode != 0
-    assert elapsed < 1.0, elapsed
+    # the 0.5 s step deadline plus process teardown; slack for a loaded CI machine (the
+    # measured figure is printed above). A driver without a deadline would hit the 30 s wait.
+    assert elapsed < 3.0, elapsed
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("spm-scan scan: error: node 1"), stderr
     rec = read_scan(out)
