@@ -134,7 +134,8 @@ def main() -> None:
         f"{one_cpu:,.0f} per CPU-second)"
     )
     print(
-        f"  of which the stages' noise draws (DirectStage's NoiseStream, pages of 65,536 rows): "
+        f"  of which the stages' noise draws (DirectStage's NoiseStream, "
+        f"{sum(st.noise.drawn for st in fresh) / (a.probes * a.ticks):.2f} rows drawn per tick): "
         f"{noise_cpu:.2f} CPU-s of {a.probes * a.ticks / one_cpu:.2f} CPU-s"
     )
     print(

@@ -8,42 +8,60 @@ import numpy as np
 
 from instruments.sim import N_NOISE, PlantConfig, plant_arrays, plant_step
 from instruments.stage import StageReading
-from spm_scan.errors import check_positive
+from spm_scan.errors import ConfigError, check_positive
 from spm_scan.surface import Surface
 
 __all__ = ["DirectStage", "NoiseStream"]
 
 
 class NoiseStream:
-    """Standard normal draws for the plant, handed out in order, drawn in pages.
+    """Standard normal draws for the plant, handed out in order.
 
-    Whether a caller takes one row per tick or a block of rows, the sequence is the same, so
-    the per-tick path and the compiled block path see identical noise.
+    numpy's generator fills an array in order, so ``n`` draws followed by ``m`` are the
+    ``n + m`` draws of one call: whatever the calls, the sequence is the generator's (tested
+    for any page size), so the per-tick path and the compiled block path see identical noise.
+    A take of at least ``page`` rows is drawn exactly; smaller takes are served from a page
+    (rows drawn ahead: at most ``page - 1`` rows, ``24 * page`` bytes, drawn but unused).
+
+    Parameters
+    ----------
+    seed : int or None
+        Seed of :func:`numpy.random.default_rng`.
+    width : int
+        Draws per row.
+    page : int
+        Rows drawn at once for small takes (the per-tick ``take(1)`` callers).
     """
 
-    def __init__(self, seed: int | None, width: int = N_NOISE, page: int = 65536) -> None:
+    def __init__(self, seed: int | None, width: int = N_NOISE, page: int = 1024) -> None:
+        if isinstance(page, bool) or not isinstance(page, int) or page < 1:
+            raise ConfigError(f"noise stream: page: expected an integer >= 1, got {page!r}")
         self._rng = np.random.default_rng(seed)
         self._width = width
         self._page = page
         self._buf = np.empty((0, width))
         self._pos = 0
+        self.drawn = 0  # rows drawn from the generator so far (handed out or held)
 
     def take(self, n: int) -> np.ndarray:
-        """The next ``n`` rows, shape ``(n, width)``."""
+        """The next ``n`` rows, shape ``(n, width)`` (may be a view of the held page)."""
         avail = self._buf.shape[0] - self._pos
         if n <= avail:
             out = self._buf[self._pos : self._pos + n]
             self._pos += n
             return out
-        parts = [self._buf[self._pos :]]
+        head = self._buf[self._pos :]
         need = n - avail
-        while need > 0:
+        if need >= self._page:  # drawn exactly: nothing held back
+            tail = self._rng.standard_normal((need, self._width))
+            self._buf, self._pos = self._buf[:0], 0
+            self.drawn += need
+        else:
             self._buf = self._rng.standard_normal((self._page, self._width))
-            k = min(need, self._page)
-            parts.append(self._buf[:k])
-            self._pos = k
-            need -= k
-        return np.concatenate(parts)
+            tail = self._buf[:need]
+            self._pos = need
+            self.drawn += self._page
+        return tail if avail == 0 else np.concatenate([head, tail])
 
 
 class DirectStage:
