@@ -320,6 +320,13 @@ def _raster_lines_for_path(width_nm: float, path_nm: float) -> int:
     return best
 
 
+def _speed_nm_s(cfg: CompareConfig) -> float:
+    """The tip speed, nm/s, of a configuration :func:`compare_sample` has resolved."""
+    if cfg.speed_nm_s is None:
+        raise ConfigError("compare: speed_nm_s: expected a resolved speed (nm/s), got None")
+    return cfg.speed_nm_s
+
+
 def _direct_stage(
     surface: Surface, cfg: CompareConfig, start: tuple[float, float], seed: int
 ) -> DirectStage:
@@ -338,7 +345,7 @@ def run_raster(
 ) -> tuple[RunResult, np.ndarray, tuple[np.ndarray, np.ndarray, GridSpec]]:
     """One raster over ``region`` and its localisation; returns ``(result, rows, (image, valid, grid))``."""
     planner = PathPlanner(
-        raster_path(region, lines), speed_nm_s=cfg.speed_nm_s, dt_s=cfg.dt_s, kind="raster"
+        raster_path(region, lines), speed_nm_s=_speed_nm_s(cfg), dt_s=cfg.dt_s, kind="raster"
     )
     start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
     stage = _direct_stage(surface, cfg, start, seed)
@@ -346,8 +353,10 @@ def run_raster(
     res = run_scan(
         planner,
         stage,
-        StopRules(max_path_nm=planner.path_nm + 10 * cfg.speed_nm_s * cfg.dt_s, stop_on_lock=False),
-        step_nm=cfg.speed_nm_s * cfg.dt_s,
+        StopRules(
+            max_path_nm=planner.path_nm + 10 * _speed_nm_s(cfg) * cfg.dt_s, stop_on_lock=False
+        ),
+        step_nm=_speed_nm_s(cfg) * cfg.dt_s,
         sinks=(sink,),
     )
     rows = sink.rows
@@ -492,7 +501,7 @@ def climb_setup(
         law="ascend" if truth.kind == "max" else "descend",
     )
     gains, _ = resolve_gains(job, topo, surface)
-    cc = ControllerConfig(law=job.law, gains=gains, speed_nm_s=cfg.speed_nm_s, dt_s=cfg.dt_s)
+    cc = ControllerConfig(law=job.law, gains=gains, speed_nm_s=_speed_nm_s(cfg), dt_s=cfg.dt_s)
     budget = cfg.max_path_nm or (
         100 * 2 * math.pi * cc.orbit_radius_nm + 4 * cfg.seed_radius_px * px
     )
@@ -516,7 +525,7 @@ def run_feature_climbs(
     ``CLIMB_BATCH`` at a time; otherwise one :func:`~spm_scan.runner.run_scan` after another.
     Both give the same rows, locks and stops (tested bit for bit).
     """
-    step = cfg.speed_nm_s * cfg.dt_s
+    step = _speed_nm_s(cfg) * cfg.dt_s
     out: list[ClimbRun] = []
     if not batch:
         for s in setups:
@@ -638,6 +647,10 @@ def survey_seeds(
 
     from spm_scan.planners import serpentine_path
 
+    if cfg.survey_spacing_px is None:
+        raise ConfigError(
+            "compare: survey_spacing_px: expected a spacing (px) for a survey, got None"
+        )
     px = float(topo.pixel_size_nm)
     spacing = float(cfg.survey_spacing_px) * px
     bx0, bx1, by0, by1 = surface.bounds_nm
@@ -646,7 +659,7 @@ def survey_seeds(
     lines = max(2, math.ceil((y1 - y0) / spacing))
     planner = PathPlanner(
         serpentine_path((x0, y0, x1, y1), lines),
-        speed_nm_s=cfg.speed_nm_s,
+        speed_nm_s=_speed_nm_s(cfg),
         dt_s=cfg.dt_s,
         kind="survey",
     )
@@ -657,8 +670,10 @@ def survey_seeds(
     res = run_scan(
         planner,
         stage,
-        StopRules(max_path_nm=planner.path_nm + 10 * cfg.speed_nm_s * cfg.dt_s, stop_on_lock=False),
-        step_nm=cfg.speed_nm_s * cfg.dt_s,
+        StopRules(
+            max_path_nm=planner.path_nm + 10 * _speed_nm_s(cfg) * cfg.dt_s, stop_on_lock=False
+        ),
+        step_nm=_speed_nm_s(cfg) * cfg.dt_s,
         sinks=(sink,),
     )
     h = (y1 - y0) / lines
@@ -669,9 +684,9 @@ def survey_seeds(
     filled = np.where(valid, img, np.nanmin(img) if valid.any() else 0.0)
     labels = h_maxima(filled, prominence_nm)
     rr, cc = np.nonzero(labels)
-    seeds = []
+    seeds: list[tuple[float, float]] = []
     for r, c in zip(rr, cc, strict=True):
-        x, y = pixel_to_xy(r, c, h, (x0, y0))
+        x, y = pixel_to_xy(float(r), float(c), h, (x0, y0))
         if all(math.hypot(float(x) - a, float(y) - b) > h for a, b in seeds):
             seeds.append((float(x), float(y)))
     return seeds, res.path_nm
@@ -718,8 +733,13 @@ def compare_sample(
     *,
     seeds: list[tuple[float, float]] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    batch: bool = True,
 ) -> Comparison:
-    """Run the comparison on every target of a sample."""
+    """Run the comparison on every target of a sample.
+
+    ``batch``: the climbs run on the batch engine (:func:`run_feature_climbs`); False runs one
+    ``run_scan`` after another (the same results, tested; kept for checks and benchmarks).
+    """
     topo, surface = load_sample(sample)
     cfg = replace(cfg, speed_nm_s=default_speed_nm_s(cfg.speed_nm_s, topo))
     prominence = target_prominence_nm(topo, cfg)
@@ -747,7 +767,7 @@ def compare_sample(
     results = []
     share = survey_path / max(len(pairs), 1)
     setups = [climb_setup(k, t, s, topo, surface, cfg, sample) for k, (t, s) in enumerate(pairs)]
-    climbs = run_feature_climbs(setups, surface, cfg)  # the batch engine: the stage is direct
+    climbs = run_feature_climbs(setups, surface, cfg, batch=batch)  # the stage is direct
     for k, (t, s) in enumerate(pairs):
         f = compare_feature(k, t, s, topo, surface, cfg, sample, climbs[k])
         if share:  # both methods relied on the survey: each feature carries its share

@@ -1,0 +1,97 @@
+"""``spm-scan compare``'s pipeline with its climbs on the batch engine and one run_scan each.
+
+    python benchmarks/bench_compare.py [--prominence-nm 20] [--repeat 3]
+
+Builds the sample and configuration exactly as ``spm-scan compare pto-particles
+--prominence-nm 20`` does, runs the comparison once to compile everything, then times
+:func:`spm_scan.compare.compare_sample` with ``batch=True`` (the climbs through
+:func:`spm_scan.swarm.run_climbs` with row capture, the CLI's path) and ``batch=False`` (one
+``run_scan`` per climb), alternating, ``--repeat`` times each, and the climbs alone
+(:func:`spm_scan.compare.run_feature_climbs`) both ways.  Prints the best and median wall
+and CPU times (the machine may be shared: CPU time is what the run used) and checks that
+both paths give the same per-feature errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from dataclasses import replace
+
+from spm_scan.cli import _compare_config, _sample_spec, build_parser
+from spm_scan.compare import (
+    climb_setup,
+    compare_sample,
+    run_feature_climbs,
+    simulated_seeds,
+    target_prominence_nm,
+)
+from spm_scan.jobs import default_speed_nm_s, load_sample
+from spm_scan.truth import prominent_extrema
+
+
+def _timed(fn):  # type: ignore[no-untyped-def]
+    t, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t, time.process_time() - c
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--prominence-nm", type=float, default=20.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args()
+    cli = build_parser().parse_args(
+        ["compare", "pto-particles", "--prominence-nm", str(a.prominence_nm), "--out", "x.h5"]
+    )
+    spec, cfg = _sample_spec(cli), _compare_config(cli)
+    compare_sample(spec, cfg)  # compile the batch path
+    compare_sample(spec, cfg, batch=False)  # and the run_scan path
+    times: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    results = {}
+    for _ in range(a.repeat):
+        for batch in (True, False):
+            cmp, wall, cpu = _timed(lambda b=batch: compare_sample(spec, cfg, batch=b))
+            times[batch].append((wall, cpu))
+            results[batch] = [(f.nonraster.error_nm, f.raster.error_nm) for f in cmp.features]
+    assert results[True] == results[False], "both paths give the same per-feature errors"
+    # the climbs alone, as compare_sample sets them up
+    topo, surface = load_sample(spec)
+    cfg = replace(cfg, speed_nm_s=default_speed_nm_s(cfg.speed_nm_s, topo))
+    truths = prominent_extrema(
+        topo, surface, prominence_nm=target_prominence_nm(topo, cfg), border_px=cfg.border_px
+    )
+    seeds = simulated_seeds(truths, cfg, topo.pixel_size_nm)
+    setups = [
+        climb_setup(k, t, s, topo, surface, cfg, spec)
+        for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
+    ]
+    climbs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
+    for _ in range(a.repeat):
+        for batch in (True, False):
+            runs, wall, cpu = _timed(
+                lambda b=batch: run_feature_climbs(setups, surface, cfg, batch=b)
+            )
+            climbs[batch].append((wall, cpu))
+    ticks = sum(r.samples for r in runs)
+    print(
+        f"compare pto-particles --prominence-nm {a.prominence_nm:g}: {len(results[True])} "
+        f"features, {a.repeat} runs each way, compilation excluded"
+    )
+    for label, tab in (("whole compare", times), (f"climbs only ({ticks:,} ticks)", climbs)):
+        for batch in (True, False):
+            w = [x for x, _ in tab[batch]]
+            c = [y for _, y in tab[batch]]
+            name = "batch engine" if batch else "run_scan each"
+            print(
+                f"  {label:28s} {name:14s} wall best {min(w):6.2f} s median "
+                f"{statistics.median(w):6.2f} s; CPU best {min(c):6.2f} s median "
+                f"{statistics.median(c):6.2f} s"
+            )
+        ratio = min(y for _, y in tab[False]) / min(y for _, y in tab[True])
+        print(f"  {label:28s} run_scan / batch (best CPU): {ratio:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
