@@ -9,13 +9,16 @@ Builds the sample and configuration exactly as ``spm-scan compare pto-particles
 ``run_scan`` per climb), alternating, ``--repeat`` times each, and the climbs alone
 (:func:`spm_scan.compare.run_feature_climbs`) both ways.  Prints the best and median wall
 and CPU times (the machine may be shared: CPU time is what the run used) and checks that
-both paths give the same per-feature errors.
+both paths give the same per-feature errors.  First, in a fresh process per path, it times
+the first call of the climbs (what a one-image ``spm-scan compare`` pays to compile them).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
 from dataclasses import replace
 
@@ -37,11 +40,51 @@ def _timed(fn):  # type: ignore[no-untyped-def]
     return out, time.perf_counter() - t, time.process_time() - c
 
 
+def _first_call(prominence_nm: float, batch: bool) -> str:
+    """Time the first (compiling) call of the climbs in this process; the report line."""
+    _, cfg, surface, setups = _setups(prominence_nm)
+    _, wall, cpu = _timed(lambda: run_feature_climbs(setups, surface, cfg, batch=batch))
+    name = "batch engine" if batch else "run_scan each"
+    return f"  climbs, first call (compiles) {name:14s} {wall:6.2f} s wall, {cpu:6.2f} s CPU"
+
+
+def _setups(prominence_nm: float):  # type: ignore[no-untyped-def]
+    """The CLI's sample, configuration, surface and climb setups (as compare_sample)."""
+    cli = build_parser().parse_args(
+        ["compare", "pto-particles", "--prominence-nm", str(prominence_nm), "--out", "x.h5"]
+    )
+    spec, cfg = _sample_spec(cli), _compare_config(cli)
+    topo, surface = load_sample(spec)
+    cfg = replace(cfg, speed_nm_s=default_speed_nm_s(cfg.speed_nm_s, topo))
+    truths = prominent_extrema(
+        topo, surface, prominence_nm=target_prominence_nm(topo, cfg), border_px=cfg.border_px
+    )
+    seeds = simulated_seeds(truths, cfg, topo.pixel_size_nm)
+    setups = [
+        climb_setup(k, t, s, topo, surface, cfg, spec)
+        for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
+    ]
+    return spec, cfg, surface, setups
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--prominence-nm", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--first-call", choices=("batch", "runscan"), help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.first_call:
+        print(_first_call(a.prominence_nm, a.first_call == "batch"))
+        return
+    cold = [
+        subprocess.run(
+            [sys.executable, __file__, "--prominence-nm", str(a.prominence_nm), "--first-call", m],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.rstrip()
+        for m in ("batch", "runscan")
+    ]
     cli = build_parser().parse_args(
         ["compare", "pto-particles", "--prominence-nm", str(a.prominence_nm), "--out", "x.h5"]
     )
@@ -57,16 +100,7 @@ def main() -> None:
             results[batch] = [(f.nonraster.error_nm, f.raster.error_nm) for f in cmp.features]
     assert results[True] == results[False], "both paths give the same per-feature errors"
     # the climbs alone, as compare_sample sets them up
-    topo, surface = load_sample(spec)
-    cfg = replace(cfg, speed_nm_s=default_speed_nm_s(cfg.speed_nm_s, topo))
-    truths = prominent_extrema(
-        topo, surface, prominence_nm=target_prominence_nm(topo, cfg), border_px=cfg.border_px
-    )
-    seeds = simulated_seeds(truths, cfg, topo.pixel_size_nm)
-    setups = [
-        climb_setup(k, t, s, topo, surface, cfg, spec)
-        for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
-    ]
+    _, cfg, surface, setups = _setups(a.prominence_nm)
     climbs: dict[bool, list[tuple[float, float]]] = {True: [], False: []}
     for _ in range(a.repeat):
         for batch in (True, False):
@@ -91,6 +125,7 @@ def main() -> None:
             )
         ratio = min(y for _, y in tab[False]) / min(y for _, y in tab[True])
         print(f"  {label:28s} run_scan / batch (best CPU): {ratio:.2f}x")
+    print("\n".join(cold))
 
 
 if __name__ == "__main__":
