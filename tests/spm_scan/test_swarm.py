@@ -79,10 +79,12 @@ def test_batch_engine_on_threads_equals_the_serial_loop():
             DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
             for _, start, seed in specs
         ]
-        return run_climbs(planners, stages, rules, threads=threads, noise_page=333)
+        return run_climbs(planners, stages, rules, threads=threads, noise_page=333, capture=True)
 
     serial, threaded = run(None), run(2)
     assert serial == threaded  # outcomes, locks included, to the bit
+    for a, b in zip(serial, threaded, strict=True):
+        np.testing.assert_array_equal(a.rows, b.rows)  # each thread captures its own climbs
 
 
 def test_batch_engine_captures_every_row_of_run_scan_with_per_climb_budgets():
