@@ -28,16 +28,30 @@ def main() -> None:
     items = expand_inputs(names)
     cfg = CompareConfig(features=args.features)
     pre = Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0)
-    jobs = [BatchJob(name=n, path=p, channel=c, pixel_size_nm=px, preprocessing=pre, compare=cfg, figures=False)
-            for n, p, c, px in items]
-    print(f"{len(jobs)} images: {', '.join(names)}; {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    jobs = [
+        BatchJob(
+            name=n,
+            path=p,
+            channel=c,
+            pixel_size_nm=px,
+            preprocessing=pre,
+            compare=cfg,
+            figures=False,
+        )
+        for n, p, c, px in items
+    ]
+    print(
+        f"{len(jobs)} images: {', '.join(names)}; {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+    )
     runs = {}
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
             t = time.perf_counter()
             res = run_batch(jobs, d, workers=workers)
-            runs[workers] = (time.perf_counter() - t, [{k: v for k, v in r.items() if k != "seconds"}
-                                                      for r in res.results])
+            runs[workers] = (
+                time.perf_counter() - t,
+                [{k: v for k, v in r.items() if k != "seconds"} for r in res.results],
+            )
         print(f"--jobs {workers}: {runs[workers][0]:7.1f} s ({len(res.failed)} failed)")
     same = json.dumps(runs[1][1], sort_keys=True) == json.dumps(runs[2][1], sort_keys=True)
     print(f"speed-up jobs 2 / jobs 1: {runs[1][0] / runs[2][0]:.2f}x; identical results: {same}")

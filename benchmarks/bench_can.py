@@ -176,8 +176,11 @@ def hub_cycles(n: int, repeat: int) -> list[float]:
 
     with CanHub() as hub:
         host, port = hub.address
-        proc = subprocess.Popen([sys.executable, "-c", HUB_NODE, json.dumps({"port": port})],
-                                stdout=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", HUB_NODE, json.dumps({"port": port})],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
             bus = open_bus("socketcand", "vcan0", {"host": host, "port": port})

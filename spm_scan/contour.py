@@ -396,7 +396,7 @@ class ContourPlanner:
         error = None
         if isinstance(stage, DirectStage):
             # numba's Dispatcher stub does not know the compiled signature
-            done = contour_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)  # type: ignore[call-arg]
+            done = contour_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)
             stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
         else:
             done, error = contour_stage(stage, self.cstate, self.cparams, out)

@@ -291,15 +291,15 @@ def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gai
     """
     region = gain_region_nm(topo, job.start_nm)
     extremum = "min" if job.law == "descend" else "max"
+    speed_nm_s = default_speed_nm_s(job.speed_nm_s, topo)
     if job.k1_rad_s is not None and job.k2_s_nm is not None:
         given = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm)
         b = estimate_field_bounds(surface, region, extremum=extremum)
-        assert job.speed_nm_s is not None
         chk = check_gains(
             given,
             sigma=b.sigma,
             eta=b.eta,
-            speed_nm_s=job.speed_nm_s,
+            speed_nm_s=speed_nm_s,
             flat_fraction=b.flat_fraction,
         )
         bounds = [v for v in chk.violations if v.startswith(("K1", "K2"))]
@@ -310,7 +310,7 @@ def resolve_gains(job: ScanJob, topo: Topography, surface: Surface) -> tuple[Gai
         return given, {"gains": "given", "violations": list(chk.violations)}
     radius = job.orbit_radius_nm if job.orbit_radius_nm is not None else topo.pixel_size_nm
     rep = auto_gains(
-        surface, region, speed_nm_s=job.speed_nm_s, extremum=extremum, orbit_radius_nm=radius
+        surface, region, speed_nm_s=speed_nm_s, extremum=extremum, orbit_radius_nm=radius
     )
     for v in rep.violations:
         # a partly flat region is normal on real images (substrate between features)
@@ -338,16 +338,18 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
                 f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
                 f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
             )
-        job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, topo))
+        speed_nm_s = default_speed_nm_s(job.speed_nm_s, topo)
+        job = replace(job, speed_nm_s=speed_nm_s)
         gains, gains_info = resolve_gains(job, topo, surface)
     else:
-        job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, None))
+        speed_nm_s = default_speed_nm_s(job.speed_nm_s, None)
+        job = replace(job, speed_nm_s=speed_nm_s)
         assert job.k1_rad_s is not None and job.k2_s_nm is not None
         gains, gains_info = Gains(k1_rad_s=job.k1_rad_s, k2_s_nm=job.k2_s_nm), {"gains": "given"}
     controller = ControllerConfig(
         law=job.law,
         gains=gains,
-        speed_nm_s=job.speed_nm_s,
+        speed_nm_s=speed_nm_s,
         dt_s=job.dt_s,
         estimator_tau_s=job.estimator_tau_s,
     )
@@ -401,9 +403,7 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
         memory = MemorySink() if keep_rows else None
         if memory is not None:
             sinks.append(memory)
-        result = run_scan(
-            planner, stage, rules, step_nm=job.speed_nm_s * job.dt_s, sinks=tuple(sinks)
-        )
+        result = run_scan(planner, stage, rules, step_nm=speed_nm_s * job.dt_s, sinks=tuple(sinks))
     return result, memory
 
 

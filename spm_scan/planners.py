@@ -50,7 +50,9 @@ __all__ = [
 ]
 
 
-def _plant_args(stage: DirectStage, n: int) -> tuple[Any, ...]:
+def _plant_args(
+    stage: DirectStage, n: int
+) -> tuple[np.ndarray, np.ndarray, Any, np.ndarray, np.ndarray, np.ndarray, int]:
     """The in-process plant's arrays and the next ``n`` noise rows, in the compiled loops' order."""
     s = stage.surface
     return stage.state, stage.params, s.kernel, s.data, s.params, stage.noise.take(n), stage.tick

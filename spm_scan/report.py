@@ -33,7 +33,14 @@ from spm_scan.compare import Comparison, FeatureResult, config_dict
 from spm_scan.engine import ROW
 from spm_scan.errors import RecordingError
 
-__all__ = ["atomic_h5", "feature_table", "format_table", "write_figures", "write_map", "write_report"]
+__all__ = [
+    "atomic_h5",
+    "feature_table",
+    "format_table",
+    "write_figures",
+    "write_map",
+    "write_report",
+]
 
 UNITS = {"t_s": "s", "heading_rad": "rad", "dsdt_nm_s": "nm/s"}
 

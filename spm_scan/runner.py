@@ -163,7 +163,11 @@ def _instrument_statistics(stage: Stage) -> dict[str, Any]:
         stats = stage.describe().get("stats")
     except Exception:  # a dead bus must not mask the scan's own outcome
         return {}
-    return {k: v for k, v in stats.items() if isinstance(v, int | float)} if isinstance(stats, dict) else {}
+    return (
+        {k: v for k, v in stats.items() if isinstance(v, int | float)}
+        if isinstance(stats, dict)
+        else {}
+    )
 
 
 def run_scan(

@@ -140,7 +140,11 @@ def test_climb_over_the_hub_matches_the_direct_stage(hub, tmp_path):
     assert rec.instrument["transport"] == "socketcand" and rec.exit_status == "success"
     # the driver's counters at the end of the scan: every set-point answered, nothing lost
     end = rec.extras["instrument_end"]
-    assert end["setpoints"] == end["readings"] == rec.n_committed and end["lost"] == 0 and end["stale"] == 0
+    assert (
+        end["setpoints"] == end["readings"] == rec.n_committed
+        and end["lost"] == 0
+        and end["stale"] == 0
+    )
 
 
 def test_killing_the_stage_process_ends_the_scan_within_a_second(hub, tmp_path):

@@ -18,7 +18,9 @@ def _vcan0_or_skip() -> None:
     try:
         bus = open_bus("socketcan", "vcan0", {})
     except InstrumentError as exc:
-        pytest.skip(f"no SocketCAN vcan0 on this kernel ({exc}); see the README for the ip link commands")
+        pytest.skip(
+            f"no SocketCAN vcan0 on this kernel ({exc}); see the README for the ip link commands"
+        )
     bus.shutdown()
 
 
@@ -26,9 +28,19 @@ def test_climb_over_vcan0_locks(tmp_path):
     _vcan0_or_skip()
     from spm_scan.demo import demo_sample
 
-    job = ScanJob(sample=demo_sample(), start_nm=(9674.0, 4132.0), k1_rad_s=30.0, k2_s_nm=0.05,
-                  out=str(tmp_path / "vcan.h5"),
-                  stage=StageConfig(kind="can", interface="socketcan", channel="vcan0", embedded_node=True,
-                                    plant=PlantConfig.realistic()))
+    job = ScanJob(
+        sample=demo_sample(),
+        start_nm=(9674.0, 4132.0),
+        k1_rad_s=30.0,
+        k2_s_nm=0.05,
+        out=str(tmp_path / "vcan.h5"),
+        stage=StageConfig(
+            kind="can",
+            interface="socketcan",
+            channel="vcan0",
+            embedded_node=True,
+            plant=PlantConfig.realistic(),
+        ),
+    )
     result, _ = run_scan_job(job)
     assert result.stop == "lock"

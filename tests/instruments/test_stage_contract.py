@@ -116,7 +116,9 @@ def can_socketcand_stage(spec: StageSpec) -> Iterator[Stage]:
     from instruments.can import open_bus
     from instruments.hub import CanHub
 
-    assert spec.surface is SURFACE, "the node process rebuilds the contract surface from its parameters"
+    assert spec.surface is SURFACE, (
+        "the node process rebuilds the contract surface from its parameters"
+    )
     with CanHub() as hub:
         host, port = hub.address
         args = {
@@ -128,7 +130,9 @@ def can_socketcand_stage(spec: StageSpec) -> Iterator[Stage]:
             "start_nm": list(spec.start_nm),
         }
         proc = subprocess.Popen(
-            [sys.executable, "-c", NODE_PROCESS, json.dumps(args)], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", NODE_PROCESS, json.dumps(args)],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         bus = None
         stage = None
@@ -154,7 +158,12 @@ STAGE_FACTORIES: dict[str, StageFactory] = {
     "can-socketcand-process": can_socketcand_stage,
 }
 
-SURFACE_ARGS = {"profile": "gaussian", "amplitude_nm": 6.0, "width_nm": 30.0, "half_width_nm": 250.0}
+SURFACE_ARGS = {
+    "profile": "gaussian",
+    "amplitude_nm": 6.0,
+    "width_nm": 30.0,
+    "half_width_nm": 250.0,
+}
 SURFACE = RadialSurface(**SURFACE_ARGS)
 SPECS = {
     "ideal": StageSpec(surface=SURFACE, seed=1),

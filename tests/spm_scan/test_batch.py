@@ -19,7 +19,9 @@ from spm_scan.levelling import Preprocessing
 from spm_scan.topography import write_gsf
 from tests.conftest import particle_image
 
-CFG = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8), speed_nm_s=250.0, features=2)
+CFG = CompareConfig(
+    prominence_nm=10.0, border_px=6, sweep_lines=(4, 8), speed_nm_s=250.0, features=2
+)
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +34,10 @@ def images(tmp_path_factory):
 
 
 def _jobs(paths):
-    return [BatchJob(name=n, path=p, preprocessing=Preprocessing(), compare=CFG, figures=False)
-            for n, p, _, _ in expand_inputs([str(x) for x in paths])]
+    return [
+        BatchJob(name=n, path=p, preprocessing=Preprocessing(), compare=CFG, figures=False)
+        for n, p, _, _ in expand_inputs([str(x) for x in paths])
+    ]
 
 
 def _stable(results):
@@ -42,7 +46,9 @@ def _stable(results):
 
 
 def test_batch_reports_failures_and_writes_the_summary(images, tmp_path):
-    res = run_batch(_jobs([images / "img0.gsf", images / "broken.gsf", images / "img1.gsf"]), str(tmp_path))
+    res = run_batch(
+        _jobs([images / "img0.gsf", images / "broken.gsf", images / "img1.gsf"]), str(tmp_path)
+    )
     status = {r["name"]: r["status"] for r in res.results}
     assert status == {"img0": "done", "broken": "failed", "img1": "done"}
     assert "broken.gsf" in res.failed[0]["error"]
@@ -73,7 +79,10 @@ def test_processes_and_resume_give_the_same_results(images, tmp_path):
     assert set(again.skipped) == {"img0", "img1"}
     assert _stable(again.results) == _stable(serial.results)
     # a changed configuration is not "finished"
-    changed = [BatchJob(**{**j.__dict__, "compare": CompareConfig(**{**CFG.__dict__, "seed": 7})}) for j in jobs]
+    changed = [
+        BatchJob(**{**j.__dict__, "compare": CompareConfig(**{**CFG.__dict__, "seed": 7})})
+        for j in jobs
+    ]
     assert run_batch(changed, str(tmp_path / "a"), resume=True).skipped == ()
 
 
@@ -81,17 +90,38 @@ def test_dask_local_cluster_gives_identical_results(images, tmp_path):
     distributed = pytest.importorskip("distributed")
     jobs = _jobs([images / "img0.gsf", images / "img1.gsf"])
     local = run_batch(jobs, str(tmp_path / "local"))
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
-                                  processes=True) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None, processes=True
+    ) as cluster:
         remote = run_batch(jobs, str(tmp_path / "dask"), scheduler=cluster.scheduler_address)
     assert _stable(remote.results) == _stable(local.results)
 
 
 def test_killed_batch_resumes_without_redoing(images, tmp_path):
     out = tmp_path / "killed"
-    args = [sys.executable, "-m", "spm_scan.cli", "batch", str(images / "img*.gsf"), "--out", str(out),
-            "--level", "none", "--align-rows", "none", "--smooth-px", "0", "--prominence-nm", "10",
-            "--features", "2", "--speed-nm-s", "250", "--no-figures", "--json"]
+    args = [
+        sys.executable,
+        "-m",
+        "spm_scan.cli",
+        "batch",
+        str(images / "img*.gsf"),
+        "--out",
+        str(out),
+        "--level",
+        "none",
+        "--align-rows",
+        "none",
+        "--smooth-px",
+        "0",
+        "--prominence-nm",
+        "10",
+        "--features",
+        "2",
+        "--speed-nm-s",
+        "250",
+        "--no-figures",
+        "--json",
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "img0" / "result.json"
     deadline = time.monotonic() + 120

@@ -174,7 +174,9 @@ def test_datasets_list_and_show(tmp_path, capsys):
 
 def test_a_registry_name_is_a_sample(tmp_path, capsys):
     out = tmp_path / "r.h5"
-    assert main(["scan", "pto-particles", "--start", "9674", "4132", "--out", str(out), "--json"]) == 0
+    assert (
+        main(["scan", "pto-particles", "--start", "9674", "4132", "--out", str(out), "--json"]) == 0
+    )
     d = json.loads(capsys.readouterr().out)
     assert d["exit_status"] == "success" and d["lock"] is not None
 
@@ -197,7 +199,19 @@ def test_inspect_reports_complete_and_crashed_records(tmp_path, capsys):
 
 
 def test_given_gains_outside_theorem1_warn_or_fail_with_strict(tmp_path, capsys, caplog):
-    args = ["scan", "pto-particles", "--start", "9674", "4132", "--k1", "5", "--k2", "0.001", "--max-path-nm", "100"]
+    args = [
+        "scan",
+        "pto-particles",
+        "--start",
+        "9674",
+        "4132",
+        "--k1",
+        "5",
+        "--k2",
+        "0.001",
+        "--max-path-nm",
+        "100",
+    ]
     assert main([*args, "--out", str(tmp_path / "a.h5"), "--strict"]) == 2
     err = capsys.readouterr().err
     assert "--strict" in err and "K1 = 5 rad/s is below Theorem 1's bound (12)" in err

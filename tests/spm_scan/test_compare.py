@@ -17,7 +17,9 @@ from spm_scan.topography import write_gsf
 from tests.conftest import PARTICLES_PX, particle_image
 
 # 10 nm pixels and 20-nm-wide particles: a slower tip keeps the refined orbit (5 nm) well resolved
-CFG = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8, 16, 32), seed=1, speed_nm_s=250.0)
+CFG = CompareConfig(
+    prominence_nm=10.0, border_px=6, sweep_lines=(4, 8, 16, 32), seed=1, speed_nm_s=250.0
+)
 
 
 @pytest.fixture(scope="module")
@@ -134,8 +136,14 @@ def test_survey_seeding_finds_the_particles_and_charges_its_path(tmp_path):
     path = tmp_path / "p.gsf"
     write_gsf(path, particle_image())
     spec = SampleSpec(path=str(path), preprocessing=Preprocessing())
-    cfg = CompareConfig(prominence_nm=10.0, border_px=6, sweep_lines=(4, 8), seed=1, speed_nm_s=250.0,
-                        survey_spacing_px=3.0)
+    cfg = CompareConfig(
+        prominence_nm=10.0,
+        border_px=6,
+        sweep_lines=(4, 8),
+        seed=1,
+        speed_nm_s=250.0,
+        survey_spacing_px=3.0,
+    )
     cmp = compare_sample(spec, cfg)
     assert len(cmp.features) == 3 and cmp.survey_path_nm > 0
     share = cmp.survey_path_nm / 3
@@ -187,6 +195,11 @@ def test_compare_features_equal_the_run_scan_path(comparison):
         for name in ("nonraster", "raster"):
             np.testing.assert_array_equal(f.rows[name], g.rows[name])
         for a, b in ((f.nonraster, g.nonraster), (f.raster, g.raster)):
-            assert (a.x_nm, a.y_nm, a.error_nm, a.path_nm) == (b.x_nm, b.y_nm, b.error_nm, b.path_nm)
+            assert (a.x_nm, a.y_nm, a.error_nm, a.path_nm) == (
+                b.x_nm,
+                b.y_nm,
+                b.error_nm,
+                b.path_nm,
+            )
             assert (a.samples, a.time_s, a.ok) == (b.samples, b.time_s, b.ok)
         assert f.raster_path_for_equal_error_nm == g.raster_path_for_equal_error_nm

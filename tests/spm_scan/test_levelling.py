@@ -296,9 +296,7 @@ def test_preprocess_plane_step_and_identity() -> None:
 
 def test_preprocess_bundled_pto_image() -> None:
     topo = load_topography(PTO_GSF)
-    out = preprocess(
-        topo, Preprocessing(align_rows="median_diff", plane=True, tip_radius_nm=20.0)
-    )
+    out = preprocess(topo, Preprocessing(align_rows="median_diff", plane=True, tip_radius_nm=20.0))
     assert out.shape == (256, 256)
     assert np.isfinite(out.height_nm).all()
     assert [s["step"] for s in out.metadata["processing"]] == [

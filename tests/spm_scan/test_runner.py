@@ -120,12 +120,21 @@ def test_errors_park_and_close_sinks_with_status(exc, status):
 
 def test_orbit_refinement_shrinks_the_orbit_and_keeps_the_path_count():
     base = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC))
-    refined = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(2.0,)))
-    r0 = run_scan(base, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2)
-    r1 = run_scan(refined, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2)
+    refined = ReactivePlanner(
+        ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(2.0,))
+    )
+    r0 = run_scan(
+        base, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2
+    )
+    r1 = run_scan(
+        refined, DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5), step_nm=0.2
+    )
     assert len(refined.locks) == 2 and r1.lock is refined.locks[-1]
     # the first lock is the unrefined one, identical to the plain climb's
-    assert refined.locks[0].x_nm == r0.lock.x_nm and refined.locks[0].path_to_lock_nm == r0.lock.path_to_lock_nm
+    assert (
+        refined.locks[0].x_nm == r0.lock.x_nm
+        and refined.locks[0].path_to_lock_nm == r0.lock.path_to_lock_nm
+    )
     assert abs(r1.lock.orbit_radius_nm / (CC.orbit_radius_nm / 2) - 1) < 0.3
     assert r1.lock.path_to_lock_nm > r0.lock.path_to_lock_nm
     assert math.isclose(r1.path_nm, r1.samples * 0.2)
@@ -143,9 +152,15 @@ def test_a_refinement_that_cannot_settle_is_given_up_keeping_the_lock():
 
     # heavy height noise: the 4x smaller orbit's dS/dt signal drowns, the coarse lock stays
     noisy = PlantConfig(height_noise_nm=0.5)
-    planner = ReactivePlanner(ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(8.0,)))
-    res = run_scan(planner, DirectStage(SURF, dt_s=CC.dt_s, config=noisy, seed=0), StopRules(max_path_nm=1e5),
-                   step_nm=0.2)
+    planner = ReactivePlanner(
+        ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC, refine=(8.0,))
+    )
+    res = run_scan(
+        planner,
+        DirectStage(SURF, dt_s=CC.dt_s, config=noisy, seed=0),
+        StopRules(max_path_nm=1e5),
+        step_nm=0.2,
+    )
     assert res.stop == "lock" and len(planner.locks) == 1
     assert res.lock is planner.locks[0]
     assert res.path_nm < 1e5  # it did not spend the whole budget

@@ -222,9 +222,9 @@ def test_bundled_pto_gsf_needs_no_extra() -> None:
     assert t.pixel_size_nm == pytest.approx(39.2157, rel=1e-5)
     assert t.metadata["channel"] == "HeightRetrace"
     assert t.metadata["header"]["spm_scan_source"] == "PTO_110_Virgin0001.gwy"
-    assert t.metadata["header"]["spm_scan_sha256"] == hashlib.sha256(
-        PTO_GWY.read_bytes()
-    ).hexdigest()
+    assert (
+        t.metadata["header"]["spm_scan_sha256"] == hashlib.sha256(PTO_GWY.read_bytes()).hexdigest()
+    )
     h = t.height_nm
     assert 100 < h.max() < 120 and -20 < h.min() < 0  # particles up to ~110 nm, in nm
     assert abs(float(np.median(h))) < 2
@@ -416,8 +416,10 @@ def test_gsf_non_square_pixels(tmp_path: Path) -> None:
     assert "2 nm" in str(err) and "3 nm" in str(err)
 
 
-@pytest.mark.parametrize(("key", "value"), [("XReal", "0"), ("XReal", "-1e-9"), ("XReal", "abc"),
-                                             ("YReal", "nan"), ("XOffset", "inf")])
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("XReal", "0"), ("XReal", "-1e-9"), ("XReal", "abc"), ("YReal", "nan"), ("XOffset", "inf")],
+)
 def test_gsf_bad_real_values(tmp_path: Path, key: str, value: str) -> None:
     _raises_naming(make_gsf(tmp_path / "real.gsf", header={key: value}), key)
 
@@ -485,9 +487,10 @@ def test_npy_with_sidecar(tmp_path: Path) -> None:
     assert t.metadata["description"] == "test image"
     assert t.metadata["z_units_in_file"] == "pm"
     assert t.metadata["pixel_size_source"] == "sidecar"
-    assert t.metadata["sidecar_sha256"] == hashlib.sha256(
-        (tmp_path / "img.json").read_bytes()
-    ).hexdigest()
+    assert (
+        t.metadata["sidecar_sha256"]
+        == hashlib.sha256((tmp_path / "img.json").read_bytes()).hexdigest()
+    )
     # an explicit pixel size wins over the sidecar
     assert load_topography(p, pixel_size_nm=1.5).pixel_size_nm == 1.5
 
