@@ -276,6 +276,11 @@ def check_drift_admissible(drift_nm_s: float, vmax_nm_s: float, speed_nm_s: floa
     vt = check_positive("drift speed (nm/s)", drift_nm_s, allow_zero=True)
     vmax = check_positive("vmax_nm_s", vmax_nm_s, allow_zero=True)
     v = check_positive("speed_nm_s", speed_nm_s)
+    if not vt < v:
+        raise ConfigError(
+            f"drift {vt:.4g} nm/s is not below the tip speed V = {v:.4g} nm/s: Proposition 1 "
+            "needs drift < Vmax < V (raise --speed-nm-s)"
+        )
     if not vmax < v:
         raise ConfigError(
             f"vmax_nm_s: Proposition 1 needs Vmax below the tip speed V = {v:.4g} nm/s, got {vmax:.4g} nm/s"

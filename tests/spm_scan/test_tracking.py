@@ -76,6 +76,9 @@ def test_proposition1_bound_enforced_with_both_numbers() -> None:
         ConfigError, match="vmax_nm_s: Proposition 1 needs Vmax below the tip speed"
     ):
         check_drift_admissible(3.0, 1200.0, 1000.0)
+    # a drift faster than the tip: the message names the drift and V, not a derived Vmax
+    with pytest.raises(ConfigError, match=r"drift 3000 nm/s is not below the tip speed V = 1000"):
+        check_drift_admissible(3000.0, default_vmax_nm_s(3000.0, 1000.0), 1000.0)
     assert 2.0 < default_vmax_nm_s(1.0, 1000.0) == 10.0 < 1000.0
     assert default_vmax_nm_s(600.0, 1000.0) == 800.0
     with pytest.raises(ConfigError, match="vmax_nm_s"):
