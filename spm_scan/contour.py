@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 
 from instruments.direct import DirectStage
-from instruments.factory import StageConfig, open_stage
+from instruments.factory import StageConfig
 from instruments.stage import Stage
 from spm_scan.control import (
     ContourConfig,
@@ -91,7 +91,7 @@ from spm_scan.engine import (
 from spm_scan.errors import ConfigError, SpmScanError, check_finite, check_positive
 from spm_scan.lock import LockConfig, LockResult
 from spm_scan.planners import ClimbConfig, ReactivePlanner, _plant_args
-from spm_scan.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
+from spm_scan.runner import ScanResult, StopRules
 from spm_scan.surface import Surface, pixel_to_xy
 
 __all__ = [
@@ -856,10 +856,10 @@ def run_contour_job(job: ContourJob) -> ContourReport:
         _jsonable,
         default_speed_nm_s,
         load_sample,
+        record_run,
         resolve_gains,
-        sample_record,
+        with_height_noise,
     )
-    from spm_scan.recording import ScanWriter
 
     topo, surface = load_sample(job.sample)
     if not surface.contains(*job.start_nm):
@@ -946,9 +946,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     if max_path is None:
         max_path = 4.0 * sum(topo.size_nm) + climb_budget
     rules = StopRules(max_path_nm=max_path, stop_on_lock=False)
-    stage_cfg = job.stage
-    if job.noise_nm:
-        stage_cfg = replace(stage_cfg, plant=replace(stage_cfg.plant, height_noise_nm=job.noise_nm))
+    stage_cfg = with_height_noise(job.stage, job.noise_nm)
 
     def trace() -> ContourPlanner | None:
         return planner if isinstance(planner, ContourPlanner) else planner.trace
@@ -989,30 +987,26 @@ def run_contour_job(job: ContourJob) -> ContourReport:
         "approach_gains": gains_info,
         "contour": template.to_dict(),
     }
-    with open_stage(
-        stage_cfg, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=job.start_nm
-    ) as stage:
-        writer = ScanWriter(
-            Path(job.out),
-            config=config,
-            instrument={
-                **stage.describe(),
-                "transport": "in-process" if stage_cfg.kind == "direct" else stage_cfg.interface,
-            },
-            sample=sample_record(topo),
-            controller={
-                "law": "isoline (ours)"
-                if job.fraction is None
-                else "ascend (11), then isoline (ours)",
-                "planner": json.dumps(planner.describe(), default=str),
-            },
-            overwrite=job.overwrite,
-        )
-        memory = MemorySink() if job.figures else None
-        sinks: list[Sink] = [_ContourSink(writer, finish)]
-        if memory is not None:
-            sinks.append(memory)
-        result = run_scan(planner, stage, rules, step_nm=speed * job.dt_s, sinks=tuple(sinks))
+    result, memory = record_run(
+        planner,
+        stage_cfg,
+        rules,
+        out=job.out,
+        overwrite=job.overwrite,
+        surface=surface,
+        topo=topo,
+        dt_s=job.dt_s,
+        seed=job.seed,
+        start_nm=job.start_nm,
+        step_nm=speed * job.dt_s,
+        config=config,
+        controller={
+            "law": "isoline (ours)" if job.fraction is None else "ascend (11), then isoline (ours)",
+            "planner": json.dumps(planner.describe(), default=str),
+        },
+        wrap_writer=lambda writer: _ContourSink(writer, finish),
+        keep_rows=bool(job.figures),
+    )
     tp = trace()
     if tp is None:
         raise AssumptionViolated(

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from spm_scan.control import ControllerConfig, Gains, check_gains, design_gains
 from spm_scan.errors import ConfigError, check_positive
 from spm_scan.levelling import Preprocessing, preprocess
 from spm_scan.lock import LockConfig
-from spm_scan.planners import ClimbConfig, ReactivePlanner
+from spm_scan.planners import ClimbConfig, Planner, ReactivePlanner
 from spm_scan.recording import ScanWriter
 from spm_scan.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
 from spm_scan.surface import FieldBounds, Surface, estimate_field_bounds, image_surface
@@ -369,18 +370,65 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
             refine=job.refine,
         )
     )
-    stage_cfg = job.stage
-    if job.noise_nm:
-        stage_cfg = replace(stage_cfg, plant=replace(stage_cfg.plant, height_noise_nm=job.noise_nm))
     config = {"job": _jsonable(asdict(job)), "rules": asdict(rules), "gains_design": gains_info}
+    return record_run(
+        planner,
+        with_height_noise(job.stage, job.noise_nm),
+        rules,
+        out=job.out,
+        overwrite=job.overwrite,
+        surface=surface,
+        topo=topo,
+        dt_s=job.dt_s,
+        seed=job.seed,
+        start_nm=job.start_nm,
+        step_nm=speed_nm_s * job.dt_s,
+        config=config,
+        controller={
+            "law": job.law,
+            **_flat(controller.to_dict()),
+            "planner": json.dumps(planner.describe()),
+        },
+        keep_rows=keep_rows,
+    )
+
+
+def with_height_noise(stage: StageConfig, noise_nm: float | None) -> StageConfig:
+    """The stage with the probe's RMS height noise overridden (None or 0: the plant's own)."""
+    if not noise_nm:
+        return stage
+    return replace(stage, plant=replace(stage.plant, height_noise_nm=noise_nm))
+
+
+def record_run(
+    planner: Planner,
+    stage_cfg: StageConfig,
+    rules: StopRules,
+    *,
+    out: str | Path,
+    overwrite: bool,
+    surface: Surface | None,
+    topo: Topography | None,
+    dt_s: float,
+    seed: int,
+    start_nm: tuple[float, float],
+    step_nm: float,
+    config: dict[str, Any],
+    controller: dict[str, Any],
+    wrap_writer: Callable[[ScanWriter], Sink] | None = None,
+    keep_rows: bool = False,
+) -> tuple[ScanResult, MemorySink | None]:
+    """Open the stage, create the scan record and run the planner: what every scan job shares.
+
+    ``wrap_writer`` turns the record's writer into the sink the job needs (one that adds its
+    own ``/entry/<group>`` at the end); ``keep_rows`` also keeps every row in memory (figures).
+    """
     sample_info = (
         sample_record(topo)
         if topo is not None
         else {"source": "carried by the external stage node"}
     )
-    with open_stage(
-        stage_cfg, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=job.start_nm
-    ) as stage:
+    with open_stage(stage_cfg, surface=surface, dt_s=dt_s, seed=seed, start_nm=start_nm) as stage:
         instrument = {
             **stage.describe(),
             "transport": "in-process" if stage_cfg.kind == "direct" else stage_cfg.interface,
@@ -388,22 +436,18 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
             "stage_config": json.dumps(_jsonable(asdict(stage_cfg))),
         }
         writer = ScanWriter(
-            Path(job.out),
+            Path(out),
             config=config,
             instrument=instrument,
             sample=sample_info,
-            controller={
-                "law": job.law,
-                **_flat(controller.to_dict()),
-                "planner": json.dumps(planner.describe()),
-            },
-            overwrite=job.overwrite,
+            controller=controller,
+            overwrite=overwrite,
         )
-        sinks: list[Sink] = [writer]
+        sinks: list[Sink] = [wrap_writer(writer) if wrap_writer is not None else writer]
         memory = MemorySink() if keep_rows else None
         if memory is not None:
             sinks.append(memory)
-        result = run_scan(planner, stage, rules, step_nm=speed_nm_s * job.dt_s, sinks=tuple(sinks))
+        result = run_scan(planner, stage, rules, step_nm=step_nm, sinks=tuple(sinks))
     return result, memory
 
 
@@ -505,24 +549,22 @@ def run_raster_job(job: RasterJob) -> ScanResult:
     rules = StopRules(max_path_nm=planner.path_nm + 10 * step, stop_on_lock=False)
     start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
     config = {"job": _jsonable(asdict(job)), "rules": asdict(rules)}
-    with open_stage(
-        job.stage, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=start
-    ) as stage:
-        writer = ScanWriter(
-            Path(job.out),
-            config=config,
-            instrument={
-                **stage.describe(),
-                "transport": "in-process" if job.stage.kind == "direct" else job.stage.interface,
-            },
-            sample=sample_record(topo),
-            controller={
-                "law": "open-loop " + job.pattern,
-                "planner": json.dumps(planner.describe()),
-            },
-            overwrite=job.overwrite,
-        )
-        return run_scan(planner, stage, rules, step_nm=step, sinks=(writer,))
+    result, _ = record_run(
+        planner,
+        job.stage,
+        rules,
+        out=job.out,
+        overwrite=job.overwrite,
+        surface=surface,
+        topo=topo,
+        dt_s=job.dt_s,
+        seed=job.seed,
+        start_nm=start,
+        step_nm=step,
+        config=config,
+        controller={"law": "open-loop " + job.pattern, "planner": json.dumps(planner.describe())},
+    )
+    return result
 
 
 @dataclass(frozen=True, kw_only=True)

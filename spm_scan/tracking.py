@@ -37,12 +37,11 @@ import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from instruments.factory import StageConfig, open_stage
+from instruments.factory import StageConfig
 from instruments.sim import PlantConfig, drift_max_speed_nm_s, load_drift_profile
 from instruments.stage import Stage
 from spm_scan.control import (
@@ -56,7 +55,7 @@ from spm_scan.errors import ConfigError, check_finite, check_positive
 from spm_scan.lock import LockConfig, LockResult
 from spm_scan.planners import ClimbConfig, ReactivePlanner
 from spm_scan.recording import ScanWriter
-from spm_scan.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
+from spm_scan.runner import MemorySink, ScanResult, StopRules
 
 __all__ = [
     "DriftEstimate",
@@ -714,8 +713,9 @@ def run_track_job(
         _jsonable,
         default_speed_nm_s,
         load_sample,
+        record_run,
         resolve_gains,
-        sample_record,
+        with_height_noise,
     )
 
     plant = job.drifting_plant()
@@ -759,9 +759,7 @@ def run_track_job(
     )
     planner = TrackingPlanner(cfg)
     rules = StopRules(max_time_s=job.duration_s, stop_on_lock=False)
-    stage_cfg = replace(job.stage, plant=plant)
-    if job.noise_nm:
-        stage_cfg = replace(stage_cfg, plant=replace(plant, height_noise_nm=job.noise_nm))
+    stage_cfg = with_height_noise(replace(job.stage, plant=plant), job.noise_nm)
     if stage_cfg.kind == "can" and not stage_cfg.embedded and plant.drifts:
         log.warning(
             "track: the external node carries its own drift (stage-sim --drift-nm-s); "
@@ -773,36 +771,27 @@ def run_track_job(
         "gains_design": gains_info,
         "proposition1": {"drift_speed_nm_s": vt, "vmax_nm_s": vmax, "speed_nm_s": speed},
     }
-    sample_info = (
-        sample_record(topo)
-        if topo is not None
-        else {"source": "carried by the external stage node"}
+    res, memory = record_run(
+        planner,
+        stage_cfg,
+        rules,
+        out=job.out,
+        overwrite=job.overwrite,
+        surface=surface,
+        topo=topo,
+        dt_s=job.dt_s,
+        seed=job.seed,
+        start_nm=job.start_nm,
+        step_nm=speed * job.dt_s,
+        config=config,
+        controller={
+            "law": "track",
+            **{k: v for k, v in cfg.controller.to_dict().items() if not isinstance(v, dict)},
+            **{f"gain_{k}": v for k, v in asdict(cfg.controller.gains).items()},
+            "vmax_nm_s": vmax,
+            "planner": json.dumps(planner.describe()),
+        },
+        wrap_writer=lambda writer: TrackRecordSink(writer, planner),
+        keep_rows=keep_rows,
     )
-    with open_stage(
-        stage_cfg, surface=surface, dt_s=job.dt_s, seed=job.seed, start_nm=job.start_nm
-    ) as stage:
-        instrument = {
-            **stage.describe(),
-            "transport": "in-process" if stage_cfg.kind == "direct" else stage_cfg.interface,
-            "stage_config": json.dumps(_jsonable(asdict(stage_cfg))),
-        }
-        writer = ScanWriter(
-            Path(job.out),
-            config=config,
-            instrument=instrument,
-            sample=sample_info,
-            controller={
-                "law": "track",
-                **{k: v for k, v in cfg.controller.to_dict().items() if not isinstance(v, dict)},
-                **{f"gain_{k}": v for k, v in asdict(cfg.controller.gains).items()},
-                "vmax_nm_s": vmax,
-                "planner": json.dumps(planner.describe()),
-            },
-            overwrite=job.overwrite,
-        )
-        sinks: list[Sink] = [TrackRecordSink(writer, planner)]
-        memory = MemorySink() if keep_rows else None
-        if memory is not None:
-            sinks.append(memory)
-        res = run_scan(planner, stage, rules, step_nm=speed * job.dt_s, sinks=tuple(sinks))
     return TrackResult(scan=res, track=planner.summary(), vmax_nm_s=vmax, out=job.out), memory
