@@ -809,29 +809,6 @@ class ContourReport:
         }
 
 
-class _ContourSink:
-    """Forwards rows to the writer and writes ``/entry/contour`` just before it closes."""
-
-    def __init__(self, writer: Any, finish: Callable[[str], dict[str, Any]]) -> None:
-        self.writer = writer
-        self.finish = finish
-
-    def append(self, block: np.ndarray) -> None:
-        self.writer.append(block)
-
-    def set_lock(self, lock: dict[str, Any]) -> None:
-        self.writer.set_lock(lock)
-
-    def set_extra(self, group: str, items: dict[str, Any]) -> None:
-        self.writer.set_extra(group, items)
-
-    def close(self, exit_status: str, reason: str = "") -> None:
-        try:
-            self.writer.set_extra("contour", self.finish(reason))
-        finally:
-            self.writer.close(exit_status, reason)
-
-
 def stop_reason(planner: ContourPlanner, runner_reason: str) -> str:
     """Why the trace ended, in the contour's own words (the runner only sees a finished path)."""
     if planner.finished and not planner.gave_up:
@@ -1004,7 +981,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
             "law": "isoline (ours)" if job.fraction is None else "ascend (11), then isoline (ours)",
             "planner": json.dumps(planner.describe(), default=str),
         },
-        wrap_writer=lambda writer: _ContourSink(writer, finish),
+        final_group=("contour", finish),
         keep_rows=bool(job.figures),
     )
     tp = trace()

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from instruments.factory import StageConfig, open_stage
 from spm_scan.control import ControllerConfig, Gains, check_gains, design_gains
 from spm_scan.errors import ConfigError, check_positive
@@ -400,6 +402,32 @@ def with_height_noise(stage: StageConfig, noise_nm: float | None) -> StageConfig
     return replace(stage, plant=replace(stage.plant, height_noise_nm=noise_nm))
 
 
+class GroupAtCloseSink:
+    """The scan record, plus one ``/entry/<group>`` written from ``items(reason)`` as it closes."""
+
+    def __init__(
+        self, writer: ScanWriter, group: str, items: Callable[[str], dict[str, Any]]
+    ) -> None:
+        self.writer = writer
+        self.group = group
+        self.items = items
+
+    def append(self, block: np.ndarray) -> None:
+        self.writer.append(block)
+
+    def set_lock(self, lock: dict[str, Any]) -> None:
+        self.writer.set_lock(lock)
+
+    def set_extra(self, group: str, items: dict[str, Any]) -> None:
+        self.writer.set_extra(group, items)
+
+    def close(self, exit_status: str, reason: str = "") -> None:
+        try:
+            self.writer.set_extra(self.group, self.items(reason))
+        finally:
+            self.writer.close(exit_status, reason)
+
+
 def record_run(
     planner: Planner,
     stage_cfg: StageConfig,
@@ -415,13 +443,14 @@ def record_run(
     step_nm: float,
     config: dict[str, Any],
     controller: dict[str, Any],
-    wrap_writer: Callable[[ScanWriter], Sink] | None = None,
+    final_group: tuple[str, Callable[[str], dict[str, Any]]] | None = None,
     keep_rows: bool = False,
 ) -> tuple[ScanResult, MemorySink | None]:
     """Open the stage, create the scan record and run the planner: what every scan job shares.
 
-    ``wrap_writer`` turns the record's writer into the sink the job needs (one that adds its
-    own ``/entry/<group>`` at the end); ``keep_rows`` also keeps every row in memory (figures).
+    ``final_group = (name, items)`` writes ``/entry/<name>`` from ``items(reason)`` when the
+    run ends, however it ends (the job's own results: track, contour); ``keep_rows`` also keeps
+    every row in memory (figures).
     """
     sample_info = (
         sample_record(topo)
@@ -443,7 +472,9 @@ def record_run(
             controller=controller,
             overwrite=overwrite,
         )
-        sinks: list[Sink] = [wrap_writer(writer) if wrap_writer is not None else writer]
+        sinks: list[Sink] = [
+            writer if final_group is None else GroupAtCloseSink(writer, *final_group)
+        ]
         memory = MemorySink() if keep_rows else None
         if memory is not None:
             sinks.append(memory)
@@ -604,8 +635,6 @@ class ReconstructJob:
 
 def run_reconstruct_job(job: ReconstructJob) -> dict[str, Any]:
     """The ``spm-scan reconstruct`` job; returns a summary (pixels, coverage, files)."""
-    import numpy as np
-
     from reconstruction.grid import METHODS, GridSpec, reconstruct
     from spm_scan.recording import read_scan
     from spm_scan.report import write_map

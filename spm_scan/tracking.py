@@ -54,7 +54,6 @@ from spm_scan.control import (
 from spm_scan.errors import ConfigError, check_finite, check_positive
 from spm_scan.lock import LockConfig, LockResult
 from spm_scan.planners import ClimbConfig, ReactivePlanner
-from spm_scan.recording import ScanWriter
 from spm_scan.runner import MemorySink, ScanResult, StopRules
 
 __all__ = [
@@ -590,29 +589,6 @@ class TrackingPlanner:
         return out
 
 
-class TrackRecordSink:
-    """Wraps the HDF5 writer: passes rows through and writes ``/entry/track`` at close."""
-
-    def __init__(self, writer: ScanWriter, planner: TrackingPlanner) -> None:
-        self.writer = writer
-        self.planner = planner
-
-    def append(self, block: np.ndarray) -> None:
-        self.writer.append(block)
-
-    def set_lock(self, lock: dict[str, Any]) -> None:
-        self.writer.set_lock(lock)
-
-    def set_extra(self, group: str, items: dict[str, Any]) -> None:
-        self.writer.set_extra(group, items)
-
-    def close(self, exit_status: str, reason: str = "") -> None:
-        try:
-            self.writer.set_extra("track", self.planner.record())
-        finally:
-            self.writer.close(exit_status, reason)
-
-
 # --------------------------------------------------------------------------------------
 # the job behind `spm-scan track`
 # --------------------------------------------------------------------------------------
@@ -791,7 +767,7 @@ def run_track_job(
             "vmax_nm_s": vmax,
             "planner": json.dumps(planner.describe()),
         },
-        wrap_writer=lambda writer: TrackRecordSink(writer, planner),
+        final_group=("track", lambda reason: planner.record()),
         keep_rows=keep_rows,
     )
     return TrackResult(scan=res, track=planner.summary(), vmax_nm_s=vmax, out=job.out), memory
