@@ -189,6 +189,16 @@ def _json_object(text: str) -> dict[str, Any]:
     return v
 
 
+def _add_speed_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed-nm-s",
+        type=_positive,
+        default=None,
+        metavar="V",
+        help="tip speed, nm/s (default: 25 image pixels per second)",
+    )
+
+
 def _add_plant_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("simulated instrument")
     g.add_argument(
@@ -1158,13 +1168,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive,
         help="with automatic gains: desired orbit radius (default: 1 pixel)",
     )
-    p.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(p)
     p.add_argument(
         "--tau-s",
         type=_nonnegative,
@@ -1230,13 +1234,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="left",
         help="keep the higher ground on this side (left: counter-clockwise around a particle)",
     )
-    p.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(p)
     p.add_argument(
         "--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s"
     )
@@ -1371,13 +1369,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sample_args(p)
     _add_region_arg(p)
-    p.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(p)
     p.add_argument("--law", choices=["ascend", "descend"], default="ascend")
     p.add_argument(
         "--k1",
@@ -1420,13 +1412,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="raster",
         help="raster: trace lines with fly-back (default); serpentine; Archimedean spiral",
     )
-    p.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(p)
     p.add_argument("--out", required=True, metavar="FILE.h5", help="HDF5 scan record to create")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true")
