@@ -189,7 +189,17 @@ def _json_object(text: str) -> dict[str, Any]:
     return v
 
 
-def _add_speed_arg(p: argparse.ArgumentParser) -> None:
+def _features(text: str) -> int | None:
+    """``--features``: 'auto' (None: every prominent target) or a count."""
+    if text == "auto":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"--features: expected 'auto' or an integer >= 1, got {text!r}") from None
+
+
+def _add_speed_arg(p: argparse._ActionsContainer) -> None:
     p.add_argument(
         "--speed-nm-s",
         type=_positive,
@@ -769,15 +779,7 @@ def _cmd_compare(a: argparse.Namespace) -> int:
 def _compare_config(a: argparse.Namespace) -> Any:
     from spm_scan.compare import CompareConfig
 
-    if a.features == "auto":
-        features = None
-    else:
-        try:
-            features = int(a.features)
-        except ValueError:
-            raise ConfigError(
-                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
-            ) from None
+    features = _features(a.features)
     return CompareConfig(
         features=features,
         prominence_nm=a.prominence_nm,
@@ -821,13 +823,7 @@ def _add_compare_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--seed-offset-px", type=_nonnegative, default=3.0, help="simulated seeds' distance, px"
     )
-    g.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(g)
     g.add_argument(
         "--method", default="linear", help="gridding for the neighbourhood maps (default linear)"
     )
@@ -839,15 +835,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     from spm_scan.sweep import SweepConfig, parse_param, run_sweep
     from spm_scan.sweep_report import format_sweep_table, read_sweep, sweep_figure
 
-    if a.features == "auto":
-        features = None
-    else:
-        try:
-            features = int(a.features)
-        except ValueError:
-            raise ConfigError(
-                f"--features: expected 'auto' or an integer >= 1, got {a.features!r}"
-            ) from None
+    features = _features(a.features)
     cfg = SweepConfig(
         grid=tuple(parse_param(t) for t in a.param),
         seeds_per_point=a.seeds,
@@ -1514,13 +1502,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--extremum", choices=["max", "min"], default="max", help="targets (default max)"
     )
-    g.add_argument(
-        "--speed-nm-s",
-        type=_positive,
-        default=None,
-        metavar="V",
-        help="tip speed, nm/s (default: 25 image pixels per second)",
-    )
+    _add_speed_arg(g)
     g.add_argument(
         "--tau-s", type=_nonnegative, default=0.0, help="dS/dt low-pass time constant, s"
     )
