@@ -831,6 +831,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     from spm_scan.jobs import (
         ScanJob,
         _jsonable,
+        check_start,
         default_speed_nm_s,
         load_sample,
         record_run,
@@ -839,12 +840,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     )
 
     topo, surface = load_sample(job.sample)
-    if not surface.contains(*job.start_nm):
-        b = surface.bounds_nm
-        raise ConfigError(
-            f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
-            f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
-        )
+    check_start(surface, job.start_nm)
     zmin, zmax = float(np.nanmin(topo.height_nm)), float(np.nanmax(topo.height_nm))
     if job.level_nm is not None and not zmin < job.level_nm < zmax:
         raise ConfigError(

@@ -81,6 +81,16 @@ def load_sample(spec: SampleSpec) -> tuple[Topography, Surface]:
     return topo, image_surface(topo)
 
 
+def check_start(surface: Surface, start_nm: tuple[float, float]) -> None:
+    """``--start`` must lie on the sample's surface (a ConfigError naming its span otherwise)."""
+    if not surface.contains(*start_nm):
+        b = surface.bounds_nm
+        raise ConfigError(
+            f"--start: ({start_nm[0]:g}, {start_nm[1]:g}) nm is outside the sample, whose surface "
+            f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
+        )
+
+
 def sample_record(topo: Topography) -> dict[str, Any]:
     """What ``/entry/sample`` holds: provenance and geometry."""
     md = dict(topo.metadata)
@@ -335,12 +345,7 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
     surface: Surface | None = None
     if job.sample is not None:
         topo, surface = load_sample(job.sample)
-        if not surface.contains(*job.start_nm):
-            b = surface.bounds_nm
-            raise ConfigError(
-                f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose surface "
-                f"spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
-            )
+        check_start(surface, job.start_nm)
         speed_nm_s = default_speed_nm_s(job.speed_nm_s, topo)
         job = replace(job, speed_nm_s=speed_nm_s)
         gains, gains_info = resolve_gains(job, topo, surface)

@@ -687,6 +687,7 @@ def run_track_job(
     from spm_scan.jobs import (
         ScanJob,
         _jsonable,
+        check_start,
         default_speed_nm_s,
         load_sample,
         record_run,
@@ -698,12 +699,7 @@ def run_track_job(
     topo = surface = None
     if job.sample is not None:
         topo, surface = load_sample(job.sample)
-        if not surface.contains(*job.start_nm):
-            b = surface.bounds_nm
-            raise ConfigError(
-                f"--start: ({job.start_nm[0]:g}, {job.start_nm[1]:g}) nm is outside the sample, whose "
-                f"surface spans x {b[0]:g}..{b[1]:g} nm, y {b[2]:g}..{b[3]:g} nm"
-            )
+        check_start(surface, job.start_nm)
     speed = default_speed_nm_s(job.speed_nm_s, topo)
     vt = drift_max_speed_nm_s(plant)
     vmax = job.vmax_nm_s if job.vmax_nm_s is not None else default_vmax_nm_s(vt, speed)
