@@ -64,7 +64,6 @@ from typing import Any
 
 import numpy as np
 
-from instruments.direct import DirectStage
 from instruments.factory import StageConfig
 from instruments.stage import Stage
 from spm_scan.control import (
@@ -90,7 +89,7 @@ from spm_scan.engine import (
 )
 from spm_scan.errors import ConfigError, SpmScanError, check_finite, check_positive
 from spm_scan.lock import LockConfig, LockResult
-from spm_scan.planners import ClimbConfig, ReactivePlanner, _plant_args
+from spm_scan.planners import ClimbConfig, ReactivePlanner, run_block
 from spm_scan.runner import ScanResult, StopRules
 from spm_scan.surface import Surface, pixel_to_xy
 
@@ -392,17 +391,9 @@ class ContourPlanner:
         return self._loop_end is not None or self.gave_up
 
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        out = np.empty((n, 8))
-        error = None
-        if isinstance(stage, DirectStage):
-            # numba's Dispatcher stub does not know the compiled signature
-            done = contour_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)
-            stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
-        else:
-            done, error = contour_stage(stage, self.cstate, self.cparams, out)
-        rows = out[:done]
+        rows, error = run_block(stage, n, contour_direct, contour_stage, self.cstate, self.cparams)
         self.after_block(rows)
-        return rows, done == n or error is not None, error
+        return rows, rows.shape[0] == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
         return {

@@ -17,6 +17,7 @@ with the same controller math.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -27,6 +28,7 @@ from instruments.stage import Stage
 from spm_scan.control import ControllerConfig
 from spm_scan.engine import (
     K_A,
+    ROW,
     climb_direct,
     climb_stage,
     controller_params,
@@ -56,6 +58,28 @@ def _plant_args(
     """The in-process plant's arrays and the next ``n`` noise rows, in the compiled loops' order."""
     s = stage.surface
     return stage.state, stage.params, s.kernel, s.data, s.params, stage.noise.take(n), stage.tick
+
+
+def run_block(
+    stage: Stage,
+    n: int,
+    direct: Callable[..., int],
+    per_tick: Callable[..., tuple[int, BaseException | None]],
+    cstate: np.ndarray,
+    cparams: np.ndarray,
+    *path: np.ndarray,
+) -> tuple[np.ndarray, BaseException | None]:
+    """Up to ``n`` ticks of a planner's loop: compiled against a :class:`DirectStage`
+    (``direct``), one stage call per tick otherwise (``per_tick``); ``path`` are the
+    loop's extra per-tick inputs.  Returns the recorded rows and the stage's error, if any.
+    """
+    out = np.empty((n, len(ROW)))
+    if isinstance(stage, DirectStage):
+        done = direct(cstate, cparams, *_plant_args(stage, n), *path, out)
+        stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
+        return out[:done], None
+    done, error = per_tick(stage, cstate, cparams, *path, out)
+    return out[:done], error
 
 
 class Planner(Protocol):
@@ -184,16 +208,9 @@ class ReactivePlanner:
         return False
 
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        out = np.empty((n, 8))
-        error = None
-        if isinstance(stage, DirectStage):
-            done = climb_direct(self.cstate, self.cparams, *_plant_args(stage, n), out)
-            stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
-        else:
-            done, error = climb_stage(stage, self.cstate, self.cparams, out)
-        rows = out[:done]
+        rows, error = run_block(stage, n, climb_direct, climb_stage, self.cstate, self.cparams)
         self.after_block(rows)
-        return rows, done == n or error is not None, error
+        return rows, rows.shape[0] == n or error is not None, error
 
     def after_block(self, rows: np.ndarray) -> None:
         """Book-keeping after a block of ticks: lock detection and orbit refinement."""
@@ -405,15 +422,11 @@ class PathPlanner:
         if nxt.shape[0] < n:  # the last tick holds the final point
             nxt = np.vstack([nxt, np.repeat(self.points[-1:], n - nxt.shape[0], axis=0)])
         xs, ys = np.ascontiguousarray(nxt[:, 0]), np.ascontiguousarray(nxt[:, 1])
-        out = np.empty((n, 8))
-        error = None
-        if isinstance(stage, DirectStage):
-            done = follow_direct(self.cstate, self.cparams, *_plant_args(stage, n), xs, ys, out)
-            stage.tick += min(done + 1, n)  # the failing tick, if any, was executed too
-        else:
-            done, error = follow_stage(stage, self.cstate, self.cparams, xs, ys, out)
-        self.pos += done
-        return out[:done], done == n or error is not None, error
+        rows, error = run_block(
+            stage, n, follow_direct, follow_stage, self.cstate, self.cparams, xs, ys
+        )
+        self.pos += rows.shape[0]
+        return rows, rows.shape[0] == n or error is not None, error
 
     def describe(self) -> dict[str, Any]:
         return {
