@@ -14,11 +14,13 @@ so in ``ok``; callers decide what to do.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from threadpoolctl import ThreadpoolController
 
 __all__ = ["CircleFit", "QuadraticFit", "fit_circle", "fit_quadratic_extremum", "subpixel_peak"]
 
@@ -247,7 +249,23 @@ def fit_quadratic_extremum(
 
     Coordinates are centred and scaled before the fit for conditioning.  The position's
     covariance is propagated from the coefficients' covariance by the delta method.
+    The fit runs with BLAS on one thread: its matrices are tiny, and a multi-threaded BLAS
+    only leaves its idle workers spinning on another core after each call (measured: a
+    1,000-climb sweep used 5.3 CPU-s for 3.0 s of wall time).
     """
+    with _blas().limit(limits=1, user_api="blas"):
+        return _fit_quadratic_extremum(x_nm, y_nm, z_nm, max_condition)
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    """The process's thread pools (inspected once, on the first fit)."""
+    return ThreadpoolController()
+
+
+def _fit_quadratic_extremum(
+    x_nm: np.ndarray, y_nm: np.ndarray, z_nm: np.ndarray, max_condition: float
+) -> QuadraticFit:
     x = np.asarray(x_nm, float)
     y = np.asarray(y_nm, float)
     z = np.asarray(z_nm, float)

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import get_num_threads, set_num_threads
 from numba.typed import List
-from threadpoolctl import threadpool_limits
 
 from instruments.direct import DirectStage
 from spm_scan import engine as eng
@@ -157,9 +156,6 @@ def run_climbs(
     saved = get_num_threads()
     if threads is not None:
         set_num_threads(threads)
-    # the lock tests' linear algebra is tiny: a multi-threaded BLAS only spins its idle
-    # workers after each call (measured: a second core ~50 % busy doing nothing)
-    blas = threadpool_limits(limits=1, user_api="blas")
     try:
         while (ev != eng.EV_IDLE).any():
             for i in np.flatnonzero(ev == eng.EV_NOISE).tolist():  # refill used-up pages
@@ -194,7 +190,6 @@ def run_climbs(
                     closure[i] = det.closure_limit_nm
                     rings[i], metas[i] = det.ring, det.meta  # a refinement makes a new one
     finally:
-        blas.restore_original_limits()
         if threads is not None:
             set_num_threads(saved)
         for i, st in enumerate(stages):
