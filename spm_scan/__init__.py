@@ -17,6 +17,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from spm_scan.base import kernel_cache
+
+kernel_cache.configure()  # before anything imports numba: its cache never goes into the package
+
 if TYPE_CHECKING:
     from spm_scan.api import (
         Map,
