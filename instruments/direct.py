@@ -112,6 +112,8 @@ class DirectStage:
         self.noise = NoiseStream(seed)
         self.tick = 0
         self._out = np.empty(3)
+        self._meas = np.empty((1, 3))
+        self._scratch = np.empty((1, 6))
         self.parked = False
 
     @property
@@ -141,21 +143,33 @@ class DirectStage:
         )
 
     def run_compiled(
-        self, tick: Any, cstate: np.ndarray, cparams: np.ndarray, aux: Any, out: np.ndarray
-    ) -> tuple[int, BaseException | None]:
-        """Run up to ``out.shape[0]`` ticks of a compiled controller (:mod:`instruments.stage`).
+        self, tick: Any, cstate: np.ndarray, cparams: np.ndarray, feed: Any, out: np.ndarray
+    ) -> tuple[int, int]:
+        """Run up to ``out.shape[0]`` ticks of a compiled controller (:mod:`instruments.stage`):
+        the batch's loop (:class:`ProbeBatch`) on this one stage, its noise drawn exactly.
 
-        Returns ``(ticks done, None)``: fewer than asked means the tip left the sample on the
-        next tick, which was executed (the stage's clock counts it) and has no row.
+        Returns ``(ticks done, event)``: ``EVENT_LEFT_SAMPLE`` means the tip left the sample
+        on the next tick, which was executed (the stage's clock counts it) and has no row; a
+        positive event is the controller's, which ended the run at that tick; 0: all done.
         """
         n = out.shape[0]
+        if n == 0:
+            return 0, 0
         s = self.surface
-        done = _drive_block(
-            tick, cstate, cparams, aux, self.state, self.params, s.kind, s.data, s.params,
-            self.noise.take(n), self.tick, self._dt_s, out, np.empty(3), np.empty(6),
+        noise = np.ascontiguousarray(self.noise.take(n)).reshape(1, n, self.noise.width)
+        counters = np.array([[0, n, self.tick]], dtype=np.int64)
+        events = np.zeros(1, dtype=np.int64)
+        _run_serial(
+            tick, cstate.reshape(1, -1), cparams.reshape(1, -1), feed,
+            self.state.reshape(1, -1), self.params.reshape(1, -1), s.kind, s.data, s.params,
+            noise, counters, self._dt_s, out.reshape(1, n, out.shape[1]), events, self._meas, self._scratch,
         )  # fmt: skip
-        self.tick += min(done + 1, n)
-        return int(done), None
+        self.tick = int(counters[0, _TICK])
+        event = int(events[0])
+        if event == EVENT_NOISE_USED:  # the noise rows were the block's: every tick done
+            event = 0
+        done = int(counters[0, _NOISE_POS]) - (event == EVENT_LEFT_SAMPLE)
+        return done, event
 
     def probe_batch(self, stages: Sequence[DirectStage], noise_page: int) -> ProbeBatch:
         """:class:`ProbeBatch` of ``stages`` (this one among them), all on this stage's surface."""
@@ -174,48 +188,19 @@ class DirectStage:
         }
 
 
-# not cached: numba cannot cache a loop that receives a compiled function (the controller's
-# tick) as an argument; the plant step and the surface it calls are cached
-@njit(cache=False, **NO_REFCOUNTS)
-def _drive_block(
-    tick: Any,
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: Any,
-    ps: np.ndarray,
-    pp: np.ndarray,
-    kind: int,
-    sdata: np.ndarray,
-    sparams: np.ndarray,
-    noise: np.ndarray,
-    tick0: int,
-    dt_s: float,
-    out: np.ndarray,
-    meas: np.ndarray,
-    scratch: np.ndarray,
-) -> int:
-    """The compiled block of :meth:`DirectStage.run_compiled` (no reference counting: the caller
-    owns every array for the whole call)."""
-    n = out.shape[0]
-    for k in range(n):
-        if not plant_step_into(ps, pp, cs[0], cs[1], noise[k], kind, sdata, sparams, meas, scratch):
-            return k
-        tick(cs, cp, aux, k, (tick0 + k + 1) * dt_s, meas[0], meas[1], meas[2], out[k])
-    return n
-
-
-# per-probe counters of a ProbeBatch (int64 columns)
-_NOISE_POS = 0  # next noise row
+# per-probe counters of the plant loop (int64 columns)
+_NOISE_POS = 0  # next noise row (and the row of the tick that uses it)
 _NOISE_LEN = 1  # noise rows held
 _TICK = 2  # the stage's tick counter (a tick off the sample counts)
 
 
-@njit(cache=False, **NO_REFCOUNTS)
-def _probe_ticks(
+# not cached: numba cannot cache a loop that receives a compiled function (the controller's
+# tick) as an argument; the plant step and the surface it calls are cached
+def _probes(
     tick: Any,
     cs: np.ndarray,
     cp: np.ndarray,
-    aux: Any,
+    feed: Any,
     ps: np.ndarray,
     pp: np.ndarray,
     kind: int,
@@ -224,93 +209,46 @@ def _probe_ticks(
     noise: np.ndarray,
     pc: np.ndarray,
     dt_s: float,
+    out: np.ndarray,
+    ev: np.ndarray,
     meas: np.ndarray,
     scratch: np.ndarray,
-) -> int:
-    """One probe's ticks until an event: its noise used up, the sample left, or a non-zero
-    event returned by ``tick(cs, cp, aux, t_s, x_nm, y_nm, z_nm)``."""
-    while True:
-        if pc[_NOISE_POS] >= pc[_NOISE_LEN]:
-            return EVENT_NOISE_USED
-        on = plant_step_into(
-            ps, pp, cs[0], cs[1], noise[pc[_NOISE_POS]], kind, sdata, sparams, meas, scratch
-        )
-        pc[_NOISE_POS] += 1
-        pc[_TICK] += 1
-        if not on:
-            return EVENT_LEFT_SAMPLE
-        ev = tick(cs, cp, aux, pc[_TICK] * dt_s, meas[0], meas[1], meas[2])
-        if ev != 0:
-            return ev
-
-
-@njit(cache=False)
-def _probe(
-    p: int,
-    tick: Any,
-    select: Any,
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: Any,
-    ps: np.ndarray,
-    pp: np.ndarray,
-    kind: int,
-    sdata: np.ndarray,
-    sparams: np.ndarray,
-    noise: np.ndarray,
-    pc: np.ndarray,
-    dt_s: float,
-    ev: np.ndarray,
 ) -> None:
-    if ev[p] != 0:
-        return
-    ev[p] = _probe_ticks(
-        tick, cs[p], cp[p], select(aux, p), ps[p], pp[p], kind, sdata, sparams, noise[p],
-        pc[p], dt_s, np.empty(3), np.empty(6),
-    )  # fmt: skip
-
-
-@njit(cache=False)
-def _run_probes(
-    tick: Any,
-    select: Any,
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: Any,
-    ps: np.ndarray,
-    pp: np.ndarray,
-    kind: int,
-    sdata: np.ndarray,
-    sparams: np.ndarray,
-    noise: np.ndarray,
-    pc: np.ndarray,
-    dt_s: float,
-    ev: np.ndarray,
-) -> None:
-    for p in range(cs.shape[0]):
-        _probe(p, tick, select, cs, cp, aux, ps, pp, kind, sdata, sparams, noise, pc, dt_s, ev)
-
-
-@njit(cache=False, parallel=True)
-def _run_probes_parallel(
-    tick: Any,
-    select: Any,
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: Any,
-    ps: np.ndarray,
-    pp: np.ndarray,
-    kind: int,
-    sdata: np.ndarray,
-    sparams: np.ndarray,
-    noise: np.ndarray,
-    pc: np.ndarray,
-    dt_s: float,
-    ev: np.ndarray,
-) -> None:
+    """The one plant loop: every probe ``p`` whose ``ev[p]`` is 0 runs until its next event
+    (written there): its noise rows used up, the sample left, or a non-zero event of its
+    ``tick``.  Tick ``j`` of the noise rows writes its row into ``out[p, j]`` (into the last
+    row of ``out[p]`` from there on: a one-row ``out`` keeps the latest row).  Compiled serial
+    without reference counting (:func:`_run_serial`: the caller owns every array for the whole
+    call) and over numba threads (:func:`_run_parallel`)."""
+    last = out.shape[1] - 1
     for q in prange(cs.shape[0]):
         p: Any = np.int64(q)  # prange counts in uint64
-        _probe(p, tick, select, cs, cp, aux, ps, pp, kind, sdata, sparams, noise, pc, dt_s, ev)
+        if ev[p] != 0:
+            continue
+        e = 0
+        while e == 0:
+            j = pc[p, _NOISE_POS]
+            if j >= pc[p, _NOISE_LEN]:
+                e = EVENT_NOISE_USED
+                break
+            on = plant_step_into(
+                ps[p], pp[p], cs[p, 0], cs[p, 1], noise[p, j], kind, sdata, sparams, meas[p],
+                scratch[p],
+            )  # fmt: skip
+            pc[p, _NOISE_POS] = j + 1
+            pc[p, _TICK] += 1
+            if not on:
+                e = EVENT_LEFT_SAMPLE
+                break
+            m = meas[p]
+            e = tick(
+                cs[p], cp[p], feed, p, pc[p, _TICK] * dt_s, m[0], m[1], m[2], out[p, min(j, last)]
+            )
+        ev[p] = e
+
+
+_run_serial = njit(cache=False, **NO_REFCOUNTS)(_probes)
+_run_parallel = njit(cache=False, parallel=True)(_probes)
 
 
 class ProbeBatch:
@@ -318,7 +256,9 @@ class ProbeBatch:
 
     The batch engine (:func:`spm_scan.engine.swarm.run_climbs`) hands it one compiled
     controller per probe; each probe runs until its next event (:data:`EVENT_NOISE_USED`,
-    :data:`EVENT_LEFT_SAMPLE`, or a non-zero event of the controller's tick).  The stages
+    :data:`EVENT_LEFT_SAMPLE`, or a non-zero event of the controller's tick).  The noise
+    protocol is the single stage's: each probe's noise rows are a page taken from its stage's
+    :class:`NoiseStream` (:meth:`refill`), used in order, one per tick.  The stages
     keep views of the batch's plant states from here on, so they stay consistent; call
     :meth:`finish` after the last :meth:`run` to hand their tick counters back.
 
@@ -354,6 +294,8 @@ class ProbeBatch:
         self.noise = np.zeros((len(stages), noise_page, stages[0].noise.width))
         self.counters = np.zeros((len(stages), 3), dtype=np.int64)
         self.counters[:, _TICK] = [s.tick for s in stages]
+        self._meas = np.empty((len(stages), 3))
+        self._scratch = np.empty((len(stages), 6))
 
     def __len__(self) -> int:
         return len(self.stages)
@@ -363,36 +305,43 @@ class ProbeBatch:
         self.noise[i, :rows] = self.stages[i].noise.take(rows)
         self.counters[i, _NOISE_POS], self.counters[i, _NOISE_LEN] = 0, rows
 
+    def rows_done(self, i: int) -> int:
+        """Noise rows probe ``i`` has used since its last refill (its ticks, the last one off
+        the sample included)."""
+        return int(self.counters[i, _NOISE_POS])
+
     def run(
         self,
         tick: Any,
-        select: Any,
         cstates: np.ndarray,
         cparams: np.ndarray,
-        aux: Any,
+        feed: Any,
+        out: np.ndarray,
         events: np.ndarray,
         *,
         threads: int | None = None,
     ) -> None:
         """Advance every probe whose ``events[p]`` is 0 until its next event (written there).
 
-        ``select(aux, p)`` (compiled) gives probe ``p``'s share of ``aux``, handed to its
-        ``tick(cstate, cparams, aux_p, t_s, x_nm, y_nm, z_nm) -> event``; ``cstates[p]`` and
-        ``cparams[p]`` are its controller (set-point in ``cstates[p, 0:2]``).  ``threads``
-        spreads the probes over numba threads (results do not depend on it).
+        Probe ``p``'s controller is ``cstates[p]``, ``cparams[p]`` (set-point in
+        ``cstates[p, 0:2]``) and its ``tick(cstate, cparams, feed, p, t_s, x_nm, y_nm, z_nm,
+        row) -> event`` (:mod:`instruments.stage`); tick ``j`` since the refill writes its row
+        into ``out[p, j]`` (``out[p, -1]`` once past the end: ``out`` of shape ``(m, 1, 8)``
+        keeps each probe's latest row).  ``threads`` spreads the probes over numba threads
+        (results do not depend on it).
         """
         s = self.surface
         args = (
-            tick, select, cstates, cparams, aux, self.ps, self.pp, s.kind, s.data, s.params,
-            self.noise, self.counters, self.dt_s, events,
+            tick, cstates, cparams, feed, self.ps, self.pp, s.kind, s.data, s.params,
+            self.noise, self.counters, self.dt_s, out, events, self._meas, self._scratch,
         )  # fmt: skip
         if threads is None:
-            _run_probes(*args)
+            _run_serial(*args)
             return
         saved = get_num_threads()
         set_num_threads(threads)
         try:
-            _run_probes_parallel(*args)
+            _run_parallel(*args)
         finally:
             set_num_threads(saved)
 

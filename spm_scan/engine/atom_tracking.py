@@ -65,7 +65,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from instruments.stage import Stage
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.base.rows import (
@@ -80,8 +79,8 @@ from spm_scan.base.rows import (
 )
 from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.engine.kernel import CompiledPlanner, dac_value, end_tick
 from spm_scan.engine.lock import H_X, H_Y, H_Z, ExtremumTest, History, LockResult, extremum_test
-from spm_scan.engine.ticks import dac_value, run_block
 
 __all__ = [
     "DEFAULT_AVERAGE_PERIODS",
@@ -456,16 +455,17 @@ def atom_track_step(
 def atom_track_tick(
     cs: np.ndarray,
     cp: np.ndarray,
-    aux: np.ndarray,
-    k: int,
+    fd: Any,
+    p: int,
     t_s: float,
     x_nm: float,
     y_nm: float,
     z_nm: float,
     row: np.ndarray,
-) -> None:
-    """The atom tracker's block tick (:func:`atom_track_step`; ``aux`` and ``k`` unused)."""
+) -> int:
+    """The atom tracker's tick (:func:`atom_track_step`)."""
     atom_track_step(cs, cp, t_s, x_nm, y_nm, z_nm, row)
+    return end_tick(cs, fd, p, row, False)
 
 
 # --------------------------------------------------------------------------------------
@@ -801,7 +801,7 @@ class GainDesign:
         return d
 
 
-class AtomTrackingPlanner:
+class AtomTrackingPlanner(CompiledPlanner):
     """Atom tracking (docs/atom_tracking.md) behind the :class:`~spm_scan.engine.planners.Planner`
     protocol: probe, dither + lock-in + integral controller, convergence rule, estimate.
 
@@ -809,21 +809,20 @@ class AtomTrackingPlanner:
     with ``stop="lock"``); ``lock`` is the running estimate from the convergence on.
     """
 
+    tick = staticmethod(atom_track_tick)
+
     def __init__(self, config: AtomTrackConfig) -> None:
+        super().__init__(atom_track_state(config), atom_track_params(config))
         self.config = config
-        self.cparams = atom_track_params(config)
-        self.cstate = atom_track_state(config)
         self.probe_result: ProbeMeasurement | None = None
         self.gain_design: GainDesign | None = None
         self.tests: list[tuple[float, ExtremumTest]] = []
-        self.result: LockResult | None = None
         self._probe_rows: list[np.ndarray] = []
-        self._final = False
         self._t_last = 0.0
         self._test_curvature = math.nan
         self._test_z = math.nan
         n = config.period_ticks
-        self.history = History(TEST_PATTERN_PERIODS * n + 16) if config.rule == "extremum" else None
+        self._hist = History(TEST_PATTERN_PERIODS * n + 16) if config.rule == "extremum" else None
         if config.gain_mode == "fixed":
             self.gain_design = GainDesign(
                 mode="fixed",
@@ -862,8 +861,8 @@ class AtomTrackingPlanner:
     @property
     def lock(self) -> LockResult | None:
         """The final estimate, or the running one since the convergence rule fired, or None."""
-        if self.result is not None:
-            return self.result
+        if self.final_lock is not None:
+            return self.final_lock
         if self.cstate[S_CONV_ROWS] <= 0:
             return None
         return self._estimate(final=False)
@@ -886,19 +885,14 @@ class AtomTrackingPlanner:
         """Whole dither periods completed."""
         return int(self.cstate[S_PERIODS])
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        rows, error = run_block(stage, atom_track_tick, self.cstate, self.cparams, n)
-        self.after_block(rows)
-        return rows, rows.shape[0] == n or error is not None, error
-
     def after_block(self, rows: np.ndarray) -> None:
         """Book-keeping after a block: the probe's rows, the test's history, the events."""
         if rows.shape[0]:
             self._t_last = float(rows[-1, COL_T_S])
         if self.cparams[P_PROBE_END] > 0 and self.probe_result is None:
             self._probe_rows.append(rows.copy())
-        if self.history is not None:
-            self.history.push(rows)
+        if self._hist is not None:
+            self._hist.push(rows)
         code = int(self.cstate[S_PENDING])
         if code == PENDING_NONE:
             return
@@ -908,7 +902,7 @@ class AtomTrackingPlanner:
         elif code == PENDING_TESTED:
             self._decide()
         elif code == PENDING_DONE:
-            self.result = self._estimate(final=True)
+            self.final_lock = self._estimate(final=True)
             self._final = True
 
     # the steps -------------------------------------------------------------------------
@@ -971,9 +965,9 @@ class AtomTrackingPlanner:
     def _decide(self) -> None:
         cfg = self.config
         cs, cp = self.cstate, self.cparams
-        assert self.history is not None
+        assert self._hist is not None
         n = int(cp[P_NPER]) * TEST_PATTERN_PERIODS
-        rows = self.history.last(n)
+        rows = self._hist.last(n)
         centre = (float(cs[S_TEST_CX]), float(cs[S_TEST_CY]))
         test = extremum_test(
             rows[:, H_X],
@@ -1038,6 +1032,11 @@ class AtomTrackingPlanner:
             curvature_z=self._test_z,
             noise_nm=self._noise() if self.probe_result is not None else math.nan,
         )
+
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        r = self.records()
+        r.pop("lock_tests", None)
+        return list(r.items()) + [("test", x.document(t)) for t, x in self.tests]
 
     def records(self) -> dict[str, dict[str, Any]]:
         """``/entry/probe``, ``/entry/atom_tracking`` (gain, counters) and, with the extremum

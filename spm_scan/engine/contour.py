@@ -34,7 +34,7 @@ causal dS/dt estimate (never the gradient):
   first order, so ``sigma = 0.5 (z_max - z_min) / (2 r)`` (the half is a margin for a
   steeper crossing than the rest of the contour).
 
-The compiled step is :func:`spm_scan.engine.contour.contour_step` (approach, probe loop, follow).
+The compiled tick is :func:`spm_scan.engine.contour.contour_tick` (approach, probe loop, follow).
 
 * :class:`ContourPlanner` drives it (the :class:`spm_scan.engine.planners.Planner` protocol) and
   detects loop closure: back within ``close_radius_nm`` of the loop's first point after the
@@ -62,10 +62,10 @@ import numpy as np
 from numba import njit
 
 from instruments.stage import Stage
+from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, SpmScanError, check_finite, check_positive
 from spm_scan.base.geometry import polygon_area_nm2, polyline_length_nm
 from spm_scan.base.rows import (
-    COL_DSDT_NM_S,
     COL_HEADING_RAD,
     COL_T_S,
     COL_X_NM,
@@ -79,27 +79,29 @@ from spm_scan.control.isoline import (
     isoline_gains,
     isoline_omega_rad_s,
 )
-from spm_scan.control.laws import estimate_dsdt, omega_rad_s
-from spm_scan.engine.lock import LockResult
-from spm_scan.engine.planners import ReactivePlanner
-from spm_scan.engine.ticks import (
-    C_DSDT,
-    C_HASPREV,
-    C_HEADING,
-    C_X,
-    C_Y,
-    C_ZPREV,
-    K_A,
-    K_ALPHA,
-    K_B,
-    K_DT,
-    K_SPEED,
-    N_CPARAMS,
-    N_CSTATE,
+from spm_scan.control.laws import omega_rad_s
+from spm_scan.engine.kernel import (
+    N_PARAMS,
+    N_STATE,
+    P_A,
+    P_B,
+    P_DT,
+    P_SPEED,
+    S_DSDT,
+    S_HEADING,
+    S_PHASE,
+    S_X,
+    S_Y,
+    CompiledPlanner,
     controller_params,
     controller_state,
-    run_block,
+    end_tick,
+    move,
+    sense,
+    write_row,
 )
+from spm_scan.engine.lock import LockResult
+from spm_scan.engine.planners import ReactivePlanner
 
 __all__ = [
     "ContourPlanner",
@@ -109,7 +111,6 @@ __all__ = [
     "contour_params",
     "contour_result",
     "contour_state",
-    "contour_step",
     "contour_tick",
     "feature_level",
     "polygon_area_nm2",
@@ -120,63 +121,71 @@ __all__ = [
 # --------------------------------------------------------------------------------------
 # isoline (contour) following -- our law (spm_scan.control.isoline.isoline_omega_rad_s)
 # --------------------------------------------------------------------------------------
-# contour state vector: the controller state (C_X .. C_HASPREV), then
-Q_MODE = 6  # 0: approaching the level (eq. 11); 1: probing the slope (one loop); 2: following
-Q_INT = 7  # integral of e = z - c since following began, nm s
-Q_SWITCH_T = 8  # time of the first following tick, s (-1 before)
-Q_ZMIN = 9  # lowest height over the probe loop, nm
-Q_SIGN = 10  # approach direction: +1 ascend (started below c), -1 descend; 0 before a height
-Q_KP = 11  # gains placed when following begins (isoline_gains)
-Q_KD = 12
-Q_KI = 13
-Q_SLOPE = 14  # slope sigma the gains were placed for, nm/nm
-Q_HEAD0 = 15  # heading when the level was passed, rad
-Q_ZMAX = 16  # highest height over the probe loop, nm
-N_QSTATE = 17
+# the contour's phases (S_PHASE)
+PH_APPROACH = 0  # approaching the level (eq. 11)
+PH_LOOP = 1  # probing the slope (one loop at the constant turn K1)
+PH_FOLLOW = 2  # following the contour (the isoline law)
 
-# contour parameter vector: the controller parameters (K_A .. K_ALPHA), then
-P_LEVEL = 6  # c, nm
-P_SIDE = 7  # +1 higher ground on the left, -1 on the right
-P_OMEGA0 = 8  # feed-forward turn, rad/s
-P_WMAX = 9  # turn-rate limit, rad/s
-P_WN = 10  # bandwidth, rad/s
-P_SLOPE = 11  # given slope (0: measured by the probe loop)
-P_SLOPE_FRACTION = 12
-N_QPARAMS = 13
+# contour state: the kernel's prefix, then
+(
+    Q_INT,  # integral of e = z - c since following began, nm s
+    Q_SWITCH_T,  # time of the first following tick, s (-1 before)
+    Q_ZMIN,  # lowest height over the probe loop, nm
+    Q_SIGN,  # approach direction: +1 ascend (started below c), -1 descend; 0 before a height
+    Q_KP,  # gains placed when following begins (isoline_gains)
+    Q_KD,
+    Q_KI,
+    Q_SLOPE,  # slope sigma the gains were placed for, nm/nm
+    Q_HEAD0,  # heading when the level was passed, rad
+    Q_ZMAX,  # highest height over the probe loop, nm
+    N_QSTATE,
+) = range(N_STATE, N_STATE + 11)
+
+# contour parameters: the kernel's prefix, then
+(
+    Q_LEVEL,  # c, nm
+    Q_SIDE,  # +1 higher ground on the left, -1 on the right
+    Q_OMEGA0,  # feed-forward turn, rad/s
+    Q_WMAX,  # turn-rate limit, rad/s
+    Q_WN,  # bandwidth, rad/s
+    Q_GIVEN_SLOPE,  # given slope (0: measured by the probe loop)
+    Q_SLOPE_FRACTION,
+    N_QPARAMS,
+) = range(N_PARAMS, N_PARAMS + 8)
 
 
 def contour_params(config: ContourConfig) -> np.ndarray:
     """Parameter vector of the compiled contour controller for a configuration."""
-    p = np.zeros(N_QPARAMS)
-    p[:N_CPARAMS] = controller_params(config.approach_controller())
-    p[P_LEVEL] = config.level_nm
-    p[P_SIDE] = float(config.side)
-    p[P_OMEGA0] = config.omega0_rad_s
-    p[P_WMAX] = config.omega_limit_rad_s
-    p[P_WN] = config.bandwidth_rad_s
-    p[P_SLOPE] = config.slope
-    p[P_SLOPE_FRACTION] = config.slope_fraction
+    p = controller_params(config.approach_controller(), N_QPARAMS)
+    p[Q_LEVEL] = config.level_nm
+    p[Q_SIDE] = float(config.side)
+    p[Q_OMEGA0] = config.omega0_rad_s
+    p[Q_WMAX] = config.omega_limit_rad_s
+    p[Q_WN] = config.bandwidth_rad_s
+    p[Q_GIVEN_SLOPE] = config.slope
+    p[Q_SLOPE_FRACTION] = config.slope_fraction
     return p
 
 
 def contour_state(x0_nm: float, y0_nm: float, heading_rad: float) -> np.ndarray:
     """Initial contour state: set-point at the start, heading, approaching, nothing seen."""
-    s = np.zeros(N_QSTATE)
-    s[:N_CSTATE] = controller_state(x0_nm, y0_nm, heading_rad)
+    s = controller_state(x0_nm, y0_nm, heading_rad, N_QSTATE)
     s[Q_SWITCH_T] = -1.0
     return s
 
 
-@njit(cache=True)
-def contour_step(
+@njit(cache=True, **NO_REFCOUNTS)
+def contour_tick(
     cs: np.ndarray,
     cp: np.ndarray,
+    fd: Any,
+    p: int,
     t_s: float,
     x_nm: float,
     y_nm: float,
     z_nm: float,
     row: np.ndarray,
-) -> None:
+) -> int:
     """Record the tick's row (``ROW``) and advance the contour controller to the next set-point.
 
     Three phases, all from measured heights only: approach (eq. 11, ascending if the first
@@ -186,86 +195,55 @@ def contour_step(
     peak of the noisy dS/dt, gives the slope), skipped when the slope is given; then our
     isoline law with the gains placed for ``slope_fraction * (z_max - z_min) / (2 r)``.
     """
-    dt = cp[K_DT]
-    if cs[C_HASPREV] > 0.0:
-        cs[C_DSDT] = estimate_dsdt(z_nm, cs[C_ZPREV], cs[C_DSDT], cp[K_ALPHA], dt)
-    cs[C_ZPREV] = z_nm
-    cs[C_HASPREV] = 1.0
-    e = z_nm - cp[P_LEVEL]
+    sense(cs, cp, z_nm)
+    e = z_nm - cp[Q_LEVEL]
     if cs[Q_SIGN] == 0.0:
         cs[Q_SIGN] = 1.0 if e < 0.0 else -1.0
-    if cs[Q_MODE] == 0.0 and e * cs[Q_SIGN] >= 0.0:  # the level is passed
-        cs[Q_MODE] = 1.0
-        cs[Q_HEAD0] = cs[C_HEADING]
+    if cs[S_PHASE] == PH_APPROACH and e * cs[Q_SIGN] >= 0.0:  # the level is passed
+        cs[S_PHASE] = PH_LOOP
+        cs[Q_HEAD0] = cs[S_HEADING]
         cs[Q_ZMIN] = z_nm
         cs[Q_ZMAX] = z_nm
-    if cs[Q_MODE] == 1.0:
+    if cs[S_PHASE] == PH_LOOP:
         cs[Q_ZMIN] = min(cs[Q_ZMIN], z_nm)
         cs[Q_ZMAX] = max(cs[Q_ZMAX], z_nm)
-        slope = cp[P_SLOPE]
-        if slope <= 0.0 and abs(cs[C_HEADING] - cs[Q_HEAD0]) >= 2.0 * math.pi:
+        slope = cp[Q_GIVEN_SLOPE]
+        if slope <= 0.0 and abs(cs[S_HEADING] - cs[Q_HEAD0]) >= 2.0 * math.pi:
             # the probe circle's radius is V / K1
             span = cs[Q_ZMAX] - cs[Q_ZMIN]
-            slope = cp[P_SLOPE_FRACTION] * span * cp[K_A] / (2.0 * cp[K_SPEED])
+            slope = cp[Q_SLOPE_FRACTION] * span * cp[P_A] / (2.0 * cp[P_SPEED])
         if slope > 0.0:  # given, or measured over the whole probe loop: follow
-            kp, kd, ki = isoline_gains(slope, cp[K_SPEED], cp[P_WN])
+            kp, kd, ki = isoline_gains(slope, cp[P_SPEED], cp[Q_WN])
             cs[Q_KP] = kp
             cs[Q_KD] = kd
             cs[Q_KI] = ki
             cs[Q_SLOPE] = slope
-            cs[Q_MODE] = 2.0
+            cs[S_PHASE] = PH_FOLLOW
             cs[Q_INT] = 0.0
             cs[Q_SWITCH_T] = t_s
-    row[COL_T_S] = t_s
-    row[COL_X_SET_NM] = cs[C_X]
-    row[COL_Y_SET_NM] = cs[C_Y]
-    row[COL_X_NM] = x_nm
-    row[COL_Y_NM] = y_nm
-    row[COL_Z_NM] = z_nm
-    row[COL_HEADING_RAD] = cs[C_HEADING]
-    row[COL_DSDT_NM_S] = cs[C_DSDT]
-    if cs[Q_MODE] == 0.0:
-        w = omega_rad_s(cp[K_A], cp[K_B], cs[Q_SIGN], cs[C_DSDT])
-    elif cs[Q_MODE] == 1.0:
-        w = cp[K_A]
+    write_row(cs, t_s, x_nm, y_nm, z_nm, row)
+    if cs[S_PHASE] == PH_APPROACH:
+        w = omega_rad_s(cp[P_A], cp[P_B], cs[Q_SIGN], cs[S_DSDT])
+    elif cs[S_PHASE] == PH_LOOP:
+        w = cp[P_A]
     else:
-        wmax = cp[P_WMAX]
-        acc = cs[Q_INT] + e * dt
+        wmax = cp[Q_WMAX]
+        acc = cs[Q_INT] + e * cp[P_DT]
         lim = wmax / cs[Q_KI]  # anti-windup: the integral alone never asks more than the limit
         cs[Q_INT] = min(max(acc, -lim), lim)
         w = isoline_omega_rad_s(
             e,
-            cs[C_DSDT],
+            cs[S_DSDT],
             cs[Q_INT],
-            cp[P_SIDE],
-            cp[P_OMEGA0],
+            cp[Q_SIDE],
+            cp[Q_OMEGA0],
             cs[Q_KP],
             cs[Q_KD],
             cs[Q_KI],
             wmax,
         )
-    h = cs[C_HEADING] + w * dt
-    cs[C_HEADING] = h
-    step = cp[K_SPEED] * dt
-    cs[C_X] += step * math.cos(h)
-    cs[C_Y] += step * math.sin(h)
-
-
-@njit(cache=True)
-def contour_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: np.ndarray,
-    k: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> None:
-    """The contour's block tick (:func:`contour_step`; ``aux`` and ``k`` unused), for
-    :func:`spm_scan.engine.ticks.run_block`."""
-    contour_step(cs, cp, t_s, x_nm, y_nm, z_nm, row)
+    move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
+    return end_tick(cs, fd, p, row, False)
 
 
 TWO_PI = 2.0 * math.pi
@@ -444,7 +422,7 @@ def contour_result(
 # --------------------------------------------------------------------------------------
 # the planners
 # --------------------------------------------------------------------------------------
-class ContourPlanner:
+class ContourPlanner(CompiledPlanner):
     """Follow the contour ``S = level`` with our law; finish when the loop closes.
 
     Parameters
@@ -498,8 +476,9 @@ class ContourPlanner:
         check_positive("settle_nm", self.settle_nm, allow_zero=True)
         self.start_nm = (float(start_nm[0]), float(start_nm[1]))
         self.heading_rad = float(heading_rad)
-        self.cparams = contour_params(config)
-        self.cstate = contour_state(start_nm[0], start_nm[1], heading_rad)
+        super().__init__(
+            contour_state(start_nm[0], start_nm[1], heading_rad), contour_params(config)
+        )
         self.row_offset = row_offset
         self._buf = np.empty((4096, 8))  # every row so far in [: self._n], grown by doubling
         self._n = 0  # rows seen by this planner
@@ -536,10 +515,8 @@ class ContourPlanner:
         """True once the loop has closed, or the approach gave up (level not reached)."""
         return self._loop_end is not None or self.gave_up
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        rows, error = run_block(stage, contour_tick, self.cstate, self.cparams, n)
-        self.after_block(rows)
-        return rows, rows.shape[0] == n or error is not None, error
+    tick = staticmethod(contour_tick)
+    reads_rows = True  # closure is judged on every block
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -558,7 +535,7 @@ class ContourPlanner:
         """Every row this planner produced, shape ``(n, 8)``."""
         return self._buf[: self._n]
 
-    def after_block(self, rows: np.ndarray) -> None:
+    def observe(self, rows: np.ndarray) -> None:
         """Book-keeping after a block: find the following phase, the loop start, closure."""
         if rows.shape[0] == 0 or self._loop_end is not None:
             return
@@ -629,7 +606,7 @@ class ContourPlanner:
             closed=closed,
             follow_row=self._follow if self._follow is not None else self._n,
             polyline_step_nm=self.polyline_step_nm,
-            slope=float(self.cstate[Q_SLOPE]) if self.cstate[Q_MODE] == 2.0 else math.nan,
+            slope=float(self.cstate[Q_SLOPE]) if self.cstate[S_PHASE] == PH_FOLLOW else math.nan,
             gains=(float(self.cstate[Q_KP]), float(self.cstate[Q_KD]), float(self.cstate[Q_KI])),
         )
         o = self.row_offset
@@ -721,9 +698,16 @@ class FeaturePlanner:
             )
             cs = self.climb.cstate
             self.trace = self._make(
-                level, (float(cs[C_X]), float(cs[C_Y])), float(cs[C_HEADING]), self._climb_rows
+                level, (float(cs[S_X]), float(cs[S_Y])), float(cs[S_HEADING]), self._climb_rows
             )
         return rows, on, err
+
+    def events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The climb's events (probe, design, tests), then the trace's."""
+        return self.climb.events() + (self.trace.events() if self.trace is not None else [])
+
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        return []
 
     def describe(self) -> dict[str, Any]:
         return {

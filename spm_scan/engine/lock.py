@@ -46,6 +46,7 @@ from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET
 
 __all__ = [
     "HISTORY_COLUMNS",
+    "TEST_COLUMNS",
     "ExtremumTest",
     "History",
     "LockConfig",
@@ -53,6 +54,7 @@ __all__ = [
     "estimate_extremum",
     "extremum_test",
     "history_push",
+    "lock_test_columns",
     "loop_starts",
 ]
 
@@ -133,6 +135,36 @@ class ExtremumTest:
     mean_curvature_per_nm: float  # |tr H| / 2
     samples: int
     reason: str
+
+    def document(self, t_s: float) -> dict[str, Any]:
+        """The ``test`` event of a planner: this test at ``t_s`` (one row of ``/entry/lock_tests``,
+        :data:`TEST_COLUMNS`)."""
+        return {
+            "t_s": float(t_s),
+            "passed": np.uint8(self.passed),
+            "curvature_per_nm": self.curvature_per_nm,
+            "curvature_se_per_nm": self.curvature_se_per_nm,
+            "z_score": self.z_score,
+            "stationary_offset_nm": self.stationary_offset_nm,
+            "samples": int(self.samples),
+        }
+
+
+#: the columns of ``/entry/lock_tests``: one row per ``test`` event
+TEST_COLUMNS = (
+    "t_s",
+    "passed",
+    "curvature_per_nm",
+    "curvature_se_per_nm",
+    "z_score",
+    "stationary_offset_nm",
+    "samples",
+)
+
+
+def lock_test_columns(tests: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """``test`` event documents as the columns of ``/entry/lock_tests``."""
+    return {k: np.array([t[k] for t in tests]) for k in TEST_COLUMNS}
 
 
 def extremum_test(

@@ -27,6 +27,30 @@ from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import ESTIMATOR_TURN, ClimbDesign, design_climb
 from spm_scan.control.laws import ControllerConfig, Gains, estimator_alpha, law_coefficients
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.engine.kernel import (
+    P_A,
+    P_ALPHA,
+    P_B,
+    P_DAC_LSB,
+    P_DAC_ZERO,
+    P_DT,
+    P_DWELL,
+    P_PROBE_END,
+    P_PROBE_W,
+    P_SPEED,
+    PENDING_CANDIDATE,
+    PENDING_DESIGN,
+    PENDING_ESTIMATED,
+    PENDING_TESTED,
+    PH_DWELL,
+    PH_PROBE,
+    S_HEADING,
+    S_PHASE,
+    S_TICKS,
+    CompiledPlanner,
+    controller_params,
+    controller_state,
+)
 from spm_scan.engine.lock import (
     H_T,
     H_X,
@@ -51,7 +75,6 @@ from spm_scan.engine.ticks import (
     C_EST_N,
     C_EST_SX,
     C_EST_SY,
-    C_HEADING,
     C_LE0,
     C_LOOP_H0,
     C_LOOP_N,
@@ -59,26 +82,12 @@ from spm_scan.engine.ticks import (
     C_LOOP_SY,
     C_LOOPS,
     C_LS1,
-    C_PENDING,
-    C_PHASE,
     C_SHIFT_END,
     C_SHIFT_H0,
-    C_TICKS,
-    C_UX,
-    C_UY,
-    C_X,
-    C_Y,
-    K_A,
-    K_ALPHA,
-    K_B,
+    F_POS,
     K_CAND_TOL,
-    K_DAC_LSB,
-    K_DAC_MIN,
-    K_DWELL,
     K_EST_LOOPS,
     K_LOCKING,
-    K_PROBE_END,
-    K_PROBE_W,
     K_SHIFT_A,
     K_SHIFT_ALPHA,
     K_SHIFT_B,
@@ -87,26 +96,14 @@ from spm_scan.engine.ticks import (
     K_TEST_LOOPS,
     N_CLIMB_PARAMS,
     N_CLIMB_STATE,
-    N_CPARAMS,
-    N_CSTATE,
-    PENDING_CANDIDATE,
-    PENDING_DESIGN,
-    PENDING_ESTIMATED,
-    PENDING_NONE,
-    PENDING_TESTED,
+    N_FOLLOW_STATE,
     PH_CLIMB,
     PH_DONE,
-    PH_DWELL,
     PH_ESTIMATE,
-    PH_PROBE,
     PH_SHIFT,
     PH_TEST,
     climb_tick,
-    controller_params,
-    controller_state,
-    dac_value,
     follow_tick,
-    run_block,
 )
 
 __all__ = [
@@ -140,6 +137,14 @@ class Planner(Protocol):
         ...
 
     def describe(self) -> dict[str, Any]: ...
+
+    def events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The named events since the last call (``probe``, ``design``, ``test``, ``lock``...)."""
+        ...
+
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The run's summary events, taken by the runner when the run ends."""
+        ...
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -233,16 +238,15 @@ class ClimbConfig:
 
 
 def climb_params(config: ClimbConfig) -> np.ndarray:
-    """Parameter vector of the compiled climb (:func:`spm_scan.engine.ticks.climb_step`)."""
-    p = np.zeros(N_CLIMB_PARAMS)
-    p[:N_CPARAMS] = controller_params(config.controller)
-    p[K_DAC_LSB] = config.dac_lsb_nm
-    p[K_DAC_MIN] = config.dac_zero_nm
+    """Parameter vector of the compiled climb (:func:`spm_scan.engine.ticks.climb_tick`)."""
+    p = controller_params(config.controller, N_CLIMB_PARAMS)
+    p[P_DAC_LSB] = config.dac_lsb_nm
+    p[P_DAC_ZERO] = config.dac_zero_nm
     dwell, end = config.probe_ticks()
-    p[K_DWELL] = dwell
-    p[K_PROBE_END] = end
+    p[P_DWELL] = dwell
+    p[P_PROBE_END] = end
     if config.probe is not None:
-        p[K_PROBE_W] = config.probe.turn_rate_rad_s(config.controller.speed_nm_s)
+        p[P_PROBE_W] = config.probe.turn_rate_rad_s(config.controller.speed_nm_s)
     lk = config.lock
     if lk is not None:
         p[K_LOCKING] = 1.0
@@ -255,38 +259,43 @@ def climb_params(config: ClimbConfig) -> np.ndarray:
 
 def climb_state(config: ClimbConfig) -> np.ndarray:
     """Initial state of the compiled climb: at the seed, dwelling (or climbing without a probe)."""
-    s = np.zeros(N_CLIMB_STATE)
     x0, y0 = config.start_nm
-    s[:N_CSTATE] = controller_state(x0, y0, config.heading_rad)
-    s[C_UX], s[C_UY] = x0, y0
-    s[C_X] = dac_value(x0, config.dac_lsb_nm, config.dac_zero_nm)
-    s[C_Y] = dac_value(y0, config.dac_lsb_nm, config.dac_zero_nm)
-    s[C_PHASE] = PH_DWELL if config.probe is not None else PH_CLIMB
+    s = controller_state(
+        x0,
+        y0,
+        config.heading_rad,
+        N_CLIMB_STATE,
+        dac_lsb_nm=config.dac_lsb_nm,
+        dac_zero_nm=config.dac_zero_nm,
+    )
+    s[S_PHASE] = PH_DWELL if config.probe is not None else PH_CLIMB
     s[C_LOOP_H0] = config.heading_rad
     return s
 
 
-class ReactivePlanner:
+class ReactivePlanner(CompiledPlanner):
     """The climb: probe, design, law (11) (or (25), (28)), the statistical lock, the estimate.
 
-    The per-tick work is compiled (:func:`spm_scan.engine.ticks.climb_step`); the planner acts
-    at the ends of blocks where the compiled step asks it to (``C_PENDING``): design the
-    gains once the probe is done; shrink the orbit for the extremum test when the orbit
-    stopped moving; fit and decide after the test loops; estimate after the estimate loops.
+    The per-tick work is compiled (:func:`spm_scan.engine.ticks.climb_tick`); the planner acts
+    at the ends of blocks where the tick asks it to (``S_PENDING``): design the gains once the
+    probe is done; shrink the orbit for the extremum test when the orbit stopped moving; fit
+    and decide after the test loops; estimate after the estimate loops.  Its events:
+    ``probe`` and ``design`` (after the probe), ``test`` (each extremum test), ``lock`` (the
+    estimate complete).
     """
 
+    tick = staticmethod(climb_tick)
+    history: History
+
     def __init__(self, config: ClimbConfig) -> None:
+        super().__init__(climb_state(config), climb_params(config))
         self.config = config
         c = config.controller
-        self.cparams = climb_params(config)
-        self.cstate = climb_state(config)
         self._r0_base = c.orbit_radius_nm
         self._scale = 1.0  # the orbit grows (x2) when a test finds too little curvature
         self.probe_result: ProbeMeasurement | None = None
         self.design: ClimbDesign | None = None
         self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test)
-        self.result: LockResult | None = None
-        self._final = False
         self._big_start = 0
         self._big_centre = (math.nan, math.nan)
         self._big_samples = 0
@@ -326,34 +335,25 @@ class ReactivePlanner:
         """Ticks per block: the probe as one block, then a quarter loop of the orbit (during a
         change of orbit: of the orbit being changed to, which the step takes without the
         planner, so that every engine cuts the same blocks)."""
-        if self.cstate[C_PHASE] <= PH_PROBE:
-            return max(1, int(self.cparams[K_PROBE_END] - self.cstate[C_TICKS]))
+        if self.cstate[S_PHASE] <= PH_PROBE:
+            return max(1, int(self.cparams[P_PROBE_END] - self.cstate[S_TICKS]))
         c = self.config.controller
-        a = self.cparams[K_SHIFT_A] if self.cstate[C_PHASE] == PH_SHIFT else self.cparams[K_A]
+        a = self.cparams[K_SHIFT_A] if self.cstate[S_PHASE] == PH_SHIFT else self.cparams[P_A]
         return self._quarter(2.0 * math.pi / a / c.dt_s)
 
     @property
     def lock(self) -> LockResult | None:
         """The final lock, or the estimate so far once the extremum test has passed, or None."""
-        if self.result is not None:
-            return self.result
+        if self.final_lock is not None:
+            return self.final_lock
         if self._passed is None:
             return None
         return self._estimate(final=False)
 
     @property
-    def locked(self) -> bool:
-        """The estimate is complete (the runner may stop)."""
-        return self._final
-
-    @property
-    def finished(self) -> bool:
-        return False
-
-    @property
     def probing(self) -> bool:
         """Still in the probe (dwell, test loop): the next block is the probe's."""
-        return bool(self.cstate[C_PHASE] <= PH_PROBE)
+        return bool(self.cstate[S_PHASE] <= PH_PROBE)
 
     @property
     def gains_used(self) -> Gains | None:
@@ -374,26 +374,10 @@ class ReactivePlanner:
     @property
     def loop_ticks(self) -> int:
         """Ticks of one loop of the current orbit."""
-        return max(1, round(2.0 * math.pi / self.cparams[K_A] / self.config.controller.dt_s))
+        return max(1, round(2.0 * math.pi / self.cparams[P_A] / self.config.controller.dt_s))
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        rows, error = run_block(stage, climb_tick, self.cstate, self.cparams, n)
-        self.after_block(rows)
-        return rows, rows.shape[0] == n or error is not None, error
-
-    def after_block(self, rows: np.ndarray) -> None:
-        """Book-keeping after a block of ticks: the history, and what the step asked for."""
-        self.history.push(rows)
-        self.after_pushed(rows.shape[0])
-
-    def after_pushed(self, n: int) -> None:
-        """:meth:`after_block` for ``n`` rows already in the history (the batch engine writes
-        them itself and calls this only at the block ends where the step asked for the planner,
-        or where the climb ends)."""
-        code = int(self.cstate[C_PENDING])
-        if code == PENDING_NONE:
-            return
-        self.cstate[C_PENDING] = PENDING_NONE
+    def on_pending(self, code: int) -> None:
+        """What the tick asked for at the end of this block."""
         if code == PENDING_DESIGN:
             self._after_probe()
         elif code == PENDING_CANDIDATE:
@@ -401,13 +385,13 @@ class ReactivePlanner:
         elif code == PENDING_TESTED:
             self._decide()
         elif code == PENDING_ESTIMATED:
-            self.result = self._estimate(final=True)
+            self.final_lock = self._estimate(final=True)
             self._final = True
-            self.cstate[C_PHASE] = PH_DONE
+            self.cstate[S_PHASE] = PH_DONE
 
     # the steps -------------------------------------------------------------------------
     def _rows(self) -> int:
-        return int(self.cstate[C_TICKS])
+        return int(self.cstate[S_TICKS])
 
     def _since(self, start_row: int) -> tuple[np.ndarray, int]:
         """History rows from row index ``start_row`` to now, and the index of the first row
@@ -418,9 +402,9 @@ class ReactivePlanner:
 
     def _new_phase(self, phase: int) -> None:
         cs = self.cstate
-        cs[C_PHASE] = phase
+        cs[S_PHASE] = phase
         cs[C_LOOPS] = 0.0
-        cs[C_LOOP_H0] = cs[C_HEADING]
+        cs[C_LOOP_H0] = cs[S_HEADING]
         cs[C_LOOP_SX] = cs[C_LOOP_SY] = cs[C_LOOP_N] = 0.0
 
     def _orbit(self, k1_rad_s: float, k2_s_nm: float) -> tuple[float, float, float]:
@@ -433,19 +417,19 @@ class ReactivePlanner:
         return a, b, estimator_alpha(tau, c.dt_s)
 
     def _set_orbit(self, k1_rad_s: float, k2_s_nm: float) -> None:
-        self.cparams[K_A], self.cparams[K_B], self.cparams[K_ALPHA] = self._orbit(k1_rad_s, k2_s_nm)
+        self.cparams[P_A], self.cparams[P_B], self.cparams[P_ALPHA] = self._orbit(k1_rad_s, k2_s_nm)
 
     def _shift_orbit(self, k1_rad_s: float, k2_s_nm: float, phase: int) -> None:
         """Change to the concentric orbit of these gains, then enter ``phase``: half a turn at
-        the mean radius first (compiled, :func:`~spm_scan.engine.ticks.climb_step`)."""
+        the mean radius first (compiled, :func:`~spm_scan.engine.ticks.climb_tick`)."""
         cs, cp = self.cstate, self.cparams
         a_new, b_new, alpha_new = self._orbit(k1_rad_s, k2_s_nm)
-        a_old = cp[K_A]
+        a_old = cp[P_A]
         cp[K_SHIFT_A], cp[K_SHIFT_B], cp[K_SHIFT_ALPHA] = a_new, b_new, alpha_new
         cp[K_SHIFT_PHASE] = float(phase)
-        cp[K_A] = 2.0 * a_old * a_new / (a_old + a_new)  # V over the mean radius
-        cs[C_SHIFT_H0] = cs[C_HEADING]
-        cs[C_PHASE] = PH_SHIFT
+        cp[P_A] = 2.0 * a_old * a_new / (a_old + a_new)  # V over the mean radius
+        cs[C_SHIFT_H0] = cs[S_HEADING]
+        cs[S_PHASE] = PH_SHIFT
 
     def _after_probe(self) -> None:
         cfg = self.config
@@ -468,6 +452,8 @@ class ReactivePlanner:
             dac_lsb_nm=cfg.dac_lsb_nm,
             given=None if cfg.design else c.gains,
         )
+        self.emit("probe", self.probe_result.to_dict())
+        self.emit("design", self.design.to_dict())
         if self.design.speed_nm_s != c.speed_nm_s:
             raise ConfigError(
                 f"speed_nm_s: {c.speed_nm_s:.4g} nm/s is too fast for the stage ("
@@ -548,6 +534,7 @@ class ReactivePlanner:
         )
         t = float(rows[-1, H_T])
         self.tests.append((t, test))
+        self.emit("test", test.document(t))
         if not test.passed:
             inconclusive = not math.isfinite(test.z_score) or abs(test.z_score) <= lk.z_crit
             if inconclusive and self._scale < MAX_ORBIT_SCALE:
@@ -634,7 +621,7 @@ class ReactivePlanner:
             t_lock_s=self._t_lock,
             path_to_lock_nm=self._rows_at_lock * c.speed_nm_s * c.dt_s,
             loops=int(max(cs[C_LOOPS] - lk.skip_loops, 0))
-            if final or cs[C_PHASE] >= PH_ESTIMATE
+            if final or cs[S_PHASE] >= PH_ESTIMATE
             else 0,
             orbit_x_nm=float(e1[0]),
             orbit_y_nm=float(e1[1]),
@@ -646,27 +633,6 @@ class ReactivePlanner:
             curvature_z=test.z_score,
             noise_nm=self._noise(),
         )
-
-    def records(self) -> dict[str, dict[str, Any]]:
-        """What the climb measured and decided, for ``/entry/probe``, ``/entry/design`` and
-        ``/entry/lock_tests`` of the scan record."""
-        out: dict[str, dict[str, Any]] = {}
-        if self.probe_result is not None:
-            out["probe"] = self.probe_result.to_dict()
-        if self.design is not None:
-            out["design"] = self.design.to_dict()
-        if self.tests:
-            t = [tt for tt, _ in self.tests]
-            out["lock_tests"] = {
-                "t_s": np.array(t),
-                "passed": np.array([x.passed for _, x in self.tests], dtype=np.uint8),
-                "curvature_per_nm": np.array([x.curvature_per_nm for _, x in self.tests]),
-                "curvature_se_per_nm": np.array([x.curvature_se_per_nm for _, x in self.tests]),
-                "z_score": np.array([x.z_score for _, x in self.tests]),
-                "stationary_offset_nm": np.array([x.stationary_offset_nm for _, x in self.tests]),
-                "samples": np.array([x.samples for _, x in self.tests]),
-            }
-        return out
 
     def describe(self) -> dict[str, Any]:
         cfg = self.config
@@ -697,7 +663,7 @@ MAX_ORBIT_SCALE = 8.0
 """Most ticks one orbit loop may take (the lock detector keeps a loop's samples)."""
 
 
-class PathPlanner:
+class PathPlanner(CompiledPlanner):
     """Follows a set-point path at tip speed V, one set-point per control period (open loop).
 
     Parameters
@@ -712,6 +678,8 @@ class PathPlanner:
         Name recorded with the scan (``raster``, ``serpentine``, ``spiral``).
     """
 
+    tick = staticmethod(follow_tick)
+
     def __init__(
         self,
         vertices_nm: np.ndarray,
@@ -722,51 +690,47 @@ class PathPlanner:
         kind: str = "path",
     ) -> None:
         cc = ControllerConfig(speed_nm_s=speed_nm_s, dt_s=dt_s, estimator_tau_s=estimator_tau_s)
+        points = np.ascontiguousarray(resample_polyline(vertices_nm, speed_nm_s * dt_s), float)
+        p0 = points[0]
+        super().__init__(
+            controller_state(float(p0[0]), float(p0[1]), 0.0, N_FOLLOW_STATE),
+            controller_params(cc),
+        )
         self.kind = kind
-        self.points = resample_polyline(vertices_nm, speed_nm_s * dt_s)
-        self.cparams = controller_params(cc)
-        p0 = self.points[0]
-        self.cstate = controller_state(float(p0[0]), float(p0[1]), 0.0)
-        self.pos = 0  # index of the set-point being executed next
+        self.path = points
         self.vertices = np.asarray(vertices_nm, float)
+
+    @property
+    def points(self) -> np.ndarray:
+        """The set-points, one per control period, shape ``(n_ticks, 2)``, nm."""
+        return self.path
+
+    @property
+    def pos(self) -> int:
+        """Index of the set-point executed next."""
+        return int(self.cstate[F_POS])
 
     @property
     def n_ticks(self) -> int:
         """Ticks the whole path takes."""
-        return int(self.points.shape[0])
+        return int(self.path.shape[0])
 
     @property
     def path_nm(self) -> float:
         """Path as time x tip speed (``ticks * V * dt``), nm -- the runner's measure; corners
         make the set-point chords slightly shorter."""
-        return float(self.n_ticks * self.cparams[3] * self.cparams[4])
+        return float(self.n_ticks * self.cparams[P_SPEED] * self.cparams[P_DT])
 
     @property
     def block_ticks(self) -> int:
         return 4096
 
     @property
-    def lock(self) -> LockResult | None:
-        return None
-
-    @property
-    def locked(self) -> bool:
-        return False
-
-    @property
     def finished(self) -> bool:
         return self.pos >= self.n_ticks
 
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        n = min(n, self.n_ticks - self.pos)
-        nxt = self.points[min(self.pos + 1, self.n_ticks - 1) : self.pos + 1 + n]
-        if nxt.shape[0] < n:  # the last tick holds the final point
-            nxt = np.vstack([nxt, np.repeat(self.points[-1:], n - nxt.shape[0], axis=0)])
-        rows, error = run_block(
-            stage, follow_tick, self.cstate, self.cparams, n, np.ascontiguousarray(nxt)
-        )
-        self.pos += rows.shape[0]
-        return rows, rows.shape[0] == n or error is not None, error
+        return super().advance(stage, min(n, self.n_ticks - self.pos))
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -776,6 +740,6 @@ class PathPlanner:
             else "omitted (> 4096 vertices)",
             "path_nm": self.path_nm,
             "ticks": self.n_ticks,
-            "speed_nm_s": float(self.cparams[3]),
-            "dt_s": float(self.cparams[4]),
+            "speed_nm_s": float(self.cparams[P_SPEED]),
+            "dt_s": float(self.cparams[P_DT]),
         }

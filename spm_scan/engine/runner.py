@@ -1,10 +1,12 @@
 """``run_scan``: the tick loop, the stop rules, and a stage that is always parked.
 
-The runner asks the planner for blocks of ticks, hands every block to the sinks (the HDF5
-writer, an in-memory collector), and stops on the first rule that fires: the path or time
-budget, the tip leaving the sample, or the orbit lock.  Whatever happens -- a stop rule, an
-instrument error, Ctrl-C -- the stage is parked and every sink is closed with an exit status
-(``success``, ``fail`` or ``abort``) and a one-line reason.
+The runner asks the planner for blocks of ticks and hands the sinks (the HDF5 writer, an
+in-memory collector, a progress report) the run's documents (:mod:`spm_scan.engine.events`):
+start, every block of rows, the planner's named events, close.  It stops on the first rule
+that fires (:func:`verdict`, which the batch engine uses too): the tip leaving the sample, an
+open-loop path complete, the orbit lock, or the path or time budget.  Whatever happens -- a
+stop rule, an instrument error, Ctrl-C -- the stage is parked and every sink is closed with
+an exit status (``success``, ``fail`` or ``abort``) and a one-line reason.
 """
 
 from __future__ import annotations
@@ -17,21 +19,25 @@ import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from instruments.stage import Stage
 from spm_scan.base.errors import ConfigError, Terminated, check_positive, raise_terminated
+from spm_scan.base.rows import COL_X_NM, COL_Y_NM
+from spm_scan.engine.events import MemorySink, ProgressSink, Sink
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import Planner
 
 __all__ = [
     "MemorySink",
+    "ProgressSink",
     "ScanResult",
     "Sink",
     "StopRules",
     "run_scan",
+    "verdict",
 ]
 
 log = logging.getLogger(__name__)
@@ -75,41 +81,6 @@ def _sigint_latch() -> Iterator[Callable[[], BaseException | None]]:
     finally:
         for sig in take:
             signal.signal(sig, before[sig])
-
-
-class Sink(Protocol):
-    """Receives the rows of a scan (``engine.ROW`` layout) and its end."""
-
-    def append(self, block: np.ndarray) -> None: ...
-
-    def set_lock(self, lock: dict[str, Any]) -> None: ...
-
-    def close(self, exit_status: str, reason: str = "") -> None: ...
-
-
-class MemorySink:
-    """Keeps every row in memory (figures, tests); use the HDF5 writer for long scans."""
-
-    def __init__(self) -> None:
-        self._blocks: list[np.ndarray] = []
-        self.lock: dict[str, Any] | None = None
-        self.exit_status: str | None = None
-        self.reason = ""
-
-    def append(self, block: np.ndarray) -> None:
-        self._blocks.append(np.array(block, copy=True))
-
-    def set_lock(self, lock: dict[str, Any]) -> None:
-        self.lock = dict(lock)
-
-    def close(self, exit_status: str, reason: str = "") -> None:
-        self.exit_status = exit_status
-        self.reason = reason
-
-    @property
-    def rows(self) -> np.ndarray:
-        """All rows so far, shape ``(n, 8)``."""
-        return np.concatenate(self._blocks) if self._blocks else np.empty((0, 8))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -185,6 +156,52 @@ def _instrument_statistics(stage: Stage) -> dict[str, Any]:
     )
 
 
+def verdict(
+    planner: Planner,
+    rules: StopRules,
+    *,
+    ticks: int,
+    budget: int,
+    on_sample: bool,
+    step_nm: float,
+    dt_s: float,
+    last: np.ndarray | None = None,
+) -> tuple[str, str] | None:
+    """Whether a run stops after a block, and why: ``(stop, reason)`` or None (go on).
+
+    The first rule that fires: the tip left the sample (``last``: the block's last row, for the
+    reason), the open-loop path is complete, the lock is reached (with ``stop_on_lock``), the
+    budget of ``budget`` ticks is spent.  Both runners decide with it.
+    """
+    if not on_sample:
+        where = (
+            f" after ({last[COL_X_NM]:.6g}, {last[COL_Y_NM]:.6g}) nm" if last is not None else ""
+        )
+        return "left-sample", f"the tip left the sample{where}"
+    if planner.finished:
+        return "path-complete", f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
+    lk = planner.lock
+    if rules.stop_on_lock and planner.locked and lk is not None:
+        return "lock", f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
+    if ticks >= budget:
+        return "budget", f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * dt_s:.6g} s"
+    return None
+
+
+def final_documents(planner: Planner, stage: Stage | None) -> list[tuple[str, dict[str, Any]]]:
+    """The events a run ends with: the planner's own (what it has not handed out yet, its
+    summaries), ``lock`` (the record's lock: the final one, or the running estimate) and
+    ``instrument_end`` (the stage's counters, if any)."""
+    out = planner.events() + planner.final_events()
+    lock = planner.lock
+    if lock is not None:
+        out.append(("lock", lock.to_dict()))
+    stats = _instrument_statistics(stage) if stage is not None else {}
+    if stats:
+        out.append(("instrument_end", stats))
+    return out
+
+
 def run_scan(
     planner: Planner,
     stage: Stage,
@@ -206,7 +223,7 @@ def run_scan(
     step_nm : float
         Commanded path per tick (``V dt``), nm.
     sinks : tuple of Sink
-        Receive every row and the end of the scan.
+        Receive the run's documents (:mod:`spm_scan.engine.events`).
 
     Returns
     -------
@@ -218,44 +235,41 @@ def run_scan(
     ticks = 0
     t_s = 0.0
     status, stop, reason = "fail", "error", ""
+
+    def forward(events: list[tuple[str, dict[str, Any]]]) -> None:
+        for name, doc in events:
+            for s in sinks:
+                s.event(name, doc)
+
     latch = _sigint_latch()
     interrupted = latch.__enter__()
     try:
+        start = {"planner": planner.describe(), "step_nm": step_nm, "dt_s": stage.dt_s}
+        for s in sinks:
+            s.start({**start, "budget_ticks": budget})
+        on_sample, last = True, None
         while True:
             if (caught := interrupted()) is not None:
                 raise caught
-            n = min(planner.block_ticks, budget - ticks)
-            if n <= 0:
-                stop, reason = (
-                    "budget",
-                    f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * stage.dt_s:.6g} s",
-                )
-                status = "success"
+            v = verdict(
+                planner, rules, ticks=ticks, budget=budget, on_sample=on_sample,
+                step_nm=step_nm, dt_s=stage.dt_s, last=last,
+            )  # fmt: skip
+            if v is not None:
+                (stop, reason), status = v, "success"
                 break
-            rows, on_sample, error = planner.advance(stage, n)
+            rows, on_sample, error = planner.advance(
+                stage, min(planner.block_ticks, budget - ticks)
+            )
+            last = rows[-1] if rows.shape[0] else None
             if rows.shape[0]:
                 for s in sinks:
                     s.append(rows)
                 ticks += rows.shape[0]
                 t_s = float(rows[-1, 0])
+            forward(planner.events())
             if error is not None:
                 raise error
-            if not on_sample:
-                last = rows[-1] if rows.shape[0] else None
-                where = f" after ({last[1]:.6g}, {last[2]:.6g}) nm" if last is not None else ""
-                stop, reason, status = "left-sample", f"the tip left the sample{where}", "success"
-                break
-            if planner.finished:
-                stop, status = "path-complete", "success"
-                reason = f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
-                break
-            lk = planner.lock
-            if planner.locked and rules.stop_on_lock and lk is not None:
-                stop, status = "lock", "success"
-                reason = (
-                    f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
-                )
-                break
     except Terminated:
         status, stop, reason = "abort", "interrupted", "terminated (SIGTERM)"
         raise
@@ -272,18 +286,8 @@ def run_scan(
             stage.park()
         except Exception as exc:  # parking must not mask the scan's own outcome
             log.warning("parking the stage failed: %s", exc)
-        lock = planner.lock
-        end_stats = _instrument_statistics(stage)
-        records = getattr(planner, "records", None)
-        groups = records() if records is not None else {}
-        if end_stats:
-            groups["instrument_end"] = end_stats
+        forward(final_documents(planner, stage))
         for s in sinks:
-            if lock is not None:
-                s.set_lock(lock.to_dict())
-            if hasattr(s, "set_extra"):
-                for name, items in groups.items():
-                    s.set_extra(name, items)
             s.close(status, reason)
     if planner.lock is not None and stop != "lock":
         reason += f"; locked on ({planner.lock.x_nm:.6g}, {planner.lock.y_nm:.6g}) nm"

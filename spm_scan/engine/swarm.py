@@ -1,22 +1,27 @@
-"""Many climbs at once on one surface: the batch engine behind sweeps and comparisons.
+"""Many runs at once on one surface: the batch engine behind comparisons and sweeps.
 
-:func:`run_climbs` advances independent climbs (different seeds, headings, gains, noise)
-through one compiled call: the stages' batch (``probe_batch``,
-:class:`instruments.direct.ProbeBatch`) runs the plant, and this module's probe tick
-(:func:`climb_probe_tick`) the very same per-tick math as a single climb
-(:func:`spm_scan.engine.ticks.climb_step`).  The controllers' states are persistent arrays
-(the planners hold views of their rows), and the tick writes each climb's rows straight into
-its lock history.  A climb comes back to Python only at the end of a block (cut as
-:func:`spm_scan.engine.runner.run_scan` cuts them) where its step asked for the planner (the
-probe done, a lock candidate, the test or estimate loops done) or its budget is spent, so a
-climb gives the same rows, lock and stop here as through :func:`spm_scan.engine.runner.run_scan`
-on a :class:`~instruments.direct.DirectStage` with the same seed (tested bit for bit).
+:func:`run_climbs` advances independent runs of any compiled planners
+(:class:`~spm_scan.engine.kernel.CompiledPlanner`: climbs, atom trackers, open-loop paths,
+contours; different seeds, headings, gains, noise) through one compiled call per kind of
+tick: the stages' batch (:class:`~instruments.stage.ProbeBatching`,
+:class:`instruments.direct.ProbeBatch`) runs the plant and each planner's own compiled tick,
+the very one :func:`spm_scan.engine.runner.run_scan` runs.  The planners' states are
+persistent arrays (the planners hold views of their rows), and the ticks write their rows
+straight into the planners' lock histories.  A run comes back to Python only at the end of a
+block (cut as ``run_scan`` cuts them) where its tick asked for the planner, where the
+planner reads every block (``reads_rows``) or where its budget is spent; the stop is decided
+by :func:`spm_scan.engine.runner.verdict`, as in ``run_scan``.  So a run gives the same rows,
+events, lock and stop here as through ``run_scan`` on a
+:class:`~instruments.direct.DirectStage` with the same seed (tested bit for bit).
 
-Memory is bounded by the batch: each climb's bounded lock history and a page of noise draws
-(``noise_page`` rows of 3 floats); rows are not kept unless the caller asks
-(``capture=True``: every row of every climb, in ``ROW`` layout, the caller's memory).  Each
-stage's noise stream is drawn a page ahead, so after the call it may have handed out up to a
-page more than was used (a stage is finished with its climb).
+Each run may have its own sinks (``sinks=``): they receive the same documents as from
+``run_scan`` (start, the rows when captured, the planner's events, close).
+
+Memory is bounded by the batch: each planner's bounded lock history and a page of noise
+draws (``noise_page`` rows of 3 floats); rows are not kept unless the caller asks
+(``capture=True``: every row of every run, in ``ROW`` layout, the caller's memory) or the
+planner reads them.  Each stage's noise stream is drawn a page ahead, so after the call it may
+have handed out up to a page more than was used (a stage is finished with its run).
 """
 
 from __future__ import annotations
@@ -26,85 +31,41 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
-from numba.typed import List
 
-from instruments.stage import EVENT_LEFT_SAMPLE, EVENT_NOISE_USED, EVENT_SKIP
-from spm_scan.base.compiled import NO_REFCOUNTS
-from spm_scan.base.rows import ROW
-from spm_scan.engine.lock import LockResult, history_push
-from spm_scan.engine.planners import ReactivePlanner
-from spm_scan.engine.runner import StopRules
-from spm_scan.engine.ticks import C_PENDING, climb_step
+from instruments.stage import EVENT_LEFT_SAMPLE, EVENT_NOISE_USED, EVENT_SKIP, ProbeBatching
+from spm_scan.base.rows import COL_X_NM, COL_Y_NM, ROW
+from spm_scan.engine.events import Sink
+from spm_scan.engine.kernel import (
+    B_BLOCK,
+    B_BUDGET,
+    B_EVERY,
+    B_PATH_LEN,
+    B_PATH_OFF,
+    B_RING_CAP,
+    B_RING_OFF,
+    B_TICKS,
+    N_COUNTERS,
+    NO_PATH,
+    NO_RING,
+    P_DT,
+    P_SPEED,
+    CompiledPlanner,
+    feed,
+)
+from spm_scan.engine.lock import History, LockResult
+from spm_scan.engine.runner import StopRules, final_documents, verdict
 
 __all__ = [
     "ClimbOutcome",
-    "climb_probe_tick",
     "run_climbs",
-    "select_probe",
 ]
-
-#: a probe tick's event: a block ended that needs the planner (its step asked, or the budget)
-EV_BLOCK_END = 2
-
-# counters of each probe of the batch engine (int64 columns)
-B_TICKS = 0  # ticks recorded so far
-B_BUDGET = 1  # tick budget
-B_BLOCK = 2  # ticks per block (the planner's block_ticks)
-B_IN_BLOCK = 3  # ticks into the current block
-B_CAPTURED = 4  # rows written to the capture buffer since the caller last emptied it
-N_COUNTERS = 5
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def climb_probe_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: Any,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-) -> int:
-    """One probe's tick in the batch engine: :func:`~spm_scan.engine.ticks.climb_step`, the row
-    into the lock history (and the capture buffer), and the block accounting.
-
-    ``aux`` is the probe's share (:func:`select_probe`).  At the end of each block (the
-    planner's ``block_ticks``, as :func:`spm_scan.engine.runner.run_scan` cuts them) the probe is
-    handed back (:data:`EV_BLOCK_END`) only if its step asked for the planner
-    (``C_PENDING``) or the budget is spent.
-    """
-    c, ring, meta, lastp, capp, row = aux
-    climb_step(cs, cp, t_s, x_nm, y_nm, z_nm, row)
-    history_push(ring, meta, row)
-    if capp.shape[0] > 0:
-        k = c[B_CAPTURED]
-        for j in range(row.shape[0]):
-            capp[k, j] = row[j]
-        c[B_CAPTURED] = k + 1
-    lastp[0] = x_nm
-    lastp[1] = y_nm
-    c[B_TICKS] += 1
-    c[B_IN_BLOCK] += 1
-    if c[B_IN_BLOCK] >= c[B_BLOCK] or c[B_TICKS] >= c[B_BUDGET]:  # a block ends
-        c[B_IN_BLOCK] = 0
-        if c[B_TICKS] >= c[B_BUDGET] or cs[C_PENDING] != 0.0:
-            return EV_BLOCK_END
-    return 0
-
-
-@njit(cache=True)
-def select_probe(aux: Any, p: int) -> Any:
-    """Probe ``p``'s share of the batch arrays, as :func:`climb_probe_tick` takes it."""
-    counters, rings, metas, last, cap, rows = aux
-    return (counters[p], rings[p], metas[p], last[p], cap[p], rows[p])
 
 
 @dataclass(frozen=True, kw_only=True)
 class ClimbOutcome:
-    """How one climb of a batch ended (as :class:`spm_scan.engine.runner.ScanResult`, without files).
+    """How one run of a batch ended (as :class:`spm_scan.engine.runner.ScanResult`, without files).
 
-    ``rows``: every recorded row (``engine.ROW`` layout, ``(samples, 8)``) when the climb ran
+    ``rows``: every recorded row (``engine.ROW`` layout, ``(samples, 8)``) when the batch ran
     with ``capture=True``, else None (not part of equality).
     """
 
@@ -115,6 +76,7 @@ class ClimbOutcome:
     last_x_nm: float
     last_y_nm: float
     rows: np.ndarray | None = field(default=None, compare=False, repr=False)
+    reason: str = field(default="", compare=False)
 
     @property
     def time_s(self) -> float:
@@ -125,20 +87,60 @@ class ClimbOutcome:
 
 
 def _joined(blocks: list[np.ndarray]) -> np.ndarray:
-    """One climb's captured blocks as one ``(samples, len(ROW))`` array."""
+    """One run's captured blocks as one ``(samples, len(ROW))`` array."""
     return np.concatenate(blocks) if blocks else np.empty((0, len(ROW)))
 
 
-def _sync(c: np.ndarray, planner: ReactivePlanner) -> None:
-    """Copy the planner's block length into a probe's counters."""
-    c[B_BLOCK] = planner.block_ticks
+class _Rings:
+    """The planners' lock histories as one pool (the feed's ring pool): each history's ring is a
+    view of its rows of the pool and its meta a row of ``meta``.  A planner that replaced its
+    history (a grown orbit) is picked up by :meth:`sync`."""
+
+    def __init__(self, planners: Sequence[CompiledPlanner], counters: np.ndarray) -> None:
+        self.planners = planners
+        self.counters = counters
+        self.meta = np.zeros((len(planners), 2), dtype=np.int64)
+        self.pool = NO_RING
+        self.held: list[History | None] = [None] * len(planners)
+        self._build()
+
+    def _build(self) -> None:
+        hs = [p.history for p in self.planners]
+        caps = [h.capacity if h is not None else 0 for h in hs]
+        offs = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(np.int64)
+        pool = np.empty((int(sum(caps)), NO_RING.shape[1]))
+        for i, h in enumerate(hs):
+            self.counters[i, B_RING_OFF], self.counters[i, B_RING_CAP] = offs[i], caps[i]
+            if h is None:
+                continue
+            o = int(offs[i])
+            pool[o : o + caps[i]] = h.ring
+            self.meta[i] = h.meta
+            h.ring, h.meta = pool[o : o + caps[i]], self.meta[i]
+        self.pool, self.held = pool, hs
+
+    def sync(self) -> None:
+        """Take in the histories the planners replaced since the last call."""
+        if any(p.history is not h for p, h in zip(self.planners, self.held, strict=True)):
+            self._build()
+
+
+def _paths(planners: Sequence[CompiledPlanner], counters: np.ndarray) -> np.ndarray:
+    """The planners' open-loop paths as one pool (the feed's path pool)."""
+    lens = [p.path.shape[0] for p in planners]
+    counters[:, B_PATH_LEN] = lens
+    counters[:, B_PATH_OFF] = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    return (
+        np.ascontiguousarray(np.concatenate([p.path for p in planners])) if sum(lens) else NO_PATH
+    )
 
 
 def run_climbs(
-    planners: list[ReactivePlanner],
+    planners: Sequence[CompiledPlanner],
     stages: Sequence[Any],
     rules: StopRules | Sequence[StopRules],
     *,
+    sinks: Sequence[Sequence[Sink]] | None = None,
     threads: int | None = None,
     noise_page: int = 2048,
     capture: bool = False,
@@ -147,25 +149,30 @@ def run_climbs(
 
     Parameters
     ----------
-    planners, stages : list
-        One fresh :class:`ReactivePlanner` per stage; the stages run many probes in one compiled
-        call (``probe_batch``: :class:`instruments.direct.DirectStage` on one Surface).
+    planners, stages : sequence
+        One fresh compiled planner (:class:`~spm_scan.engine.kernel.CompiledPlanner`: a climb,
+        atom tracker, path, contour) per stage; the stages run many probes in one compiled
+        call (:class:`~instruments.stage.ProbeBatching`: :class:`instruments.direct.DirectStage`
+        on one Surface).  Planners of different kinds run one kind after the other.
     rules : StopRules or sequence of StopRules
-        Budgets and lock rule: one shared by every climb, or one per climb.
+        Budgets and lock rule: one shared by every run, or one per run.
+    sinks : sequence of sequences of Sink, optional
+        Each run's sinks (the documents ``run_scan`` hands its sinks; rows only with
+        ``capture``).
     threads : int, optional
-        Spread the climbs over this many numba threads (``prange``); default one thread
+        Spread the runs over this many numba threads (``prange``); default one thread
         (the serial loop).  Results do not depend on it.
     noise_page : int
-        Noise rows drawn ahead per climb (memory: ``24 * noise_page`` bytes per climb, and
+        Noise rows drawn ahead per run (memory: ``24 * noise_page`` bytes per run, and
         ``64 * noise_page`` more with ``capture``).
     capture : bool
-        Keep every row of every climb (:attr:`ClimbOutcome.rows`, the rows ``run_scan`` would
-        hand its sinks).  Off, the engine copies no row.
+        Keep every row of every run (:attr:`ClimbOutcome.rows`, the rows ``run_scan`` would
+        hand its sinks).  Off, the engine copies no row (but for planners that read them).
     """
-    if len(planners) != len(stages) or not planners:
+    m = len(planners)
+    if len(stages) != m or not planners:
         raise ValueError("run_climbs: one stage per planner, at least one")
-    make_batch = getattr(stages[0], "probe_batch", None)
-    if make_batch is None:
+    if not all(isinstance(s, ProbeBatching) for s in stages):
         raise ValueError(
             "run_climbs: the stages must run many probes in one compiled call (probe_batch: "
             "DirectStage); use run_scan for any other stage"
@@ -174,75 +181,157 @@ def run_climbs(
         raise ValueError(f"run_climbs: threads: expected an integer >= 1, got {threads!r}")
     if noise_page < 1:
         raise ValueError(f"run_climbs: noise_page: expected an integer >= 1, got {noise_page!r}")
-    m = len(planners)
-    per_climb = [rules] * m if isinstance(rules, StopRules) else list(rules)
-    if len(per_climb) != m:
+    per_run = [rules] * m if isinstance(rules, StopRules) else list(rules)
+    if len(per_run) != m:
         raise ValueError(
-            f"run_climbs: rules: expected one StopRules or {m} (one per climb), got {len(per_climb)}"
+            f"run_climbs: rules: expected one StopRules or {m} (one per climb), got {len(per_run)}"
         )
-    batch = make_batch(stages, noise_page)
-    steps = np.array([p.config.controller.speed_nm_s * p.config.controller.dt_s for p in planners])
+    per_sinks = [()] * m if sinks is None else [tuple(s) for s in sinks]
+    if len(per_sinks) != m:
+        raise ValueError(f"run_climbs: sinks: expected one sequence of sinks per run ({m})")
+    out: list[ClimbOutcome | None] = [None] * m
+    kinds: dict[Any, list[int]] = {}
+    for i, p in enumerate(planners):
+        kinds.setdefault(type(p).tick, []).append(i)
+    for idx in kinds.values():
+        got = _run_kind(
+            [planners[i] for i in idx],
+            [stages[i] for i in idx],
+            [per_run[i] for i in idx],
+            [per_sinks[i] for i in idx],
+            threads=threads,
+            noise_page=noise_page,
+            capture=capture,
+        )
+        for i, o in zip(idx, got, strict=True):
+            out[i] = o
+    return [o for o in out if o is not None]
+
+
+def _run_kind(
+    planners: list[CompiledPlanner],
+    stages: list[Any],
+    rules: list[StopRules],
+    sinks: list[tuple[Sink, ...]],
+    *,
+    threads: int | None,
+    noise_page: int,
+    capture: bool,
+) -> list[ClimbOutcome]:
+    """:func:`run_climbs` for planners of one kind of tick."""
+    m = len(planners)
+    tick = type(planners[0]).tick
+    batch = stages[0].probe_batch(stages, noise_page)
+    steps = np.array([p.cparams[P_SPEED] * p.cparams[P_DT] for p in planners])
     # persistent controller arrays; the planners hold views of their rows from here on
     cs = np.stack([p.cstate for p in planners])
     cp = np.stack([p.cparams for p in planners])
-    for i in range(m):
-        planners[i].cstate, planners[i].cparams = cs[i], cp[i]
+    for i, p in enumerate(planners):
+        p.cstate, p.cparams = cs[i], cp[i]
     counters = np.zeros((m, N_COUNTERS), dtype=np.int64)
-    last = np.zeros((m, 2))
+    rings = _Rings(planners, counters)
+    paths = _paths(planners, counters)
+    reads = np.array([p.reads_rows for p in planners])
+    keep = capture or bool(reads.any())
+    page = np.zeros((m, noise_page if keep else 1, len(ROW)))  # the rows since a refill
     ev = np.zeros(m, dtype=np.int64)
-    cap = np.zeros((m, noise_page if capture else 0, len(ROW)))  # rows between two calls
-    rows = np.zeros((m, len(ROW)))
-    blocks: list[list[np.ndarray]] = [[] for _ in range(m)]
-    rings, metas = List(), List()
-    stop = [""] * m
-    for i, pl in enumerate(planners):
+    blocks: list[list[np.ndarray]] = [[] for _ in range(m)]  # captured rows
+    unread: list[list[np.ndarray]] = [[] for _ in range(m)]  # rows the planner has not read
+    drained = np.zeros(m, dtype=np.int64)  # rows of the page handed out so far
+    last: list[np.ndarray | None] = [None] * m  # each run's latest row
+    stop, reason = [""] * m, [""] * m
+    dt = float(batch.dt_s)
+
+    def finish_run(i: int, kind: str, why: str, status: str = "success") -> None:
+        ev[i], stop[i], reason[i] = EVENT_SKIP, kind, why
+        docs = final_documents(planners[i], stages[i])
+        for s in sinks[i]:
+            for name, doc in docs:
+                s.event(name, doc)
+            s.close(status, why)
+
+    for i, p in enumerate(planners):
         c = counters[i]
-        c[B_BUDGET] = per_climb[i].max_ticks(steps[i], stages[i].dt_s)
-        _sync(c, pl)
-        rings.append(pl.history.ring)
-        metas.append(pl.history.meta)
+        c[B_BUDGET] = rules[i].max_ticks(steps[i], dt)
+        c[B_BLOCK] = p.block_ticks
+        c[B_EVERY] = int(p.reads_rows)
+        start = {"planner": p.describe(), "step_nm": float(steps[i]), "dt_s": dt}
+        for s in sinks[i]:
+            s.start({**start, "budget_ticks": int(c[B_BUDGET])})
         ev[i] = EVENT_NOISE_USED  # its first page is drawn before the first call
-        if c[B_BUDGET] <= 0:
-            ev[i], stop[i] = EVENT_SKIP, "budget"
-    synced = np.zeros(m, dtype=np.int64)  # ticks handed to each planner so far
-    aux = (counters, rings, metas, last, cap, rows)
+    for i in range(m):
+        v = verdict(
+            planners[i], rules[i], ticks=0, budget=int(counters[i, B_BUDGET]), on_sample=True,
+            step_nm=float(steps[i]), dt_s=dt,
+        )  # fmt: skip
+        if v is not None:
+            finish_run(i, *v)
+    fd = feed(counters, rings.pool, rings.meta, paths)
     try:
         while (ev != EVENT_SKIP).any():
             for i in np.flatnonzero(ev == EVENT_NOISE_USED).tolist():  # refill used-up pages
                 c = counters[i]
                 batch.refill(i, int(min(noise_page, c[B_BUDGET] - c[B_TICKS])))
+                drained[i] = 0
                 ev[i] = 0
-            batch.run(climb_probe_tick, select_probe, cs, cp, aux, ev, threads=threads)
-            if capture:  # at most one page of rows since the last call: one per noise row
-                for i in np.flatnonzero(counters[:, B_CAPTURED]).tolist():
-                    blocks[i].append(cap[i, : counters[i, B_CAPTURED]].copy())
-                    counters[i, B_CAPTURED] = 0
-            for i in np.flatnonzero((ev == EV_BLOCK_END) | (ev == EVENT_LEFT_SAMPLE)).tolist():
+            batch.run(tick, cs, cp, fd, page, ev, threads=threads)
+            for i in np.flatnonzero((ev != 0) & (ev != EVENT_SKIP)).tolist():
+                got = batch.rows_done(i) - int(ev[i] == EVENT_LEFT_SAMPLE)
+                if got > drained[i]:
+                    last[i] = page[i, min(got, page.shape[1]) - 1].copy()
+                    if keep:
+                        rows = page[i, drained[i] : got].copy()
+                        if capture:
+                            blocks[i].append(rows)
+                            for s in sinks[i]:
+                                s.append(rows)
+                        if reads[i]:
+                            unread[i].append(rows)
+                    drained[i] = got
+                if ev[i] == EVENT_NOISE_USED:
+                    continue
                 pl, c = planners[i], counters[i]
-                pl.after_pushed(int(c[B_TICKS] - synced[i]))
-                synced[i] = c[B_TICKS]
-                if ev[i] == EVENT_LEFT_SAMPLE:
-                    ev[i], stop[i] = EVENT_SKIP, "left-sample"
-                elif pl.locked and per_climb[i].stop_on_lock:
-                    ev[i], stop[i] = EVENT_SKIP, "lock"
-                elif c[B_TICKS] >= c[B_BUDGET]:
-                    ev[i], stop[i] = EVENT_SKIP, "budget"
-                else:
-                    ev[i] = 0
-                    _sync(c, pl)
-                    rings[i], metas[i] = pl.history.ring, pl.history.meta  # it may have grown
+                pl.after_block(_joined(unread[i]) if reads[i] else _joined([]))
+                unread[i] = []
+                for name, doc in pl.events():
+                    for s in sinks[i]:
+                        s.event(name, doc)
+                v = verdict(
+                    pl, rules[i], ticks=int(c[B_TICKS]), budget=int(c[B_BUDGET]),
+                    on_sample=ev[i] != EVENT_LEFT_SAMPLE, step_nm=float(steps[i]), dt_s=dt,
+                    last=last[i] if ev[i] == EVENT_LEFT_SAMPLE else None,
+                )  # fmt: skip
+                if v is not None:
+                    finish_run(i, *v)
+                    continue
+                ev[i] = 0
+                c[B_BLOCK] = pl.block_ticks
+                pool = rings.pool
+                rings.sync()  # the planner may have grown its history
+                if rings.pool is not pool:
+                    fd = feed(counters, rings.pool, rings.meta, paths)
+    except BaseException as exc:
+        for i in np.flatnonzero(ev != EVENT_SKIP).tolist():
+            aborted = isinstance(exc, KeyboardInterrupt)
+            why = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            finish_run(
+                i, "interrupted" if aborted else "error", why, "abort" if aborted else "fail"
+            )
+        raise
     finally:
         batch.finish()
     ticks = counters[:, B_TICKS]
+    ends = [(float(r[COL_X_NM]), float(r[COL_Y_NM])) if r is not None else (0.0, 0.0) for r in last]
     return [
         ClimbOutcome(
             samples=int(ticks[i]),
             path_nm=float(ticks[i] * steps[i]),
             stop=stop[i],
             lock=planners[i].lock,
-            last_x_nm=float(last[i, 0]),
-            last_y_nm=float(last[i, 1]),
+            last_x_nm=ends[i][0],
+            last_y_nm=ends[i][1],
             rows=_joined(blocks[i]) if capture else None,
+            reason=reason[i],
         )
         for i in range(m)
     ]

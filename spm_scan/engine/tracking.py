@@ -319,7 +319,7 @@ class TrackingPlanner:
         self.loop_period_s = cc.loop_period_s
         self.loops: list[tuple[float, float, float, float, bool, bool]] = []
         self.estimates: list[tuple[float, ...]] = []
-        self.events: list[tuple[float, str]] = []  # (t_s, "acquired" | "lost")
+        self.track_events: list[tuple[float, str]] = []  # (t_s, "acquired" | "lost")
         self.jumps_nm: list[float] = []  # per re-acquisition: distance from the lost track
         self._acquired = False
         self._run = 0  # good (or, once acquired, bad) loops in a row
@@ -382,9 +382,12 @@ class TrackingPlanner:
             self.observe(rows)
         return rows, on_sample, error
 
-    def records(self) -> dict[str, dict[str, Any]]:
-        """The probe and the design, when there was one (``/entry/probe``, ``/entry/design``)."""
-        return self.inner.records()
+    def events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The climb's events: the probe and the design, when there was one."""
+        return self.inner.events()
+
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        return []
 
     def describe(self) -> dict[str, Any]:
         c = self.config
@@ -475,7 +478,7 @@ class TrackingPlanner:
                     self._path_at_acquired = self._ticks * c.speed_nm_s * c.dt_s
                 elif self._frozen_idx:
                     self._note_reacquisition(t, x, y)
-                self.events.append((t, "acquired"))
+                self.track_events.append((t, "acquired"))
                 log.info("track: acquired at t = %.4g s, (%.6g, %.6g) nm", t, x, y)
                 self.loops[-1] = (t, x, y, r, good, True)
         else:
@@ -518,7 +521,7 @@ class TrackingPlanner:
     def _lose(self, t_s: float, why: str) -> None:
         self._acquired = False
         self._run = 0
-        self.events.append((t_s, "lost"))
+        self.track_events.append((t_s, "lost"))
         log.warning("track: lock lost at t = %.4g s: %s", t_s, why)
         self._frozen_idx = self._good_idx  # the estimates keep the loops before the loss
         self._good_idx = []
@@ -553,7 +556,7 @@ class TrackingPlanner:
     @property
     def lost(self) -> bool:
         """True if the lock was lost at least once after an acquisition."""
-        return any(kind == "lost" for _, kind in self.events)
+        return any(kind == "lost" for _, kind in self.track_events)
 
     def summary(self) -> dict[str, Any]:
         """Scalars of the track: acquisition, loss, drift estimates with standard errors."""
@@ -561,7 +564,7 @@ class TrackingPlanner:
         tot = self.overall_estimate()
         est = np.asarray(self.estimates).reshape(-1, len(ESTIMATE_COLUMNS))
         w, w_se = fit_turn_rate(est[:, 0], est[:, 1], est[:, 2], est[:, 3], est[:, 4])
-        t_lost = [t for t, k in self.events if k == "lost"]
+        t_lost = [t for t, k in self.track_events if k == "lost"]
         return {
             "acquired": self._t_acquired is not None,
             "locked_at_end": self._acquired,
@@ -594,7 +597,7 @@ class TrackingPlanner:
         est = np.asarray(self.estimates, dtype=float).reshape(-1, len(ESTIMATE_COLUMNS))
         out: dict[str, Any] = {k: loops[:, i] for i, k in enumerate(LOOP_COLUMNS)}
         out |= {k: est[:, i] for i, k in enumerate(ESTIMATE_COLUMNS)}
-        ev = self.events
+        ev = self.track_events
         out["event_t_s"] = np.asarray([t for t, _ in ev], dtype=float)
         out["event"] = json.dumps([k for _, k in ev])
         out |= {

@@ -6,7 +6,7 @@ start, create the record, run the planner, close both however the run ends).
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -15,6 +15,7 @@ import numpy as np
 
 from instruments.factory import StageConfig, open_stage
 from instruments.sim import PlantConfig
+from instruments.stage import Settles
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.serial import jsonable
 from spm_scan.engine.planners import Planner
@@ -77,14 +78,14 @@ class GroupAtCloseSink:
         self.group = group
         self.items = items
 
+    def start(self, document: Mapping[str, Any]) -> None:
+        self.writer.start(document)
+
     def append(self, block: np.ndarray) -> None:
         self.writer.append(block)
 
-    def set_lock(self, lock: dict[str, Any]) -> None:
-        self.writer.set_lock(lock)
-
-    def set_extra(self, group: str, items: dict[str, Any]) -> None:
-        self.writer.set_extra(group, items)
+    def event(self, name: str, document: Mapping[str, Any]) -> None:
+        self.writer.event(name, document)
 
     def close(self, exit_status: str, reason: str = "") -> None:
         try:
@@ -123,12 +124,11 @@ def record_run(
         else {"source": "carried by the external stage node"}
     )
     with open_stage(stage_cfg, surface=surface, dt_s=dt_s, seed=seed, start_nm=start_nm) as stage:
-        settle = getattr(stage, "settle", None)
-        if settle is not None and not stage_cfg.embedded:
+        if isinstance(stage, Settles) and not stage_cfg.embedded:
             # an external node is where its last run left it: to the start, at rest there,
             # before the first recorded row (instruments.stage); 5 sigma of the sensor noise
             tol = max(step_nm, 5.0 * stage_cfg.plant.sensor_noise_nm)
-            settle(*start_nm, tolerance_nm=tol)
+            stage.settle(*start_nm, tolerance_nm=tol)
         instrument = {
             **stage.describe(),
             "transport": {"direct": "in-process", "can": stage_cfg.interface}.get(

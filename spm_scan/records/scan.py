@@ -102,6 +102,7 @@ import numpy as np
 
 from spm_scan.base.errors import ConfigError, RecordingError, check_positive
 from spm_scan.base.rows import LONG_NAMES, ROW, UNITS
+from spm_scan.engine.events import EventGroups
 from spm_scan.records.atomic import ClosesOnExit, _publish
 from spm_scan.records.nexus import (
     CHUNK_ROWS,
@@ -256,6 +257,7 @@ class ScanWriter(ClosesOnExit):
         self._n_committed = 0
         self._lock: dict[str, float] | None = None
         self._extras: dict[str, tuple[str, dict[str, Any]]] = {}
+        self._groups = EventGroups()
         self._closed = False
         self._write_failed = False
         self._lock_fd: int | None = None
@@ -558,6 +560,22 @@ class ScanWriter(ClosesOnExit):
         _check_items(items, group)
         previous = self._extras.get(group, (nx_class, {}))[1]
         self._extras[group] = (nx_class, {**previous, **items})
+
+    # -- a run's documents (the Sink of spm_scan.engine.events) ---------------------------
+
+    def start(self, document: Mapping[str, Any]) -> None:
+        """A run starts (its metadata was given when the record was created)."""
+        self._check_open("start a run")
+
+    def event(self, name: str, document: Mapping[str, Any]) -> None:
+        """A named event of the run: ``lock`` is ``/entry/lock``, ``test`` a row of
+        ``/entry/lock_tests``, any other name the group ``/entry/<name>`` (written by
+        :meth:`close`; a later event of that name adds to it)."""
+        group = self._groups.add(name, document)
+        if group is None:
+            self.set_lock(document)
+        else:
+            self.set_extra(group, self._groups.groups[group])
 
     def close(self, exit_status: str, reason: str = "") -> None:
         """Finish the record: flush, then write end time, reason, lock, extras, exit status.

@@ -8,9 +8,10 @@ import numpy as np
 
 from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
+from instruments.stage import EVENT_LEFT_SAMPLE
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, climb_params, climb_state
-from spm_scan.engine.ticks import climb_tick, run_block
+from spm_scan.engine.kernel import EVENT_BLOCK_END, run_block
+from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
 from spm_scan.sample.surface import RadialSurface
 
 
@@ -50,9 +51,9 @@ def test_compiled_and_per_tick_paths_are_bit_identical():
     for generic in (False, True):
         stage = DirectStage(surf, dt_s=cc.dt_s, config=plant, seed=7, start_nm=(60.0, -40.0))
         cfg = ClimbConfig(start_nm=(60.0, -40.0), heading_rad=0.3, controller=cc)
-        cs, cp = climb_state(cfg), climb_params(cfg)
-        out, err = run_block(PerTick(stage) if generic else stage, climb_tick, cs, cp, n)
-        assert err is None
+        planner = ReactivePlanner(cfg)
+        out, event, err = run_block(PerTick(stage) if generic else stage, planner, n)
+        assert err is None and event == EVENT_BLOCK_END  # the block's n ticks are done
         assert out.shape[0] == n
         assert stage.tick == n
         rows.append(out)
@@ -63,8 +64,7 @@ def test_climb_rises_and_heading_follows_law():
     surf, cc, plant = _setup(noise=0.0)
     stage = DirectStage(surf, dt_s=cc.dt_s, config=plant, seed=0)
     cfg = ClimbConfig(start_nm=(80.0, 0.0), heading_rad=1.0, controller=cc, lock=None)
-    cs, cp = climb_state(cfg), climb_params(cfg)
-    out, _ = run_block(stage, climb_tick, cs, cp, 3000)
+    out, _, _ = run_block(stage, ReactivePlanner(cfg), 3000)
     # the height rises from the seed (ascend)
     assert out[-1, 5] > out[0, 5] + 20.0
     # heading increments are omega*dt with omega = K1 (1 - K2 dS/dt) of the recorded estimate
@@ -83,8 +83,9 @@ def test_leaving_the_sample_stops_the_block():
     )
     stage = DirectStage(surf, dt_s=cc.dt_s, seed=0)
     cfg = ClimbConfig(start_nm=(0.0, 0.0), controller=cc, lock=None)
-    out, _ = run_block(stage, climb_tick, climb_state(cfg), climb_params(cfg), 100)
+    out, event, _ = run_block(stage, ReactivePlanner(cfg), 100)
     done = out.shape[0]
+    assert event == EVENT_LEFT_SAMPLE
     # 1 nm per tick straight along +x: x = 0..10 nm is on the sample, x = 11 nm is not
     assert done == 11
     assert math.isclose(out[done - 1, 1], 10.0, rel_tol=1e-6)
@@ -100,13 +101,8 @@ def test_leaving_the_sample_is_the_same_on_both_paths():
     for generic in (False, True):
         stage = DirectStage(surf, dt_s=cc.dt_s, seed=0)
         cfg = ClimbConfig(start_nm=(0.0, 0.0), controller=cc, lock=None)
-        out, _ = run_block(
-            PerTick(stage) if generic else stage,
-            climb_tick,
-            climb_state(cfg),
-            climb_params(cfg),
-            100,
-        )
+        out, event, _ = run_block(PerTick(stage) if generic else stage, ReactivePlanner(cfg), 100)
+        assert event == EVENT_LEFT_SAMPLE
         got.append((out, stage.tick))
     np.testing.assert_array_equal(got[0][0], got[1][0])
     assert got[0][1] == got[1][1] == 12
