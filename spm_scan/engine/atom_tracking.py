@@ -63,24 +63,95 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
 
-from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
-from spm_scan.base.rows import (
-    COL_DSDT_NM_S,
-    COL_HEADING_RAD,
-    COL_T_S,
-    COL_X_NM,
-    COL_X_SET_NM,
-    COL_Y_NM,
-    COL_Y_SET_NM,
-    COL_Z_NM,
-)
 from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
-from spm_scan.engine.kernel import CompiledPlanner, dac_value, end_tick
-from spm_scan.engine.lock import H_X, H_Y, H_Z, ExtremumTest, History, LockResult, extremum_test
+from spm_scan.engine.atom_tick import (
+    N_ATOM_PARAMS,
+    N_ATOM_STATE,
+    P_DELTA,
+    P_DPHI,
+    P_EPS,
+    P_EPS_NOISE,
+    P_FORGET,
+    P_KCONV,
+    P_LOOP_GAIN,
+    P_MAX_STEP,
+    P_MU_MAX,
+    P_NAVG,
+    P_NPER,
+    P_RADIUS,
+    P_RULE,
+    P_SCHED_Z,
+    P_SCHEDULED,
+    P_SIGMA_G,
+    P_TEST_PERIODS,
+    PH_AVERAGE,
+    PH_TEST,
+    PH_TRACK,
+    S_AVG_GX,
+    S_AVG_GY,
+    S_AVG_N,
+    S_AVG_SX,
+    S_AVG_SY,
+    S_BAD_FITS,
+    S_CONV_ROWS,
+    S_CSX,
+    S_CSY,
+    S_CTX,
+    S_CTY,
+    S_HAVE_G,
+    S_HHAT,
+    S_J,
+    S_MOVE,
+    S_MU,
+    S_PERIODS,
+    S_PHI0,
+    S_SATURATED,
+    S_STREAK,
+    S_TEST_CX,
+    S_TEST_CY,
+    S_TEST_K,
+    TEST_PATTERN_PERIODS,
+    atom_track_tick,
+    wrap_angle,
+)
+from spm_scan.engine.kernel import (
+    P_ALPHA,
+    P_DAC_LSB,
+    P_DAC_ZERO,
+    P_DT,
+    P_DWELL,
+    P_PROBE_END,
+    P_PROBE_W,
+    P_SIGN,
+    P_SPEED,
+    PENDING_DESIGN,
+    PENDING_ESTIMATED,
+    PENDING_NONE,
+    PENDING_TESTED,
+    PH_DWELL,
+    PH_PROBE,
+    S_HEADING,
+    S_PENDING,
+    S_PHASE,
+    S_TICKS,
+    S_UX,
+    S_UY,
+    CompiledPlanner,
+    controller_state,
+)
+from spm_scan.engine.lock import (
+    H_T,
+    H_X,
+    H_Y,
+    H_Z,
+    ExtremumTest,
+    History,
+    LockResult,
+    extremum_test,
+)
 
 __all__ = [
     "DEFAULT_AVERAGE_PERIODS",
@@ -95,9 +166,9 @@ __all__ = [
     "RULES",
     "AtomTrackConfig",
     "AtomTrackingPlanner",
+    "GainDesign",
     "atom_track_params",
     "atom_track_state",
-    "atom_track_tick",
 ]
 
 #: defaults in pixels of the scan's resolution (tuned: docs/atom_tracking.md)
@@ -118,354 +189,6 @@ RULES = ("classic", "extremum")
 MAX_PERIOD_TICKS = 10**6
 #: most dither periods in one block (bounds a block's rows)
 MAX_BLOCK_PERIODS = 64
-
-# --------------------------------------------------------------------------------------
-# the compiled tracker: state and parameter vectors
-# --------------------------------------------------------------------------------------
-# state (cstate[0:2] is the set-point sent: the contract of instruments.stage)
-S_X = 0  # set-point sent (the DAC's value), nm
-S_Y = 1
-S_UX = 2  # the set-point before the DAC, nm
-S_UY = 3
-S_HEADING = 4  # direction of the last set-point move, rad (unwrapped)
-S_ZPREV = 5
-S_HASPREV = 6
-S_DSDT = 7  # raw height difference per control period, nm/s (the row's column)
-S_PHASE = 8  # PH_*
-S_TICKS = 9  # rows since the run started
-S_PENDING = 10  # PENDING_*
-S_J = 11  # index in the dither period of the set-point executed next (0 .. N-1)
-S_PHI0 = 12  # dither angle of index 0 of this period, rad
-S_CSX = 13  # centre at the start of this period, nm
-S_CSY = 14
-S_CTX = 15  # centre at its end (the target), nm
-S_CTY = 16
-S_SU = 17  # the period's lock-in sums: set-points relative to (S_CSX, S_CSY), heights to S_Z0
-S_SV = 18
-S_SZ = 19
-S_SUU = 20
-S_SVV = 21
-S_SUV = 22
-S_SUZ = 23
-S_SVZ = 24
-S_SN = 25
-S_Z0 = 26
-S_GX = 27  # the latest period's gradient (nm/nm) and where it was measured (nm)
-S_GY = 28
-S_MX = 29
-S_MY = 30
-S_HAVE_G = 31  # 1 once a gradient has been measured
-S_H_S1 = 32  # the curvature secant's sums (forgetting)
-S_H_S2 = 33
-S_HHAT = 34  # the adopted curvature, 1/nm (0: none yet)
-S_MU = 35  # the integral gain in use, nm per unit slope
-S_PERIODS = 36  # whole dither periods completed
-S_STREAK = 37  # consecutive periods whose move was below eps
-S_MOVE = 38  # the latest move of the centre, nm
-S_AVG_SX = 39  # the estimate's sums of centres
-S_AVG_SY = 40
-S_AVG_N = 41
-S_AVG_GX = 42  # ... and of the gradients over the same periods
-S_AVG_GY = 43
-S_CONV_ROWS = 44  # rows when the convergence rule fired (0: not yet)
-S_CONV_T = 45  # its time, s
-S_TEST_K = 46  # periods of the test pattern done
-S_TEST_CX = 47  # the candidate centre under test, nm
-S_TEST_CY = 48
-S_SATURATED = 49  # periods whose move hit the step limit
-S_BAD_FITS = 50  # periods whose set-points could not carry a plane fit
-N_STATE = 51
-
-# parameters
-P_SPEED = 0  # nm/s
-P_DT = 1  # s
-P_DAC_LSB = 2  # nm (0: unquantised)
-P_DAC_ZERO = 3
-P_DWELL = 4  # rows of the probe's dwell
-P_PROBE_END = 5  # rows of dwell + test loop (0: no probe)
-P_PROBE_W = 6  # the test loop's turn rate, rad/s
-P_RADIUS = 7  # the dither radius drawn, nm
-P_NPER = 8  # control periods per dither period
-P_DPHI = 9  # dither angle per control period, rad
-P_SIGN = 10  # +1: maximum, -1: minimum
-P_MAX_STEP = 11  # largest move of the centre per period, nm
-P_EPS = 12  # convergence: moved less than this, nm
-P_KCONV = 13  # ... in each of this many periods
-P_NAVG = 14  # periods averaged for the estimate
-P_RULE = 15  # 0 classic, 1 extremum
-P_SCHEDULED = 16  # 1: gain scheduled on the measured curvature
-P_LOOP_GAIN = 17  # mu h aimed at
-P_FORGET = 18  # the secant's forgetting factor per period
-P_SCHED_Z = 19  # the curvature is adopted when it exceeds this many standard errors
-P_SIGMA_G = 20  # predicted lock-in gradient noise per component, nm/nm
-P_MU_MAX = 21  # largest integral gain, nm per unit slope
-P_DELTA = 22  # the extremum test's offset, nm
-P_TEST_PERIODS = 23  # periods of the test pattern
-P_EPS_NOISE = 24  # eps is at least this many times mu sigma_g (0: the classic fixed eps)
-N_PARAMS = 25
-
-# phases
-PH_DWELL = 0
-PH_PROBE = 1
-PH_TRACK = 2  # tracking, convergence rule armed
-PH_TEST = 3  # the extremum rule's test pattern
-PH_AVERAGE = 4  # converged: the estimate's periods
-PH_DONE = 5  # the estimate is complete; tracking goes on (drift compensation)
-
-# what the planner must do at the end of the block (S_PENDING)
-PENDING_NONE = 0
-PENDING_DESIGN = 1  # the probe is complete: the gain, the dither's start
-PENDING_TESTED = 2  # the test pattern is complete: fit and decide
-PENDING_DONE = 3  # the estimate is complete
-
-TEST_PATTERN_PERIODS = 5  # +x, +y, -x, -y, back to the centre
-
-
-@njit(cache=True, inline="always")
-def _wrap(a: float) -> float:
-    """An angle into [-pi, pi)."""
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def _period_end(cs: np.ndarray, cp: np.ndarray) -> None:
-    """A whole dither period is complete: demodulate, move the centre, apply the rule."""
-    n = cs[S_SN]
-    mu_ = cs[S_SU] / n
-    mv = cs[S_SV] / n
-    mz = cs[S_SZ] / n
-    cuu = cs[S_SUU] / n - mu_ * mu_
-    cvv = cs[S_SVV] / n - mv * mv
-    cuv = cs[S_SUV] / n - mu_ * mv
-    cuz = cs[S_SUZ] / n - mu_ * mz
-    cvz = cs[S_SVZ] / n - mv * mz
-    det = cuu * cvv - cuv * cuv
-    r = cp[P_RADIUS]
-    if det > 1e-6 * r**4:
-        gx = (cvv * cuz - cuv * cvz) / det
-        gy = (cuu * cvz - cuv * cuz) / det
-    else:  # the DAC could not draw the circle: no gradient this period
-        gx = 0.0
-        gy = 0.0
-        cs[S_BAD_FITS] += 1.0
-    mx = cs[S_CSX] + mu_
-    my = cs[S_CSY] + mv
-    sign = cp[P_SIGN]
-    # the gain: the curvature secant between this period's gradient and the previous one's
-    if cp[P_SCHEDULED] > 0.0 and cs[S_HAVE_G] > 0.0:
-        dmx = mx - cs[S_MX]
-        dmy = my - cs[S_MY]
-        dm2 = dmx * dmx + dmy * dmy
-        sg = cp[P_SIGMA_G]
-        zs = cp[P_SCHED_Z]
-        # only moves the gradient drove, not its noise (those are ~ mu sigma_g): a secant over
-        # noise-driven moves reads the noise's correlation, not the field
-        if dm2 > (zs * cs[S_MU] * sg) ** 2:
-            lam = cp[P_FORGET]
-            # less the noise's own share: the move into this period carries the previous
-            # gradient's noise, which the gradient change carries with the other sign
-            # (expected mu sigma_g^2 over the two components; docs/atom_tracking.md)
-            s1 = (
-                lam * cs[S_H_S1]
-                - sign * ((gx - cs[S_GX]) * dmx + (gy - cs[S_GY]) * dmy)
-                - cs[S_MU] * sg * sg
-            )
-            s2 = lam * cs[S_H_S2] + dm2
-            cs[S_H_S1] = s1
-            cs[S_H_S2] = s2
-            h = s1 / s2
-            if h > zs * math.sqrt(2.0) * sg / math.sqrt(s2):
-                cs[S_HHAT] = h
-                cs[S_MU] = min(cp[P_LOOP_GAIN] / h, cp[P_MU_MAX])
-    cs[S_GX] = gx
-    cs[S_GY] = gy
-    cs[S_MX] = mx
-    cs[S_MY] = my
-    cs[S_HAVE_G] = 1.0
-    cs[S_PERIODS] += 1.0
-    # the centre reached at the end of this period
-    cx = cs[S_CTX]
-    cy = cs[S_CTY]
-    cs[S_CSX] = cx
-    cs[S_CSY] = cy
-    ph = cs[S_PHASE]
-    if ph == PH_TEST:
-        k = cs[S_TEST_K] + 1.0
-        cs[S_TEST_K] = k
-        d = cp[P_DELTA]
-        ox = 0.0
-        oy = 0.0
-        if k == 1.0:
-            oy = d
-        elif k == 2.0:
-            ox = -d
-        elif k == 3.0:
-            oy = -d
-        cs[S_CTX] = cs[S_TEST_CX] + ox
-        cs[S_CTY] = cs[S_TEST_CY] + oy
-        if k >= cp[P_TEST_PERIODS]:
-            cs[S_CTX] = cs[S_TEST_CX]
-            cs[S_CTY] = cs[S_TEST_CY]
-            cs[S_PENDING] = PENDING_TESTED
-        cs[S_MOVE] = math.hypot(cs[S_CTX] - cx, cs[S_CTY] - cy)
-        return
-    # integral controller, step limited
-    dx = sign * cs[S_MU] * gx
-    dy = sign * cs[S_MU] * gy
-    dl = math.hypot(dx, dy)
-    lim = cp[P_MAX_STEP]
-    if dl > lim:
-        dx *= lim / dl
-        dy *= lim / dl
-        dl = lim
-        cs[S_SATURATED] += 1.0
-    cs[S_CTX] = cx + dx
-    cs[S_CTY] = cy + dy
-    cs[S_MOVE] = dl
-    if ph == PH_TRACK:
-        # eps, or (option) a multiple of the move the gradient noise alone makes, which stays
-        # below half the step limit (a saturated move is never "converged")
-        eps = max(cp[P_EPS], min(cp[P_EPS_NOISE] * cs[S_MU] * cp[P_SIGMA_G], 0.5 * lim))
-        if dl < eps:
-            cs[S_STREAK] += 1.0
-        else:
-            cs[S_STREAK] = 0.0
-        if cs[S_STREAK] >= cp[P_KCONV]:
-            cs[S_STREAK] = 0.0
-            if cp[P_RULE] > 0.0:  # the extremum rule: visit the test pattern first
-                cs[S_PHASE] = PH_TEST
-                cs[S_TEST_K] = 0.0
-                cs[S_TEST_CX] = cx
-                cs[S_TEST_CY] = cy
-                cs[S_CTX] = cx + cp[P_DELTA]
-                cs[S_CTY] = cy
-                cs[S_MOVE] = cp[P_DELTA]
-            else:
-                _converged(cs)
-    elif ph == PH_AVERAGE:
-        cs[S_AVG_SX] += cx
-        cs[S_AVG_SY] += cy
-        cs[S_AVG_GX] += gx
-        cs[S_AVG_GY] += gy
-        cs[S_AVG_N] += 1.0
-        if cs[S_AVG_N] >= cp[P_NAVG]:
-            cs[S_PHASE] = PH_DONE
-            cs[S_PENDING] = PENDING_DONE
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def _converged(cs: np.ndarray) -> None:
-    cs[S_PHASE] = PH_AVERAGE
-    cs[S_AVG_SX] = cs[S_AVG_SY] = cs[S_AVG_N] = 0.0
-    cs[S_AVG_GX] = cs[S_AVG_GY] = 0.0
-    cs[S_CONV_ROWS] = cs[S_TICKS]
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def atom_track_step(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> None:
-    """One tick of the atom tracker: record the row, then the phase's next set-point.
-
-    Dwell: the set-point is held.  Probe: the climb's test loop (constant turn
-    ``cp[P_PROBE_W]`` from the seed).  Track, test, average, done: the reading joins the
-    period's lock-in sums; at a period's end :func:`_period_end` demodulates and moves the
-    centre; the next set-point is on the dither circle around the gliding centre.
-    """
-    dt = cp[P_DT]
-    if cs[S_HASPREV] > 0.0:
-        cs[S_DSDT] = (z_nm - cs[S_ZPREV]) / dt
-    cs[S_ZPREV] = z_nm
-    cs[S_HASPREV] = 1.0
-    row[COL_T_S] = t_s
-    row[COL_X_SET_NM] = cs[S_X]
-    row[COL_Y_SET_NM] = cs[S_Y]
-    row[COL_X_NM] = x_nm
-    row[COL_Y_NM] = y_nm
-    row[COL_Z_NM] = z_nm
-    row[COL_HEADING_RAD] = cs[S_HEADING]
-    row[COL_DSDT_NM_S] = cs[S_DSDT]
-    rows = cs[S_TICKS] + 1.0
-    cs[S_TICKS] = rows
-    ph = cs[S_PHASE]
-    if ph == PH_DWELL:
-        if rows >= cp[P_DWELL]:
-            if rows >= cp[P_PROBE_END]:
-                cs[S_PENDING] = PENDING_DESIGN
-            else:
-                cs[S_PHASE] = PH_PROBE
-        return
-    if ph == PH_PROBE:
-        if rows >= cp[P_PROBE_END]:
-            cs[S_PENDING] = PENDING_DESIGN
-        h = cs[S_HEADING] + cp[P_PROBE_W] * dt
-        cs[S_HEADING] = h
-        step = cp[P_SPEED] * dt
-        cs[S_UX] += step * math.cos(h)
-        cs[S_UY] += step * math.sin(h)
-        cs[S_X] = dac_value(cs[S_UX], cp[P_DAC_LSB], cp[P_DAC_ZERO])
-        cs[S_Y] = dac_value(cs[S_UY], cp[P_DAC_LSB], cp[P_DAC_ZERO])
-        return
-    # the dither: this reading belongs to index S_J of the period
-    if cs[S_SN] == 0.0:
-        cs[S_Z0] = z_nm
-    u = cs[S_X] - cs[S_CSX]
-    v = cs[S_Y] - cs[S_CSY]
-    w = z_nm - cs[S_Z0]
-    cs[S_SU] += u
-    cs[S_SV] += v
-    cs[S_SZ] += w
-    cs[S_SUU] += u * u
-    cs[S_SVV] += v * v
-    cs[S_SUV] += u * v
-    cs[S_SUZ] += u * w
-    cs[S_SVZ] += v * w
-    cs[S_SN] += 1.0
-    nper = cp[P_NPER]
-    j = cs[S_J] + 1.0
-    if j >= nper:
-        _period_end(cs, cp)
-        cs[S_SU] = cs[S_SV] = cs[S_SZ] = 0.0
-        cs[S_SUU] = cs[S_SVV] = cs[S_SUV] = cs[S_SUZ] = cs[S_SVZ] = cs[S_SN] = 0.0
-        cs[S_PHI0] = _wrap(cs[S_PHI0] + nper * cp[P_DPHI])
-        j = 0.0
-    cs[S_J] = j
-    f = j / nper
-    phi = cs[S_PHI0] + j * cp[P_DPHI]
-    r = cp[P_RADIUS]
-    ux = cs[S_CSX] + (cs[S_CTX] - cs[S_CSX]) * f + r * math.cos(phi)
-    uy = cs[S_CSY] + (cs[S_CTY] - cs[S_CSY]) * f + r * math.sin(phi)
-    mx = ux - cs[S_UX]
-    my = uy - cs[S_UY]
-    if mx != 0.0 or my != 0.0:
-        cs[S_HEADING] += _wrap(math.atan2(my, mx) - cs[S_HEADING])
-    cs[S_UX] = ux
-    cs[S_UY] = uy
-    cs[S_X] = dac_value(ux, cp[P_DAC_LSB], cp[P_DAC_ZERO])
-    cs[S_Y] = dac_value(uy, cp[P_DAC_LSB], cp[P_DAC_ZERO])
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def atom_track_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    fd: Any,
-    p: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> int:
-    """The atom tracker's tick (:func:`atom_track_step`)."""
-    atom_track_step(cs, cp, t_s, x_nm, y_nm, z_nm, row)
-    return end_tick(cs, fd, p, row, False)
 
 
 # --------------------------------------------------------------------------------------
@@ -714,11 +437,12 @@ class AtomTrackConfig:
 
 
 def atom_track_params(config: AtomTrackConfig) -> np.ndarray:
-    """Parameter vector of the compiled tracker (:func:`atom_track_step`)."""
+    """Parameter vector of the compiled tracker (:func:`~spm_scan.engine.atom_tick.atom_track_tick`)."""
     c = config
-    p = np.zeros(N_PARAMS)
+    p = np.zeros(N_ATOM_PARAMS)
     p[P_SPEED] = c.speed_nm_s
     p[P_DT] = c.dt_s
+    p[P_ALPHA] = -1.0  # the tracker has no dS/dt estimator: the raw difference (the row's)
     p[P_DAC_LSB] = c.dac_lsb_nm
     p[P_DAC_ZERO] = c.dac_zero_nm
     dwell, end = c.probe_ticks()
@@ -751,12 +475,10 @@ def atom_track_params(config: AtomTrackConfig) -> np.ndarray:
 def atom_track_state(config: AtomTrackConfig) -> np.ndarray:
     """Initial state: at the seed, dwelling (or dithering at once without a probe)."""
     c = config
-    s = np.zeros(N_STATE)
     x0, y0 = c.start_nm
-    s[S_UX], s[S_UY] = x0, y0
-    s[S_X] = dac_value(x0, c.dac_lsb_nm, c.dac_zero_nm)
-    s[S_Y] = dac_value(y0, c.dac_lsb_nm, c.dac_zero_nm)
-    s[S_HEADING] = c.heading_rad
+    s = controller_state(
+        x0, y0, c.heading_rad, N_ATOM_STATE, dac_lsb_nm=c.dac_lsb_nm, dac_zero_nm=c.dac_zero_nm
+    )
     if c.probe is not None:
         s[S_PHASE] = PH_DWELL
     else:
@@ -771,7 +493,7 @@ def _start_dither(s: np.ndarray, r: float, first_move: tuple[float, float]) -> N
     h = float(s[S_HEADING])
     cx = float(s[S_UX]) - r * math.sin(h)
     cy = float(s[S_UY]) + r * math.cos(h)
-    s[S_PHI0] = _wrap(h - 0.5 * math.pi)
+    s[S_PHI0] = wrap_angle(h - 0.5 * math.pi)
     s[S_J] = 0.0
     s[S_CSX], s[S_CSY] = cx, cy
     s[S_CTX], s[S_CTY] = cx + first_move[0], cy + first_move[1]
@@ -806,10 +528,13 @@ class AtomTrackingPlanner(CompiledPlanner):
     protocol: probe, dither + lock-in + integral controller, convergence rule, estimate.
 
     ``locked`` turns True when the estimate's periods are complete (``run_scan`` then stops
-    with ``stop="lock"``); ``lock`` is the running estimate from the convergence on.
+    with ``stop="lock"``); ``lock`` is the running estimate from the convergence on.  Its
+    events: ``probe`` (after the probe), ``test`` (each extremum test of the ``extremum``
+    rule) and, at the end, ``atom_tracking`` (the gain and the counters).
     """
 
     tick = staticmethod(atom_track_tick)
+    history: History
 
     def __init__(self, config: AtomTrackConfig) -> None:
         super().__init__(atom_track_state(config), atom_track_params(config))
@@ -817,12 +542,11 @@ class AtomTrackingPlanner(CompiledPlanner):
         self.probe_result: ProbeMeasurement | None = None
         self.gain_design: GainDesign | None = None
         self.tests: list[tuple[float, ExtremumTest]] = []
-        self._probe_rows: list[np.ndarray] = []
-        self._t_last = 0.0
         self._test_curvature = math.nan
         self._test_z = math.nan
-        n = config.period_ticks
-        self._hist = History(TEST_PATTERN_PERIODS * n + 16) if config.rule == "extremum" else None
+        # the rows the planner looks back on: the probe's, the test pattern's
+        test = TEST_PATTERN_PERIODS * config.period_ticks + 16 if config.rule == "extremum" else 0
+        self.history = History(max(config.probe_ticks()[1], test, 1))
         if config.gain_mode == "fixed":
             self.gain_design = GainDesign(
                 mode="fixed",
@@ -868,14 +592,6 @@ class AtomTrackingPlanner(CompiledPlanner):
         return self._estimate(final=False)
 
     @property
-    def locked(self) -> bool:
-        return self._final
-
-    @property
-    def finished(self) -> bool:
-        return False
-
-    @property
     def mu_nm(self) -> float:
         """The integral gain in use, nm of centre move per unit slope."""
         return float(self.cstate[S_MU])
@@ -885,23 +601,13 @@ class AtomTrackingPlanner(CompiledPlanner):
         """Whole dither periods completed."""
         return int(self.cstate[S_PERIODS])
 
-    def after_block(self, rows: np.ndarray) -> None:
-        """Book-keeping after a block: the probe's rows, the test's history, the events."""
-        if rows.shape[0]:
-            self._t_last = float(rows[-1, COL_T_S])
-        if self.cparams[P_PROBE_END] > 0 and self.probe_result is None:
-            self._probe_rows.append(rows.copy())
-        if self._hist is not None:
-            self._hist.push(rows)
-        code = int(self.cstate[S_PENDING])
-        if code == PENDING_NONE:
-            return
-        self.cstate[S_PENDING] = PENDING_NONE
+    def on_pending(self, code: int) -> None:
+        """What the tick asked for at the end of this block."""
         if code == PENDING_DESIGN:
             self._after_probe()
         elif code == PENDING_TESTED:
             self._decide()
-        elif code == PENDING_DONE:
+        elif code == PENDING_ESTIMATED:
             self.final_lock = self._estimate(final=True)
             self._final = True
 
@@ -910,16 +616,14 @@ class AtomTrackingPlanner(CompiledPlanner):
         cfg = self.config
         cs, cp = self.cstate, self.cparams
         dwell, end = cfg.probe_ticks()
-        h = np.concatenate(self._probe_rows)[:end]
-        self._probe_rows = []
+        h = self.history.last(end)
+        if h.shape[0] != end or int(cs[S_TICKS]) != end:
+            raise RuntimeError("the history must hold the whole probe, and only it")
         pm = measure_probe(
-            h[:dwell, COL_T_S],
-            h[:dwell, COL_Z_NM],
-            h[dwell:end, COL_X_SET_NM],
-            h[dwell:end, COL_Y_SET_NM],
-            h[dwell:end, COL_Z_NM],
+            h[:dwell, H_T], h[:dwell, H_Z], h[dwell:end, H_X], h[dwell:end, H_Y], h[dwell:end, H_Z]
         )
         self.probe_result = pm
+        self.emit("probe", pm.to_dict())
         r = float(cp[P_RADIUS])
         n = int(cp[P_NPER])
         # the lock-in's gradient noise per component: sigma / sqrt(sum (u - mean u)^2)
@@ -965,9 +669,8 @@ class AtomTrackingPlanner(CompiledPlanner):
     def _decide(self) -> None:
         cfg = self.config
         cs, cp = self.cstate, self.cparams
-        assert self._hist is not None
         n = int(cp[P_NPER]) * TEST_PATTERN_PERIODS
-        rows = self._hist.last(n)
+        rows = self.history.last(n)
         centre = (float(cs[S_TEST_CX]), float(cs[S_TEST_CY]))
         test = extremum_test(
             rows[:, H_X],
@@ -979,7 +682,9 @@ class AtomTrackingPlanner(CompiledPlanner):
             z_crit=cfg.z_crit,
             within_nm=float(cp[P_RADIUS]),
         )
-        self.tests.append((self._t_last, test))
+        t = float(rows[-1, H_T])
+        self.tests.append((t, test))
+        self.emit("test", test.document(t))
         # the centre is back at the candidate; the controller resumes from there
         cs[S_CSX], cs[S_CSY] = centre
         cs[S_CTX], cs[S_CTY] = centre
@@ -1034,17 +739,9 @@ class AtomTrackingPlanner(CompiledPlanner):
         )
 
     def final_events(self) -> list[tuple[str, dict[str, Any]]]:
-        r = self.records()
-        r.pop("lock_tests", None)
-        return list(r.items()) + [("test", x.document(t)) for t, x in self.tests]
-
-    def records(self) -> dict[str, dict[str, Any]]:
-        """``/entry/probe``, ``/entry/atom_tracking`` (gain, counters) and, with the extremum
-        rule, ``/entry/lock_tests`` (the climb's schema)."""
+        """``atom_tracking``: the gain, the counters, the averaged gradient
+        (``/entry/atom_tracking``)."""
         cs = self.cstate
-        out: dict[str, dict[str, Any]] = {}
-        if self.probe_result is not None:
-            out["probe"] = self.probe_result.to_dict()
         at: dict[str, Any] = {
             "periods": int(cs[S_PERIODS]),
             "mu_nm": float(cs[S_MU]),
@@ -1060,19 +757,7 @@ class AtomTrackingPlanner(CompiledPlanner):
             at["averaged_gradient_y"] = float(cs[S_AVG_GY]) / n
         if self.gain_design is not None:
             at |= {f"design_{k}": v for k, v in self.gain_design.to_dict().items()}
-        out["atom_tracking"] = at
-        if self.tests:
-            ts = self.tests
-            out["lock_tests"] = {
-                "t_s": np.array([t for t, _ in ts]),
-                "passed": np.array([x.passed for _, x in ts], dtype=np.uint8),
-                "curvature_per_nm": np.array([x.curvature_per_nm for _, x in ts]),
-                "curvature_se_per_nm": np.array([x.curvature_se_per_nm for _, x in ts]),
-                "z_score": np.array([x.z_score for _, x in ts]),
-                "stationary_offset_nm": np.array([x.stationary_offset_nm for _, x in ts]),
-                "samples": np.array([x.samples for _, x in ts]),
-            }
-        return out
+        return [("atom_tracking", at)]
 
     def describe(self) -> dict[str, Any]:
         """The configuration (JSON-safe: an infinite bandwidth is None)."""

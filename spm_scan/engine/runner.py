@@ -289,14 +289,21 @@ def run_scan(
         forward(final_documents(planner, stage))
         for s in sinks:
             s.close(status, reason)
-    if planner.lock is not None and stop != "lock":
-        reason += f"; locked on ({planner.lock.x_nm:.6g}, {planner.lock.y_nm:.6g}) nm"
     return ScanResult(
         samples=ticks,
         path_nm=ticks * step_nm,
         time_s=t_s,
         exit_status=status,
         stop=stop,
-        reason=reason,
+        reason=result_reason(planner, stop, reason),
         lock=planner.lock,
     )
+
+
+def result_reason(planner: Planner, stop: str, reason: str) -> str:
+    """A run's reason as its result says it: where the planner had locked, if the run
+    stopped for another reason."""
+    lk = planner.lock
+    if lk is not None and stop != "lock":
+        return f"{reason}; locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm"
+    return reason

@@ -53,7 +53,7 @@ from spm_scan.engine.kernel import (
     feed,
 )
 from spm_scan.engine.lock import History, LockResult
-from spm_scan.engine.runner import StopRules, final_documents, verdict
+from spm_scan.engine.runner import StopRules, final_documents, result_reason, verdict
 
 __all__ = [
     "ClimbOutcome",
@@ -76,7 +76,7 @@ class ClimbOutcome:
     last_x_nm: float
     last_y_nm: float
     rows: np.ndarray | None = field(default=None, compare=False, repr=False)
-    reason: str = field(default="", compare=False)
+    reason: str = field(default="", compare=False)  # as ScanResult.reason
 
     @property
     def time_s(self) -> float:
@@ -331,7 +331,7 @@ def _run_kind(
             last_x_nm=ends[i][0],
             last_y_nm=ends[i][1],
             rows=_joined(blocks[i]) if capture else None,
-            reason=reason[i],
+            reason=result_reason(planners[i], stop[i], reason[i]),
         )
         for i in range(m)
     ]

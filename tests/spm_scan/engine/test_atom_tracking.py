@@ -15,12 +15,9 @@ from instruments.sim import PlantConfig
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_X_SET_NM, COL_Y_SET_NM
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.atom_tracking import (
-    PH_DONE,
-    S_PHASE,
-    AtomTrackConfig,
-    AtomTrackingPlanner,
-)
+from spm_scan.engine.atom_tick import PH_DONE
+from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
+from spm_scan.engine.kernel import S_PHASE
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.sample.surface import RadialSurface, image_surface
 from spm_scan.sample.topography import Topography
@@ -138,7 +135,7 @@ def test_converges_on_an_image_surface_and_ends_exactly_after_the_estimate():
     surf = image_surface(Topography(height_nm=h, pixel_size_nm=px))
     plant = _plant("ideal", 2.0 * px)
     cfg = _config(px, np.array([(c_px[0] + 2.0) * px, (c_px[1] - 2.0) * px, 0.4]), plant)
-    res, planner, _ = _run(surf, plant, cfg, seed=5, px=px)
+    res, planner, sink = _run(surf, plant, cfg, seed=5, px=px)
     assert res.stop == "lock"
     # the spline's own maximum is within ~0.005 px of the Gaussian's
     assert math.hypot(res.lock.x_nm / px - c_px[0], res.lock.y_nm / px - c_px[1]) < 0.03
@@ -147,8 +144,8 @@ def test_converges_on_an_image_surface_and_ends_exactly_after_the_estimate():
     assert (res.samples - n_probe) % cfg.period_ticks == 0
     assert res.lock.loops == cfg.average_periods
     assert planner.cstate[S_PHASE] == PH_DONE
-    # what the run measured is recorded
-    rec = planner.records()
+    # what the run measured reaches the sinks as events (the record's groups)
+    rec = sink.groups
     assert (
         rec["probe"]["noise_nm"] > 0
         and rec["atom_tracking"]["averaged_periods"] == cfg.average_periods
@@ -184,10 +181,11 @@ def test_the_extremum_rule_locks_on_a_maximum_and_records_its_test():
     surf, c = _bump(px)
     plant = _plant("ideal", 2.0)
     s = _seeds(c, px, 1)[0]
-    res, planner, _ = _run(surf, plant, _config(px, s, plant, rule="extremum"), seed=2)
+    res, _, sink = _run(surf, plant, _config(px, s, plant, rule="extremum"), seed=2)
     assert res.stop == "lock"
     assert math.hypot(res.lock.x_nm - c[0], res.lock.y_nm - c[1]) < 0.03
-    tests = planner.records()["lock_tests"]
+    tests = sink.groups["lock_tests"]
+    assert [n for n, _ in sink.events if n == "test"] == ["test"] * len(tests["t_s"])
     assert tests["passed"][-1] == 1 and tests["z_score"][-1] > 5.0
     assert res.lock.curvature_z > 5.0 and res.lock.uncertainty_nm > 0
 

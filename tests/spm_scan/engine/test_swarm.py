@@ -178,3 +178,67 @@ def test_batch_engine_equals_single_climbs_when_orbits_grow_their_history():
     for a, b in zip(single, many, strict=True):
         assert (a.samples, a.stop) == (b.samples, b.stop)
         assert a.lock == b.lock  # every field, to the bit
+
+
+def _other_planners():
+    """Atom trackers (both rules, a fixed gain, a DAC), rasters and a contour: every kind of
+    compiled planner besides the climb, each with its own seed, start and budget."""
+    from spm_scan.control.isoline import ContourConfig
+    from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
+    from spm_scan.engine.contour import ContourPlanner
+    from spm_scan.engine.paths import raster_path
+    from spm_scan.engine.planners import PathPlanner
+
+    out = []
+    kinds = [
+        {},
+        {"rule": "extremum"},
+        {"gain_mode": "fixed", "fixed_gain_nm": 20.0, "probe": None},
+        {"dac_lsb_nm": PLANT.dac_lsb_nm, "dac_zero_nm": PLANT.travel_min_nm},
+    ]
+    for i, kw in enumerate(kinds):
+        a = AtomTrackConfig.for_pixel(
+            4.0, start_nm=(30.0 - 7 * i, -20.0 + 5 * i), speed_nm_s=200.0, heading_rad=0.7 + i, **kw
+        )
+        out.append((AtomTrackingPlanner(a), a.start_nm, 11 + i, 2000.0 + 1000 * i))
+    for i, lines in enumerate([4, 7, 9]):
+        p = PathPlanner(raster_path((-60, -60, 60, 60), lines), speed_nm_s=200.0, dt_s=1e-3)
+        out.append((p, (float(p.points[0, 0]), float(p.points[0, 1])), 5 + i, p.path_nm + 2.0))
+    cc = ContourConfig(
+        level_nm=20.0, bandwidth_rad_s=40.0, approach_k1_rad_s=20.0, approach_k2_s_nm=0.05,
+        speed_nm_s=200.0, dt_s=1e-3,
+    )  # fmt: skip
+    c = ContourPlanner(
+        cc, start_nm=(80.0, 10.0), heading_rad=0.2, close_radius_nm=2.0, polyline_step_nm=1.0
+    )
+    out.append((c, (80.0, 10.0), 2, 20000.0))
+    return out
+
+
+def test_batch_engine_runs_every_kind_of_planner_as_run_scan_does():
+    def rules(budget):
+        return StopRules(max_path_nm=budget, stop_on_lock=True)
+
+    single = []
+    for planner, start, seed, budget in _other_planners():
+        sink = MemorySink()
+        stage = DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=seed, start_nm=start)
+        single.append((run_scan(planner, stage, rules(budget), step_nm=0.2, sinks=(sink,)), sink))
+    specs = _other_planners()
+    sinks = [[MemorySink()] for _ in specs]
+    stages = [
+        DirectStage(SURF, dt_s=1e-3, config=PLANT, seed=s, start_nm=st) for _, st, s, _ in specs
+    ]
+    many = run_climbs(
+        [p for p, _, _, _ in specs], stages, [rules(b) for *_, b in specs],
+        capture=True, noise_page=300, sinks=sinks,
+    )  # fmt: skip
+    assert {r.stop for r, _ in single} == {"lock", "path-complete"}
+    for (a, sink), b, (got,), (planner, *_) in zip(single, many, sinks, specs, strict=True):
+        assert (a.samples, a.stop, a.lock, a.reason) == (b.samples, b.stop, b.lock, b.reason)
+        np.testing.assert_array_equal(sink.rows, b.rows)  # to the bit
+        np.testing.assert_array_equal(sink.rows, got.rows)  # the run's own sinks get them too
+        assert [n for n, _ in sink.events] == [n for n, _ in got.events]
+        assert (got.exit_status, got.reason) == (sink.exit_status, sink.reason)
+    contour = specs[-1][0]
+    assert contour.finished and contour.result().closed  # read every block in the batch too
