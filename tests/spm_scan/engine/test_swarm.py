@@ -234,7 +234,7 @@ def test_batch_engine_runs_every_kind_of_planner_as_run_scan_does():
         capture=True, noise_page=300, sinks=sinks,
     )  # fmt: skip
     assert {r.stop for r, _ in single} == {"lock", "path-complete"}
-    for (a, sink), b, (got,), (planner, *_) in zip(single, many, sinks, specs, strict=True):
+    for (a, sink), b, (got,) in zip(single, many, sinks, strict=True):
         assert (a.samples, a.stop, a.lock, a.reason) == (b.samples, b.stop, b.lock, b.reason)
         np.testing.assert_array_equal(sink.rows, b.rows)  # to the bit
         np.testing.assert_array_equal(sink.rows, got.rows)  # the run's own sinks get them too
