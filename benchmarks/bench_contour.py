@@ -90,8 +90,9 @@ def synthetic(plant_name: str, tau_s: float) -> None:
         )
         start = (r + 25.0, 0.0)
         planner = ContourPlanner(
-            cfg, start_nm=start, heading_rad=2.0, close_radius_nm=2.0, polyline_step_nm=2.0
-        )
+            cfg, start_nm=start, heading_rad=2.0, close_radius_nm=2.0, polyline_step_nm=2.0,
+            dac_lsb_nm=plant.dac_lsb_nm, dac_zero_nm=plant.travel_min_nm,
+        )  # fmt: skip
         mem = MemorySink()
         stage = DirectStage(surf, dt_s=dt, config=plant, seed=3, start_nm=start)
         run_scan(

@@ -85,6 +85,8 @@ from spm_scan.engine.kernel import (
     N_STATE,
     P_A,
     P_B,
+    P_DAC_LSB,
+    P_DAC_ZERO,
     P_DT,
     P_SPEED,
     S_DSDT,
@@ -154,9 +156,14 @@ PH_FOLLOW = 2  # following the contour (the isoline law)
 ) = range(N_PARAMS, N_PARAMS + 8)
 
 
-def contour_params(config: ContourConfig) -> np.ndarray:
-    """Parameter vector of the compiled contour controller for a configuration."""
+def contour_params(
+    config: ContourConfig, *, dac_lsb_nm: float = 0.0, dac_zero_nm: float = 0.0
+) -> np.ndarray:
+    """Parameter vector of the compiled contour controller for a configuration and the
+    stage's DAC (step and zero, nm; 0: set-points sent unquantised)."""
     p = controller_params(config.approach_controller(), N_QPARAMS)
+    p[P_DAC_LSB] = dac_lsb_nm
+    p[P_DAC_ZERO] = dac_zero_nm
     p[Q_LEVEL] = config.level_nm
     p[Q_SIDE] = float(config.side)
     p[Q_OMEGA0] = config.omega0_rad_s
@@ -167,9 +174,19 @@ def contour_params(config: ContourConfig) -> np.ndarray:
     return p
 
 
-def contour_state(x0_nm: float, y0_nm: float, heading_rad: float) -> np.ndarray:
-    """Initial contour state: set-point at the start, heading, approaching, nothing seen."""
-    s = controller_state(x0_nm, y0_nm, heading_rad, N_QSTATE)
+def contour_state(
+    x0_nm: float,
+    y0_nm: float,
+    heading_rad: float,
+    *,
+    dac_lsb_nm: float = 0.0,
+    dac_zero_nm: float = 0.0,
+) -> np.ndarray:
+    """Initial contour state: set-point at the start (the DAC's value of it), heading,
+    approaching, nothing seen."""
+    s = controller_state(
+        x0_nm, y0_nm, heading_rad, N_QSTATE, dac_lsb_nm=dac_lsb_nm, dac_zero_nm=dac_zero_nm
+    )
     s[Q_SWITCH_T] = -1.0
     return s
 
@@ -450,6 +467,9 @@ class ContourPlanner(CompiledPlanner):
         Spacing of the reported polyline.
     row_offset : int
         Rows recorded before this planner's first (a climb before it), for row indices.
+    dac_lsb_nm, dac_zero_nm : float
+        The stage's DAC step and zero (0: set-points sent unquantised): the controller sends
+        the DAC's value of its set-point, as the climb does.
     """
 
     def __init__(
@@ -464,6 +484,8 @@ class ContourPlanner(CompiledPlanner):
         row_offset: int = 0,
         approach_max_nm: float | None = None,
         min_loop_nm: float = 0.0,
+        dac_lsb_nm: float = 0.0,
+        dac_zero_nm: float = 0.0,
     ) -> None:
         self.config = config
         check_finite("start x_nm", start_nm[0])
@@ -476,8 +498,13 @@ class ContourPlanner(CompiledPlanner):
         check_positive("settle_nm", self.settle_nm, allow_zero=True)
         self.start_nm = (float(start_nm[0]), float(start_nm[1]))
         self.heading_rad = float(heading_rad)
+        dac = {
+            "dac_lsb_nm": check_positive("dac_lsb_nm", dac_lsb_nm, allow_zero=True),
+            "dac_zero_nm": check_finite("dac_zero_nm", dac_zero_nm),
+        }
         super().__init__(
-            contour_state(start_nm[0], start_nm[1], heading_rad), contour_params(config)
+            contour_state(start_nm[0], start_nm[1], heading_rad, **dac),
+            contour_params(config, **dac),
         )
         self.row_offset = row_offset
         self._buf = np.empty((4096, 8))  # every row so far in [: self._n], grown by doubling
@@ -527,6 +554,7 @@ class ContourPlanner(CompiledPlanner):
             "close_radius_nm": self.close_radius_nm,
             "settle_nm": self.settle_nm,
             "polyline_step_nm": self.polyline_step_nm,
+            "dac_lsb_nm": float(self.cparams[P_DAC_LSB]),
         }
 
     # loop closure -----------------------------------------------------------------------

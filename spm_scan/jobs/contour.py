@@ -240,6 +240,8 @@ def run_contour_job(job: ContourJob) -> ContourReport:
             polyline_step_nm=poly_step,
             row_offset=offset,
             min_loop_nm=math.pi / eta,
+            dac_lsb_nm=climb_cfg.dac_lsb_nm,  # the stage's DAC, as the climb knows it
+            dac_zero_nm=climb_cfg.dac_zero_nm,
         )
 
     planner: ContourPlanner | FeaturePlanner

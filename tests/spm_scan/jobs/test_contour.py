@@ -142,6 +142,37 @@ def test_gaussian_circle_closes_with_bounded_level_error(level):
     assert loop[-1] - loop[0] == pytest.approx(2 * math.pi, abs=0.2)
 
 
+def test_set_points_are_sent_as_the_dac_values_like_the_climb():
+    """The contour sends the DAC's value of its set-point (what the stage executes), so the
+    recorded x_set, y_set lie on the DAC grid; unquantised, they are off it."""
+    from instruments.factory import fit_travel
+
+    surf = RadialSurface("gaussian", amplitude_nm=A, width_nm=W, half_width_nm=200.0)
+    plant = fit_travel(PlantConfig.realistic(), surf.bounds_nm)
+    lsb, zero = plant.dac_lsb_nm, plant.travel_min_nm
+    r = W * math.sqrt(2 * math.log(A / 25.0))
+    start, cfg = (r + 25.0, 0.0), _config(25.0, r)
+    off = []
+    for dac in (0.0, lsb):
+        planner = ContourPlanner(
+            cfg, start_nm=start, heading_rad=2.0, close_radius_nm=2.0, polyline_step_nm=1.0,
+            dac_lsb_nm=dac, dac_zero_nm=zero,
+        )  # fmt: skip
+        mem = MemorySink()
+        stage = DirectStage(surf, dt_s=DT, config=plant, seed=3, start_nm=start)
+        run_scan(
+            planner,
+            stage,
+            StopRules(max_path_nm=3e3, stop_on_lock=False),
+            step_nm=V * DT,
+            sinks=(mem,),
+        )
+        codes = (mem.rows[:, 1:3] - zero) / lsb
+        off.append(float(np.abs(codes - np.rint(codes)).max()))
+        assert planner.result().closed
+    assert off[0] > 0.1 and off[1] < 1e-6
+
+
 def test_right_side_goes_clockwise():
     surf = RadialSurface("gaussian", amplitude_nm=A, width_nm=W, half_width_nm=200.0)
     r = W * math.sqrt(2 * math.log(2.0))
