@@ -24,6 +24,7 @@ from spm_scan.engine.kernel import (
     N_STATE,
     P_SIGN,
     PENDING_ESTIMATED,
+    PENDING_NONE,
     PENDING_TESTED,
     PH_PROBE,
     S_HEADING,
@@ -50,6 +51,7 @@ __all__ = [
     "PH_TRACK",
     "TEST_PATTERN_PERIODS",
     "atom_track_tick",
+    "start_dither",
     "wrap_angle",
 ]
 
@@ -273,16 +275,9 @@ def _converged(cs: np.ndarray) -> None:
 
 @njit(cache=True, **NO_REFCOUNTS)
 def atom_track_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    fd: Any,
-    p: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> int:
+    cs: np.ndarray, cp: np.ndarray, fd: Any, p: int,
+    t_s: float, x_nm: float, y_nm: float, z_nm: float, row: np.ndarray,
+) -> int:  # fmt: skip
     """One tick of the atom tracker: record the row, then the phase's next set-point.
 
     Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase` (the climb's test loop from
@@ -330,3 +325,18 @@ def atom_track_tick(
         cs[S_HEADING] += wrap_angle(math.atan2(my, mx) - cs[S_HEADING])
     place(cs, cp, ux, uy)
     return end_tick(cs, fd, p, row, cs[S_PENDING] != 0.0)
+
+
+def start_dither(s: np.ndarray, r: float, first_move: tuple[float, float]) -> None:
+    """The dither circle through the current set-point, tangent to the heading (CCW), its
+    first period gliding the centre by ``first_move``."""
+    h = float(s[S_HEADING])
+    cx = float(s[S_UX]) - r * math.sin(h)
+    cy = float(s[S_UY]) + r * math.cos(h)
+    s[S_PHI0] = wrap_angle(h - 0.5 * math.pi)
+    s[S_J] = 0.0
+    s[S_CSX], s[S_CSY] = cx, cy
+    s[S_CTX], s[S_CTY] = cx + first_move[0], cy + first_move[1]
+    s[S_MOVE] = math.hypot(*first_move)
+    s[S_PHASE] = PH_TRACK
+    s[S_PENDING] = PENDING_NONE

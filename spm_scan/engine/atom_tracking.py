@@ -66,7 +66,7 @@ import numpy as np
 
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
-from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.control.probe import ProbeConfig, ProbeMeasurement
 from spm_scan.engine.atom_tick import (
     N_ATOM_PARAMS,
     N_ATOM_STATE,
@@ -104,10 +104,8 @@ from spm_scan.engine.atom_tick import (
     S_HAVE_G,
     S_HHAT,
     S_J,
-    S_MOVE,
     S_MU,
     S_PERIODS,
-    S_PHI0,
     S_SATURATED,
     S_STREAK,
     S_TEST_CX,
@@ -115,39 +113,26 @@ from spm_scan.engine.atom_tick import (
     S_TEST_K,
     TEST_PATTERN_PERIODS,
     atom_track_tick,
-    wrap_angle,
+    start_dither,
 )
 from spm_scan.engine.kernel import (
-    P_ALPHA,
-    P_DAC_LSB,
-    P_DAC_ZERO,
-    P_DT,
-    P_DWELL,
-    P_PROBE_END,
-    P_PROBE_W,
     P_SIGN,
-    P_SPEED,
     PENDING_DESIGN,
     PENDING_ESTIMATED,
-    PENDING_NONE,
     PENDING_TESTED,
     PH_DWELL,
     PH_PROBE,
-    S_HEADING,
-    S_PENDING,
     S_PHASE,
     S_TICKS,
-    S_UX,
-    S_UY,
     CompiledPlanner,
     controller_state,
+    prefix_params,
 )
 from spm_scan.engine.lock import (
     H_T,
     H_X,
     H_Y,
     H_Z,
-    ExtremumTest,
     History,
     LockResult,
     extremum_test,
@@ -439,23 +424,20 @@ class AtomTrackConfig:
 def atom_track_params(config: AtomTrackConfig) -> np.ndarray:
     """Parameter vector of the compiled tracker (:func:`~spm_scan.engine.atom_tick.atom_track_tick`)."""
     c = config
-    p = np.zeros(N_ATOM_PARAMS)
-    p[P_SPEED] = c.speed_nm_s
-    p[P_DT] = c.dt_s
-    p[P_ALPHA] = -1.0  # the tracker has no dS/dt estimator: the raw difference (the row's)
-    p[P_DAC_LSB] = c.dac_lsb_nm
-    p[P_DAC_ZERO] = c.dac_zero_nm
-    dwell, end = c.probe_ticks()
-    p[P_DWELL] = dwell
-    p[P_PROBE_END] = end
-    if c.probe is not None:
-        p[P_PROBE_W] = c.probe.turn_rate_rad_s(c.speed_nm_s)
+    p = prefix_params(
+        N_ATOM_PARAMS,
+        speed_nm_s=c.speed_nm_s,
+        dt_s=c.dt_s,
+        alpha=-1.0,  # the tracker has no dS/dt estimator: the raw difference (the row's)
+        dac=(c.dac_lsb_nm, c.dac_zero_nm),
+        probe=c.probe,
+        law=(0.0, 0.0, 1.0 if c.extremum == "max" else -1.0),  # P_SIGN: +1 maximum, -1 minimum
+    )
     n = c.period_ticks
     r = c.radius_drawn_nm
     p[P_RADIUS] = r
     p[P_NPER] = n
     p[P_DPHI] = 2.0 * math.pi / n
-    p[P_SIGN] = 1.0 if c.extremum == "max" else -1.0
     p[P_MAX_STEP] = c.max_step * r
     p[P_EPS] = c.convergence_nm
     p[P_KCONV] = c.convergence_periods
@@ -483,23 +465,8 @@ def atom_track_state(config: AtomTrackConfig) -> np.ndarray:
         s[S_PHASE] = PH_DWELL
     else:
         s[S_MU] = float(c.fixed_gain_nm or 0.0)
-        _start_dither(s, c.radius_drawn_nm, (0.0, 0.0))
+        start_dither(s, c.radius_drawn_nm, (0.0, 0.0))
     return s
-
-
-def _start_dither(s: np.ndarray, r: float, first_move: tuple[float, float]) -> None:
-    """The dither circle through the current set-point, tangent to the heading (CCW), its
-    first period gliding the centre by ``first_move``."""
-    h = float(s[S_HEADING])
-    cx = float(s[S_UX]) - r * math.sin(h)
-    cy = float(s[S_UY]) + r * math.cos(h)
-    s[S_PHI0] = wrap_angle(h - 0.5 * math.pi)
-    s[S_J] = 0.0
-    s[S_CSX], s[S_CSY] = cx, cy
-    s[S_CTX], s[S_CTY] = cx + first_move[0], cy + first_move[1]
-    s[S_MOVE] = math.hypot(*first_move)
-    s[S_PHASE] = PH_TRACK
-    s[S_PENDING] = PENDING_NONE
 
 
 # --------------------------------------------------------------------------------------
@@ -541,7 +508,6 @@ class AtomTrackingPlanner(CompiledPlanner):
         self.config = config
         self.probe_result: ProbeMeasurement | None = None
         self.gain_design: GainDesign | None = None
-        self.tests: list[tuple[float, ExtremumTest]] = []
         self._test_curvature = math.nan
         self._test_z = math.nan
         # the rows the planner looks back on: the probe's, the test pattern's
@@ -565,7 +531,7 @@ class AtomTrackingPlanner(CompiledPlanner):
         cs, cp = self.cstate, self.cparams
         ph = int(cs[S_PHASE])
         if ph <= PH_PROBE:
-            return max(1, int(cp[P_PROBE_END] - cs[S_TICKS]))
+            return self.probe_block()
         n = int(cp[P_NPER])
         in_period = n - int(cs[S_J])
         k = self.config.convergence_periods
@@ -615,15 +581,8 @@ class AtomTrackingPlanner(CompiledPlanner):
     def _after_probe(self) -> None:
         cfg = self.config
         cs, cp = self.cstate, self.cparams
-        dwell, end = cfg.probe_ticks()
-        h = self.history.last(end)
-        if h.shape[0] != end or int(cs[S_TICKS]) != end:
-            raise RuntimeError("the history must hold the whole probe, and only it")
-        pm = measure_probe(
-            h[:dwell, H_T], h[:dwell, H_Z], h[dwell:end, H_X], h[dwell:end, H_Y], h[dwell:end, H_Z]
-        )
+        pm = self.measure_probe()
         self.probe_result = pm
-        self.emit("probe", pm.to_dict())
         r = float(cp[P_RADIUS])
         n = int(cp[P_NPER])
         # the lock-in's gradient noise per component: sigma / sqrt(sum (u - mean u)^2)
@@ -664,7 +623,7 @@ class AtomTrackingPlanner(CompiledPlanner):
             first_move_nm=math.hypot(mx, my),
             notes=tuple(notes),
         )
-        _start_dither(cs, r, (mx, my))
+        start_dither(cs, r, (mx, my))
 
     def _decide(self) -> None:
         cfg = self.config
@@ -682,9 +641,7 @@ class AtomTrackingPlanner(CompiledPlanner):
             z_crit=cfg.z_crit,
             within_nm=float(cp[P_RADIUS]),
         )
-        t = float(rows[-1, H_T])
-        self.tests.append((t, test))
-        self.emit("test", test.document(t))
+        self.record_test(float(rows[-1, H_T]), test)
         # the centre is back at the candidate; the controller resumes from there
         cs[S_CSX], cs[S_CSY] = centre
         cs[S_CTX], cs[S_CTY] = centre

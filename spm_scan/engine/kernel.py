@@ -62,7 +62,18 @@ from spm_scan.base.rows import (
     empty_rows,
 )
 from spm_scan.control.laws import ControllerConfig, estimate_dsdt, estimator_alpha
-from spm_scan.engine.lock import H_HEADING, H_T, H_X, H_Y, H_Z, HISTORY_COLUMNS, History, LockResult
+from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.engine.lock import (
+    H_HEADING,
+    H_T,
+    H_X,
+    H_Y,
+    H_Z,
+    HISTORY_COLUMNS,
+    ExtremumTest,
+    History,
+    LockResult,
+)
 
 __all__ = [
     "EVENT_BLOCK_END",
@@ -84,6 +95,7 @@ __all__ = [
     "feed",
     "move",
     "place",
+    "prefix_params",
     "probe_phase",
     "run_block",
     "sense",
@@ -159,18 +171,43 @@ NO_RING = np.empty((0, len(HISTORY_COLUMNS)))
 NO_PATH = np.empty((0, 2))
 
 
-def controller_params(config: ControllerConfig, size: int = N_PARAMS) -> np.ndarray:
-    """A parameter vector of ``size`` entries with the prefix set for a controller
-    configuration (law (11)'s coefficients, speed, period, estimator; no DAC, no probe)."""
-    a, b, sign = config.coefficients()
+def prefix_params(
+    size: int,
+    *,
+    speed_nm_s: float,
+    dt_s: float,
+    alpha: float,
+    dac: tuple[float, float] = (0.0, 0.0),
+    probe: ProbeConfig | None = None,
+    law: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """A parameter vector of ``size`` entries with the shared prefix set: speed, period, the
+    dS/dt coefficient (``alpha < 0``: the raw difference), the stage's DAC ``(lsb, zero)``,
+    the probe at the seed (its dwell, test loop and turn rate), law (11)'s ``(A, B, sign)``."""
     p = np.zeros(size)
-    p[P_A] = a
-    p[P_B] = b
-    p[P_SIGN] = sign
-    p[P_SPEED] = config.speed_nm_s
-    p[P_DT] = config.dt_s
-    p[P_ALPHA] = estimator_alpha(config.estimator_tau_s, config.dt_s)
+    p[P_SPEED] = speed_nm_s
+    p[P_DT] = dt_s
+    p[P_ALPHA] = alpha
+    p[P_DAC_LSB], p[P_DAC_ZERO] = dac
+    if probe is not None:
+        p[P_DWELL] = probe.dwell_ticks
+        p[P_PROBE_END] = probe.dwell_ticks + probe.loop_ticks(speed_nm_s, dt_s)
+        p[P_PROBE_W] = probe.turn_rate_rad_s(speed_nm_s)
+    p[P_A], p[P_B], p[P_SIGN] = law
     return p
+
+
+def controller_params(config: ControllerConfig, size: int = N_PARAMS, **prefix: Any) -> np.ndarray:
+    """:func:`prefix_params` for a controller configuration (law (11)'s coefficients, speed,
+    period, estimator); ``prefix``: the DAC and the probe."""
+    return prefix_params(
+        size,
+        speed_nm_s=config.speed_nm_s,
+        dt_s=config.dt_s,
+        alpha=estimator_alpha(config.estimator_tau_s, config.dt_s),
+        law=config.coefficients(),
+        **prefix,
+    )
 
 
 def controller_state(
@@ -389,6 +426,7 @@ class CompiledPlanner:
         self.history: History | None = None
         self.path: np.ndarray = NO_PATH
         self.final_lock: LockResult | None = None
+        self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test), see record_test
         self._final = False
         self._events: list[tuple[str, dict[str, Any]]] = []
 
@@ -450,8 +488,37 @@ class CompiledPlanner:
         raise NotImplementedError(f"{type(self).__name__}: no action for PENDING {code}")
 
     def emit(self, name: str, document: dict[str, Any]) -> None:
-        """A named event for the sinks (``probe``, ``design``, ``test``, ``lock``, ...)."""
+        """A named event for the sinks (``probe``, ``design``, ``test``, ...)."""
         self._events.append((name, document))
+
+    # what the probing controllers share ------------------------------------------------
+    @property
+    def probing(self) -> bool:
+        """Still in the probe (dwell, test loop): the next block is the probe's."""
+        return bool(self.cstate[S_PHASE] <= PH_PROBE) and self.cparams[P_PROBE_END] > 0
+
+    def probe_block(self) -> int:
+        """Ticks left of the probe: its rest is one block (the planner acts at its end)."""
+        return max(1, int(self.cparams[P_PROBE_END] - self.cstate[S_TICKS]))
+
+    def measure_probe(self) -> ProbeMeasurement:
+        """The probe measured from the history (the dwell's heights, the test loop's
+        set-points and heights; :func:`~spm_scan.control.probe.measure_probe`), emitted as the
+        ``probe`` event; the history must hold the whole probe, and only it."""
+        dwell, end = int(self.cparams[P_DWELL]), int(self.cparams[P_PROBE_END])
+        h = self.history.last(end) if self.history is not None else NO_RING
+        if h.shape[0] != end or int(self.cstate[S_TICKS]) != end:
+            raise RuntimeError("the lock history must hold the whole probe, and only it")
+        pm = measure_probe(
+            h[:dwell, H_T], h[:dwell, H_Z], h[dwell:end, H_X], h[dwell:end, H_Y], h[dwell:end, H_Z]
+        )
+        self.emit("probe", pm.to_dict())
+        return pm
+
+    def record_test(self, t_s: float, test: ExtremumTest) -> None:
+        """An extremum test at ``t_s``: kept in :attr:`tests`, emitted as the ``test`` event."""
+        self.tests.append((t_s, test))
+        self.emit("test", test.document(t_s))
 
     def feed(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """This planner's feed for one block of ``n`` ticks (probe 0)."""

@@ -26,17 +26,12 @@ from instruments.stage import Stage
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import ESTIMATOR_TURN, ClimbDesign, design_climb
 from spm_scan.control.laws import ControllerConfig, Gains, estimator_alpha, law_coefficients
-from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.control.probe import ProbeConfig, ProbeMeasurement
 from spm_scan.engine.kernel import (
     P_A,
     P_ALPHA,
     P_B,
-    P_DAC_LSB,
-    P_DAC_ZERO,
     P_DT,
-    P_DWELL,
-    P_PROBE_END,
-    P_PROBE_W,
     P_SPEED,
     PENDING_CANDIDATE,
     PENDING_DESIGN,
@@ -239,14 +234,12 @@ class ClimbConfig:
 
 def climb_params(config: ClimbConfig) -> np.ndarray:
     """Parameter vector of the compiled climb (:func:`spm_scan.engine.ticks.climb_tick`)."""
-    p = controller_params(config.controller, N_CLIMB_PARAMS)
-    p[P_DAC_LSB] = config.dac_lsb_nm
-    p[P_DAC_ZERO] = config.dac_zero_nm
-    dwell, end = config.probe_ticks()
-    p[P_DWELL] = dwell
-    p[P_PROBE_END] = end
-    if config.probe is not None:
-        p[P_PROBE_W] = config.probe.turn_rate_rad_s(config.controller.speed_nm_s)
+    p = controller_params(
+        config.controller,
+        N_CLIMB_PARAMS,
+        dac=(config.dac_lsb_nm, config.dac_zero_nm),
+        probe=config.probe,
+    )
     lk = config.lock
     if lk is not None:
         p[K_LOCKING] = 1.0
@@ -295,7 +288,6 @@ class ReactivePlanner(CompiledPlanner):
         self._scale = 1.0  # the orbit grows (x2) when a test finds too little curvature
         self.probe_result: ProbeMeasurement | None = None
         self.design: ClimbDesign | None = None
-        self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test)
         self._big_start = 0
         self._big_centre = (math.nan, math.nan)
         self._big_samples = 0
@@ -336,7 +328,7 @@ class ReactivePlanner(CompiledPlanner):
         change of orbit: of the orbit being changed to, which the step takes without the
         planner, so that every engine cuts the same blocks)."""
         if self.cstate[S_PHASE] <= PH_PROBE:
-            return max(1, int(self.cparams[P_PROBE_END] - self.cstate[S_TICKS]))
+            return self.probe_block()
         c = self.config.controller
         a = self.cparams[K_SHIFT_A] if self.cstate[S_PHASE] == PH_SHIFT else self.cparams[P_A]
         return self._quarter(2.0 * math.pi / a / c.dt_s)
@@ -349,11 +341,6 @@ class ReactivePlanner(CompiledPlanner):
         if self._passed is None:
             return None
         return self._estimate(final=False)
-
-    @property
-    def probing(self) -> bool:
-        """Still in the probe (dwell, test loop): the next block is the probe's."""
-        return bool(self.cstate[S_PHASE] <= PH_PROBE)
 
     @property
     def gains_used(self) -> Gains | None:
@@ -434,13 +421,7 @@ class ReactivePlanner(CompiledPlanner):
     def _after_probe(self) -> None:
         cfg = self.config
         c = cfg.controller
-        dwell, end = cfg.probe_ticks()
-        h, first = self._since(0)
-        if first != 0:
-            raise RuntimeError("the lock history must hold the whole probe")
-        self.probe_result = measure_probe(
-            h[:dwell, H_T], h[:dwell, H_Z], h[dwell:end, H_X], h[dwell:end, H_Y], h[dwell:end, H_Z]
-        )
+        self.probe_result = self.measure_probe()
         self.design = design_climb(
             self.probe_result,
             speed_nm_s=c.speed_nm_s,
@@ -452,7 +433,6 @@ class ReactivePlanner(CompiledPlanner):
             dac_lsb_nm=cfg.dac_lsb_nm,
             given=None if cfg.design else c.gains,
         )
-        self.emit("probe", self.probe_result.to_dict())
         self.emit("design", self.design.to_dict())
         if self.design.speed_nm_s != c.speed_nm_s:
             raise ConfigError(
@@ -533,8 +513,7 @@ class ReactivePlanner(CompiledPlanner):
             within_nm=lk.within * self.r0_nm,
         )
         t = float(rows[-1, H_T])
-        self.tests.append((t, test))
-        self.emit("test", test.document(t))
+        self.record_test(t, test)
         if not test.passed:
             inconclusive = not math.isfinite(test.z_score) or abs(test.z_score) <= lk.z_crit
             if inconclusive and self._scale < MAX_ORBIT_SCALE:

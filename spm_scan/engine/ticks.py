@@ -143,16 +143,9 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
 
 @njit(cache=True, **NO_REFCOUNTS)
 def climb_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    fd: Any,
-    p: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> int:
+    cs: np.ndarray, cp: np.ndarray, fd: Any, p: int,
+    t_s: float, x_nm: float, y_nm: float, z_nm: float, row: np.ndarray,
+) -> int:  # fmt: skip
     """One tick of the climb: record the row, then the phase's move to the next set-point.
 
     Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase`.  Climb, test, estimate,
@@ -203,16 +196,9 @@ N_FOLLOW_STATE = N_STATE + 1
 
 @njit(cache=True, **NO_REFCOUNTS)
 def follow_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    fd: Any,
-    p: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> int:
+    cs: np.ndarray, cp: np.ndarray, fd: Any, p: int,
+    t_s: float, x_nm: float, y_nm: float, z_nm: float, row: np.ndarray,
+) -> int:  # fmt: skip
     """The open-loop tick: the path's set-point ``F_POS`` was executed; record, then go to the
     next one (the last is held); the run ends once the path's last set-point is executed."""
     c, _, _, path = fd
