@@ -1,10 +1,15 @@
 """``DirectStage``: the simulated plant in-process, no bus (the fast path for batch jobs).
 
 Besides the :class:`~instruments.stage.Stage` protocol, a direct stage runs a compiled
-controller's tick loop itself (:meth:`DirectStage.run_compiled`, the contract in
-:mod:`instruments.stage`), and many direct stages on one surface run many controllers in one
-compiled call (:class:`ProbeBatch`, the batch engine's plant).  Either way the controller is
-handed only the measured readings: the plant's state stays in this module.
+controller's ticks itself (:class:`~instruments.stage.RunsCompiled`:
+:meth:`DirectStage.run_compiled`, the contract in :mod:`instruments.stage`), and many direct
+stages on one surface run many controllers in one compiled call
+(:class:`~instruments.stage.ProbeBatching`: :class:`ProbeBatch`, the batch engine's plant).
+Both are the one plant loop (:func:`_probes`, compiled serial and over numba threads from
+one source).  One noise protocol: every path takes the stage's :class:`NoiseStream` rows in
+order, one per tick (:func:`plant_period` a row at a time, a compiled run a page at a time),
+so every path sees the same noise.  Either way the controller is handed only the measured
+readings: the plant's state stays in this module.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ __all__ = [
     "DirectStage",
     "NoiseStream",
     "ProbeBatch",
+    "plant_period",
 ]
 
 
@@ -78,6 +84,27 @@ class NoiseStream:
         return tail if avail == 0 else np.concatenate([head, tail])
 
 
+def plant_period(
+    step: Any,
+    state: np.ndarray,
+    params: np.ndarray,
+    surface: Surface,
+    x_set_nm: float,
+    y_set_nm: float,
+    noise: NoiseStream,
+    out: np.ndarray,
+) -> bool:
+    """One control period of the plant, one stage call at a time (:meth:`DirectStage.step`,
+    the simulated CAN node): ``step`` (:func:`instruments.sim.plant_step` or its compiled
+    entry) with the next row of ``noise``, the reading into ``out``; False off the sample.
+    The compiled runs (:class:`ProbeBatch`) take the same rows in the same order, a page at
+    a time."""
+    s = surface
+    return bool(
+        step(state, params, x_set_nm, y_set_nm, noise.take(1)[0], s.kind, s.data, s.params, out)
+    )
+
+
 class DirectStage:
     """The plant of :mod:`instruments.sim` driven in-process.
 
@@ -121,18 +148,10 @@ class DirectStage:
         return self._dt_s
 
     def step(self, x_set_nm: float, y_set_nm: float) -> StageReading:
-        s = self.surface
-        on = plant_step(
-            self.state,
-            self.params,
-            x_set_nm,
-            y_set_nm,
-            self.noise.take(1)[0],
-            s.kind,
-            s.data,
-            s.params,
+        on = plant_period(
+            plant_step, self.state, self.params, self.surface, x_set_nm, y_set_nm, self.noise,
             self._out,
-        )
+        )  # fmt: skip
         self.tick += 1
         return StageReading(
             self.tick * self._dt_s,

@@ -48,7 +48,7 @@ import can
 import numpy as np
 
 from instruments import protocol as proto
-from instruments.direct import NoiseStream
+from instruments.direct import NoiseStream, plant_period
 from instruments.faults import BusFaults, Emission, FaultInjector
 from instruments.protocol import (
     Command,
@@ -525,21 +525,11 @@ class SimulatedStageNode:
 
     def _advance(self, x_set_nm: float, y_set_nm: float) -> bool:
         """One control period of the plant; False (and a latched fault) if the plant failed."""
-        s = self.surface
         try:
-            self._on = bool(
-                self._step(
-                    self.plant_state,
-                    self.params,
-                    x_set_nm,
-                    y_set_nm,
-                    self.noise.take(1)[0],
-                    s.kind,
-                    s.data,
-                    s.params,
-                    self._out,
-                )
-            )
+            self._on = plant_period(
+                self._step, self.plant_state, self.params, self.surface, x_set_nm, y_set_nm,
+                self.noise, self._out,
+            )  # fmt: skip
         except Exception as exc:  # a broken plant must not kill the node: report it
             log.error("node %d: plant step failed: %r", self.node_id, exc)
             self._fault(FaultCode.PLANT, FaultSource.NODE, 0, 0, latch=True)
