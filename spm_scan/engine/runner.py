@@ -25,7 +25,7 @@ import numpy as np
 
 from instruments.stage import Stage
 from spm_scan.base.errors import ConfigError, Terminated, check_positive, raise_terminated
-from spm_scan.base.rows import COL_X_NM, COL_Y_NM
+from spm_scan.base.rows import COL_X_SET_NM, COL_Y_SET_NM
 from spm_scan.engine.events import MemorySink, ProgressSink, Sink
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import Planner
@@ -169,13 +169,15 @@ def verdict(
 ) -> tuple[str, str] | None:
     """Whether a run stops after a block, and why: ``(stop, reason)`` or None (go on).
 
-    The first rule that fires: the tip left the sample (``last``: the block's last row, for the
-    reason), the open-loop path is complete, the lock is reached (with ``stop_on_lock``), the
+    The first rule that fires: the tip left the sample (``last``: the block's last row, whose
+    set-point the reason names), the open-loop path is complete, the lock is reached (with ``stop_on_lock``), the
     budget of ``budget`` ticks is spent.  Both runners decide with it.
     """
     if not on_sample:
         where = (
-            f" after ({last[COL_X_NM]:.6g}, {last[COL_Y_NM]:.6g}) nm" if last is not None else ""
+            f" after ({last[COL_X_SET_NM]:.6g}, {last[COL_Y_SET_NM]:.6g}) nm"
+            if last is not None
+            else ""
         )
         return "left-sample", f"the tip left the sample{where}"
     if planner.finished:
