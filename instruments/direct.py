@@ -141,6 +141,8 @@ class DirectStage:
         self._out = np.empty(3)
         self._meas = np.empty((1, 3))
         self._scratch = np.empty((1, 6))
+        self._counters = np.zeros((1, 3), dtype=np.int64)
+        self._events = np.zeros(1, dtype=np.int64)
         self.parked = False
 
     @property
@@ -176,13 +178,16 @@ class DirectStage:
             return 0, 0
         s = self.surface
         noise = np.ascontiguousarray(self.noise.take(n)).reshape(1, n, self.noise.width)
-        counters = np.array([[0, n, self.tick]], dtype=np.int64)
-        events = np.zeros(1, dtype=np.int64)
-        _run_serial(
+        counters, events = self._counters, self._events
+        counters[0] = 0, n, self.tick
+        events[0] = 0
+        args = (
             tick, cstate.reshape(1, -1), cparams.reshape(1, -1), feed,
             self.state.reshape(1, -1), self.params.reshape(1, -1), s.kind, s.data, s.params,
-            noise, counters, self._dt_s, out.reshape(1, n, out.shape[1]), events, self._meas, self._scratch,
+            noise, counters, self._dt_s, out.reshape(1, n, out.shape[1]), events, self._meas,
+            self._scratch,
         )  # fmt: skip
+        _run_serial(*args)
         self.tick = int(counters[0, _TICK])
         event = int(events[0])
         if event == EVENT_NOISE_USED:  # the noise rows were the block's: every tick done
@@ -244,25 +249,21 @@ def _probes(
         p: Any = np.int64(q)  # prange counts in uint64
         if ev[p] != 0:
             continue
+        c, k, x, y, n, o, m, w = cs[p], cp[p], ps[p], pp[p], noise[p], out[p], meas[p], scratch[p]
+        pcp = pc[p]
         e = 0
         while e == 0:
-            j = pc[p, _NOISE_POS]
-            if j >= pc[p, _NOISE_LEN]:
+            j = pcp[_NOISE_POS]
+            if j >= pcp[_NOISE_LEN]:
                 e = EVENT_NOISE_USED
                 break
-            on = plant_step_into(
-                ps[p], pp[p], cs[p, 0], cs[p, 1], noise[p, j], kind, sdata, sparams, meas[p],
-                scratch[p],
-            )  # fmt: skip
-            pc[p, _NOISE_POS] = j + 1
-            pc[p, _TICK] += 1
+            on = plant_step_into(x, y, c[0], c[1], n[j], kind, sdata, sparams, m, w)
+            pcp[_NOISE_POS] = j + 1
+            pcp[_TICK] += 1
             if not on:
                 e = EVENT_LEFT_SAMPLE
                 break
-            m = meas[p]
-            e = tick(
-                cs[p], cp[p], feed, p, pc[p, _TICK] * dt_s, m[0], m[1], m[2], out[p, min(j, last)]
-            )
+            e = tick(c, k, feed, p, pcp[_TICK] * dt_s, m[0], m[1], m[2], o[min(j, last)])
         ev[p] = e
 
 

@@ -42,8 +42,9 @@ The compiled functions here run without reference counting (:mod:`spm_scan.base.
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numba import njit
@@ -379,6 +380,13 @@ def drive_stage(
     return n, 0, None
 
 
+@functools.cache
+def _runs_compiled(kind: type) -> bool:
+    """Whether stages of this class are :class:`~instruments.stage.RunsCompiled` (a protocol
+    check costs microseconds: once per class)."""
+    return issubclass(kind, RunsCompiled)
+
+
 def run_block(
     stage: Stage, planner: CompiledPlanner, n: int
 ) -> tuple[np.ndarray, int, BaseException | None]:
@@ -392,8 +400,8 @@ def run_block(
     out = empty_rows(n)
     fd = planner.feed(n)
     tick, cs, cp = planner.tick, planner.cstate, planner.cparams
-    if isinstance(stage, RunsCompiled):
-        done, event = stage.run_compiled(tick, cs, cp, fd, out)
+    if _runs_compiled(type(stage)):
+        done, event = cast(RunsCompiled, stage).run_compiled(tick, cs, cp, fd, out)
         error = None
     else:
         done, event, error = drive_stage(stage, tick, cs, cp, fd, out)
@@ -429,6 +437,8 @@ class CompiledPlanner:
         self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test), see record_test
         self._final = False
         self._events: list[tuple[str, dict[str, Any]]] = []
+        self._feed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._feed_key: tuple[Any, ...] = ()
 
     # the Planner protocol ------------------------------------------------------------
     @property
@@ -521,14 +531,20 @@ class CompiledPlanner:
         self.emit("test", test.document(t_s))
 
     def feed(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """This planner's feed for one block of ``n`` ticks (probe 0)."""
-        c = np.zeros((1, N_COUNTERS), dtype=np.int64)
-        c[0, B_BUDGET] = c[0, B_BLOCK] = n
+        """This planner's feed for one block of ``n`` ticks (probe 0): its history and path,
+        budget and block ``n`` (the arrays are kept from block to block)."""
         h = self.history
-        if h is not None:
-            rings, meta = h.ring, h.meta.reshape(1, 2)
-            c[0, B_RING_CAP] = h.capacity
-        else:
-            rings, meta = NO_RING, np.zeros((1, 2), dtype=np.int64)
-        c[0, B_PATH_LEN] = self.path.shape[0]
-        return feed(c, rings, meta, self.path)
+        key = (h.ring, h.meta, self.path) if h is not None else (NO_RING, None, self.path)
+        if self._feed is None or any(a is not b for a, b in zip(key, self._feed_key, strict=True)):
+            c = np.zeros((1, N_COUNTERS), dtype=np.int64)
+            if h is not None:
+                rings, meta = h.ring, h.meta.reshape(1, 2)
+                c[0, B_RING_CAP] = h.capacity
+            else:
+                rings, meta = NO_RING, np.zeros((1, 2), dtype=np.int64)
+            c[0, B_PATH_LEN] = self.path.shape[0]
+            self._feed, self._feed_key = feed(c, rings, meta, self.path), key
+        c = self._feed[0]
+        c[0, B_TICKS] = c[0, B_IN_BLOCK] = 0
+        c[0, B_BUDGET] = c[0, B_BLOCK] = n
+        return self._feed

@@ -182,8 +182,8 @@ def verdict(
         return "left-sample", f"the tip left the sample{where}"
     if planner.finished:
         return "path-complete", f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
-    lk = planner.lock
-    if rules.stop_on_lock and planner.locked and lk is not None:
+    lk = planner.lock if rules.stop_on_lock and planner.locked else None
+    if lk is not None:
         return "lock", f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
     if ticks >= budget:
         return "budget", f"budget spent: {ticks * step_nm:.6g} nm path, {ticks * dt_s:.6g} s"
