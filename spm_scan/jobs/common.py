@@ -111,12 +111,14 @@ def record_run(
     controller: dict[str, Any],
     final_group: tuple[str, Callable[[str], dict[str, Any]]] | None = None,
     keep_rows: bool = False,
+    sinks: tuple[Sink, ...] = (),
 ) -> tuple[ScanResult, MemorySink | None]:
     """Open the stage, create the scan record and run the planner: what every scan job shares.
 
     ``final_group = (name, items)`` writes ``/entry/<name>`` from ``items(reason)`` when the
     run ends, however it ends (the job's own results: track, contour); ``keep_rows`` also keeps
-    every row in memory (figures).
+    every row in memory (figures); ``sinks`` receive the run's documents too (a progress
+    report: :class:`~spm_scan.engine.events.ProgressSink`).
     """
     sample_info = (
         sample_record(topo)
@@ -145,13 +147,13 @@ def record_run(
             controller=controller,
             overwrite=overwrite,
         )
-        sinks: list[Sink] = [
+        record: list[Sink] = [
             writer if final_group is None else GroupAtCloseSink(writer, *final_group)
         ]
         memory = MemorySink() if keep_rows else None
         if memory is not None:
-            sinks.append(memory)
-        result = run_scan(planner, stage, rules, step_nm=step_nm, sinks=tuple(sinks))
+            record.append(memory)
+        result = run_scan(planner, stage, rules, step_nm=step_nm, sinks=(*record, *sinks))
     return result, memory
 
 

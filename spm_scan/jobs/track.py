@@ -10,16 +10,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-import numpy as np
-
 from instruments.factory import StageConfig
 from instruments.sim import PlantConfig, drift_max_speed_nm_s, load_drift_profile
 from spm_scan.base.errors import check_positive
 from spm_scan.control.design import check_drift_admissible, default_vmax_nm_s
 from spm_scan.control.laws import Gains
-from spm_scan.engine.lock import LockResult
-from spm_scan.engine.planners import Planner
-from spm_scan.engine.runner import MemorySink, ScanResult, StopRules
+from spm_scan.engine.runner import MemorySink, ProgressSink, ScanResult, StopRules
 from spm_scan.engine.tracking import TrackConfig, TrackingPlanner
 from spm_scan.jobs.scan import check_ticks
 
@@ -124,43 +120,6 @@ class TrackResult:
         }
 
 
-class _TimeReporting:
-    """A planner that reports the simulated time of its last row after each block (the
-    progress of a track, by simulated time); everything else is the planner's."""
-
-    def __init__(self, planner: Planner, report: Callable[[float], None]) -> None:
-        self._planner = planner
-        self._report = report
-
-    def advance(self, stage: Any, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        rows, on_sample, error = self._planner.advance(stage, n)
-        if rows.shape[0]:
-            self._report(float(rows[-1, 0]))
-        return rows, on_sample, error
-
-    @property
-    def block_ticks(self) -> int:
-        return self._planner.block_ticks
-
-    @property
-    def lock(self) -> LockResult | None:
-        return self._planner.lock
-
-    @property
-    def locked(self) -> bool:
-        return self._planner.locked
-
-    @property
-    def finished(self) -> bool:
-        return self._planner.finished
-
-    def describe(self) -> dict[str, Any]:
-        return self._planner.describe()
-
-    def __getattr__(self, name: str) -> Any:  # records() and the rest
-        return getattr(self._planner, name)
-
-
 def run_track_job(
     job: TrackJob,
     *,
@@ -244,7 +203,7 @@ def run_track_job(
         "proposition1": {"drift_speed_nm_s": vt, "vmax_nm_s": vmax, "speed_nm_s": speed},
     }
     res, memory = record_run(
-        planner if progress is None else _TimeReporting(planner, progress),
+        planner,
         stage_cfg,
         rules,
         out=job.out,
@@ -265,5 +224,6 @@ def run_track_job(
         },
         final_group=("track", lambda reason: planner.record()),
         keep_rows=keep_rows,
+        sinks=() if progress is None else (ProgressSink(progress),),
     )
     return TrackResult(scan=res, track=planner.summary(), vmax_nm_s=vmax, out=job.out), memory

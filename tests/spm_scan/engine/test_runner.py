@@ -177,3 +177,53 @@ def test_no_lock_without_an_extremum():
         )
         assert res.lock is None and res.stop == "budget"
         assert planner.tests and not any(t.passed for _, t in planner.tests)
+
+
+class _Log:
+    """A sink that keeps the names of the documents in the order they came."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+        self.rows = 0
+
+    def start(self, document):
+        assert "planner" in document and document["budget_ticks"] > 0
+        self.names.append("start")
+
+    def append(self, block):
+        self.rows += block.shape[0]
+        if self.names[-1] != "rows":
+            self.names.append("rows")
+
+    def event(self, name, document):
+        self.names.append(name)
+
+    def close(self, exit_status, reason=""):
+        self.names.append(f"close:{exit_status}")
+
+
+def test_sinks_receive_start_rows_the_planners_events_and_close_in_order():
+    from spm_scan.control.probe import ProbeConfig
+    from spm_scan.engine.runner import ProgressSink
+
+    cfg = ClimbConfig(
+        start_nm=(60.0, -40.0), heading_rad=0.3, controller=CC,
+        probe=ProbeConfig(loop_radius_nm=CC.orbit_radius_nm), design=True,
+    )  # fmt: skip
+    log, mem, times = _Log(), MemorySink(), []
+    res = run_scan(
+        ReactivePlanner(cfg), DirectStage(SURF, dt_s=CC.dt_s, seed=0), StopRules(max_path_nm=1e5),
+        step_nm=CC.speed_nm_s * CC.dt_s, sinks=(log, mem, ProgressSink(times.append)),
+    )  # fmt: skip
+    assert res.stop == "lock"
+    names = [n for n in log.names if n != "rows"]
+    assert names[:3] == ["start", "probe", "design"]
+    assert names[-2:] == ["lock", "close:success"]
+    assert set(names[3:-2]) == {"test"}  # every extremum test, the last one passed
+    assert log.rows == res.samples
+    # the memory sink folds the same events into a record's groups
+    assert set(mem.groups) == {"probe", "design", "lock_tests"}
+    assert mem.groups["lock_tests"]["passed"].tolist()[-1] == 1
+    assert mem.lock == res.lock.to_dict()
+    # the progress sink reported the simulated time after every block, up to the last row
+    assert times == sorted(times) and times[-1] == pytest.approx(res.time_s)

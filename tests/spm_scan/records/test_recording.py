@@ -427,6 +427,30 @@ def test_lock_with_extra_fields_and_extras(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == [path]  # no .partial left behind
 
 
+def test_the_writer_is_a_sink_of_named_events(tmp_path: Path) -> None:
+    """A run's events land in the record's groups: ``lock`` is /entry/lock, each ``test`` a row
+    of /entry/lock_tests (its dtypes kept), any other name its own group."""
+    path = tmp_path / "scan.h5"
+    test = {
+        "t_s": 0.5, "passed": np.uint8(0), "curvature_per_nm": -0.1, "curvature_se_per_nm": 0.01,
+        "z_score": 3.0, "stationary_offset_nm": 2.0, "samples": 400,
+    }  # fmt: skip
+    with make_writer(path) as w:
+        w.start({"planner": {"planner": "reactive"}})
+        w.append(rows(0, 5))
+        w.event("probe", {"noise_nm": 0.25, "dwell_samples": 64})
+        w.event("test", test)
+        w.event("test", {**test, "t_s": 0.75, "passed": np.uint8(1)})
+        w.event("lock", LOCK)
+    rec = read_scan(path)
+    assert rec.lock == LOCK
+    assert rec.extras["probe"] == {"noise_nm": 0.25, "dwell_samples": 64}
+    tests = rec.extras["lock_tests"]
+    np.testing.assert_array_equal(tests["t_s"], [0.5, 0.75])
+    assert tests["passed"].dtype == np.uint8 and tests["passed"].tolist() == [0, 1]
+    assert tests["samples"].dtype == np.int64
+
+
 # -- context manager --------------------------------------------------------------------------
 
 
