@@ -34,9 +34,11 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from spm_scan.engine.runner import ScanResult
+    from spm_scan.jobs.common import PreparedSample
     from spm_scan.jobs.compare import Comparison
     from spm_scan.records.scan import ScanRecord
     from spm_scan.sample.spec import SampleSpec
+    from spm_scan.sample.surface import Surface
     from spm_scan.sample.topography import Topography
 
 __all__ = [
@@ -65,10 +67,14 @@ class Sample:
         ``height_nm`` (ny, nx), ``pixel_size_nm``, ``origin_nm`` and the reader's metadata.
     spec : SampleSpec
         Where it came from and how it was prepared (what a scan records as its sample).
+    surface : Surface or None
+        Its continuous surface, what the simulated stage scans (the calls use it: the file is
+        read once).
     """
 
     topography: Topography
     spec: SampleSpec
+    surface: Surface | None = field(default=None, repr=False, compare=False)
 
     @property
     def height_nm(self) -> np.ndarray:
@@ -261,6 +267,17 @@ class Report:
 
 
 # -- the calls ------------------------------------------------------------------------------
+def _prepared(sample: Sample | PathLike) -> PreparedSample:
+    """The sample read and prepared once: a loaded :class:`Sample` as it is, a path read here."""
+    from spm_scan.jobs.common import PreparedSample, prepare_sample
+
+    if isinstance(sample, Sample) and sample.surface is not None:
+        return PreparedSample(
+            spec=sample.spec, topography=sample.topography, surface=sample.surface
+        )
+    return prepare_sample(_sample_spec(sample))
+
+
 def _sample_spec(sample: Sample | PathLike, **prepare: Any) -> SampleSpec:
     from spm_scan.sample.levelling import Preprocessing
     from spm_scan.sample.spec import SampleSpec
@@ -296,8 +313,8 @@ def load_sample(
     from spm_scan.sample.spec import load_sample as _load
 
     spec = _sample_spec(source, pixel_size_nm=pixel_size_nm, channel=channel, **preprocessing)
-    topo, _ = _load(spec)
-    return Sample(topography=topo, spec=spec)
+    topo, surface = _load(spec)
+    return Sample(topography=topo, spec=spec, surface=surface)
 
 
 def scan(
@@ -326,16 +343,11 @@ def scan(
     from spm_scan.jobs.climb import ClimbSettings
     from spm_scan.jobs.scan import ScanJob, run_scan_job
     from spm_scan.records.scan import read_scan as _read
-    from spm_scan.sample.spec import read_sample
 
-    spec = _sample_spec(sample)
-    if plant == "auto":
-        topo = sample.topography if isinstance(sample, Sample) else read_sample(spec)
-        plant_config = scanner_for(topo)
-    else:
-        plant_config = PlantConfig.named(plant)
+    ps = _prepared(sample)
+    plant_config = scanner_for(ps.topography) if plant == "auto" else PlantConfig.named(plant)
     job = ScanJob(
-        sample=spec,
+        sample=ps.spec,
         start_nm=(float(start_nm[0]), float(start_nm[1])),
         heading_rad=heading_rad,
         climb=ClimbSettings(**climb),
@@ -347,7 +359,7 @@ def scan(
         out=os.fspath(out),
         overwrite=overwrite,
     )
-    result, _ = run_scan_job(job)
+    result, _ = run_scan_job(job, prepared=ps)
     path = Path(out)
     return Scan(path=path, record=_read(path), result=result)
 
@@ -406,7 +418,7 @@ def compare(
     from spm_scan.jobs.compare import CompareConfig, compare_sample
     from spm_scan.reports.compare import feature_table, write_report
 
-    cmp = compare_sample(_sample_spec(sample), CompareConfig(**config), seeds=seeds)
+    cmp = compare_sample(_prepared(sample), CompareConfig(**config), seeds=seeds)
     path = write_report(cmp, Path(out), overwrite=overwrite)
     return Report(
         path=path, comparison=cmp, table=feature_table(cmp), aggregate=dict(cmp.aggregate())

@@ -1,13 +1,14 @@
-"""What every scan job shares: the default tip speed, the start check, the sample's provenance
-for ``/entry/sample``, and :func:`record_run` (open the stage, settle an external node at the
-start, create the record, run the planner, close both however the run ends).
+"""What every scan job shares: the sample read and prepared once (:class:`PreparedSample`),
+the default tip speed, the start check, the sample's provenance for ``/entry/sample``, and
+:func:`record_run` (open the stage, settle an external node at the start, create the record,
+run the planner, close both however the run ends).
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +22,48 @@ from spm_scan.base.serial import jsonable
 from spm_scan.engine.planners import Planner
 from spm_scan.engine.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
 from spm_scan.records.scan import ScanWriter
+from spm_scan.sample.spec import SampleSpec, load_sample
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
+
+
+@dataclass(frozen=True)
+class PreparedSample:
+    """A sample read and prepared once: what a job scans.
+
+    Attributes
+    ----------
+    spec : SampleSpec
+        Where it came from and how it was prepared: what the job records (``/entry/sample``,
+        its ``sha256``) and what a replay reads again.
+    topography : Topography
+        The prepared heights.
+    surface : Surface
+        Its continuous surface (the simulated stage's sample).
+    """
+
+    spec: SampleSpec
+    topography: Topography
+    surface: Surface
+
+
+def prepare_sample(spec: SampleSpec) -> PreparedSample:
+    """Read and prepare a sample (:func:`spm_scan.sample.spec.load_sample`), once."""
+    topo, surface = load_sample(spec)
+    return PreparedSample(spec=spec, topography=topo, surface=surface)
+
+
+def job_sample(spec: SampleSpec | None, prepared: PreparedSample | None) -> PreparedSample | None:
+    """A job's sample: ``prepared`` where the caller has it (it must be the job's, the same
+    spec), else read and prepared here; None when an external node carries the sample."""
+    if prepared is None:
+        return prepare_sample(spec) if spec is not None else None
+    if prepared.spec != spec:
+        raise ConfigError(
+            f"sample: the prepared sample {prepared.spec.path!r} is not the job's "
+            f"({spec.path if spec is not None else 'carried by the external node'!r})"
+        )
+    return prepared
 
 
 def check_start(surface: Surface, start_nm: tuple[float, float]) -> None:

@@ -67,7 +67,8 @@ from spm_scan.engine.planners import ClimbConfig, PathPlanner, ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.jobs.common import PreparedSample, prepare_sample
+from spm_scan.sample.spec import SampleSpec
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
 from spm_scan.sample.truth import Extremum, prominent_extrema
@@ -877,7 +878,7 @@ def assign_seeds(
 
 
 def compare_sample(
-    sample: SampleSpec,
+    sample: SampleSpec | PreparedSample,
     cfg: CompareConfig,
     *,
     seeds: list[tuple[float, float]] | None = None,
@@ -886,10 +887,12 @@ def compare_sample(
 ) -> Comparison:
     """Run the comparison on every target of a sample.
 
+    ``sample``: the image, read and prepared here unless it is a :class:`PreparedSample`.
     ``batch``: the climbs run on the batch engine (:func:`run_feature_climbs`); False runs one
     ``run_scan`` after another (the same results, tested; kept for checks and benchmarks).
     """
-    topo, surface = load_sample(sample)
+    ps = sample if isinstance(sample, PreparedSample) else prepare_sample(sample)
+    sample, topo, surface = ps.spec, ps.topography, ps.surface
     if cfg.plant is None:  # the scanner a user would pick for this image
         cfg = replace(cfg, plant=scanner_for(topo))
     cfg = replace(

@@ -25,6 +25,7 @@ from spm_scan.engine.contour import (
 )
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
+from spm_scan.jobs.common import PreparedSample
 from spm_scan.jobs.scan import check_ticks
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.truth import TrueContour, true_contour
@@ -148,8 +149,9 @@ def stop_reason(planner: ContourPlanner, runner_reason: str) -> str:
     return f"open: {runner_reason}"
 
 
-def run_contour_job(job: ContourJob) -> ContourReport:
-    """The ``spm-scan contour`` job: load, design, (climb,) trace, record, evaluate.
+def run_contour_job(job: ContourJob, *, prepared: PreparedSample | None = None) -> ContourReport:
+    """The ``spm-scan contour`` job: load, design, (climb,) trace, record, evaluate
+    (``prepared``: ``job.sample`` already read and prepared).
 
     Raises
     ------
@@ -162,14 +164,17 @@ def run_contour_job(job: ContourJob) -> ContourReport:
     from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
     from spm_scan.jobs.common import (
         check_start,
+        job_sample,
         known_plant,
         record_run,
         with_height_noise,
     )
     from spm_scan.jobs.gains import design_at_seed
-    from spm_scan.sample.spec import load_sample
 
-    topo, surface = load_sample(job.sample)
+    ps = job_sample(job.sample, prepared)
+    if ps is None:
+        raise ConfigError("contour: the sample is needed (the job evaluates the contour on it)")
+    topo, surface = ps.topography, ps.surface
     check_start(surface, job.start_nm)
     zmin, zmax = float(np.nanmin(topo.height_nm)), float(np.nanmax(topo.height_nm))
     if job.level_nm is not None and not zmin < job.level_nm < zmax:
@@ -195,7 +200,7 @@ def run_contour_job(job: ContourJob) -> ContourReport:
         # the approach to the level runs law (11) with the climb's design: the probe at the
         # start measures the noise and the slope there first (on the instrument: no image)
         seed_design = design_at_seed(
-            job.sample, job.start_nm, settings=settings, stage=job.stage, seed=job.seed,
+            ps, job.start_nm, settings=settings, stage=job.stage, seed=job.seed,
             noise_nm=job.noise_nm,
         )  # fmt: skip
         gains = seed_design.design.gains

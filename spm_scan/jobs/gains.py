@@ -14,7 +14,7 @@ from typing import Any
 from spm_scan.base.errors import ConfigError
 from spm_scan.control.design import check_gains, design_gains
 from spm_scan.control.laws import Gains
-from spm_scan.jobs.common import default_speed_nm_s
+from spm_scan.jobs.common import PreparedSample, default_speed_nm_s, prepare_sample
 from spm_scan.sample.spec import SampleSpec, load_sample
 from spm_scan.sample.surface import FieldBounds, Surface, estimate_field_bounds
 from spm_scan.sample.topography import Topography
@@ -193,7 +193,7 @@ class SeedDesign:
 
 
 def design_at_seed(
-    spec: SampleSpec | None,
+    spec: SampleSpec | PreparedSample | None,
     start_nm: tuple[float, float],
     *,
     settings: Any,
@@ -204,8 +204,9 @@ def design_at_seed(
     """The ``spm-scan gains --start`` job: run the probe at the seed on the instrument (a dwell
     and a test loop, no record) and design the climb from what it measured.
 
-    ``settings`` is a :class:`spm_scan.jobs.climb.ClimbSettings`, ``stage`` a
-    :class:`instruments.factory.StageConfig`.
+    ``spec``: the sample (read and prepared here unless it is a :class:`PreparedSample`; None:
+    an external node carries it); ``settings`` is a :class:`spm_scan.jobs.climb.ClimbSettings`,
+    ``stage`` a :class:`instruments.factory.StageConfig`.
     """
     from instruments.factory import open_stage
     from spm_scan.engine.planners import ReactivePlanner
@@ -215,7 +216,8 @@ def design_at_seed(
 
     topo = surface = None
     if spec is not None:
-        topo, surface = load_sample(spec)
+        ps = spec if isinstance(spec, PreparedSample) else prepare_sample(spec)
+        topo, surface = ps.topography, ps.surface
         check_start(surface, start_nm)
     stage_cfg = with_height_noise(stage, noise_nm)
     px = float(topo.pixel_size_nm) if topo is not None else None

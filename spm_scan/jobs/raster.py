@@ -12,9 +12,9 @@ from instruments.factory import StageConfig
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.serial import jsonable
 from spm_scan.engine.runner import ScanResult, StopRules
-from spm_scan.jobs.common import default_speed_nm_s, record_run
+from spm_scan.jobs.common import PreparedSample, default_speed_nm_s, job_sample, record_run
 from spm_scan.jobs.scan import check_ticks
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.spec import SampleSpec
 
 __all__ = [
     "PATTERNS",
@@ -83,11 +83,13 @@ def path_vertices(
     return spiral_path((0.5 * (x0 + x1), 0.5 * (y0 + y1)), half, 2 * half / lines, step_nm)
 
 
-def run_raster_job(job: RasterJob) -> ScanResult:
-    """The ``spm-scan raster`` job."""
+def run_raster_job(job: RasterJob, *, prepared: PreparedSample | None = None) -> ScanResult:
+    """The ``spm-scan raster`` job (``prepared``: ``job.sample`` already read and prepared)."""
     from spm_scan.engine.planners import PathPlanner
 
-    topo, surface = load_sample(job.sample)
+    ps = job_sample(job.sample, prepared)
+    assert ps is not None  # a raster always has its sample
+    topo, surface = ps.topography, ps.surface
     job = replace(job, speed_nm_s=default_speed_nm_s(job.speed_nm_s, topo))
     assert job.speed_nm_s is not None
     step = job.speed_nm_s * job.dt_s

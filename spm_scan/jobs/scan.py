@@ -21,14 +21,16 @@ from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, ScanResult, StopRules
 from spm_scan.jobs.climb import ClimbSettings, climb_config
 from spm_scan.jobs.common import (
+    PreparedSample,
     _flat,
     check_start,
+    job_sample,
     known_plant,
     record_run,
     with_height_noise,
 )
 from spm_scan.jobs.gains import resolve_gains
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.spec import SampleSpec
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
 
@@ -115,7 +117,9 @@ class ScanJob:
             check_positive("max_time_s", self.max_time_s)
 
 
-def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, MemorySink | None]:
+def run_scan_job(
+    job: ScanJob, *, keep_rows: bool = False, prepared: PreparedSample | None = None
+) -> tuple[ScanResult, MemorySink | None]:
     """The ``spm-scan scan`` job: load, connect, probe, design, climb, lock, record.
 
     Parameters
@@ -124,11 +128,14 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
         What to do.
     keep_rows : bool
         Also keep every row in memory (for figures) and return that sink.
+    prepared : PreparedSample, optional
+        ``job.sample`` already read and prepared (not read again).
     """
     topo: Topography | None = None
     surface: Surface | None = None
-    if job.sample is not None:
-        topo, surface = load_sample(job.sample)
+    ps = job_sample(job.sample, prepared)
+    if ps is not None:
+        topo, surface = ps.topography, ps.surface
         check_start(surface, job.start_nm)
     stage = with_height_noise(job.stage, job.noise_nm)
     plant = known_plant(stage)

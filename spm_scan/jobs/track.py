@@ -17,6 +17,7 @@ from spm_scan.control.design import check_drift_admissible, default_vmax_nm_s
 from spm_scan.control.laws import Gains
 from spm_scan.engine.runner import MemorySink, ProgressSink, ScanResult, StopRules
 from spm_scan.engine.tracking import TrackConfig, TrackingPlanner
+from spm_scan.jobs.common import PreparedSample
 from spm_scan.jobs.scan import check_ticks
 
 __all__ = [
@@ -125,11 +126,13 @@ def run_track_job(
     *,
     keep_rows: bool = False,
     progress: Callable[[float], None] | None = None,
+    prepared: PreparedSample | None = None,
 ) -> tuple[TrackResult, MemorySink | None]:
     """The ``spm-scan track`` job: load, design (Theorem 1 + Proposition 1), connect, track, record.
 
     ``progress(t_s)`` is called after every block of control periods with the simulated time
-    reached, s (the run ends at ``job.duration_s``).
+    reached, s (the run ends at ``job.duration_s``); ``prepared``: ``job.sample`` already read
+    and prepared.
     """
     from spm_scan.base.serial import jsonable
     from spm_scan.control.probe import ProbeConfig
@@ -137,17 +140,18 @@ def run_track_job(
     from spm_scan.jobs.common import (
         check_start,
         default_speed_nm_s,
+        job_sample,
         known_plant,
         record_run,
         with_height_noise,
     )
     from spm_scan.jobs.gains import resolve_gains
-    from spm_scan.sample.spec import load_sample
 
     plant = job.drifting_plant()
     topo = surface = None
-    if job.sample is not None:
-        topo, surface = load_sample(job.sample)
+    ps = job_sample(job.sample, prepared)
+    if ps is not None:
+        topo, surface = ps.topography, ps.surface
         check_start(surface, job.start_nm)
     speed = default_speed_nm_s(job.speed_nm_s, topo)
     vt = drift_max_speed_nm_s(plant)

@@ -103,6 +103,33 @@ def test_objects_are_what_is_on_disk(tmp_path: Path) -> None:
     assert np.isfinite(m.image_nm[m.valid]).all()
 
 
+def test_each_call_reads_the_sample_file_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A loaded sample is scanned as it is (not read and prepared again by the job); a path is
+    read once per call; the record keeps the file's sha256 either way."""
+    from spm_scan.records.scan import read_scan
+    from spm_scan.sample import spec as spec_module
+
+    reads: list[str] = []
+    real = spec_module.load_topography
+
+    def counting(path, **kw):
+        reads.append(str(path))
+        return real(path, **kw)
+
+    monkeypatch.setattr(spec_module, "load_topography", counting)
+    gsf = ROOT / "datasets" / "pto_110_virgin.gsf"
+    sample = spm_scan.load_sample(gsf)
+    assert len(reads) == 1
+    spm_scan.scan(sample, (5100, 4500), out=tmp_path / "a.h5", max_path_nm=100)
+    assert len(reads) == 1  # the loaded sample itself
+    spm_scan.scan(gsf, (5100, 4500), out=tmp_path / "b.h5", max_path_nm=100)
+    assert len(reads) == 2  # a path: read once (the scanner and the job share it)
+    sha = sample.topography.metadata["sha256"]
+    assert sha and {read_scan(tmp_path / f"{n}.h5").sample["sha256"] for n in "ab"} == {sha}
+
+
 def test_errors_are_the_projects(tmp_path: Path) -> None:
     with pytest.raises(SpmScanError, match=r"no-such-file\.gsf"):
         spm_scan.load_sample(tmp_path / "no-such-file.gsf")
