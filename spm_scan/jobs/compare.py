@@ -45,149 +45,75 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from instruments.direct import DirectStage
 from instruments.factory import fit_travel
-from instruments.sim import PlantConfig, scanner_for
-from reconstruction.bounds import quadratic_crb_nm, translation_crb_nm
-from reconstruction.grid import GridSpec, reconstruct
-from reconstruction.localisation import fit_quadratic_extremum, subpixel_peak
-from reconstruction.metrics import compare_maps
-from spm_scan.base.errors import ConfigError, check_positive
-from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
-from spm_scan.base.units import pixel_to_xy, xy_to_pixel
+from instruments.sim import scanner_for
+from spm_scan.base.errors import ConfigError
+from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
-from spm_scan.engine.lock import LockResult
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import ClimbConfig, PathPlanner, ReactivePlanner
-from spm_scan.engine.runner import MemorySink, StopRules, run_scan
-from spm_scan.engine.swarm import run_climbs
-from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
+from spm_scan.engine.runner import StopRules
+from spm_scan.jobs.climb import climb_config, resolved_climb
 from spm_scan.jobs.common import PreparedSample, prepare_sample
+from spm_scan.jobs.compare_metrics import (
+    equal_error_path,
+    neighbourhood_metrics,
+    raster_extremum,
+    raster_image,
+    raster_lines_for_path,
+    sample_bounds,
+)
+from spm_scan.jobs.compare_seeds import (
+    assign_seeds,
+    read_seeds,
+    simulated_seeds,
+    survey_seeds,
+    target_prominence_nm,
+)
+from spm_scan.jobs.compare_setup import (
+    CompareConfig,
+    Run,
+    config_dict,
+    direct_stage,
+    run_all,
+    tip_speed_nm_s,
+)
 from spm_scan.sample.spec import SampleSpec
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
 from spm_scan.sample.truth import Extremum, prominent_extrema
 
 __all__ = [
+    "ClimbRun",
+    "ClimbSetup",
     "CompareConfig",
     "Comparison",
     "FeatureResult",
     "RunResult",
+    "climb_setup",
+    "compare_feature",
     "compare_sample",
+    "config_dict",
+    "equal_error_path",
+    "raster_image",
+    "read_seeds",
+    "run_feature_climbs",
+    "run_raster",
+    "simulated_seeds",
+    "target_prominence_nm",
 ]
 
 log = logging.getLogger(__name__)
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
-
-@dataclass(frozen=True, kw_only=True)
-class CompareConfig:
-    """How a comparison is run (every field is recorded in the report).
-
-    Attributes
-    ----------
-    features : int or None
-        Compare the N most prominent maxima (None: all of them).
-    prominence_nm : float or None
-        Dynamic a maximum needs to be a target, nm; None: ``prominence_fraction`` of the
-        image's robust height range (0.5th to 99.9th percentile), so that atomic-scale and
-        micrometre images are handled alike.
-    prominence_fraction : float
-        See ``prominence_nm``.
-    border_px : int
-        Targets closer than this to the image border are left out.
-    seed_offset_px, seed_radius_px : float
-        Simulated seeds' distance from the truth; the prior radius (raster region half-width).
-    climb : ClimbSettings
-        The climb's settings (:mod:`spm_scan.jobs.climb`); its tip speed and control period
-        are every run's, the rasters' and the atom tracker's too (speed None: 25 image
-        pixels per second, within the stage's bandwidth).
-    plant : PlantConfig or None
-        Instrument physics (noise included); None (the default): the scanner class matched
-        to each sample (:func:`instruments.sim.scanner_for`, as ``--plant auto``), resolved
-        when the sample is loaded.
-    noise_nm : float or None
-        Height noise overriding the plant's.
-    seed : int
-        Random seed: seed directions and instrument noise.
-    max_path_nm : float or None
-        Non-raster path budget (default: 100 orbit circumferences + 4 seed radii).
-    sweep_lines : tuple of int
-        Raster line counts of the sweep.
-    roi_radius_px : float
-        Radius of the neighbourhood scored for reconstruction, px.
-    reconstruction_method : str
-        Gridding for the neighbourhood maps (``reconstruction.grid.METHODS``).
-    raster_fit_radius_px : float
-        Radius of the raster's local quadratic fit around its argmax, image px.
-    survey_spacing_px : float or None
-        Find the seeds by a coarse serpentine survey of the whole image with this line
-        spacing (px) instead of simulating them: its maxima are the seeds, the prior radius
-        becomes the spacing, and the survey's path is shared out over the features and added
-        to both methods' paths.
-    """
-
-    features: int | None = None
-    prominence_nm: float | None = None
-    prominence_fraction: float = 0.2
-    border_px: int = 8
-    seed_offset_px: float = 3.0
-    seed_radius_px: float = 4.0
-    climb: ClimbSettings = field(default_factory=ClimbSettings)
-    plant: PlantConfig | None = None
-    noise_nm: float | None = None
-    seed: int = 0
-    max_path_nm: float | None = None
-    sweep_lines: tuple[int, ...] = (4, 6, 8, 11, 16, 23, 32, 45, 64, 91, 128)
-    roi_radius_px: float = 3.0
-    reconstruction_method: str = "linear"
-    raster_fit_radius_px: float = 0.5
-    survey_spacing_px: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.features is not None and (not isinstance(self.features, int) or self.features < 1):
-            raise ConfigError(
-                f"features: expected 'auto' or an integer >= 1, got {self.features!r}"
-            )
-        if self.prominence_nm is not None:
-            check_positive("prominence_nm", self.prominence_nm)
-        if not 0 < self.prominence_fraction < 1:
-            raise ConfigError(
-                f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}"
-            )
-        check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
-        check_positive("seed_radius_px", self.seed_radius_px)
-        if self.seed_offset_px >= self.seed_radius_px:
-            raise ConfigError(
-                f"seed_offset_px: the simulated seeds must lie inside the prior radius "
-                f"({self.seed_radius_px:g} px), got {self.seed_offset_px:g}"
-            )
-        check_positive("roi_radius_px", self.roi_radius_px)
-        if self.noise_nm is not None:
-            check_positive("noise_nm", self.noise_nm, allow_zero=True)
-        if self.max_path_nm is not None:
-            check_positive("max_path_nm", self.max_path_nm)
-        check_positive("raster_fit_radius_px", self.raster_fit_radius_px)
-        if self.survey_spacing_px is not None:
-            check_positive("survey_spacing_px", self.survey_spacing_px)
-        if not self.sweep_lines or any(not isinstance(n, int) or n < 2 for n in self.sweep_lines):
-            raise ConfigError(f"sweep_lines: expected integers >= 2, got {self.sweep_lines!r}")
-
-    @property
-    def effective_plant(self) -> PlantConfig:
-        if self.plant is None:
-            raise ConfigError("compare: the plant is resolved per sample (compare_sample)")
-        return (
-            replace(self.plant, height_noise_nm=self.noise_nm)
-            if self.noise_nm is not None
-            else self.plant
-        )
+#: one feature's climb as it ran (:class:`~spm_scan.jobs.compare_setup.Run`)
+ClimbRun = Run
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -348,190 +274,8 @@ class Comparison:
 
 
 # --------------------------------------------------------------------------------------
-def _raster_lines_for_path(width_nm: float, path_nm: float) -> int:
-    """Line count whose raster path over a square of side ``width_nm`` is closest to ``path_nm``."""
-    best, best_d = 2, math.inf
-    for n in range(2, 4097):
-        p = n * width_nm + (n - 1) * (width_nm + width_nm / n)
-        d = abs(p - path_nm)
-        if d < best_d:
-            best, best_d = n, d
-        if p > path_nm:
-            break
-    return best
-
-
-def _speed_nm_s(cfg: CompareConfig) -> float:
-    """The tip speed, nm/s, of a configuration :func:`compare_sample` has resolved."""
-    if cfg.climb.speed_nm_s is None:
-        raise ConfigError("compare: speed_nm_s: expected a resolved speed (nm/s), got None")
-    return cfg.climb.speed_nm_s
-
-
-def _direct_stage(
-    surface: Surface, cfg: CompareConfig, start: tuple[float, float], seed: int
-) -> DirectStage:
-    plant = fit_travel(cfg.effective_plant, surface.bounds_nm)
-    return DirectStage(surface, dt_s=cfg.climb.dt_s, config=plant, seed=seed, start_nm=start)
-
-
-def run_raster(
-    surface: Surface,
-    cfg: CompareConfig,
-    region: tuple[float, float, float, float],
-    lines: int,
-    truth: Extremum,
-    seed: int,
-    px_image: float,
-) -> tuple[RunResult, np.ndarray, tuple[np.ndarray, np.ndarray, GridSpec]]:
-    """One raster over ``region`` and its localisation; returns ``(result, rows, (image, valid, grid))``."""
-    planner = PathPlanner(
-        raster_path(region, lines), speed_nm_s=_speed_nm_s(cfg), dt_s=cfg.climb.dt_s, kind="raster"
-    )
-    start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
-    stage = _direct_stage(surface, cfg, start, seed)
-    sink = MemorySink()
-    res = run_scan(
-        planner,
-        stage,
-        StopRules(
-            max_path_nm=planner.path_nm + 10 * _speed_nm_s(cfg) * cfg.climb.dt_s, stop_on_lock=False
-        ),
-        step_nm=_speed_nm_s(cfg) * cfg.climb.dt_s,
-        sinks=(sink,),
-    )
-    rows = sink.rows
-    x0, y0, x1, y1 = region
-    h = (y1 - y0) / lines
-    grid = GridSpec(x0_nm=x0, y0_nm=y0, pixel_size_nm=h, nx=max(1, round((x1 - x0) / h)), ny=lines)
-    img, valid = raster_image(rows, grid)
-    r, c, ok = subpixel_peak(img, extremum=truth.kind)
-    x, y = pixel_to_xy(r, c, h, (x0, y0))
-    rad = max(cfg.raster_fit_radius_px * px_image, 1.5 * h)
-    near = np.hypot(rows[:, COL_X_NM] - x, rows[:, COL_Y_NM] - y) <= rad
-    fit = fit_quadratic_extremum(rows[near, 3], rows[near, 4], rows[near, 5])
-    if fit.ok and fit.kind == truth.kind and math.hypot(fit.x_nm - x, fit.y_nm - y) <= rad:
-        x, y, ok = fit.x_nm, fit.y_nm, True
-    err = math.hypot(float(x) - truth.x_nm, float(y) - truth.y_nm)
-    return (
-        RunResult(
-            method="raster",
-            x_nm=float(x),
-            y_nm=float(y),
-            error_nm=err,
-            path_nm=res.path_nm,
-            samples=res.samples,
-            time_s=res.time_s,
-            ok=ok,
-            lines=lines,
-        ),
-        rows,
-        (img, valid, grid),
-    )
-
-
-def raster_image(rows: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
-    """The raster image an instrument makes: the mean of the samples in each pixel (NaN: none)."""
-    r, c = xy_to_pixel(
-        rows[:, COL_X_NM], rows[:, COL_Y_NM], grid.pixel_size_nm, (grid.x0_nm, grid.y0_nm)
-    )
-    i, j = np.rint(r).astype(int), np.rint(c).astype(int)
-    inside = (i >= 0) & (i < grid.ny) & (j >= 0) & (j < grid.nx)
-    lin = i[inside] * grid.nx + j[inside]
-    count = np.bincount(lin, minlength=grid.nx * grid.ny).reshape(grid.ny, grid.nx)
-    total = np.bincount(lin, weights=rows[inside, 5], minlength=grid.nx * grid.ny).reshape(
-        grid.ny, grid.nx
-    )
-    valid = count > 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(valid, total / np.maximum(count, 1), np.nan), valid
-
-
-def equal_error_path(sweep: list[RunResult], target_error_nm: float) -> tuple[float, bool]:
-    """Raster path reaching ``target_error_nm``, log-log interpolated on the sweep; ``(path, censored)``."""
-    pts = sorted(sweep, key=lambda r: r.path_nm)
-    for k, r in enumerate(pts):
-        if r.error_nm <= target_error_nm:
-            if k == 0:
-                return r.path_nm, False
-            a = pts[k - 1]
-            if a.error_nm <= 0 or r.error_nm <= 0 or a.error_nm == r.error_nm:
-                return r.path_nm, False
-            t = (math.log(target_error_nm) - math.log(a.error_nm)) / (
-                math.log(r.error_nm) - math.log(a.error_nm)
-            )
-            t = min(max(t, 0.0), 1.0)
-            return math.exp(
-                math.log(a.path_nm) + t * (math.log(r.path_nm) - math.log(a.path_nm))
-            ), False
-    return pts[-1].path_nm, True
-
-
-def neighbourhood_metrics(
-    rows: np.ndarray,
-    surface: Surface,
-    truth: Extremum,
-    pixel_size_nm: float,
-    radius_nm: float,
-    method: str,
-) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """Reconstruction of the samples around the truth, scored on the disc of ``radius_nm``."""
-    half = radius_nm + pixel_size_nm
-    n = max(4, math.ceil(2 * half / pixel_size_nm))
-    x0 = truth.x_nm - 0.5 * n * pixel_size_nm
-    y0 = truth.y_nm - 0.5 * n * pixel_size_nm
-    grid = GridSpec(x0_nm=x0, y0_nm=y0, pixel_size_nm=pixel_size_nm, nx=n, ny=n)
-    gx, gy = grid.centres()
-    true_map = surface.height_nm(gx, gy)
-    roi = (np.hypot(gx - truth.x_nm, gy - truth.y_nm) <= radius_nm) & np.isfinite(true_map)
-    near = (
-        np.hypot(rows[:, COL_X_NM] - truth.x_nm, rows[:, COL_Y_NM] - truth.y_nm)
-        <= half + 4 * pixel_size_nm
-    )
-    sel = rows[near]
-    if sel.shape[0] < 8:
-        return {"rmse": math.nan, "coverage": 0.0}, {}
-    img, valid = reconstruct(
-        sel[:, COL_X_NM], sel[:, COL_Y_NM], sel[:, COL_Z_NM], grid, method, max_gap_nm=pixel_size_nm
-    )
-    m = compare_maps(img, true_map, roi, valid)
-    return m, {
-        "image_nm": img,
-        "valid": valid,
-        "truth_nm": true_map,
-        "roi": roi,
-        "x0_nm": np.array(x0),
-        "y0_nm": np.array(y0),
-        "pixel_size_nm": np.array(pixel_size_nm),
-    }
-
-
-#: the local-quadratic Cramer-Rao bound uses the samples within this many image pixels of the
-#: extremum (the climb's orbits are 1 and 0.5 px: within 1.5 px is its whole estimate)
-CRB_RADIUS_PX = 1.5
-
-
-def sample_bounds(
-    rows: np.ndarray, surface: Surface, truth: Extremum, noise_nm: float, px: float
-) -> tuple[float, float]:
-    """The Cramer-Rao bounds of a run's own samples (``reconstruction.bounds``): the surface's
-    shape known (translation) and the top only known to be locally quadratic, both for the
-    measured noise at the commanded positions (evaluation only: the true surface is used)."""
-    if rows.shape[0] == 0 or not noise_nm > 0:
-        return math.nan, math.nan
-    x, y = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
-    d = surface.derivatives(x, y)
-    ok = np.isfinite(d[1]) & np.isfinite(d[2])
-    t = translation_crb_nm(d[1][ok], d[2][ok], noise_nm)
-    h = surface.derivatives(np.array([truth.x_nm]), np.array([truth.y_nm]))[:, 0]
-    hess = np.array([[h[3], h[4]], [h[4], h[5]]])
-    q = quadratic_crb_nm(
-        x, y, extremum_nm=(truth.x_nm, truth.y_nm), hessian_per_nm=hess, noise_nm=noise_nm,
-        radius_nm=CRB_RADIUS_PX * px,
-    )  # fmt: skip
-    return t, q
-
-
+# the runs of each method (set up here, run by compare_setup.run_all)
+# --------------------------------------------------------------------------------------
 @dataclass(frozen=True, kw_only=True)
 class ClimbSetup:
     """One feature's climb: its configuration, noise seed and path budget (nm)."""
@@ -539,23 +283,6 @@ class ClimbSetup:
     config: ClimbConfig
     noise_seed: int
     budget_nm: float
-
-
-@dataclass(frozen=True, kw_only=True)
-class ClimbRun:
-    """One feature's climb as it ran: every row (``engine.ROW`` layout), and how it ended."""
-
-    rows: np.ndarray
-    samples: int
-    path_nm: float
-    time_s: float
-    stop: str
-    lock: LockResult | None
-    noise_nm: float = math.nan  # the height noise the climb's probe measured
-
-
-def _measured_noise(planner: ReactivePlanner) -> float:
-    return planner.probe_result.noise_nm if planner.probe_result is not None else math.nan
 
 
 def climb_setup(
@@ -584,124 +311,148 @@ def climb_setup(
     return ClimbSetup(config=config, noise_seed=cfg.seed * 1000 + index, budget_nm=budget)
 
 
-#: climbs advanced together by the batch engine in ``compare`` (bounds its page buffers)
-CLIMB_BATCH = 64
-
-
 def run_feature_climbs(
     setups: list[ClimbSetup], surface: Surface, cfg: CompareConfig, *, batch: bool = True
-) -> list[ClimbRun]:
-    """Run the features' climbs on the in-process stage (:class:`DirectStage`).
-
-    ``batch``: through the batch engine (:func:`spm_scan.engine.swarm.run_climbs`, rows captured),
-    ``CLIMB_BATCH`` at a time; otherwise one :func:`~spm_scan.engine.runner.run_scan` after another.
-    Both give the same rows, locks and stops (tested bit for bit).
-    """
-    step = _speed_nm_s(cfg) * cfg.climb.dt_s
-    out: list[ClimbRun] = []
-    if not batch:
-        for s in setups:
-            sink = MemorySink()
-            planner = ReactivePlanner(s.config)
-            res = run_scan(
-                planner,
-                _direct_stage(surface, cfg, s.config.start_nm, s.noise_seed),
-                StopRules(max_path_nm=s.budget_nm),
-                step_nm=step,
-                sinks=(sink,),
-            )
-            out.append(
-                ClimbRun(
-                    rows=sink.rows,
-                    samples=res.samples,
-                    path_nm=res.path_nm,
-                    time_s=res.time_s,
-                    stop=res.stop,
-                    lock=res.lock,
-                    noise_nm=_measured_noise(planner),
-                )
-            )
-        return out
-    for k in range(0, len(setups), CLIMB_BATCH):
-        chunk = setups[k : k + CLIMB_BATCH]
-        planners = [ReactivePlanner(s.config) for s in chunk]
-        outcomes = run_climbs(
-            planners,
-            [_direct_stage(surface, cfg, s.config.start_nm, s.noise_seed) for s in chunk],
-            [StopRules(max_path_nm=s.budget_nm) for s in chunk],
-            capture=True,
+) -> list[Run]:
+    """Run the features' climbs on the in-process stage (:class:`DirectStage`): on the batch
+    engine, or (``batch=False``) one ``run_scan`` after another; the same rows, locks, stops
+    and probe events (tested bit for bit)."""
+    runs = [
+        (
+            ReactivePlanner(s.config),
+            direct_stage(surface, cfg, s.config.start_nm, s.noise_seed),
+            StopRules(max_path_nm=s.budget_nm),
         )
-        for o, planner in zip(outcomes, planners, strict=True):
-            assert o.rows is not None  # captured
-            out.append(
-                ClimbRun(
-                    rows=o.rows,
-                    samples=o.samples,
-                    path_nm=o.path_nm,
-                    time_s=o.time_s,
-                    stop=o.stop,
-                    lock=o.lock,
-                    noise_nm=_measured_noise(planner),
-                )
-            )
-    return out
+        for s in setups
+    ]
+    return run_all(runs, tip_speed_nm_s(cfg) * cfg.climb.dt_s, batch=batch)
 
 
-def run_atom_tracking(
+def _budget_nm(cfg: CompareConfig, px: float) -> float:
+    """The atom tracker's path budget: the climb's (100 orbits of a pixel and 4 prior radii)."""
+    return cfg.max_path_nm or (100 * 2 * math.pi * px + 4 * cfg.seed_radius_px * px)
+
+
+def _atom_run(
     surface: Surface,
     cfg: CompareConfig,
     truth: Extremum,
     seed_nm: tuple[float, float],
     seed: int,
     px: float,
-    noise_nm: float,
-) -> tuple[RunResult, np.ndarray]:
+) -> tuple[AtomTrackingPlanner, Any, StopRules]:
     """Atom tracking (:mod:`spm_scan.engine.atom_tracking`, its tuned defaults and the climb's
-    probe) from the climb's seed, at its speed, on the same instrument and budget:
-    ``(result, rows)``."""
+    probe) from the climb's seed, at its speed, on the same instrument and budget."""
     plant = fit_travel(cfg.effective_plant, surface.bounds_nm)
-    v, dt = _speed_nm_s(cfg), cfg.climb.dt_s
     acfg = AtomTrackConfig.for_pixel(
-        px, start_nm=seed_nm, speed_nm_s=v, dt_s=dt,
+        px, start_nm=seed_nm, speed_nm_s=tip_speed_nm_s(cfg), dt_s=cfg.climb.dt_s,
         extremum="max" if truth.kind == "max" else "min",
         dac_lsb_nm=plant.dac_lsb_nm, dac_zero_nm=plant.travel_min_nm,
         stage_f0_hz=plant.f0_hz if plant.f0_hz > 0 else math.inf,
         z_bandwidth_hz=plant.z_bandwidth_hz,
     )  # fmt: skip
-    planner = AtomTrackingPlanner(acfg)
-    sink = MemorySink()
-    budget = cfg.max_path_nm or (100 * 2 * math.pi * px + 4 * cfg.seed_radius_px * px)
-    res = run_scan(
-        planner,
-        DirectStage(surface, dt_s=dt, config=plant, seed=seed, start_nm=seed_nm),
-        StopRules(max_path_nm=budget),
-        step_nm=v * dt,
-        sinks=(sink,),
+    stage = direct_stage(surface, cfg, seed_nm, seed)
+    return AtomTrackingPlanner(acfg), stage, StopRules(max_path_nm=_budget_nm(cfg, px))
+
+
+def _raster_run(
+    surface: Surface,
+    cfg: CompareConfig,
+    region: tuple[float, float, float, float],
+    lines: int,
+    seed: int,
+) -> tuple[PathPlanner, Any, StopRules]:
+    """A raster (trace lines with fly-back) of ``lines`` lines over ``region``."""
+    planner = PathPlanner(
+        raster_path(region, lines), speed_nm_s=tip_speed_nm_s(cfg), dt_s=cfg.climb.dt_s,
+        kind="raster",
+    )  # fmt: skip
+    start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
+    step = tip_speed_nm_s(cfg) * cfg.climb.dt_s
+    rules = StopRules(max_path_nm=planner.path_nm + 10 * step, stop_on_lock=False)
+    return planner, direct_stage(surface, cfg, start, seed), rules
+
+
+def _raster_result(
+    run: Run,
+    region: tuple[float, float, float, float],
+    lines: int,
+    truth: Extremum,
+    cfg: CompareConfig,
+    px_image: float,
+) -> tuple[RunResult, tuple[np.ndarray, np.ndarray, Any]]:
+    """A raster's localisation (:func:`~spm_scan.jobs.compare_metrics.raster_extremum`)."""
+    x, y, ok, image = raster_extremum(
+        run.rows, region, lines, truth.kind, cfg.raster_fit_radius_px * px_image
     )
-    lk = res.lock
-    ok = res.stop == "lock" and lk is not None
-    rows = sink.rows
+    return (
+        RunResult(
+            method="raster",
+            x_nm=x,
+            y_nm=y,
+            error_nm=math.hypot(x - truth.x_nm, y - truth.y_nm),
+            path_nm=run.path_nm,
+            samples=run.samples,
+            time_s=run.time_s,
+            ok=ok,
+            lines=lines,
+        ),
+        image,
+    )
+
+
+def run_raster(
+    surface: Surface,
+    cfg: CompareConfig,
+    region: tuple[float, float, float, float],
+    lines: int,
+    truth: Extremum,
+    seed: int,
+    px_image: float,
+) -> tuple[RunResult, np.ndarray, tuple[np.ndarray, np.ndarray, Any]]:
+    """One raster over ``region`` and its localisation: ``(result, rows, (image, valid, grid))``."""
+    step = tip_speed_nm_s(cfg) * cfg.climb.dt_s
+    (run,) = run_all([_raster_run(surface, cfg, region, lines, seed)], step, batch=False)
+    result, image = _raster_result(run, region, lines, truth, cfg, px_image)
+    return result, run.rows, image
+
+
+def _located(
+    method: str,
+    run: Run,
+    truth: Extremum,
+    surface: Surface,
+    noise_nm: float,
+    px: float,
+    *,
+    end_columns: tuple[int, int],
+) -> RunResult:
+    """A climb's or atom tracker's result: its lock (the estimate), else where it ended
+    (``end_columns`` of the last row), and the Cramer-Rao bounds of its own samples."""
+    lk = run.lock
     if lk is not None:
         ex, ey = lk.x_nm, lk.y_nm
     else:
-        ex, ey = float(rows[-1, COL_X_SET_NM]), float(rows[-1, COL_Y_SET_NM])
-    crb_t, crb_q = sample_bounds(rows, surface, truth, noise_nm, px)
-    result = RunResult(
-        method="atom-tracking",
+        ex, ey = float(run.rows[-1, end_columns[0]]), float(run.rows[-1, end_columns[1]])
+    crb_t, crb_q = sample_bounds(run.rows, surface, truth, noise_nm, px)
+    return RunResult(
+        method=method,
         x_nm=ex,
         y_nm=ey,
         error_nm=math.hypot(ex - truth.x_nm, ey - truth.y_nm),
-        path_nm=res.path_nm,
-        samples=res.samples,
-        time_s=res.time_s,
-        ok=ok,
+        path_nm=run.path_nm,
+        samples=run.samples,
+        time_s=run.time_s,
+        ok=lk is not None if method == "nonraster" else run.stop == "lock" and lk is not None,
         uncertainty_nm=lk.uncertainty_nm if lk is not None else math.nan,
         crb_translation_nm=crb_t,
         crb_quadratic_nm=crb_q,
     )
-    return result, rows
 
 
+# --------------------------------------------------------------------------------------
+# one feature, one sample
+# --------------------------------------------------------------------------------------
 def compare_feature(
     index: int,
     truth: Extremum,
@@ -710,69 +461,63 @@ def compare_feature(
     surface: Surface,
     cfg: CompareConfig,
     sample: SampleSpec,
-    climb: ClimbRun | None = None,
+    climb: Run | None = None,
+    atom: Run | None = None,
+    *,
+    batch: bool = False,
 ) -> FeatureResult:
-    """Both methods on one target (``climb``: its climb, already run; None: run it here)."""
+    """Every method on one target: its climb and atom tracker (``climb``, ``atom``: already
+    run; None: run here), and the rasters over the prior's square, matched and swept (run
+    here, together on the batch engine with ``batch``, else one ``run_scan`` each)."""
     px = float(topo.pixel_size_nm)
     noise_seed = cfg.seed * 1000 + index
+    step = tip_speed_nm_s(cfg) * cfg.climb.dt_s
     if climb is None:
         setup = climb_setup(index, truth, seed_nm, topo, surface, cfg, sample)
-        climb = run_feature_climbs([setup], surface, cfg, batch=False)[0]
-    res = climb
-    nr_rows = climb.rows
-    if res.lock is not None:
-        ex, ey, ok, unc = res.lock.x_nm, res.lock.y_nm, True, res.lock.uncertainty_nm
-        nr_path = res.path_nm  # up to the stop: a given-up refinement's path counts too
-    else:  # no lock: the best the run can say is where the tip ended
-        ex, ey, ok, unc = (
-            float(nr_rows[-1, COL_X_NM]),
-            float(nr_rows[-1, COL_Y_NM]),
-            False,
-            math.nan,
-        )
-        nr_path = res.path_nm
+        climb = run_feature_climbs([setup], surface, cfg, batch=batch)[0]
+    if atom is None:
+        spec = _atom_run(surface, cfg, truth, seed_nm, noise_seed + 700, px)
+        atom = run_all([spec], step, batch=batch)[0]
+    roi = cfg.roi_radius_px * px
+    nonraster = _located(
+        "nonraster", climb, truth, surface, climb.noise_nm, px, end_columns=(COL_X_NM, COL_Y_NM)
+    )
     rec_nr, map_nr = neighbourhood_metrics(
-        nr_rows, surface, truth, px, cfg.roi_radius_px * px, cfg.reconstruction_method
+        climb.rows, surface, truth, px, roi, cfg.reconstruction_method
     )
-    crb_t, crb_q = sample_bounds(nr_rows, surface, truth, climb.noise_nm, px)
-    nonraster = RunResult(
-        method="nonraster",
-        x_nm=ex,
-        y_nm=ey,
-        error_nm=math.hypot(ex - truth.x_nm, ey - truth.y_nm),
-        path_nm=nr_path,
-        samples=res.samples,
-        time_s=res.time_s,
-        ok=ok,
-        uncertainty_nm=unc,
-        reconstruction=rec_nr,
-        crb_translation_nm=crb_t,
-        crb_quadratic_nm=crb_q,
-    )
-    # raster over the square the prior demands
+    nonraster = replace(nonraster, reconstruction=rec_nr)
+    # the rasters over the square the prior demands: the one matched to the climb's path
+    # (the path up to its stop: a given-up refinement's path counts too), and the sweep
     r = cfg.seed_radius_px * px
     region = (seed_nm[0] - r, seed_nm[1] - r, seed_nm[0] + r, seed_nm[1] + r)
-    n_match = _raster_lines_for_path(2 * r, nr_path)
-    matched, r_rows, _ = run_raster(surface, cfg, region, n_match, truth, noise_seed + 500, px)
-    rec_r, map_r = neighbourhood_metrics(
-        r_rows, surface, truth, px, cfg.roi_radius_px * px, cfg.reconstruction_method
+    n_match = raster_lines_for_path(2 * r, nonraster.path_nm)
+    lines = (n_match, *cfg.sweep_lines)
+    seeds = (noise_seed + 500, *(noise_seed + 500 + n for n in cfg.sweep_lines))
+    rasters = run_all(
+        [_raster_run(surface, cfg, region, n, s) for n, s in zip(lines, seeds, strict=True)],
+        step,
+        batch=batch,
     )
+    results = [
+        _raster_result(run, region, n, truth, cfg, px)[0]
+        for run, n in zip(rasters, lines, strict=True)
+    ]
+    r_rows = rasters[0].rows
+    rec_r, map_r = neighbourhood_metrics(r_rows, surface, truth, px, roi, cfg.reconstruction_method)
     crb_t, crb_q = sample_bounds(r_rows, surface, truth, climb.noise_nm, px)
     matched = replace(
-        matched,
+        results[0],
         method="raster-matched",
         reconstruction=rec_r,
         crb_translation_nm=crb_t,
         crb_quadratic_nm=crb_q,
     )
-    sweep = [
-        run_raster(surface, cfg, region, n, truth, noise_seed + 500 + n, px)[0]
-        for n in cfg.sweep_lines
-    ]
+    sweep = results[1:]
     eq_path, censored = equal_error_path(sweep, nonraster.error_nm)
-    atom, a_rows = run_atom_tracking(
-        surface, cfg, truth, seed_nm, noise_seed + 700, px, climb.noise_nm
-    )
+    atom_result = _located(
+        "atom-tracking", atom, truth, surface, climb.noise_nm, px,
+        end_columns=(COL_X_SET_NM, COL_Y_SET_NM),
+    )  # fmt: skip
     return FeatureResult(
         index=index,
         truth=truth,
@@ -783,98 +528,10 @@ def compare_feature(
         sweep=tuple(sweep),
         raster_path_for_equal_error_nm=eq_path,
         censored=censored,
-        rows={"nonraster": nr_rows, "raster": r_rows, "atom": a_rows},
+        rows={"nonraster": climb.rows, "raster": r_rows, "atom": atom.rows},
         maps={"nonraster": map_nr, "raster": map_r},
-        atom=atom,
+        atom=atom_result,
     )
-
-
-def survey_seeds(
-    topo: Topography, surface: Surface, cfg: CompareConfig, prominence_nm: float
-) -> tuple[list[tuple[float, float]], float]:
-    """Seeds from a coarse serpentine survey of the whole image: ``(seeds, survey path nm)``."""
-    from skimage.morphology import h_maxima
-
-    from spm_scan.engine.paths import serpentine_path
-
-    if cfg.survey_spacing_px is None:
-        raise ConfigError(
-            "compare: survey_spacing_px: expected a spacing (px) for a survey, got None"
-        )
-    px = float(topo.pixel_size_nm)
-    spacing = float(cfg.survey_spacing_px) * px
-    bx0, bx1, by0, by1 = surface.bounds_nm
-    inset = 0.25 * px  # DAC quantisation must not put the tip a hair outside the domain
-    x0, x1, y0, y1 = bx0 + inset, bx1 - inset, by0 + inset, by1 - inset
-    lines = max(2, math.ceil((y1 - y0) / spacing))
-    planner = PathPlanner(
-        serpentine_path((x0, y0, x1, y1), lines),
-        speed_nm_s=_speed_nm_s(cfg),
-        dt_s=cfg.climb.dt_s,
-        kind="survey",
-    )
-    stage = _direct_stage(
-        surface, cfg, (float(planner.points[0, 0]), float(planner.points[0, 1])), cfg.seed + 7
-    )
-    sink = MemorySink()
-    res = run_scan(
-        planner,
-        stage,
-        StopRules(
-            max_path_nm=planner.path_nm + 10 * _speed_nm_s(cfg) * cfg.climb.dt_s, stop_on_lock=False
-        ),
-        step_nm=_speed_nm_s(cfg) * cfg.climb.dt_s,
-        sinks=(sink,),
-    )
-    h = (y1 - y0) / lines
-    grid = GridSpec(
-        x0_nm=x0, y0_nm=y0, pixel_size_nm=h, nx=max(1, math.ceil((x1 - x0) / h)), ny=lines
-    )
-    img, valid = raster_image(sink.rows, grid)
-    filled = np.where(valid, img, np.nanmin(img) if valid.any() else 0.0)
-    labels = h_maxima(filled, prominence_nm)
-    rr, cc = np.nonzero(labels)
-    seeds: list[tuple[float, float]] = []
-    for r, c in zip(rr, cc, strict=True):
-        x, y = pixel_to_xy(float(r), float(c), h, (x0, y0))
-        if all(math.hypot(float(x) - a, float(y) - b) > h for a, b in seeds):
-            seeds.append((float(x), float(y)))
-    return seeds, res.path_nm
-
-
-def simulated_seeds(
-    truths: list[Extremum], cfg: CompareConfig, pixel_size_nm: float
-) -> list[tuple[float, float]]:
-    """Seeds ``seed_offset_px`` from each target, directions from the run's seed."""
-    rng = np.random.default_rng(cfg.seed)
-    d = cfg.seed_offset_px * pixel_size_nm
-    out = []
-    for t in truths:
-        a = rng.uniform(0, 2 * math.pi)
-        out.append((t.x_nm + d * math.cos(a), t.y_nm + d * math.sin(a)))
-    return out
-
-
-def assign_seeds(
-    truths: list[Extremum], seeds: list[tuple[float, float]], radius_nm: float
-) -> list[tuple[Extremum, tuple[float, float]]]:
-    """Each user seed's target: the nearest prominent extremum within the prior radius."""
-    pairs = []
-    for s in seeds:
-        if not truths:
-            break
-        d = [math.hypot(t.x_nm - s[0], t.y_nm - s[1]) for t in truths]
-        k = int(np.argmin(d))
-        if d[k] <= radius_nm:
-            pairs.append((truths[k], s))
-        else:
-            log.warning(
-                "seed (%.6g, %.6g) nm: no prominent extremum within %.4g nm; skipped",
-                s[0],
-                s[1],
-                radius_nm,
-            )
-    return pairs
 
 
 def compare_sample(
@@ -888,8 +545,9 @@ def compare_sample(
     """Run the comparison on every target of a sample.
 
     ``sample``: the image, read and prepared here unless it is a :class:`PreparedSample`.
-    ``batch``: the climbs run on the batch engine (:func:`run_feature_climbs`); False runs one
-    ``run_scan`` after another (the same results, tested; kept for checks and benchmarks).
+    ``batch``: the climbs and the atom trackers of every feature, and each feature's rasters,
+    run together on the batch engine; False runs one ``run_scan`` after another (the same
+    results, tested; kept for checks and benchmarks).
     """
     ps = sample if isinstance(sample, PreparedSample) else prepare_sample(sample)
     sample, topo, surface = ps.spec, ps.topography, ps.surface
@@ -922,10 +580,19 @@ def compare_sample(
         )
     results = []
     share = survey_path / max(len(pairs), 1)
+    px = float(topo.pixel_size_nm)
     setups = [climb_setup(k, t, s, topo, surface, cfg, sample) for k, (t, s) in enumerate(pairs)]
     climbs = run_feature_climbs(setups, surface, cfg, batch=batch)  # the stage is direct
+    atoms = run_all(
+        [
+            _atom_run(surface, cfg, t, s, cfg.seed * 1000 + k + 700, px)
+            for k, (t, s) in enumerate(pairs)
+        ],
+        tip_speed_nm_s(cfg) * cfg.climb.dt_s,
+        batch=batch,
+    )
     for k, (t, s) in enumerate(pairs):
-        f = compare_feature(k, t, s, topo, surface, cfg, sample, climbs[k])
+        f = compare_feature(k, t, s, topo, surface, cfg, sample, climbs[k], atoms[k], batch=batch)
         if share:  # both methods relied on the survey: each feature carries its share
             f = replace(
                 f,
@@ -945,75 +612,3 @@ def compare_sample(
         prominence_nm=prominence,
         survey_path_nm=survey_path,
     )
-
-
-def target_prominence_nm(topo: Topography, cfg: CompareConfig) -> float:
-    """The dynamic a maximum needs to be a target (given, or a fraction of the height range)."""
-    if cfg.prominence_nm is not None:
-        return cfg.prominence_nm
-    lo, hi = np.percentile(topo.height_nm, [0.5, 99.9])
-    p = cfg.prominence_fraction * float(hi - lo)
-    if not p > 0:
-        raise ConfigError(
-            f"compare: the image {topo.metadata.get('source', '')} is flat; nothing to localise"
-        )
-    return p
-
-
-def config_dict(cfg: CompareConfig) -> dict[str, Any]:
-    """JSON-serialisable configuration."""
-    d = asdict(cfg)
-    d["plant"] = cfg.plant.to_dict() if cfg.plant is not None else "auto"
-    d["sweep_lines"] = list(cfg.sweep_lines)
-    return d
-
-
-def read_seeds(path: str) -> list[tuple[float, float]]:
-    """Seeds from a file: JSON (``[[x, y], ...]`` or ``[{"x_nm": .., "y_nm": ..}, ...]``) or CSV
-    (two columns ``x_nm,y_nm``, optional header)."""
-    import json
-    from pathlib import Path
-
-    p = Path(path)
-    limit = 16 << 20  # bounded: /dev/zero or a huge file is refused, not read
-    try:
-        with open(p, "rb") as fh:
-            raw = fh.read(limit + 1)
-    except OSError as exc:
-        raise ConfigError(f"--seeds: cannot read {path} ({exc.strerror or exc})") from None
-    if len(raw) > limit:
-        raise ConfigError(f"--seeds: {path}: larger than {limit >> 20} MiB")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise ConfigError(
-            f"--seeds: {path}: not a text file (byte {exc.start} is not UTF-8); "
-            "expected CSV x_nm,y_nm or JSON"
-        ) from None
-    seeds: list[tuple[float, float]] = []
-    try:
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-            for item in data:
-                if isinstance(item, dict):
-                    seeds.append((float(item["x_nm"]), float(item["y_nm"])))
-                else:
-                    seeds.append((float(item[0]), float(item[1])))
-        else:
-            for k, line in enumerate(text.splitlines()):
-                parts = [v.strip() for v in line.split(",")]
-                if not line.strip() or line.lstrip().startswith("#"):
-                    continue
-                try:
-                    seeds.append((float(parts[0]), float(parts[1])))
-                except (ValueError, IndexError):
-                    if k == 0 and seeds == []:
-                        continue  # a header line
-                    raise
-    except (ValueError, KeyError, IndexError, TypeError) as exc:
-        raise ConfigError(
-            f"--seeds: {path}: expected x_nm,y_nm pairs ({type(exc).__name__}: {exc})"
-        ) from None
-    if not seeds or not all(math.isfinite(v) for s in seeds for v in s):
-        raise ConfigError(f"--seeds: {path}: no finite x_nm,y_nm pair found")
-    return seeds

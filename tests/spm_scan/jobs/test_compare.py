@@ -211,7 +211,9 @@ def test_compare_climbs_on_the_batch_engine_equal_one_run_scan_each(tmp_path):
 
 
 def test_compare_features_equal_the_run_scan_path(comparison):
-    """compare_sample (batch engine) gives each feature the per-climb path's rows and errors."""
+    """compare_sample (its climbs, atom trackers and rasters on the batch engine) gives each
+    feature the per-run path's rows, errors and bounds (compare_feature runs one run_scan
+    each)."""
     from spm_scan.jobs.compare import compare_feature
     from spm_scan.sample.spec import load_sample
 
@@ -219,8 +221,9 @@ def test_compare_features_equal_the_run_scan_path(comparison):
     topo, surface = load_sample(spec)
     for k, f in enumerate(comparison.features[:2]):
         g = compare_feature(k, f.truth, f.seed_nm, topo, surface, comparison.config, spec)
-        for name in ("nonraster", "raster"):
+        for name in ("nonraster", "raster", "atom"):
             np.testing.assert_array_equal(f.rows[name], g.rows[name])
+        assert f.sweep == g.sweep and f.atom == g.atom  # every field, to the bit
         for a, b in ((f.nonraster, g.nonraster), (f.raster, g.raster)):
             assert (a.x_nm, a.y_nm, a.error_nm, a.path_nm) == (
                 b.x_nm,
