@@ -1,12 +1,13 @@
-"""``spm-scan compare``'s pipeline with its climbs on the batch engine and one run_scan each.
+"""``spm-scan compare``'s pipeline with its runs on the batch engine and one run_scan each.
 
     python benchmarks/bench_compare.py [--prominence-nm 20] [--repeat 3]
 
 Builds the sample and configuration exactly as ``spm-scan compare pto-particles
 --prominence-nm 20`` does, runs the comparison once to compile everything, then times
-:func:`spm_scan.jobs.compare.compare_sample` with ``batch=True`` (the climbs through
-:func:`spm_scan.engine.swarm.run_climbs` with row capture, the CLI's path) and ``batch=False`` (one
-``run_scan`` per climb), alternating, ``--repeat`` times each, and the climbs alone
+:func:`spm_scan.jobs.compare.compare_sample` with ``batch=True`` (the climbs and the atom
+trackers of every feature, and each feature's rasters, through
+:func:`spm_scan.engine.swarm.run_climbs` with row capture: the CLI's path) and ``batch=False``
+(one ``run_scan`` per run), alternating, ``--repeat`` times each, and the climbs alone
 (:func:`spm_scan.jobs.compare.run_feature_climbs`) both ways.  Prints the best and median wall
 and CPU times (the machine may be shared: CPU time is what the run used) and checks that
 both paths give the same per-feature errors.  First, in a fresh process per path, it times
@@ -22,6 +23,7 @@ import sys
 import time
 from dataclasses import replace
 
+from instruments.sim import scanner_for
 from spm_scan.cli import build_parser
 from spm_scan.cli.options import sample_spec
 from spm_scan.cli.studies import compare_config
@@ -58,6 +60,8 @@ def _setups(prominence_nm: float):  # type: ignore[no-untyped-def]
     )
     spec, cfg = sample_spec(cli), compare_config(cli)
     topo, surface = load_sample(spec)
+    if cfg.plant is None:  # --plant auto, resolved as compare_sample resolves it
+        cfg = replace(cfg, plant=scanner_for(topo))
     cfg = replace(
         cfg, climb=resolved_climb(cfg.climb, float(topo.pixel_size_nm), cfg.effective_plant)
     )
@@ -66,7 +70,7 @@ def _setups(prominence_nm: float):  # type: ignore[no-untyped-def]
     )
     seeds = simulated_seeds(truths, cfg, topo.pixel_size_nm)
     setups = [
-        climb_setup(k, t, s, topo, surface, cfg, spec)
+        climb_setup(k, t, s, topo, surface, cfg)
         for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
     ]
     return spec, cfg, surface, setups

@@ -233,6 +233,7 @@ Vector layouts
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import logging
@@ -1040,6 +1041,16 @@ def drift_displacement_nm(config: PlantConfig, t_s: Any) -> tuple[np.ndarray, np
 # --------------------------------------------------------------------------------------
 def _discretise(f0_hz: float, zeta: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation ``(Phi (2, 2), Gamma (2,))`` of the resonance."""
+    phi, gam = _zero_order_hold(f0_hz, zeta, dt_s)
+    return np.array(phi).reshape(2, 2), np.array(gam)
+
+
+@functools.lru_cache(maxsize=64)
+def _zero_order_hold(
+    f0_hz: float, zeta: float, dt_s: float
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """:func:`_discretise`'s numbers, computed once per stage and period (``expm`` costs ~8 ms
+    of CPU: a comparison builds ~200 stages of one plant)."""
     w0 = 2.0 * math.pi * f0_hz
     m = np.zeros((3, 3))
     m[0, 1] = 1.0
@@ -1047,7 +1058,7 @@ def _discretise(f0_hz: float, zeta: float, dt_s: float) -> tuple[np.ndarray, np.
     m[1, 1] = -2.0 * zeta * w0
     m[1, 2] = w0 * w0
     e = expm(m * dt_s)
-    return e[:2, :2].copy(), e[:2, 2].copy()
+    return tuple(e[:2, :2].ravel().tolist()), tuple(e[:2, 2].tolist())
 
 
 def plant_arrays(

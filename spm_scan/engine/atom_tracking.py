@@ -45,11 +45,12 @@ What the instrument engineer adds here (ours), from the instrument's own reading
   curvature of the extremum's sign with ``z_crit`` standard errors to spare and its stationary
   point within ``r_d`` of ``c``; otherwise tracking resumes.
 
-The per-tick work is compiled (:func:`atom_track_tick`, the block-tick contract of
-:mod:`instruments.stage`), so the planner runs on any stage through
-:func:`~spm_scan.engine.ticks.run_block` (compiled by the stage where it can, one call per tick
-over CAN; the rows are bit-identical).  Blocks end exactly where the planner must act (the
-probe's end, the test's end, the estimate's end), never in between.
+The per-tick work is compiled (:func:`~spm_scan.engine.atom_tick.atom_track_tick`, the
+kernel's tick, :mod:`spm_scan.engine.kernel`), so the planner runs on any stage through
+:func:`~spm_scan.engine.kernel.run_block` (compiled by the stage where it can, one call per
+tick over CAN; the rows are bit-identical) and on the batch engine
+(:func:`~spm_scan.engine.swarm.run_climbs`).  Blocks end exactly where the planner must act
+(the probe's end, the test's end, the estimate's end), never in between.
 
 Rows are :data:`spm_scan.base.rows.ROW`; ``heading_rad`` is the direction of the set-point's
 last move (unwrapped) and ``dsdt_nm_s`` the raw height difference per control period (the

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from instruments.stage import EVENT_LEFT_SAMPLE, EVENT_NOISE_USED, EVENT_SKIP, ProbeBatching
-from spm_scan.base.rows import COL_X_NM, COL_Y_NM, ROW
+from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, ROW
 from spm_scan.engine.events import Sink
 from spm_scan.engine.kernel import (
     B_BLOCK,
@@ -77,13 +77,7 @@ class ClimbOutcome:
     last_y_nm: float
     rows: np.ndarray | None = field(default=None, compare=False, repr=False)
     reason: str = field(default="", compare=False)  # as ScanResult.reason
-
-    @property
-    def time_s(self) -> float:
-        """Time of the last recorded row, s (0 without rows), as ``ScanResult.time_s``."""
-        if self.rows is None or self.rows.shape[0] == 0:
-            return 0.0
-        return float(self.rows[-1, 0])
+    time_s: float = 0.0  # time of the last recorded row, s (0 without rows), as ScanResult's
 
 
 def _joined(blocks: list[np.ndarray]) -> np.ndarray:
@@ -157,8 +151,7 @@ def run_climbs(
     rules : StopRules or sequence of StopRules
         Budgets and lock rule: one shared by every run, or one per run.
     sinks : sequence of sequences of Sink, optional
-        Each run's sinks (the documents ``run_scan`` hands its sinks; rows only with
-        ``capture``).
+        Each run's sinks: the documents ``run_scan`` hands its sinks, its rows included.
     threads : int, optional
         Spread the runs over this many numba threads (``prange``); default one thread
         (the serial loop).  Results do not depend on it.
@@ -167,7 +160,8 @@ def run_climbs(
         ``64 * noise_page`` more with ``capture``).
     capture : bool
         Keep every row of every run (:attr:`ClimbOutcome.rows`, the rows ``run_scan`` would
-        hand its sinks).  Off, the engine copies no row (but for planners that read them).
+        hand its sinks).  Off, the engine copies no row (but to sinks, and for planners that
+        read them).
     """
     m = len(planners)
     if len(stages) != m or not planners:
@@ -232,7 +226,7 @@ def _run_kind(
     rings = _Rings(planners, counters)
     paths = _paths(planners, counters)
     reads = np.array([p.reads_rows for p in planners])
-    keep = capture or bool(reads.any())
+    keep = capture or bool(reads.any()) or any(sinks)
     page = np.zeros((m, noise_page if keep else 1, len(ROW)))  # the rows since a refill
     ev = np.zeros(m, dtype=np.int64)
     blocks: list[list[np.ndarray]] = [[] for _ in range(m)]  # captured rows
@@ -280,13 +274,13 @@ def _run_kind(
                 if got > drained[i]:
                     last[i] = page[i, min(got, page.shape[1]) - 1].copy()
                     if keep:
-                        rows = page[i, drained[i] : got].copy()
+                        rows = page[i, drained[i] : got]  # a view: whoever keeps it copies
                         if capture:
-                            blocks[i].append(rows)
-                            for s in sinks[i]:
-                                s.append(rows)
+                            blocks[i].append(rows.copy())
+                        for s in sinks[i]:
+                            s.append(rows)
                         if reads[i]:
-                            unread[i].append(rows)
+                            unread[i].append(rows.copy())
                     drained[i] = got
                 if ev[i] == EVENT_NOISE_USED:
                     continue
@@ -321,7 +315,10 @@ def _run_kind(
     finally:
         batch.finish()
     ticks = counters[:, B_TICKS]
-    ends = [(float(r[COL_X_NM]), float(r[COL_Y_NM])) if r is not None else (0.0, 0.0) for r in last]
+    ends = [
+        (float(r[COL_X_NM]), float(r[COL_Y_NM]), float(r[COL_T_S])) if r is not None else (0.0,) * 3
+        for r in last
+    ]
     return [
         ClimbOutcome(
             samples=int(ticks[i]),
@@ -330,6 +327,7 @@ def _run_kind(
             lock=planners[i].lock,
             last_x_nm=ends[i][0],
             last_y_nm=ends[i][1],
+            time_s=ends[i][2],
             rows=_joined(blocks[i]) if capture else None,
             reason=result_reason(planners[i], stop[i], reason[i]),
         )

@@ -292,7 +292,6 @@ def climb_setup(
     topo: Topography,
     surface: Surface,
     cfg: CompareConfig,
-    sample: SampleSpec,
 ) -> ClimbSetup:
     """The climb on one target: from the seed, probe, design, climb, lock (docs/climb.md)."""
     px = float(topo.pixel_size_nm)
@@ -460,7 +459,6 @@ def compare_feature(
     topo: Topography,
     surface: Surface,
     cfg: CompareConfig,
-    sample: SampleSpec,
     climb: Run | None = None,
     atom: Run | None = None,
     *,
@@ -473,7 +471,7 @@ def compare_feature(
     noise_seed = cfg.seed * 1000 + index
     step = tip_speed_nm_s(cfg) * cfg.climb.dt_s
     if climb is None:
-        setup = climb_setup(index, truth, seed_nm, topo, surface, cfg, sample)
+        setup = climb_setup(index, truth, seed_nm, topo, surface, cfg)
         climb = run_feature_climbs([setup], surface, cfg, batch=batch)[0]
     if atom is None:
         spec = _atom_run(surface, cfg, truth, seed_nm, noise_seed + 700, px)
@@ -581,7 +579,7 @@ def compare_sample(
     results = []
     share = survey_path / max(len(pairs), 1)
     px = float(topo.pixel_size_nm)
-    setups = [climb_setup(k, t, s, topo, surface, cfg, sample) for k, (t, s) in enumerate(pairs)]
+    setups = [climb_setup(k, t, s, topo, surface, cfg) for k, (t, s) in enumerate(pairs)]
     climbs = run_feature_climbs(setups, surface, cfg, batch=batch)  # the stage is direct
     atoms = run_all(
         [
@@ -592,7 +590,7 @@ def compare_sample(
         batch=batch,
     )
     for k, (t, s) in enumerate(pairs):
-        f = compare_feature(k, t, s, topo, surface, cfg, sample, climbs[k], atoms[k], batch=batch)
+        f = compare_feature(k, t, s, topo, surface, cfg, climbs[k], atoms[k], batch=batch)
         if share:  # both methods relied on the survey: each feature carries its share
             f = replace(
                 f,

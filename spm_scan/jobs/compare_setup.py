@@ -203,7 +203,6 @@ def run_all(
                 [s for _, s, _ in chunk],
                 [r for _, _, r in chunk],
                 sinks=[(s,) for s in sinks],
-                capture=True,
             )
             got = [(o.samples, o.path_nm, o.time_s, o.stop, o.lock) for o in ends]
         else:

@@ -196,7 +196,7 @@ def test_compare_climbs_on_the_batch_engine_equal_one_run_scan_each(tmp_path):
     truths = prominent_extrema(topo, surface, prominence_nm=10.0, border_px=6)
     seeds = simulated_seeds(truths, cfg, topo.pixel_size_nm)
     setups = [
-        climb_setup(k, t, s, topo, surface, cfg, spec)
+        climb_setup(k, t, s, topo, surface, cfg)
         for k, (t, s) in enumerate(zip(truths, seeds, strict=True))
     ]
     # and one whose own short budget ends it: budgets differ within one engine call
@@ -220,7 +220,7 @@ def test_compare_features_equal_the_run_scan_path(comparison):
     spec = comparison.sample
     topo, surface = load_sample(spec)
     for k, f in enumerate(comparison.features[:2]):
-        g = compare_feature(k, f.truth, f.seed_nm, topo, surface, comparison.config, spec)
+        g = compare_feature(k, f.truth, f.seed_nm, topo, surface, comparison.config)
         for name in ("nonraster", "raster", "atom"):
             np.testing.assert_array_equal(f.rows[name], g.rows[name])
         assert f.sweep == g.sweep and f.atom == g.atom  # every field, to the bit
