@@ -271,7 +271,7 @@ def test_grid_points_times_seeds_is_capped_before_any_work(sample, tmp_path, cap
     def no_work(*a, **k):
         raise AssertionError("the sweep started working")
 
-    monkeypatch.setattr(sweep_mod, "load_sample", no_work)
+    monkeypatch.setattr(sweep_mod, "prepare_sample", no_work)
     out = tmp_path / "cap.h5"
     for params, seeds, says in (
         (["k1_scale=1:2:100000000"], "16", "--param k1_scale: 100,000,000 values, more than"),
