@@ -1,6 +1,7 @@
-"""NeXus/HDF5 helpers shared by every file the project writes: items as datasets with units
-from their names' suffixes, columns and images as NXdata, strings of bounded size, the
-program's name and version, UTC times, and the hint for a full disk.
+"""NeXus/HDF5 helpers shared by every file the project writes: items as datasets with their
+units (:func:`set_units`, from the table in :mod:`spm_scan.records.units`), columns and images
+as NXdata, strings of bounded size, the program's name and version, UTC times, and the hint
+for a full disk.
 
 Every file is a NeXus tree a generic reader can plot without spm-scan: the root is ``NXroot``
 with ``default`` naming an ``NXentry``, whose ``default`` names an ``NXdata`` group with
@@ -36,20 +37,9 @@ import numpy as np
 
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.serial import json_default
+from spm_scan.records.units import units_of
 
 PROGRAM_NAME = "spm-scan"
-# Suffix -> units attribute of metadata fields; longest suffixes first.
-_SUFFIX_UNITS: tuple[tuple[str, str], ...] = (
-    ("_nm_s", "nm/s"),
-    ("_rad_s", "rad/s"),
-    ("_s_nm", "s/nm"),
-    ("_nm", "nm"),
-    ("_um", "um"),
-    ("_rad", "rad"),
-    ("_hz", "Hz"),
-    ("_px", "px"),
-    ("_s", "s"),
-)
 
 
 def _program_version() -> str:
@@ -94,12 +84,15 @@ def _check_name(field: str, name: Any) -> str:
     return name
 
 
-def units_of(key: str) -> str | None:
-    """Units implied by a key's suffix (``pixel_size_nm`` -> ``nm``), or ``None``."""
-    for suffix, units in _SUFFIX_UNITS:
-        if key.endswith(suffix) and len(key) > len(suffix):
-            return units
-    return None
+def set_units(ds: h5py.Dataset, name: str | None = None) -> None:
+    """Give the numeric dataset ``ds`` the ``units`` attribute of its name (or ``name``) from
+    the table (:func:`spm_scan.records.units.units_of`); none when the table does not know it
+    (nor for strings)."""
+    if ds.dtype.kind not in "biuf":
+        return
+    units = units_of(name if name is not None else ds.name.rsplit("/", 1)[-1])
+    if units is not None:
+        ds.attrs["units"] = units
 
 
 def _numeric_array(value: Any) -> np.ndarray | None:
@@ -135,8 +128,8 @@ def _write_items(group: h5py.Group, items: Mapping[str, Any], where: str) -> Non
 
     Strings, numbers and booleans become scalar datasets, numeric sequences and arrays become
     array datasets, anything else (nested mappings, ``None``, mixed lists) becomes a JSON
-    string dataset with attribute ``encoding="json"``.  Keys with a unit suffix get a
-    ``units`` attribute.
+    string dataset with attribute ``encoding="json"``.  Numeric datasets get the ``units`` of
+    their key from the table (:func:`set_units`).
     """
     if not isinstance(items, Mapping):
         raise ConfigError(f"{where}: expected a mapping, got {type(items).__name__}")
@@ -175,9 +168,7 @@ def _write_items(group: h5py.Group, items: Mapping[str, Any], where: str) -> Non
                 key, data=_to_json(field, value), dtype=h5py.string_dtype("utf-8")
             )
             ds.attrs["encoding"] = "json"
-        units = units_of(key)
-        if units is not None:
-            ds.attrs["units"] = units
+        set_units(ds, key)
 
 
 def _decode(value: Any) -> Any:
@@ -258,11 +249,9 @@ CHUNK_ROWS = 4096
 
 
 def write_columns(group: h5py.Group, cols: dict[str, np.ndarray]) -> None:
+    """One dataset per column, each with its units (:func:`set_units`)."""
     for k, v in cols.items():
-        ds = group.create_dataset(k, data=v)
-        u = units_of(k)
-        if u:
-            ds.attrs["units"] = u
+        set_units(group.create_dataset(k, data=v), k)
 
 
 def nexus_root(f: h5py.File, default: str) -> None:
@@ -288,7 +277,7 @@ def write_default_nxdata(
     ``auxiliary`` signals, drawn with it) over ``axis``.
 
     ``columns`` holds each of them: an existing dataset is hard-linked (no copy; it keeps its
-    units), an array is written (units from its name's suffix).
+    units), an array is written (with its units, :func:`set_units`).
     """
     g = parent.create_group(name)
     g.attrs["NX_class"] = "NXdata"
@@ -302,10 +291,7 @@ def write_default_nxdata(
         if isinstance(value, h5py.Dataset):
             g[key] = value
         else:
-            ds = g.create_dataset(key, data=np.asarray(value))
-            units = units_of(key)
-            if units:
-                ds.attrs["units"] = units
+            set_units(g.create_dataset(key, data=np.asarray(value)), key)
     if title is not None:
         g.create_dataset("title", data=title, dtype=h5py.string_dtype("utf-8"))
     parent.attrs["default"] = name
@@ -328,9 +314,8 @@ def write_image(
     g.attrs["y_nm_indices"] = 0
     g.attrs["x_nm_indices"] = 1
     ny, nx = img.shape
-    ds = g.create_dataset("image_nm", data=img, compression="gzip", shuffle=True)
-    ds.attrs["units"] = "nm"
-    g.create_dataset("x_nm", data=x0 + (np.arange(nx) + 0.5) * px).attrs["units"] = "nm"
-    g.create_dataset("y_nm", data=y0 + (np.arange(ny) + 0.5) * px).attrs["units"] = "nm"
+    set_units(g.create_dataset("image_nm", data=img, compression="gzip", shuffle=True))
+    set_units(g.create_dataset("x_nm", data=x0 + (np.arange(nx) + 0.5) * px))
+    set_units(g.create_dataset("y_nm", data=y0 + (np.arange(ny) + 0.5) * px))
     for k, v in extra.items():
-        g.create_dataset(k, data=v, compression="gzip")
+        set_units(g.create_dataset(k, data=v, compression="gzip"), k)

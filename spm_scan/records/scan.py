@@ -120,7 +120,7 @@ from spm_scan.records.nexus import (
     _to_json,
     _utc_now,
     _write_items,
-    units_of,
+    set_units,
 )
 from spm_scan.records.opening import (
     H5_ERRORS,
@@ -360,6 +360,7 @@ class ScanWriter(ClosesOnExit):
             ds.attrs["long_name"] = LONG_NAMES[name]
             self._columns.append(ds)
         self._ds_committed = samples.create_dataset("n_committed", data=np.int64(0))
+        set_units(self._ds_committed)
         self._ds_committed.attrs["long_name"] = "rows safely on disk (trust rows < n_committed)"
 
         for name, items in (
@@ -373,14 +374,13 @@ class ScanWriter(ClosesOnExit):
 
         lock = entry.create_group("lock")
         lock.attrs["NX_class"] = "NXcollection"
-        lock.create_dataset("present", data=np.int8(0))
+        set_units(lock.create_dataset("present", data=np.int8(0)))
         for name in LOCK_FIELDS:
-            ds = lock.create_dataset(
-                name, shape=(0,), maxshape=(None,), chunks=(1,), dtype=np.float64
+            set_units(
+                lock.create_dataset(
+                    name, shape=(0,), maxshape=(None,), chunks=(1,), dtype=np.float64
+                )
             )
-            units = units_of(name)
-            if units is not None:
-                ds.attrs["units"] = units
 
     # -- properties -------------------------------------------------------------------------
 
@@ -641,7 +641,7 @@ class ScanWriter(ClosesOnExit):
                 entry = f["entry"]
                 lock = entry["lock"]
                 for key, value in lock_extra.items():
-                    lock.create_dataset(key, data=np.float64(value))
+                    set_units(lock.create_dataset(key, data=np.float64(value)))
                 for group, (nx_class, items) in self._extras.items():
                     g = entry.create_group(group)
                     g.attrs["NX_class"] = nx_class

@@ -69,7 +69,7 @@ from spm_scan.records.nexus import (
     _space_hint,
     _utc_now,
     nexus_root,
-    units_of,
+    set_units,
 )
 from spm_scan.records.opening import (
     H5_ERRORS,
@@ -174,10 +174,9 @@ class _Table:
                 compression="gzip",
                 shuffle=True,
             )
-            unit = units_of(name)
-            if unit is not None:
-                ds.attrs["units"] = unit
+            set_units(ds, name)
         n = group.create_dataset("n_committed", data=np.int64(0))
+        set_units(n)
         n.attrs["long_name"] = f"{long_name} safely on disk (trust rows < n_committed)"
 
     def write(self, cols: Mapping[str, np.ndarray]) -> int:
@@ -466,25 +465,25 @@ def _layout(
     s = e.create_group("sample")
     s.attrs["NX_class"] = "NXsample"
     for k, v in sample.items():
-        s.create_dataset(k, data=v)
+        set_units(s.create_dataset(k, data=v), k)
     sw = e.create_group("sweep")
     sw.attrs["NX_class"] = "NXcollection"
     names = list(grid)
     sw.create_dataset("params", data=np.array(names, dtype=vlen))
     g = sw.create_group("grid")
     for k, v in grid.items():
-        ds = g.create_dataset(k, data=np.asarray(v, float))
-        unit = units_of(k)
-        if unit is not None:
-            ds.attrs["units"] = unit
+        set_units(g.create_dataset(k, data=np.asarray(v, float)), k)
     shape = tuple(len(v) for v in grid.values()) or (1,)
     points_planned = int(np.prod(shape))
-    sw.create_dataset("climbs_planned", data=np.int64(climbs_planned))
-    sw.create_dataset("points_planned", data=np.int64(points_planned))
-    sw.create_dataset("n_climbs", data=np.int64(0))
-    sw.create_dataset("ticks", data=np.int64(0))
-    sw.create_dataset("seconds", data=np.float64(0.0)).attrs["units"] = "s"
-    sw.create_dataset("resumed", data=np.int64(0))
+    for name, value in (
+        ("climbs_planned", np.int64(climbs_planned)),
+        ("points_planned", np.int64(points_planned)),
+        ("n_climbs", np.int64(0)),
+        ("ticks", np.int64(0)),
+        ("seconds", np.float64(0.0)),
+        ("resumed", np.int64(0)),
+    ):
+        set_units(sw.create_dataset(name, data=value))
     climbs = sw.create_group("climbs")
     climbs.attrs["NX_class"] = "NXcollection"
     _Table.create(climbs, climb_columns, CLIMB_CHUNK_ROWS, "climbs")
@@ -499,6 +498,7 @@ def _layout(
     nx.attrs["signal"] = "lock_rate"
     nx.attrs["title"] = "lock rate (locked climbs / climbs) per grid point"
     m = nx.create_dataset("lock_rate", shape=shape, dtype=np.float64, fillvalue=np.nan, chunks=True)
+    set_units(m)
     m.attrs["long_name"] = "lock rate (NaN: grid point not complete)"
     if names:
         nx.attrs["axes"] = names

@@ -430,7 +430,7 @@ def write_summary(
     import h5py
 
     from spm_scan.records.atomic import atomic_h5
-    from spm_scan.records.nexus import nexus_root, write_default_nxdata
+    from spm_scan.records.nexus import nexus_root, set_units, write_default_nxdata
 
     rows = feature_rows(results)
     csv_path = out / "summary.csv"
@@ -454,9 +454,7 @@ def write_summary(
                 if col == "image"
                 else np.array(vals, float)
             )
-            ds = t.create_dataset(col, data=data)
-            if col.endswith("_nm"):
-                ds.attrs["units"] = "nm"
+            set_units(t.create_dataset(col, data=data), col)
         if rows:  # the default plot: each method's error in pixels (images of every scale)
             write_default_nxdata(
                 e,

@@ -40,7 +40,7 @@ from spm_scan.records.nexus import (
     PROGRAM_NAME,
     _program_version,
     nexus_root,
-    units_of,
+    set_units,
     write_columns,
     write_default_nxdata,
     write_image,
@@ -123,7 +123,7 @@ def _feature_entry(f: h5py.File, feat: FeatureResult, which: str) -> None:
         ds = g.create_dataset(
             name, data=rows[:, col], compression="gzip", shuffle=True, chunks=True
         )
-        ds.attrs["units"] = units_of(name) or "nm"
+        set_units(ds, name)
     m = feat.maps.get(which) or {}
     if m:
         x0, y0, px = float(m["x0_nm"]), float(m["y0_nm"]), float(m["pixel_size_nm"])
@@ -151,7 +151,7 @@ def write_report(cmp: Comparison, path: str | Path, *, overwrite: bool = False) 
         md = dict(cmp.topography.metadata)
         samp.create_dataset("source", data=str(md.get("source", cmp.sample.path)))
         samp.create_dataset("sha256", data=str(md.get("sha256", "")))
-        samp.create_dataset("pixel_size_nm", data=cmp.pixel_size_nm).attrs["units"] = "nm"
+        set_units(samp.create_dataset("pixel_size_nm", data=cmp.pixel_size_nm))
         samp.create_dataset(
             "processing", data=json.dumps(list(md.get("processing", [])), default=str)
         )
