@@ -418,6 +418,7 @@ def describe(topo: Topography) -> dict[str, Any]:
     h = np.asarray(topo.height_nm)
     is_length = bool(md.get("height_is_length", True))
     orientation = md.get("orientation") or {
+        "frame": "Gwyddion (row 0 at the top of Gwyddion's view, y increasing downward)",
         "row0": "smallest y",
         "x": "increases with column",
         "flipped_rows": False,

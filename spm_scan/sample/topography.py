@@ -17,11 +17,13 @@ pixel size, too small for a bicubic surface, unknown units -- raises
 
 Coordinates follow the project convention (see :func:`spm_scan.base.units.pixel_to_xy`, the one
 place where pixels become nm): pixel ``(i, j)`` has its centre at
-``x = x0 + (j + 0.5) * px``, ``y = y0 + (i + 0.5) * px``; row 0 is the first row stored in
-the file and has the smallest ``y`` for the built-in readers; native readers
-(:mod:`spm_scan.sample.readers`) flip or mirror where a format stores lines in acquisition order
-(Nanonis ``SCAN_DIR = down`` frames, backward channels), so that row 0 means the same for
-every format.
+``x = x0 + (j + 0.5) * px``, ``y = y0 + (i + 0.5) * px``, in Gwyddion's frame: row 0 is the
+row Gwyddion shows at the top (the smallest ``y``; ``y`` grows down the rows), so a position
+read off Gwyddion is the same position here.  For ``.gsf``, ``.gwy`` and ``.npy`` that is the
+file's first row; the native readers (:mod:`spm_scan.sample.readers`) reverse the rows or
+columns where Gwyddion's import of the format does (Nanonis ``SCAN_DIR = up`` frames and
+backward channels, Igor waves, JPK grids), checked against ``gwyddion --convert-to-gwy`` on
+every bundled file (tests/spm_scan/sample/test_gwyddion_frame.py).
 
 Units.  Heights and lengths are converted to nm on reading.  Length units accepted (case
 sensitive, as written by SPM software): ``m`` with any SI prefix (``km`` ... ``qm``; micro as
@@ -112,8 +114,8 @@ class Topography:
     Attributes
     ----------
     height_nm : ndarray, shape (ny, nx), float64
-        Heights in nm, finite, at least 4x4.  Row 0 is the first row in the file and has the
-        smallest y.  Stored as a read-only copy.
+        Heights in nm, finite, at least 4x4.  Row 0 has the smallest y: the top row of
+        Gwyddion's view of the file.  Stored as a read-only copy.
     pixel_size_nm : float
         Side of a (square) pixel, nm.
     origin_nm : tuple of float

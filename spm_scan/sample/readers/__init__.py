@@ -30,32 +30,37 @@ suffix                    format                       read by
 ``.stp``, ``.top``        WSxM                         ``AFMReader``
 ========================  ===========================  =========================================
 
-Orientation.  Every reader returns row 0 = smallest ``y`` and ``x`` increasing with the column
-(the project convention, :mod:`spm_scan.sample.surface`), in the frame of the format's own axes;
-``metadata["orientation"]`` says what was flipped and why:
+Orientation: one frame, Gwyddion's.  Every reader returns the image as Gwyddion's import of
+the format gives it: row 0 is the row Gwyddion shows at the top, pixel ``(i, j)`` centred at
+``x = x0 + (j + 0.5) px``, ``y = y0 + (i + 0.5) px`` (``y`` grows down the rows, as Gwyddion's
+coordinates do), with Gwyddion's origin ``(x0, y0)``: a feature read off Gwyddion at (x, y) is
+at (x, y) here, for ``--start`` and in every record.  Checked value by value against
+``gwyddion --convert-to-gwy`` (Gwyddion 2.62) on every bundled file that Gwyddion reads
+(tests/spm_scan/sample/test_gwyddion_frame.py); ``metadata["orientation"]`` says what was
+reversed relative to the file's order:
 
-* Nanonis stores each scan line in acquisition order: backward channels run right to left,
-  and a ``SCAN_DIR = down`` frame starts with its top line (largest ``y`` of the Nanonis scan
-  frame, whose ``y`` points up).  Backward channels are therefore mirrored left-right and
-  ``down`` frames top-bottom, so that forward and backward images of one frame coincide and
-  row 0 is the bottom line (Gwyddion's own Nanonis import makes the opposite choice, row 0 at
-  the top, because it displays row 0 at the top).  The origin comes from ``SCAN_OFFSET`` (the
-  frame centre); a rotated frame (``SCAN_ANGLE`` not 0) is read in its own axes and its origin
-  is taken relative to the frame centre (logged, and recorded in ``scan_angle_deg``).
-* Igor waves store ``x`` (fast) as the first index and ``y`` as the second, both increasing with
-  the index: the layer is transposed, not flipped.  Igor scaling ``sfB + i * sfA`` places point
-  centres, so the origin (the image corner) is ``sfB - sfA / 2``.
-* Gwyddion 1 containers, like Gwyddion 2 files, store row 0 first (Gwyddion's ``y`` points down
-  the screen): nothing is flipped.
-* JPK images store the line at the grid origin (smallest ``y``) first: rows are kept in file
-  order, or flipped where ``Grid-Reflect`` says the slow axis runs the other way; the origin
-  is the grid origin (``Grid-x0``, ``Grid-y0``).  A real QI map image ships with spm-scan
-  (``datasets/afmreader/``) and its heights are checked against AFMReader's.
-* AFMReader flips Bruker images so that row 0 is at the top (the vendors' display); that flip
-  is undone here, giving the rows in file order (Nanoscope stores the bottom line first).
-  WSxM and ASD images are taken as AFMReader returns them.  No sample file of these formats
-  ships with spm-scan, so their orientation is as documented, not tested.
-* The SPIEPy raw format records no geometry: rows are taken in file order.
+* Nanonis stores each scan line in acquisition order.  Backward channels (right to left) are
+  mirrored left-right; a ``SCAN_DIR = up`` frame (its first line at the bottom) is reversed
+  top-bottom so that row 0 is the frame's top line, a ``down`` frame is kept (Gwyddion's
+  rules).  The origin is ``SCAN_OFFSET`` (the frame centre) minus half the frame; a rotated
+  frame (``SCAN_ANGLE`` not 0) is read in its own axes and its origin is taken relative to the
+  frame centre (logged, and recorded in ``scan_angle_deg``; no rotated file is bundled to check
+  it against Gwyddion).
+* Igor waves store ``x`` (fast) as the first index and ``y`` as the second: the layer is
+  transposed and its rows reversed (row 0 = the last ``y`` index), and the origin is the wave
+  offset ``sfB`` taken as the image corner, as Gwyddion's Igor import does (Igor's own
+  scaling ``sfB + i * sfA`` would put the first point's centre there, half a pixel away).
+* Gwyddion 1 containers, like Gwyddion 2 files and GSF, store row 0 first: nothing is changed.
+* JPK images store the line at the grid origin first: the rows are reversed (row 0 = the last
+  line), or kept in file order where ``Grid-Reflect`` says the slow axis runs the other way
+  (Gwyddion's JPK rule; no reflected file is bundled to check it); the origin is the grid origin
+  (``Grid-x0``, ``Grid-y0``).
+* AFMReader returns Bruker images with the top line first (Nanoscope stores the bottom line
+  first), as Gwyddion's Nanoscope import orders them: taken as AFMReader returns them.  WSxM
+  and ASD images too.  No sample file of these formats ships with spm-scan, so their frame
+  is as documented, not tested.
+* The SPIEPy raw format records no geometry: rows are taken in file order (Gwyddion does not
+  read it).
 
 Units.  Heights and lengths are converted to nm.  A channel whose unit is not a length
 (Nanonis ``Frequency_Shift`` in Hz, ``Current`` in A, ...) is still loaded, as a potential

@@ -1,5 +1,5 @@
 """Bruker Nanoscope, HS-AFM ``.asd`` and WSxM through AFMReader (optional, extra
-``afmreader``: ``pip install 'spm-scan[afmreader]'``), with its row flip undone.  (JPK images
+``afmreader``: ``pip install 'spm-scan[afmreader]'``), rows as AFMReader returns them.  (JPK images
 are read with tifffile alone, :mod:`spm_scan.sample.readers.jpk`, which keeps their origin.)
 """
 
@@ -84,6 +84,8 @@ def _afm_topography(
     note: str,
     extra: dict[str, Any] | None = None,
 ) -> Topography:
+    """The Topography of AFMReader's image, as it returns it (``flipped_rows``: AFMReader's
+    rows are in the reverse of the file's order, recorded in ``metadata["orientation"]``)."""
     try:
         z = np.asarray(image, dtype=np.float64)
         px = float(px_nm)
@@ -95,8 +97,6 @@ def _afm_topography(
     check_dims(path, nx, ny)
     if not (math.isfinite(px) and px > 0):
         raise TopographyError(f"{path}: AFMReader gave pixel size {px!r} nm; expected > 0")
-    if flipped_rows:
-        z = z[::-1, :]
     meta: dict[str, Any] = {
         "source": str(path),
         "sha256": sha256_file(path),
@@ -152,7 +152,10 @@ def read_bruker(path: Path, *, pixel_size_nm: float | None, channel: str | None)
         channel=ch,
         caller_nm=pixel_size_nm,
         flipped_rows=True,
-        note="AFMReader's top-first flip undone: rows in file order (Nanoscope: bottom first)",
+        note=(
+            "as AFMReader returns them: the top line first (Nanoscope stores the bottom line "
+            "first; Gwyddion's Nanoscope import reverses the rows too)"
+        ),
     )
 
 

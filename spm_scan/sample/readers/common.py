@@ -170,7 +170,11 @@ def z_factor(
 
 
 def orientation(*, flipped_rows: bool, flipped_cols: bool, note: str) -> dict[str, Any]:
+    """``metadata["orientation"]``: the frame every reader returns (Gwyddion's: row 0 is the
+    top line of Gwyddion's view, at the smallest y; y grows down the rows, x along them) and
+    whether the rows or the columns are in the reverse of the order the file stores them."""
     return {
+        "frame": "Gwyddion (row 0 at the top of Gwyddion's view, y increasing downward)",
         "row0": "smallest y",
         "x": "increases with column",
         "flipped_rows": flipped_rows,

@@ -218,7 +218,8 @@ def read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) ->
         empty_means_metres=True,
         assumed=assumed,
     )
-    z = data[:, :, k].T  # Igor: first index x (fast), second y; both increase with the index
+    # Igor: first index x (fast), second y; Gwyddion's frame puts the last y index in row 0
+    z = data[:, :, k].T[::-1, :]
     dx, dy = sfa[0] * fxy, sfa[1] * fxy_y
     meta: dict[str, Any] = {
         "source": str(path),
@@ -233,9 +234,13 @@ def read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) ->
         "units_assumed": assumed,
         "height_is_length": is_length,
         "orientation": orientation(
-            flipped_rows=False,
+            flipped_rows=True,
             flipped_cols=False,
-            note="Igor wave: first index x, second y, both increasing; layer transposed",
+            note=(
+                "Igor wave: first index x, second y; layer transposed and its rows reversed "
+                "(row 0 = the largest y index), origin at the wave offset sfB, as Gwyddion "
+                "reads it"
+            ),
         ),
         "reader": lib_version("igor2"),
         "wave_name": _ibw_text(wh.get("bname", b"")),
@@ -247,6 +252,6 @@ def read_ibw(path: Path, *, pixel_size_nm: float | None, channel: str | None) ->
         dx_nm=dx,
         dy_nm=dy,
         caller_nm=pixel_size_nm,
-        origin_nm=(sfb[0] * fxy - dx / 2, sfb[1] * fxy_y - dy / 2),
+        origin_nm=(sfb[0] * fxy, sfb[1] * fxy_y),  # Gwyddion's offsets (not sfB - sfA/2)
         meta=meta,
     )

@@ -13,7 +13,7 @@ tag       name                    use
 0x8042    Grid-uLength            scan width (fast axis), m
 0x8043    Grid-vLength            scan height (slow axis), m
 0x8044    Grid-Theta              scan rotation, rad
-0x8045    Grid-Reflect            1: the slow axis runs towards -y (rows flipped here)
+0x8045    Grid-Reflect            1: the slow axis runs the other way (rows kept in file order)
 0x8046    Grid-iLength            pixels along the fast axis
 0x8047    Grid-jLength            pixels along the slow axis
 0x8050    Channel                 channel name (``height``, ``measuredHeight``, ...)
@@ -30,12 +30,14 @@ calibration the instrument shows, as Gwyddion and AFMReader apply it), in that s
 converted to nm when it is a length (a force or voltage channel keeps its unit,
 ``height_is_length = False``).  Grid lengths are metres by the JPK format (no unit tag).
 
-Orientation: JPK stores the first scan line first; with ``Grid-Reflect = 0`` that is the line
-at the grid origin, the smallest ``y``, so rows are kept in file order (row 0 = smallest y);
-with ``Grid-Reflect = 1`` the rows are flipped, and the origin moved to the other edge.  The
-origin is the grid origin ``(Grid-x0, Grid-y0)`` taken as the image corner (as Gwyddion's JPK
-import does); a rotated grid (``Grid-Theta`` not 0) is read in its own axes, the origin still
-the grid origin, the angle recorded in ``scan_angle_rad`` (logged).
+Orientation, in Gwyddion's frame (:mod:`spm_scan.sample.readers`): JPK stores the first scan
+line first; with ``Grid-Reflect = 0`` that is the line at the grid origin, and Gwyddion's JPK
+import puts the last line in row 0, so the rows are reversed here too; with ``Grid-Reflect = 1``
+they are kept in file order (Gwyddion's rule; no such file is bundled to check it).  The
+origin is the grid origin ``(Grid-x0, Grid-y0)`` taken as the image corner, as Gwyddion's JPK
+import does (checked against ``gwyddion --convert-to-gwy`` on the bundled QI image); a rotated
+grid (``Grid-Theta`` not 0) is read in its own axes, the origin still the grid origin, the
+angle recorded in ``scan_angle_rad`` (logged).
 
 Channels are named as AFMReader names them, ``<channel>_trace`` / ``<channel>_retrace``
 (``height_trace``, ``measuredHeight_trace``, ``adhesion_trace``, ...); a name that occurs on
@@ -240,9 +242,8 @@ def _read(
     fz, is_length = z_factor(
         unit, path=path, what=f"channel {sel!r}", empty_means_metres=False, assumed=assumed
     )
-    if reflect:
+    if not reflect:  # Gwyddion's frame: the last line scanned (the grid's top) in row 0
         z = z[::-1, :]
-        y0 -= v
     if theta != 0.0:
         log.warning(
             "%s: the scan grid is rotated by %g rad: coordinates are the grid's own axes",
@@ -266,12 +267,15 @@ def _read(
         "scan_angle_rad": theta,
         "grid_origin_m": (x0, _number(path, head, GRID_Y0, "Grid-y0")),
         "orientation": orientation(
-            flipped_rows=reflect,
+            flipped_rows=not reflect,
             flipped_cols=False,
             note=(
-                "JPK grid (y up): rows in file order, first line at the grid origin"
+                "JPK grid: rows reversed (row 0 = the last line scanned), origin (Grid-x0, "
+                "Grid-y0), as Gwyddion reads it"
                 if not reflect
-                else "JPK Grid-Reflect = 1: rows flipped so that row 0 is the smallest y"
+                else "JPK Grid-Reflect = 1: rows in file order, origin (Grid-x0, Grid-y0), "
+                "as Gwyddion's JPK import orders them (the origin not checked against "
+                "Gwyddion: no such file is bundled)"
             ),
         ),
         "reader": lib_version("tifffile"),

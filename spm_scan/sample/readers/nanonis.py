@@ -1,5 +1,5 @@
 """Nanonis ``.sxm`` scans through nanonispy2: channel selection, backward channels and
-``SCAN_DIR = down`` frames put in the project's orientation.
+``SCAN_DIR = up`` frames put in the project's frame (Gwyddion's).
 """
 
 from __future__ import annotations
@@ -173,7 +173,9 @@ def read_sxm(path: Path, *, pixel_size_nm: float | None, channel: str | None) ->
     flip_cols = direction == "backward"
     if scan_dir not in ("up", "down"):
         log.warning("%s: SCAN_DIR is %r, not up/down: rows kept in file order", path.name, scan_dir)
-    flip_rows = scan_dir == "down"
+    # Gwyddion's frame: its Nanonis import mirrors backward channels left-right and SCAN_DIR=up
+    # frames top-bottom (the line scanned last, at the top of the frame, becomes row 0)
+    flip_rows = scan_dir == "up"
     z = raw[:, ::-1] if flip_cols else raw
     z = z[::-1, :] if flip_rows else z
     unit = units[names.index(name)]
@@ -211,8 +213,9 @@ def read_sxm(path: Path, *, pixel_size_nm: float | None, channel: str | None) ->
             flipped_rows=flip_rows,
             flipped_cols=flip_cols,
             note=(
-                "Nanonis scan frame (y up); lines stored in acquisition order: backward "
-                "channels mirrored left-right, SCAN_DIR=down frames top-bottom"
+                "lines stored in acquisition order: backward channels mirrored left-right, "
+                "SCAN_DIR=up frames top-bottom (row 0 = the frame's top line), as Gwyddion "
+                "reads them; y = SCAN_OFFSET y - height/2 at row 0, increasing down the rows"
             ),
         ),
         "reader": lib_version("nanonispy2"),

@@ -200,19 +200,23 @@ def test_sxm_forward_and_backward_coincide(rel: str, channel: str) -> None:
 
 
 def test_sxm_rows_follow_scan_dir() -> None:
-    """Documented Nanonis behaviour: lines in acquisition order; a 'down' frame starts at the
-    top, so it is flipped to put the smallest y in row 0; an 'up' frame is not."""
+    """Nanonis stores lines in acquisition order; in Gwyddion's frame row 0 is the frame's top
+    line: a 'down' frame starts there (kept), an 'up' frame ends there (flipped); backward
+    channels are mirrored left-right (tests/spm_scan/sample/test_gwyddion_frame.py checks
+    the same against Gwyddion itself)."""
     nread = pytest.importorskip("nanonispy2.read")
     down = DATA / "pynxtools-spm/STM_nanonis_generic_4_5.sxm"
     raw = nread.Scan(str(down)).signals["Z"]
     fw = load_topography(down)
     bw = load_topography(down, channel="Z_backward")
-    assert fw.metadata["scan_dir"] == "down" and fw.metadata["orientation"]["flipped_rows"]
-    np.testing.assert_allclose(fw.height_nm, raw["forward"][::-1, :] * 1e9)
-    np.testing.assert_allclose(bw.height_nm, raw["backward"][::-1, ::-1] * 1e9)
+    assert fw.metadata["scan_dir"] == "down" and not fw.metadata["orientation"]["flipped_rows"]
+    np.testing.assert_allclose(fw.height_nm, raw["forward"] * 1e9)
+    np.testing.assert_allclose(bw.height_nm, raw["backward"][:, ::-1] * 1e9)
     up = DATA / "pyspm/test.sxm"
     raw_up = nread.Scan(str(up)).signals["Z"]["forward"]
-    np.testing.assert_allclose(load_topography(up).height_nm, raw_up * 1e9)
+    up_topo = load_topography(up)
+    assert up_topo.metadata["orientation"]["flipped_rows"]
+    np.testing.assert_allclose(up_topo.height_nm, raw_up[::-1, :] * 1e9)
 
 
 def test_sxm_scan_dir_flip_on_an_edited_header(tmp_path: Path) -> None:
@@ -277,12 +281,14 @@ def test_ibw_layers_by_label() -> None:
 
 
 def test_ibw_orientation_is_igor_x_first() -> None:
+    """Igor's first index is x, its second y; Gwyddion's frame puts the last y index in row 0,
+    the wave offset sfB (0 here) at the image corner."""
     igor2 = pytest.importorskip("igor2.binarywave")
     p = DATA / "scifidatasets/IgorIBWReader_P0089OP0027.ibw"
     w = igor2.load(str(p))["wave"]["wData"][:, :, 0]
-    np.testing.assert_allclose(load_topography(p).height_nm, w.T.astype(float) * 1e9)
+    np.testing.assert_allclose(load_topography(p).height_nm, w.T[::-1, :].astype(float) * 1e9)
     topo = load_topography(p)
-    assert topo.origin_nm == pytest.approx((-topo.pixel_size_nm / 2, -topo.pixel_size_nm / 2))
+    assert topo.origin_nm == (0.0, 0.0)
 
 
 # --------------------------------------------------------------------------------------
@@ -506,7 +512,7 @@ def test_jpk_qi_image_shape_pixel_and_origin_from_its_tiff_tags(
     assert d["size_nm"] == pytest.approx([500.0, 500.0], rel=1e-12)
     assert d["channel"] == "height_trace" and d["format"] == "jpk-qi-image"
     assert d["z_units_in_file"] == "m" and d["height_is_length"] is True
-    assert d["orientation"]["flipped_rows"] is False and d["pixel_size_source"] == "file"
+    assert d["orientation"]["flipped_rows"] is True and d["pixel_size_source"] == "file"
     # renamed to .jpk it is the same image, origin kept
     topo = load_topography(JPK_QI)
     assert topo.metadata["channels_in_file"] == [
@@ -542,14 +548,15 @@ def test_jpk_renamed_to_jpk_keeps_its_origin(tmp_path: Path) -> None:
     ],
 )
 def test_jpk_values_are_afmreaders(ours: str, afmreader: str) -> None:
-    """The heights (and the force, slope channels) equal AFMReader's for the same file, in
-    file order (its display flip off): both apply the default slot's linear calibration."""
+    """The heights (and the force, slope channels) equal AFMReader's for the same file with
+    its display flip (row 0 = the last line, as Gwyddion shows it): both apply the default
+    slot's linear calibration."""
     pytest.importorskip("tifffile")
     jpk = pytest.importorskip("AFMReader.jpk")
     from loguru import logger
 
     logger.disable("AFMReader")
-    ref, px = jpk.load_jpk(JPK_QI, afmreader, flip_image=False)
+    ref, px = jpk.load_jpk(JPK_QI, afmreader, flip_image=True)
     topo = load_topography(JPK_QI, channel=ours)
     assert topo.pixel_size_nm == px
     np.testing.assert_array_equal(topo.height_nm, ref)
@@ -568,13 +575,14 @@ def _jpk_with_tags(tmp_path: Path, **tags: float) -> Path:
     return p
 
 
-def test_jpk_reflected_grid_flips_rows_and_moves_the_origin(tmp_path: Path) -> None:
+def test_jpk_reflected_grid_keeps_the_file_order(tmp_path: Path) -> None:
+    """Gwyddion's JPK import reverses the rows unless Grid-Reflect = 1; the origin stays the
+    grid origin."""
     plain = load_topography(JPK_QI)
     topo = load_topography(_jpk_with_tags(tmp_path, reflect=1))
     np.testing.assert_array_equal(topo.height_nm, plain.height_nm[::-1, :])
-    assert topo.metadata["orientation"]["flipped_rows"] is True
-    x0, y0 = JPK_QI_ORIGIN_NM
-    assert topo.origin_nm == pytest.approx((x0, y0 - 500.0), rel=1e-12)
+    assert topo.metadata["orientation"]["flipped_rows"] is False
+    assert topo.origin_nm == pytest.approx(JPK_QI_ORIGIN_NM, rel=1e-12)
 
 
 def test_jpk_rotated_grid_is_recorded(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:

@@ -256,7 +256,7 @@ def test_describe_keys_and_values() -> None:
 def test_describe_a_potential_field() -> None:
     d = describe(load_dataset("ncafm-lattice"))
     assert d["height_is_length"] is False and d["z_units"] == "Hz"
-    assert d["z_units_in_file"] == "Hz" and d["orientation"]["flipped_rows"] is False
+    assert d["z_units_in_file"] == "Hz" and d["orientation"]["flipped_rows"] is True  # SCAN_DIR up
 
 
 def test_describe_synthetic() -> None:
