@@ -45,9 +45,15 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(d))
     else:
+        chose = ""
+        if a.pixel_size_nm is None:
+            image = d["image_pixel_size_nm"]
+            chose = f" ({d['pixel_size_from']}" + (
+                f"; the image's pixel is {image:g} nm)" if image is not None else ")"
+            )
         print(
-            f"{d['method']}: {d['shape'][0]}x{d['shape'][1]} px of {d['pixel_size_nm']:g} nm, "
-            f"{100 * d['coverage']:.1f}% valid -> {', '.join(d['files'])}"
+            f"{d['method']}: {d['shape'][0]}x{d['shape'][1]} px of {d['pixel_size_nm']:.4g} nm"
+            f"{chose}, {100 * d['coverage']:.1f}% valid -> {', '.join(d['files'])}"
         )
     return 0
 
@@ -65,7 +71,12 @@ def add_reconstruct(sub: Subparsers) -> None:
         default="linear",
         help="nearest, linear, cubic, rbf, biharmonic or kriging (default linear)",
     )
-    p.add_argument("--pixel-size-nm", type=positive, help="output pixel (default: the sample's)")
+    p.add_argument(
+        "--pixel-size-nm",
+        type=positive,
+        help="output pixel (default: the samples' spacing, one pixel per sample over the "
+        "region, at least their median step; printed)",
+    )
     p.add_argument(
         "--region",
         nargs=4,

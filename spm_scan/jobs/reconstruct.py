@@ -16,9 +16,51 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.sample.topography import Topography
 
 __all__ = [
+    "MAX_DEFAULT_PIXELS",
     "ReconstructJob",
     "run_reconstruct_job",
+    "samples_spacing_nm",
 ]
+
+MAX_DEFAULT_PIXELS = 2048 * 2048
+"""The default pixel is never so small that the map has more pixels than this."""
+
+
+def samples_spacing_nm(
+    x_nm: np.ndarray, y_nm: np.ndarray, box_nm: tuple[float, float, float, float]
+) -> tuple[float, str]:
+    """The samples' spacing: the pixel of a map with one pixel per sample over ``box_nm``.
+
+    Parameters
+    ----------
+    x_nm, y_nm : ndarray, shape (n,)
+        The samples' positions, nm (those inside the box).
+    box_nm : (x0, y0, x1, y1)
+        The map's region, nm.
+
+    Returns
+    -------
+    (float, str)
+        ``sqrt(area / n)``, never below the median step between consecutive samples (the
+        path's own sampling; the only spacing of samples on a line) and never so small that
+        the map exceeds :data:`MAX_DEFAULT_PIXELS`, nm; and how it was chosen, in words.
+    """
+    x0, y0, x1, y1 = box_nm
+    w, h = float(x1 - x0), float(y1 - y0)
+    n = int(np.size(x_nm))
+    steps = np.hypot(np.diff(x_nm), np.diff(y_nm))
+    steps = steps[steps > 0]
+    step = float(np.median(steps)) if steps.size else 0.0
+    uniform = math.sqrt(w * h / n) if n and w * h > 0 else 0.0
+    px, why = uniform, f"one pixel per sample over their {w:.4g} x {h:.4g} nm box"
+    if step > px:
+        px, why = step, "the median step between consecutive samples"
+    cap = math.sqrt(w * h / MAX_DEFAULT_PIXELS) if w * h > 0 else 0.0
+    if cap > px:
+        px, why = cap, f"at most {MAX_DEFAULT_PIXELS:,} pixels"
+    if not (math.isfinite(px) and px > 0):
+        raise ConfigError("the samples are all at one point: give --pixel-size-nm")
+    return px, why
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -32,7 +74,8 @@ class ReconstructJob:
     method : str
         One of ``reconstruction.grid.METHODS``.
     pixel_size_nm : float or None
-        Output pixel (default: the sample's pixel size recorded in the scan).
+        Output pixel (default: the samples' spacing, :func:`samples_spacing_nm`; the image's
+        pixel is no guide to a map of a path: a climb spans a few of them).
     region_nm : (x0, y0, x1, y1) or None
         Output region (default: the samples' bounding box).
     max_gap_nm : float or None
@@ -60,7 +103,8 @@ class ReconstructJob:
 def run_reconstruct_job(
     job: ReconstructJob, *, progress: Callable[[str, int, int], None] | None = None
 ) -> dict[str, Any]:
-    """The ``spm-scan reconstruct`` job; returns a summary (pixels, coverage, files).
+    """The ``spm-scan reconstruct`` job; returns a summary (pixels, the pixel size and where
+    it came from, the image's pixel, coverage, files).
 
     ``progress(stage, k, n)`` is called as stage ``k`` of ``n`` starts: ``read``, then
     ``grid`` (kriging: ``fit`` the covariance, then ``predict``), then ``write``.
@@ -94,13 +138,6 @@ def run_reconstruct_job(
             f"{job.scan}: {rec.n_committed} committed samples; a map needs at least 3"
         )
     x, y, z = rec.columns["x_nm"], rec.columns["y_nm"], rec.columns["z_nm"]
-    px = job.pixel_size_nm
-    if px is None:
-        px = rec.sample.get("pixel_size_nm")
-        if px is None:
-            raise ConfigError(f"{job.scan}: no sample pixel size recorded; give --pixel-size-nm")
-        px = float(np.asarray(px))
-    check_positive("pixel_size_nm", px)
     if job.region_nm is not None:
         x0, y0, x1, y1 = job.region_nm
         inside = int(np.count_nonzero((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)))
@@ -112,6 +149,15 @@ def run_reconstruct_job(
             )
     else:
         x0, y0, x1, y1 = x.min(), y.min(), x.max(), y.max()
+    if job.pixel_size_nm is not None:
+        px, pixel_from = check_positive("pixel_size_nm", job.pixel_size_nm), "given"
+    else:
+        near = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        try:
+            px, why = samples_spacing_nm(x[near], y[near], (x0, y0, x1, y1))
+        except ConfigError as exc:
+            raise ConfigError(f"{job.scan}: {exc}") from None
+        pixel_from = f"the samples' spacing: {why}"
     nx, ny = max(1, math.ceil((x1 - x0) / px)), max(1, math.ceil((y1 - y0) / px))
     if nx * ny > 2**24:
         raise ConfigError(
@@ -139,6 +185,7 @@ def run_reconstruct_job(
         "scan_run_uid": rec.run_uid,
         "method": job.method,
         "pixel_size_nm": px,
+        "pixel_size_from": pixel_from,
         "samples": rec.n_committed,
         "sample": rec.sample,
         **opts,
@@ -175,9 +222,12 @@ def run_reconstruct_job(
             mask_path, valid, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
         )
         files += [str(gsf), str(mask_path)]
+    image_px = rec.sample.get("pixel_size_nm")
     return {
         "shape": [ny, nx],
         "pixel_size_nm": px,
+        "pixel_size_from": pixel_from,
+        "image_pixel_size_nm": float(np.asarray(image_px)) if image_px is not None else None,
         "coverage": float(valid.mean()),
         "files": files,
         "method": job.method,

@@ -128,7 +128,6 @@ def run_demo(
         ReconstructJob(
             scan=str(out / "climb_01.h5"),
             method="kriging",
-            pixel_size_nm=px / 4,
             out=str(out / "climb_01_map.h5"),
             gsf=str(out / "climb_01_map.gsf"),
             overwrite=overwrite,
@@ -136,7 +135,8 @@ def run_demo(
     )
     lines += [
         "",
-        "2. reconstruction of climb 1 (kriging, pixel = 1/4 of the image's)",
+        f"2. reconstruction of climb 1 (kriging, pixel {d['pixel_size_nm']:.3g} nm = "
+        f"{d['pixel_size_from']})",
         f"map     {d['shape'][0]}x{d['shape'][1]} px, {100 * d['coverage']:.0f}% valid -> {', '.join(d['files'])}",
     ]
     if compare:

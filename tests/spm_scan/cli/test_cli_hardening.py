@@ -78,7 +78,8 @@ def test_a_region_with_samples_still_maps(
 ) -> None:
     out = tmp_path / "m.h5"
     region = ["9400", "4000", "9700", "4300"]
-    assert main(["reconstruct", str(climb), "--region", *region, "--out", str(out), "--json"]) == 0
+    args = ["--region", *region, "--pixel-size-nm", "39.2", "--out", str(out), "--json"]
+    assert main(["reconstruct", str(climb), *args]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["shape"] == [8, 8] and d["coverage"] > 0.2
 
@@ -249,7 +250,7 @@ def test_reconstruct_job_reports_the_kriging_stages_and_maps_as_before(
     # the separate fit is the one reconstruct(kriging) makes itself: the same map
     rec = read_scan(climb)
     x, y, z = (rec.columns[k] for k in ("x_nm", "y_nm", "z_nm"))
-    px = float(rec.sample["pixel_size_nm"])
+    px = d["pixel_size_nm"]  # the samples' spacing (the default)
     ny, nx = d["shape"]
     grid = GridSpec(x0_nm=float(x.min()), y0_nm=float(y.min()), pixel_size_nm=px, nx=nx, ny=ny)
     img, valid = reconstruct(x, y, z, grid, "kriging")
