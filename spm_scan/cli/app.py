@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from spm_scan.base.errors import SpmScanError, Terminated, raise_terminated
-from spm_scan.cli import can_bus, datasets, records, scans, studies
+from spm_scan.cli import can_bus, datasets, plot, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers
 
 __all__ = ["build_parser", "main"]
@@ -54,6 +54,7 @@ SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
     studies.add_batch,
     datasets.add_datasets,
     records.add_inspect,
+    plot.add_plot,
     records.add_recover,
     studies.add_demo,
 )

@@ -1,4 +1,5 @@
-"""The subcommands that read scan records: ``reconstruct``, ``inspect`` and ``recover``."""
+"""The subcommands that read the files spm-scan writes: ``reconstruct``, ``inspect`` and
+``recover``."""
 
 from __future__ import annotations
 
@@ -100,99 +101,19 @@ def add_reconstruct(sub: Subparsers) -> None:
     p.set_defaults(func=_cmd_reconstruct)
 
 
-def _sweep_state_line(file: str, st: Any) -> str:
-    """``FILE: sweep, complete|incomplete, P of N points and C of M climbs committed (why)``."""
-    counts = (
-        f"{st.points_committed} of {st.points_planned} points and "
-        f"{st.climbs_committed} of {st.climbs_planned} climbs committed"
-    )
-    resume = "; `spm-scan sweep ... --resume` continues it"
-    if st.complete:
-        why = ", exit_status success"
-    elif st.closed:
-        why = f", closed with exit_status {st.exit_status}" + (
-            f" ({st.reason})" if st.reason else ""
-        )
-        why += resume
-    elif st.writer.state == "live":
-        why = f" (no exit status yet: still being written ({st.writer.describe()}))"
-    elif st.writer.state == "gone":
-        why = " (no exit status: the writer is gone, killed or crashed)" + resume
-    else:
-        why = " (no exit status: running or crashed)"
-    return f"{file}: sweep, {'complete' if st.complete else 'incomplete'}, {counts}{why}"
-
-
-def _inspect_sweep(a: argparse.Namespace) -> int:
-    from spm_scan.records.sweep import read_sweep
-
-    st = read_sweep(a.file, climbs=False)["state"]
-    if a.json:
-        d = {
-            "file": a.file,
-            "kind": "sweep",
-            "state": "complete" if st.complete else "incomplete",
-            "exit_status": st.exit_status,
-            "reason": st.reason,
-            "points_committed": st.points_committed,
-            "points_planned": st.points_planned,
-            "climbs_committed": st.climbs_committed,
-            "climbs_planned": st.climbs_planned,
-            "climbs_on_disk": st.climbs_on_disk,
-            "resumed": st.resumed,
-            "start_time": st.start_time,
-            "end_time": st.end_time,
-            "writer": st.writer.state,
-            "writer_pid": st.writer.pid,
-            "writer_host": st.writer.host,
-        }
-        print(json.dumps(d, default=str))
-        return 0
-    print(_sweep_state_line(a.file, st))
-    return 0
-
-
 def _cmd_inspect(a: argparse.Namespace) -> int:
-    from spm_scan.records.scan import read_scan
-    from spm_scan.records.sweep import is_sweep_file
+    from pathlib import Path
 
-    if is_sweep_file(a.file):
-        return _inspect_sweep(a)
-    rec = read_scan(a.file)
-    state = "complete" if rec.complete else "incomplete"
-    w = rec.writer
-    d = {
-        "file": a.file,
-        "state": state,
-        "exit_status": rec.exit_status,
-        "reason": rec.reason,
-        "rows_committed": rec.n_committed,
-        "rows_on_disk": rec.n_rows_on_disk,
-        "start_time": rec.start_time,
-        "end_time": rec.end_time,
-        "lock": rec.lock,
-        "writer": w.state,
-        "writer_pid": w.pid,
-        "writer_host": w.host,
-    }
+    from spm_scan.reports.files import identify
+
+    kind = identify(a.file)
+    d = kind.describe(Path(a.file))
+    d["file"] = a.file
     if a.json:
-        print(json.dumps(d, default=str))
+        print(json.dumps({k: v for k, v in d.items() if k != "writer_says"}, default=str))
         return 0
-    if rec.complete:
-        why = f", exit_status {rec.exit_status}: {rec.reason}"
-    elif w.state == "live":
-        why = f" (no exit status yet: still being written ({w.describe()}))"
-    elif w.state == "gone":
-        why = " (no exit status: the writer is gone, killed or crashed)"
-    else:
-        why = " (no exit status: running or crashed)"
-    print(f"{a.file}: {state}, {rec.n_committed} rows committed{why}")
-    if rec.lock:
-        lk = rec.lock
-        print(
-            f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
-            f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
-        )
+    for line in kind.lines(d):
+        print(line)
     return 0
 
 
@@ -200,12 +121,15 @@ def add_inspect(sub: Subparsers) -> None:
     """Register ``spm-scan inspect`` on ``sub``."""
     p = sub.add_parser(
         "inspect",
-        help="state of a scan record or a sweep file: complete or incomplete, rows, exit status",
-        description="Opens a scan record or a sweep file (also one still being written or left "
-        "by a crash) and reports what it holds: 'complete' (an exit status was written) or "
-        "'incomplete' (still being written, or the writer was killed), with the rows committed "
-        "(a sweep's grid points and climbs).  Exit 0 for any readable file, 2 if the file is "
-        "not one (missing, truncated, corrupt).",
+        help="what a file spm-scan wrote is and holds: a record's state (complete or "
+        "incomplete, rows, exit status), a map's pixels, a report's or summary's results",
+        description="Opens any file spm-scan writes and says what it is and holds: a scan, "
+        "track, contour or raster record or a sweep (also one still being written or left by a "
+        "crash: 'complete' (an exit status was written) or 'incomplete' (still being written, "
+        "or the writer was killed), with the rows committed, a sweep's grid points and "
+        "climbs), a map (pixels, pixel size, coverage), a comparison report or a batch summary "
+        "(features, median errors).  --json: one object, with 'kind'.  Exit 0 for any readable "
+        "file, 2 if the file is not one (missing, truncated, corrupt, not spm-scan's).",
     )
     p.add_argument("file", metavar="FILE.h5")
     p.add_argument("--json", action="store_true")

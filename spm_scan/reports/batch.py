@@ -498,10 +498,20 @@ def write_summary(
 def _summary_figure(
     rows: list[dict[str, Any]], results: tuple[dict[str, Any], ...], path: Path
 ) -> None:
-    from matplotlib import colormaps
-    from matplotlib.figure import Figure
+    fig = summary_plot(rows, results)
+    with atomic_path(path, what="the summary figure") as tmp:
+        fig.savefig(tmp, format="png")
 
-    fig = Figure(figsize=(12, 4.8), dpi=110)
+
+def summary_plot(rows: list[dict[str, Any]], results: tuple[dict[str, Any], ...]) -> Any:
+    """The summary figure (a matplotlib Figure): non-raster against raster error per feature,
+    the path ratios' histogram.  ``rows``: :func:`feature_rows`; ``results``: each image's
+    ``name`` and ``status``."""
+    from matplotlib import colormaps
+
+    from spm_scan.reports import style
+
+    fig = style.new_figure(12, 4.8)
     axes = fig.subplots(1, 2)
     names = [r["name"] for r in results if r.get("status") == "done"]
     ax = axes[0]
@@ -520,23 +530,21 @@ def _summary_figure(
     ax.set_yscale("log")
     ax.set_xlabel("non-raster localisation error (px)")
     ax.set_ylabel("raster error at the same path (px)")
-    ax.set_title("per feature: above the diagonal, non-raster wins")
-    ax.legend(fontsize=7)
+    ax.set_title("per feature: above the diagonal, non-raster wins", fontsize=style.FONT_TITLE)
+    ax.legend(fontsize=style.FONT_SMALL)
     ax = axes[1]
     ratios = np.array([r["path_ratio"] for r in rows], float)
     if ratios.size:
         ax.hist(np.log10(np.clip(ratios, 1e-2, 1e4)), bins=20, color="tab:blue")
     ax.axvline(0.0, color="k", ls=":", lw=1, label="equal path (1x)")
     ax.axvline(1.0, color="tab:red", ls="--", lw=1, label="10x")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=style.FONT_SMALL)
     ax.set_xlabel("log10(raster path for equal error / non-raster path)")
     ax.set_ylabel("features")
     failed = [r["name"] for r in results if r.get("status") != "done"]
     ax.set_title(
         f"{len(rows)} features on {len(names)} images"
         + (f"; failed: {', '.join(failed)}" if failed else ""),
-        fontsize=9,
+        fontsize=style.FONT_TITLE,
     )
-    fig.tight_layout()
-    with atomic_path(path, what="the summary figure") as tmp:
-        fig.savefig(tmp, format="png")
+    return fig

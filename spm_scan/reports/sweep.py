@@ -27,15 +27,20 @@ committed batch and ``spm-scan sweep ... --resume`` continues it.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from spm_scan.base.files import atomic_path
+from spm_scan.reports import style
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "format_sweep_table",
     "sweep_figure",
+    "sweep_plot",
 ]
 
 
@@ -53,9 +58,14 @@ _LABELS = {
 }
 
 _METRICS = (
-    ("lock_rate", "lock rate", "viridis", "{:.2f}"),
-    ("error_px_median", "median error of locked climbs (px)", "magma_r", "{:.3g}"),
-    ("path_to_lock_nm_median", "median path to lock (um)", "cividis_r", "{:.3g}"),
+    ("lock_rate", "lock rate", style.METRIC_CMAPS["rate"], "{:.2f}"),
+    (
+        "error_px_median",
+        "median error of locked climbs (px)",
+        style.METRIC_CMAPS["error"],
+        "{:.3g}",
+    ),
+    ("path_to_lock_nm_median", "median path to lock (um)", style.METRIC_CMAPS["path"], "{:.3g}"),
 )
 
 
@@ -80,7 +90,6 @@ def _heat(
     fmt: str,
 ) -> None:
     a, b = names
-    import matplotlib
     from matplotlib.patches import Rectangle
 
     va, vb = grid[a], grid[b]
@@ -95,8 +104,9 @@ def _heat(
         bad[r, c] = pts["theorem1_ok_fraction"][i] < 0.5
         counts[r, c] = f"{int(pts['locked'][i])}/{int(pts['climbs'][i])}"
     kw = {"vmin": 0.0, "vmax": 1.0} if metric == "lock_rate" else {}
-    cm = matplotlib.colormaps[cmap].with_extremes(bad="0.88")  # no locked climb: no value
-    im = ax.imshow(img, origin="lower", cmap=cm, aspect="auto", **kw)
+    # a parameter grid, not an image of the sample: the first value at the bottom; a point
+    # without a locked climb has no value: the "no data" grey
+    im = ax.imshow(img, origin="lower", cmap=style.colormap(cmap), aspect="auto", **kw)
     fig.colorbar(im, ax=ax, shrink=0.85)
     finite = img[np.isfinite(img)]
     mid = 0.5 * (finite.min() + finite.max()) if finite.size else 0.0
@@ -164,19 +174,29 @@ def _lines(axes: Any, pts: dict[str, np.ndarray], name: str, grid: dict[str, np.
 
 
 def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> Path | None:
-    """Heat maps (two swept names), lines with intervals (one), histograms (none).
+    """:func:`sweep_plot` written to ``path`` (PNG, atomically); None when it draws nothing."""
+    fig = sweep_plot(data, title=title)
+    if fig is None:
+        return None
+    out = Path(path)
+    with atomic_path(out, what="the sweep figure") as tmp:
+        fig.savefig(tmp, format="png")
+    return out
+
+
+def sweep_plot(data: dict[str, Any], *, title: str = "") -> Figure | None:
+    """Heat maps (two swept names), lines with intervals (one), histograms (none), from
+    :func:`spm_scan.records.sweep.read_sweep`'s dict.
 
     More than two names: one row of heat maps per combination of the others' values (at
     most 6 rows); beyond that no figure is drawn and None is returned.
     """
-    from matplotlib.figure import Figure
-
     names: list[str] = list(data["params"])
     pts: dict[str, np.ndarray] = data["points"]
     grid: dict[str, np.ndarray] = data["grid"]
     if len(names) == 0:
         c = data["climbs"]
-        fig = Figure(figsize=(10, 3.8), dpi=110)
+        fig = style.new_figure(10, 3.8)
         axes = fig.subplots(1, 2)
         locked = c["locked"].astype(bool)
         err = c["error_px"][locked]
@@ -195,7 +215,7 @@ def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> 
             fontsize=10,
         )
     elif len(names) == 1:
-        fig = Figure(figsize=(14, 4), dpi=110)
+        fig = style.new_figure(14, 4)
         axes = fig.subplots(1, 3)
         _lines(axes, pts, names[0], grid)
         fig.suptitle(title, fontsize=10)
@@ -204,7 +224,7 @@ def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> 
         combos = sorted({tuple(pts[n][i] for n in extra) for i in range(pts["point"].size)})
         if len(combos) > 6:
             return None
-        fig = Figure(figsize=(15, 4.2 * len(combos)), dpi=110)
+        fig = style.new_figure(15, 4.2 * len(combos))
         axes = fig.subplots(len(combos), 3, squeeze=False)
         for row, combo in zip(axes, combos, strict=True):
             sel = np.ones(pts["point"].size, bool)
@@ -227,11 +247,7 @@ def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> 
         fig.suptitle(
             f"{title}   (dashed red: the gains violate Theorem 1 for most seeds)", fontsize=10
         )
-    fig.tight_layout()
-    out = Path(path)
-    with atomic_path(out, what="the sweep figure") as tmp:
-        fig.savefig(tmp, format="png")
-    return out
+    return fig
 
 
 def format_sweep_table(points: dict[str, np.ndarray], names: list[str]) -> list[str]:

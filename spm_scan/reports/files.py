@@ -1,0 +1,600 @@
+"""Every kind of file spm-scan writes, told apart by its content: what ``inspect`` says of it
+and what ``plot`` draws.
+
+:data:`KINDS` lists them, one :class:`FileKind` each, in the order they are tried: a new kind
+of file is one more entry (how to recognise it, what it holds in a line and as JSON, its
+figure, whether it is streamed).  :func:`identify` opens a file (bounded:
+:func:`spm_scan.records.opening.open_record`) and names its kind, or says in one line that it
+is none of them.
+
+============== ==================== ==========================================================
+kind           recognised by        figure
+============== ==================== ==========================================================
+sweep          ``/entry/sweep``     lock rate, error, path over the grid (heat maps or lines)
+track          a scan record whose  the path and the tracked centres over the sample; the
+               planner is ``track`` measured drift against time
+contour        planner ``contour``  the path, the reported contour over the sample; the level
+               or ``feature``       error along the path
+raster         planner ``raster``,  the image the raster measured (bins of its line spacing);
+               serpentine, spiral   the height against time
+scan           ``/entry/samples``   the path, seed and lock over the sample; the height
+               (any other planner)  under the tip against time
+map            ``/entry/map``       the map, uncovered pixels "no data" (grey, hatched)
+batch summary  ``/summary/images``  non-raster against raster error, path ratios
+report         ``/summary/features``  each method's error per feature; error against path
+============== ==================== ==========================================================
+
+Scan records and sweeps are streamed while they are written: ``plot --follow`` redraws them
+(records through :class:`spm_scan.records.tail.RecordTail`, reading only the new rows).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import h5py
+import numpy as np
+
+from spm_scan.base.errors import ConfigError, RecordingError, SpmScanError
+from spm_scan.records.nexus import _decode
+from spm_scan.records.opening import H5_ERRORS, open_record
+from spm_scan.reports import style
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from spm_scan.reports.plots import RecordView
+    from spm_scan.sample.topography import Topography
+
+__all__ = [
+    "KINDS",
+    "FileKind",
+    "identify",
+    "record_sample",
+    "record_view",
+]
+
+
+@dataclass(frozen=True)
+class FileKind:
+    """One kind of file spm-scan writes.
+
+    Attributes
+    ----------
+    name : str
+        As ``inspect --json`` names it (``"kind"``).
+    title : str
+        As a sentence names it (``"scan record"``).
+    detect : callable
+        ``detect(f) -> bool`` on the open file.
+    describe : callable
+        ``describe(path) -> dict``: what ``inspect --json`` prints.
+    lines : callable
+        ``lines(d) -> list[str]``: what ``inspect`` prints, from ``describe``'s dict.
+    figure : callable
+        ``figure(path) -> Figure``: what ``plot`` draws.
+    record : bool
+        A scan record (rows in ``/entry/samples``): followed row by row.
+    streamed : bool
+        Written while it grows (``plot --follow`` redraws it).
+    """
+
+    name: str
+    title: str
+    detect: Callable[[h5py.File], bool]
+    describe: Callable[[Path], dict[str, Any]]
+    lines: Callable[[dict[str, Any]], list[str]]
+    figure: Callable[[Path], Figure]
+    record: bool = False
+    streamed: bool = False
+
+
+# -- recognising ------------------------------------------------------------------------------
+
+
+def _group(f: h5py.File, name: str) -> bool:
+    return isinstance(f.get(name), h5py.Group)
+
+
+def _is_record(f: h5py.File) -> bool:
+    g = f.get("entry/samples")
+    return isinstance(g, h5py.Group) and "n_committed" in g
+
+
+def _planner(f: h5py.File) -> str:
+    """The planner that wrote a scan record (``/entry/controller/planner``), or ``""``."""
+    ds = f.get("entry/controller/planner")
+    if not isinstance(ds, h5py.Dataset):
+        return ""
+    try:
+        d = json.loads(_decode(ds[()]))
+    except (ValueError, TypeError):
+        return ""
+    return str(d.get("planner", "")) if isinstance(d, dict) else ""
+
+
+def _record_of(*planners: str) -> Callable[[h5py.File], bool]:
+    def detect(f: h5py.File) -> bool:
+        return _is_record(f) and _planner(f).startswith(planners)
+
+    return detect
+
+
+def identify(path: str | os.PathLike[str]) -> FileKind:
+    """The kind of a file spm-scan wrote.
+
+    Raises
+    ------
+    RecordingError
+        Missing, not HDF5, corrupt (bounded), or an HDF5 file of none of the :data:`KINDS`
+        (one line naming the file and listing them).
+    """
+    p = Path(path)
+    f, _ = open_record(p, "the file")
+    try:
+        with f:
+            for kind in KINDS:
+                try:
+                    if kind.detect(f):
+                        return kind
+                except H5_ERRORS:
+                    continue
+    except H5_ERRORS as exc:
+        raise RecordingError(f"{p}: cannot read the file: {exc}") from None
+    names = ", ".join(k.title for k in KINDS)
+    raise RecordingError(f"{p}: not a file spm-scan writes (it writes: {names})")
+
+
+# -- scan records -----------------------------------------------------------------------------
+
+
+def _describe_record(kind: str) -> Callable[[Path], dict[str, Any]]:
+    def describe(p: Path) -> dict[str, Any]:
+        from spm_scan.records.scan import read_scan
+
+        rec = read_scan(p)
+        w = rec.writer
+        return {
+            "file": str(p),
+            "kind": kind,
+            "state": "complete" if rec.complete else "incomplete",
+            "exit_status": rec.exit_status,
+            "reason": rec.reason,
+            "rows_committed": rec.n_committed,
+            "rows_on_disk": rec.n_rows_on_disk,
+            "start_time": rec.start_time,
+            "end_time": rec.end_time,
+            "lock": rec.lock,
+            "writer": w.state,
+            "writer_pid": w.pid,
+            "writer_host": w.host,
+            "writer_says": w.describe(),
+        }
+
+    return describe
+
+
+def _record_lines(d: dict[str, Any]) -> list[str]:
+    if d["state"] == "complete":
+        why = f", exit_status {d['exit_status']}: {d['reason']}"
+    elif d["writer"] == "live":
+        why = f" (no exit status yet: still being written ({d['writer_says']}))"
+    elif d["writer"] == "gone":
+        why = " (no exit status: the writer is gone, killed or crashed)"
+    else:
+        why = " (no exit status: running or crashed)"
+    out = [
+        f"{d['file']}: {d['kind']} record, {d['state']}, {d['rows_committed']} rows committed{why}"
+    ]
+    lk = d["lock"]
+    if lk:
+        out.append(
+            f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
+            f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
+        )
+    return out
+
+
+def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topography | None, str]:
+    """The sample a record was scanned on (prepared as it was), or None and why not: the job's
+    ``sample`` in ``config``, checked against the sha256 the record holds (``sample``)."""
+    from spm_scan.sample.levelling import Preprocessing
+    from spm_scan.sample.spec import SampleSpec, load_sample
+
+    job = config.get("job", {}) if isinstance(config, dict) else {}
+    spec = job.get("sample") if isinstance(job, dict) else None
+    if not isinstance(spec, dict) or not spec.get("path"):
+        return None, "the sample is not in the record (an external stage node carries it)"
+    try:
+        topo, _ = load_sample(
+            SampleSpec(
+                path=str(spec["path"]),
+                pixel_size_nm=spec.get("pixel_size_nm"),
+                channel=spec.get("channel"),
+                preprocessing=Preprocessing(**(spec.get("preprocessing") or {})),
+            )
+        )
+    except (SpmScanError, TypeError, ValueError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return None, f"sample not drawn: {first}"
+    want = str(sample.get("sha256") or "")
+    if want and topo.metadata.get("sha256") != want:
+        return None, f"sample not drawn: {spec['path']} is no longer the file that was scanned"
+    return topo, ""
+
+
+def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, Any]) -> RecordView:
+    """An empty :class:`~spm_scan.reports.plots.RecordView` for a record of ``kind``."""
+    from spm_scan.reports.plots import RecordView
+
+    job = config.get("job", {}) if isinstance(config, dict) else {}
+    px = sample.get("pixel_size_nm")
+    raster = None
+    if kind == "raster" and isinstance(job, dict) and job.get("region_nm") and job.get("lines"):
+        raster = (tuple(float(v) for v in job["region_nm"]), int(job["lines"]))
+    level = job.get("level_nm") if kind == "contour" and isinstance(job, dict) else None
+    return RecordView(
+        kind,
+        title=p.name,
+        pixel_size_nm=float(np.asarray(px)) if px is not None else None,
+        level_nm=float(level) if level is not None else None,
+        raster=raster,  # type: ignore[arg-type]
+    )
+
+
+def _record_figure(kind: str) -> Callable[[Path], Figure]:
+    def figure(p: Path) -> Figure:
+        from spm_scan.records.tail import RecordTail
+
+        with RecordTail(p) as tail:
+            view = record_view(kind, p, tail.config, tail.sample)
+            blocks, state = tail.poll()
+            while blocks:
+                for b in blocks:
+                    view.add(b)
+                blocks, state = tail.poll()
+            topo, note = record_sample(tail.config, tail.sample)
+        fig = style.new_figure(11.5, 5.0)
+        view.draw(fig, state, sample=topo, note=note)
+        return fig
+
+    return figure
+
+
+def _record_kind(name: str, detect: Callable[[h5py.File], bool]) -> FileKind:
+    return FileKind(
+        name=name,
+        title=f"{name} record",
+        detect=detect,
+        describe=_describe_record(name),
+        lines=_record_lines,
+        figure=_record_figure(name),
+        record=True,
+        streamed=True,
+    )
+
+
+# -- sweeps ----------------------------------------------------------------------------------
+
+
+def _describe_sweep(p: Path) -> dict[str, Any]:
+    from spm_scan.records.sweep import read_sweep
+
+    st = read_sweep(p, climbs=False)["state"]
+    return {
+        "file": str(p),
+        "kind": "sweep",
+        "state": "complete" if st.complete else "incomplete",
+        "exit_status": st.exit_status,
+        "reason": st.reason,
+        "points_committed": st.points_committed,
+        "points_planned": st.points_planned,
+        "climbs_committed": st.climbs_committed,
+        "climbs_planned": st.climbs_planned,
+        "climbs_on_disk": st.climbs_on_disk,
+        "resumed": st.resumed,
+        "start_time": st.start_time,
+        "end_time": st.end_time,
+        "writer": st.writer.state,
+        "writer_pid": st.writer.pid,
+        "writer_host": st.writer.host,
+        "writer_says": st.writer.describe(),
+        "closed": st.closed,
+    }
+
+
+def _sweep_lines(d: dict[str, Any]) -> list[str]:
+    """``FILE: sweep, complete|incomplete, P of N points and C of M climbs committed (why)``."""
+    counts = (
+        f"{d['points_committed']} of {d['points_planned']} points and "
+        f"{d['climbs_committed']} of {d['climbs_planned']} climbs committed"
+    )
+    resume = "; `spm-scan sweep ... --resume` continues it"
+    if d["state"] == "complete":
+        why = ", exit_status success"
+    elif d["closed"]:
+        why = f", closed with exit_status {d['exit_status']}" + (
+            f" ({d['reason']})" if d["reason"] else ""
+        )
+        why += resume
+    elif d["writer"] == "live":
+        why = f" (no exit status yet: still being written ({d['writer_says']}))"
+    elif d["writer"] == "gone":
+        why = " (no exit status: the writer is gone, killed or crashed)" + resume
+    else:
+        why = " (no exit status: running or crashed)"
+    return [f"{d['file']}: sweep, {d['state']}, {counts}{why}"]
+
+
+def _sweep_figure(p: Path) -> Figure:
+    from spm_scan.records.sweep import read_sweep
+    from spm_scan.reports.sweep import sweep_plot
+
+    data = read_sweep(p, climbs=True)
+    st = data["state"]
+    title = (
+        f"{p.name}: {st.points_committed}/{st.points_planned} points, "
+        f"{st.climbs_committed}/{st.climbs_planned} climbs"
+        + ("" if st.complete else " (incomplete)")
+    )
+    fig = sweep_plot(data, title=title)
+    if fig is None:
+        raise ConfigError(f"{p}: more than 6 combinations of the third and further parameters")
+    return fig
+
+
+# -- maps -------------------------------------------------------------------------------------
+
+
+def _describe_map(p: Path) -> dict[str, Any]:
+    from spm_scan.records.maps import read_map
+
+    m = read_map(p)
+    meta = m["metadata"]
+    ny, nx = m["image_nm"].shape
+    return {
+        "file": str(p),
+        "kind": "map",
+        "shape": [ny, nx],
+        "pixel_size_nm": m["pixel_size_nm"],
+        "coverage": float(m["valid"].mean()) if m["valid"].size else 0.0,
+        "method": meta.get("method"),
+        "scan": meta.get("scan"),
+        "samples": meta.get("samples"),
+        "x_nm": [float(m["x_nm"][0]), float(m["x_nm"][-1])],
+        "y_nm": [float(m["y_nm"][0]), float(m["y_nm"][-1])],
+    }
+
+
+def _map_lines(d: dict[str, Any]) -> list[str]:
+    ny, nx = d["shape"]
+    return [
+        f"{d['file']}: map, {ny}x{nx} px of {d['pixel_size_nm']:.4g} nm, "
+        f"{100 * d['coverage']:.1f}% valid ({d['method']} of {d['samples']} samples of "
+        f"{d['scan']})"
+    ]
+
+
+def _map_figure(p: Path) -> Figure:
+    from spm_scan.records.maps import read_map
+
+    m = read_map(p)
+    meta = m["metadata"]
+    px = m["pixel_size_nm"]
+    h = 0.5 * px
+    x, y = m["x_nm"], m["y_nm"]
+    extent = (x[0] - h, x[-1] + h, y[0] - h, y[-1] + h)
+    fig = style.new_figure(6.4, 5.4)
+    ax = fig.subplots()
+    im = style.show_image(ax, m["image_nm"], extent, valid=m["valid"])
+    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
+    style.no_data_legend(ax, needed=not bool(m["valid"].all()), loc="lower left")
+    ny, nx = m["image_nm"].shape
+    cov = 100 * float(m["valid"].mean()) if m["valid"].size else 0.0
+    ax.set_title(
+        f"{p.name}: {meta.get('method', '?')}, {ny}x{nx} px of {px:.3g} nm, {cov:.0f}% within "
+        f"reach of a sample\nfrom {Path(str(meta.get('scan', '?'))).name}",
+        fontsize=style.FONT_TITLE,
+    )
+    return fig
+
+
+# -- comparison reports and batch summaries -----------------------------------------------------
+
+
+def _columns(g: h5py.Group) -> dict[str, np.ndarray]:
+    return {k: np.asarray(ds[()]) for k, ds in g.items() if isinstance(ds, h5py.Dataset)}
+
+
+def _read_tables(p: Path, *groups: str) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """The column groups ``/summary/<group>`` and ``/summary/aggregate``'s attributes."""
+    f, _ = open_record(p, "the file")
+    try:
+        with f:
+            s = f["summary"]
+            tables: dict[str, dict[str, Any]] = {
+                g: _columns(s[g]) if isinstance(s.get(g), h5py.Group) else {} for g in groups
+            }
+            agg = {k: v for k, v in s["aggregate"].attrs.items() if k != "NX_class"}
+            if "images" in groups and isinstance(s.get("images"), h5py.Group):
+                tables["images"] = {
+                    name: {k: v for k, v in g.attrs.items() if k != "NX_class"}
+                    for name, g in s["images"].items()
+                }
+            source = s.get("sample/source")
+            if isinstance(source, h5py.Dataset):
+                agg["source"] = _decode(source[()])
+    except H5_ERRORS as exc:
+        raise RecordingError(f"{p}: cannot read the file: {exc}") from None
+    return tables, agg
+
+
+def _describe_report(p: Path) -> dict[str, Any]:
+    _, agg = _read_tables(p)
+    return {"file": str(p), "kind": "report", **{k: _plain(v) for k, v in agg.items()}}
+
+
+def _plain(v: Any) -> Any:
+    v = _decode(v)
+    return float(v) if isinstance(v, (np.floating, float)) else v
+
+
+def _report_lines(d: dict[str, Any]) -> list[str]:
+    n = int(d.get("features", 0))
+    src = Path(str(d.get("source", "?"))).name
+
+    def px(k: str) -> str:
+        return f"{d.get(k, math.nan):.3g} px"
+
+    return [
+        f"{d['file']}: comparison report, {n} feature{'s' * (n != 1)} of {src}: climb "
+        f"{px('nonraster_error_px_median')} ({int(d.get('locked', 0))}/{n} locked), atom tracking "
+        f"{px('atom_error_px_median')}, raster at the climb's path {px('raster_error_px_median')} "
+        f"(medians); raster path for the climb's error "
+        f"{d.get('path_ratio_at_equal_error_median', math.nan):.3g}x the climb's"
+    ]
+
+
+_METHODS = (
+    ("nonraster", "climb", "*", "tab:cyan"),
+    ("atom", "atom tracking", "^", "tab:orange"),
+    ("raster", "raster, same path", "s", "0.35"),
+)
+
+
+def _report_figure(p: Path) -> Figure:
+    tables, agg = _read_tables(p, "features", "sweep")
+    t, sw = tables["features"], tables["sweep"]
+    fig = style.new_figure(12.0, 4.8)
+    left, right = fig.subplots(1, 2)
+    n = int(agg.get("features", 0))
+    k = np.arange(1, n + 1)
+    for key, label, marker, colour in _METHODS:
+        err = np.asarray(t.get(f"{key}_error_nm", np.full(n, np.nan)), float)
+        left.plot(k, np.maximum(err, 1e-3), marker, color=colour, ms=8, mec="k", label=label)
+    left.set_yscale("log")
+    left.set_xlabel("feature")
+    left.set_ylabel("localisation error (nm)")
+    left.set_xticks(k)
+    left.grid(True, which="both", alpha=0.3)
+    left.legend(fontsize=style.FONT_SMALL)
+    left.set_title("error per feature, each method", fontsize=style.FONT_TITLE)
+    colours = [f"C{i % 10}" for i in range(max(n, 1))]
+    features = np.asarray(sw.get("feature", []), int)
+    for i in range(n):
+        sel = features == i + 1
+        if sel.any():
+            path, err = np.asarray(sw["path_nm"])[sel], np.asarray(sw["error_nm"])[sel]
+            order = np.argsort(path)
+            right.plot(path[order], np.maximum(err[order], 1e-3), "-o", color=colours[i], ms=3,
+                       lw=1, label=f"#{i + 1} raster sweep")  # fmt: skip
+        for key, _, marker, _ in _METHODS[:2]:
+            right.plot(t[f"{key}_path_nm"][i], max(float(t[f"{key}_error_nm"][i]), 1e-3), marker,
+                       color=colours[i], ms=11 if marker == "*" else 7, mec="k")  # fmt: skip
+    right.set_xscale("log")
+    right.set_yscale("log")
+    right.set_xlabel("path length (nm) = time x tip speed")
+    right.set_ylabel("localisation error (nm)")
+    right.grid(True, which="both", alpha=0.3)
+    right.set_title("error against path: raster sweeps (lines), climbs (*), atom tracking (^)",
+                    fontsize=style.FONT_TITLE)  # fmt: skip
+    if n <= 12:
+        right.legend(fontsize=style.FONT_SMALL)
+    fig.suptitle(f"{p.name}: {n} features of {Path(str(agg.get('source', '?'))).name}",
+                 fontsize=style.FONT_TITLE)  # fmt: skip
+    return fig
+
+
+def _describe_batch(p: Path) -> dict[str, Any]:
+    tables, agg = _read_tables(p, "images")
+    images = tables.get("images", {})
+    return {
+        "file": str(p),
+        "kind": "batch summary",
+        **{k: _plain(v) for k, v in agg.items()},
+        "image_status": {name: str(_decode(a.get("status", ""))) for name, a in images.items()},
+    }
+
+
+def _batch_lines(d: dict[str, Any]) -> list[str]:
+    images = d["image_status"]
+    failed = [n for n, s in images.items() if s != "done"]
+    return [
+        f"{d['file']}: batch summary, {len(images)} images ({len(failed)} failed"
+        + (f": {', '.join(failed)}" if failed else "")
+        + f"), {int(d.get('features', 0))} features: climb median error "
+        f"{d.get('nonraster_error_px_median', math.nan):.3g} px, raster "
+        f"{d.get('raster_error_px_median', math.nan):.3g} px, raster path for equal error "
+        f"{d.get('path_ratio_median', math.nan):.3g}x (median)"
+    ]
+
+
+def _batch_figure(p: Path) -> Figure:
+    from spm_scan.reports.batch import summary_plot
+
+    tables, _ = _read_tables(p, "features", "images")
+    t = tables["features"]
+    n = len(next(iter(t.values()))) if t else 0
+    rows = [
+        {k: (_decode(v[i]) if k == "image" else float(v[i])) for k, v in t.items()}
+        for i in range(n)
+    ]
+    results = tuple(
+        {"name": name, "status": str(_decode(a.get("status", "")))}
+        for name, a in tables.get("images", {}).items()
+    )
+    fig = summary_plot(rows, results)
+    fig.suptitle(p.name, fontsize=style.FONT_TITLE)
+    return fig
+
+
+def _sweep_detect(f: h5py.File) -> bool:
+    return _group(f, "entry/sweep")
+
+
+KINDS: tuple[FileKind, ...] = (
+    FileKind(
+        name="sweep",
+        title="sweep",
+        detect=_sweep_detect,
+        describe=_describe_sweep,
+        lines=_sweep_lines,
+        figure=_sweep_figure,
+        streamed=True,
+    ),
+    _record_kind("track", _record_of("track")),
+    _record_kind("contour", _record_of("contour", "feature")),
+    _record_kind("raster", _record_of("raster", "serpentine", "spiral")),
+    _record_kind("scan", _is_record),
+    FileKind(
+        name="map",
+        title="map",
+        detect=lambda f: isinstance(f.get("entry/map/image_nm"), h5py.Dataset),
+        describe=_describe_map,
+        lines=_map_lines,
+        figure=_map_figure,
+    ),
+    FileKind(
+        name="batch summary",
+        title="batch summary",
+        detect=lambda f: _group(f, "summary/images"),
+        describe=_describe_batch,
+        lines=_batch_lines,
+        figure=_batch_figure,
+    ),
+    FileKind(
+        name="report",
+        title="comparison report",
+        detect=lambda f: _group(f, "summary/features") and _group(f, "summary/aggregate"),
+        describe=_describe_report,
+        lines=_report_lines,
+        figure=_report_figure,
+    ),
+)
+"""Every kind of file, tried in this order (the first whose ``detect`` says yes)."""
