@@ -85,17 +85,10 @@ class Sample:
         return self.topography.extent_nm
 
     def figure(self) -> Figure:
-        """The image, height in nm."""
-        from matplotlib.figure import Figure
+        """The image, height in nm, as Gwyddion shows it (row 0 at the top)."""
+        from spm_scan.reports.plots import sample_figure
 
-        fig = Figure(figsize=(5.6, 4.8))
-        ax = fig.subplots()
-        im = ax.imshow(self.height_nm, origin="lower", extent=self.extent_nm, cmap="afmhot")
-        fig.colorbar(im, ax=ax, label="height (nm)")
-        ax.set_xlabel("x (nm)")
-        ax.set_ylabel("y (nm)")
-        ax.set_title(str(self.spec.path))
-        return fig
+        return sample_figure(self.topography, title=str(self.spec.path))
 
 
 @dataclass(frozen=True)
@@ -142,31 +135,16 @@ class Scan:
         return float(np.hypot(np.diff(x), np.diff(y)).sum()) if x.size > 1 else 0.0
 
     def figure(self, sample: Sample | None = None) -> Figure:
-        """The tip's path (over the sample's image when given) and the lock."""
-        from matplotlib.figure import Figure
+        """The tip's path (over the sample's image when given), the seed and the lock."""
+        from spm_scan.reports.plots import path_figure
 
-        fig = Figure(figsize=(5.6, 4.8))
-        ax = fig.subplots()
-        if sample is not None:
-            im = ax.imshow(sample.height_nm, origin="lower", extent=sample.extent_nm, cmap="gray")
-            fig.colorbar(im, ax=ax, label="height (nm)")
-        x, y = self.columns["x_nm"], self.columns["y_nm"]
-        ax.plot(x, y, color="tab:cyan", lw=0.8, label="tip path")
-        if x.size:
-            ax.plot(x[0], y[0], "o", color="tab:blue", label="seed")
-        if self.lock is not None:
-            ax.plot(self.lock["x_nm"], self.lock["y_nm"], "x", color="magenta", ms=10, mew=2)
-        if sample is None or not x.size:
-            ax.set_aspect("equal", adjustable="datalim")
-        else:  # the neighbourhood of the path, not the whole image
-            pad = max(5.0 * sample.pixel_size_nm, 0.1 * float(np.ptp(x) + np.ptp(y)))
-            ax.set_xlim(float(x.min()) - pad, float(x.max()) + pad)
-            ax.set_ylim(float(y.min()) - pad, float(y.max()) + pad)
-        ax.set_xlabel("x (nm)")
-        ax.set_ylabel("y (nm)")
-        ax.set_title(f"{self.path.name}: {self.exit_status}")
-        ax.legend(loc="best", fontsize=7)
-        return fig
+        return path_figure(
+            self.columns["x_nm"],
+            self.columns["y_nm"],
+            self.lock,
+            sample=sample.topography if sample is not None else None,
+            title=f"{self.path.name}: {self.exit_status}",
+        )
 
 
 @dataclass(frozen=True)
@@ -212,18 +190,15 @@ class Map:
         )
 
     def figure(self) -> Figure:
-        """The map, invalid pixels blank."""
-        from matplotlib.figure import Figure
+        """The map, pixels without data grey and hatched ("no data")."""
+        from spm_scan.reports.plots import map_figure
 
-        fig = Figure(figsize=(5.6, 4.8))
-        ax = fig.subplots()
-        img = np.where(self.valid, self.image_nm, np.nan)
-        im = ax.imshow(img, origin="lower", extent=self.extent_nm, cmap="afmhot")
-        fig.colorbar(im, ax=ax, label="height (nm)")
-        ax.set_xlabel("x (nm)")
-        ax.set_ylabel("y (nm)")
-        ax.set_title(f"{self.path.name}: {100 * self.coverage:.0f}% covered")
-        return fig
+        return map_figure(
+            self.image_nm,
+            self.valid,
+            self.extent_nm,
+            title=f"{self.path.name}: {100 * self.coverage:.0f}% covered",
+        )
 
 
 @dataclass(frozen=True)

@@ -67,25 +67,12 @@ def _cmd_datasets_show(a: argparse.Namespace) -> int:
 
 
 def _preview(topo: Any, path: str) -> None:
-    from matplotlib.figure import Figure
+    from spm_scan.reports.plots import sample_figure
 
-    x0, x1, y0, y1 = topo.extent_nm
-    fig = Figure(figsize=(6, 5.2), dpi=110)
-    ax = fig.subplots()
-    im = ax.imshow(topo.height_nm, origin="lower", extent=(x0, x1, y0, y1), cmap="afmhot")
-    unit = (
-        "nm"
-        if topo.metadata.get("height_is_length", True)
-        else str(topo.metadata.get("z_units_in_file", ""))
+    fig = sample_figure(
+        topo,
+        title=f"{Path(str(topo.metadata.get('source', ''))).name} [{topo.metadata.get('channel', '')}]",
     )
-    fig.colorbar(im, ax=ax, label=f"height ({unit})")
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
-    ax.set_title(
-        f"{Path(str(topo.metadata.get('source', ''))).name} [{topo.metadata.get('channel', '')}]",
-        fontsize=9,
-    )
-    fig.tight_layout()
     try:
         fig.savefig(path)
     except OSError as exc:

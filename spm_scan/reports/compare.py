@@ -45,6 +45,7 @@ from spm_scan.records.nexus import (
     write_default_nxdata,
     write_image,
 )
+from spm_scan.reports import style
 
 __all__ = [
     "feature_table",
@@ -242,18 +243,23 @@ def format_table(cmp: Comparison) -> list[str]:
 def _map_panels(
     name: str, title: str, m: dict[str, Any], lim: tuple[float, float]
 ) -> list[tuple[str, np.ndarray, str, tuple[float, float] | None]]:
-    """A method's reconstruction and its error, inside the disc (title, image, cmap, limits)."""
-    inside = m["roi"]
+    """A method's reconstruction and its error inside the disc, NaN where the map has no
+    valid pixel ("no data"), as (title, image, colour map, limits)."""
+    inside = m["roi"] & m["valid"]
     return [
-        (title, np.where(inside, m["image_nm"], np.nan), "afmhot", lim),
-        (f"{name} error", np.where(inside, m["image_nm"] - m["truth_nm"], np.nan), "RdBu_r", None),
+        (title, np.where(inside, m["image_nm"], np.nan), style.HEIGHT_CMAP, lim),
+        (
+            f"{name} error",
+            np.where(inside, m["image_nm"] - m["truth_nm"], np.nan),
+            style.SIGNED_CMAP,
+            None,
+        ),
     ]
 
 
 def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     """Trajectories, reconstructions and error-versus-path figures; returns their paths."""
     from matplotlib import colormaps
-    from matplotlib.figure import Figure
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -266,13 +272,13 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     n = len(cmp.features)
     cols = min(3, n)
     rows_ = math.ceil(n / cols)
-    fig = Figure(figsize=(4.6 * cols, 4.2 * rows_), dpi=110)
+    fig = style.new_figure(4.6 * cols, 4.2 * rows_ + 0.4)
     axes = fig.subplots(rows_, cols, squeeze=False)
     for ax in axes.flat[n:]:
         ax.axis("off")
     for ax, f in zip(axes.flat, cmp.features, strict=False):
         half = (cmp.config.seed_radius_px + 1.5) * px
-        im = ax.imshow(topo.height_nm, origin="lower", extent=(x0, x1, y0, y1), cmap="afmhot")
+        im = style.show_image(ax, topo.height_nm, (x0, x1, y0, y1))
         r = f.rows["raster"]
         ax.plot(
             r[:, COL_X_NM],
@@ -286,13 +292,15 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
         ax.plot(at[:, COL_X_NM], at[:, COL_Y_NM], color="orange", lw=0.7, label="atom tracking")
         nr = f.rows["nonraster"]
         ax.plot(nr[:, COL_X_NM], nr[:, COL_Y_NM], color="cyan", lw=0.7, label="climb")
-        ax.plot(*f.seed_nm, "o", color="tab:blue", ms=5, label="seed")
-        ax.plot(f.truth.x_nm, f.truth.y_nm, "+", color="lime", ms=12, mew=2, label="true maximum")
+        ax.plot(*f.seed_nm, "o", color=style.SEED, ms=5, label="seed")
+        ax.plot(
+            f.truth.x_nm, f.truth.y_nm, "+", color=style.TRUTH, ms=12, mew=2, label="true maximum"
+        )
         ax.plot(
             f.nonraster.x_nm,
             f.nonraster.y_nm,
             "x",
-            color="magenta",
+            color=style.LOCK,
             ms=9,
             mew=2,
             label="climb estimate",
@@ -301,23 +309,21 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
         ax.plot(
             f.raster.x_nm, f.raster.y_nm, "x", color="yellow", ms=9, mew=2, label="raster estimate"
         )
-        ax.set_xlim(f.truth.x_nm - half, f.truth.x_nm + half)
-        ax.set_ylim(f.truth.y_nm - half, f.truth.y_nm + half)
+        style.view(
+            ax, f.truth.x_nm - half, f.truth.x_nm + half, f.truth.y_nm - half, f.truth.y_nm + half
+        )
         ax.set_title(
             f"feature {f.index + 1}: errors climb {f.nonraster.error_nm:.2g}, atom "
             f"{f.atom.error_nm:.2g}, raster {f.raster.error_nm:.2g} nm\n"
             f"at {f.nonraster.path_nm:,.0f} / {f.atom.path_nm:,.0f} / {f.raster.path_nm:,.0f} nm "
             "of path",
-            fontsize=9,
+            fontsize=style.FONT_TITLE,
         )
-        ax.set_xlabel("x (nm)")
-        ax.set_ylabel("y (nm)")
-        fig.colorbar(im, ax=ax, label="height (nm)", shrink=0.8)
+        fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.8)
     axes.flat[0].legend(loc="lower left", fontsize=6)
     fig.suptitle(
         "climbs (cyan), atom tracking (orange) and raster scans of the climb's path length (white)"
     )
-    fig.tight_layout()
     p = out / "trajectories.png"
     fig.savefig(p)
     paths.append(p)
@@ -325,7 +331,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     # 2. reconstructions of the neighbourhood: truth, non-raster, raster and their errors
     shown = [f for f in cmp.features if f.maps.get("nonraster") and f.maps.get("raster")][:3]
     if shown:
-        fig = Figure(figsize=(19, 3.6 * len(shown)), dpi=100)
+        fig = style.new_figure(19, 3.6 * len(shown) + 0.5, dpi=100)
         axes = fig.subplots(len(shown), 5, squeeze=False)
         for row, f in zip(axes, shown, strict=True):
             m_nr, m_r = f.maps["nonraster"], f.maps["raster"]
@@ -350,25 +356,27 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
             )
             for ax, (title, img, cmap, lim) in zip(row, panels, strict=True):
                 vmin, vmax = lim if lim is not None else (-err_lim, err_lim)
-                im = ax.imshow(img, origin="lower", extent=ext, cmap=cmap, vmin=vmin, vmax=vmax)
-                ax.set_title(f"#{f.index + 1} {title}", fontsize=9)
-                ax.set_xlabel("x (nm)")
-                ax.set_ylabel("y (nm)")
+                im = style.show_image(ax, img, ext, cmap=cmap, vmin=vmin, vmax=vmax)
+                ax.set_title(f"#{f.index + 1} {title}", fontsize=style.FONT_TITLE)
                 fig.colorbar(
-                    im, ax=ax, label="height (nm)" if lim is not None else "error (nm)", shrink=0.85
+                    im,
+                    ax=ax,
+                    label=style.height_label() if lim is not None else "error (nm)",
+                    shrink=0.85,
                 )
+            style.no_data_legend(row[0], loc="lower left")
         fig.suptitle(
             f"neighbourhood reconstructions ({cmp.config.reconstruction_method}), disc of "
-            f"{cmp.config.roi_radius_px:g} px around each maximum; blank = not covered by samples"
+            f"{cmp.config.roi_radius_px:g} px around each maximum; grey, hatched: no data "
+            "(outside the disc, or no sample within reach)"
         )
-        fig.tight_layout()
         p = out / "reconstructions.png"
         fig.savefig(p)
         paths.append(p)
 
     # 3. error versus path length (the legend beside the axes: one entry per feature and method)
     legend_cols = 1 + n // 12
-    fig = Figure(figsize=(7.5 + 2.2 * legend_cols, 5.5), dpi=110)
+    fig = style.new_figure(7.5 + 2.2 * legend_cols, 5.5)
     ax = fig.subplots()
     colours = colormaps["tab10"](np.arange(max(n, 1)) % 10)
     for c, f in zip(colours, cmp.features, strict=False):
@@ -420,7 +428,6 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6, ncol=legend_cols, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
     p = out / "error_vs_path.png"
     fig.savefig(p)
     paths.append(p)

@@ -7,16 +7,18 @@ from pathlib import Path
 import numpy as np
 
 from spm_scan.base.errors import ConfigError
-from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
+from spm_scan.base.rows import COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.jobs.contour import ContourReport
 
 
 def contour_figures(folder: str | Path, report: ContourReport, *, title: str) -> list[str]:
-    """Two PNGs: the traced contour over the surface (with the truth), and the level error.
+    """Two PNGs: the traced contour over the surface (with the truth), and the level error
+    along the path since following began (the path the measured positions trace: the probe's
+    dwell at the seed repeats one set-point, so a step taken from the set-points was zero).
 
     ``report`` must come from a job run with ``keep_rows=True``.
     """
-    from matplotlib.figure import Figure
+    from spm_scan.reports import style
 
     if report.rows is None or report.surface is None:
         raise ConfigError("contour figures: the report holds no rows (run the job with keep_rows)")
@@ -37,48 +39,58 @@ def contour_figures(folder: str | Path, report: ContourReport, *, title: str) ->
     )
     gx, gy = surface.grid(0.25 * px, reg)
     z = surface.height_nm(gx, gy)
-    fig = Figure(figsize=(7, 6))
+    fig = style.new_figure(7, 6)
     ax = fig.subplots()
-    im = ax.imshow(z, origin="lower", extent=reg, cmap="afmhot", interpolation="nearest")
-    fig.colorbar(im, ax=ax, label="height / nm")
+    im = style.show_image(ax, z, reg)
+    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
     f = contour.follow_row
-    ax.plot(x[: f + 1], y[: f + 1], color="c", lw=0.6, label="climb / approach / probe")
-    ax.plot(x[f:], y[f:], color="b", lw=0.6, label="following")
+    ax.plot(x[: f + 1], y[: f + 1], color=style.TIP, lw=0.6, label="climb, approach, probe")
+    ax.plot(x[f:], y[f:], color="tab:blue", lw=0.6, label="following the contour")
     if truth is not None:
         xs, ys = truth.x_nm, truth.y_nm
         if truth.closed:
             xs, ys = np.append(xs, xs[0]), np.append(ys, ys[0])
-        ax.plot(xs, ys, "--", color="lime", lw=1.0, label="surface contour (find_contours)")
+        ax.plot(xs, ys, "--", color=style.TRUTH, lw=1.0, label="surface contour (find_contours)")
     if contour.x_nm.size:
         xs, ys = contour.x_nm, contour.y_nm
         if contour.closed:
             xs, ys = np.append(xs, xs[0]), np.append(ys, ys[0])
-        ax.plot(xs, ys, color="m", lw=1.2, label="reported contour")
-    ax.plot(x[0], y[0], "wo", ms=4)
+        ax.plot(xs, ys, "--", color=style.LOCK, lw=1.0, label="reported contour")
+    ax.plot(x[0], y[0], "o", color=style.SEED, ms=4, label="seed")
     state = "closed" if contour.closed else "open"
     ax.set_title(
         f"{title}: level {contour.level_nm:.4g} nm, {state}, L = {contour.length_nm:.4g} nm"
         + (f", A = {contour.area_nm2:.4g} nm$^2$" if contour.closed else ""),
-        fontsize=9,
+        fontsize=style.FONT_TITLE,
     )
-    ax.set_xlabel("x / nm")
-    ax.set_ylabel("y / nm")
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=style.FONT_SMALL, loc="best")
     p1 = folder / "contour.png"
     fig.savefig(p1, dpi=120)
-    fig = Figure(figsize=(7, 3))
+    fig = style.new_figure(7, 3)
     ax = fig.subplots()
     a, b = contour.loop_rows
-    s = (np.arange(rows.shape[0]) - f) * float(
-        np.hypot(*np.diff(rows[:2, COL_X_SET_NM : COL_Y_SET_NM + 1], axis=0)[0])
+    s = path_length_nm(x, y)
+    s = s - s[min(f, s.size - 1)] if s.size else s
+    ax.plot(s[f:], rows[f:, COL_Z_NM] - contour.level_nm, lw=0.5, color="tab:blue")
+    if 0 <= a < b <= s.size:
+        ax.axvspan(s[a], s[b - 1], color="0.9", label="the loop")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlabel("path since following began (nm)")
+    ax.set_ylabel("z - c (nm)")
+    ax.set_title(
+        f"level error: rms {contour.level_error_rms_nm:.3g} nm over the loop",
+        fontsize=style.FONT_TITLE,
     )
-    ax.plot(s[f:], rows[f:, COL_Z_NM] - contour.level_nm, lw=0.5)
-    ax.axvspan(s[a] if a < len(s) else 0, s[b - 1] if b else 0, color="0.9", label="loop")
-    ax.set_xlabel("path since following began / nm")
-    ax.set_ylabel("z - c / nm")
-    ax.set_title(f"level error: rms {contour.level_error_rms_nm:.3g} nm over the loop", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=style.FONT_SMALL)
     p2 = folder / "level_error.png"
     fig.savefig(p2, dpi=120)
     return [str(p1), str(p2)]
+
+
+def path_length_nm(x_nm: np.ndarray, y_nm: np.ndarray) -> np.ndarray:
+    """Path length from the first sample to each, nm, along the measured positions; shape
+    ``(n,)``."""
+    if not x_nm.size:
+        return np.empty(0)
+    return np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x_nm), np.diff(y_nm)))))

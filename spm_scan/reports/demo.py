@@ -156,16 +156,16 @@ def run_demo(
 
 
 def _figure(topo: Any, runs: list[Any], path: Path) -> None:
-    from matplotlib.figure import Figure
+    from spm_scan.reports import style
 
     x0, x1, y0, y1 = topo.extent_nm
-    fig = Figure(figsize=(12, 5.6), dpi=120)
+    fig = style.new_figure(12, 5.6, dpi=120)
     axes = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.15, 1]})
     ax = axes[0]
-    im = ax.imshow(topo.height_nm, origin="lower", extent=(x0, x1, y0, y1), cmap="afmhot")
-    fig.colorbar(im, ax=ax, label="height (nm)")
+    im = style.show_image(ax, topo.height_nm, (x0, x1, y0, y1))
+    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
     for k, (t, _, _, rows) in enumerate(runs):
-        ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], lw=0.6, color="cyan")
+        ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], lw=0.6, color=style.TIP)
         ax.annotate(
             str(k + 1),
             (t.x_nm, t.y_nm),
@@ -174,32 +174,26 @@ def _figure(topo: Any, runs: list[Any], path: Path) -> None:
             color="white",
             fontsize=8,
         )
-    ax.set_title("climbs over the levelled map (whole image)")
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
+    ax.set_title("climbs over the image, as its file holds it", fontsize=style.FONT_TITLE)
     ax = axes[1]
     t, start, result, rows = runs[0]
     half = 6 * topo.pixel_size_nm
-    im = ax.imshow(topo.height_nm, origin="lower", extent=(x0, x1, y0, y1), cmap="afmhot")
-    ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], lw=0.7, color="cyan", label="tip (measured)")
-    ax.plot(*start, "o", color="tab:blue", label="seed")
-    ax.plot(t.x_nm, t.y_nm, "+", color="lime", ms=12, mew=2, label="true maximum")
+    im = style.show_image(ax, topo.height_nm, (x0, x1, y0, y1))
+    ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], lw=0.7, color=style.TIP, label="tip (measured)")
+    ax.plot(*start, "o", color=style.SEED, label="seed")
+    ax.plot(t.x_nm, t.y_nm, "+", color=style.TRUTH, ms=12, mew=2, label="true maximum")
     if result.lock is not None:
         ax.plot(
             result.lock.x_nm,
             result.lock.y_nm,
             "x",
-            color="magenta",
+            color=style.LOCK,
             ms=10,
             mew=2,
             label="lock estimate",
         )
-    ax.set_xlim(t.x_nm - half, t.x_nm + half)
-    ax.set_ylim(t.y_nm - half, t.y_nm + half)
-    ax.set_title("feature 1: climb and orbit (12 px window)")
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
+    style.view(ax, t.x_nm - half, t.x_nm + half, t.y_nm - half, t.y_nm + half)
+    ax.set_title("feature 1: climb and orbit (12 px window)", fontsize=style.FONT_TITLE)
     ax.legend(loc="lower left", fontsize=8)
-    fig.colorbar(im, ax=ax, label="height (nm)")
-    fig.tight_layout()
+    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
     fig.savefig(path)

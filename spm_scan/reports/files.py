@@ -383,26 +383,22 @@ def _map_lines(d: dict[str, Any]) -> list[str]:
 
 def _map_figure(p: Path) -> Figure:
     from spm_scan.records.maps import read_map
+    from spm_scan.reports.plots import map_figure
 
     m = read_map(p)
     meta = m["metadata"]
     px = m["pixel_size_nm"]
     h = 0.5 * px
     x, y = m["x_nm"], m["y_nm"]
-    extent = (x[0] - h, x[-1] + h, y[0] - h, y[-1] + h)
-    fig = style.new_figure(6.4, 5.4)
-    ax = fig.subplots()
-    im = style.show_image(ax, m["image_nm"], extent, valid=m["valid"])
-    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
-    style.no_data_legend(ax, needed=not bool(m["valid"].all()), loc="lower left")
     ny, nx = m["image_nm"].shape
     cov = 100 * float(m["valid"].mean()) if m["valid"].size else 0.0
-    ax.set_title(
-        f"{p.name}: {meta.get('method', '?')}, {ny}x{nx} px of {px:.3g} nm, {cov:.0f}% within "
-        f"reach of a sample\nfrom {Path(str(meta.get('scan', '?'))).name}",
-        fontsize=style.FONT_TITLE,
+    return map_figure(
+        m["image_nm"],
+        m["valid"],
+        (x[0] - h, x[-1] + h, y[0] - h, y[-1] + h),
+        title=f"{p.name}: {meta.get('method', '?')}, {ny}x{nx} px of {px:.3g} nm, {cov:.0f}% "
+        f"within reach of a sample\nfrom {Path(str(meta.get('scan', '?'))).name}",
     )
-    return fig
 
 
 # -- comparison reports and batch summaries -----------------------------------------------------

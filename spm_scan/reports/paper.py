@@ -35,6 +35,7 @@ from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.engine.lock import LockConfig, loop_starts
 from spm_scan.engine.planners import ClimbConfig, ReactivePlanner, heading_grid
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
+from spm_scan.reports import style
 from spm_scan.sample.surface import RadialSurface, Surface, curvatures
 
 __all__ = [
@@ -188,7 +189,6 @@ def claim_corollary2(quick: bool) -> dict[str, Any]:
 
 def figure3(out_dir: Path) -> Path:
     """The paper's Figure 3: trajectory for K1=5, K2=40 on field (26) over a map of |grad S|."""
-    from matplotlib.figure import Figure
 
     rows, _ = climb_paper_field(
         k1=5.0, k2=40.0, start=(30.0, 20.0), heading=0.5, max_path_nm=4000.0, stop_on_lock=True
@@ -196,18 +196,18 @@ def figure3(out_dir: Path) -> Path:
     surf = paper_field()
     gx, gy = surf.grid(0.25, (-40.0, 40.0, -40.0, 40.0))
     m, _, _ = curvatures(surf.derivatives(gx, gy))
-    fig = Figure(figsize=(6.4, 5.6), dpi=120)
+    fig = style.new_figure(6.4, 5.6, dpi=120)
     ax = fig.subplots()
-    im = ax.imshow(m, origin="lower", extent=(-40, 40, -40, 40), cmap="gray")
+    # the paper's own frame (y up), as its Figure 3: a field, not an image file
+    im = ax.imshow(m, origin="lower", extent=(-40, 40, -40, 40), cmap=style.MAGNITUDE_CMAP)
     ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], color="tab:red", lw=0.6, label="tip trajectory")
     ax.plot(rows[0, 3], rows[0, 4], "o", color="tab:blue", label="start")
     ax.plot(0, 0, "+", color="yellow", ms=10, mew=2, label="maximum")
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
+    ax.set_xlabel(style.X_LABEL)
+    ax.set_ylabel(style.Y_LABEL)
     ax.set_title("Fig. 3: K1 = 5 rad/s, K2 = 40 s/nm, field (26), V = 1 nm/s")
     fig.colorbar(im, ax=ax, label="|grad S| (nm/nm)")
     ax.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
     path = out_dir / "figure3.png"
     fig.savefig(path)
     return path
@@ -345,20 +345,17 @@ def claim_beyond_vmax(quick: bool) -> dict[str, Any]:
 
 
 def _pursuit_figure(rows: np.ndarray, tgt: np.ndarray, title: str, path: Path) -> Path:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.4, 5.2), dpi=120)
+    fig = style.new_figure(6.4, 5.2, dpi=120)
     ax = fig.subplots()
     ax.plot(tgt[:, 0], tgt[:, 1], color="tab:blue", lw=2.0, label="target (source)")
     ax.plot(rows[:, COL_X_NM], rows[:, COL_Y_NM], color="tab:red", lw=0.7, label="pursuer")
     ax.plot(rows[0, 3], rows[0, 4], "o", color="tab:red", label="pursuer start")
     ax.plot(tgt[0, 0], tgt[0, 1], "s", color="tab:blue", label="target start")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
-    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(style.X_LABEL)
+    ax.set_ylabel(style.Y_LABEL)
+    ax.set_title(title, fontsize=style.FONT_TITLE)
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
     fig.savefig(path)
     return path
 
@@ -366,7 +363,6 @@ def _pursuit_figure(rows: np.ndarray, tgt: np.ndarray, title: str, path: Path) -
 def figures5to7(out_dir: Path) -> list[Path]:
     """Figs 5-7: pursuit of a constant-velocity target (trajectories, distance) and of a
     target turning at omega_t = 0.1, with K1 Theta1 = 2.25, K2 Theta2 = 2 on S = -||r||."""
-    from matplotlib.figure import Figure
 
     kw: dict[str, Any] = {
         "start": (6.0, -4.0),
@@ -384,7 +380,7 @@ def figures5to7(out_dir: Path) -> list[Path]:
         )
     ]
     r = np.hypot(rows[:, COL_X_NM] - tgt[:, 0], rows[:, COL_Y_NM] - tgt[:, 1])
-    fig = Figure(figsize=(6.4, 4.0), dpi=120)
+    fig = style.new_figure(6.4, 4.0, dpi=120)
     ax = fig.subplots()
     ax.plot(rows[:, COL_T_S], r, color="tab:red", lw=0.8)
     ax.axhline(1.0 / 2.25, color="gray", ls="--", lw=0.8, label="V/(K1 Th1)")
@@ -394,7 +390,6 @@ def figures5to7(out_dir: Path) -> list[Path]:
         f"Fig. 6: distance pursuer-target, Vt = {FIG_TARGET_SPEED:g} V, {gains}", fontsize=10
     )
     ax.legend(fontsize=8)
-    fig.tight_layout()
     fig.savefig(out_dir / "figure6.png")
     paths.append(out_dir / "figure6.png")
     rows7, tgt7 = pursue(FIG_GAINS, target_turn=0.1, duration_s=63.0, **kw)

@@ -45,6 +45,8 @@ __all__ = [
     "HeightGrid",
     "PathSample",
     "RecordView",
+    "map_figure",
+    "path_figure",
     "sample_figure",
 ]
 
@@ -449,7 +451,71 @@ def sample_figure(topo: Topography, *, title: str = "", ax: Axes | None = None) 
         else str(topo.metadata.get("z_units_in_file", ""))
     )
     im = style.show_image(ax, topo.height_nm, topo.extent_nm)
-    fig.colorbar(im, ax=ax, label=style.height_label(unit))
+    fig.colorbar(im, ax=ax, label=style.height_label(unit), shrink=0.85)
+    if title:
+        ax.set_title(title, fontsize=style.FONT_TITLE)
+    return fig
+
+
+def path_figure(
+    x_nm: np.ndarray,
+    y_nm: np.ndarray,
+    lock: dict[str, float] | None,
+    *,
+    sample: Topography | None = None,
+    title: str = "",
+    ax: Axes | None = None,
+) -> Figure:
+    """The tip's path (over the sample's image when given, around the path), the seed and the
+    lock, each in the legend; into ``ax`` when given."""
+    if ax is None:
+        fig = style.new_figure(5.6, 4.8)
+        ax = fig.subplots()
+    else:
+        fig = ax.get_figure()  # type: ignore[assignment]
+    x, y = np.asarray(x_nm), np.asarray(y_nm)
+    if sample is not None:
+        im = style.show_image(ax, sample.height_nm, sample.extent_nm)
+        fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
+    ax.plot(x, y, color=style.TIP, lw=0.8, label="tip path")
+    if x.size:
+        ax.plot(x[0], y[0], "o", color=style.SEED, label="seed")
+    if lock is not None:
+        u = lock.get("uncertainty_nm", math.nan)
+        ax.plot(lock["x_nm"], lock["y_nm"], "x", color=style.LOCK, ms=10, mew=2,
+                label=f"lock +- {u:.2g} nm")  # fmt: skip
+    if x.size:
+        span = max(float(np.ptp(x)), float(np.ptp(y)), 1e-9)
+        pad = max(5.0 * sample.pixel_size_nm if sample is not None else 0.0, 0.1 * span)
+        cx, cy, h = 0.5 * (x.min() + x.max()), 0.5 * (y.min() + y.max()), 0.5 * span + pad
+        style.view(ax, cx - h, cx + h, cy - h, cy + h)
+    else:
+        ax.set_xlabel(style.X_LABEL)
+        ax.set_ylabel(style.Y_LABEL)
+    if title:
+        ax.set_title(title, fontsize=style.FONT_TITLE)
+    ax.legend(loc="best", fontsize=style.FONT_SMALL)
+    return fig
+
+
+def map_figure(
+    image_nm: np.ndarray,
+    valid: np.ndarray,
+    extent_nm: tuple[float, float, float, float],
+    *,
+    title: str = "",
+    ax: Axes | None = None,
+) -> Figure:
+    """A reconstructed map, its pixels without data "no data" (grey, hatched, in the legend);
+    into ``ax`` when given."""
+    if ax is None:
+        fig = style.new_figure(6.4, 5.4)
+        ax = fig.subplots()
+    else:
+        fig = ax.get_figure()  # type: ignore[assignment]
+    im = style.show_image(ax, image_nm, extent_nm, valid=valid)
+    fig.colorbar(im, ax=ax, label=style.height_label(), shrink=0.85)
+    style.no_data_legend(ax, needed=not bool(np.asarray(valid).all()), loc="lower left")
     if title:
         ax.set_title(title, fontsize=style.FONT_TITLE)
     return fig
