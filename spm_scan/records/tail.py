@@ -15,8 +15,8 @@ The end of a record:
   (:mod:`spm_scan.records.scan`, "How absence is represented"): the open file never gets its
   exit status, so a poll that finds another file under the name reopens it and goes on from
   the rows already read;
-* the writer is killed: its recorded pid is gone (same host; a writer on another host is only
-  known gone once the file is no longer flagged as written), the poll says ``writer gone``.
+* the writer is killed: its recorded pid is gone or a zombie (same host; a writer on another
+  host is never known gone: follow it until Ctrl-C), the poll says ``writer gone``.
 """
 
 from __future__ import annotations
@@ -241,7 +241,24 @@ class RecordTail:
                 _read_lock(entry.get("lock")),
                 extras,
             )
-        live = self._swmr and judge(None, self._pid, self._host).state != "gone"
+        live = (
+            self._swmr
+            and judge(None, self._pid, self._host).state != "gone"
+            and not _zombie(self._pid)
+        )
         # a writer that renamed its finished copy over the file, then ended: read it next poll
         live = live or self._replaced()
         return TailState(self.rows_read, None, "", "live" if live else "gone")
+
+
+def _zombie(pid: int | None) -> bool:
+    """Whether ``pid`` is a process that has ended but not been reaped by its parent (Linux's
+    ``/proc``; False where unknown): a killed writer whose parent has not waited for it yet
+    still answers ``kill(pid, 0)``."""
+    if pid is None:
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rpartition(")")[2].split()[:1] == ["Z"]
