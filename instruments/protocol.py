@@ -27,6 +27,10 @@ Status             0x480    TPDO4  node -> c   state, mode, parked, ack, counter
 :func:`canopen_object` names the CANopen object of any 11-bit id; at import every DBC message
 is checked to be a PDO in its sender's direction (a DBC edit that breaks the rule is refused).
 
+A bus analyser (cantools, SavvyCAN, CANalyzer) matches frames to a DBC by their exact ids, so
+it cannot decode a node's traffic with the base ids: :func:`concrete_dbc` writes the database
+of one node (every id base + node id, its comments saying so), ``spm-scan dbc --node-id N``.
+
 Positions are signed 28-bit integers at 1 pm per LSB: +-134.2 um covers 100 um scanners, and
 the 1 pm resolution is 50x below a good capacitive sensor's noise (~0.05 nm).  Heights are
 signed 32-bit at 1 pm: +-2.1 mm.  Counters are 8-bit and roll over.
@@ -80,6 +84,7 @@ __all__ = [
     "State",
     "Status",
     "canopen_object",
+    "concrete_dbc",
     "corrupt_range",
     "decode_payload",
     "encode_payload",
@@ -647,6 +652,42 @@ def check_node_id(node_id: int) -> int:
     if not NODE_ID_MIN <= node_id <= NODE_ID_MAX:
         raise ConfigError(f"node_id: expected {NODE_ID_MIN}..{NODE_ID_MAX}, got {node_id}")
     return node_id
+
+
+def concrete_dbc(node_id: int) -> str:
+    """The DBC of node ``node_id``: :data:`DATABASE` with every frame id base + node id, the
+    text a bus analyser decodes that node's frames with (the signals, scales, ranges, value
+    tables and the CANopenPDO attributes as in the base DBC).
+
+    Raises
+    ------
+    ConfigError
+        ``node_id`` is not 1..127.
+    """
+    import copy
+
+    from cantools.database.can import Bus
+
+    check_node_id(node_id)
+    db = copy.deepcopy(DATABASE)
+    for msg in db.messages:
+        msg.frame_id = msg.frame_id + node_id
+    base = db.buses[0].comment if db.buses else ""
+    ids = ", ".join(f"{m.name} {m.frame_id:#05x}" for m in db.messages)
+    text = base.replace(
+        "The frame ids below are the BASE ids: on the bus every frame id is base + node_id "
+        "(node_id 1..127), so one bus carries several stages.",
+        f"This database is node {node_id}'s: every frame id below is the base id + "
+        f"{node_id} ({ids}); `spm-scan dbc --node-id N` writes the one of node N, "
+        f"instruments/spm_stage.dbc has the base ids.",
+    )
+    if text == base:  # the base comment changed: say it here rather than leave a wrong one
+        text = (
+            f"node {node_id} of the spm-scan stage protocol: frame ids = base + {node_id}. {base}"
+        )
+    db.buses[:] = [Bus("", comment=text)]
+    db.refresh()
+    return db.as_dbc_string()
 
 
 def frame_id(frame_type: type, node_id: int) -> int:

@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from spm_scan.base.errors import SpmScanError, Terminated, raise_terminated
-from spm_scan.cli import can_bus, datasets, plot, records, scans, studies
+from spm_scan.cli import can_bus, datasets, dbc, plot, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers
 
 __all__ = ["build_parser", "main"]
@@ -45,6 +45,7 @@ SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
     scans.add_track,
     can_bus.add_stage_sim,
     can_bus.add_can_hub,
+    dbc.add_dbc,
     scans.add_gains,
     studies.add_reproduce_paper,
     scans.add_raster,
