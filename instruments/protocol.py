@@ -672,7 +672,7 @@ def concrete_dbc(node_id: int) -> str:
     db = copy.deepcopy(DATABASE)
     for msg in db.messages:
         msg.frame_id = msg.frame_id + node_id
-    base = db.buses[0].comment if db.buses else ""
+    base = str(db.buses[0].comment or "") if db.buses else ""
     ids = ", ".join(f"{m.name} {m.frame_id:#05x}" for m in db.messages)
     text = base.replace(
         "The frame ids below are the BASE ids: on the bus every frame id is base + node_id "
