@@ -16,10 +16,6 @@ from instruments.sim import (
     N_NOISE,
     N_PARAMS,
     N_STATE,
-    P_DRIFT_ON,
-    S_TICK,
-    S_X,
-    S_Y,
     PlantConfig,
     drift_displacement_nm,
     drift_max_speed_nm_s,
@@ -28,6 +24,7 @@ from instruments.sim import (
     plant_response,
     plant_step,
 )
+from instruments.sim.kernels import P_DRIFT_ON, S_TICK, S_X, S_Y
 from instruments.stage import StageReading
 from spm_scan.base.errors import ConfigError
 from spm_scan.sample.surface import KIND_FLAT, RadialSurface
