@@ -55,7 +55,11 @@ def _calls(tree: ast.AST) -> list[tuple[str, ast.Call]]:
 
 def test_the_source_walk_sees_the_packages() -> None:
     names = {_rel(p) for p in SOURCES}
-    assert {"spm_scan/records/scan.py", "instruments/hub.py", "reconstruction/grid.py"} <= names
+    assert {
+        "spm_scan/records/scan.py",
+        "instruments/hub.py",
+        "reconstruction/grid/__init__.py",
+    } <= names
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=_rel)
