@@ -246,6 +246,8 @@ SIGNED = {
     ("PlantConfig", "travel_max_nm"),
     ("PlantConfig", "hysteresis_gamma_per_nm"),  # Bouc-Wen gamma: either sign
     ("PlantConfig", "drift_turn_rad_s"),
+    ("CalibrationGratingParams", "angle_rad"),  # a direction: either sign
+    ("TerracesParams", "angle_rad"),
 }
 """Float fields where a negative value is meaningful."""
 INFINITE_OK = {("PlantConfig", "f0_hz"), ("PlantConfig", "z_bandwidth_hz")}
