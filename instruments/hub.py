@@ -8,22 +8,11 @@ python-can buses::
 
     bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0")
 
-Protocol subset (ASCII, each message ``< ... >``, no line terminator needed)::
-
-    hub  -> client   < hi >                      on connect
-    client -> hub    < open BUS >                -> < ok >   (BUS: 1-15 of [A-Za-z0-9_.-])
-    client -> hub    < rawmode >                 -> < ok >   (joins BUS)
-    client -> hub    < send ID DLC B0 B1 ... >   relayed to every other raw client on BUS
-    hub  -> client   < frame ID SEC.USEC HEX >   e.g. < frame 123 1700000000.000042 DEADBEEF >
-    client -> hub    < echo >                    -> < echo >
-    hub  -> client   < error TEXT >              a rejected command (TEXT never starts with hex)
-
-``ID`` is 1-3 hex digits for an 11-bit id (<= 0x7FF) or exactly 8 for a 29-bit id
-(<= 0x1FFFFFFF); frames are sent out with 3 or 8 digits, which is how python-can's client
-tells standard from extended ids.  ``DLC`` is 0-8 and must equal the number of data bytes
-(1-2 hex digits each).  A sender does not receive its own frames (CAN_RAW's default
-``CAN_RAW_RECV_OWN_MSGS = 0``); every other client in raw mode on the same bus does.  No
-CAN FD, RTR or error frames; no BCM, ISO-TP or control mode.
+It speaks the raw-mode subset of the protocol that :mod:`instruments.socketcand` states (the
+messages, their checks, the frame and error lines): ``< open BUS >``, ``< rawmode >``,
+``< send ... >`` relayed as ``< frame ... >`` to every other raw client on the bus, ``< echo >``.
+A sender does not receive its own frames (CAN_RAW's default ``CAN_RAW_RECV_OWN_MSGS = 0``);
+every other client in raw mode on the same bus does.
 
 The hub binds 127.0.0.1 by default and refuses non-loopback addresses unless
 ``allow_remote=True``.  Every line is validated; overlong lines, non-ASCII/control bytes,
@@ -31,29 +20,27 @@ too many clients, clients that never finish the handshake (``< open BUS >`` and
 ``< rawmode >`` within ``handshake_timeout_s``, else disconnected: idle connections cannot
 hold the client slots), frame floods (token bucket per client) and slow readers (bounded
 output queue) are handled without unbounded memory.  Input is only ever parsed (regular
-expressions, ``int(..., 16)``): never evaluated or executed.  Optional
+expressions, ``int(..., 16)``, :mod:`instruments.socketcand`): never evaluated or executed.  Optional
 :class:`~instruments.faults.BusFaults` act on every relayed frame (drops, duplicates,
 reordering, delays, truncated or out-of-range payloads, error frames -- sent as socketcand
 ``< error ID SEC.USEC >`` messages, which python-can reads as error frames --, a bus-off
 and a silent bus) for fault-injection tests.
 
 Only the standard library is used (``selectors``, one thread), plus the project's fault model.
+The command line (``spm-scan can-hub``) is :mod:`spm_scan.cli.can_bus`'s.
 """
 
 from __future__ import annotations
 
-import argparse
 import enum
 import functools
 import heapq
 import ipaddress
 import logging
 import math
-import re
 import selectors
 import signal
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -62,30 +49,27 @@ from types import FrameType
 from typing import Any
 
 from instruments.faults import BusFaults, FaultInjector
-from spm_scan.base.errors import ConfigError, InstrumentError, SpmScanError, check_finite
+from instruments.socketcand import (
+    ALLOWED_BYTES,
+    BUS_NAME,
+    LT,
+    MIN_LINE_BYTES,
+    UNSUPPORTED,
+    WHITESPACE,
+    BadMessage,
+    error_frame_line,
+    error_line,
+    frame_line,
+    message_tokens,
+    parse_send,
+)
+from spm_scan.base.errors import ConfigError, InstrumentError, check_finite
 
-__all__ = ["CanHub", "HubStats", "main", "run_hub", "serve_until_signal"]
+__all__ = ["HANDSHAKE_TIMEOUT_S", "STOP_SIGNALS", "CanHub", "HubStats", "serve_until_signal"]
 
 log = logging.getLogger(__name__)
 
-#: Bytes a client may send: printable ASCII plus tab, CR and LF (whitespace between messages).
-_ALLOWED_BYTES = bytes(range(0x20, 0x7F)) + b"\t\r\n"
-_WHITESPACE = frozenset(b" \t\r\n")
-_LT = ord("<")
-_STD_ID = re.compile(r"[0-9A-Fa-f]{1,3}")
-_EXT_ID = re.compile(r"[0-9A-Fa-f]{8}")
-_HEX_BYTE = re.compile(r"[0-9A-Fa-f]{1,2}")
-_BUS_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,15}")  # a Linux interface name (IFNAMSIZ - 1)
-_DLC_DIGITS = "012345678"
-#: socketcand commands this hub knows but does not implement (answered "unsupported").
-_UNSUPPORTED = frozenset(
-    {
-        "add", "update", "delete", "filter", "subscribe", "unsubscribe", "bcmmode",
-        "controlmode", "isotpmode", "isotpconf", "sendpdu", "fdsend", "statistics",
-    }
-)  # fmt: skip
 _LINGER_S = 1.0  # a client being closed may drain our last message for this long
-_MIN_LINE_BYTES = 64  # "< send 1FFFFFFF 8 ff ff ff ff ff ff ff ff >" is 43 bytes
 #: default time a client has from "< hi >" to its "< rawmode >", s (python-can's client
 #: needs about a millisecond on loopback; 5 s leaves room for a loaded machine)
 HANDSHAKE_TIMEOUT_S = 5.0
@@ -199,20 +183,6 @@ def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
     return value
 
 
-def _error_line(text: str) -> bytes:
-    """An ``< error TEXT >`` message.
-
-    ``<``/``>`` are removed from TEXT and TEXT never starts with a hex word: python-can's
-    client parses ``< error ID SEC.USEC >`` as a CAN error frame, so a hex first word
-    (``bad``, ``dlc``...) would be read as an id.
-    """
-    clean = re.sub(r"[<>\s]+", " ", text).strip()[:160] or "error"
-    first = clean.split(" ", 1)[0]
-    if re.fullmatch(r"[0-9A-Fa-f]+", first):
-        clean = "hub: " + clean
-    return f"< error {clean} >".encode("ascii", "replace")
-
-
 class CanHub:
     """A socketcand-protocol CAN hub on TCP (loopback by default).
 
@@ -280,7 +250,7 @@ class CanHub:
             raise ConfigError(f"host: expected a non-empty host name or address, got {host!r}")
         self._port = _check_int("port", port, 0, 65535)
         self._max_clients = _check_int("max_clients", max_clients, 1, 4096)
-        self._max_line = _check_int("max_line_bytes", max_line_bytes, _MIN_LINE_BYTES, 65536)
+        self._max_line = _check_int("max_line_bytes", max_line_bytes, MIN_LINE_BYTES, 65536)
         if faults is not None and not isinstance(faults, BusFaults):
             raise ConfigError(f"faults: expected a BusFaults or None, got {faults!r}")
         if faults is not None and faults.restart_after_frames is not None:
@@ -582,7 +552,7 @@ class CanHub:
                 self._n.clients_rejected += 1
                 log.warning("can hub: refusing %s: %d clients connected", peer, self._max_clients)
                 try:
-                    sock.send(_error_line("too many clients"))
+                    sock.send(error_line("too many clients"))
                 except OSError:
                     pass
                 sock.close()
@@ -610,7 +580,7 @@ class CanHub:
             return
         self._n.handshake_timeouts += 1
         limit = f"{self._handshake_s:g} s"
-        c.outbuf += _error_line(f"handshake timeout: no open and rawmode within {limit}")
+        c.outbuf += error_line(f"handshake timeout: no open and rawmode within {limit}")
         self._begin_close(c, f"handshake timeout: no open and rawmode within {limit}")
 
     def _on_readable(self, c: _Client) -> None:
@@ -628,7 +598,7 @@ class CanHub:
             return
         if c.state is _State.CLOSING:
             return  # draining: discard
-        if data.translate(None, _ALLOWED_BYTES):
+        if data.translate(None, ALLOWED_BYTES):
             self._reject(c, "garbage bytes: the protocol is printable ASCII")
             self._begin_close(c, "sent non-ASCII or control bytes")
             return
@@ -641,10 +611,10 @@ class CanHub:
         pos = 0
         max_line = self._max_line
         while pos < n:
-            if buf[pos] in _WHITESPACE:
+            if buf[pos] in WHITESPACE:
                 pos += 1
                 continue
-            if buf[pos] != _LT:
+            if buf[pos] != LT:
                 nxt = buf.find(b"<", pos)
                 pos = n if nxt < 0 else nxt
                 if not c.in_garbage:  # one error per run of garbage, however it arrives
@@ -674,16 +644,13 @@ class CanHub:
         c.bad_lines += 1
         level = logging.WARNING if c.bad_lines <= 5 else logging.DEBUG
         log.log(level, "can hub: client %s: %s", c.peer, reason)
-        self._queue(c, _error_line(reason))
+        self._queue(c, error_line(reason))
 
     def _handle_line(self, c: _Client, line: bytes) -> None:
-        text = line.decode("ascii")
-        if len(text) < 5 or not text.startswith("< ") or not text.endswith(" >") or "<" in text[1:]:
-            self._reject(c, "syntax: malformed message")
-            return
-        tokens = text[2:-2].split()
-        if not tokens:
-            self._reject(c, "syntax: empty message")
+        try:
+            tokens = message_tokens(line)
+        except BadMessage as exc:
+            self._reject(c, str(exc))
             return
         cmd = tokens[0]
         if cmd == "send" and c.state is _State.RAW:
@@ -699,7 +666,7 @@ class CanHub:
             self._on_rawmode(c, tokens)
         elif cmd == "send":
             self._reject(c, "not in raw mode: open a bus, then rawmode")
-        elif cmd in _UNSUPPORTED:
+        elif cmd in UNSUPPORTED:
             self._reject(c, f"unsupported command {cmd}: this hub implements raw mode only")
         else:
             self._reject(c, "unknown command")
@@ -708,7 +675,7 @@ class CanHub:
         if c.state is not _State.HANDSHAKE:
             self._reject(c, f"already open on {c.bus}")
             return
-        if len(tokens) != 2 or not _BUS_NAME.fullmatch(tokens[1]):
+        if len(tokens) != 2 or not BUS_NAME.fullmatch(tokens[1]):
             self._reject(c, "invalid bus name: expected 1-15 of A-Z a-z 0-9 _ . -")
             return
         c.bus = tokens[1]
@@ -744,37 +711,11 @@ class CanHub:
             self._flush(c)
 
     def _on_send(self, c: _Client, tokens: list[str]) -> None:
-        if len(tokens) < 3:
-            self._reject(c, "syntax: expected send ID DLC B0 ...")
+        try:
+            id_str, data_hex = parse_send(tokens)
+        except BadMessage as exc:
+            self._reject(c, str(exc))
             return
-        id_tok, dlc_tok = tokens[1], tokens[2]
-        if _STD_ID.fullmatch(id_tok):
-            can_id = int(id_tok, 16)
-            if can_id > 0x7FF:
-                self._reject(c, f"id out of range: standard id {id_tok} exceeds 7FF")
-                return
-            id_str = f"{can_id:03X}"
-        elif _EXT_ID.fullmatch(id_tok):
-            can_id = int(id_tok, 16)
-            if can_id > 0x1FFFFFFF:
-                self._reject(c, f"id out of range: extended id {id_tok} exceeds 1FFFFFFF")
-                return
-            id_str = f"{can_id:08X}"
-        else:
-            self._reject(c, "syntax: id must be 1-3 hex digits (standard) or 8 (extended)")
-            return
-        if len(dlc_tok) != 1 or dlc_tok not in _DLC_DIGITS:
-            self._reject(c, "syntax: dlc must be a digit 0-8")
-            return
-        dlc = int(dlc_tok)
-        data = tokens[3:]
-        if len(data) != dlc:
-            self._reject(c, f"length mismatch: dlc {dlc} but {len(data)} data bytes")
-            return
-        for tok in data:
-            if not _HEX_BYTE.fullmatch(tok):
-                self._reject(c, "syntax: data bytes must be 1-2 hex digits")
-                return
         # Token bucket: refill, then spend one token per frame.
         now = time.monotonic()
         c.tokens = min(self._burst, c.tokens + (now - c.refill_t) * self._rate)
@@ -791,7 +732,6 @@ class CanHub:
             return
         c.tokens -= 1.0
         self._n.frames_received += 1
-        data_hex = "".join(tok.zfill(2) for tok in data).upper()
         self._relay(c, id_str, data_hex)
 
     def _relay(self, sender: _Client, id_str: str, data_hex: str) -> None:
@@ -799,7 +739,7 @@ class CanHub:
         assert bus is not None
         inj = self._injector
         if inj is None:
-            self._deliver(bus, sender, self._frame_line(id_str, data_hex))
+            self._deliver(bus, sender, frame_line(id_str, data_hex))
             return
         now = time.monotonic()
         n = inj.stats
@@ -807,11 +747,10 @@ class CanHub:
         dup0 = n["duplicated"]
         for e in inj.process(int(id_str, 16), bytes.fromhex(data_hex), now):
             if e.error:  # python-can's client reads "< error ID SEC.USEC >" as an error frame
-                sec, usec = self._stamp()
-                line = f"< error {e.arbitration_id:08X} {sec}.{usec:06d} >".encode("ascii")
+                line = error_frame_line(e.arbitration_id)
             else:
                 width = 3 if len(id_str) == 3 else 8
-                line = self._frame_line(f"{e.arbitration_id:0{width}X}", e.data.hex().upper())
+                line = frame_line(f"{e.arbitration_id:0{width}X}", e.data.hex().upper())
             # an error frame is seen by every node on the bus, its transmitter included
             to = None if e.error else sender
             if e.due_s <= now:
@@ -822,15 +761,6 @@ class CanHub:
             n["dropped"] + n["silenced"] + n["bus_off_dropped"] + n["bus_off"] - lost0
         )
         self._n.frames_duplicated += n["duplicated"] - dup0
-
-    @staticmethod
-    def _stamp() -> tuple[int, int]:
-        sec, nsec = divmod(time.time_ns(), 1_000_000_000)
-        return sec, nsec // 1000
-
-    def _frame_line(self, id_str: str, data_hex: str) -> bytes:
-        sec, usec = self._stamp()
-        return f"< frame {id_str} {sec}.{usec:06d} {data_hex} >".encode("ascii")
 
     def _deliver(self, bus: str, sender: _Client | None, line: bytes) -> None:
         members = self._buses.get(bus)
@@ -945,99 +875,6 @@ class CanHub:
         c.outbuf.clear()
 
 
-def main(argv: Sequence[str] | None = None, *, faults: BusFaults | None = None) -> int:
-    """Run a hub as a process: ``spm-scan can-hub [--host H] [--port P] [--max-clients N]``.
-
-    Prints ``listening on HOST:PORT`` as the first line of stdout (flushed at once), then
-    serves until SIGTERM or SIGINT (:func:`run_hub`), then prints one line on stderr.
-
-    Parameters
-    ----------
-    argv : sequence of str or None
-        Command-line arguments after the subcommand; None reads ``sys.argv[1:]``.
-    faults : BusFaults or None
-        Faults to inject into relayed frames (``spm-scan can-hub --drop-p ...``).
-
-    Returns
-    -------
-    int
-        0 after a clean stop, 2 when the hub cannot start (one-line message on stderr).
-    """
-    parser = argparse.ArgumentParser(
-        prog="spm-scan can-hub",
-        description="Serve a CAN bus over the socketcand protocol (raw mode) for python-can.",
-    )
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (loopback)")
-    parser.add_argument("--port", type=int, default=0, help="TCP port, 0 = any free port")
-    parser.add_argument("--max-clients", type=int, default=64, help="connections at once")
-    parser.add_argument(
-        "--max-frames-per-s", type=float, default=50_000.0, help="frames/s per client at most"
-    )
-    parser.add_argument(
-        "--allow-remote", action="store_true", help="allow a non-loopback --host (no auth!)"
-    )
-    parser.add_argument(
-        "--handshake-timeout-s",
-        type=float,
-        default=HANDSHAKE_TIMEOUT_S,
-        help="a client must open a bus and enter raw mode within this, s",
-    )
-    parser.add_argument(
-        "--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
-    )
-    args = parser.parse_args(argv)
-    if not logging.getLogger().handlers:
-        logging.basicConfig(
-            level=args.log_level,
-            stream=sys.stderr,
-            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        )
-    try:
-        hub = CanHub(
-            args.host,
-            args.port,
-            max_clients=args.max_clients,
-            allow_remote=args.allow_remote,
-            max_frames_per_s=args.max_frames_per_s,
-            faults=faults,
-            handshake_timeout_s=args.handshake_timeout_s,
-        )
-    except SpmScanError as exc:
-        print(f"spm-scan can-hub: {exc}", file=sys.stderr)
-        return 2
-
-    return run_hub(hub, prog="spm-scan can-hub")
-
-
-def run_hub(hub: CanHub, *, prog: str) -> int:
-    """Bind ``hub``, print ``listening on HOST:PORT`` (stdout, flushed), serve until SIGTERM or
-    SIGINT (:func:`serve_until_signal`), then print one line on stderr saying so.
-
-    Returns
-    -------
-    int
-        0 after a clean stop, 2 when the hub cannot bind (one line on stderr, ``prog: ...``).
-    """
-    try:
-        try:
-            host, port = hub.start()
-        except SpmScanError as exc:
-            print(f"{prog}: {exc}", file=sys.stderr)
-            return 2
-        shown = f"[{host}]" if ":" in host else host
-        print(f"listening on {shown}:{port}", flush=True)
-        sig = serve_until_signal(hub)
-    finally:
-        hub.stop()
-    st = hub.stats
-    why = f"stopped by {sig.name}" if sig is not None else "stopped"
-    print(
-        f"{prog}: {why} ({st.clients_total} clients served, {st.frames_relayed} frames relayed)",
-        file=sys.stderr,
-    )
-    return 0
-
-
 def serve_until_signal(
     hub: CanHub, signals: Sequence[signal.Signals] = STOP_SIGNALS
 ) -> signal.Signals | None:
@@ -1077,7 +914,3 @@ def serve_until_signal(
             signal.signal(signum, handler)
         hub.stop()
     return got[0] if got else None
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,10 +1,15 @@
-"""The CAN processes: ``stage-sim`` (a simulated stage node) and ``can-hub`` (a socketcand hub)."""
+"""The CAN processes: ``stage-sim`` (a simulated stage node) and ``can-hub`` (a socketcand hub).
+
+Their command lines live here, and only here: :mod:`instruments.node` and
+:mod:`instruments.hub` are libraries (no argument parsing, no printing).
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
 from spm_scan.base.errors import SpmScanError
 from spm_scan.cli.options import (
@@ -22,6 +27,9 @@ from spm_scan.cli.options import (
     positive,
     sample_spec,
 )
+
+if TYPE_CHECKING:
+    from instruments.hub import CanHub
 
 log = logging.getLogger("spm_scan")
 
@@ -100,7 +108,7 @@ def add_stage_sim(sub: Subparsers) -> None:
 
 def _cmd_can_hub(a: argparse.Namespace) -> int:
     """Serve a hub until SIGTERM or SIGINT; print ``listening on HOST:PORT`` first."""
-    from instruments.hub import HANDSHAKE_TIMEOUT_S, CanHub, run_hub
+    from instruments.hub import HANDSHAKE_TIMEOUT_S, CanHub
 
     faults = bus_faults(a)
     handshake_s = (
@@ -119,7 +127,38 @@ def _cmd_can_hub(a: argparse.Namespace) -> int:
     except SpmScanError as exc:
         print(f"spm-scan can-hub: {exc}", file=sys.stderr)
         return 2
-    return run_hub(hub, prog="spm-scan can-hub")
+    return _run_hub(hub, prog="spm-scan can-hub")
+
+
+def _run_hub(hub: CanHub, *, prog: str) -> int:
+    """Bind ``hub``, print ``listening on HOST:PORT`` (stdout, flushed), serve until SIGTERM or
+    SIGINT (:func:`~instruments.hub.serve_until_signal`), then print one line on stderr saying so.
+
+    Returns
+    -------
+    int
+        0 after a clean stop, 2 when the hub cannot bind (one line on stderr, ``prog: ...``).
+    """
+    from instruments.hub import serve_until_signal
+
+    try:
+        try:
+            host, port = hub.start()
+        except SpmScanError as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 2
+        shown = f"[{host}]" if ":" in host else host
+        print(f"listening on {shown}:{port}", flush=True)
+        sig = serve_until_signal(hub)
+    finally:
+        hub.stop()
+    st = hub.stats
+    why = f"stopped by {sig.name}" if sig is not None else "stopped"
+    print(
+        f"{prog}: {why} ({st.clients_total} clients served, {st.frames_relayed} frames relayed)",
+        file=sys.stderr,
+    )
+    return 0
 
 
 def add_can_hub(sub: Subparsers) -> None:

@@ -23,8 +23,10 @@ import pytest
 
 from instruments import protocol as proto
 from instruments.faults import CAN_ERR_BUSOFF, CAN_ERR_PROT, BusFaults
-from instruments.hub import HANDSHAKE_TIMEOUT_S, CanHub, _error_line, main, serve_until_signal
+from instruments.hub import HANDSHAKE_TIMEOUT_S, CanHub, serve_until_signal
+from instruments.socketcand import error_line as _error_line
 from spm_scan.base.errors import ConfigError, InstrumentError
+from spm_scan.cli import main as spm_scan_main
 
 REPO = Path(__file__).resolve().parents[2]
 TIMEOUT_S = 5.0
@@ -668,7 +670,7 @@ def test_error_line_is_never_read_as_an_error_frame() -> None:
 
 
 def _start_hub_process(*args: str) -> tuple[subprocess.Popen[str], int]:
-    code = f"from instruments.hub import main; main({['--port', '0', *args]!r})"
+    code = f"from spm_scan.cli import main; main({['can-hub', '--port', '0', *args]!r})"
     env = dict(
         os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
     )
@@ -789,7 +791,7 @@ def test_cli_can_hub_times_out_idle_clients_and_stops_on_sigterm(raw_factory, bu
 
 
 def test_main_refuses_a_remote_host(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--host", "0.0.0.0", "--port", "0"]) == 2
+    assert spm_scan_main(["can-hub", "--host", "0.0.0.0", "--port", "0"]) == 2
     out, err = capsys.readouterr()
     assert out == "" and "loopback" in err and err.count("\n") == 1
 
@@ -798,7 +800,7 @@ def test_main_reports_a_busy_port(capsys: pytest.CaptureFixture[str]) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
-        assert main(["--port", str(s.getsockname()[1])]) == 2
+        assert spm_scan_main(["can-hub", "--port", str(s.getsockname()[1])]) == 2
     out, err = capsys.readouterr()
     assert out == "" and "cannot listen" in err
 
@@ -913,8 +915,9 @@ def test_hub_never_evaluates_input(hub: CanHub, raw_factory) -> None:
     import re as re_
 
     import instruments.hub as hub_module
+    import instruments.socketcand as wire_module
 
-    src = inspect.getsource(hub_module)
+    src = inspect.getsource(hub_module) + inspect.getsource(wire_module)
     for pattern in (r"(?<![.\w])eval\(", r"(?<![.\w])exec\(", r"(?<![.\w])compile\(", r"\bpickle\b", r"\bsubprocess\b",
                     r"os\.system", r"__import__", r"\bmarshal\b", r"\bshelve\b"):  # fmt: skip
         assert not re_.search(pattern, src), pattern
