@@ -48,21 +48,18 @@ imports), as everywhere in the package.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
-import socket
-import struct
-import sys
 import time
 from pathlib import Path
 from types import TracebackType
 from typing import Any, NoReturn
 
 import can
-import can.util
 
 from instruments import protocol as proto
+from instruments.bus import interface_name, open_bus
+from instruments.canlog import FrameLog
 from instruments.faults import CAN_ERR_BUSOFF
 from instruments.protocol import (
     Command,
@@ -84,12 +81,11 @@ from spm_scan.base.errors import (
     InstrumentFault,
     InstrumentTimeout,
     ProtocolError,
-    SpmScanError,
     check_finite,
     check_positive,
 )
 
-__all__ = ["CanStage", "open_bus"]
+__all__ = ["CanStage"]
 
 log = logging.getLogger(__name__)
 
@@ -103,108 +99,6 @@ _DRAIN_LIMIT = 100_000
 SETTLE_DWELL_S = 0.01
 SETTLE_TIMEOUT_S = 10.0
 _HALF_TICK = proto.TICK_MODULO // 2
-#: channel numbers a log writer can hold (BLF: 16 bits; python-can adds 1 to the name's digits)
-_LOG_CHANNEL_MAX = 0xFFFF
-
-
-# --------------------------------------------------------------------------------------
-# opening a bus
-# --------------------------------------------------------------------------------------
-def _probe_tcp(host: str, port: int, timeout_s: float) -> None:
-    """Fail fast when nothing listens (python-can's socketcand client retries for 10 s)."""
-    try:
-        with socket.create_connection((host, int(port)), timeout=timeout_s):
-            pass
-    except OSError as exc:
-        raise InstrumentError(
-            f"CAN bus: socketcand server {host}:{port} is unreachable ({exc}); "
-            "is the hub (or socketcand) running?"
-        ) from exc
-
-
-def open_bus(
-    interface: str, channel: str | None = None, config: dict[str, Any] | None = None
-) -> can.BusABC:
-    """Open a python-can bus: ``can.Bus(interface=interface, channel=channel, **config)``.
-
-    Parameters
-    ----------
-    interface : str
-        python-can interface name (``virtual``, ``socketcand``, ``socketcan``, ...).
-    channel : str or None
-        Channel (``vcan0``, a virtual channel name, the socketcand CAN interface ...).
-    config : dict or None
-        Further keyword arguments of the interface (``host``/``port`` for socketcand,
-        ``bitrate``, ``fd``, ``data_bitrate``, ``receive_own_messages`` ...).  With ``fd`` the
-        bus must come up in CAN FD (``bus.protocol``; the ``virtual`` bus is told so), else
-        :class:`ConfigError`: the interface has no CAN FD.  The protocol's own frames stay
-        classic 8-byte frames, which a CAN FD bus carries.  For socketcand the optional key
-        ``connect_timeout_s`` (default 2) bounds a quick reachability probe of host:port
-        (python-can's client would retry for 10 s), and ``tcp_tune`` defaults to True
-        (TCP_NODELAY: 20 -> ~5,000 lock-step cycles/s on loopback; not on Windows).
-
-    Returns
-    -------
-    can.BusABC
-        The open bus; the caller shuts it down.
-
-    Raises
-    ------
-    InstrumentError
-        The interface is unknown or unavailable here (e.g. no kernel SocketCAN), the server
-        is unreachable, or the bus cannot be initialised; the message says which.
-    """
-    if not isinstance(interface, str) or not interface:
-        raise ConfigError(f"interface: expected a python-can interface name, got {interface!r}")
-    kwargs = dict(config or {})
-    where = f"{interface}:{channel}" if channel is not None else interface
-    if interface == "socketcand":
-        timeout_s = check_positive("connect_timeout_s", kwargs.pop("connect_timeout_s", 2.0))
-        if "host" not in kwargs or "port" not in kwargs:
-            raise ConfigError(
-                f"CAN bus {where}: socketcand needs 'host' and 'port' in the bus config, "
-                f"got {sorted(kwargs)}"
-            )
-        _probe_tcp(kwargs["host"], kwargs["port"], timeout_s)
-        # TCP_NODELAY/QUICKACK: without them Nagle + delayed ACKs cap a lock-step loop at
-        # ~20 cycles/s on loopback (measured); python-can offers them off Windows only
-        kwargs.setdefault("tcp_tune", sys.platform != "win32")
-    fd = bool(kwargs.get("fd"))
-    if fd and interface == "virtual":
-        # python-can's virtual bus carries any frame, CAN FD ones too; it reports the protocol
-        # it is told (classic unless told otherwise)
-        kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)
-    try:
-        bus = can.Bus(interface=interface, channel=channel, **kwargs)
-    except can.CanInterfaceNotImplementedError as exc:
-        raise InstrumentError(
-            f"CAN bus {where}: interface {interface!r} is not available here ({exc})"
-        ) from exc
-    except OSError as exc:
-        hint = ""
-        if interface == "socketcan":
-            hint = (
-                "; this kernel may lack SocketCAN, or the interface is missing "
-                "(ip link add dev vcan0 type vcan && ip link set up vcan0)"
-            )
-        raise InstrumentError(f"CAN bus {where}: cannot open ({exc}){hint}") from exc
-    except (can.CanError, ValueError, TypeError, ImportError) as exc:
-        raise InstrumentError(f"CAN bus {where}: cannot open ({exc})") from exc
-    if fd and bus.protocol not in (can.CanProtocol.CAN_FD, can.CanProtocol.CAN_FD_NON_ISO):
-        bus.shutdown()
-        raise ConfigError(
-            f"CAN bus {where}: CAN FD asked for (--can-fd), but the {interface} interface "
-            f"opened a {bus.protocol.name} bus: it has no CAN FD"
-        )
-    return bus
-
-
-def _interface_name(bus: can.BusABC) -> str:
-    cls = type(bus).__name__
-    for name, (_module, class_name) in can.interfaces.BACKENDS.items():
-        if class_name == cls:
-            return name
-    return cls
 
 
 # --------------------------------------------------------------------------------------
@@ -332,16 +226,7 @@ class CanStage:
             "foreign": 0,
             "settle_setpoints": 0,
         }
-        self._can_log = Path(can_log) if can_log is not None else None
-        self._writer: can.io.generic.MessageWriter | None = None
-        if self._can_log is not None:
-            try:
-                self._writer = can.Logger(self._can_log)
-            except (ValueError, OSError) as exc:
-                raise ConfigError(
-                    f"can_log: cannot write a CAN log to {str(self._can_log)!r} ({exc}); "
-                    "use a python-can suffix such as .asc, .blf or .log"
-                ) from exc
+        self._log = FrameLog(can_log) if can_log is not None else None
 
     @classmethod
     def open(
@@ -433,7 +318,7 @@ class CanStage:
         hgt: HeightReadback | None = None
         bad_seen: str | None = None  # the last malformed / out-of-range read-back
         recv = self._bus.recv
-        writer = self._writer
+        frame_log = self._log
         done = self._done
         id_pos, id_hgt = self._id_position, self._id_height
         decode, invalid = proto.decode_payload, proto.invalid_value
@@ -459,8 +344,8 @@ class CanStage:
                 ) from exc
             if msg is None:
                 continue
-            if writer is not None:
-                self._log_frame(msg)
+            if frame_log is not None:
+                frame_log.write(msg)
             aid = msg.arbitration_id
             if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
                 if self._odd_frame(msg, f"waiting for set-point {c}"):
@@ -688,7 +573,8 @@ class CanStage:
         except Exception as exc:  # the safe-state path never raises (see docstring)
             log.warning("node %d: park incomplete: %s", self._node_id, exc)
         finally:
-            self._close_log()
+            if self._log is not None:
+                self._log.close()
 
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable description: transport, node, timing, protocol, statistics."""
@@ -696,12 +582,12 @@ class CanStage:
         return {
             "stage": "can",
             "transport": {
-                "interface": _interface_name(self._bus),
+                "interface": interface_name(self._bus),
                 "channel_info": str(getattr(self._bus, "channel_info", "")),
             },
             # the bus as opened (a scan record's "transport" is the configured interface)
             "bus": {
-                "interface": _interface_name(self._bus),
+                "interface": interface_name(self._bus),
                 "channel_info": str(getattr(self._bus, "channel_info", "")),
                 "can_protocol": self._bus.protocol.name,
             },
@@ -722,7 +608,7 @@ class CanStage:
             "clock_origin_s": self.clock_origin_s,
             "settle": dict(self._settled) if self._settled is not None else None,
             "stats": dict(self.stats),
-            "can_log": str(self._can_log) if self._can_log is not None else None,
+            "can_log": str(self._log.path) if self._log is not None else None,
         }
 
     # ----------------------------------------------------------------------------------
@@ -1031,39 +917,14 @@ class CanStage:
                 f"node {self._node_id}: cannot send frame 0x{msg.arbitration_id:03X} on "
                 f"{getattr(self._bus, 'channel_info', self._bus)}: {exc}"
             ) from exc
-        if self._writer is not None:
-            self._log_frame(msg)
+        if self._log is not None:
+            self._log.write(msg)
 
     def _recv(self, timeout_s: float) -> can.Message | None:
         try:
             msg = self._bus.recv(timeout_s)
         except (can.CanError, OSError, ValueError) as exc:
             raise InstrumentError(f"node {self._node_id}: bus receive failed: {exc}") from exc
-        if msg is not None and self._writer is not None:
-            self._log_frame(msg)
+        if msg is not None and self._log is not None:
+            self._log.write(msg)
         return msg
-
-    def _log_frame(self, msg: can.Message) -> None:
-        w = self._writer
-        if w is None:
-            return
-        ch = msg.channel
-        if isinstance(ch, str) and (can.util.channel2int(ch) or 0) >= _LOG_CHANNEL_MAX:
-            # python-can's writers number a channel by the digits its name ends with, and
-            # BLF holds 16 bits: a virtual bus named "...-87278" would fail every write; such
-            # a frame is logged on the writer's own channel
-            msg = copy.copy(msg)
-            msg.channel = None
-        try:
-            w.on_message_received(msg)
-        except (OSError, ValueError, struct.error) as exc:  # a full disk must not stop the stage
-            log.error("CAN log %s: write failed (%s); logging stops", self._can_log, exc)
-            self._close_log()
-
-    def _close_log(self) -> None:
-        w, self._writer = self._writer, None
-        if w is not None:
-            try:
-                w.stop()
-            except (OSError, ValueError, SpmScanError) as exc:
-                log.warning("CAN log %s: close failed: %s", self._can_log, exc)

@@ -348,7 +348,8 @@ def open_stage(
         with plugin_stage(config.kind, request) as plugged:
             yield plugged
         return
-    from instruments.can import CanStage, open_bus
+    from instruments.bus import open_bus
+    from instruments.can import CanStage
     from instruments.node import SimulatedStageNode
 
     channel = config.resolved_channel()

@@ -35,7 +35,7 @@ log = logging.getLogger("spm_scan")
 
 
 def _cmd_stage_sim(a: argparse.Namespace) -> int:
-    from instruments.can import open_bus
+    from instruments.bus import open_bus
     from instruments.factory import StageConfig, fit_travel
     from instruments.node import serve
     from spm_scan.sample.spec import load_sample

@@ -24,7 +24,8 @@ import numpy as np
 import pytest
 
 from instruments import protocol as proto
-from instruments.can import CanStage, open_bus
+from instruments.bus import open_bus
+from instruments.can import CanStage
 from instruments.direct import DirectStage
 from instruments.node import SimulatedStageNode, serve
 from instruments.protocol import (

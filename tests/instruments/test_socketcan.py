@@ -41,7 +41,8 @@ import cantools
 import numpy as np
 import pytest
 
-from instruments.can import CanStage, open_bus
+from instruments.bus import open_bus
+from instruments.can import CanStage
 from instruments.direct import DirectStage
 from instruments.factory import fit_travel
 from instruments.faults import CAN_ERR_BUSOFF, CAN_ERR_PROT
