@@ -1,1 +1,6 @@
-"""spm_scan.reports."""
+"""Reports: figures and tables made from jobs' results and records (and the studies' runners).
+
+Room's rule (``.importlinter``): above the jobs, below the CLI; may import every room below
+it; report writing may touch HDF5 (with records, the only rooms that do).  No argument
+parsing: the CLI calls in.
+"""
