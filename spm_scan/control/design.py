@@ -17,7 +17,6 @@ __all__ = [
     "check_gains",
     "design_climb",
     "design_gains",
-    "orbit_precision_nm",
     "theorem1_region",
     "tracking_thetas",
 ]
@@ -284,10 +283,6 @@ class ClimbDesign:
     def test_radius_nm(self) -> float:
         return self.orbit_radius_nm / self.shrink
 
-    def samples_per_loop(self, radius_nm: float) -> float:
-        """Samples on one loop of an orbit of this radius."""
-        return 2.0 * math.pi * radius_nm / (self.speed_nm_s * self.dt_s)
-
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["notes"] = list(self.notes)
@@ -296,20 +291,6 @@ class ClimbDesign:
             self.dsdt_signal_nm_s / self.dsdt_noise_nm_s if self.dsdt_noise_nm_s > 0 else math.inf
         )
         return d
-
-
-def orbit_precision_nm(
-    noise_nm: float, curvature_per_nm: float, radius_nm: float, samples: float
-) -> float:
-    """Per-axis standard error of an orbit centre averaged over ``samples`` heights (ours).
-
-    On a quadratic top of curvature ``h`` the time-averaged orbit centre of radius ``r`` has
-    per-axis variance ``2 sigma_z^2 / (N h^2 r^2)``: exactly the Cramer-Rao bound of N samples
-    on that circle (the slope there is ``h r``), whatever K2 is (docs/climb.md).
-    """
-    if not (curvature_per_nm > 0 and radius_nm > 0 and samples > 0):
-        return math.inf
-    return noise_nm * math.sqrt(2.0 / samples) / (curvature_per_nm * radius_nm)
 
 
 def design_climb(

@@ -120,7 +120,7 @@ def _heat(
     ax.set_title(title, fontsize=9)
 
 
-def _lines(axes: Any, pts: dict[str, np.ndarray], name: str, grid: dict[str, np.ndarray]) -> None:
+def _lines(axes: Any, pts: dict[str, np.ndarray], name: str) -> None:
     x = pts[name]
     order = np.argsort(x)
     x = x[order]
@@ -197,7 +197,7 @@ def sweep_figure(data: dict[str, Any], path: str | Path, *, title: str = "") -> 
     elif len(names) == 1:
         fig = Figure(figsize=(14, 4), dpi=110)
         axes = fig.subplots(1, 3)
-        _lines(axes, pts, names[0], grid)
+        _lines(axes, pts, names[0])
         fig.suptitle(title, fontsize=10)
     else:
         extra = names[2:]

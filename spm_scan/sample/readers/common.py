@@ -104,9 +104,6 @@ def extra_hint(extra: str = "formats") -> str:
     return f"install spm-scan[{extra}] (pip install 'spm-scan[{extra}]')"
 
 
-EXTRA = extra_hint()
-
-
 # --------------------------------------------------------------------------------------
 # shared helpers
 # --------------------------------------------------------------------------------------
