@@ -8,11 +8,10 @@ python-can buses::
 
     bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0")
 
-It speaks the raw-mode subset of the protocol that :mod:`instruments.socketcand` states (the
-messages, their checks, the frame and error lines): ``< open BUS >``, ``< rawmode >``,
-``< send ... >`` relayed as ``< frame ... >`` to every other raw client on the bus, ``< echo >``.
-A sender does not receive its own frames (CAN_RAW's default ``CAN_RAW_RECV_OWN_MSGS = 0``);
-every other client in raw mode on the same bus does.
+The messages, their checks and the frame and error lines are :mod:`instruments.socketcand`'s;
+this module is the server: ``< open BUS >``, ``< rawmode >``, then every ``< send ... >`` relayed
+as ``< frame ... >`` to every other raw client on the bus.  A sender does not receive its own
+frames (CAN_RAW's default ``CAN_RAW_RECV_OWN_MSGS = 0``).
 
 The hub binds 127.0.0.1 by default and refuses non-loopback addresses unless
 ``allow_remote=True``.  Every line is validated; overlong lines, non-ASCII/control bytes,
@@ -20,7 +19,7 @@ too many clients, clients that never finish the handshake (``< open BUS >`` and
 ``< rawmode >`` within ``handshake_timeout_s``, else disconnected: idle connections cannot
 hold the client slots), frame floods (token bucket per client) and slow readers (bounded
 output queue) are handled without unbounded memory.  Input is only ever parsed (regular
-expressions, ``int(..., 16)``, :mod:`instruments.socketcand`): never evaluated or executed.  Optional
+expressions, ``int(..., 16)``): never evaluated or executed.  Optional
 :class:`~instruments.faults.BusFaults` act on every relayed frame (drops, duplicates,
 reordering, delays, truncated or out-of-range payloads, error frames -- sent as socketcand
 ``< error ID SEC.USEC >`` messages, which python-can reads as error frames --, a bus-off
