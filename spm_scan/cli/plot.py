@@ -170,7 +170,24 @@ def _emit(a: argparse.Namespace, d: dict[str, Any]) -> None:
 def _follow_record(
     a: argparse.Namespace, path: Path, kind: str, out: Path | None, window: bool
 ) -> int:
-    """Redraw a scan record as it grows, reading only its new rows."""
+    """Redraw a scan record as it grows, reading only its new rows; Ctrl-C at any moment
+    keeps the last frame written (the PNG is only ever replaced whole) and exits 130."""
+    rows = [0]
+    try:
+        return _follow_rows(a, path, kind, out, window, rows)
+    except KeyboardInterrupt:
+        print(f"{path}: stopped following at {rows[0]:,} rows (Ctrl-C)", file=sys.stderr)
+        return 130
+
+
+def _follow_rows(
+    a: argparse.Namespace,
+    path: Path,
+    kind: str,
+    out: Path | None,
+    window: bool,
+    rows: list[int],
+) -> int:
     from spm_scan.records.tail import RecordTail
     from spm_scan.reports import style
     from spm_scan.reports.files import record_sample, record_view
@@ -181,35 +198,32 @@ def _follow_record(
     frame = 0
     with RecordTail(path) as tail:
         view = record_view(kind, path, tail.config, tail.sample)
-        state = None
-        try:
-            while True:
-                t0 = time.perf_counter()
-                blocks, state = tail.poll()
-                new = sum(b.shape[0] for b in blocks)
-                for b in blocks:
-                    view.add(b)
-                if state.done:
-                    break
-                drawn = view.draw(fig, state, live=True)
-                if win is not None:
-                    win.update()
-                    if win.closed:
-                        print(f"{path}: window closed at {view.rows:,} rows", flush=True)
-                        return 0
-                if out is not None:
-                    _save(fig, out)
-                _emit(a, {"frame": frame, "rows": view.rows, "new_rows": new,
-                          "points": drawn.points, "seconds": time.perf_counter() - t0,
-                          "writer": state.writer})  # fmt: skip
-                frame += 1
-                pace.wait(win)
-        except KeyboardInterrupt:
-            _final(view, fig, state, path, out, win, live=True)
-            print(f"{path}: stopped following at {view.rows:,} rows (Ctrl-C)", file=sys.stderr)
-            return 130
+        while True:
+            t0 = time.perf_counter()
+            blocks, state = tail.poll()
+            new = sum(b.shape[0] for b in blocks)
+            for b in blocks:
+                view.add(b)
+            rows[0] = view.rows
+            if state.done:
+                break
+            drawn = view.draw(fig, state, live=True)
+            if win is not None:
+                win.update()
+                if win.closed:
+                    print(f"{path}: window closed at {view.rows:,} rows", flush=True)
+                    return 0
+            if out is not None:
+                _save(fig, out)
+            _emit(a, {"frame": frame, "rows": view.rows, "new_rows": new,
+                      "points": drawn.points, "seconds": time.perf_counter() - t0,
+                      "writer": state.writer})  # fmt: skip
+            frame += 1
+            pace.wait(win)
         topo, note = record_sample(tail.config, tail.sample)
     drawn = view.draw(fig, state, sample=topo, note=note)
+    if out is not None:
+        _save(fig, out)
     _emit(a, {"frame": frame, "rows": view.rows, "new_rows": new, "points": drawn.points,
               "seconds": time.perf_counter() - t0, "writer": state.writer,
               "exit_status": state.exit_status})  # fmt: skip
@@ -220,26 +234,10 @@ def _follow_record(
     else:
         end = "the writer is gone (killed or crashed) without an exit status"
     print(f"{path}: {end}; {view.rows:,} rows" + (f" -> {out}" if out else ""), flush=True)
-    _final(view, fig, state, path, out, win, live=False)
-    return 0
-
-
-def _final(
-    view: Any,
-    fig: Figure,
-    state: Any,
-    path: Path,
-    out: Path | None,
-    win: _Window | None,
-    *,
-    live: bool,
-) -> None:
-    if out is not None:
-        _save(fig, out)
     if win is not None and not win.closed:
         win.update()
-        if not live:
-            win.block()
+        win.block()  # the final figure stays up until its window is closed
+    return 0
 
 
 def _follow_redrawn(

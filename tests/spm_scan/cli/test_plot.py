@@ -301,9 +301,8 @@ def test_follow_ends_with_its_writer(tmp_path, writer, says, rows):
 
 def test_ctrl_c_keeps_the_last_frame_and_exits_130(tmp_path):
     rec, png = tmp_path / "w.h5", tmp_path / "w.png"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", textwrap.dedent(KILLED_WRITER), str(rec)], env=ENV
-    )
+    slow = KILLED_WRITER.replace("range(8)", "range(200)")  # still writing when stopped
+    proc = subprocess.Popen([sys.executable, "-c", textwrap.dedent(slow), str(rec)], env=ENV)
     plot = _spm_scan("plot", str(rec), "--follow", "--out", str(png), "--json",
                      "--interval-s", "0.2")  # fmt: skip
     try:
