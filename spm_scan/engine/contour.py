@@ -34,7 +34,7 @@ causal dS/dt estimate (never the gradient):
   first order, so ``sigma = 0.5 (z_max - z_min) / (2 r)`` (the half is a margin for a
   steeper crossing than the rest of the contour).
 
-The compiled step is :func:`spm_scan.engine.contour.contour_step` (approach, probe loop, follow).
+The compiled tick is :func:`spm_scan.engine.contour.contour_tick` (approach, probe loop, follow).
 
 * :class:`ContourPlanner` drives it (the :class:`spm_scan.engine.planners.Planner` protocol) and
   detects loop closure: back within ``close_radius_nm`` of the loop's first point after the
@@ -55,22 +55,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numba import njit
 
 from instruments.stage import Stage
+from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, SpmScanError, check_finite, check_positive
 from spm_scan.base.geometry import polygon_area_nm2, polyline_length_nm
 from spm_scan.base.rows import (
-    COL_DSDT_NM_S,
     COL_HEADING_RAD,
     COL_T_S,
-    COL_X_NM,
     COL_X_SET_NM,
-    COL_Y_NM,
     COL_Y_SET_NM,
     COL_Z_NM,
 )
@@ -79,27 +77,37 @@ from spm_scan.control.isoline import (
     isoline_gains,
     isoline_omega_rad_s,
 )
-from spm_scan.control.laws import estimate_dsdt, omega_rad_s
-from spm_scan.engine.lock import LockResult
-from spm_scan.engine.planners import ReactivePlanner
-from spm_scan.engine.ticks import (
-    C_DSDT,
-    C_HASPREV,
-    C_HEADING,
-    C_X,
-    C_Y,
-    C_ZPREV,
-    K_A,
-    K_ALPHA,
-    K_B,
-    K_DT,
-    K_SPEED,
-    N_CPARAMS,
-    N_CSTATE,
+from spm_scan.control.laws import omega_rad_s
+from spm_scan.engine.contour_result import (
+    ContourResult,
+    chunk_means,
+    contour_result,
+    feature_level,
+)
+from spm_scan.engine.kernel import (
+    N_PARAMS,
+    N_STATE,
+    P_A,
+    P_B,
+    P_DAC_LSB,
+    P_DAC_ZERO,
+    P_DT,
+    P_SPEED,
+    S_DSDT,
+    S_HEADING,
+    S_PHASE,
+    S_X,
+    S_Y,
+    CompiledPlanner,
     controller_params,
     controller_state,
-    run_block,
+    end_tick,
+    move,
+    sense,
+    write_row,
 )
+from spm_scan.engine.lock import LockResult
+from spm_scan.engine.planners import ReactivePlanner
 
 __all__ = [
     "ContourPlanner",
@@ -109,7 +117,6 @@ __all__ = [
     "contour_params",
     "contour_result",
     "contour_state",
-    "contour_step",
     "contour_tick",
     "feature_level",
     "polygon_area_nm2",
@@ -120,63 +127,79 @@ __all__ = [
 # --------------------------------------------------------------------------------------
 # isoline (contour) following -- our law (spm_scan.control.isoline.isoline_omega_rad_s)
 # --------------------------------------------------------------------------------------
-# contour state vector: the controller state (C_X .. C_HASPREV), then
-Q_MODE = 6  # 0: approaching the level (eq. 11); 1: probing the slope (one loop); 2: following
-Q_INT = 7  # integral of e = z - c since following began, nm s
-Q_SWITCH_T = 8  # time of the first following tick, s (-1 before)
-Q_ZMIN = 9  # lowest height over the probe loop, nm
-Q_SIGN = 10  # approach direction: +1 ascend (started below c), -1 descend; 0 before a height
-Q_KP = 11  # gains placed when following begins (isoline_gains)
-Q_KD = 12
-Q_KI = 13
-Q_SLOPE = 14  # slope sigma the gains were placed for, nm/nm
-Q_HEAD0 = 15  # heading when the level was passed, rad
-Q_ZMAX = 16  # highest height over the probe loop, nm
-N_QSTATE = 17
+# the contour's phases (S_PHASE)
+PH_APPROACH = 0  # approaching the level (eq. 11)
+PH_LOOP = 1  # probing the slope (one loop at the constant turn K1)
+PH_FOLLOW = 2  # following the contour (the isoline law)
 
-# contour parameter vector: the controller parameters (K_A .. K_ALPHA), then
-P_LEVEL = 6  # c, nm
-P_SIDE = 7  # +1 higher ground on the left, -1 on the right
-P_OMEGA0 = 8  # feed-forward turn, rad/s
-P_WMAX = 9  # turn-rate limit, rad/s
-P_WN = 10  # bandwidth, rad/s
-P_SLOPE = 11  # given slope (0: measured by the probe loop)
-P_SLOPE_FRACTION = 12
-N_QPARAMS = 13
+# contour state: the kernel's prefix, then
+(
+    Q_INT,  # integral of e = z - c since following began, nm s
+    Q_SWITCH_T,  # time of the first following tick, s (-1 before)
+    Q_ZMIN,  # lowest height over the probe loop, nm
+    Q_SIGN,  # approach direction: +1 ascend (started below c), -1 descend; 0 before a height
+    Q_KP,  # gains placed when following begins (isoline_gains)
+    Q_KD,
+    Q_KI,
+    Q_SLOPE,  # slope sigma the gains were placed for, nm/nm
+    Q_HEAD0,  # heading when the level was passed, rad
+    Q_ZMAX,  # highest height over the probe loop, nm
+    N_QSTATE,
+) = range(N_STATE, N_STATE + 11)
+
+# contour parameters: the kernel's prefix, then
+(
+    Q_LEVEL,  # c, nm
+    Q_SIDE,  # +1 higher ground on the left, -1 on the right
+    Q_OMEGA0,  # feed-forward turn, rad/s
+    Q_WMAX,  # turn-rate limit, rad/s
+    Q_WN,  # bandwidth, rad/s
+    Q_GIVEN_SLOPE,  # given slope (0: measured by the probe loop)
+    Q_SLOPE_FRACTION,
+    N_QPARAMS,
+) = range(N_PARAMS, N_PARAMS + 8)
 
 
-def contour_params(config: ContourConfig) -> np.ndarray:
-    """Parameter vector of the compiled contour controller for a configuration."""
-    p = np.zeros(N_QPARAMS)
-    p[:N_CPARAMS] = controller_params(config.approach_controller())
-    p[P_LEVEL] = config.level_nm
-    p[P_SIDE] = float(config.side)
-    p[P_OMEGA0] = config.omega0_rad_s
-    p[P_WMAX] = config.omega_limit_rad_s
-    p[P_WN] = config.bandwidth_rad_s
-    p[P_SLOPE] = config.slope
-    p[P_SLOPE_FRACTION] = config.slope_fraction
+def contour_params(
+    config: ContourConfig, *, dac_lsb_nm: float = 0.0, dac_zero_nm: float = 0.0
+) -> np.ndarray:
+    """Parameter vector of the compiled contour controller for a configuration and the
+    stage's DAC (step and zero, nm; 0: set-points sent unquantised)."""
+    p = controller_params(config.approach_controller(), N_QPARAMS)
+    p[P_DAC_LSB] = dac_lsb_nm
+    p[P_DAC_ZERO] = dac_zero_nm
+    p[Q_LEVEL] = config.level_nm
+    p[Q_SIDE] = float(config.side)
+    p[Q_OMEGA0] = config.omega0_rad_s
+    p[Q_WMAX] = config.omega_limit_rad_s
+    p[Q_WN] = config.bandwidth_rad_s
+    p[Q_GIVEN_SLOPE] = config.slope
+    p[Q_SLOPE_FRACTION] = config.slope_fraction
     return p
 
 
-def contour_state(x0_nm: float, y0_nm: float, heading_rad: float) -> np.ndarray:
-    """Initial contour state: set-point at the start, heading, approaching, nothing seen."""
-    s = np.zeros(N_QSTATE)
-    s[:N_CSTATE] = controller_state(x0_nm, y0_nm, heading_rad)
+def contour_state(
+    x0_nm: float,
+    y0_nm: float,
+    heading_rad: float,
+    *,
+    dac_lsb_nm: float = 0.0,
+    dac_zero_nm: float = 0.0,
+) -> np.ndarray:
+    """Initial contour state: set-point at the start (the DAC's value of it), heading,
+    approaching, nothing seen."""
+    s = controller_state(
+        x0_nm, y0_nm, heading_rad, N_QSTATE, dac_lsb_nm=dac_lsb_nm, dac_zero_nm=dac_zero_nm
+    )
     s[Q_SWITCH_T] = -1.0
     return s
 
 
-@njit(cache=True)
-def contour_step(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> None:
+@njit(cache=True, **NO_REFCOUNTS)
+def contour_tick(
+    cs: np.ndarray, cp: np.ndarray, fd: Any, p: int,
+    t_s: float, x_nm: float, y_nm: float, z_nm: float, row: np.ndarray,
+) -> int:  # fmt: skip
     """Record the tick's row (``ROW``) and advance the contour controller to the next set-point.
 
     Three phases, all from measured heights only: approach (eq. 11, ascending if the first
@@ -186,86 +209,55 @@ def contour_step(
     peak of the noisy dS/dt, gives the slope), skipped when the slope is given; then our
     isoline law with the gains placed for ``slope_fraction * (z_max - z_min) / (2 r)``.
     """
-    dt = cp[K_DT]
-    if cs[C_HASPREV] > 0.0:
-        cs[C_DSDT] = estimate_dsdt(z_nm, cs[C_ZPREV], cs[C_DSDT], cp[K_ALPHA], dt)
-    cs[C_ZPREV] = z_nm
-    cs[C_HASPREV] = 1.0
-    e = z_nm - cp[P_LEVEL]
+    sense(cs, cp, z_nm)
+    e = z_nm - cp[Q_LEVEL]
     if cs[Q_SIGN] == 0.0:
         cs[Q_SIGN] = 1.0 if e < 0.0 else -1.0
-    if cs[Q_MODE] == 0.0 and e * cs[Q_SIGN] >= 0.0:  # the level is passed
-        cs[Q_MODE] = 1.0
-        cs[Q_HEAD0] = cs[C_HEADING]
+    if cs[S_PHASE] == PH_APPROACH and e * cs[Q_SIGN] >= 0.0:  # the level is passed
+        cs[S_PHASE] = PH_LOOP
+        cs[Q_HEAD0] = cs[S_HEADING]
         cs[Q_ZMIN] = z_nm
         cs[Q_ZMAX] = z_nm
-    if cs[Q_MODE] == 1.0:
+    if cs[S_PHASE] == PH_LOOP:
         cs[Q_ZMIN] = min(cs[Q_ZMIN], z_nm)
         cs[Q_ZMAX] = max(cs[Q_ZMAX], z_nm)
-        slope = cp[P_SLOPE]
-        if slope <= 0.0 and abs(cs[C_HEADING] - cs[Q_HEAD0]) >= 2.0 * math.pi:
+        slope = cp[Q_GIVEN_SLOPE]
+        if slope <= 0.0 and abs(cs[S_HEADING] - cs[Q_HEAD0]) >= 2.0 * math.pi:
             # the probe circle's radius is V / K1
             span = cs[Q_ZMAX] - cs[Q_ZMIN]
-            slope = cp[P_SLOPE_FRACTION] * span * cp[K_A] / (2.0 * cp[K_SPEED])
+            slope = cp[Q_SLOPE_FRACTION] * span * cp[P_A] / (2.0 * cp[P_SPEED])
         if slope > 0.0:  # given, or measured over the whole probe loop: follow
-            kp, kd, ki = isoline_gains(slope, cp[K_SPEED], cp[P_WN])
+            kp, kd, ki = isoline_gains(slope, cp[P_SPEED], cp[Q_WN])
             cs[Q_KP] = kp
             cs[Q_KD] = kd
             cs[Q_KI] = ki
             cs[Q_SLOPE] = slope
-            cs[Q_MODE] = 2.0
+            cs[S_PHASE] = PH_FOLLOW
             cs[Q_INT] = 0.0
             cs[Q_SWITCH_T] = t_s
-    row[COL_T_S] = t_s
-    row[COL_X_SET_NM] = cs[C_X]
-    row[COL_Y_SET_NM] = cs[C_Y]
-    row[COL_X_NM] = x_nm
-    row[COL_Y_NM] = y_nm
-    row[COL_Z_NM] = z_nm
-    row[COL_HEADING_RAD] = cs[C_HEADING]
-    row[COL_DSDT_NM_S] = cs[C_DSDT]
-    if cs[Q_MODE] == 0.0:
-        w = omega_rad_s(cp[K_A], cp[K_B], cs[Q_SIGN], cs[C_DSDT])
-    elif cs[Q_MODE] == 1.0:
-        w = cp[K_A]
+    write_row(cs, t_s, x_nm, y_nm, z_nm, row)
+    if cs[S_PHASE] == PH_APPROACH:
+        w = omega_rad_s(cp[P_A], cp[P_B], cs[Q_SIGN], cs[S_DSDT])
+    elif cs[S_PHASE] == PH_LOOP:
+        w = cp[P_A]
     else:
-        wmax = cp[P_WMAX]
-        acc = cs[Q_INT] + e * dt
+        wmax = cp[Q_WMAX]
+        acc = cs[Q_INT] + e * cp[P_DT]
         lim = wmax / cs[Q_KI]  # anti-windup: the integral alone never asks more than the limit
         cs[Q_INT] = min(max(acc, -lim), lim)
         w = isoline_omega_rad_s(
             e,
-            cs[C_DSDT],
+            cs[S_DSDT],
             cs[Q_INT],
-            cp[P_SIDE],
-            cp[P_OMEGA0],
+            cp[Q_SIDE],
+            cp[Q_OMEGA0],
             cs[Q_KP],
             cs[Q_KD],
             cs[Q_KI],
             wmax,
         )
-    h = cs[C_HEADING] + w * dt
-    cs[C_HEADING] = h
-    step = cp[K_SPEED] * dt
-    cs[C_X] += step * math.cos(h)
-    cs[C_Y] += step * math.sin(h)
-
-
-@njit(cache=True)
-def contour_tick(
-    cs: np.ndarray,
-    cp: np.ndarray,
-    aux: np.ndarray,
-    k: int,
-    t_s: float,
-    x_nm: float,
-    y_nm: float,
-    z_nm: float,
-    row: np.ndarray,
-) -> None:
-    """The contour's block tick (:func:`contour_step`; ``aux`` and ``k`` unused), for
-    :func:`spm_scan.engine.ticks.run_block`."""
-    contour_step(cs, cp, t_s, x_nm, y_nm, z_nm, row)
+    move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
+    return end_tick(cs, fd, p, row, False)
 
 
 TWO_PI = 2.0 * math.pi
@@ -273,178 +265,10 @@ TWO_PI = 2.0 * math.pi
 LOOP_TURN_RAD = 1.9 * math.pi
 
 
-def chunk_means(values: np.ndarray, stride: int) -> np.ndarray:
-    """Means of consecutive chunks of ``stride`` values (the last chunk may be shorter).
-
-    A polyline vertex is the mean of the measured positions of ``stride`` consecutive
-    samples: sensor noise (sigma per sample) then lengthens a segment ``s`` by only about
-    ``sigma^2 / (stride s)`` relative, instead of ``sigma^2 / s^2`` for single samples.
-    """
-    v = np.asarray(values, float)
-    starts = np.arange(0, v.size, max(1, stride))
-    counts = np.diff(np.append(starts, v.size))
-    return np.add.reduceat(v, starts) / counts
-
-
-@dataclass(frozen=True, kw_only=True)
-class ContourResult:
-    """A traced contour (measured positions; nm, nm^2).
-
-    Attributes
-    ----------
-    closed : bool
-        The loop closed (else: open contour, left the sample, or budget spent).
-    reached : bool
-        The tip reached the level at all.
-    x_nm, y_nm : ndarray
-        The polyline: means of the measured positions over each ``polyline_step_nm`` of the loop.
-    length_nm : float
-        Polyline length (closing segment included when closed).
-    area_nm2 : float
-        Enclosed area (NaN when open).
-    level_nm : float
-        The contour's height c.
-    level_error_mean_nm, level_error_rms_nm, level_error_max_nm : float
-        Statistics of ``z - c`` (measured heights) over the loop's samples (max: of ``|z - c|``).
-    loop_rows : (int, int)
-        First and one-past-last row of the loop in ``/entry/samples``.
-    follow_row : int
-        First row of the following phase (approach and probe loop before it).
-    slope : float
-        Slope sigma the gains were placed for.
-    gains : (float, float, float)
-        ``(kp, kd, ki)`` used.
-    closure_gap_nm : float
-        Distance between the loop's last and first points.
-    """
-
-    closed: bool
-    reached: bool
-    x_nm: np.ndarray
-    y_nm: np.ndarray
-    length_nm: float
-    area_nm2: float
-    level_nm: float
-    level_error_mean_nm: float
-    level_error_rms_nm: float
-    level_error_max_nm: float
-    loop_rows: tuple[int, int]
-    follow_row: int
-    slope: float
-    gains: tuple[float, float, float]
-    closure_gap_nm: float
-
-    @property
-    def equivalent_diameter_nm(self) -> float:
-        """Diameter of the disc of the same area, ``2 sqrt(A / pi)``, nm (NaN when open)."""
-        return 2.0 * math.sqrt(self.area_nm2 / math.pi) if self.closed else math.nan
-
-    def to_record(self) -> dict[str, Any]:
-        """Items for ``/entry/contour`` (arrays and scalars; names carry the units, except
-        the gains ``gain_kp`` (rad/s/nm), ``gain_kd`` (rad/nm), ``gain_ki`` (rad/s^2/nm))."""
-        return {
-            "x_nm": self.x_nm,
-            "y_nm": self.y_nm,
-            "length_nm": self.length_nm,
-            "area_nm2": self.area_nm2,
-            "closed": int(self.closed),
-            "reached": int(self.reached),
-            "level_nm": self.level_nm,
-            "level_error_mean_nm": self.level_error_mean_nm,
-            "level_error_rms_nm": self.level_error_rms_nm,
-            "level_error_max_nm": self.level_error_max_nm,
-            "equivalent_diameter_nm": self.equivalent_diameter_nm,
-            "loop_first_row": self.loop_rows[0],
-            "loop_end_row": self.loop_rows[1],
-            "follow_first_row": self.follow_row,
-            "slope_designed": self.slope,
-            # units (rad/s/nm, rad/nm, rad/s^2/nm) in the docstring: the record's suffix rule
-            # would read "_s_nm" as s/nm
-            "gain_kp": self.gains[0],
-            "gain_kd": self.gains[1],
-            "gain_ki": self.gains[2],
-            "closure_gap_nm": self.closure_gap_nm,
-        }
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-friendly scalars (no polyline)."""
-        d = self.to_record()
-        for k in ("x_nm", "y_nm"):
-            d.pop(k)
-        d["closed"] = self.closed
-        d["reached"] = self.reached
-        d["vertices"] = int(self.x_nm.size)
-        return d
-
-
-def contour_result(
-    rows: np.ndarray,
-    *,
-    level_nm: float,
-    loop: tuple[int, int] | None,
-    closed: bool,
-    follow_row: int,
-    polyline_step_nm: float,
-    slope: float = math.nan,
-    gains: tuple[float, float, float] = (math.nan, math.nan, math.nan),
-) -> ContourResult:
-    """The contour from recorded rows (``engine.ROW``) and the loop's row range.
-
-    The polyline's vertices are the means of the measured positions over each
-    ``polyline_step_nm`` of commanded path (:func:`chunk_means`: the sensor noise of every
-    tick would otherwise lengthen it); the level error uses every sample of the loop.
-    """
-    check_positive("polyline_step_nm", polyline_step_nm)
-    if loop is None or loop[1] - loop[0] < 2:
-        nan = math.nan
-        return ContourResult(
-            closed=False,
-            reached=follow_row < rows.shape[0],
-            x_nm=np.empty(0),
-            y_nm=np.empty(0),
-            length_nm=0.0,
-            area_nm2=nan,
-            level_nm=level_nm,
-            level_error_mean_nm=nan,
-            level_error_rms_nm=nan,
-            level_error_max_nm=nan,
-            loop_rows=loop or (follow_row, follow_row),
-            follow_row=follow_row,
-            slope=slope,
-            gains=gains,
-            closure_gap_nm=nan,
-        )
-    seg = rows[loop[0] : loop[1]]
-    step = (
-        float(np.median(np.hypot(np.diff(seg[:, COL_X_SET_NM]), np.diff(seg[:, COL_Y_SET_NM]))))
-        or polyline_step_nm
-    )
-    stride = max(1, round(polyline_step_nm / step))
-    x, y = chunk_means(seg[:, COL_X_NM], stride), chunk_means(seg[:, COL_Y_NM], stride)
-    e = seg[:, COL_Z_NM] - level_nm
-    return ContourResult(
-        closed=closed,
-        reached=True,
-        x_nm=x,
-        y_nm=y,
-        length_nm=polyline_length_nm(x, y, closed=closed),
-        area_nm2=polygon_area_nm2(x, y) if closed else math.nan,
-        level_nm=level_nm,
-        level_error_mean_nm=float(e.mean()),
-        level_error_rms_nm=float(np.sqrt(np.mean(e**2))),
-        level_error_max_nm=float(np.abs(e).max()),
-        loop_rows=loop,
-        follow_row=follow_row,
-        slope=slope,
-        gains=gains,
-        closure_gap_nm=float(math.hypot(x[-1] - x[0], y[-1] - y[0])),
-    )
-
-
 # --------------------------------------------------------------------------------------
 # the planners
 # --------------------------------------------------------------------------------------
-class ContourPlanner:
+class ContourPlanner(CompiledPlanner):
     """Follow the contour ``S = level`` with our law; finish when the loop closes.
 
     Parameters
@@ -472,6 +296,9 @@ class ContourPlanner:
         Spacing of the reported polyline.
     row_offset : int
         Rows recorded before this planner's first (a climb before it), for row indices.
+    dac_lsb_nm, dac_zero_nm : float
+        The stage's DAC step and zero (0: set-points sent unquantised): the controller sends
+        the DAC's value of its set-point, as the climb does.
     """
 
     def __init__(
@@ -486,6 +313,8 @@ class ContourPlanner:
         row_offset: int = 0,
         approach_max_nm: float | None = None,
         min_loop_nm: float = 0.0,
+        dac_lsb_nm: float = 0.0,
+        dac_zero_nm: float = 0.0,
     ) -> None:
         self.config = config
         check_finite("start x_nm", start_nm[0])
@@ -498,8 +327,14 @@ class ContourPlanner:
         check_positive("settle_nm", self.settle_nm, allow_zero=True)
         self.start_nm = (float(start_nm[0]), float(start_nm[1]))
         self.heading_rad = float(heading_rad)
-        self.cparams = contour_params(config)
-        self.cstate = contour_state(start_nm[0], start_nm[1], heading_rad)
+        dac = {
+            "dac_lsb_nm": check_positive("dac_lsb_nm", dac_lsb_nm, allow_zero=True),
+            "dac_zero_nm": check_finite("dac_zero_nm", dac_zero_nm),
+        }
+        super().__init__(
+            contour_state(start_nm[0], start_nm[1], heading_rad, **dac),
+            contour_params(config, **dac),
+        )
         self.row_offset = row_offset
         self._buf = np.empty((4096, 8))  # every row so far in [: self._n], grown by doubling
         self._n = 0  # rows seen by this planner
@@ -536,10 +371,8 @@ class ContourPlanner:
         """True once the loop has closed, or the approach gave up (level not reached)."""
         return self._loop_end is not None or self.gave_up
 
-    def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
-        rows, error = run_block(stage, contour_tick, self.cstate, self.cparams, n)
-        self.after_block(rows)
-        return rows, rows.shape[0] == n or error is not None, error
+    tick = staticmethod(contour_tick)
+    reads_rows = True  # closure is judged on every block
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -550,6 +383,7 @@ class ContourPlanner:
             "close_radius_nm": self.close_radius_nm,
             "settle_nm": self.settle_nm,
             "polyline_step_nm": self.polyline_step_nm,
+            "dac_lsb_nm": float(self.cparams[P_DAC_LSB]),
         }
 
     # loop closure -----------------------------------------------------------------------
@@ -558,7 +392,7 @@ class ContourPlanner:
         """Every row this planner produced, shape ``(n, 8)``."""
         return self._buf[: self._n]
 
-    def after_block(self, rows: np.ndarray) -> None:
+    def observe(self, rows: np.ndarray) -> None:
         """Book-keeping after a block: find the following phase, the loop start, closure."""
         if rows.shape[0] == 0 or self._loop_end is not None:
             return
@@ -629,33 +463,13 @@ class ContourPlanner:
             closed=closed,
             follow_row=self._follow if self._follow is not None else self._n,
             polyline_step_nm=self.polyline_step_nm,
-            slope=float(self.cstate[Q_SLOPE]) if self.cstate[Q_MODE] == 2.0 else math.nan,
+            slope=float(self.cstate[Q_SLOPE]) if self.cstate[S_PHASE] == PH_FOLLOW else math.nan,
             gains=(float(self.cstate[Q_KP]), float(self.cstate[Q_KD]), float(self.cstate[Q_KI])),
         )
         o = self.row_offset
         return replace(
             r, loop_rows=(r.loop_rows[0] + o, r.loop_rows[1] + o), follow_row=r.follow_row + o
         )
-
-
-def feature_level(
-    z_nm: np.ndarray, fraction: float, *, window: int = 11
-) -> tuple[float, float, float]:
-    """``(base, peak, level)`` from the heights measured on a climb, nm.
-
-    ``base`` and ``peak`` are the lowest and highest values of the ``window``-sample running
-    mean of the measured heights (the mean keeps single noisy samples from setting them);
-    ``level = base + fraction (peak - base)``.  The climb should start on the substrate
-    next to the feature, so that the base is the substrate's height.
-    """
-    if not (math.isfinite(fraction) and 0.0 < fraction < 1.0):
-        raise ConfigError(f"fraction: expected a number in (0, 1), got {fraction!r}")
-    z = np.asarray(z_nm, float)
-    if z.size < window:
-        raise ConfigError(f"fraction: the climb measured {z.size} heights, fewer than {window}")
-    m = np.convolve(z, np.ones(window) / window, mode="valid")
-    base, peak = float(m.min()), float(m.max())
-    return base, peak, base + fraction * (peak - base)
 
 
 class FeaturePlanner:
@@ -721,9 +535,16 @@ class FeaturePlanner:
             )
             cs = self.climb.cstate
             self.trace = self._make(
-                level, (float(cs[C_X]), float(cs[C_Y])), float(cs[C_HEADING]), self._climb_rows
+                level, (float(cs[S_X]), float(cs[S_Y])), float(cs[S_HEADING]), self._climb_rows
             )
         return rows, on, err
+
+    def events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The climb's events (probe, design, tests), then the trace's."""
+        return self.climb.events() + (self.trace.events() if self.trace is not None else [])
+
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        return []
 
     def describe(self) -> dict[str, Any]:
         return {

@@ -1,13 +1,14 @@
-"""What every scan job shares: the default tip speed, the start check, the sample's provenance
-for ``/entry/sample``, and :func:`record_run` (open the stage, settle an external node at the
-start, create the record, run the planner, close both however the run ends).
+"""What every scan job shares: the sample read and prepared once (:class:`PreparedSample`),
+the default tip speed, the start check, the sample's provenance for ``/entry/sample``, and
+:func:`record_run` (open the stage, settle an external node at the start, create the record,
+run the planner, close both however the run ends).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from dataclasses import asdict, replace
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,13 +16,54 @@ import numpy as np
 
 from instruments.factory import StageConfig, open_stage
 from instruments.sim import PlantConfig
+from instruments.stage import Settles
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.serial import jsonable
 from spm_scan.engine.planners import Planner
 from spm_scan.engine.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
 from spm_scan.records.scan import ScanWriter
+from spm_scan.sample.spec import SampleSpec, load_sample
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
+
+
+@dataclass(frozen=True)
+class PreparedSample:
+    """A sample read and prepared once: what a job scans.
+
+    Attributes
+    ----------
+    spec : SampleSpec
+        Where it came from and how it was prepared: what the job records (``/entry/sample``,
+        its ``sha256``) and what a replay reads again.
+    topography : Topography
+        The prepared heights.
+    surface : Surface
+        Its continuous surface (the simulated stage's sample).
+    """
+
+    spec: SampleSpec
+    topography: Topography
+    surface: Surface
+
+
+def prepare_sample(spec: SampleSpec) -> PreparedSample:
+    """Read and prepare a sample (:func:`spm_scan.sample.spec.load_sample`), once."""
+    topo, surface = load_sample(spec)
+    return PreparedSample(spec=spec, topography=topo, surface=surface)
+
+
+def job_sample(spec: SampleSpec | None, prepared: PreparedSample | None) -> PreparedSample | None:
+    """A job's sample: ``prepared`` where the caller has it (it must be the job's, the same
+    spec), else read and prepared here; None when an external node carries the sample."""
+    if prepared is None:
+        return prepare_sample(spec) if spec is not None else None
+    if prepared.spec != spec:
+        raise ConfigError(
+            f"sample: the prepared sample {prepared.spec.path!r} is not the job's "
+            f"({spec.path if spec is not None else 'carried by the external node'!r})"
+        )
+    return prepared
 
 
 def check_start(surface: Surface, start_nm: tuple[float, float]) -> None:
@@ -77,14 +119,14 @@ class GroupAtCloseSink:
         self.group = group
         self.items = items
 
+    def start(self, document: Mapping[str, Any]) -> None:
+        self.writer.start(document)
+
     def append(self, block: np.ndarray) -> None:
         self.writer.append(block)
 
-    def set_lock(self, lock: dict[str, Any]) -> None:
-        self.writer.set_lock(lock)
-
-    def set_extra(self, group: str, items: dict[str, Any]) -> None:
-        self.writer.set_extra(group, items)
+    def event(self, name: str, document: Mapping[str, Any]) -> None:
+        self.writer.event(name, document)
 
     def close(self, exit_status: str, reason: str = "") -> None:
         try:
@@ -110,12 +152,14 @@ def record_run(
     controller: dict[str, Any],
     final_group: tuple[str, Callable[[str], dict[str, Any]]] | None = None,
     keep_rows: bool = False,
+    sinks: tuple[Sink, ...] = (),
 ) -> tuple[ScanResult, MemorySink | None]:
     """Open the stage, create the scan record and run the planner: what every scan job shares.
 
     ``final_group = (name, items)`` writes ``/entry/<name>`` from ``items(reason)`` when the
     run ends, however it ends (the job's own results: track, contour); ``keep_rows`` also keeps
-    every row in memory (figures).
+    every row in memory (figures); ``sinks`` receive the run's documents too (a progress
+    report: :class:`~spm_scan.engine.events.ProgressSink`).
     """
     sample_info = (
         sample_record(topo)
@@ -123,12 +167,11 @@ def record_run(
         else {"source": "carried by the external stage node"}
     )
     with open_stage(stage_cfg, surface=surface, dt_s=dt_s, seed=seed, start_nm=start_nm) as stage:
-        settle = getattr(stage, "settle", None)
-        if settle is not None and not stage_cfg.embedded:
+        if isinstance(stage, Settles) and not stage_cfg.embedded:
             # an external node is where its last run left it: to the start, at rest there,
             # before the first recorded row (instruments.stage); 5 sigma of the sensor noise
             tol = max(step_nm, 5.0 * stage_cfg.plant.sensor_noise_nm)
-            settle(*start_nm, tolerance_nm=tol)
+            stage.settle(*start_nm, tolerance_nm=tol)
         instrument = {
             **stage.describe(),
             "transport": {"direct": "in-process", "can": stage_cfg.interface}.get(
@@ -145,13 +188,13 @@ def record_run(
             controller=controller,
             overwrite=overwrite,
         )
-        sinks: list[Sink] = [
+        record: list[Sink] = [
             writer if final_group is None else GroupAtCloseSink(writer, *final_group)
         ]
         memory = MemorySink() if keep_rows else None
         if memory is not None:
-            sinks.append(memory)
-        result = run_scan(planner, stage, rules, step_nm=step_nm, sinks=tuple(sinks))
+            record.append(memory)
+        result = run_scan(planner, stage, rules, step_nm=step_nm, sinks=(*record, *sinks))
     return result, memory
 
 
