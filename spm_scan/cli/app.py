@@ -26,7 +26,7 @@ from typing import Any, NoReturn
 
 from spm_scan.base.errors import SpmScanError, Terminated, raise_terminated
 from spm_scan.cli import can_bus, datasets, records, scans, studies
-from spm_scan.cli.options import LazyOptions, Subparsers
+from spm_scan.cli.options import LazyOptions, Subparsers, check_paths_of
 
 __all__ = ["build_parser", "main"]
 
@@ -207,6 +207,7 @@ def _run(a: argparse.Namespace) -> int:
         # SIGTERM like Ctrl-C: the stage parked, the record closed ``abort``, one line, 143
         signal.signal(signal.SIGTERM, raise_terminated)
     try:
+        check_paths_of(a)  # every input and output, before any is touched
         return func(a)
     except Terminated:
         print(f"spm-scan {a.command}: terminated (SIGTERM)", file=sys.stderr)

@@ -16,6 +16,7 @@ from spm_scan.cli.options import (
     add_sample_args,
     bus_faults,
     bus_settings,
+    declare_paths,
     finite,
     int_in,
     plant_config,
@@ -95,6 +96,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         help="initial stage position (default: the image centre)",
     )
     add_fault_args(p, who="the node")
+    declare_paths(p, inputs=("sample", "drift_profile"))
     p.set_defaults(func=_cmd_stage_sim)
 
 

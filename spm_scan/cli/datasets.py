@@ -8,7 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
-from spm_scan.cli.options import Subparsers, positive
+from spm_scan.base.files import Output, atomic_path
+from spm_scan.cli.options import Subparsers, declare_paths, positive
+
+PREVIEW_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg", "tif", "tiff", "webp", "eps", "ps")
+"""What ``--preview`` writes (by the file's suffix; matplotlib's formats)."""
 
 
 def _cmd_datasets_list(a: argparse.Namespace) -> int:
@@ -39,6 +43,20 @@ def _cmd_datasets_list(a: argparse.Namespace) -> int:
             f"{e.name:<20} {','.join(e.features):<16} {e.licence:<13} {e.file:<45} {e.description}"
         )
     return 0
+
+
+def _preview_output(a: argparse.Namespace) -> list[Output]:
+    """``--preview FILE``: a picture format matplotlib writes, known by its suffix (checked
+    before the image is read)."""
+    if a.preview is None:
+        return []
+    fmt = Path(a.preview).suffix.lower().removeprefix(".")
+    if fmt not in PREVIEW_FORMATS:
+        raise ConfigError(
+            f"--preview {a.preview}: expected a picture file name ending in "
+            + ", ".join("." + f for f in PREVIEW_FORMATS)
+        )
+    return [Output(a.preview, "--preview", replace=True)]
 
 
 def _cmd_datasets_show(a: argparse.Namespace) -> int:
@@ -86,10 +104,9 @@ def _preview(topo: Any, path: str) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    try:
-        fig.savefig(path)
-    except OSError as exc:
-        raise ConfigError(f"--preview: cannot write {path} ({exc.strerror or exc})") from None
+    fmt = Path(path).suffix.lower().removeprefix(".")
+    with atomic_path(path, what="the preview", error=ConfigError) as tmp:
+        fig.savefig(tmp, format=fmt)
 
 
 def add_datasets(sub: Subparsers) -> None:
@@ -115,5 +132,10 @@ def add_datasets(sub: Subparsers) -> None:
         action="store_true",
         help="one object with shape, pixel_size_nm, z_min_nm, z_max_nm, channel, ...",
     )
-    q.add_argument("--preview", metavar="FILE.png", help="write a picture of the image")
+    q.add_argument(
+        "--preview",
+        metavar="FILE.png",
+        help="write a picture of the image (.png, .pdf, .svg, ...; replaced if it exists)",
+    )
+    declare_paths(q, inputs=("sample",), more=_preview_output)
     q.set_defaults(func=_cmd_datasets_show)

@@ -17,7 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
@@ -94,6 +96,96 @@ def complete_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
             for sub in action.choices.values():
                 complete_options(sub)
     return p
+
+
+# -- the paths a subcommand reads and writes ---------------------------------------------------
+@dataclass(frozen=True)
+class Paths:
+    """What a subcommand reads and writes, by namespace attribute: checked by
+    :func:`check_paths_of` (``spm_scan.base.files.check_paths``) before the command runs.
+
+    Attributes
+    ----------
+    inputs : tuple of str
+        Attributes holding files the command reads (``sample``: a registry name counts as its
+        file).
+    outputs : tuple of str
+        Attributes holding files it writes (replaced only with ``--overwrite``).
+    folders : tuple of str
+        Attributes holding folders it writes into.
+    more : callable or None
+        ``more(a)``: further outputs derived from the options (companions, the files written
+        into an output folder).
+    """
+
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    folders: tuple[str, ...] = ()
+    more: Callable[[argparse.Namespace], Sequence[Any]] | None = None
+
+
+def declare_paths(p: argparse.ArgumentParser, **paths: Any) -> None:
+    """Declare what ``p``'s command reads and writes (:class:`Paths`)."""
+    p.set_defaults(paths=Paths(**paths))
+
+
+def _label(dest: str) -> str:
+    return {"sample": "SAMPLE", "scan": "SCAN.h5", "file": "FILE"}.get(
+        dest, "--" + dest.replace("_", "-")
+    )
+
+
+def input_path(dest: str, value: str) -> str:
+    """The file an input argument names (a bundled dataset's name gives its file)."""
+    if dest == "sample":
+        from spm_scan.sample.registry import resolve_sample
+
+        return os.fspath(resolve_sample(value)[0])
+    return value
+
+
+def in_folder(
+    a: argparse.Namespace, dest: str, names: Sequence[str], *, replace: bool = True
+) -> list[Any]:
+    """The files ``names`` a command writes into the folder ``a.<dest>`` (if given)."""
+    from spm_scan.base.files import Output
+
+    folder = getattr(a, dest, None)
+    if folder is None:
+        return []
+    return [
+        Output(os.path.join(folder, n), f"{_label(dest)}'s {n}", replace=replace) for n in names
+    ]
+
+
+def check_paths_of(a: argparse.Namespace, extra_inputs: Sequence[tuple[str, str]] = ()) -> None:
+    """Check the paths the parsed command ``a`` declared (:func:`declare_paths`) before it
+    runs: :func:`spm_scan.base.files.check_paths` (one line, exit 2, nothing touched)."""
+    from spm_scan.base.files import Input, Output, check_paths
+
+    paths: Paths | None = getattr(a, "paths", None)
+    if paths is None:
+        return
+    overwrite = bool(getattr(a, "overwrite", False))
+    inputs = [
+        Input(input_path(d, v), _label(d))
+        for d in paths.inputs
+        if isinstance(v := getattr(a, d, None), str) and v != "-"
+    ]
+    inputs += [Input(path, label) for label, path in extra_inputs]
+    outputs = [
+        Output(v, _label(d), replace=overwrite)
+        for d in paths.outputs
+        if (v := getattr(a, d, None)) is not None
+    ]
+    outputs += [
+        Output(v, _label(d), folder=True)
+        for d in paths.folders
+        if (v := getattr(a, d, None)) is not None
+    ]
+    if paths.more is not None:
+        outputs += list(paths.more(a))
+    check_paths(outputs, inputs)
 
 
 # -- argument types -----------------------------------------------------------------------

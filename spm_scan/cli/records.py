@@ -6,7 +6,8 @@ import argparse
 import json
 from typing import Any
 
-from spm_scan.cli.options import Subparsers, finite, positive
+from spm_scan.base.files import Output
+from spm_scan.cli.options import Subparsers, declare_paths, finite, positive
 
 
 def _cmd_reconstruct(a: argparse.Namespace) -> int:
@@ -52,6 +53,15 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
     return 0
 
 
+def _gsf_mask(a: argparse.Namespace) -> list[Output]:
+    """``--gsf MAP.gsf``'s companion ``MAP.mask.gsf``."""
+    from spm_scan.jobs.reconstruct import mask_path
+
+    if a.gsf is None:
+        return []
+    return [Output(mask_path(a.gsf), "--gsf's mask", replace=a.overwrite)]
+
+
 def add_reconstruct(sub: Subparsers) -> None:
     """Register ``spm-scan reconstruct`` on ``sub``."""
     p = sub.add_parser(
@@ -86,6 +96,7 @@ def add_reconstruct(sub: Subparsers) -> None:
     )
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true")
+    declare_paths(p, inputs=("scan",), outputs=("out", "gsf"), more=_gsf_mask)
     p.set_defaults(func=_cmd_reconstruct)
 
 
@@ -198,6 +209,7 @@ def add_inspect(sub: Subparsers) -> None:
     )
     p.add_argument("file", metavar="FILE.h5")
     p.add_argument("--json", action="store_true")
+    declare_paths(p, inputs=("file",))
     p.set_defaults(func=_cmd_inspect)
 
 
@@ -255,4 +267,5 @@ def add_recover(sub: Subparsers) -> None:
         "writer is still running.  Exit 0 when the file opens afterwards, 2 otherwise.",
     )
     p.add_argument("file", metavar="FILE.h5")
+    declare_paths(p, inputs=("file",))
     p.set_defaults(func=_cmd_recover)

@@ -24,9 +24,13 @@ from spm_scan.cli.options import (
     add_sample_args,
     add_speed_arg,
     add_stage_args,
+    check_paths_of,
     climb_settings,
+    declare_paths,
     finite,
     fraction,
+    in_folder,
+    input_path,
     int_in,
     nonnegative,
     positive,
@@ -114,7 +118,10 @@ def _replay_job(a: argparse.Namespace) -> Any:
     for flag, name in _REPLAY_OVERRIDES.items():
         if flag in given:
             overrides[name] = False if name == "stop_on_lock" else getattr(a, name)
-    return replay_scan_job(a.config, out=a.out, overwrite=a.overwrite, **overrides)
+    job = replay_scan_job(a.config, out=a.out, overwrite=a.overwrite, **overrides)
+    if job.sample is not None:  # the recorded sample is an input too (--out must not be it)
+        check_paths_of(a, [("the recorded sample", input_path("sample", job.sample.path))])
+    return job
 
 
 def _cmd_scan(a: argparse.Namespace) -> int:
@@ -232,6 +239,7 @@ def add_scan(sub: Subparsers) -> None:
     add_record_and_stage_args(p)
     # when p is first used: python-can's bus options are added then (options.add_later)
     add_later(p, _note_given_options)
+    declare_paths(p, inputs=("sample", "config"), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_scan)
 
 
@@ -293,6 +301,7 @@ def add_raster(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(p, inputs=("sample",), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_raster)
 
 
@@ -430,6 +439,7 @@ def add_gains(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(p, inputs=("sample",), outputs=("can_log",))
     p.set_defaults(func=_cmd_gains)
 
 
@@ -561,6 +571,7 @@ def add_track(sub: Subparsers) -> None:
     )
     p.add_argument("--strict", action="store_true", help="gains outside Theorem 1 are an error")
     add_record_and_stage_args(p, out_help="HDF5 record to create")
+    declare_paths(p, inputs=("sample", "drift_profile"), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_track)
 
 
@@ -628,6 +639,12 @@ def _cmd_contour(a: argparse.Namespace) -> int:
     return 0
 
 
+def _contour_figures(a: argparse.Namespace) -> list[Any]:
+    from spm_scan.reports.contour import FIGURE_NAMES
+
+    return in_folder(a, "figures", FIGURE_NAMES)
+
+
 def add_contour(sub: Subparsers) -> None:
     """Register ``spm-scan contour`` on ``sub``."""
     p = sub.add_parser(
@@ -692,4 +709,11 @@ def add_contour(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(
+        p,
+        inputs=("sample",),
+        outputs=("out", "can_log"),
+        folders=("figures",),
+        more=_contour_figures,
+    )
     p.set_defaults(func=_cmd_contour)

@@ -10,18 +10,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.files import Output
 from spm_scan.cli.options import (
     Subparsers,
     add_plant_args,
     add_sample_args,
     add_speed_arg,
     count_int,
+    declare_paths,
+    in_folder,
     int_in,
     nonnegative,
     parse_features,
@@ -29,36 +31,6 @@ from spm_scan.cli.options import (
     positive,
     sample_spec,
 )
-
-
-def check_out(path: str, *, overwrite: bool, resume: bool = False, hint: str = "") -> None:
-    """Refuse, before any work, an ``--out`` that cannot be written (one line, exit 2).
-
-    The folder must exist and take a new file (tried: a probe file is created and removed,
-    which catches /proc, /sys, read-only mounts and missing permissions alike); an existing
-    file needs ``overwrite`` (or ``resume``, which writes into it).
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"--out {p}: is a folder; expected a file name")
-    if p.exists() and not (overwrite or resume):
-        raise ConfigError(f"--out {p}: exists; pass --overwrite to replace it{hint}")
-    parent = p.parent
-    if not parent.is_dir():
-        raise ConfigError(f"--out {p}: folder {parent} does not exist")
-    if p.exists() and resume:
-        if not os.access(p, os.W_OK):
-            raise ConfigError(f"--out {p}: not writable")
-        return
-    probe = parent / f".{p.name}.{os.getpid()}.probe"
-    try:
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ConfigError(
-            f"--out {p}: cannot create a file in {parent} ({exc.strerror or exc})"
-        ) from None
 
 
 def progress_off(a: argparse.Namespace) -> bool:
@@ -130,7 +102,6 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     from spm_scan.reports.compare import format_table, write_figures, write_report
 
     cfg = compare_config(a)
-    check_out(a.out, overwrite=a.overwrite)
     seeds = read_seeds(a.seeds) if a.seeds else None
     bar = tqdm(total=None, unit="feature", desc="compare", disable=progress_off(a))
 
@@ -153,6 +124,12 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     return 0
 
 
+def _compare_figures(a: argparse.Namespace) -> list[Output]:
+    from spm_scan.reports.compare import FIGURE_NAMES
+
+    return in_folder(a, "figures", FIGURE_NAMES)
+
+
 def add_compare(sub: Subparsers) -> None:
     """Register ``spm-scan compare`` on ``sub``."""
     p = sub.add_parser(
@@ -173,6 +150,9 @@ def add_compare(sub: Subparsers) -> None:
     )
     add_compare_args(p)
     add_plant_args(p)
+    declare_paths(
+        p, inputs=("sample", "seeds"), outputs=("out",), folders=("figures",), more=_compare_figures
+    )
     p.set_defaults(func=_cmd_compare)
 
 
@@ -201,7 +181,6 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     )
     if a.resume and a.overwrite:
         raise ConfigError("--resume continues the file, --overwrite replaces it: give one")
-    check_out(a.out, overwrite=a.overwrite, resume=a.resume, hint=" (or --resume to continue it)")
     # from the start (loading the sample, designing the gains); its total once the file is open
     bar = tqdm(total=None, unit="climb", desc="sweep", disable=progress_off(a))
     committed: list[int] = []  # climbs already in the file (a resumed sweep)
@@ -247,6 +226,17 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     elif a.figures:
         print("figure  none: more than 6 combinations of the parameters beyond the first two")
     return 0
+
+
+def _sweep_outputs(a: argparse.Namespace) -> list[Output]:
+    """``--out`` (``--resume`` writes into an existing one) and the heat map in --figures."""
+    out = Output(
+        a.out,
+        "--out",
+        replace=a.overwrite or a.resume,
+        hint=" (or --resume to continue it)",
+    )
+    return [out, *in_folder(a, "figures", [Path(a.out).stem + ".png"])]
 
 
 def add_sweep(sub: Subparsers) -> None:
@@ -328,6 +318,7 @@ def add_sweep(sub: Subparsers) -> None:
         help="climbs advanced together (memory, default 256)",
     )
     add_plant_args(p)
+    declare_paths(p, inputs=("sample",), folders=("figures",), more=_sweep_outputs)
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -416,6 +407,12 @@ def _batch_exit(res: Any) -> int:
     return 2
 
 
+def _batch_summary(a: argparse.Namespace) -> list[Output]:
+    from spm_scan.reports.batch import summary_names
+
+    return in_folder(a, "out", summary_names(figures=not a.no_figures))
+
+
 def add_batch(sub: Subparsers) -> None:
     """Register ``spm-scan batch`` on ``sub``."""
     p = sub.add_parser(
@@ -457,6 +454,7 @@ def add_batch(sub: Subparsers) -> None:
     sp.add_argument("--smooth-px", type=nonnegative, default=1.0)
     add_compare_args(p)
     add_plant_args(p)
+    declare_paths(p, folders=("out",), more=_batch_summary)
     p.set_defaults(func=_cmd_batch)
 
 
@@ -484,6 +482,7 @@ def add_reproduce_paper(sub: Subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
     p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
+    declare_paths(p, folders=("out",))
     p.set_defaults(func=_cmd_reproduce)
 
 
@@ -508,4 +507,5 @@ def add_demo(sub: Subparsers) -> None:
         metavar="DIR",
         help="output folder (default spm-scan-demo)",
     )
+    declare_paths(p, folders=("out",))
     p.set_defaults(func=_cmd_demo)

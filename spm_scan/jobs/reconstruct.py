@@ -17,8 +17,15 @@ from spm_scan.sample.topography import Topography
 
 __all__ = [
     "ReconstructJob",
+    "mask_path",
     "run_reconstruct_job",
 ]
+
+
+def mask_path(gsf: str | Path) -> Path:
+    """The Gwyddion mask written beside ``MAP.gsf``: ``MAP.mask.gsf``."""
+    p = Path(gsf)
+    return p.with_name(p.stem + ".mask.gsf")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,8 +151,8 @@ def run_reconstruct_job(
         **opts,
     }
     gsf = Path(job.gsf) if job.gsf is not None else None
-    mask_path = gsf.with_name(gsf.stem + ".mask.gsf") if gsf is not None else None
-    for p in (gsf, mask_path):
+    mask = mask_path(gsf) if gsf is not None else None
+    for p in (gsf, mask):
         if p is not None and p.exists() and not job.overwrite:
             raise ConfigError(f"{p}: exists; pass --overwrite to replace it")
     write_map(
@@ -159,7 +166,7 @@ def run_reconstruct_job(
         overwrite=job.overwrite,
     )
     files = [job.out]
-    if gsf is not None and mask_path is not None:
+    if gsf is not None and mask is not None:
         filled = np.where(valid, img, np.nanmin(img[valid]))
         md = {
             "source": str(job.scan),
@@ -171,10 +178,8 @@ def run_reconstruct_job(
                 height_nm=filled, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
             ),
         )
-        write_gsf_mask(
-            mask_path, valid, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
-        )
-        files += [str(gsf), str(mask_path)]
+        write_gsf_mask(mask, valid, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md)
+        files += [str(gsf), str(mask)]
     return {
         "shape": [ny, nx],
         "pixel_size_nm": px,

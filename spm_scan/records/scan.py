@@ -101,6 +101,7 @@ import h5py
 import numpy as np
 
 from spm_scan.base.errors import ConfigError, RecordingError, check_positive
+from spm_scan.base.files import refuse_to_replace, sibling
 from spm_scan.base.rows import LONG_NAMES, ROW, UNITS
 from spm_scan.records.atomic import ClosesOnExit, _publish
 from spm_scan.records.nexus import (
@@ -277,13 +278,15 @@ class ScanWriter(ClosesOnExit):
         path = self._path
         if not path.parent.is_dir():
             raise RecordingError(f"{path}: folder {path.parent} does not exist")
-        if path.exists() and not overwrite:
+        if os.path.lexists(path) and not overwrite:
             raise RecordingError(f"{path}: exists; pass --overwrite to replace it")
+        if overwrite:  # never a device, a FIFO, or a record a live scan is writing
+            refuse_to_replace(path, RecordingError)
         # The layout is built in a sibling file and published under ``path`` only once SWMR
         # is on: a crash while the layout is created (HDF5 open without SWMR) leaves an
         # orphan ``*.creating`` file, never an unreadable ``path``.  The open file keeps
         # its descriptor across the rename.
-        creating = path.with_name(f"{path.name}.{self._run_uid}.creating")
+        creating = sibling(path, suffix=f".{self._run_uid}.creating")
         try:
             # No raw-data chunk cache: pages are whole chunks, written once; under SWMR with
             # gzip the default cache kept every compressed chunk resident (measured: +30 B per
@@ -634,7 +637,7 @@ class ScanWriter(ClosesOnExit):
 
     def _finish_with_new_objects(self, exit_status: str, lock_extra: Mapping[str, float]) -> None:
         """Add objects SWMR cannot create: copy, write without SWMR, rename atomically."""
-        partial = self._path.with_name(f"{self._path.name}.{self._run_uid}.partial")
+        partial = sibling(self._path, suffix=f".{self._run_uid}.partial")
         try:
             shutil.copyfile(self._path, partial)
             with h5py.File(partial, "r+", libver=("v110", "v110")) as f:

@@ -57,7 +57,7 @@ import h5py
 import numpy as np
 
 from spm_scan.base.errors import RecordingError
-from spm_scan.base.files import publish
+from spm_scan.base.files import publish, sibling
 from spm_scan.records.atomic import ClosesOnExit
 from spm_scan.records.nexus import (
     _fit_utf8,
@@ -254,7 +254,7 @@ class SweepWriter(ClosesOnExit):
         if p.exists() and not overwrite:
             raise RecordingError(f"{p}: exists; pass --overwrite to replace it (or --resume)")
         run_uid = uuid.uuid4().hex
-        creating = p.with_name(f"{p.name}.{run_uid}.creating")
+        creating = sibling(p, suffix=f".{run_uid}.creating")
         try:
             f = h5py.File(creating, "x", libver=("v110", "v110"))
         except OSError as exc:

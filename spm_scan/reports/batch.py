@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from spm_scan.base.errors import ConfigError, SpmScanError
-from spm_scan.base.files import atomic_path
+from spm_scan.base.files import Input, Output, atomic_path, check_paths
 from spm_scan.base.serial import json_default_or_str, sha256_file
 from spm_scan.jobs.compare import CompareConfig, config_dict
 from spm_scan.sample.levelling import Preprocessing
@@ -46,13 +46,35 @@ __all__ = [
     "BatchJob",
     "BatchResult",
     "expand_inputs",
+    "folder_name",
     "run_batch",
     "run_image_job",
+    "summary_names",
 ]
 
 log = logging.getLogger(__name__)
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+SUMMARY_NAMES = ("summary.csv", "summary.h5", "summary.png")
+"""The dataset summary's files in ``--out`` (``summary.png`` only with figures)."""
+IMAGE_FILES = ("report.h5", "result.json")
+"""What every image's folder holds besides its figures."""
+
+
+def summary_names(*, figures: bool = True) -> tuple[str, ...]:
+    """The summary files a batch writes into its folder."""
+    return SUMMARY_NAMES if figures else SUMMARY_NAMES[:2]
+
+
+def folder_name(stem: str) -> str:
+    """A per-image folder name of its own: never empty, ``.``, ``..``, hidden or holding a
+    separator (an input named ``...gsf`` has the stem ``..``, whose report landed in the
+    parent of ``--out``).  A leading dot and separators become ``_``."""
+    name = stem.replace("/", "_").replace("\\", "_").replace("\0", "_")
+    if name.startswith("."):
+        name = "_" + name[1:]
+    return name or "_"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,8 +156,10 @@ def expand_inputs(inputs: Iterable[str]) -> list[tuple[str, str, str | None, flo
             if key in seen:
                 continue
             seen.add(key)
+            name = folder_name(name)
             base, k = name, 2
-            while any(n == name for n, *_ in out):
+            # the summary's own names are taken (images named summary.csv.gsf)
+            while name in SUMMARY_NAMES or any(n == name for n, *_ in out):
                 name = f"{base}-{k}"
                 k += 1
             out.append((name, str(path), channel, px))
@@ -178,6 +202,38 @@ def run_image_job(job: BatchJob, out_dir: str) -> dict[str, Any]:
     with atomic_path(folder / "result.json", what="the image's result") as tmp:
         tmp.write_text(json.dumps(result, default=json_default_or_str))
     return result
+
+
+def _check_folders(jobs: list[BatchJob], out: Path, *, figures: bool) -> None:
+    """Before any work: every image's folder is a name of its own inside ``out`` (not the
+    summary's), and every file the batch writes can be written
+    (:func:`~spm_scan.base.files.check_paths`)."""
+    from spm_scan.reports.compare import FIGURE_NAMES
+
+    names = [j.name for j in jobs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"batch: two images share the folder name {dup[0]!r}")
+    outputs = [Output(out, "--out", folder=True)]
+    outputs += [
+        Output(out / n, f"--out's {n}", replace=True) for n in summary_names(figures=figures)
+    ]
+    root = os.path.realpath(out)
+    for j in jobs:
+        folder = out / j.name
+        if (
+            j.name != folder_name(j.name)
+            or j.name in SUMMARY_NAMES
+            or os.path.dirname(os.path.realpath(folder)) != root
+        ):
+            raise ConfigError(
+                f"batch image {j.name!r}: its folder {folder} would not be a folder of its own "
+                f"inside --out {out}"
+            )
+        outputs.append(Output(folder, f"image {j.name}'s folder", folder=True))
+        written = IMAGE_FILES + (FIGURE_NAMES if j.figures else ())
+        outputs += [Output(folder / n, f"image {j.name}'s {n}", replace=True) for n in written]
+    check_paths(outputs, [Input(j.path, f"batch input {j.name}") for j in jobs])
 
 
 def _finished(job: BatchJob, out_dir: str) -> dict[str, Any] | None:
@@ -247,6 +303,7 @@ def run_batch(
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"--jobs: expected an integer >= 1, got {workers!r}")
     out = Path(out_dir)
+    _check_folders(jobs, out, figures=figures)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     todo, results, skipped = [], {}, []
@@ -433,14 +490,14 @@ def write_summary(
     from spm_scan.records.nexus import nexus_root, write_default_nxdata
 
     rows = feature_rows(results)
-    csv_path = out / "summary.csv"
+    csv_path = out / SUMMARY_NAMES[0]
     with atomic_path(csv_path, what="the batch summary") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(FEATURE_COLUMNS))
         w.writeheader()
         for r in rows:
             w.writerow(r)
 
-    h5_path = out / "summary.h5"
+    h5_path = out / SUMMARY_NAMES[1]
     with atomic_h5(h5_path, True, "the batch summary") as f:
         nexus_root(f, "summary")
         e = f.create_group("summary")
@@ -492,7 +549,7 @@ def write_summary(
 
     if not figures:
         return [csv_path, h5_path]
-    png = out / "summary.png"
+    png = out / SUMMARY_NAMES[2]
     _summary_figure(rows, results, png)
     return [csv_path, h5_path, png]
 

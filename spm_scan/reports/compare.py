@@ -47,11 +47,16 @@ from spm_scan.records.nexus import (
 )
 
 __all__ = [
+    "FIGURE_NAMES",
     "feature_table",
     "format_table",
     "write_figures",
     "write_report",
 ]
+
+
+FIGURE_NAMES = ("trajectories.png", "reconstructions.png", "error_vs_path.png")
+"""The files :func:`write_figures` writes into its folder."""
 
 
 def feature_table(cmp: Comparison) -> dict[str, np.ndarray]:
@@ -318,7 +323,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
         "climbs (cyan), atom tracking (orange) and raster scans of the climb's path length (white)"
     )
     fig.tight_layout()
-    p = out / "trajectories.png"
+    p = out / FIGURE_NAMES[0]
     fig.savefig(p)
     paths.append(p)
 
@@ -362,7 +367,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
             f"{cmp.config.roi_radius_px:g} px around each maximum; blank = not covered by samples"
         )
         fig.tight_layout()
-        p = out / "reconstructions.png"
+        p = out / FIGURE_NAMES[1]
         fig.savefig(p)
         paths.append(p)
 
@@ -421,7 +426,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6, ncol=legend_cols, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    p = out / "error_vs_path.png"
+    p = out / FIGURE_NAMES[2]
     fig.savefig(p)
     paths.append(p)
     return paths

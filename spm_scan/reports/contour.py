@@ -10,6 +10,9 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
 from spm_scan.jobs.contour import ContourReport
 
+FIGURE_NAMES = ("contour.png", "level_error.png")
+"""The files :func:`contour_figures` writes into its folder."""
+
 
 def contour_figures(folder: str | Path, report: ContourReport, *, title: str) -> list[str]:
     """Two PNGs: the traced contour over the surface (with the truth), and the level error.
@@ -64,7 +67,7 @@ def contour_figures(folder: str | Path, report: ContourReport, *, title: str) ->
     ax.set_xlabel("x / nm")
     ax.set_ylabel("y / nm")
     ax.legend(fontsize=7, loc="best")
-    p1 = folder / "contour.png"
+    p1 = folder / FIGURE_NAMES[0]
     fig.savefig(p1, dpi=120)
     fig = Figure(figsize=(7, 3))
     ax = fig.subplots()
@@ -79,6 +82,6 @@ def contour_figures(folder: str | Path, report: ContourReport, *, title: str) ->
     ax.set_title(f"level error: rms {contour.level_error_rms_nm:.3g} nm over the loop", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    p2 = folder / "level_error.png"
+    p2 = folder / FIGURE_NAMES[1]
     fig.savefig(p2, dpi=120)
     return [str(p1), str(p2)]

@@ -7,7 +7,6 @@ import json
 import logging
 import math
 import os
-import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import numpy as np
 from spm_scan.base.errors import (
     TopographyError,
 )
+from spm_scan.base.files import atomic_path
 from spm_scan.sample.readers.common import check_dims, pixel_size, unit_factor
 from spm_scan.sample.topography import Topography
 
@@ -287,17 +287,6 @@ def _write(p: Path, lines: list[str], values: np.ndarray) -> None:
     header = ("\n".join(lines) + "\n").encode("utf-8")
     header += b"\0" * (4 - len(header) % 4)
     data = np.ascontiguousarray(values, dtype="<f4").tobytes()
-    # a unique temporary name beside the target (created with the umask's permissions)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-    done = False
-    try:
-        with tmp.open("xb") as f:
-            f.write(header)
-            f.write(data)
-        os.replace(tmp, p)
-        done = True
-    except OSError as exc:
-        raise TopographyError(f"{p}: cannot write GSF: {exc}") from exc
-    finally:
-        if not done:
-            tmp.unlink(missing_ok=True)
+    with atomic_path(p, what="GSF", error=TopographyError) as tmp, tmp.open("wb") as f:
+        f.write(header)
+        f.write(data)

@@ -203,7 +203,8 @@ def test_cli_exit_codes(sample, tmp_path, capsys):
         (["--param", "k1=1", "--param", "k1=2"], "given more than once"),
         ([], "exists; pass --overwrite"),
     ):
-        assert main(["sweep", sample.path, "--out", str(out), *bad, *common]) == 2
+        again = ["--overwrite"] if bad else []  # the paths are checked first
+        assert main(["sweep", sample.path, "--out", str(out), *bad, *again, *common]) == 2
         err = capsys.readouterr().err
         assert says in err and len(err.strip().splitlines()) == 1, err
     with pytest.raises(SystemExit) as exc:
