@@ -961,7 +961,8 @@ def main(argv: Sequence[str] | None = None, *, faults: BusFaults | None = None) 
     Returns
     -------
     int
-        0 after a clean stop, 2 when the hub cannot start (one-line message on stderr).
+        143 or 130 after SIGTERM or Ctrl-C, 2 when the hub cannot start (one-line message on
+        stderr).
     """
     parser = argparse.ArgumentParser(
         prog="spm-scan can-hub",
@@ -1016,7 +1017,9 @@ def run_hub(hub: CanHub, *, prog: str) -> int:
     Returns
     -------
     int
-        0 after a clean stop, 2 when the hub cannot bind (one line on stderr, ``prog: ...``).
+        143 after SIGTERM, 130 after Ctrl-C (the clean stop the signal asked for, with the
+        shell's codes), 0 after another stop, 2 when the hub cannot bind (one line on stderr,
+        ``prog: ...``).
     """
     try:
         try:
@@ -1035,7 +1038,7 @@ def run_hub(hub: CanHub, *, prog: str) -> int:
         f"{prog}: {why} ({st.clients_total} clients served, {st.frames_relayed} frames relayed)",
         file=sys.stderr,
     )
-    return 0
+    return 128 + int(sig) if sig is not None else 0
 
 
 def serve_until_signal(

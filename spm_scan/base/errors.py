@@ -71,6 +71,14 @@ def check_finite(name: str, value: float) -> float:
     return v
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) as :mod:`spm_scan.base.signals` raises it: a ``KeyboardInterrupt``,
+    of its own class because CPython (3.11) marks the process for death by SIGINT at exit
+    when a plain ``KeyboardInterrupt`` lands in an ``eval`` of a string (``namedtuple``'s,
+    at import), even once it is caught: ``spm-scan`` then died with -2 after saying
+    "interrupted" and returning 130 (5 of 25 trials 0.35-0.8 s into a scan)."""
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM (``timeout``, systemd, a batch scheduler, a container stop): handled like Ctrl-C
     (the stage parked, the record closed with ``exit_status = abort``), exit code 143."""

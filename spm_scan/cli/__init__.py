@@ -5,8 +5,49 @@ One module per command group, each adding its subcommands to the parser :mod:`.a
 reproduce-paper, demo), :mod:`.records` (reconstruct, inspect, recover), :mod:`.datasets`
 and :mod:`.can_bus` (stage-sim, can-hub); :mod:`.options` holds the argument types and the
 option groups they share.
+
+:func:`main` takes Ctrl-C and SIGTERM (:func:`spm_scan.base.signals.installed`) before it
+imports anything else, so a signal at any moment of a run ends it with 130 or 143.
 """
 
-from spm_scan.cli.app import build_parser, main
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from spm_scan.cli.app import build_parser
 
 __all__ = ["build_parser", "main"]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``spm-scan`` console script (:func:`spm_scan.cli.app.main` under
+    the signal latch, installed first)."""
+    from spm_scan.base import signals
+
+    with signals.installed():
+        try:
+            from spm_scan.cli import app
+
+            return app.main(argv)
+        except KeyboardInterrupt as exc:  # before the command runs (its imports, parsing)
+            from spm_scan.cli.app import interrupted
+
+            return interrupted(_prog(argv), exc)
+
+
+def _prog(argv: Sequence[str] | None) -> str:
+    """``spm-scan COMMAND`` of the command line (its first word that is not an option)."""
+    import sys
+
+    words = [w for w in (sys.argv[1:] if argv is None else argv) if not w.startswith("-")]
+    return f"spm-scan {words[0]}" if words else "spm-scan"
+
+
+def __getattr__(name: str) -> Any:
+    if name == "build_parser":
+        from spm_scan.cli.app import build_parser
+
+        return build_parser
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -2,6 +2,6 @@
 
 import sys
 
-from spm_scan.cli.app import main
+from spm_scan.cli import main
 
 sys.exit(main())

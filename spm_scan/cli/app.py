@@ -16,15 +16,14 @@ from __future__ import annotations
 import argparse
 import logging
 import re
-import signal
 import sys
-import threading
 import traceback
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from spm_scan.base.errors import SpmScanError, Terminated, raise_terminated
+from spm_scan.base import signals
+from spm_scan.base.errors import SpmScanError, Terminated
 from spm_scan.cli import can_bus, datasets, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers, check_paths_of
 
@@ -200,40 +199,53 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(a: argparse.Namespace) -> int:
+    """Run the command: Ctrl-C and SIGTERM (:mod:`spm_scan.base.signals`; the stage parked,
+    the record closed ``abort``) end it with one line and 130 or 143, also when a library
+    swallowed the exception they raised."""
     func: Callable[[argparse.Namespace], int] = a.func
-    on_main = threading.current_thread() is threading.main_thread()
-    before = signal.getsignal(signal.SIGTERM) if on_main else None
-    if on_main and before == signal.SIG_DFL:
-        # SIGTERM like Ctrl-C: the stage parked, the record closed ``abort``, one line, 143
-        signal.signal(signal.SIGTERM, raise_terminated)
     try:
         check_paths_of(a)  # every input and output, before any is touched
-        return func(a)
-    except Terminated:
-        print(f"spm-scan {a.command}: terminated (SIGTERM)", file=sys.stderr)
+        code = func(a)
+        if (lost := signals.pending()) is not None:
+            raise lost
+        return code
+    except KeyboardInterrupt as exc:  # Terminated too
+        return _interrupted(a, exc)
+    except Exception as exc:
+        if (lost := signals.pending()) is not None:  # what failed, failed because of it
+            return _interrupted(a, lost)
+        return _failed(a, exc)
+
+
+def _failed(a: argparse.Namespace, exc: Exception) -> int:
+    """A project error or a file the system refused: one line, 2; anything else is a bug."""
+    if isinstance(exc, (SpmScanError, OSError)):
+        print(f"spm-scan {a.command}: error: {_first_line(exc)}", file=sys.stderr)
+        return 2
+    if a.verbose:  # a bug: say so, the traceback under -v
+        traceback.print_exception(exc, file=sys.stderr)
+    print(
+        f"spm-scan {a.command}: internal error (a bug, please report it): "
+        f"{type(exc).__name__}: {_first_line(exc)}"
+        + ("" if a.verbose else "; run with -v for the traceback"),
+        file=sys.stderr,
+    )
+    return 1
+
+
+def _interrupted(a: argparse.Namespace, exc: KeyboardInterrupt) -> int:
+    return interrupted(f"spm-scan {a.command}", exc)
+
+
+def interrupted(prog: str, exc: KeyboardInterrupt) -> int:
+    """Say that a signal ended the run (one line) and give its exit code: 143 for SIGTERM,
+    130 for Ctrl-C."""
+    signals.ending()
+    if isinstance(exc, Terminated):
+        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
         return 143
-    except SpmScanError as exc:
-        print(f"spm-scan {a.command}: error: {_first_line(exc)}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"spm-scan {a.command}: interrupted", file=sys.stderr)
-        return 130
-    except OSError as exc:
-        print(f"spm-scan {a.command}: error: {_first_line(exc)}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # a bug: say so, the traceback under -v
-        if a.verbose:
-            traceback.print_exc(file=sys.stderr)
-        print(
-            f"spm-scan {a.command}: internal error (a bug, please report it): "
-            f"{type(exc).__name__}: {_first_line(exc)}"
-            + ("" if a.verbose else "; run with -v for the traceback"),
-            file=sys.stderr,
-        )
-        return 1
-    finally:
-        if on_main and before == signal.SIG_DFL:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
 
 
 def _first_line(exc: BaseException) -> str:

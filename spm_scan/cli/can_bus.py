@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 
 from spm_scan.base.errors import SpmScanError
@@ -64,13 +65,15 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     log.info("stage-sim stopped: %s", stats)
-    why = f"stopped by {stats['stopped_by']}" if stats.get("stopped_by") else "stopped"
+    by = stats.get("stopped_by")
+    why = f"stopped by {by}" if by else "stopped"
     print(
         f"spm-scan stage-sim: {why} (node {cfg.node_id}, {stats['tick']} periods, "
         f"{stats['stats']['setpoints']} set-points)",
         file=sys.stderr,
     )
-    return 0
+    # the clean stop a signal asked for, with the shell's codes (128 + the signal)
+    return 128 + int(signal.Signals[by]) if by else 0
 
 
 def add_stage_sim(sub: Subparsers) -> None:
@@ -79,7 +82,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         "stage-sim",
         help="run a simulated stage node on a CAN bus (a separate process)",
         description="Serve a simulated piezo stage with SAMPLE under its probe on a python-can bus until "
-        "Ctrl-C or SIGTERM (a clean stop, exit 0, one line on stderr). Prints 'node N ready on "
+        "Ctrl-C or SIGTERM (a clean stop, one line on stderr, exit 130 or 143). Prints 'node N ready on "
         "INTERFACE:CHANNEL' first. A bus that fails (the hub stopped) ends it with one line "
         "'lost the bus: ...' and exit 2.",
     )
@@ -131,7 +134,7 @@ def add_can_hub(sub: Subparsers) -> None:
         help="run the socketcand hub on 127.0.0.1 (CAN between processes without kernel CAN)",
         description="A socketcand-protocol relay: python-can's socketcand clients on the same bus name "
         "exchange frames, like CAN_RAW. Prints 'listening on HOST:PORT' first; serves until Ctrl-C "
-        "or SIGTERM (a clean stop, exit 0, one line on stderr).",
+        "or SIGTERM (a clean stop, one line on stderr, exit 130 or 143).",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
     p.add_argument("--port", type=int_in(0, 65535), default=0, help="TCP port (0: any free port)")

@@ -9,20 +9,16 @@ instrument error, Ctrl-C -- the stage is parked and every sink is closed with an
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import signal
-import threading
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from types import FrameType
 from typing import Any, Protocol
 
 import numpy as np
 
 from instruments.stage import Stage
-from spm_scan.base.errors import ConfigError, Terminated, check_positive, raise_terminated
+from spm_scan.base import signals
+from spm_scan.base.errors import ConfigError, Terminated, check_positive
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import Planner
 
@@ -35,46 +31,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-@contextlib.contextmanager
-def _sigint_latch() -> Iterator[Callable[[], BaseException | None]]:
-    """Turn Ctrl-C and SIGTERM into an exception raised by the tick loop between blocks.
-
-    Python's own handler raises wherever the signal lands; inside a weakref callback or
-    ``__del__`` (h5py runs many) the exception is printed as "Exception ignored" and lost, and
-    the scan ran on (measured: 2 of 5 SIGINTs during HDF5 writes).  So the first signal only
-    sets the latch, which the loop checks before each block (blocks last milliseconds and
-    every instrument wait has a deadline): ``KeyboardInterrupt`` for Ctrl-C,
-    :class:`~spm_scan.base.errors.Terminated` for SIGTERM; a second one raises at once.
-    Installed only in the main thread, over Python's default SIGINT handler and a SIGTERM
-    handler that is the default or :func:`~spm_scan.base.errors.raise_terminated`.
-    """
-    hit: list[BaseException] = []
-    ours = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: raise_terminated}
-    if threading.current_thread() is not threading.main_thread():
-        yield lambda: None
-        return
-    before = {sig: signal.getsignal(sig) for sig in ours}
-    take = [
-        sig
-        for sig in ours
-        if before[sig] is ours[sig] or (sig == signal.SIGTERM and before[sig] == signal.SIG_DFL)
-    ]
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        exc = Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
-        if hit:
-            raise exc
-        hit.append(exc)
-
-    for sig in take:
-        signal.signal(sig, on_signal)
-    try:
-        yield lambda: hit[0] if hit else None
-    finally:
-        for sig in take:
-            signal.signal(sig, before[sig])
 
 
 class Sink(Protocol):
@@ -218,11 +174,14 @@ def run_scan(
     ticks = 0
     t_s = 0.0
     status, stop, reason = "fail", "error", ""
-    latch = _sigint_latch()
+    # Ctrl-C and SIGTERM stop the loop between blocks (blocks last milliseconds, every
+    # instrument wait has a deadline): raised where the signal lands, inside a weakref callback
+    # or ``__del__`` (h5py runs many) it was lost, and the scan ran on
+    latch = signals.deferred()
     interrupted = latch.__enter__()
     try:
         while True:
-            if (caught := interrupted()) is not None:
+            if (caught := interrupted() or signals.pending()) is not None:
                 raise caught
             n = min(planner.block_ticks, budget - ticks)
             if n <= 0:

@@ -57,15 +57,22 @@ lost record.  So:
 * ``/entry/lock`` is pre-created with ``present = 0`` and the six standard fields at length 0;
   :meth:`ScanWriter.close` fills them and sets ``present = 1``.  The reader returns
   ``lock=None`` unless ``present == 1``.
-* Only items that need *new* objects (extra groups from :meth:`ScanWriter.set_extra`, lock
-  fields beyond the standard six) cannot be written under SWMR.  For them close first
-  finishes the SWMR file (everything but ``exit_status``), copies it to a temporary sibling,
-  adds the new objects and ``exit_status`` to the copy without SWMR, and atomically renames
-  the copy over the original.  A crash at any instant leaves a readable record: either the
-  original without ``exit_status`` (plus an orphan ``*.partial`` file) or the finished one.
-  The rename gives the finished file a new inode: a reader that kept the old file open sees
-  the unfinished record until it reopens.  The price is one copy of the file at close (and
-  twice its size on disk for that moment), paid only by runs that add such groups.
+* Only items that need *new* objects (extra groups from :meth:`ScanWriter.set_extra`: every
+  climb's ``probe``, ``design`` and ``lock_tests``; lock fields beyond the standard six)
+  cannot be written under SWMR: SWMR's ordered flushes cover appends and overwrites only, an
+  object created under it may be half on disk when the writer dies.  So close first
+  finishes the SWMR file (everything but ``reason`` and ``exit_status``) and closes it.
+  Where the disk has room for a copy, it copies it to a temporary sibling, adds the new
+  objects and ``exit_status`` to the copy without SWMR, and atomically renames the copy over
+  the original: a crash at any instant leaves a readable record, either the original without
+  ``exit_status`` (plus an orphan ``*.partial`` file) or the finished one; the rename gives
+  the finished file a new inode (a reader that kept the old file open sees the unfinished
+  record until it reopens).  Where the disk has no room for the copy (a full disk at close
+  lost the exit status), the objects are added in place, which needs only their own few
+  kilobytes: a crash in those milliseconds leaves the file open for writing without SWMR
+  (``spm-scan recover`` clears it).  HDF5 has no way to add an object to a file
+  transactionally; the copy is the price of crash safety at close, paid only while the disk
+  can pay it.
 
 Readers must open with ``swmr=True`` while a run is being written and after a crash: HDF5
 refuses a plain read-only open of such a file until :func:`recover_scan` (``spm-scan recover
@@ -85,6 +92,7 @@ Only this module (and report writing) imports :mod:`h5py`.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import os
@@ -100,7 +108,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from spm_scan.base.errors import ConfigError, RecordingError, check_positive
+from spm_scan.base import signals
+from spm_scan.base.errors import ConfigError, RecordingError, Terminated, check_positive
 from spm_scan.base.files import refuse_to_replace, sibling
 from spm_scan.base.rows import LONG_NAMES, ROW, UNITS
 from spm_scan.records.atomic import ClosesOnExit, _publish
@@ -178,6 +187,22 @@ UNKNOWN_WRITER = WriterState("unknown")
 """The writer state of a record read without the test (e.g. built in memory)."""
 
 _clock = time.monotonic  # module-level so tests can substitute a fake clock
+
+COPY_HEADROOM_BYTES = 16 << 20
+"""Free space beyond the record's size for which closing copies it (crash-safe) rather than
+adding its final groups in place."""
+NO_SPACE = frozenset({errno.ENOSPC, errno.EFBIG, errno.EDQUOT})
+"""The errors of a copy that found no room: the close then writes in place."""
+
+
+def _final_status(exit_status: str, reason: str) -> tuple[str, str]:
+    """The status a record closes with: ``abort`` once Ctrl-C or SIGTERM came (a success
+    cut short by a signal during its close is not a success)."""
+    lost = signals.pending()
+    if lost is None or exit_status != "success":
+        return exit_status, reason
+    why = "terminated (SIGTERM)" if isinstance(lost, Terminated) else "interrupted (Ctrl-C)"
+    return "abort", f"{why} while closing; {reason}" if reason else f"{why} while closing"
 
 
 class ScanWriter(ClosesOnExit):
@@ -577,6 +602,11 @@ class ScanWriter(ClosesOnExit):
         Idempotent: later calls do nothing.  ``exit_status`` is written last, so its presence
         means the record is complete.  On an error the file is still closed, the record stays
         without ``exit_status`` and :class:`RecordingError` is raised.
+
+        Ctrl-C and SIGTERM wait until the record is closed (:func:`spm_scan.base.signals.
+        deferred`); a record closing after one came (before or during the close) is closed
+        ``abort`` (a ``success`` becomes ``abort``), and the signal's exception is raised once
+        the file is closed.
         """
         if self._closed:
             logger.debug("%s: close() again ignored", self._path)
@@ -585,7 +615,12 @@ class ScanWriter(ClosesOnExit):
             raise ConfigError(
                 f"exit_status: expected one of {', '.join(EXIT_STATUSES)}, got {exit_status!r}"
             )
-        reason = _one_line(reason)
+        with signals.deferred() as caught:
+            self._close(exit_status, _one_line(reason))
+        if (exc := caught()) is not None:
+            raise exc
+
+    def _close(self, exit_status: str, reason: str) -> None:
         self._closed = True
         lock = self._lock or {}
         lock_extra = {k: v for k, v in lock.items() if k not in LOCK_FIELDS}
@@ -602,18 +637,21 @@ class ScanWriter(ClosesOnExit):
                             _set_one(entry["lock"][name], lock[name])
                     entry["lock"]["present"][()] = np.int8(1)
                 _set_one(entry["end_time"], _fit_utf8(_utc_now(), _TIME_BYTES))
-                _set_one(entry["reason"], _fit_utf8(reason, _REASON_BYTES))
-                f.flush()
                 if not needs_new_objects:
-                    _set_one(entry["exit_status"], exit_status.encode("ascii"))
+                    exit_status, reason = _final_status(exit_status, reason)
+                    _set_one(entry["reason"], _fit_utf8(reason, _REASON_BYTES))
                     f.flush()
+                    _set_one(entry["exit_status"], exit_status.encode("ascii"))
+                f.flush()
             finally:
                 f.close()
                 if not needs_new_objects:
                     self._release_lock()
             if needs_new_objects:
                 try:
-                    self._finish_with_new_objects(exit_status, lock_extra)
+                    exit_status, reason = self._finish_with_new_objects(
+                        exit_status, reason, lock_extra
+                    )
                 finally:
                     self._release_lock()
         except (OSError, ValueError, RuntimeError, KeyError) as exc:
@@ -635,12 +673,62 @@ class ScanWriter(ClosesOnExit):
             f": {reason}" if reason else "",
         )
 
-    def _finish_with_new_objects(self, exit_status: str, lock_extra: Mapping[str, float]) -> None:
-        """Add objects SWMR cannot create: copy, write without SWMR, rename atomically."""
-        partial = sibling(self._path, suffix=f".{self._run_uid}.partial")
+    def _finish_with_new_objects(
+        self, exit_status: str, reason: str, lock_extra: Mapping[str, float]
+    ) -> tuple[str, str]:
+        """Add the objects SWMR cannot create (the extra groups, lock fields beyond the
+        standard ones), then ``reason`` and ``exit_status``; returns the status written.
+
+        Where the disk has room for a copy of the record, the objects are added to a copy,
+        which then replaces the record (``os.replace``): a crash at any instant leaves the
+        record without ``exit_status`` (and an orphan ``*.partial``) or the finished one.
+        Where it has not (or the copy runs out of space), they are added to the record in
+        place: no space beyond the new objects (kilobytes), at the price of a window of a few
+        milliseconds in which a crash leaves the file open-for-write (``spm-scan recover``).
+        """
+        size = self._path.stat().st_size
         try:
-            shutil.copyfile(self._path, partial)
-            with h5py.File(partial, "r+", libver=("v110", "v110")) as f:
+            free = shutil.disk_usage(self._path.parent).free
+        except OSError:
+            free = 0
+        if free >= size + COPY_HEADROOM_BYTES:
+            partial = sibling(self._path, suffix=f".{self._run_uid}.partial")
+            try:
+                shutil.copyfile(self._path, partial)
+                done = self._add_final_objects(partial, exit_status, reason, lock_extra)
+                with open(partial, "rb") as fh:
+                    os.fsync(fh.fileno())
+                os.replace(partial, self._path)
+                return done
+            except RecordingError:
+                with contextlib.suppress(OSError):
+                    partial.unlink()
+                raise
+            except OSError as exc:
+                with contextlib.suppress(OSError):
+                    partial.unlink()
+                if getattr(exc, "errno", None) not in NO_SPACE and not _space_hint(exc):
+                    raise self._final_error(exc) from exc
+                logger.info("%s: no room for a copy at close (%s): in place", self._path, exc)
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    partial.unlink()
+                raise
+        logger.info(
+            "%s: %d B free for a %d B record: the final groups are written in place",
+            self._path,
+            free,
+            size,
+        )
+        return self._add_final_objects(self._path, exit_status, reason, lock_extra)
+
+    def _add_final_objects(
+        self, target: Path, exit_status: str, reason: str, lock_extra: Mapping[str, float]
+    ) -> tuple[str, str]:
+        """Open ``target`` without SWMR and write the new objects, the reason and the status
+        (without HDF5's own file lock: the record itself is held by the writer's lock)."""
+        try:
+            with h5py.File(target, "r+", libver=("v110", "v110"), locking=False) as f:
                 entry = f["entry"]
                 lock = entry["lock"]
                 for key, value in lock_extra.items():
@@ -649,21 +737,25 @@ class ScanWriter(ClosesOnExit):
                     g = entry.create_group(group)
                     g.attrs["NX_class"] = nx_class
                     _write_items(g, items, group)
+                exit_status, reason = _final_status(exit_status, reason)
+                _set_one(entry["reason"], _fit_utf8(reason, _REASON_BYTES))
+                f.flush()
                 _set_one(entry["exit_status"], exit_status.encode("ascii"))
-            with open(partial, "rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(partial, self._path)
-        except BaseException as exc:
-            with contextlib.suppress(OSError):
-                partial.unlink()
-            if isinstance(exc, ConfigError):
-                raise
-            if isinstance(exc, (OSError, ValueError, RuntimeError, KeyError, TypeError)):
-                raise RecordingError(
-                    f"{self._path}: cannot write the final groups "
-                    f"(record left without exit_status): {exc}"
-                ) from exc
+        except (ConfigError, RecordingError):
             raise
+        except OSError as exc:
+            if target != self._path:  # the copy's: the caller decides (no space: in place)
+                raise
+            raise self._final_error(exc) from exc
+        except (ValueError, RuntimeError, KeyError, TypeError) as exc:
+            raise self._final_error(exc) from exc
+        return exit_status, reason
+
+    def _final_error(self, exc: BaseException) -> RecordingError:
+        return RecordingError(
+            f"{self._path}: cannot write the final groups{_space_hint(exc)} "
+            f"(record left without exit_status): {exc}"
+        )
 
     def __del__(self) -> None:  # pragma: no cover - best effort, depends on GC timing
         f = getattr(self, "_file", None)

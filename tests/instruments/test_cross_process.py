@@ -76,7 +76,7 @@ def hub() -> Iterator[dict[str, object]]:
     port = int(line.rsplit(":", 1)[1])
     yield {"host": "127.0.0.1", "port": port}
     _stop(proc)
-    assert proc.returncode == 0
+    assert proc.returncode == 143  # SIGTERM: a clean stop, the README's code
 
 
 def _stage_sim(
@@ -199,7 +199,7 @@ def test_scans_on_one_node_process_each_start_settled_at_time_zero(hub, tmp_path
             assert rec.instrument["clock_origin_s"] > 0.0
     finally:
         _stop(node)
-    assert node.returncode == 0
+    assert node.returncode == 143
 
 
 def test_stage_sim_exits_with_one_line_when_the_hub_dies(tmp_path):
@@ -233,7 +233,8 @@ def test_stage_sim_exits_with_one_line_when_the_hub_dies(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_stage_sim_stops_cleanly_on_a_signal(hub, sig):
-    """SIGTERM as Ctrl-C: a clean stop, exit 0, one line saying so."""
+    """SIGTERM as Ctrl-C: a clean stop, one line saying so, exit 143 or 130 (the README's
+    codes; it was 0)."""
     node = _stage_sim(hub)
     node.send_signal(sig)
     try:
@@ -242,7 +243,7 @@ def test_stage_sim_stops_cleanly_on_a_signal(hub, sig):
         if node.poll() is None:
             node.kill()
             node.communicate(timeout=10)
-    assert node.returncode == 0, err
+    assert node.returncode == 128 + sig, err
     lines = err.splitlines()
     assert len(lines) == 1, err
     assert lines[0].startswith(f"spm-scan stage-sim: stopped by {sig.name} (node 1, "), err

@@ -668,7 +668,7 @@ def test_error_line_is_never_read_as_an_error_frame() -> None:
 
 
 def _start_hub_process(*args: str) -> tuple[subprocess.Popen[str], int]:
-    code = f"from instruments.hub import main; main({['--port', '0', *args]!r})"
+    code = f"from instruments.hub import main; raise SystemExit(main({['--port', '0', *args]!r}))"
     env = dict(
         os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
     )
@@ -703,7 +703,7 @@ def test_main_process_serves_until_signal(bus_factory, sig: signal.Signals) -> N
         assert (got.arbitration_id, bytes(got.data)) == (0x1AB, b"\x01\x02")
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)
-        assert proc.returncode == 0, err
+        assert proc.returncode == 128 + sig, err  # 143, 130: the README's codes
         # SIGTERM as Ctrl-C: a clean stop, said in one line
         assert err.splitlines() == [
             f"spm-scan can-hub: stopped by {sig.name} (2 clients served, 1 frames relayed)"
@@ -775,7 +775,7 @@ def test_cli_can_hub_times_out_idle_clients_and_stops_on_sigterm(raw_factory, bu
         assert bytes(recv_or_fail(b).data) == b"\x13"
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
-        assert proc.returncode == 0, err
+        assert proc.returncode == 143, err
         lines = err.splitlines()
         assert lines[-1] == (
             "spm-scan can-hub: stopped by SIGTERM (3 clients served, 1 frames relayed)"
