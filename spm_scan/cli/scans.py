@@ -610,12 +610,15 @@ def _cmd_contour(a: argparse.Namespace) -> int:
         return 0
     c, e = rep.contour, rep.errors
     state = "closed" if c.closed else "open"
-    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state} ({rep.stop})")
+    why = rep.stop.removeprefix("open: ")
+    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state} ({why})")
     line = f"length {c.length_nm:.6g} nm"
     if c.closed:
         line += (
             f", area {c.area_nm2:.6g} nm^2, equivalent diameter {c.equivalent_diameter_nm:.6g} nm"
         )
+    elif math.isfinite(c.closure_gap_nm):
+        line += f", open: its end {c.closure_gap_nm:.4g} nm from its start (no area)"
     print(line)
     print(
         f"level error (measured z - c): mean {c.level_error_mean_nm:.3g}, rms "

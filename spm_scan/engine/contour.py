@@ -38,8 +38,10 @@ The compiled step is :func:`spm_scan.engine.contour.contour_step` (approach, pro
 
 * :class:`ContourPlanner` drives it (the :class:`spm_scan.engine.planners.Planner` protocol) and
   detects loop closure: back within ``close_radius_nm`` of the loop's first point after the
-  heading has turned by 2 pi (either way); it then finishes.  A contour that leaves the
-  sample or outlasts the budget is reported open, with its length.
+  heading has turned by 2 pi (either way); it then finishes.  A loop is *closed* only so:
+  a trace that turned a whole loop and more without coming back within the radius ends
+  there too, reported open with the gap it left.  A contour that leaves the sample or
+  outlasts the budget is reported open, with its length.
 * :class:`FeaturePlanner` climbs to a feature first (the paper's climb,
   :class:`spm_scan.engine.planners.ReactivePlanner`), estimates the feature's base and peak from
   the heights it measured on the way, and traces the contour at
@@ -293,7 +295,9 @@ class ContourResult:
     Attributes
     ----------
     closed : bool
-        The loop closed (else: open contour, left the sample, or budget spent).
+        The loop closed: its last point is within the close radius of its first (else: an
+        open contour, the sample left, the budget spent, or a turn and more of the heading
+        without coming back; ``closure_gap_nm`` says how far).
     reached : bool
         The tip reached the level at all.
     x_nm, y_nm : ndarray
@@ -315,7 +319,8 @@ class ContourResult:
     gains : (float, float, float)
         ``(kp, kd, ki)`` used.
     closure_gap_nm : float
-        Distance between the loop's last and first points.
+        Distance between the loop's last and first set-points, nm: what the close radius is
+        compared with.
     """
 
     closed: bool
@@ -385,6 +390,7 @@ def contour_result(
     closed: bool,
     follow_row: int,
     polyline_step_nm: float,
+    close_radius_nm: float = math.inf,
     slope: float = math.nan,
     gains: tuple[float, float, float] = (math.nan, math.nan, math.nan),
 ) -> ContourResult:
@@ -392,7 +398,9 @@ def contour_result(
 
     The polyline's vertices are the means of the measured positions over each
     ``polyline_step_nm`` of commanded path (:func:`chunk_means`: the sensor noise of every
-    tick would otherwise lengthen it); the level error uses every sample of the loop.
+    tick would otherwise lengthen it); the level error uses every sample of the loop.  The
+    loop counts as closed (``closed`` asks for it) only when its last set-point is within
+    ``close_radius_nm`` of its first: the one rule, whoever asks.
     """
     check_positive("polyline_step_nm", polyline_step_nm)
     if loop is None or loop[1] - loop[0] < 2:
@@ -422,6 +430,13 @@ def contour_result(
     stride = max(1, round(polyline_step_nm / step))
     x, y = chunk_means(seg[:, COL_X_NM], stride), chunk_means(seg[:, COL_Y_NM], stride)
     e = seg[:, COL_Z_NM] - level_nm
+    gap = float(
+        math.hypot(
+            seg[-1, COL_X_SET_NM] - seg[0, COL_X_SET_NM],
+            seg[-1, COL_Y_SET_NM] - seg[0, COL_Y_SET_NM],
+        )
+    )
+    closed = closed and gap <= close_radius_nm
     return ContourResult(
         closed=closed,
         reached=True,
@@ -437,7 +452,7 @@ def contour_result(
         follow_row=follow_row,
         slope=slope,
         gains=gains,
-        closure_gap_nm=float(math.hypot(x[-1] - x[0], y[-1] - y[0])),
+        closure_gap_nm=gap,
     )
 
 
@@ -505,7 +520,8 @@ class ContourPlanner:
         self._n = 0  # rows seen by this planner
         self._follow: int | None = None  # index (own rows) of the first following row
         self._loop_start: int | None = None
-        self._loop_end: int | None = None  # one past the closing row
+        self._loop_end: int | None = None  # one past the loop's last row
+        self._closed = False  # the loop came back within the close radius
         self._scan_from = 0  # next own row to examine for closure
         step = config.speed_nm_s * config.dt_s
         self._settle_ticks = math.ceil(self.settle_nm / step)
@@ -533,8 +549,14 @@ class ContourPlanner:
 
     @property
     def finished(self) -> bool:
-        """True once the loop has closed, or the approach gave up (level not reached)."""
+        """True once the loop has ended (closed, or a turn and more of the heading without
+        coming back), or the approach gave up (level not reached)."""
         return self._loop_end is not None or self.gave_up
+
+    @property
+    def closed(self) -> bool:
+        """The loop came back within ``close_radius_nm`` of its first point."""
+        return self._closed
 
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
         rows, error = run_block(stage, contour_tick, self.cstate, self.cparams, n)
@@ -597,9 +619,11 @@ class ContourPlanner:
         if cand.any():
             k = int(np.argmax(cand))
             self._loop_end = lo + k + 1
+            self._closed = True
         elif turn[-1] >= TWO_PI + (TWO_PI - LOOP_TURN_RAD):
-            # a whole loop and more without coming within the radius (a wide lateral
-            # oscillation): close at the nearest approach of the first loop; the gap is reported
+            # a whole loop of the heading and more without coming within the radius (a wide
+            # lateral oscillation): the loop ends at the nearest approach of the first turn,
+            # open, and its gap is reported
             lo = self._loop_start + self._min_loop_ticks
             seg = allr[lo:]
             d = np.hypot(
@@ -615,20 +639,19 @@ class ContourPlanner:
     def result(self) -> ContourResult:
         """The contour traced so far (closed, or open up to the last row)."""
         allr = self.rows
-        closed = self._loop_end is not None
         loop: tuple[int, int] | None = None
         if self._follow is not None:
             first = self._loop_start if self._loop_start is not None else self._follow
-            end = self._loop_end if closed else self._n
-            assert end is not None
+            end = self._loop_end if self._loop_end is not None else self._n
             loop = (first, end)
         r = contour_result(
             allr,
             level_nm=self.config.level_nm,
             loop=loop,
-            closed=closed,
+            closed=self._closed,
             follow_row=self._follow if self._follow is not None else self._n,
             polyline_step_nm=self.polyline_step_nm,
+            close_radius_nm=self.close_radius_nm,
             slope=float(self.cstate[Q_SLOPE]) if self.cstate[Q_MODE] == 2.0 else math.nan,
             gains=(float(self.cstate[Q_KP]), float(self.cstate[Q_KD]), float(self.cstate[Q_KI])),
         )

@@ -140,11 +140,18 @@ class ContourReport:
 
 
 def stop_reason(planner: ContourPlanner, runner_reason: str) -> str:
-    """Why the trace ended, in the contour's own words (the runner only sees a finished path)."""
-    if planner.finished and not planner.gave_up:
-        return "loop closed"
+    """Why the trace ended, in the contour's own words (the runner only sees a finished path):
+    ``loop closed`` only for a loop that came back within the close radius of its start."""
     if planner.gave_up:
         return f"level not reached within {planner.approach_max_nm:.6g} nm of approach"
+    if planner.finished and planner.closed:
+        return "loop closed"
+    if planner.finished:
+        gap = planner.result().closure_gap_nm
+        return (
+            f"open: a whole turn of the heading and more without coming back within "
+            f"{planner.close_radius_nm:.4g} nm of the loop's start (gap {gap:.4g} nm)"
+        )
     return f"open: {runner_reason}"
 
 
