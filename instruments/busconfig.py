@@ -20,6 +20,14 @@ interface (``--can-interface socketcan`` while ``~/.canrc`` says ``pcan``) none 
 used, so an adapter's channel is never handed to another interface.  :class:`BusChoice`
 keeps where each setting came from (``source``), which the scan records with the bus.
 
+The configuration files are read here, not by python-can's loader: a malformed file (no
+section, a section twice, a bad ``%(...)s`` interpolation, bytes that are not UTF-8, a FIFO)
+is one :class:`~spm_scan.base.errors.ConfigError` naming it, and, when the command line names
+the interface, only a warning (the files are not used then).  The bus is then opened with what
+:func:`resolve_bus` chose and nothing else (:func:`bus_kwargs`, ``can.Bus(...,
+ignore_config=True)``): python-can's own loader read the files again for every bus, so a
+malformed ``~/.canrc`` failed even ``spm-scan demo`` (exit 1).
+
 This module imports python-can only (``can.cli``, ``can.util``), not the protocol: the CLI
 builds its parser with it.
 """
@@ -27,17 +35,19 @@ builds its parser with it.
 from __future__ import annotations
 
 import argparse
+import configparser
 import contextlib
 import io
-import json
 import logging
 import os
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import can.cli
+import can.typechecking
 import can.util
 
 from spm_scan.base.errors import ConfigError
@@ -48,6 +58,8 @@ __all__ = [
     "BusChoice",
     "add_bus_options",
     "bus_from_namespace",
+    "bus_kwargs",
+    "check_port",
     "python_can_config",
     "resolve_bus",
 ]
@@ -120,7 +132,38 @@ def _cast(value: Any) -> Any:
     return can.util.cast_from_string(value) if isinstance(value, str) else value
 
 
-def python_can_config() -> tuple[dict[str, Any], dict[str, str]]:
+MAX_CONFIG_BYTES = 1 << 20
+"""The largest python-can configuration file read (a real one is a few lines)."""
+
+
+def read_config_file(path: str, section: str = "default") -> dict[str, str]:
+    """The ``[section]`` of a python-can configuration file, as :func:`can.util.load_file_config`
+    reads it (keys keep their case, ``%(name)s`` interpolation), or a ConfigError naming the
+    file and what is wrong with it (not a regular file, too large, not UTF-8, not INI)."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{path}: not a regular file (python-can configuration)")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: {st.st_size} B; not a python-can configuration file")
+        with open(path, "rb") as fh:
+            text = fh.read(MAX_CONFIG_BYTES + 1).decode("utf-8")
+        parser = configparser.ConfigParser()
+        parser.optionxform = lambda option: option  # type: ignore[assignment,method-assign]
+        parser.read_string(text, source=path)
+        return dict(parser.items(section)) if parser.has_section(section) else {}
+    except ConfigError:
+        raise
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from None
+    except configparser.Error as exc:
+        what = " ".join(str(exc).split())
+        raise ConfigError(f"{path}: not a python-can configuration file ({what})") from None
+
+
+def python_can_config(*, files_needed: bool = True) -> tuple[dict[str, Any], dict[str, str]]:
     """python-can's configuration outside the command line: (settings, source by setting).
 
     The sources in :func:`can.util.load_config`'s order, the first that has a setting giving
@@ -128,6 +171,9 @@ def python_can_config() -> tuple[dict[str, Any], dict[str, str]]:
     ``can.util.CONFIG_FILES`` overriding an earlier one, as ``ConfigParser.read`` does).
     Strings are cast as python-can casts them (``"500000"`` -> 500000).  The legacy key
     ``bustype`` counts as ``interface``.
+
+    A malformed file is a ConfigError naming it; with ``files_needed`` false (the command
+    line names the interface) it is skipped with a warning instead.
     """
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
@@ -145,15 +191,58 @@ def python_can_config() -> tuple[dict[str, Any], dict[str, str]]:
     add(can.rc, "can.rc")
     try:
         env = can.util.load_environment_config()
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"CAN_CONFIG: expected a JSON object, got {exc.doc!r}") from None
+    except (ValueError, RecursionError):  # JSONDecodeError, 5000-digit numbers, deep nesting
+        text = os.environ.get("CAN_CONFIG", "")
+        shown = text if len(text) <= 60 else text[:57] + "..."
+        raise ConfigError(f"CAN_CONFIG: expected a JSON object, got {shown!r}") from None
     if not isinstance(env, dict):
         raise ConfigError(f"CAN_CONFIG: expected a JSON object, got {env!r}")
     add(env, lambda key: _ENV[key] if os.environ.get(_ENV.get(key, "")) else "CAN_CONFIG")
     for path in reversed(can.util.CONFIG_FILES):
-        if os.path.isfile(os.path.expanduser(path)):
-            add(can.util.load_file_config(os.path.expanduser(path)), path)
+        full = os.path.expanduser(path)
+        if not os.path.lexists(full):
+            continue
+        try:
+            add(read_config_file(full), path)
+        except ConfigError as exc:
+            if files_needed:
+                raise
+            log.warning("%s (not used: the command line names the bus)", exc)
     return values, sources
+
+
+def check_port(value: Any, where: str) -> int:
+    """A TCP port, 1..65535 (an integer, or a string of one, as python-can takes it)."""
+    v = value
+    if isinstance(v, str) and v.strip().isdigit():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 < v < 65536:
+        raise ConfigError(f"{where}: port: expected an integer in 1..65535, got {value!r}")
+    return v
+
+
+def bus_kwargs(config: Mapping[str, Any]) -> dict[str, Any]:
+    """``can.Bus``'s keyword arguments for a bus config :func:`resolve_bus` chose, built as
+    python-can's own loader builds them (a port as an integer, ``fd`` as a bool, the bit
+    timing's keys also as a :class:`can.BitTiming`/:class:`can.BitTimingFd`), for
+    ``can.Bus(..., ignore_config=True)``: python-can then reads no configuration file."""
+    kw = dict(config)
+    if "port" in kw:
+        kw["port"] = check_port(kw["port"], "bus config")
+    if "fd" in kw:
+        kw["fd"] = kw["fd"] not in (0, False)
+    if "timing" not in kw:
+        for cls, keys in (
+            (can.BitTimingFd, can.typechecking.BitTimingFdDict.__annotations__),
+            (can.BitTiming, can.typechecking.BitTimingDict.__annotations__),
+        ):
+            if set(keys) <= set(kw):
+                try:
+                    kw["timing"] = cls(**{k: int(kw[k]) for k in keys}, strict=False)
+                except (ValueError, TypeError) as exc:
+                    raise ConfigError(f"bus config: bit timing: {exc}") from None
+                break
+    return kw
 
 
 def resolve_bus(
@@ -178,7 +267,7 @@ def resolve_bus(
     """
     cli = {k: v for k, v in dict(extra or {}).items() if v is not None}
     cli.update({k: v for k, v in dict(given or {}).items() if v is not None})
-    conf, where = python_can_config()
+    conf, where = python_can_config(files_needed="interface" not in cli)
     named = cli.get("interface")
     if named is not None and conf.get("interface") not in (None, named):
         log.info(
@@ -196,9 +285,13 @@ def resolve_bus(
     channel = merged.pop("channel", None)
     what = {"interface": sources["interface"], "channel": sources.get("channel", "default")}
 
+    flags = {k for k in dict(given or {}) if k in BUS_FLAGS}
+
     def name(key: str) -> str:
         src = sources[key]
-        return f"--can-{key.replace('_', '-')}" if src == "command line" else src
+        if src != "command line":
+            return src
+        return f"--can-{key.replace('_', '-')}" if key in flags else "--can-config"
 
     if not isinstance(interface, str) or interface not in can.VALID_INTERFACES:
         raise ConfigError(
@@ -211,6 +304,8 @@ def resolve_bus(
             raise ConfigError(
                 f"{name(key)}: expected a bitrate in bit/s (an integer > 0), got {v!r}"
             )
+    if "port" in merged:
+        merged["port"] = check_port(merged["port"], name("port"))
     if "fd" in merged:
         merged["fd"] = merged["fd"] not in (0, False, "0", "false", "False", "no")
     timing = merged.pop("timing", None)

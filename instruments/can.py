@@ -63,6 +63,7 @@ import can
 import can.util
 
 from instruments import protocol as proto
+from instruments.busconfig import bus_kwargs
 from instruments.faults import CAN_ERR_BUSOFF
 from instruments.protocol import (
     Command,
@@ -156,7 +157,7 @@ def open_bus(
     """
     if not isinstance(interface, str) or not interface:
         raise ConfigError(f"interface: expected a python-can interface name, got {interface!r}")
-    kwargs = dict(config or {})
+    kwargs = bus_kwargs(config or {})  # as python-can's loader builds them, files unread
     where = f"{interface}:{channel}" if channel is not None else interface
     if interface == "socketcand":
         timeout_s = check_positive("connect_timeout_s", kwargs.pop("connect_timeout_s", 2.0))
@@ -175,7 +176,8 @@ def open_bus(
         # it is told (classic unless told otherwise)
         kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)
     try:
-        bus = can.Bus(interface=interface, channel=channel, **kwargs)
+        # what resolve_bus chose and nothing else: python-can reads no configuration file
+        bus = can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)
     except can.CanInterfaceNotImplementedError as exc:
         raise InstrumentError(
             f"CAN bus {where}: interface {interface!r} is not available here ({exc})"

@@ -58,6 +58,11 @@ STAGE_KINDS = ("direct", "can")
 #: the entry-point group stage plug-ins register under
 ENTRY_POINT_GROUP = "spm_scan.stages"
 MODES = ("lockstep", "realtime")
+MAX_TIMEOUT_S = 3600.0
+"""The longest deadline per step and wait before a resend (``--can-timeout-s``,
+``--can-retry-s``): 10^300 overflowed the clock (exit 1)."""
+MAX_RETRIES = 1000
+"""The most resends of one set-point (``--can-retries``): 10^9 flooded the bus."""
 
 
 def stage_plugins() -> dict[str, metadata.EntryPoint]:
@@ -216,11 +221,20 @@ class StageConfig:
             raise ConfigError(f"node_id: expected an integer 1..127, got {self.node_id!r}")
         if not isinstance(self.bus_config, dict):
             raise ConfigError(f"can_config: expected a JSON object, got {self.bus_config!r}")
-        check_positive("timeout_s", self.timeout_s)
-        if isinstance(self.retries, bool) or not isinstance(self.retries, int) or self.retries < 0:
-            raise ConfigError(f"retries: expected an int >= 0, got {self.retries!r}")
-        if self.retry_s is not None:
-            check_positive("retry_s", self.retry_s)
+        if not check_positive("timeout_s", self.timeout_s) <= MAX_TIMEOUT_S:
+            raise ConfigError(
+                f"timeout_s: expected at most {MAX_TIMEOUT_S:g} s per step, got {self.timeout_s!r}"
+            )
+        r = self.retries
+        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= MAX_RETRIES:
+            raise ConfigError(f"retries: expected an integer in [0, {MAX_RETRIES}], got {r!r}")
+        if (
+            self.retry_s is not None
+            and not check_positive("retry_s", self.retry_s) <= MAX_TIMEOUT_S
+        ):
+            raise ConfigError(
+                f"retry_s: expected at most {MAX_TIMEOUT_S:g} s, got {self.retry_s!r}"
+            )
         if not isinstance(self.stage_options, dict) or not all(
             isinstance(k, str) and isinstance(v, str) for k, v in self.stage_options.items()
         ):

@@ -234,7 +234,6 @@ Vector layouts
 from __future__ import annotations
 
 import itertools
-import json
 import logging
 import math
 from dataclasses import asdict, dataclass, field, fields
@@ -247,6 +246,7 @@ from scipy.linalg import expm
 
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
+from spm_scan.base.serial import parse_json
 from spm_scan.sample.surface import KIND_FLAT, surface_point
 
 if TYPE_CHECKING:
@@ -949,10 +949,7 @@ def load_drift_profile(path: str | Path) -> tuple[tuple[float, float, float], ..
         ) from None
     rows: list[Any]
     if p.suffix.lower() == ".json":
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"drift profile {p}: not valid JSON ({exc})") from None
+        obj = parse_json(text, what=f"drift profile {p}")
         if isinstance(obj, dict):
             try:
                 cols = [list(obj[k]) for k in ("t_s", "dx_nm", "dy_nm")]

@@ -771,6 +771,9 @@ def reconstruct_rbf(
         lhs[:, :k, k:] = poly
         lhs[:, k:, :k] = poly.transpose(0, 2, 1)
         lhs[flat, k + 2, k + 2] = 1.0
+        if k == 1:  # every sample merged into one cell: no slope at all, the map is its mean
+            lhs[:, :k, k + 1 :] = lhs[:, k + 1 :, :k] = 0.0
+            lhs[:, k + 1, k + 1] = lhs[:, k + 2, k + 2] = 1.0
         rhs = np.zeros((m, k + 3))
         rhs[:, :k] = z[nbr]
         coef = _solve_batched(lhs, rhs)

@@ -71,6 +71,19 @@ def check_finite(name: str, value: float) -> float:
     return v
 
 
+MAX_SEED = 2**63 - 1
+"""The largest random seed (numpy's generators take any non-negative integer; the command
+line's ``--seed`` takes [0, 2^63 - 1], and so does every configuration)."""
+
+
+def check_seed(name: str, value: object) -> int:
+    """Validate a random seed, an integer in [0, :data:`MAX_SEED`]; ConfigError naming the
+    field (a replayed configuration's ``seed: -1`` reached numpy: exit 1)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+        raise ConfigError(f"{name}: expected an integer in [0, 2^63 - 1], got {value!r}")
+    return value
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C (SIGINT) as :mod:`spm_scan.base.signals` raises it: a ``KeyboardInterrupt``,
     of its own class because CPython (3.11) marks the process for death by SIGINT at exit

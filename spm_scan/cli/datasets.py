@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.files import Output, atomic_path
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import Subparsers, declare_paths, positive
 
 PREVIEW_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg", "tif", "tiff", "webp", "eps", "ps")
@@ -21,7 +21,7 @@ def _cmd_datasets_list(a: argparse.Namespace) -> int:
     entries = list_datasets()
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 [
                     {
                         "name": e.name,
@@ -77,7 +77,7 @@ def _cmd_datasets_show(a: argparse.Namespace) -> int:
         _preview(topo, a.preview)
         d["preview"] = a.preview
     if a.json:
-        print(json.dumps(d, default=str))
+        print(json_text(d))
         return 0
     for k, v in d.items():
         print(f"{k:<18} {v}")

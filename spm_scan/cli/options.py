@@ -15,7 +15,6 @@ and the commands without a bus do not import python-can.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -216,6 +215,37 @@ def nonnegative(text: str) -> float:
     return v
 
 
+def positive_at_most(hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in (0, hi] (a time or a size with a physical bound)."""
+
+    def parse(text: str) -> float:
+        v = positive(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"expected a number in (0, {hi:g}], got {text!r}")
+        return v
+
+    parse.__name__ = f"positive_at_most_{hi:g}"
+    return parse
+
+
+def nonnegative_at_most(hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in [0, hi]."""
+
+    def parse(text: str) -> float:
+        v = nonnegative(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"expected a number in [0, {hi:g}], got {text!r}")
+        return v
+
+    parse.__name__ = f"nonnegative_at_most_{hi:g}"
+    return parse
+
+
+MAX_NOISE_NM = 1e6
+"""``--noise-nm`` at most: a millimetre of height noise (10^300 overflowed the design's squares
+and the error blamed ``k2_s_nm``)."""
+
+
 def probability(text: str) -> float:
     """A probability, in [0, 1]."""
     v = finite(text)
@@ -269,11 +299,14 @@ frames_int = int_in(0, 10**12)
 
 def json_object(text: str) -> dict[str, Any]:
     """A JSON object (``--can-config``)."""
+    from spm_scan.base.serial import parse_json
+
     try:
-        v = json.loads(text)
-    except json.JSONDecodeError as exc:
+        v = parse_json(text, what="JSON")
+    except ConfigError as exc:
+        shown = text if len(text) <= 60 else text[:57] + "..."
         raise argparse.ArgumentTypeError(
-            f"expected a JSON object, got {text!r} ({exc.msg})"
+            f"expected a JSON object, got {shown!r} ({str(exc).removeprefix('JSON: ')})"
         ) from None
     if not isinstance(v, dict):
         raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
@@ -404,9 +437,9 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--noise-nm",
-        type=nonnegative,
+        type=nonnegative_at_most(MAX_NOISE_NM),
         metavar="SIGMA",
-        help="RMS height noise, nm (default: the plant's)",
+        help=f"RMS height noise, nm (default: the plant's; at most {MAX_NOISE_NM:g})",
     )
     g.add_argument("--seed", type=seed_int, default=0, help="noise seed")
     g.add_argument(
@@ -544,19 +577,22 @@ def add_stage_args(p: argparse.ArgumentParser) -> None:
         help="the node runs elsewhere (spm-scan stage-sim, hardware); default for non-virtual buses",
     )
     g.add_argument(
-        "--can-timeout-s", type=positive, default=0.5, help="driver deadline per step, s"
+        "--can-timeout-s",
+        type=positive_at_most(3600.0),
+        default=0.5,
+        help="driver deadline per step, s (at most 3600)",
     )
     g.add_argument(
         "--can-retries",
-        type=frames_int,
+        type=int_in(0, 1000),
         default=3,
-        help="resends of a set-point whose read-backs are missing (default 3)",
+        help="resends of a set-point whose read-backs are missing (default 3, at most 1000)",
     )
     g.add_argument(
         "--can-retry-s",
-        type=positive,
+        type=positive_at_most(3600.0),
         default=None,
-        help="wait before a resend, s (default: timeout / (retries + 1))",
+        help="wait before a resend, s (default: timeout / (retries + 1); at most 3600)",
     )
     g.add_argument(
         "--can-log",

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from spm_scan.base.files import Output
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import Subparsers, declare_paths, finite, positive
 
 
@@ -44,7 +44,7 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
     finally:
         bar.close()
     if a.json:
-        print(json.dumps(d))
+        print(json_text(d))
     else:
         print(
             f"{d['method']}: {d['shape'][0]}x{d['shape'][1]} px of {d['pixel_size_nm']:g} nm, "
@@ -146,7 +146,7 @@ def _inspect_sweep(a: argparse.Namespace) -> int:
             "writer_pid": st.writer.pid,
             "writer_host": st.writer.host,
         }
-        print(json.dumps(d, default=str))
+        print(json_text(d))
         return 0
     print(_sweep_state_line(a.file, st))
     return 0
@@ -176,7 +176,7 @@ def _cmd_inspect(a: argparse.Namespace) -> int:
         "writer_host": w.host,
     }
     if a.json:
-        print(json.dumps(d, default=str))
+        print(json_text(d))
         return 0
     if rec.complete:
         why = f", exit_status {rec.exit_status}: {rec.reason}"

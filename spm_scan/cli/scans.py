@@ -7,12 +7,12 @@ bounds over a region, no scan), ``track`` (a drifting feature) and ``contour`` (
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
@@ -51,6 +51,7 @@ _REPLAY_OPTIONS = {
     "--overwrite",
     "--json",
     "--require-lock",
+    "--allow-remote-bus",
     "--verbose",
     "--quiet",
 }
@@ -110,15 +111,20 @@ def _replay_job(a: argparse.Namespace) -> Any:
     if other:
         raise ConfigError(
             f"--config: {other[0]} cannot be combined with a replay (the recorded job is run "
-            "as it was); besides --out, --overwrite, --json and --require-lock only "
-            + ", ".join(_REPLAY_OVERRIDES)
-            + " may be given"
+            "as it was); besides --out, --overwrite, --json, --require-lock and "
+            "--allow-remote-bus only " + ", ".join(_REPLAY_OVERRIDES) + " may be given"
         )
     overrides: dict[str, Any] = {}
     for flag, name in _REPLAY_OVERRIDES.items():
         if flag in given:
             overrides[name] = False if name == "stop_on_lock" else getattr(a, name)
-    job = replay_scan_job(a.config, out=a.out, overwrite=a.overwrite, **overrides)
+    job = replay_scan_job(
+        a.config,
+        out=a.out,
+        overwrite=a.overwrite,
+        allow_remote_bus=a.allow_remote_bus,
+        **overrides,
+    )
     if job.sample is not None:  # the recorded sample is an input too (--out must not be it)
         check_paths_of(a, [("the recorded sample", input_path("sample", job.sample.path))])
     return job
@@ -129,6 +135,8 @@ def _cmd_scan(a: argparse.Namespace) -> int:
 
     if a.config is not None:
         job = _replay_job(a)
+    elif a.allow_remote_bus:
+        raise ConfigError("--allow-remote-bus: only with --config (a replayed bus)")
     else:
         if a.start is None:
             raise ConfigError("--start: the seed X_NM Y_NM is required (or --config FILE)")
@@ -152,7 +160,7 @@ def _cmd_scan(a: argparse.Namespace) -> int:
     if a.json:
         d = result.to_dict()
         print(
-            json.dumps(
+            json_text(
                 {
                     "lock": d["lock"],
                     "locked": locked,
@@ -216,6 +224,12 @@ def add_scan(sub: Subparsers) -> None:
         "replayed (exit 2)",
     )
     p.add_argument(
+        "--allow-remote-bus",
+        action="store_true",
+        help="with --config: replay a scan whose recorded bus connects to another machine "
+        "(a bus_config host that is not loopback; refused otherwise)",
+    )
+    p.add_argument(
         "--require-lock",
         action="store_true",
         help=f"exit with code {EXIT_NO_LOCK} when the scan ends without a lock (budget spent, "
@@ -262,7 +276,7 @@ def _cmd_raster(a: argparse.Namespace) -> int:
     r = run_raster_job(job)
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 {
                     "path_nm": r.path_nm,
                     "samples": r.samples,
@@ -365,7 +379,7 @@ def _cmd_gains(a: argparse.Namespace) -> int:
             seed=a.seed,
         )
         if a.json:
-            print(json.dumps(design.to_dict(), default=str))
+            print(json_text(design.to_dict()))
         else:
             _print_seed_design(design)
         return 0
@@ -384,7 +398,7 @@ def _cmd_gains(a: argparse.Namespace) -> int:
     )
     d = rep.to_dict()
     if a.json:
-        print(json.dumps(d))
+        print(json_text(d))
         return 0
     print(
         f"region            ({x0:g}, {y0:g}) - ({x1:g}, {y1:g}) nm, "
@@ -495,7 +509,7 @@ def _cmd_track(a: argparse.Namespace) -> int:
     if a.json:
         d = result.to_dict()
         keys = ("lock", "track", "vmax_nm_s", "samples", "exit_status", "stop", "reason", "out")
-        print(json.dumps({k: d[k] for k in keys}))
+        print(json_text({k: d[k] for k in keys}))
         return 0
     print(f"{result.scan.exit_status}: {result.scan.reason}")
     if not t["acquired"]:
@@ -606,7 +620,7 @@ def _cmd_contour(a: argparse.Namespace) -> int:
 
         rep.files.extend(contour_figures(a.figures, rep, title=str(job.sample.path)))
     if a.json:
-        print(json.dumps(rep.to_dict(), default=float))
+        print(json_text(rep.to_dict()))
         return 0
     c, e = rep.contour, rep.errors
     state = "closed" if c.closed else "open"

@@ -8,7 +8,6 @@ paper's figures and claims) and ``demo``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.files import Output
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
     add_plant_args,
@@ -29,8 +29,13 @@ from spm_scan.cli.options import (
     parse_features,
     plant_config,
     positive,
+    positive_at_most,
     sample_spec,
 )
+
+MAX_SEED_RADIUS_PX = 1000.0
+"""``--seed-radius-px`` at most (``spm_scan.jobs.compare.MAX_SEED_RADIUS_PX``; not imported
+here: it loads numpy and the engine)."""
 
 
 def progress_off(a: argparse.Namespace) -> bool:
@@ -61,9 +66,10 @@ def add_compare_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--seed-radius-px",
-        type=positive,
+        type=positive_at_most(MAX_SEED_RADIUS_PX),
         default=4.0,
-        help="prior: the feature is within this radius of its seed (raster half-width), px",
+        help="prior: the feature is within this radius of its seed (raster half-width), px "
+        f"(at most {MAX_SEED_RADIUS_PX:g})",
     )
     g.add_argument(
         "--seed-offset-px", type=nonnegative, default=3.0, help="simulated seeds' distance, px"
@@ -114,7 +120,7 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     write_report(cmp, a.out, overwrite=a.overwrite)
     figures = write_figures(cmp, a.figures) if a.figures else []
     if a.json:
-        print(json.dumps(cmp.to_json()))
+        print(json_text(cmp.to_json()))
         return 0
     for line in format_table(cmp):
         print(line)
@@ -212,7 +218,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
             title=f"{a.sample}: {res.climbs} climbs, {cfg.seeds_per_point} per point",
         )
     if a.json:
-        print(json.dumps({**res.to_json(), "figure": str(figure) if figure else None}))
+        print(json_text({**res.to_json(), "figure": str(figure) if figure else None}))
         return 0
     for line in format_sweep_table(res.points, list(cfg.names)):
         print(line)
@@ -363,7 +369,7 @@ def _cmd_batch(a: argparse.Namespace) -> int:
     bar.close()
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 {
                     "images": len(res.results),
                     "skipped": list(res.skipped),

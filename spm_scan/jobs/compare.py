@@ -59,6 +59,7 @@ from reconstruction.localisation import fit_quadratic_extremum, subpixel_peak
 from reconstruction.metrics import compare_maps
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
+from spm_scan.base.serial import parse_json
 from spm_scan.base.units import pixel_to_xy, xy_to_pixel
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
 from spm_scan.engine.lock import LockResult
@@ -83,6 +84,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+MAX_SEED_RADIUS_PX = 1000.0
+"""The largest prior radius (px): 10^300 made the climbs' path budget overflow (exit 1)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,7 +166,11 @@ class CompareConfig:
                 f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}"
             )
         check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
-        check_positive("seed_radius_px", self.seed_radius_px)
+        if not check_positive("seed_radius_px", self.seed_radius_px) <= MAX_SEED_RADIUS_PX:
+            raise ConfigError(
+                f"seed_radius_px: expected at most {MAX_SEED_RADIUS_PX:g} px (a prior, not the "
+                f"image), got {self.seed_radius_px!r}"
+            )
         if self.seed_offset_px >= self.seed_radius_px:
             raise ConfigError(
                 f"seed_offset_px: the simulated seeds must lie inside the prior radius "
@@ -968,7 +977,6 @@ def config_dict(cfg: CompareConfig) -> dict[str, Any]:
 def read_seeds(path: str) -> list[tuple[float, float]]:
     """Seeds from a file: JSON (``[[x, y], ...]`` or ``[{"x_nm": .., "y_nm": ..}, ...]``) or CSV
     (two columns ``x_nm,y_nm``, optional header)."""
-    import json
     from pathlib import Path
 
     p = Path(path)
@@ -990,7 +998,7 @@ def read_seeds(path: str) -> list[tuple[float, float]]:
     seeds: list[tuple[float, float]] = []
     try:
         if p.suffix.lower() == ".json":
-            data = json.loads(text)
+            data = parse_json(text, what=f"--seeds: {path}")
             for item in data:
                 if isinstance(item, dict):
                     seeds.append((float(item["x_nm"]), float(item["y_nm"])))
@@ -1007,7 +1015,9 @@ def read_seeds(path: str) -> list[tuple[float, float]]:
                     if k == 0 and seeds == []:
                         continue  # a header line
                     raise
-    except (ValueError, KeyError, IndexError, TypeError) as exc:
+    except ConfigError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, OverflowError) as exc:
         raise ConfigError(
             f"--seeds: {path}: expected x_nm,y_nm pairs ({type(exc).__name__}: {exc})"
         ) from None

@@ -64,6 +64,21 @@ class ReconstructJob:
     overwrite: bool = False
 
 
+HULL_METHODS = ("nearest", "linear", "cubic")
+"""The methods whose maps are valid only inside the samples' convex hull."""
+
+
+def _any_pixel_near(x: np.ndarray, y: np.ndarray, grid: Any, gap_nm: float) -> bool:
+    """Whether a pixel centre of ``grid`` is within ``gap_nm`` of a sample."""
+    from scipy.spatial import cKDTree
+
+    cx = grid.x0_nm + (np.arange(grid.nx) + 0.5) * grid.pixel_size_nm
+    cy = grid.y0_nm + (np.arange(grid.ny) + 0.5) * grid.pixel_size_nm
+    gx, gy = np.meshgrid(cx, cy)
+    d, _ = cKDTree(np.column_stack([x, y])).query(np.column_stack([gx.ravel(), gy.ravel()]))
+    return bool((d <= gap_nm).any())
+
+
 def run_reconstruct_job(
     job: ReconstructJob, *, progress: Callable[[str, int, int], None] | None = None
 ) -> dict[str, Any]:
@@ -101,12 +116,25 @@ def run_reconstruct_job(
             f"{job.scan}: {rec.n_committed} committed samples; a map needs at least 3"
         )
     x, y, z = rec.columns["x_nm"], rec.columns["y_nm"], rec.columns["z_nm"]
+    bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
+    if bad.any():  # a record someone edited, or a broken writer: say which rows
+        raise ConfigError(
+            f"{job.scan}: {int(bad.sum())} of {rec.n_committed} committed samples have a "
+            f"non-finite x_nm, y_nm or z_nm (first at row {int(np.argmax(bad))}); a map needs "
+            "finite samples"
+        )
     px = job.pixel_size_nm
     if px is None:
-        px = rec.sample.get("pixel_size_nm")
-        if px is None:
+        recorded = rec.sample.get("pixel_size_nm")
+        if recorded is None:
             raise ConfigError(f"{job.scan}: no sample pixel size recorded; give --pixel-size-nm")
-        px = float(np.asarray(px))
+        value = np.asarray(recorded)
+        if value.size != 1 or value.dtype.kind not in "iuf":  # a string, a bool, an array
+            raise ConfigError(
+                f"{job.scan}: /entry/sample/pixel_size_nm: expected a number in nm, got "
+                f"{recorded!r}; give --pixel-size-nm"
+            )
+        px = check_positive(f"{job.scan}: /entry/sample/pixel_size_nm", value.item())
     check_positive("pixel_size_nm", px)
     if job.region_nm is not None:
         x0, y0, x1, y1 = job.region_nm
@@ -135,7 +163,15 @@ def run_reconstruct_job(
         stage("grid")
         img, valid = reconstruct(x, y, z, grid, job.method, **opts)
     if not valid.any():
+        gap_nm = job.max_gap_nm if job.max_gap_nm is not None else 3.0 * px
         gap = f"--max-gap-nm {job.max_gap_nm:g} nm" if job.max_gap_nm is not None else "3 pixels"
+        if job.method in HULL_METHODS and _any_pixel_near(x, y, grid, gap_nm):
+            raise ConfigError(
+                f"{job.scan}: no pixel centre of the {ny}x{nx} map lies inside the samples' "
+                f"convex hull ({job.method} maps only inside it, within {gap} of a sample); "
+                "give a smaller --pixel-size-nm, or use rbf, kriging or biharmonic; nothing "
+                "written"
+            )
         raise ConfigError(
             f"{job.scan}: no pixel of the {ny}x{nx} map is within {gap} of a sample "
             f"({job.method}); nothing written"

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 import types
 import typing
 from collections.abc import Mapping
@@ -15,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from instruments.factory import StageConfig
-from spm_scan.base.errors import ConfigError, check_positive
-from spm_scan.base.serial import jsonable
+from spm_scan.base.errors import ConfigError, check_positive, check_seed
+from spm_scan.base.serial import jsonable, parse_json, read_text
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, ScanResult, StopRules
 from spm_scan.jobs.climb import ClimbSettings, climb_config
@@ -28,6 +29,7 @@ from spm_scan.jobs.common import (
     with_height_noise,
 )
 from spm_scan.jobs.gains import resolve_gains
+from spm_scan.sample.registry import resolve_sample
 from spm_scan.sample.spec import SampleSpec, load_sample
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
@@ -108,6 +110,7 @@ class ScanJob:
     overwrite: bool = False
 
     def __post_init__(self) -> None:
+        check_seed("seed", self.seed)
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
         if self.max_path_nm is not None:
             check_positive("max_path_nm", self.max_path_nm)
@@ -165,6 +168,13 @@ def run_scan_job(job: ScanJob, *, keep_rows: bool = False) -> tuple[ScanResult, 
             )
     planner = ReactivePlanner(cfg)
     config = {"job": jsonable(asdict(job)), "rules": asdict(rules), "gains_design": gains_info}
+    if job.sample is not None and topo is not None:
+        # where the file was, absolute, beside its hash: a replay from another directory
+        # finds it (the job keeps the path as given)
+        config["sample_file"] = {
+            "path": os.path.abspath(resolve_sample(job.sample.path)[0]),
+            "sha256": str(topo.metadata.get("sha256") or ""),
+        }
     return record_run(
         planner,
         stage,
@@ -279,25 +289,52 @@ def scan_job_from_config(config: Mapping[str, Any], *, source: str) -> ScanJob:
 
 def _read_config(path: Path) -> tuple[dict[str, Any], str]:
     """The configuration (and the sample's recorded sha256, "" if unknown) of a scan record
-    (``.h5``) or of a JSON file holding the same object as its ``config_json``."""
+    (``.h5``) or of a JSON file holding the same object as its ``config_json`` (its
+    ``sample_file``)."""
     if path.suffix.lower() == ".json":
-        try:
-            text = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError:
-            raise ConfigError(f"{path}: not a text file (expected JSON)") from None
-        try:
-            config = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(
-                f"{path}: not JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
-            ) from None
+        config = parse_json(read_text(path, what=str(path), limit=1 << 20), what=str(path))
         if not isinstance(config, dict):
             raise ConfigError(f"{path}: expected a JSON object (a scan's config_json)")
-        return config, ""
+        return config, str(_sample_file(config).get("sha256") or "")
     from spm_scan.records.scan import read_scan
 
     rec = read_scan(path)
     return dict(rec.config), str(rec.sample.get("sha256") or "")
+
+
+def _loopback(host: Any) -> bool:
+    """``localhost`` or a loopback address (no name is looked up)."""
+    import ipaddress
+
+    if not isinstance(host, str):
+        return False
+    if host.lower().rstrip(".") == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def _sample_file(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The recorded ``sample_file`` (absolute path, sha256), ``{}`` if absent or malformed."""
+    d = config.get("sample_file")
+    return {k: v for k, v in d.items() if isinstance(v, str)} if isinstance(d, Mapping) else {}
+
+
+def _recorded_sample(job: ScanJob, config: Mapping[str, Any]) -> ScanJob:
+    """``job`` with its sample file found where it was recorded: a relative path was relative
+    to the directory the scan ran in (a bundled dataset's name stays a name: the registry
+    gives its channel and pixel size)."""
+    if job.sample is None:
+        return job
+    given = job.sample.path
+    recorded = _sample_file(config).get("path")
+    if not recorded or Path(given).is_absolute() or not Path(recorded).is_file():
+        return job
+    if Path(resolve_sample(given)[0]) != Path(given):  # a registry name
+        return job
+    return replace(job, sample=replace(job.sample, path=recorded))
 
 
 def replay_scan_job(
@@ -305,11 +342,16 @@ def replay_scan_job(
     *,
     out: str,
     overwrite: bool = False,
+    allow_remote_bus: bool = False,
     **overrides: Any,
 ) -> ScanJob:
     """The job recorded in ``path`` (a scan record, or its ``config_json`` as a JSON file),
     to be run again with :func:`run_scan_job`: the same sample, seed, stage and settings give
     the same rows, bit for bit.
+
+    A recorded bus that connects to another machine (a ``host`` in its ``bus_config`` that is
+    not loopback: a file can say anything) is refused unless ``allow_remote_bus``
+    (``--allow-remote-bus`` on the command line).
 
     Only the outputs change: ``out``, ``overwrite``; a CAN log is not written again.
     ``overrides`` replace top-level fields of the job (``seed``, ``max_path_nm``,
@@ -322,7 +364,7 @@ def replay_scan_job(
     """
     p = Path(path)
     config, recorded_sha = _read_config(p)
-    job = scan_job_from_config(config, source=str(p))
+    job = _recorded_sample(scan_job_from_config(config, source=str(p)), config)
     if job.sample is None or (job.stage.kind == "can" and not job.stage.embedded):
         raise ConfigError(
             f"{p}: cannot be replayed: the scan ran on an external CAN node, which carries the "
@@ -332,6 +374,12 @@ def replay_scan_job(
         raise ConfigError(
             f"{p}: cannot be replayed: the scan ran on the plug-in stage {job.stage.kind!r}, "
             "whose state is not in the record"
+        )
+    host = job.stage.bus_config.get("host") if job.stage.kind == "can" else None
+    if host is not None and not allow_remote_bus and not _loopback(host):
+        raise ConfigError(
+            f"{p}: the recorded bus connects to {host!r}, not this machine; pass "
+            "--allow-remote-bus to replay it there"
         )
     if job.stage.kind == "can" and job.stage.mode == "realtime":
         log.warning(

@@ -38,7 +38,7 @@ import numpy as np
 
 from spm_scan.base.errors import ConfigError, SpmScanError
 from spm_scan.base.files import Input, Output, atomic_path, check_paths
-from spm_scan.base.serial import json_default_or_str, sha256_file
+from spm_scan.base.serial import json_default_or_str, parse_json, read_text, sha256_file
 from spm_scan.jobs.compare import CompareConfig, config_dict
 from spm_scan.sample.levelling import Preprocessing
 
@@ -236,12 +236,38 @@ def _check_folders(jobs: list[BatchJob], out: Path, *, figures: bool) -> None:
     check_paths(outputs, [Input(j.path, f"batch input {j.name}") for j in jobs])
 
 
+RESULT_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "name": str,
+    "path": str,
+    "config_hash": str,
+    "status": str,
+    "features": list,
+    "aggregate": dict,
+    "seconds": (int, float),
+}
+"""The fields of a ``result.json`` that ``--resume`` reads, and their JSON types."""
+
+
 def _finished(job: BatchJob, out_dir: str) -> dict[str, Any] | None:
+    """The image's earlier result, if it finished with the same configuration (and its report
+    opens); None to compare it (again).  A ``result.json`` that is not one this program
+    wrote (not JSON, not an object, fields of the wrong type) is a ConfigError naming it:
+    it is not replaced without being asked."""
     p = Path(out_dir) / job.name / "result.json"
-    try:
-        d = json.loads(p.read_text())
-    except (OSError, ValueError):
+    if not p.exists():
         return None
+    what = f"{p}: not a batch result"
+    try:
+        d = parse_json(read_text(p, what=str(p)), what=what, nan=True)  # its NaN medians
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; delete it to compare the image again") from None
+    if not isinstance(d, dict):
+        raise ConfigError(
+            f"{what} (a JSON {type(d).__name__}); delete it to compare the image again"
+        )
+    for key, kind in RESULT_FIELDS.items():
+        if key in d and (isinstance(d[key], bool) or not isinstance(d[key], kind)):
+            raise ConfigError(f"{what} ({key}: {d[key]!r}); delete it to compare the image again")
     if d.get("config_hash") != job.config_hash() or d.get("status") != "done":
         return None
     report = p.parent / "report.h5"

@@ -105,6 +105,11 @@ def _validate_height(h: Any, name: str) -> np.ndarray:
     return out
 
 
+MAX_ORIGIN_PX = float(2**32)
+"""How far from 0 an image's origin may lie, in pixels: float64 positions there still resolve
+a millionth of a pixel (a 10^20 nm origin made every width 0 nm, and the errors blamed it)."""
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Topography:
     """A height map in nm on square pixels, with its provenance.
@@ -147,6 +152,13 @@ class Topography:
             ) from None
         if not (math.isfinite(x0) and math.isfinite(y0)):
             raise TopographyError(f"{name}: origin_nm: expected finite numbers, got {(x0, y0)}")
+        far = max(abs(x0), abs(y0))
+        if far > MAX_ORIGIN_PX * px:  # x0 + 64 px == x0: every size and position breaks
+            raise TopographyError(
+                f"{name}: origin_nm: ({x0:g}, {y0:g}) nm is {far / px:.3g} pixels from 0; "
+                f"positions that far lose the pixel to rounding (at most {MAX_ORIGIN_PX:.3g} "
+                "pixels)"
+            )
         meta["processing"] = [dict(s) for s in meta.get("processing", [])]
         object.__setattr__(self, "height_nm", h)
         object.__setattr__(self, "pixel_size_nm", px)

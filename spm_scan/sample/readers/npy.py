@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import logging
 import math
 from collections.abc import Mapping
@@ -21,6 +20,7 @@ from spm_scan.base.errors import (
     TopographyError,
     check_positive,
 )
+from spm_scan.base.serial import parse_json, read_text
 from spm_scan.sample.readers.common import check_dims, pixel_size, sha256_file, unit_factor
 from spm_scan.sample.topography import Topography
 
@@ -54,10 +54,11 @@ def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype[Any], int]:
 
 
 def read_sidecar(path: Path, sidecar: Path) -> dict[str, Any]:
+    what = f"{path}: its sidecar {sidecar.name}"
     try:
-        doc = json.loads(sidecar.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TopographyError(f"{path}: cannot read its sidecar {sidecar.name}: {exc}") from None
+        doc = parse_json(read_text(sidecar, what=what, limit=1 << 20), what=what)
+    except SpmScanError as exc:
+        raise TopographyError(str(exc)) from None
     if not isinstance(doc, dict):
         raise TopographyError(f"{path}: sidecar {sidecar.name} must hold a JSON object")
     return doc
@@ -84,8 +85,11 @@ def parse_sidecar(path: Path, sidecar: Path, side: Mapping[str, Any]) -> Sidecar
         log.warning("%s: ignoring unknown sidecar keys %s", sidecar.name, extra)
     px = None
     if "pixel_size_nm" in side:
+        v = side["pixel_size_nm"]
         try:
-            px = check_positive("pixel_size_nm", side["pixel_size_nm"])
+            if isinstance(v, bool) or not isinstance(v, int | float):  # true, "1.0": not a size
+                raise TopographyError(f"pixel_size_nm: expected a number in nm, got {v!r}")
+            px = check_positive("pixel_size_nm", v)
         except SpmScanError as exc:
             raise TopographyError(f"{path}: sidecar {sidecar.name}: {exc}") from None
     origin = None
