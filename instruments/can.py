@@ -178,7 +178,7 @@ def open_bus(
     try:
         # what resolve_bus chose and nothing else: python-can reads no configuration file
         bus = can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)
-    except can.CanInterfaceNotImplementedError as exc:
+    except NotImplementedError as exc:  # python-can's CanInterfaceNotImplementedError too
         raise InstrumentError(
             f"CAN bus {where}: interface {interface!r} is not available here ({exc})"
         ) from exc

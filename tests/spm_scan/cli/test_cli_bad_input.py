@@ -208,6 +208,7 @@ CANRC = {
     "bad-interpolation": b"[default]\ninterface = %(nothing)s\n",
     "binary": b"\x00\xff\xfe\x89PNG\r\n",
     "port-not-a-number": b"[default]\ninterface = socketcand\nhost = 127.0.0.1\nport = notanumber\n",
+    "fifo": b"",  # a FIFO: python-can's reader blocked on it
 }
 
 
@@ -223,7 +224,10 @@ def test_a_malformed_canrc(
     demo's) never reads it."""
     home = tmp_path / "home"
     home.mkdir()
-    (home / ".canrc").write_bytes(CANRC[form])
+    if form == "fifo":
+        os.mkfifo(home / ".canrc")
+    else:
+        (home / ".canrc").write_bytes(CANRC[form])
     monkeypatch.setenv("HOME", str(home))
     scan = ["scan", PTO, "--start", *START, *SHORT, "--stage", "can"]
     assert main([*scan, "--out", str(tmp_path / "a.h5")]) == 2
