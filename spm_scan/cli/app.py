@@ -1,6 +1,9 @@
 """``spm-scan``: the parser (one module per command group adds its subcommands) and ``main``.
 
-Project errors become one line on stderr and exit code 2; Ctrl-C exits with 130.  An argparse
+Before a command runs, every path it reads and writes is checked (its declared
+:class:`~spm_scan.cli.options.Paths`, :func:`spm_scan.base.files.check_paths`).  Project
+errors become one line on stderr and exit code 2; Ctrl-C exits with 130, SIGTERM with 143
+(:mod:`spm_scan.base.signals`, taken by :func:`spm_scan.cli.main` first).  An argparse
 error (a bad value, a missing option) is one line too, ``spm-scan CMD: error: ...`` ending with
 where the full usage is (``see `spm-scan CMD --help```), exit 2.  ``-v``/``-q`` are accepted
 before or after the subcommand; negative numbers in scientific notation (``-1e9``) and

@@ -215,31 +215,26 @@ def nonnegative(text: str) -> float:
     return v
 
 
-def positive_at_most(hi: float) -> Callable[[str], float]:
-    """An argparse type: a finite number in (0, hi] (a time or a size with a physical bound)."""
+def at_most(base: Callable[[str], float], hi: float) -> Callable[[str], float]:
+    """An argparse type: a number ``base`` takes (:func:`positive`, :func:`nonnegative`), at
+    most ``hi`` (a time or a size with a physical bound)."""
+    lo = "(0" if base is positive else "[0"
 
     def parse(text: str) -> float:
-        v = positive(text)
+        v = base(text)
         if v > hi:
-            raise argparse.ArgumentTypeError(f"expected a number in (0, {hi:g}], got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected a number in {lo}, {hi:g}], got {text!r}")
         return v
 
-    parse.__name__ = f"positive_at_most_{hi:g}"
+    parse.__name__ = f"{base.__name__}_at_most_{hi:g}"
     return parse
 
 
-def nonnegative_at_most(hi: float) -> Callable[[str], float]:
-    """An argparse type: a finite number in [0, hi]."""
-
-    def parse(text: str) -> float:
-        v = nonnegative(text)
-        if v > hi:
-            raise argparse.ArgumentTypeError(f"expected a number in [0, {hi:g}], got {text!r}")
-        return v
-
-    parse.__name__ = f"nonnegative_at_most_{hi:g}"
-    return parse
-
+MAX_CAN_WAIT_S = 3600.0
+"""``--can-timeout-s`` and ``--can-retry-s`` at most (``instruments.factory.MAX_TIMEOUT_S``;
+not imported here: the parser is built without the instrument)."""
+MAX_CAN_RETRIES = 1000
+"""``--can-retries`` at most (``instruments.factory.MAX_RETRIES``)."""
 
 MAX_NOISE_NM = 1e6
 """``--noise-nm`` at most: a millimetre of height noise (10^300 overflowed the design's squares
@@ -437,7 +432,7 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--noise-nm",
-        type=nonnegative_at_most(MAX_NOISE_NM),
+        type=at_most(nonnegative, MAX_NOISE_NM),
         metavar="SIGMA",
         help=f"RMS height noise, nm (default: the plant's; at most {MAX_NOISE_NM:g})",
     )
@@ -578,21 +573,23 @@ def add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--can-timeout-s",
-        type=positive_at_most(3600.0),
+        type=at_most(positive, MAX_CAN_WAIT_S),
         default=0.5,
-        help="driver deadline per step, s (at most 3600)",
+        help=f"driver deadline per step, s (at most {MAX_CAN_WAIT_S:g})",
     )
     g.add_argument(
         "--can-retries",
-        type=int_in(0, 1000),
+        type=int_in(0, MAX_CAN_RETRIES),
         default=3,
-        help="resends of a set-point whose read-backs are missing (default 3, at most 1000)",
+        help="resends of a set-point whose read-backs are missing (default 3, at most "
+        f"{MAX_CAN_RETRIES})",
     )
     g.add_argument(
         "--can-retry-s",
-        type=positive_at_most(3600.0),
+        type=at_most(positive, MAX_CAN_WAIT_S),
         default=None,
-        help="wait before a resend, s (default: timeout / (retries + 1); at most 3600)",
+        help=f"wait before a resend, s (default: timeout / (retries + 1); at most "
+        f"{MAX_CAN_WAIT_S:g})",
     )
     g.add_argument(
         "--can-log",

@@ -21,6 +21,7 @@ from spm_scan.cli.options import (
     add_plant_args,
     add_sample_args,
     add_speed_arg,
+    at_most,
     count_int,
     declare_paths,
     in_folder,
@@ -29,7 +30,6 @@ from spm_scan.cli.options import (
     parse_features,
     plant_config,
     positive,
-    positive_at_most,
     sample_spec,
 )
 
@@ -66,7 +66,7 @@ def add_compare_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--seed-radius-px",
-        type=positive_at_most(MAX_SEED_RADIUS_PX),
+        type=at_most(positive, MAX_SEED_RADIUS_PX),
         default=4.0,
         help="prior: the feature is within this radius of its seed (raster half-width), px "
         f"(at most {MAX_SEED_RADIUS_PX:g})",

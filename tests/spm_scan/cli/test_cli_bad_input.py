@@ -27,25 +27,12 @@ import pytest
 from spm_scan.base.errors import ConfigError
 from spm_scan.cli import main
 from spm_scan.records.scan import ScanWriter, read_scan
-
-PTO = "pto-particles"
-START = ("9674", "4132")
-SHORT = ["--max-path-nm", "300"]
-
-
-def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"spm-scan {command}: error: "), err
-    return lines[0]
+from tests.spm_scan.cli.helpers import PTO, SHORT, START, one_error_line, short_climb
 
 
 @pytest.fixture(scope="module")
 def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("rec") / "rec.h5"
-    assert main(["scan", PTO, "--start", *START, *SHORT, "--out", str(out)]) == 0
-    return out
+    return short_climb(tmp_path_factory.mktemp("rec"))
 
 
 # -- records that are not what they claim --------------------------------------------------
@@ -104,11 +91,13 @@ def test_seed_radius_is_bounded(
 
 
 def test_the_same_bounds_hold_below_the_command_line() -> None:
-    from instruments.factory import StageConfig
+    from instruments.factory import MAX_RETRIES, MAX_TIMEOUT_S, StageConfig
+    from spm_scan.cli import options
     from spm_scan.cli.studies import MAX_SEED_RADIUS_PX
     from spm_scan.jobs import compare
 
     assert compare.MAX_SEED_RADIUS_PX == MAX_SEED_RADIUS_PX
+    assert (options.MAX_CAN_WAIT_S, options.MAX_CAN_RETRIES) == (MAX_TIMEOUT_S, MAX_RETRIES)
     with pytest.raises(ConfigError, match="seed_radius_px: expected at most 1000"):
         compare.CompareConfig(seed_radius_px=1e300)
     with pytest.raises(ConfigError, match="timeout_s: expected at most 3600"):

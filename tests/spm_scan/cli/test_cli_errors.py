@@ -19,16 +19,9 @@ import numpy as np
 import pytest
 
 from spm_scan.cli import app, main
+from tests.spm_scan.cli.helpers import one_error_line
 
 ROOT = Path(__file__).resolve().parents[3]
-
-
-def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"spm-scan {command}: error: "), err
-    return lines[0]
 
 
 @pytest.fixture

@@ -28,18 +28,11 @@ import pytest
 
 from spm_scan.cli import main
 from spm_scan.records.scan import read_scan
+from tests.spm_scan.cli.helpers import one_error_line
 
 ROOT = Path(__file__).resolve().parents[3]
 PTO = "pto-particles"
 START = ("9674", "4132")  # beside a particle of the bundled image: a lock after ~4.6 um
-
-
-def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"spm-scan {command}: error: "), err
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

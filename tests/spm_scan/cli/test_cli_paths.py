@@ -32,26 +32,14 @@ from spm_scan.base.files import atomic_path, publish
 from spm_scan.cli import main
 from spm_scan.records.scan import ScanWriter, read_scan
 from spm_scan.sample.registry import resolve_sample
+from tests.spm_scan.cli.helpers import PTO, SHORT, START, one_error_line, short_climb
 
 ROOT = Path(__file__).resolve().parents[3]
-PTO = "pto-particles"
-START = ("9674", "4132")
-SHORT = ["--max-path-nm", "400"]  # a short climb: seconds
-
-
-def one_error_line(capsys: pytest.CaptureFixture[str], command: str) -> str:
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith(f"spm-scan {command}: error: "), err
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
 def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("rec") / "rec.h5"
-    assert main(["scan", PTO, "--start", *START, *SHORT, "--out", str(out)]) == 0
-    return out
+    return short_climb(tmp_path_factory.mktemp("rec"))
 
 
 @pytest.fixture
