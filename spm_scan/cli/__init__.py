@@ -32,9 +32,27 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return app.main(argv)
         except KeyboardInterrupt as exc:  # before the command runs (its imports, parsing)
-            from spm_scan.cli.app import interrupted
-
             return interrupted(_prog(argv), exc)
+        except Exception:  # an import a signal cut short, failing again later
+            if (lost := signals.pending()) is None:
+                raise
+            return interrupted(_prog(argv), lost)
+
+
+def interrupted(prog: str, exc: KeyboardInterrupt) -> int:
+    """Say that a signal ended the run (one line) and give its exit code: 143 for SIGTERM,
+    130 for Ctrl-C."""
+    import sys
+
+    from spm_scan.base import signals
+    from spm_scan.base.errors import Terminated
+
+    signals.ending()
+    if isinstance(exc, Terminated):
+        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
+        return 143
+    print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
 
 
 def _prog(argv: Sequence[str] | None) -> str:

@@ -26,7 +26,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from spm_scan.base import signals
-from spm_scan.base.errors import SpmScanError, Terminated
+from spm_scan.base.errors import SpmScanError
 from spm_scan.cli import can_bus, datasets, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers, check_paths_of
 
@@ -237,18 +237,9 @@ def _failed(a: argparse.Namespace, exc: Exception) -> int:
 
 
 def _interrupted(a: argparse.Namespace, exc: KeyboardInterrupt) -> int:
+    from spm_scan.cli import interrupted
+
     return interrupted(f"spm-scan {a.command}", exc)
-
-
-def interrupted(prog: str, exc: KeyboardInterrupt) -> int:
-    """Say that a signal ended the run (one line) and give its exit code: 143 for SIGTERM,
-    130 for Ctrl-C."""
-    signals.ending()
-    if isinstance(exc, Terminated):
-        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
-        return 143
-    print(f"{prog}: interrupted", file=sys.stderr)
-    return 130
 
 
 def _first_line(exc: BaseException) -> str:

@@ -174,9 +174,16 @@ def _trial(sig: signal.Signals, delay_s: float, out: Path) -> tuple[str, str]:
         if out.exists() and read_scan(out).exit_status != "abort":
             return "landed, but the record is not abort", err
         return "landed", err
-    if p.returncode == -sig and not err:
+    if p.returncode != 0 and "spm-scan scan:" not in err and _MAIN not in err:
+        # the interpreter starting or importing spm_scan.cli, before main took the signals:
+        # SIGTERM's default action (-15), Ctrl-C's KeyboardInterrupt (a traceback, or
+        # "Fatal Python error: init_import_site" while it imports site)
         return "before main: the interpreter's default action", err
     return f"wrong: rc {p.returncode}", err
+
+
+_MAIN = 'spm_scan/cli/__init__.py", line'
+"""A traceback through ``spm_scan.cli.main``: main had taken the signals."""
 
 
 @pytest.mark.slow
