@@ -15,6 +15,7 @@ from typing import Any
 
 import can
 
+from instruments.busconfig import bus_kwargs
 from spm_scan.base.errors import ConfigError, InstrumentError, check_positive
 
 __all__ = ["interface_name", "open_bus"]
@@ -66,7 +67,7 @@ def open_bus(
     """
     if not isinstance(interface, str) or not interface:
         raise ConfigError(f"interface: expected a python-can interface name, got {interface!r}")
-    kwargs = dict(config or {})
+    kwargs = bus_kwargs(config or {})  # as python-can's loader builds them, files unread
     where = f"{interface}:{channel}" if channel is not None else interface
     if interface == "socketcand":
         timeout_s = check_positive("connect_timeout_s", kwargs.pop("connect_timeout_s", 2.0))
@@ -85,8 +86,9 @@ def open_bus(
         # it is told (classic unless told otherwise)
         kwargs.setdefault("protocol", can.CanProtocol.CAN_FD)
     try:
-        bus = can.Bus(interface=interface, channel=channel, **kwargs)
-    except can.CanInterfaceNotImplementedError as exc:
+        # what resolve_bus chose and nothing else: python-can reads no configuration file
+        bus = can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)
+    except NotImplementedError as exc:  # python-can's CanInterfaceNotImplementedError too
         raise InstrumentError(
             f"CAN bus {where}: interface {interface!r} is not available here ({exc})"
         ) from exc

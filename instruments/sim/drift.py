@@ -9,11 +9,11 @@ one (the ``drift_profile`` field of :class:`~instruments.sim.plant.PlantConfig`)
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError, check_finite
+from spm_scan.base.serial import parse_json
 
 __all__ = ["MAX_DRIFT_POINTS", "check_drift_profile", "check_drift_velocity", "load_drift_profile"]
 
@@ -95,10 +95,7 @@ def load_drift_profile(path: str | Path) -> tuple[tuple[float, float, float], ..
         ) from None
     rows: list[Any]
     if p.suffix.lower() == ".json":
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"drift profile {p}: not valid JSON ({exc})") from None
+        obj = parse_json(text, what=f"drift profile {p}")
         if isinstance(obj, dict):
             try:
                 cols = [list(obj[k]) for k in ("t_s", "dx_nm", "dy_nm")]

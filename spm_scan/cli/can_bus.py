@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,7 @@ from spm_scan.cli.options import (
     add_sample_args,
     bus_faults,
     bus_settings,
+    declare_paths,
     finite,
     int_in,
     plant_config,
@@ -71,13 +73,15 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     log.info("stage-sim stopped: %s", stats)
-    why = f"stopped by {stats['stopped_by']}" if stats.get("stopped_by") else "stopped"
+    by = stats.get("stopped_by")
+    why = f"stopped by {by}" if by else "stopped"
     print(
         f"spm-scan stage-sim: {why} (node {cfg.node_id}, {stats['tick']} periods, "
         f"{stats['stats']['setpoints']} set-points)",
         file=sys.stderr,
     )
-    return 0
+    # the clean stop a signal asked for, with the shell's codes (128 + the signal)
+    return 128 + int(signal.Signals[by]) if by else 0
 
 
 def add_stage_sim(sub: Subparsers) -> None:
@@ -86,7 +90,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         "stage-sim",
         help="run a simulated stage node on a CAN bus (a separate process)",
         description="Serve a simulated piezo stage with SAMPLE under its probe on a python-can bus until "
-        "Ctrl-C or SIGTERM (a clean stop, exit 0, one line on stderr). Prints 'node N ready on "
+        "Ctrl-C or SIGTERM (a clean stop, one line on stderr, exit 130 or 143). Prints 'node N ready on "
         "INTERFACE:CHANNEL' first. A bus that fails (the hub stopped) ends it with one line "
         "'lost the bus: ...' and exit 2.",
     )
@@ -103,6 +107,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         help="initial stage position (default: the image centre)",
     )
     add_fault_args(p, who="the node")
+    declare_paths(p, inputs=("sample", "drift_profile"))
     p.set_defaults(func=_cmd_stage_sim)
 
 
@@ -137,7 +142,9 @@ def _run_hub(hub: CanHub, *, prog: str) -> int:
     Returns
     -------
     int
-        0 after a clean stop, 2 when the hub cannot bind (one line on stderr, ``prog: ...``).
+        143 after SIGTERM, 130 after Ctrl-C (the clean stop the signal asked for, with the
+        shell's codes), 0 after another stop, 2 when the hub cannot bind (one line on stderr,
+        ``prog: ...``).
     """
     from instruments.hub import serve_until_signal
 
@@ -158,7 +165,7 @@ def _run_hub(hub: CanHub, *, prog: str) -> int:
         f"{prog}: {why} ({st.clients_total} clients served, {st.frames_relayed} frames relayed)",
         file=sys.stderr,
     )
-    return 0
+    return 128 + int(sig) if sig is not None else 0
 
 
 def add_can_hub(sub: Subparsers) -> None:
@@ -168,7 +175,7 @@ def add_can_hub(sub: Subparsers) -> None:
         help="run the socketcand hub on 127.0.0.1 (CAN between processes without kernel CAN)",
         description="A socketcand-protocol relay: python-can's socketcand clients on the same bus name "
         "exchange frames, like CAN_RAW. Prints 'listening on HOST:PORT' first; serves until Ctrl-C "
-        "or SIGTERM (a clean stop, exit 0, one line on stderr).",
+        "or SIGTERM (a clean stop, one line on stderr, exit 130 or 143).",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (loopback by default)")
     p.add_argument("--port", type=int_in(0, 65535), default=0, help="TCP port (0: any free port)")

@@ -15,9 +15,10 @@ and the commands without a bus do not import python-can.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
@@ -96,6 +97,96 @@ def complete_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return p
 
 
+# -- the paths a subcommand reads and writes ---------------------------------------------------
+@dataclass(frozen=True)
+class Paths:
+    """What a subcommand reads and writes, by namespace attribute: checked by
+    :func:`check_paths_of` (``spm_scan.base.files.check_paths``) before the command runs.
+
+    Attributes
+    ----------
+    inputs : tuple of str
+        Attributes holding files the command reads (``sample``: a registry name counts as its
+        file).
+    outputs : tuple of str
+        Attributes holding files it writes (replaced only with ``--overwrite``).
+    folders : tuple of str
+        Attributes holding folders it writes into.
+    more : callable or None
+        ``more(a)``: further outputs derived from the options (companions, the files written
+        into an output folder).
+    """
+
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
+    folders: tuple[str, ...] = ()
+    more: Callable[[argparse.Namespace], Sequence[Any]] | None = None
+
+
+def declare_paths(p: argparse.ArgumentParser, **paths: Any) -> None:
+    """Declare what ``p``'s command reads and writes (:class:`Paths`)."""
+    p.set_defaults(paths=Paths(**paths))
+
+
+def _label(dest: str) -> str:
+    return {"sample": "SAMPLE", "scan": "SCAN.h5", "file": "FILE"}.get(
+        dest, "--" + dest.replace("_", "-")
+    )
+
+
+def input_path(dest: str, value: str) -> str:
+    """The file an input argument names (a bundled dataset's name gives its file)."""
+    if dest == "sample":
+        from spm_scan.sample.registry import resolve_sample
+
+        return os.fspath(resolve_sample(value)[0])
+    return value
+
+
+def in_folder(
+    a: argparse.Namespace, dest: str, names: Sequence[str], *, replace: bool = True
+) -> list[Any]:
+    """The files ``names`` a command writes into the folder ``a.<dest>`` (if given)."""
+    from spm_scan.base.files import Output
+
+    folder = getattr(a, dest, None)
+    if folder is None:
+        return []
+    return [
+        Output(os.path.join(folder, n), f"{_label(dest)}'s {n}", replace=replace) for n in names
+    ]
+
+
+def check_paths_of(a: argparse.Namespace, extra_inputs: Sequence[tuple[str, str]] = ()) -> None:
+    """Check the paths the parsed command ``a`` declared (:func:`declare_paths`) before it
+    runs: :func:`spm_scan.base.files.check_paths` (one line, exit 2, nothing touched)."""
+    from spm_scan.base.files import Input, Output, check_paths
+
+    paths: Paths | None = getattr(a, "paths", None)
+    if paths is None:
+        return
+    overwrite = bool(getattr(a, "overwrite", False))
+    inputs = [
+        Input(input_path(d, v), _label(d))
+        for d in paths.inputs
+        if isinstance(v := getattr(a, d, None), str) and v != "-"
+    ]
+    inputs += [Input(path, label) for label, path in extra_inputs]
+    outputs = [
+        Output(v, _label(d), replace=overwrite)
+        for d in paths.outputs
+        if (v := getattr(a, d, None)) is not None
+    ]
+    outputs += [
+        Output(v, _label(d), folder=True)
+        for d in paths.folders
+        if (v := getattr(a, d, None)) is not None
+    ]
+    if paths.more is not None:
+        outputs += list(paths.more(a))
+    check_paths(outputs, inputs)
+
+
 # -- argument types -----------------------------------------------------------------------
 def finite(text: str) -> float:
     """A finite number (no NaN, no infinity)."""
@@ -122,6 +213,32 @@ def nonnegative(text: str) -> float:
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
     return v
+
+
+def at_most(base: Callable[[str], float], hi: float) -> Callable[[str], float]:
+    """An argparse type: a number ``base`` takes (:func:`positive`, :func:`nonnegative`), at
+    most ``hi`` (a time or a size with a physical bound)."""
+    lo = "(0" if base is positive else "[0"
+
+    def parse(text: str) -> float:
+        v = base(text)
+        if v > hi:
+            raise argparse.ArgumentTypeError(f"expected a number in {lo}, {hi:g}], got {text!r}")
+        return v
+
+    parse.__name__ = f"{base.__name__}_at_most_{hi:g}"
+    return parse
+
+
+MAX_CAN_WAIT_S = 3600.0
+"""``--can-timeout-s`` and ``--can-retry-s`` at most (``instruments.factory.MAX_TIMEOUT_S``;
+not imported here: the parser is built without the instrument)."""
+MAX_CAN_RETRIES = 1000
+"""``--can-retries`` at most (``instruments.factory.MAX_RETRIES``)."""
+
+MAX_NOISE_NM = 1e6
+"""``--noise-nm`` at most: a millimetre of height noise (10^300 overflowed the design's squares
+and the error blamed ``k2_s_nm``)."""
 
 
 def probability(text: str) -> float:
@@ -177,11 +294,14 @@ frames_int = int_in(0, 10**12)
 
 def json_object(text: str) -> dict[str, Any]:
     """A JSON object (``--can-config``)."""
+    from spm_scan.base.serial import parse_json
+
     try:
-        v = json.loads(text)
-    except json.JSONDecodeError as exc:
+        v = parse_json(text, what="JSON")
+    except ConfigError as exc:
+        shown = text if len(text) <= 60 else text[:57] + "..."
         raise argparse.ArgumentTypeError(
-            f"expected a JSON object, got {text!r} ({exc.msg})"
+            f"expected a JSON object, got {shown!r} ({str(exc).removeprefix('JSON: ')})"
         ) from None
     if not isinstance(v, dict):
         raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
@@ -312,9 +432,9 @@ def add_plant_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--noise-nm",
-        type=nonnegative,
+        type=at_most(nonnegative, MAX_NOISE_NM),
         metavar="SIGMA",
-        help="RMS height noise, nm (default: the plant's)",
+        help=f"RMS height noise, nm (default: the plant's; at most {MAX_NOISE_NM:g})",
     )
     g.add_argument("--seed", type=seed_int, default=0, help="noise seed")
     g.add_argument(
@@ -452,19 +572,24 @@ def add_stage_args(p: argparse.ArgumentParser) -> None:
         help="the node runs elsewhere (spm-scan stage-sim, hardware); default for non-virtual buses",
     )
     g.add_argument(
-        "--can-timeout-s", type=positive, default=0.5, help="driver deadline per step, s"
+        "--can-timeout-s",
+        type=at_most(positive, MAX_CAN_WAIT_S),
+        default=0.5,
+        help=f"driver deadline per step, s (at most {MAX_CAN_WAIT_S:g})",
     )
     g.add_argument(
         "--can-retries",
-        type=frames_int,
+        type=int_in(0, MAX_CAN_RETRIES),
         default=3,
-        help="resends of a set-point whose read-backs are missing (default 3)",
+        help="resends of a set-point whose read-backs are missing (default 3, at most "
+        f"{MAX_CAN_RETRIES})",
     )
     g.add_argument(
         "--can-retry-s",
-        type=positive,
+        type=at_most(positive, MAX_CAN_WAIT_S),
         default=None,
-        help="wait before a resend, s (default: timeout / (retries + 1))",
+        help=f"wait before a resend, s (default: timeout / (retries + 1); at most "
+        f"{MAX_CAN_WAIT_S:g})",
     )
     g.add_argument(
         "--can-log",

@@ -7,12 +7,12 @@ bounds over a region, no scan), ``track`` (a drifting feature) and ``contour`` (
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
@@ -24,9 +24,13 @@ from spm_scan.cli.options import (
     add_sample_args,
     add_speed_arg,
     add_stage_args,
+    check_paths_of,
     climb_settings,
+    declare_paths,
     finite,
     fraction,
+    in_folder,
+    input_path,
     int_in,
     nonnegative,
     positive,
@@ -47,6 +51,7 @@ _REPLAY_OPTIONS = {
     "--overwrite",
     "--json",
     "--require-lock",
+    "--allow-remote-bus",
     "--verbose",
     "--quiet",
 }
@@ -106,15 +111,23 @@ def _replay_job(a: argparse.Namespace) -> Any:
     if other:
         raise ConfigError(
             f"--config: {other[0]} cannot be combined with a replay (the recorded job is run "
-            "as it was); besides --out, --overwrite, --json and --require-lock only "
-            + ", ".join(_REPLAY_OVERRIDES)
-            + " may be given"
+            "as it was); besides --out, --overwrite, --json, --require-lock and "
+            "--allow-remote-bus only " + ", ".join(_REPLAY_OVERRIDES) + " may be given"
         )
     overrides: dict[str, Any] = {}
     for flag, name in _REPLAY_OVERRIDES.items():
         if flag in given:
             overrides[name] = False if name == "stop_on_lock" else getattr(a, name)
-    return replay_scan_job(a.config, out=a.out, overwrite=a.overwrite, **overrides)
+    job = replay_scan_job(
+        a.config,
+        out=a.out,
+        overwrite=a.overwrite,
+        allow_remote_bus=a.allow_remote_bus,
+        **overrides,
+    )
+    if job.sample is not None:  # the recorded sample is an input too (--out must not be it)
+        check_paths_of(a, [("the recorded sample", input_path("sample", job.sample.path))])
+    return job
 
 
 def _cmd_scan(a: argparse.Namespace) -> int:
@@ -122,6 +135,8 @@ def _cmd_scan(a: argparse.Namespace) -> int:
 
     if a.config is not None:
         job = _replay_job(a)
+    elif a.allow_remote_bus:
+        raise ConfigError("--allow-remote-bus: only with --config (a replayed bus)")
     else:
         if a.start is None:
             raise ConfigError("--start: the seed X_NM Y_NM is required (or --config FILE)")
@@ -145,7 +160,7 @@ def _cmd_scan(a: argparse.Namespace) -> int:
     if a.json:
         d = result.to_dict()
         print(
-            json.dumps(
+            json_text(
                 {
                     "lock": d["lock"],
                     "locked": locked,
@@ -209,6 +224,12 @@ def add_scan(sub: Subparsers) -> None:
         "replayed (exit 2)",
     )
     p.add_argument(
+        "--allow-remote-bus",
+        action="store_true",
+        help="with --config: replay a scan whose recorded bus connects to another machine "
+        "(a bus_config host that is not loopback; refused otherwise)",
+    )
+    p.add_argument(
         "--require-lock",
         action="store_true",
         help=f"exit with code {EXIT_NO_LOCK} when the scan ends without a lock (budget spent, "
@@ -232,6 +253,7 @@ def add_scan(sub: Subparsers) -> None:
     add_record_and_stage_args(p)
     # when p is first used: python-can's bus options are added then (options.add_later)
     add_later(p, _note_given_options)
+    declare_paths(p, inputs=("sample", "config"), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_scan)
 
 
@@ -254,7 +276,7 @@ def _cmd_raster(a: argparse.Namespace) -> int:
     r = run_raster_job(job)
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 {
                     "path_nm": r.path_nm,
                     "samples": r.samples,
@@ -293,6 +315,7 @@ def add_raster(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(p, inputs=("sample",), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_raster)
 
 
@@ -356,7 +379,7 @@ def _cmd_gains(a: argparse.Namespace) -> int:
             seed=a.seed,
         )
         if a.json:
-            print(json.dumps(design.to_dict(), default=str))
+            print(json_text(design.to_dict()))
         else:
             _print_seed_design(design)
         return 0
@@ -375,7 +398,7 @@ def _cmd_gains(a: argparse.Namespace) -> int:
     )
     d = rep.to_dict()
     if a.json:
-        print(json.dumps(d))
+        print(json_text(d))
         return 0
     print(
         f"region            ({x0:g}, {y0:g}) - ({x1:g}, {y1:g}) nm, "
@@ -430,6 +453,7 @@ def add_gains(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(p, inputs=("sample",), outputs=("can_log",))
     p.set_defaults(func=_cmd_gains)
 
 
@@ -485,7 +509,7 @@ def _cmd_track(a: argparse.Namespace) -> int:
     if a.json:
         d = result.to_dict()
         keys = ("lock", "track", "vmax_nm_s", "samples", "exit_status", "stop", "reason", "out")
-        print(json.dumps({k: d[k] for k in keys}))
+        print(json_text({k: d[k] for k in keys}))
         return 0
     print(f"{result.scan.exit_status}: {result.scan.reason}")
     if not t["acquired"]:
@@ -561,6 +585,7 @@ def add_track(sub: Subparsers) -> None:
     )
     p.add_argument("--strict", action="store_true", help="gains outside Theorem 1 are an error")
     add_record_and_stage_args(p, out_help="HDF5 record to create")
+    declare_paths(p, inputs=("sample", "drift_profile"), outputs=("out", "can_log"))
     p.set_defaults(func=_cmd_track)
 
 
@@ -595,16 +620,19 @@ def _cmd_contour(a: argparse.Namespace) -> int:
 
         rep.files.extend(contour_figures(a.figures, rep, title=str(job.sample.path)))
     if a.json:
-        print(json.dumps(rep.to_dict(), default=float))
+        print(json_text(rep.to_dict()))
         return 0
     c, e = rep.contour, rep.errors
     state = "closed" if c.closed else "open"
-    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state} ({rep.stop})")
+    why = rep.stop.removeprefix("open: ")
+    print(f"{rep.scan.exit_status}: contour at {c.level_nm:.6g} nm {state} ({why})")
     line = f"length {c.length_nm:.6g} nm"
     if c.closed:
         line += (
             f", area {c.area_nm2:.6g} nm^2, equivalent diameter {c.equivalent_diameter_nm:.6g} nm"
         )
+    elif math.isfinite(c.closure_gap_nm):
+        line += f", open: its end {c.closure_gap_nm:.4g} nm from its start (no area)"
     print(line)
     print(
         f"level error (measured z - c): mean {c.level_error_mean_nm:.3g}, rms "
@@ -626,6 +654,12 @@ def _cmd_contour(a: argparse.Namespace) -> int:
         + ", ".join(rep.files)
     )
     return 0
+
+
+def _contour_figures(a: argparse.Namespace) -> list[Any]:
+    from spm_scan.reports.contour import FIGURE_NAMES
+
+    return in_folder(a, "figures", FIGURE_NAMES)
 
 
 def add_contour(sub: Subparsers) -> None:
@@ -692,4 +726,11 @@ def add_contour(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")
     add_plant_args(p)
     add_stage_args(p)
+    declare_paths(
+        p,
+        inputs=("sample",),
+        outputs=("out", "can_log"),
+        folders=("figures",),
+        more=_contour_figures,
+    )
     p.set_defaults(func=_cmd_contour)

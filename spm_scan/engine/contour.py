@@ -38,8 +38,10 @@ The compiled tick is :func:`spm_scan.engine.contour.contour_tick` (approach, pro
 
 * :class:`ContourPlanner` drives it (the :class:`spm_scan.engine.planners.Planner` protocol) and
   detects loop closure: back within ``close_radius_nm`` of the loop's first point after the
-  heading has turned by 2 pi (either way); it then finishes.  A contour that leaves the
-  sample or outlasts the budget is reported open, with its length.
+  heading has turned by 2 pi (either way); it then finishes.  A loop is *closed* only so:
+  a trace that turned a whole loop and more without coming back within the radius ends
+  there too, reported open with the gap it left.  A contour that leaves the sample or
+  outlasts the budget is reported open, with its length.
 * :class:`FeaturePlanner` climbs to a feature first (the paper's climb,
   :class:`spm_scan.engine.planners.ReactivePlanner`), estimates the feature's base and peak from
   the heights it measured on the way, and traces the contour at
@@ -340,7 +342,8 @@ class ContourPlanner(CompiledPlanner):
         self._n = 0  # rows seen by this planner
         self._follow: int | None = None  # index (own rows) of the first following row
         self._loop_start: int | None = None
-        self._loop_end: int | None = None  # one past the closing row
+        self._loop_end: int | None = None  # one past the loop's last row
+        self._closed = False  # the loop came back within the close radius
         self._scan_from = 0  # next own row to examine for closure
         step = config.speed_nm_s * config.dt_s
         self._settle_ticks = math.ceil(self.settle_nm / step)
@@ -368,8 +371,14 @@ class ContourPlanner(CompiledPlanner):
 
     @property
     def finished(self) -> bool:
-        """True once the loop has closed, or the approach gave up (level not reached)."""
+        """True once the loop has ended (closed, or a turn and more of the heading without
+        coming back), or the approach gave up (level not reached)."""
         return self._loop_end is not None or self.gave_up
+
+    @property
+    def closed(self) -> bool:
+        """The loop came back within ``close_radius_nm`` of its first point."""
+        return self._closed
 
     tick = staticmethod(contour_tick)
     reads_rows = True  # closure is judged on every block
@@ -431,9 +440,11 @@ class ContourPlanner(CompiledPlanner):
         if cand.any():
             k = int(np.argmax(cand))
             self._loop_end = lo + k + 1
+            self._closed = True
         elif turn[-1] >= TWO_PI + (TWO_PI - LOOP_TURN_RAD):
-            # a whole loop and more without coming within the radius (a wide lateral
-            # oscillation): close at the nearest approach of the first loop; the gap is reported
+            # a whole loop of the heading and more without coming within the radius (a wide
+            # lateral oscillation): the loop ends at the nearest approach of the first turn,
+            # open, and its gap is reported
             lo = self._loop_start + self._min_loop_ticks
             seg = allr[lo:]
             d = np.hypot(
@@ -449,20 +460,19 @@ class ContourPlanner(CompiledPlanner):
     def result(self) -> ContourResult:
         """The contour traced so far (closed, or open up to the last row)."""
         allr = self.rows
-        closed = self._loop_end is not None
         loop: tuple[int, int] | None = None
         if self._follow is not None:
             first = self._loop_start if self._loop_start is not None else self._follow
-            end = self._loop_end if closed else self._n
-            assert end is not None
+            end = self._loop_end if self._loop_end is not None else self._n
             loop = (first, end)
         r = contour_result(
             allr,
             level_nm=self.config.level_nm,
             loop=loop,
-            closed=closed,
+            closed=self._closed,
             follow_row=self._follow if self._follow is not None else self._n,
             polyline_step_nm=self.polyline_step_nm,
+            close_radius_nm=self.close_radius_nm,
             slope=float(self.cstate[Q_SLOPE]) if self.cstate[S_PHASE] == PH_FOLLOW else math.nan,
             gains=(float(self.cstate[Q_KP]), float(self.cstate[Q_KD]), float(self.cstate[Q_KI])),
         )

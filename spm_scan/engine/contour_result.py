@@ -44,7 +44,9 @@ class ContourResult:
     Attributes
     ----------
     closed : bool
-        The loop closed (else: open contour, left the sample, or budget spent).
+        The loop closed: its last point is within the close radius of its first (else: an
+        open contour, the sample left, the budget spent, or a turn and more of the heading
+        without coming back; ``closure_gap_nm`` says how far).
     reached : bool
         The tip reached the level at all.
     x_nm, y_nm : ndarray
@@ -66,7 +68,8 @@ class ContourResult:
     gains : (float, float, float)
         ``(kp, kd, ki)`` used.
     closure_gap_nm : float
-        Distance between the loop's last and first points.
+        Distance between the loop's last and first set-points, nm: what the close radius is
+        compared with.
     """
 
     closed: bool
@@ -136,6 +139,7 @@ def contour_result(
     closed: bool,
     follow_row: int,
     polyline_step_nm: float,
+    close_radius_nm: float = math.inf,
     slope: float = math.nan,
     gains: tuple[float, float, float] = (math.nan, math.nan, math.nan),
 ) -> ContourResult:
@@ -143,7 +147,9 @@ def contour_result(
 
     The polyline's vertices are the means of the measured positions over each
     ``polyline_step_nm`` of commanded path (:func:`chunk_means`: the sensor noise of every
-    tick would otherwise lengthen it); the level error uses every sample of the loop.
+    tick would otherwise lengthen it); the level error uses every sample of the loop.  The
+    loop counts as closed (``closed`` asks for it) only when its last set-point is within
+    ``close_radius_nm`` of its first: the one rule, whoever asks.
     """
     check_positive("polyline_step_nm", polyline_step_nm)
     if loop is None or loop[1] - loop[0] < 2:
@@ -173,6 +179,13 @@ def contour_result(
     stride = max(1, round(polyline_step_nm / step))
     x, y = chunk_means(seg[:, COL_X_NM], stride), chunk_means(seg[:, COL_Y_NM], stride)
     e = seg[:, COL_Z_NM] - level_nm
+    gap = float(
+        math.hypot(
+            seg[-1, COL_X_SET_NM] - seg[0, COL_X_SET_NM],
+            seg[-1, COL_Y_SET_NM] - seg[0, COL_Y_SET_NM],
+        )
+    )
+    closed = closed and gap <= close_radius_nm
     return ContourResult(
         closed=closed,
         reached=True,
@@ -188,7 +201,7 @@ def contour_result(
         follow_row=follow_row,
         slope=slope,
         gains=gains,
-        closure_gap_nm=float(math.hypot(x[-1] - x[0], y[-1] - y[0])),
+        closure_gap_nm=gap,
     )
 
 

@@ -76,6 +76,7 @@ from spm_scan.jobs.compare_seeds import (
     target_prominence_nm,
 )
 from spm_scan.jobs.compare_setup import (
+    MAX_SEED_RADIUS_PX,
     CompareConfig,
     Run,
     config_dict,
@@ -89,6 +90,7 @@ from spm_scan.sample.topography import Topography
 from spm_scan.sample.truth import Extremum, prominent_extrema
 
 __all__ = [
+    "MAX_SEED_RADIUS_PX",
     "ClimbRun",
     "ClimbSetup",
     "CompareConfig",

@@ -13,6 +13,7 @@ import numpy as np
 
 from reconstruction.grid import GridSpec
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.serial import parse_json
 from spm_scan.base.units import pixel_to_xy
 from spm_scan.engine.paths import serpentine_path
 from spm_scan.engine.planners import PathPlanner
@@ -129,7 +130,6 @@ def assign_seeds(
 def read_seeds(path: str) -> list[tuple[float, float]]:
     """Seeds from a file: JSON (``[[x, y], ...]`` or ``[{"x_nm": .., "y_nm": ..}, ...]``) or CSV
     (two columns ``x_nm,y_nm``, optional header)."""
-    import json
     from pathlib import Path
 
     p = Path(path)
@@ -151,7 +151,7 @@ def read_seeds(path: str) -> list[tuple[float, float]]:
     seeds: list[tuple[float, float]] = []
     try:
         if p.suffix.lower() == ".json":
-            data = json.loads(text)
+            data = parse_json(text, what=f"--seeds: {path}")
             for item in data:
                 if isinstance(item, dict):
                     seeds.append((float(item["x_nm"]), float(item["y_nm"])))
@@ -168,7 +168,9 @@ def read_seeds(path: str) -> list[tuple[float, float]]:
                     if k == 0 and seeds == []:
                         continue  # a header line
                     raise
-    except (ValueError, KeyError, IndexError, TypeError) as exc:
+    except ConfigError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, OverflowError) as exc:
         raise ConfigError(
             f"--seeds: {path}: expected x_nm,y_nm pairs ({type(exc).__name__}: {exc})"
         ) from None

@@ -25,6 +25,7 @@ from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.sample.surface import Surface
 
 __all__ = [
+    "MAX_SEED_RADIUS_PX",
     "RUN_BATCH",
     "CompareConfig",
     "Run",
@@ -33,6 +34,9 @@ __all__ = [
     "run_all",
     "tip_speed_nm_s",
 ]
+
+MAX_SEED_RADIUS_PX = 1000.0
+"""The largest prior radius (px): 10^300 made the climbs' path budget overflow (exit 1)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,7 +115,11 @@ class CompareConfig:
                 f"prominence_fraction: expected 0 < f < 1, got {self.prominence_fraction!r}"
             )
         check_positive("seed_offset_px", self.seed_offset_px, allow_zero=True)
-        check_positive("seed_radius_px", self.seed_radius_px)
+        if not check_positive("seed_radius_px", self.seed_radius_px) <= MAX_SEED_RADIUS_PX:
+            raise ConfigError(
+                f"seed_radius_px: expected at most {MAX_SEED_RADIUS_PX:g} px (a prior, not the "
+                f"image), got {self.seed_radius_px!r}"
+            )
         if self.seed_offset_px >= self.seed_radius_px:
             raise ConfigError(
                 f"seed_offset_px: the simulated seeds must lie inside the prior radius "

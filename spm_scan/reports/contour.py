@@ -10,6 +10,9 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.jobs.contour import ContourReport
 
+FIGURE_NAMES = ("contour.png", "level_error.png")
+"""The files :func:`contour_figures` writes into its folder."""
+
 
 def contour_figures(folder: str | Path, report: ContourReport, *, title: str) -> list[str]:
     """Two PNGs: the traced contour over the surface (with the truth), and the level error
@@ -64,7 +67,7 @@ def contour_figures(folder: str | Path, report: ContourReport, *, title: str) ->
         fontsize=style.FONT_TITLE,
     )
     ax.legend(fontsize=style.FONT_SMALL, loc="best")
-    p1 = folder / "contour.png"
+    p1 = folder / FIGURE_NAMES[0]
     fig.savefig(p1, dpi=120)
     fig = style.new_figure(7, 3)
     ax = fig.subplots()
@@ -83,7 +86,7 @@ def contour_figures(folder: str | Path, report: ContourReport, *, title: str) ->
     )
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=style.FONT_SMALL)
-    p2 = folder / "level_error.png"
+    p2 = folder / FIGURE_NAMES[1]
     fig.savefig(p2, dpi=120)
     return [str(p1), str(p2)]
 
