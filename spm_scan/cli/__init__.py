@@ -44,8 +44,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def interrupted(prog: str, exc: KeyboardInterrupt) -> int:
-    """Say that a signal ended the run (one line) and give its exit code: 143 for SIGTERM,
-    130 for Ctrl-C."""
+    """Say that a signal ended the run (one line) and give its exit code
+    (:func:`signal_code`)."""
     import sys
 
     from spm_scan.base import signals
@@ -54,9 +54,16 @@ def interrupted(prog: str, exc: KeyboardInterrupt) -> int:
     signals.ending()
     if isinstance(exc, Terminated):
         print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
-        return 143
-    print(f"{prog}: interrupted", file=sys.stderr)
-    return 130
+    else:
+        print(f"{prog}: interrupted", file=sys.stderr)
+    return signal_code(exc)
+
+
+def signal_code(exc: KeyboardInterrupt) -> int:
+    """The exit code of a run a signal ended: 143 for SIGTERM, 130 for Ctrl-C."""
+    from spm_scan.base.errors import Terminated
+
+    return 143 if isinstance(exc, Terminated) else 130
 
 
 def _prog(argv: Sequence[str] | None) -> str:

@@ -206,12 +206,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _run(a: argparse.Namespace) -> int:
     """Run the command: Ctrl-C and SIGTERM (:mod:`spm_scan.base.signals`; the stage parked,
     the record closed ``abort``) end it with one line and 130 or 143, also when a library
-    swallowed the exception they raised."""
+    swallowed the exception they raised.  A command that took the signal itself and ended
+    with its code (``plot --follow``: the last frame kept) has said so in its own line."""
+    from spm_scan.cli import signal_code
+
     func: Callable[[argparse.Namespace], int] = a.func
     try:
         check_paths_of(a)  # every input and output, before any is touched
         code = func(a)
         if (lost := signals.pending()) is not None:
+            if code == signal_code(lost):
+                signals.ending()
+                return code
             raise lost
         return code
     except KeyboardInterrupt as exc:  # Terminated too

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from spm_scan.cli.options import Subparsers, int_in
+from spm_scan.cli.options import Subparsers, declare_paths, int_in
 
 __all__ = ["add_dbc"]
 
@@ -49,4 +49,5 @@ def add_dbc(sub: Subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="FILE.dbc")
     p.add_argument("--overwrite", action="store_true")
+    declare_paths(p, outputs=("out",))
     p.set_defaults(func=_cmd_dbc)

@@ -8,22 +8,21 @@ beside the file.  ``--follow`` redraws every ``--interval-s`` seconds: a scan re
 into summaries of bounded size (:class:`spm_scan.reports.plots.RecordView`), so a frame costs
 the same after 10^3 rows as after 10^7; the PNG is replaced whole (written aside, renamed),
 so a viewer never reads half a file.  It ends when the writer closes the record (its exit
-status printed), when the writer is gone (killed), or on Ctrl-C (the last frame kept, exit
-130).  Figures use matplotlib's object API; a window is a Tk canvas made for the figure, and
+status printed), when the writer is gone (killed), or on Ctrl-C or SIGTERM (the last frame
+kept, exit 130 or 143).  Figures use matplotlib's object API; a window is a Tk canvas made for the figure, and
 nothing switches matplotlib's global backend.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from spm_scan.cli.options import Subparsers, positive
+from spm_scan.cli.options import Subparsers, declare_paths, positive
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -96,6 +95,23 @@ def _save(fig: Figure, out: Path) -> None:
         fig.savefig(tmp, format="png")
 
 
+def _stopped(exc: KeyboardInterrupt) -> tuple[str, int]:
+    """The signal that stopped ``--follow``, in words, and its exit code (130, 143)."""
+    from spm_scan.base.errors import Terminated
+    from spm_scan.cli import signal_code
+
+    return ("SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"), signal_code(exc)
+
+
+def _figure_output(a: argparse.Namespace) -> list[Any]:
+    """The PNG the command writes (none for a window), for the path check: never the file
+    it draws, never a FIFO or a device; replaced when it exists (every frame replaces it)."""
+    from spm_scan.base.files import Output
+
+    out, _ = _target(a, Path(a.file))
+    return [] if out is None else [Output(out, "--out" if a.out else "the figure", replace=True)]
+
+
 def _target(a: argparse.Namespace, path: Path) -> tuple[Path | None, bool]:
     """(PNG to write or None, whether to open a window)."""
     if a.out is not None:
@@ -164,7 +180,9 @@ class _Pace:
 
 def _emit(a: argparse.Namespace, d: dict[str, Any]) -> None:
     if a.json:
-        print(json.dumps(d), flush=True)
+        from spm_scan.base.serial import json_text
+
+        print(json_text(d), flush=True)
 
 
 def _follow_record(
@@ -175,9 +193,10 @@ def _follow_record(
     rows = [0]
     try:
         return _follow_rows(a, path, kind, out, window, rows)
-    except KeyboardInterrupt:
-        print(f"{path}: stopped following at {rows[0]:,} rows (Ctrl-C)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Terminated too
+        why, code = _stopped(exc)
+        print(f"{path}: stopped following at {rows[0]:,} rows ({why})", file=sys.stderr)
+        return code
 
 
 def _follow_rows(
@@ -273,9 +292,10 @@ def _follow_redrawn(
                 break
             pace.wait(win)
             identify(path)  # still the same kind of file (a resumed sweep reopens it)
-    except KeyboardInterrupt:
-        print(f"{path}: stopped following (Ctrl-C)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Terminated too
+        why, code = _stopped(exc)
+        print(f"{path}: stopped following ({why})", file=sys.stderr)
+        return code
     print("; ".join(kind.lines(d)) + (f" -> {out}" if out else ""), flush=True)
     if win is not None and not win.closed:
         win.block()
@@ -293,7 +313,7 @@ def add_plot(sub: Subparsers) -> None:
         "them (row 0 at the top, y down).  --follow redraws a record or a sweep while it is "
         "written, at a steady rate, reading only what was added since the last frame; it ends "
         "when the writer finishes (its exit status printed) or on Ctrl-C.  Exit 0, 2 for a "
-        "file that is not one spm-scan writes, 130 on Ctrl-C.",
+        "file that is not one spm-scan writes, 130 on Ctrl-C, 143 on SIGTERM.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -318,4 +338,5 @@ def add_plot(sub: Subparsers) -> None:
         action="store_true",
         help="print one JSON object per frame of --follow (rows, new rows, points drawn, seconds)",
     )
+    declare_paths(p, inputs=("file",), more=_figure_output)
     p.set_defaults(func=_cmd_plot)

@@ -91,6 +91,26 @@ def test_compare_and_reconstruct_never_write_over_their_input(
     assert read_scan(rec).n_committed == rows
 
 
+def test_plot_and_dbc_never_write_over_their_input_or_a_fifo(
+    record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``plot REC --out REC`` replaced the record with its PNG (exit 0, the record gone)."""
+    rec = tmp_path / "rec.h5"
+    shutil.copy(record, rec)
+    before = rec.read_bytes()
+    assert main(["plot", str(rec), "--out", str(rec)]) == 2
+    assert "is the input FILE" in one_error_line(capsys, "plot")
+    fifo = tmp_path / "f.png"
+    os.mkfifo(fifo)
+    assert main(["plot", str(rec), "--out", str(fifo)]) == 2
+    assert "is a FIFO; not replaced" in one_error_line(capsys, "plot")
+    assert main(["dbc", "--out", str(rec)]) == 2
+    assert "exists; pass --overwrite" in one_error_line(capsys, "dbc")
+    assert main(["dbc", "--out", str(fifo), "--overwrite"]) == 2
+    assert "is a FIFO; not replaced" in one_error_line(capsys, "dbc")
+    assert rec.read_bytes() == before and stat.S_ISFIFO(fifo.lstat().st_mode)
+
+
 def test_a_replay_never_writes_over_the_recorded_sample(
     sample_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -301,8 +321,9 @@ def test_batch_refuses_a_summary_that_is_not_a_file_before_any_work(
         ["scan", "--config", "{fifo}", "--out", "{tmp}/s.h5"],
         ["stage-sim", PTO, "--drift-profile", "{fifo}"],
         ["inspect", "{fifo}"],
+        ["plot", "{fifo}", "--out", "{tmp}/p.png"],
     ],
-    ids=["drift-profile", "seeds", "config", "stage-sim", "inspect"],
+    ids=["drift-profile", "seeds", "config", "stage-sim", "inspect", "plot"],
 )
 def test_a_fifo_as_an_input_is_one_line_not_a_hang(args: list[str], tmp_path: Path) -> None:
     fifo = tmp_path / "in.json"

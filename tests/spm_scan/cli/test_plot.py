@@ -299,7 +299,10 @@ def test_follow_ends_with_its_writer(tmp_path, writer, says, rows):
     _png_ok(png)
 
 
-def test_ctrl_c_keeps_the_last_frame_and_exits_130(tmp_path):
+@pytest.mark.parametrize(
+    ("sig", "code", "says"), [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")]
+)
+def test_a_signal_keeps_the_last_frame_and_exits_with_its_code(tmp_path, sig, code, says):
     rec, png = tmp_path / "w.h5", tmp_path / "w.png"
     slow = KILLED_WRITER.replace("range(8)", "range(200)")  # still writing when stopped
     proc = subprocess.Popen([sys.executable, "-c", textwrap.dedent(slow), str(rec)], env=ENV)
@@ -310,15 +313,16 @@ def test_ctrl_c_keeps_the_last_frame_and_exits_130(tmp_path):
         for line in plot.stdout:
             if line.startswith("{") and json.loads(line)["frame"] >= 2:
                 break
-        plot.send_signal(signal.SIGINT)
+        plot.send_signal(sig)
         plot.wait(timeout=30)
     finally:
         for p in (plot, proc):
             if p.poll() is None:
                 p.kill()
             p.wait(timeout=30)
-    assert plot.returncode == 130
-    assert "stopped following" in (plot.stderr.read() if plot.stderr else "")
+    assert plot.returncode == code
+    err = (plot.stderr.read() if plot.stderr else "").strip().splitlines()
+    assert len(err) == 1 and "stopped following" in err[0] and f"({says})" in err[0], err
     _png_ok(png)
 
 
