@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -66,7 +67,9 @@ def run(name: str, noise_nm: float, features: int, folder: Path) -> tuple[dict, 
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr else "?"}, wall
-    return json.loads(proc.stdout)["aggregate"], wall
+    # --json prints NaN (a median over no locked feature) as null: NaN again here
+    nan = {k: math.nan if v is None else v for k, v in json.loads(proc.stdout)["aggregate"].items()}
+    return nan, wall
 
 
 def main() -> None:

@@ -119,7 +119,12 @@ def run(argv: list[str]) -> dict:
         rc = cli([*argv, "--json"])
     if rc != 0:
         raise RuntimeError(f"exit {rc}")
-    return json.loads(buf.getvalue())
+    # --json prints NaN (an open contour's area, a missing error) as null: NaN again here
+    return json.loads(buf.getvalue(), object_hook=_null_as_nan)
+
+
+def _null_as_nan(d: dict) -> dict:
+    return {k: math.nan if v is None else v for k, v in d.items()}
 
 
 def main() -> None:
