@@ -22,12 +22,15 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from spm_scan.cli.options import Subparsers, declare_paths, positive
+from spm_scan.cli.options import Subparsers, at_most, declare_paths, positive
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["add_plot"]
+__all__ = ["MAX_INTERVAL_S", "add_plot"]
+
+MAX_INTERVAL_S = 3600.0
+"""``--interval-s`` at most (10^300 overflowed the clock: exit 1)."""
 
 EPILOG = """\
 examples:
@@ -327,7 +330,7 @@ def add_plot(sub: Subparsers) -> None:
     p.add_argument("--follow", action="store_true", help="redraw while the file is written")
     p.add_argument(
         "--interval-s",
-        type=positive,
+        type=at_most(positive, MAX_INTERVAL_S),
         default=1.0,
         metavar="S",
         help="seconds between frames of --follow (default 1)",

@@ -79,6 +79,15 @@ def test_bounded_scan_options(
     assert says in capsys.readouterr().err
 
 
+def test_plot_interval_is_bounded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``plot --follow --interval-s 1e300`` on a live record: OverflowError, exit 1."""
+    with pytest.raises(SystemExit) as exc:
+        main(["plot", str(tmp_path / "r.h5"), "--follow", "--interval-s", "1e300"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--interval-s: expected a number in (0, 3600]" in err[0]
+
+
 @pytest.mark.parametrize("command", ["compare", "batch"])
 def test_seed_radius_is_bounded(
     command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
