@@ -110,12 +110,16 @@ def record_run(
     controller: dict[str, Any],
     final_group: tuple[str, Callable[[str], dict[str, Any]]] | None = None,
     keep_rows: bool = False,
+    tables: dict[str, Any] | None = None,
+    wrap: Callable[[ScanWriter], Sink] | None = None,
 ) -> tuple[ScanResult, MemorySink | None]:
     """Open the stage, create the scan record and run the planner: what every scan job shares.
 
     ``final_group = (name, items)`` writes ``/entry/<name>`` from ``items(reason)`` when the
     run ends, however it ends (the job's own results: track, contour); ``keep_rows`` also keeps
-    every row in memory (figures).
+    every row in memory (figures); ``tables`` are the record's appendable tables
+    (:class:`~spm_scan.records.scan.ScanWriter`) and ``wrap(writer)`` the sink that writes
+    the record in the writer's place (explore: the rows, and its events into the tables).
     """
     sample_info = (
         sample_record(topo)
@@ -144,10 +148,10 @@ def record_run(
             sample=sample_info,
             controller=controller,
             overwrite=overwrite,
+            tables=tables,
         )
-        sinks: list[Sink] = [
-            writer if final_group is None else GroupAtCloseSink(writer, *final_group)
-        ]
+        first: Sink = writer if final_group is None else GroupAtCloseSink(writer, *final_group)
+        sinks: list[Sink] = [wrap(writer) if wrap is not None else first]
         memory = MemorySink() if keep_rows else None
         if memory is not None:
             sinks.append(memory)

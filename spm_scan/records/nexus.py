@@ -202,13 +202,22 @@ def _read_dataset(ds: h5py.Dataset) -> Any:
 
 
 def _read_items(group: h5py.Group) -> dict[str, Any]:
-    """Read a group written by :func:`_write_items` (subgroups become nested dicts)."""
+    """Read a group written by :func:`_write_items` (subgroups become nested dicts; an
+    appendable table, :mod:`spm_scan.records.tables`, its first ``n_rows`` rows)."""
     out: dict[str, Any] = {}
+    rows = None
+    if group.attrs.get("table") == "rows" and isinstance(group.get("n_rows"), h5py.Dataset):
+        group["n_rows"].refresh()
+        rows = max(int(group["n_rows"][()]), 0)  # read before the columns: never longer
     for key, obj in group.items():
         if isinstance(obj, h5py.Group):
             out[key] = _read_items(obj)
         elif isinstance(obj, h5py.Dataset):
-            out[key] = _read_dataset(obj)
+            if rows is not None and key != "n_rows" and obj.ndim == 1:
+                obj.refresh()
+                out[key] = _decode(obj[: min(rows, obj.shape[0])])
+            else:
+                out[key] = _read_dataset(obj)
     return out
 
 

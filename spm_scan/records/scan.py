@@ -131,6 +131,7 @@ from spm_scan.records.opening import (
     probe_lock,
     recorded_writer,
 )
+from spm_scan.records.tables import TableSpec, append_rows, create_table, overwrite_column
 
 __all__ = [
     "EXIT_STATUSES",
@@ -168,6 +169,9 @@ LOCK_FIELDS: tuple[str, ...] = (
 """Chunk length of the sample columns (rows)."""
 
 _RESERVED = frozenset({"samples", "instrument", "sample", "controller", "lock"})
+_TOP_LEVEL = frozenset(
+    {"run_uid", "start_time", "end_time", "exit_status", "reason", "config_json", "program_name"}
+)
 _META_GROUPS = {"instrument": "NXinstrument", "sample": "NXsample", "controller": "NXcollection"}
 _STATUS_BYTES = 16
 _TIME_BYTES = 64
@@ -199,6 +203,10 @@ class ScanWriter(ClosesOnExit):
         every append.
     page_rows : int, default 8192
         Rows buffered in RAM before a page is written; bounds the writer's memory.
+    tables : Mapping[str, TableSpec], optional
+        Appendable tables created with the layout under ``/entry/<name>`` (``name`` may be
+        ``group/table``), written row by row with :meth:`append_rows`
+        (:mod:`spm_scan.records.tables`).
 
     Raises
     ------
@@ -229,8 +237,13 @@ class ScanWriter(ClosesOnExit):
         overwrite: bool = False,
         flush_interval_s: float = 1.0,
         page_rows: int = 8192,
+        tables: Mapping[str, TableSpec] | None = None,
     ) -> None:
         self._path = Path(path)
+        self._tables: dict[str, TableSpec] = dict(tables or {})
+        for name in self._tables:
+            if name.split("/")[0] in _RESERVED or name.split("/")[0] in _TOP_LEVEL:
+                raise ConfigError(f"tables: {name!r} is one of the record's own names")
         self._flush_interval_s = check_positive(
             "flush_interval_s", flush_interval_s, allow_zero=True
         )
@@ -381,6 +394,8 @@ class ScanWriter(ClosesOnExit):
             units = units_of(name)
             if units is not None:
                 ds.attrs["units"] = units
+        for name, columns in self._tables.items():
+            create_table(entry, name, columns)
 
     # -- properties -------------------------------------------------------------------------
 
@@ -473,6 +488,38 @@ class ScanWriter(ClosesOnExit):
             self._hdf5_flush()
             self._last_flush = _clock()
 
+    def append_rows(self, table: str, rows: Mapping[str, Any]) -> int:
+        """Append rows to the table ``/entry/<table>`` (created with the layout: ``tables=``)
+        and commit them at once, after the samples buffered so far (a row that points at
+        sample rows finds them on disk).  Returns the table's row count."""
+        self._check_open(f"append to {table}")
+        if table not in self._tables:
+            raise ConfigError(f"table: expected one of {sorted(self._tables)}, got {table!r}")
+        self.flush()
+        try:
+            return append_rows(self._file["entry"][table], rows)
+        except (OSError, ValueError, RuntimeError) as exc:
+            self._write_failed = True
+            raise RecordingError(
+                f"{self._path}: cannot write {table}{_space_hint(exc)} ({_one_line(str(exc))})"
+            ) from exc
+
+    def overwrite_column(self, table: str, column: str, values: Any) -> None:
+        """Replace the first rows of a float column of a table (e.g. positions corrected at
+        the end of a run), then flush."""
+        self._check_open(f"rewrite {table}/{column}")
+        if table not in self._tables:
+            raise ConfigError(f"table: expected one of {sorted(self._tables)}, got {table!r}")
+        try:
+            overwrite_column(self._file["entry"][table], column, values)
+            self._file.flush()
+        except (OSError, ValueError, RuntimeError, KeyError) as exc:
+            self._write_failed = True
+            raise RecordingError(
+                f"{self._path}: cannot rewrite {table}/{column}{_space_hint(exc)} "
+                f"({_one_line(str(exc))})"
+            ) from exc
+
     def _write_buffer(self) -> None:
         self._write_rows(self._buffer[:, : self._n_buffered])
         self._n_buffered = 0
@@ -552,8 +599,15 @@ class ScanWriter(ClosesOnExit):
             NeXus class attribute of the group.
         """
         self._check_open("set an extra group")
-        _check_name("group", group)
-        if group in _RESERVED or group in self._file["entry"]:
+        parent, _, leaf = group.rpartition("/")
+        entry = self._file["entry"]
+        if parent:  # a new group inside one the layout made (e.g. explore/drift)
+            _check_name("group", leaf)
+            if not isinstance(entry.get(parent), h5py.Group) or parent.split("/")[0] in _RESERVED:
+                raise ConfigError(f"group: {parent!r} is not a group of the record's layout")
+        else:
+            _check_name("group", group)
+        if group.split("/")[0] in _RESERVED or group in entry:
             raise ConfigError(f"group: expected a name not used by the record, got {group!r}")
         _check_items(items, group)
         previous = self._extras.get(group, (nx_class, {}))[1]

@@ -1,0 +1,253 @@
+"""Peaks of a gridded height map and their prominence (arrays in, arrays out).
+
+``spm-scan explore`` grids its survey's samples (:mod:`reconstruction.grid`) and asks which
+maxima of that map are features worth climbing to.  A map of noisy, sparse samples has many
+local maxima; what separates a feature from a wrinkle is its **prominence** (the 2-D
+topographic prominence, or *dynamic*): how far one must descend from a maximum before the
+ground rises to a higher maximum.  :func:`map_peaks` computes it exactly for every local
+maximum of a map in one pass over its pixels sorted from the highest down (union-find: each
+pixel joins the components of its already visited 8-neighbours; where two components meet,
+the one with the lower peak ends there, and its prominence is its peak's height minus the
+meeting pixel's, the *saddle*).  The highest peak of each connected valid region is given
+its height above the lowest pixel of that region (as :func:`spm_scan.sample.truth.dynamics`
+does on the image).  Invalid pixels (NaN, or ``valid`` False) are not ground: a region
+between tracks that the map does not trust separates nothing and joins nothing.
+
+:func:`refine_peak` places a peak to sub-pixel by a quadratic fit over its 3 x 3
+neighbourhood (:func:`reconstruction.localisation.fit_quadratic_extremum`).
+
+Minima are the maxima of ``-image`` (``kind="min"``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from reconstruction.localisation import fit_quadratic_extremum
+from spm_scan.base.errors import ConfigError
+
+__all__ = [
+    "MapPeaks",
+    "map_peaks",
+    "refine_peak",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MapPeaks:
+    """Every local maximum (or minimum) of a map, with its prominence; arrays of shape ``(n,)``.
+
+    Attributes
+    ----------
+    row, col : ndarray of int
+        The peak's pixel.
+    height_nm : ndarray
+        The map's height there, nm (for minima: the height itself, not its negative).
+    prominence_nm : ndarray
+        Its dynamic, nm (>= 0).
+    saddle_nm : ndarray
+        The height of its key saddle (where its component met higher ground), nm; for the
+        highest peak of a region, the region's lowest height (lowest for maxima, highest
+        for minima).
+    saddle_row, saddle_col : ndarray of int
+        Where that saddle (or that lowest pixel) is.
+    interior : ndarray of bool
+        False when the peak's pixel is on the grid's edge or next to an invalid pixel: the
+        map cannot say whether the ground rises beyond it.
+    """
+
+    row: np.ndarray
+    col: np.ndarray
+    height_nm: np.ndarray
+    prominence_nm: np.ndarray
+    saddle_nm: np.ndarray
+    saddle_row: np.ndarray
+    saddle_col: np.ndarray
+    interior: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.row.size)
+
+
+@njit(cache=True)
+def _find(parent: np.ndarray, i: int) -> int:
+    root = i
+    while parent[root] != root:
+        root = parent[root]
+    while parent[i] != root:  # path compression
+        nxt = parent[i]
+        parent[i] = root
+        i = nxt
+    return root
+
+
+@njit(cache=True)
+def _flood(
+    h: np.ndarray, ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Union-find from the top: per peak found, ``(peak pixel, saddle height, saddle pixel,
+    region minimum, region minimum's pixel)`` (flat indices; saddle NaN and -1 for a region's
+    highest peak)."""
+    ny, nx = h.shape
+    n = ny * nx
+    flat = h.ravel()
+    okf = ok.ravel()
+    order = np.argsort(-np.where(okf, flat, -np.inf), kind="mergesort")
+    parent = np.full(n, -1, np.int64)
+    peak = np.full(n, -1, np.int64)  # root -> its highest pixel
+    low = np.full(n, np.inf)  # root -> its lowest pixel's height so far
+    low_at = np.full(n, -1, np.int64)
+    slot = np.full(n, -1, np.int64)  # root -> index of its peak in ``peaks``
+    peaks = np.empty(n, np.int64)
+    saddles = np.empty(n, np.float64)
+    saddle_at = np.empty(n, np.int64)
+    owner_root = np.empty(n, np.int64)
+    m = 0
+    roots = np.empty(8, np.int64)
+    for t in range(n):
+        p = order[t]
+        if not okf[p]:
+            break
+        i, j = p // nx, p % nx
+        k = 0
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                if di == 0 and dj == 0:
+                    continue
+                a, b = i + di, j + dj
+                if a < 0 or b < 0 or a >= ny or b >= nx:
+                    continue
+                q = a * nx + b
+                if parent[q] < 0:
+                    continue
+                r = _find(parent, q)
+                seen = False
+                for u in range(k):
+                    if roots[u] == r:
+                        seen = True
+                if not seen:
+                    roots[k] = r
+                    k += 1
+        if k == 0:  # a new local maximum
+            parent[p] = p
+            peak[p] = p
+            low[p] = flat[p]
+            low_at[p] = p
+            slot[p] = m
+            peaks[m] = p
+            saddles[m] = np.nan
+            saddle_at[m] = -1
+            owner_root[m] = p
+            m += 1
+            continue
+        # the component with the highest peak absorbs the others; they end here
+        best = roots[0]
+        for u in range(1, k):
+            if flat[peak[roots[u]]] > flat[peak[best]]:
+                best = roots[u]
+        parent[p] = best
+        if flat[p] < low[best]:
+            low[best], low_at[best] = flat[p], p
+        for u in range(k):
+            r = roots[u]
+            if r == best:
+                continue
+            saddles[slot[r]] = flat[p]  # the lower peak ends at this pixel: its saddle
+            saddle_at[slot[r]] = p
+            parent[r] = best
+            if low[r] < low[best]:
+                low[best], low_at[best] = low[r], low_at[r]
+    region_low = np.empty(m)
+    region_low_at = np.empty(m, np.int64)
+    for s in range(m):
+        root = _find(parent, owner_root[s])
+        region_low[s], region_low_at[s] = low[root], low_at[root]
+    return peaks[:m], saddles[:m], saddle_at[:m], region_low, region_low_at
+
+
+def map_peaks(
+    image_nm: np.ndarray, valid: np.ndarray | None = None, *, kind: str = "max"
+) -> MapPeaks:
+    """Every local maximum (``kind="max"``) or minimum of a map, with its prominence.
+
+    Parameters
+    ----------
+    image_nm : ndarray, shape (ny, nx)
+        Heights, nm (NaN where unknown).
+    valid : ndarray of bool, shape (ny, nx), optional
+        Pixels the map trusts (default: the finite ones).
+    kind : str
+        ``max`` or ``min``.
+
+    Returns
+    -------
+    MapPeaks
+        Sorted by prominence, largest first.
+    """
+    if kind not in ("max", "min"):
+        raise ConfigError(f"kind: expected 'max' or 'min', got {kind!r}")
+    img = np.asarray(image_nm, dtype=np.float64)
+    if img.ndim != 2 or img.size == 0:
+        raise ConfigError(f"image_nm: expected a non-empty 2-D array, got shape {img.shape}")
+    ok = np.isfinite(img)
+    if valid is not None:
+        v = np.asarray(valid, dtype=bool)
+        if v.shape != img.shape:
+            raise ConfigError(f"valid: expected shape {img.shape}, got {v.shape}")
+        ok &= v
+    sign = 1.0 if kind == "max" else -1.0
+    h = np.where(ok, sign * img, 0.0)
+    flat_peaks, saddles, saddle_at, region_low, low_at = _flood(
+        np.ascontiguousarray(h), np.ascontiguousarray(ok)
+    )
+    top = h.ravel()[flat_peaks]
+    highest = np.isnan(saddles)
+    base = np.where(highest, region_low, saddles)
+    base_at = np.where(highest, low_at, saddle_at)
+    prom = top - base
+    nx = img.shape[1]
+    rows, cols = flat_peaks // nx, flat_peaks % nx
+    padded = np.pad(ok, 1, constant_values=False)
+    interior = np.ones(rows.size, dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            interior &= padded[rows + 1 + di, cols + 1 + dj]
+    order = np.argsort(-prom, kind="stable")
+    return MapPeaks(
+        row=rows[order].astype(np.int64),
+        col=cols[order].astype(np.int64),
+        height_nm=sign * top[order],
+        prominence_nm=prom[order],
+        saddle_nm=sign * base[order],
+        saddle_row=(base_at[order] // nx).astype(np.int64),
+        saddle_col=(base_at[order] % nx).astype(np.int64),
+        interior=interior[order],
+    )
+
+
+def refine_peak(
+    image_nm: np.ndarray, row: int, col: int, *, kind: str = "max"
+) -> tuple[float, float, float]:
+    """Sub-pixel ``(row, col, height_nm)`` of the peak at pixel ``(row, col)``: the stationary
+    point of a quadratic fitted over its 3 x 3 neighbourhood, kept when it is an extremum of
+    the asked kind within the neighbourhood (else the pixel itself and its height)."""
+    img = np.asarray(image_nm, dtype=np.float64)
+    ny, nx = img.shape
+    i, j = int(row), int(col)
+    fallback = (float(i), float(j), float(img[i, j]))
+    if i <= 0 or j <= 0 or i >= ny - 1 or j >= nx - 1:
+        return fallback
+    patch = img[i - 1 : i + 2, j - 1 : j + 2]
+    if not np.isfinite(patch).all():
+        return fallback
+    jj, ii = np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])
+    fit = fit_quadratic_extremum(jj.ravel(), ii.ravel(), patch.ravel())
+    if not fit.ok or fit.kind != kind or abs(fit.x_nm) > 1.0 or abs(fit.y_nm) > 1.0:
+        return fallback
+    if not math.isfinite(fit.z_nm):
+        return fallback
+    return float(i + fit.y_nm), float(j + fit.x_nm), float(fit.z_nm)

@@ -1,0 +1,111 @@
+"""The sparse survey ``explore`` draws over a region before it climbs: its path (vertices, nm).
+
+Three patterns, all of about ``area / spacing`` of path (docs/explore.md compares them):
+
+* ``serpentine`` -- parallel lines along x, ``spacing`` apart at most (``ceil(height /
+  spacing)`` lines, the first and last half a spacing in from the edges), joined at alternate
+  ends.  Every point of the region is within ``spacing / 2`` of a line, the least distance any
+  path of that length can promise (a curve of length ``L`` covers at most ``2 d L`` of area
+  within ``d`` of it), so it is the reference;
+* ``spiral`` -- an Archimedean spiral of pitch ``spacing`` from the region's centre out to its
+  corners, clamped to the region (where the spiral leaves it, the tip runs along the edge);
+* ``mupath`` -- short straight segments (µ-path sampling, Andersson et al.) of length
+  ``4 spacing`` at random orientations, one per cell of a jittered grid, visited in a short
+  order (the joins sample too).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from spm_scan.base.errors import ConfigError
+from spm_scan.engine.paths import serpentine_path, spiral_path
+from spm_scan.engine.route import plan_route
+
+__all__ = ["SURVEY_PATTERNS", "check_region", "survey_path"]
+
+SURVEY_PATTERNS: tuple[str, ...] = ("serpentine", "spiral", "mupath")
+"""Names accepted by :func:`survey_path`."""
+
+
+def check_region(region_nm: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """``(x0, y0, x1, y1)`` as floats, finite with ``x0 < x1`` and ``y0 < y1`` (ConfigError else)."""
+    try:
+        x0, y0, x1, y1 = (float(v) for v in region_nm)
+    except (TypeError, ValueError):
+        raise ConfigError(f"region: expected X0 Y0 X1 Y1 in nm, got {region_nm!r}") from None
+    if not (all(map(math.isfinite, (x0, y0, x1, y1))) and x1 > x0 and y1 > y0):
+        raise ConfigError(
+            f"region: expected finite X0 < X1 and Y0 < Y1, got ({x0:g}, {y0:g}, {x1:g}, {y1:g})"
+        )
+    return x0, y0, x1, y1
+
+
+def survey_path(
+    pattern: str,
+    region_nm: tuple[float, float, float, float],
+    spacing_nm: float,
+    *,
+    step_nm: float,
+    seed: int = 0,
+) -> np.ndarray:
+    """Vertices of the survey over ``region_nm`` (``(x0, y0, x1, y1)``), shape ``(m, 2)``, nm.
+
+    Parameters
+    ----------
+    pattern : str
+        One of :data:`SURVEY_PATTERNS`.
+    region_nm : (float, float, float, float)
+        The region the survey covers, nm.
+    spacing_nm : float
+        Line spacing (spiral: pitch; µ-path: the path density of a serpentine of this spacing).
+    step_nm : float
+        Path per control period (the spiral is drawn with vertices well below it).
+    seed : int
+        Random layout of the µ-path.
+    """
+    x0, y0, x1, y1 = check_region(region_nm)
+    if not (math.isfinite(spacing_nm) and spacing_nm > 0):
+        raise ConfigError(f"spacing_nm: expected a finite number > 0, got {spacing_nm!r}")
+    w, h = x1 - x0, y1 - y0
+    if pattern == "serpentine":
+        lines = max(2, math.ceil(h / spacing_nm))
+        return serpentine_path((x0, y0, x1, y1), lines)
+    if pattern == "spiral":
+        centre = (0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        radius = 0.5 * math.hypot(w, h)
+        v = spiral_path(centre, radius, spacing_nm, step_nm)
+        return np.column_stack([np.clip(v[:, 0], x0, x1), np.clip(v[:, 1], y0, y1)])
+    if pattern == "mupath":
+        length = 4.0 * spacing_nm
+        n_target = max(1, round(w * h / spacing_nm / length))
+        cell = math.sqrt(w * h / n_target)
+        nx, ny = max(1, round(w / cell)), max(1, round(h / cell))
+        rng = np.random.default_rng(seed)
+        cx = x0 + (np.arange(nx)[None, :] + rng.uniform(0.2, 0.8, (ny, nx))) * (w / nx)
+        cy = y0 + (np.arange(ny)[:, None] + rng.uniform(0.2, 0.8, (ny, nx))) * (h / ny)
+        a = rng.uniform(0.0, math.pi, (ny, nx))
+        half = 0.5 * min(length, w, h)
+        ends = np.stack(
+            [
+                np.column_stack([(cx - half * np.cos(a)).ravel(), (cy - half * np.sin(a)).ravel()]),
+                np.column_stack([(cx + half * np.cos(a)).ravel(), (cy + half * np.sin(a)).ravel()]),
+            ],
+            axis=1,
+        )
+        ends[..., 0] = np.clip(ends[..., 0], x0, x1)
+        ends[..., 1] = np.clip(ends[..., 1], y0, y1)
+        order = plan_route((x0, y0), ends.mean(axis=1))
+        pts = [(x0, y0)]
+        for k in order:
+            a_end, b_end = ends[k]
+            here = np.asarray(pts[-1])
+            if np.hypot(*(b_end - here)) < np.hypot(*(a_end - here)):
+                a_end, b_end = b_end, a_end
+            pts += [tuple(a_end), tuple(b_end)]
+        return np.asarray(pts[1:])
+    raise ConfigError(
+        f"survey pattern: expected one of {', '.join(SURVEY_PATTERNS)}, got {pattern!r}"
+    )
