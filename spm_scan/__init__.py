@@ -23,11 +23,13 @@ kernel_cache.configure()  # before anything imports numba: its cache never goes 
 
 if TYPE_CHECKING:
     from spm_scan.api import (
+        Exploration,
         Map,
         Report,
         Sample,
         Scan,
         compare,
+        explore,
         load_sample,
         read_scan,
         reconstruct,
@@ -35,12 +37,14 @@ if TYPE_CHECKING:
     )
 
 __all__ = [
+    "Exploration",
     "Map",
     "Report",
     "Sample",
     "Scan",
     "__version__",
     "compare",
+    "explore",
     "load_sample",
     "read_scan",
     "reconstruct",

@@ -10,6 +10,8 @@
     m = spm_scan.reconstruct(run, out="map.h5")             # m.image_nm, m.valid, m.path
     again = spm_scan.read_scan("climb.h5")                  # the same rows, from disk
     report = spm_scan.compare(sample, out="report.h5", features=1)
+    found = spm_scan.explore(sample, out="explore.h5")      # every feature, no seeds
+    found.features["x_nm"], found.features["uncertainty_nm"], found.figure()
 
 Every call that runs something writes the file the matching ``spm-scan`` subcommand writes
 and returns the arrays read back from it, with the file's path: what a notebook shows is what
@@ -35,16 +37,19 @@ if TYPE_CHECKING:
 
     from spm_scan.engine.runner import ScanResult
     from spm_scan.jobs.compare import Comparison
+    from spm_scan.jobs.explore import ExploreResult
     from spm_scan.records.scan import ScanRecord
     from spm_scan.sample.spec import SampleSpec
     from spm_scan.sample.topography import Topography
 
 __all__ = [
+    "Exploration",
     "Map",
     "Report",
     "Sample",
     "Scan",
     "compare",
+    "explore",
     "load_sample",
     "read_scan",
     "reconstruct",
@@ -260,6 +265,58 @@ class Report:
         return write_figures(self.comparison, Path(out_dir))
 
 
+@dataclass(frozen=True)
+class Exploration:
+    """An ``explore`` record, as read from its file: every feature found in the region.
+
+    Attributes
+    ----------
+    path : Path
+        The record (HDF5/NeXus): every sample, ``/entry/features``, ``/entry/explore/...``.
+    record : ScanRecord
+        Everything the file holds (:func:`spm_scan.records.scan.read_scan`).
+    result : ExploreResult or None
+        How the run ended, as the job saw it (None when read from disk).
+    """
+
+    path: Path
+    record: ScanRecord
+    result: ExploreResult | None = None
+
+    @property
+    def features(self) -> dict[str, np.ndarray]:
+        """One array per column of ``/entry/features`` (``x_nm``, ``y_nm``, ``uncertainty_nm``,
+        ``prominence_nm``, ``height_nm``, ``lock_z``, ``t_s``, ``row_start``, ...), one entry per
+        feature; positions at the run's start (drift-corrected)."""
+        table = self.record.extras.get("features", {})
+        return {k: np.asarray(v) for k, v in table.items() if k != "n_rows"}
+
+    @property
+    def explore(self) -> dict[str, Any]:
+        """``/entry/explore``: ``design``, ``candidates``, ``climbs`` (dropped ones with the
+        reason), ``segments``, ``reference``, ``drift``, ``map``, ``summary``."""
+        return dict(self.record.extras.get("explore", {}))
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every sample of the run (survey, travel, climbs), by column."""
+        return self.record.columns
+
+    @property
+    def exit_status(self) -> str | None:
+        return self.record.exit_status
+
+    @property
+    def reason(self) -> str:
+        return self.record.reason
+
+    def figure(self) -> Figure:
+        """The survey map, the path, the route and the features."""
+        from spm_scan.reports.explore import explore_figure
+
+        return explore_figure(self.record, title=self.path.name)
+
+
 # -- the calls ------------------------------------------------------------------------------
 def _sample_spec(sample: Sample | PathLike, **prepare: Any) -> SampleSpec:
     from spm_scan.sample.levelling import Preprocessing
@@ -411,3 +468,63 @@ def compare(
     return Report(
         path=path, comparison=cmp, table=feature_table(cmp), aggregate=dict(cmp.aggregate())
     )
+
+
+def explore(
+    sample: Sample | PathLike,
+    *,
+    out: PathLike,
+    region_nm: tuple[float, float, float, float] | None = None,
+    min_prominence_nm: float | None = None,
+    feature_size_nm: float | None = None,
+    law: str = "ascend",
+    overwrite: bool = False,
+    seed: int = 0,
+    plant: str = "auto",
+    noise_nm: float = 0.0,
+    pattern: str = "serpentine",
+    relocks: int = 2,
+    max_path_nm: float | None = None,
+    **climb: Any,
+) -> Exploration:
+    """Every feature of a region, found and located with the instrument alone, recorded to
+    ``out`` (``spm-scan explore``; ``out``'s ``.csv`` beside it).
+
+    ``region_nm``: ``(x0, y0, x1, y1)`` (default: the whole sample); ``min_prominence_nm``
+    (``H``) and ``feature_size_nm`` (``D``): the least prominence and the smallest diameter
+    looked for (defaults: docs/explore.md); ``law``: ``ascend`` (maxima) or ``descend``
+    (minima); ``plant``: as ``--plant``; ``noise_nm``: the probe's height noise (0: the
+    plant's); ``climb``: the other fields of :class:`spm_scan.jobs.climb.ClimbSettings`.
+    The in-process stage (``--stage direct``); the CAN stage is the command line's.
+    """
+    from instruments.factory import StageConfig
+    from instruments.sim import PlantConfig, scanner_for
+    from spm_scan.jobs.climb import ClimbSettings
+    from spm_scan.jobs.explore import ExploreJob, run_explore_job
+    from spm_scan.records.scan import read_scan as _read
+    from spm_scan.sample.spec import read_sample
+
+    spec = _sample_spec(sample)
+    if plant == "auto":
+        topo = sample.topography if isinstance(sample, Sample) else read_sample(spec)
+        plant_config = scanner_for(topo)
+    else:
+        plant_config = PlantConfig.named(plant)
+    job = ExploreJob(
+        sample=spec,
+        region_nm=region_nm,
+        min_prominence_nm=min_prominence_nm,
+        feature_size_nm=feature_size_nm,
+        climb=ClimbSettings(law=law, **climb),
+        pattern=pattern,
+        relocks=relocks,
+        max_path_nm=max_path_nm,
+        noise_nm=noise_nm,
+        seed=seed,
+        stage=StageConfig(kind="direct", plant=plant_config),
+        out=os.fspath(out),
+        overwrite=overwrite,
+    )
+    result = run_explore_job(job)
+    path = Path(out)
+    return Exploration(path=path, record=_read(path), result=result)

@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from spm_scan.base.errors import SpmScanError, Terminated, raise_terminated
-from spm_scan.cli import can_bus, datasets, records, scans, studies
+from spm_scan.cli import can_bus, datasets, explore, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers
 
 __all__ = ["build_parser", "main"]
@@ -41,6 +41,7 @@ examples:
 
 SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
     scans.add_scan,
+    explore.add_explore,
     scans.add_contour,
     scans.add_track,
     can_bus.add_stage_sim,

@@ -164,6 +164,9 @@ def _cmd_inspect(a: argparse.Namespace) -> int:
         "writer_pid": w.pid,
         "writer_host": w.host,
     }
+    features = rec.extras.get("features")  # an explore record's table
+    if isinstance(features, dict):
+        d["features"] = len(features.get("x_nm", ()))
     if a.json:
         print(json.dumps(d, default=str))
         return 0
@@ -182,6 +185,8 @@ def _cmd_inspect(a: argparse.Namespace) -> int:
             f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
             f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
         )
+    if "features" in d:
+        print(f"{d['features']} features in /entry/features")
     return 0
 
 

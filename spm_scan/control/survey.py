@@ -42,6 +42,7 @@ __all__ = [
     "DEFAULT_PROMINENCE_FRACTION",
     "DEFAULT_SIZE_PER_REGION",
     "LAG_FRACTION",
+    "MAX_SLOWDOWN",
     "MIN_SIZE_PX",
     "NOISE_SIGMAS",
     "SAMPLES_PER_SIZE",
@@ -57,6 +58,8 @@ __all__ = [
 SPACING_PER_SIZE = 0.5
 #: samples per smallest feature diameter along a survey line
 SAMPLES_PER_SIZE = 32.0
+#: the noise bound slows the survey by at most this factor below the sampling bound
+MAX_SLOWDOWN = 8.0
 #: the z feedback's and the stage's lag may shift a line's heights by this fraction of D
 LAG_FRACTION = 0.02
 #: without --feature-size-nm: this fraction of the region's shorter side ...
@@ -222,7 +225,15 @@ def design_survey(
             bounds["noise"] = allowed**2 * d / (4.0 * dt_s)
     which = min(bounds, key=lambda k: bounds[k])
     speed = bounds[which]
-    if which != "sampling":
+    slowest = bounds["sampling"] / MAX_SLOWDOWN
+    if speed < slowest:  # only the noise bound gets here: H is close to the noise
+        notes.append(
+            f"the asked prominence {h:.4g} nm is close to the measured noise {probe.noise_nm:.3g} nm: "
+            f"the map would need a survey at {speed:.3g} nm/s; held at {slowest:.4g} nm/s (the "
+            "candidates' noise margin then decides what the map shows)"
+        )
+        speed = slowest
+    elif which != "sampling":
         notes.append(f"survey speed {speed:.4g} nm/s set by the {which} bound")
     if not probe.slope_significant:
         notes.append("no slope above the noise at the start: a flat start, as expected")

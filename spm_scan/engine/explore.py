@@ -80,6 +80,7 @@ __all__ = [
     "ExploreConfig",
     "ExplorePlanner",
     "Listener",
+    "merge_radius_nm",
 ]
 
 log = logging.getLogger(__name__)
@@ -97,6 +98,17 @@ CLIMB_BUDGET_PX = 400.0
 MAX_CANDIDATES = 2000
 #: a segment that gets no reading this many blocks running (off the sample) ends the run
 MAX_OFF_SAMPLE_BLOCKS = 1000
+
+
+def merge_radius_nm(u1_nm: float, u2_nm: float, r0_nm: float, k: float) -> float:
+    """Two locks closer than this are one extremum: ``max(k * max(u1, u2), r0)``.
+
+    ``k`` standard errors of the larger estimate (the difference of two estimates of one point
+    has a standard error of at most ``sqrt(2)`` times the larger one), and never less than the
+    climbing orbit ``r0``: two maxima closer than the orbit that tests them are one to the
+    climb (its lock test asks for the extremum within ``r0`` of the orbit's centre), and the
+    lock's uncertainty counts the noise only, not the top's asymmetry (issue 22)."""
+    return max(k * max(u1_nm, u2_nm), r0_nm)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -289,7 +301,8 @@ class ExplorePlanner:
         self.segments: list[dict[str, Any]] = []
         self.reference: list[tuple[float, float, float, float]] = []  # t, x, y, u
         self._ref_feature = -1
-        self._relock_interval_s = math.inf
+        self._relock_after: list[float] = []
+        self._climbs_done = 0
         self._last_ref_t = math.nan
         self._drift: tuple[float, float, float, float] = (math.nan,) * 4  # vx, vy, se x, y
         self._survey_rows: list[np.ndarray] = []
@@ -360,6 +373,13 @@ class ExplorePlanner:
             if seg.off_blocks >= MAX_OFF_SAMPLE_BLOCKS:
                 self._end_reason = f"the tip stayed off the sample during the {seg.kind}"
                 return rows, False, None
+            # an open-loop path goes on past the set-point off the sample (that tick was
+            # executed, with no reading): the stretch of the path off the sample is skipped
+            seg.planner.pos += 1
+            seg.ticks += 1
+            self._path += seg.step_nm
+            if seg.planner.finished:
+                self._after_block(seg, rows)
             return rows, True, None
         self._after_block(seg, rows)
         return rows, True, None
@@ -610,11 +630,10 @@ class ExplorePlanner:
             self.route_nm,
         )
         self._queue = [int(k) for k in order]
-        # re-locks spread over the estimated climbing time
-        v = c.climb_speed_nm_s
-        per_climb = 150.0 * c.pixel_size_nm / v + 0.1
-        t_est = self.route_nm / d.speed_nm_s + sel.size * per_climb
-        self._relock_interval_s = t_est / (c.relocks + 1) if c.relocks > 0 else math.inf
+        # re-locks spread evenly over the candidates' climbs: after the k-th of them once
+        # k * n / (relocks + 1) climbs are done (k = 1 .. relocks), and one at the end
+        n = sel.size
+        self._relock_after = [k * n / (c.relocks + 1) for k in range(1, c.relocks + 1)]
         self._next()
 
     # -- the climbs -----------------------------------------------------------------------------
@@ -629,7 +648,10 @@ class ExplorePlanner:
         if self._done:
             return
         if self._ref_feature >= 0:
-            due = bool(self._queue) and self._t - self._last_ref_t >= self._relock_interval_s
+            due = bool(self._queue) and bool(self._relock_after)
+            due = due and self._climbs_done >= self._relock_after[0]
+            if due:
+                self._relock_after.pop(0)
             if due or (not self._queue and self._needs_final_relock()):
                 t, x, y, _ = self.reference[-1]
                 target = self._predict(x, y, t, self._t)
@@ -722,20 +744,19 @@ class ExplorePlanner:
         )
         return base
 
-    def _merge_radius(self, u1: float, u2: float, r0: float) -> float:
-        return max(self.config.merge_sigmas * max(u1, u2), r0)
-
     def _same_as(self, s: dict[str, Any]) -> int:
         """The feature already found that this lock is (or -1)."""
         for k, f in enumerate(self.features):
             x, y = self._predict(f.x_nm, f.y_nm, f.t_s, s["t_s"])
-            if math.hypot(s["x_nm"] - x, s["y_nm"] - y) <= self._merge_radius(
-                s["uncertainty_nm"], f.uncertainty_nm, s["r0_nm"]
-            ):
+            r = merge_radius_nm(
+                s["uncertainty_nm"], f.uncertainty_nm, s["r0_nm"], self.config.merge_sigmas
+            )
+            if math.hypot(s["x_nm"] - x, s["y_nm"] - y) <= r:
                 return k
         return -1
 
     def _after_climb(self, seg: _Segment) -> None:
+        self._climbs_done += 1
         s = self._lock_summary(seg)
         h = float(self.min_prominence_nm or math.nan)
         reasons = {

@@ -1,0 +1,178 @@
+"""``spm-scan explore``: find and locate every feature of a region, no seeds, no overview raster.
+
+The sample, plant and stage options are ``scan``'s (the same option groups, declared once in
+:mod:`spm_scan.cli.options`), and so are the climb's (every climb is ``scan``'s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from spm_scan.base.errors import ConfigError
+from spm_scan.cli.options import (
+    Subparsers,
+    add_climb_args,
+    add_record_and_stage_args,
+    add_sample_args,
+    climb_settings,
+    finite,
+    int_in,
+    positive,
+    sample_spec,
+    stage_config,
+)
+
+
+def _cmd_explore(a: argparse.Namespace) -> int:
+    from spm_scan.jobs.explore import ExploreJob, run_explore_job
+
+    if a.gains != "auto":
+        raise ConfigError(
+            f"--gains: expected 'auto' (explore designs every climb), got {a.gains!r}"
+        )
+    if a.sample is None and not (a.stage == "can" and a.external_node):
+        raise ConfigError(
+            "SAMPLE: required (only --stage can --external-node runs without one: the node "
+            "carries the sample)"
+        )
+    figure = None if a.no_figure else Path(a.figure or Path(a.out).with_suffix(".png"))
+    if figure is not None and figure.exists() and not a.overwrite:
+        raise ConfigError(f"--figure {figure}: exists; pass --overwrite to replace it")
+    if figure is not None and figure.suffix.lower() != ".png":
+        raise ConfigError(f"--figure {figure}: expected a .png file name")
+    job = ExploreJob(
+        sample=sample_spec(a) if a.sample is not None else None,
+        region_nm=tuple(a.region) if a.region is not None else None,  # type: ignore[arg-type]
+        min_prominence_nm=a.min_prominence_nm,
+        feature_size_nm=a.feature_size_nm,
+        climb=climb_settings(a),
+        pattern=a.pattern,
+        relocks=a.relocks,
+        max_path_nm=a.max_path_nm,
+        max_time_s=a.max_time_s,
+        seed=a.seed,
+        stage=stage_config(a),
+        out=a.out,
+        overwrite=a.overwrite,
+    )
+    r = run_explore_job(job)
+    files = [a.out, r.csv]
+    if figure is not None:
+        from spm_scan.records.scan import read_scan
+        from spm_scan.reports.explore import write_figure
+
+        write_figure(read_scan(a.out), figure, title=f"{a.sample or 'external node'}: explore")
+        files.append(str(figure))
+    if a.json:
+        out = {**r.to_dict(), "figure": str(figure) if figure else None}
+        print(json.dumps(_finite(out), allow_nan=False))
+        return 0
+    from spm_scan.reports.explore import format_features
+
+    print(f"{r.exit_status}: {r.reason}")
+    d = r.drift
+    print(
+        f"{r.candidates} candidates (prominence >= {r.min_prominence_nm:.4g} nm asked), "
+        f"{len(r.features)} features, {r.dropped} dropped"
+    )
+    if d["corrected"]:
+        print(
+            f"drift ({d['vx_nm_s']:.4g} +- {d['vx_se_nm_s']:.2g}, {d['vy_nm_s']:.4g} +- "
+            f"{d['vy_se_nm_s']:.2g}) nm/s from {d['reference_locks']} locks of feature "
+            f"{d['reference_feature']} over {d['span_s']:.4g} s; positions at t = 0"
+        )
+    elif r.features:
+        print("drift not measured (the reference was locked once): positions as locked")
+    if r.features:
+        for line in format_features(r.features):
+            print(line)
+    print(f"{r.samples} samples, {r.path_nm:.6g} nm path -> " + ", ".join(files))
+    return 0
+
+
+def _finite(v: Any) -> Any:
+    """``v`` with every NaN or infinity as None (strict JSON: ``jq`` and browsers refuse NaN)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if hasattr(v, "item") and callable(v.item):  # numpy scalars
+        return _finite(v.item())
+    return v
+
+
+def add_explore(sub: Subparsers) -> None:
+    """Register ``spm-scan explore`` on ``sub``."""
+    p = sub.add_parser(
+        "explore",
+        usage="%(prog)s SAMPLE [--region X0 Y0 X1 Y1] [--min-prominence-nm H] "
+        "[--feature-size-nm D] [--law ascend|descend] --out FILE.h5 [options]\n"
+        "       %(prog)s --stage can --external-node --region X0 Y0 X1 Y1 --out FILE.h5 [options]",
+        help="find and locate every feature of a region: survey, candidates, a climb at each, drift",
+        description="Explore a region with the instrument alone (docs/explore.md): the probe measures "
+        "the noise and the slope, a sparse survey designed from them and the smallest feature asked "
+        "for (--feature-size-nm D, --min-prominence-nm H) is gridded into a map, its peaks that clear "
+        "H by a margin the noise cannot fake are climbed in a short route with scan's climb (its "
+        "design, statistical lock and estimate), a reference feature is re-locked to measure the "
+        "drift, and every feature's position is brought back to the start.  The record "
+        "(/entry/features, /entry/explore/..., every sample) is written as it happens; FILE.csv and "
+        "FILE.png go beside it.  Exit codes: 0 done, 2 bad input, 130 Ctrl-C, 143 SIGTERM.",
+    )
+    add_sample_args(p, required=False)
+    g = p.add_argument_group("exploration")
+    g.add_argument(
+        "--region",
+        nargs=4,
+        type=finite,
+        metavar=("X0", "Y0", "X1", "Y1"),
+        help="the region, nm (default: the whole sample; required with an external node)",
+    )
+    g.add_argument(
+        "--min-prominence-nm",
+        type=positive,
+        metavar="H",
+        help="the least prominence (dynamic) of a feature, nm (default: a fifth of the height "
+        "range the survey measures)",
+    )
+    g.add_argument(
+        "--feature-size-nm",
+        type=positive,
+        metavar="D",
+        help="the smallest feature diameter (at half its prominence) looked for, nm; the survey's "
+        "lines are D/2 apart (default: 1/32 of the region's shorter side, at least 4 px)",
+    )
+    g.add_argument(
+        "--pattern",
+        choices=["serpentine", "spiral", "mupath"],
+        default="serpentine",
+        help="survey pattern (default serpentine: the least path for a given line spacing, "
+        "docs/explore.md)",
+    )
+    g.add_argument(
+        "--relocks",
+        type=int_in(0, 1000),
+        default=2,
+        metavar="N",
+        help="re-locks of the reference feature spread over the climbs, for the drift (one more "
+        "at the end; default 2)",
+    )
+    g.add_argument("--max-path-nm", type=positive, metavar="L", help="path budget of the run, nm")
+    g.add_argument(
+        "--max-time-s",
+        type=positive,
+        metavar="T",
+        help="time budget of the run, s (at most 10^8 control periods)",
+    )
+    g.add_argument(
+        "--figure", metavar="FILE.png", help="the figure (default: FILE.png beside --out)"
+    )
+    g.add_argument("--no-figure", action="store_true", help="write no figure")
+    add_climb_args(p)
+    add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
+    p.set_defaults(func=_cmd_explore)

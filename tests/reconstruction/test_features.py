@@ -1,0 +1,92 @@
+"""Map peaks and their prominence (reconstruction.features): exact on constructed maps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from reconstruction.features import map_peaks, refine_peak
+from spm_scan.base.errors import ConfigError
+from spm_scan.sample.truth import dynamics
+
+Y, X = np.mgrid[0:40, 0:50].astype(float)
+
+
+def _bump(x0: float, y0: float, a: float, s2: float) -> np.ndarray:
+    return a * np.exp(-((X - x0) ** 2 + (Y - y0) ** 2) / (2 * s2))
+
+
+def test_two_bumps_prominence_and_saddle() -> None:
+    img = _bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0)
+    pk = map_peaks(img, edges_unknown=False)
+    assert len(pk) == 2
+    assert (pk.row[0], pk.col[0]) == (20, 15) and (pk.row[1], pk.col[1]) == (20, 32)
+    # the lower bump ends where the two meet: the lowest point of the ridge between them
+    ridge = img[20, 15:33]
+    assert pk.saddle_nm[1] == pytest.approx(ridge.min())
+    assert pk.prominence_nm[1] == pytest.approx(3.0 + img[20, 32] - 3.0 - ridge.min())
+    assert (pk.saddle_row[1], pk.saddle_col[1]) == (20, 15 + int(np.argmin(ridge)))
+    # the highest: down to the map's minimum (the textbook definition)
+    assert pk.prominence_nm[0] == pytest.approx(img.max() - img.min())
+    # the same as the truth's flooding, to its 1/256 of the range
+    ref = dynamics(img, [(20, 15), (20, 32)])
+    assert np.allclose(pk.prominence_nm, ref, atol=img.max() / 256 + 1e-9)
+
+
+def test_minima_are_the_maxima_of_the_negative() -> None:
+    img = -(_bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0))
+    lo = map_peaks(img, kind="min", edges_unknown=False)
+    hi = map_peaks(-img, edges_unknown=False)
+    assert np.array_equal(lo.row, hi.row) and np.array_equal(lo.col, hi.col)
+    assert np.allclose(lo.prominence_nm, hi.prominence_nm)
+    assert np.allclose(lo.height_nm, -hi.height_nm) and np.allclose(lo.saddle_nm, -hi.saddle_nm)
+
+
+def test_a_level_ridge_off_the_edge_is_not_a_summit() -> None:
+    rng = np.random.default_rng(0)
+    ridge = np.exp(-((Y - 20) ** 2) / 8.0) + 1e-3 * rng.standard_normal(Y.shape)
+    pk = map_peaks(ridge)  # the ground beyond the edge is unknown
+    assert pk.prominence_nm.max() < 0.01
+    textbook = map_peaks(ridge, edges_unknown=False)
+    assert textbook.prominence_nm.max() > 0.9  # its highest wiggle, down to the map's minimum
+
+
+def test_an_isolated_bump_keeps_its_height_with_edges_unknown() -> None:
+    img = _bump(25, 20, 4.0, 6.0)
+    pk = map_peaks(img)
+    assert pk.interior[0] and pk.prominence_nm[0] == pytest.approx(4.0 - img[0].max(), rel=1e-6)
+
+
+def test_invalid_pixels_join_nothing_and_mark_the_edge() -> None:
+    img = _bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0)
+    valid = np.ones(img.shape, bool)
+    valid[:, 24] = False  # a gap between the two
+    pk = map_peaks(img, valid, edges_unknown=False)
+    assert len(pk) == 2
+    # each is the highest of its own region: down to that region's minimum
+    assert np.all(np.isnan(pk.saddle_nm) == False)  # noqa: E712 - the regions' minima
+    assert pk.prominence_nm[1] == pytest.approx(img[20, 32] - img[:, 25:].min())
+    assert map_peaks(np.where(valid, img, np.nan)).row.size == 2  # NaN is invalid too
+
+
+def test_a_peak_on_the_edge_is_not_interior() -> None:
+    img = X * 0.1  # the highest column is the last
+    pk = map_peaks(img)
+    assert not pk.interior.any()
+
+
+def test_refine_peak_finds_a_quadratic_top() -> None:
+    img = 10.0 - 0.3 * (X - 20.3) ** 2 - 0.2 * (Y - 11.6) ** 2
+    r, c, z = refine_peak(img, 12, 20)
+    assert (r, c) == pytest.approx((11.6, 20.3), abs=1e-9)
+    assert z == pytest.approx(10.0)
+    assert refine_peak(img, 0, 20)[:2] == (0.0, 20.0)  # on the border: the pixel
+
+
+def test_bad_input_is_one_clear_error() -> None:
+    with pytest.raises(ConfigError, match="kind"):
+        map_peaks(X, kind="top")
+    with pytest.raises(ConfigError, match="2-D"):
+        map_peaks(np.zeros(5))
+    with pytest.raises(ConfigError, match="valid"):
+        map_peaks(X, np.ones((3, 3), bool))

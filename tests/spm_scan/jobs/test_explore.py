@@ -1,0 +1,167 @@
+"""``spm-scan explore`` as a job: every feature found with the instrument alone, none on fields
+without an extremum, dropped candidates said, the drift measured and corrected, the record."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spm_scan.base.errors import ConfigError
+from spm_scan.engine.explore import merge_radius_nm
+from spm_scan.jobs.climb import ClimbSettings
+from spm_scan.jobs.explore import ExploreJob, run_explore_job
+from spm_scan.records.scan import read_scan
+from spm_scan.sample.spec import SampleSpec
+from tests.spm_scan.jobs.explore_fields import direct, field, match_px, truth, write_field
+
+
+def _run(tmp_path: Path, topo, name: str = "e.h5", **kw) -> tuple:
+    sample = SampleSpec(path=write_field(tmp_path / f"{name}.gsf", topo))
+    job = ExploreJob(
+        sample=sample, stage=kw.pop("stage", direct(topo)), out=str(tmp_path / name), **kw
+    )
+    result = run_explore_job(job)
+    return result, read_scan(tmp_path / name)
+
+
+def test_every_bump_is_found_and_located(tmp_path: Path) -> None:
+    topo = field()
+    r, rec = _run(tmp_path, topo)
+    assert r.exit_status == "success" and rec.exit_status == "success"
+    h = r.min_prominence_nm  # from the survey: a fifth of the heights it measured
+    assert 0.5 < h < 2.0
+    want = [e for e in truth(topo, h / 2) if e.prominence_nm >= 1.5 * h]
+    assert len(want) == 4
+    feats = rec.extras["features"]
+    d = match_px(feats, want, topo.pixel_size_nm)
+    assert max(d) < 0.05, d  # every one, to a few hundredths of a pixel
+    assert feats["x_nm"].size == 4  # and nothing else
+    assert np.all(feats["prominence_nm"] >= h) and np.all(feats["lock_z"] > 5)
+    assert np.all(feats["uncertainty_nm"] > 0)
+    # the record: every row of every segment, in order, and the features' rows among them
+    seg = rec.extras["explore"]["segments"]
+    assert seg["row_start"][0] == 0 and seg["row_end"][-1] == rec.n_committed
+    assert np.array_equal(seg["row_start"][1:], seg["row_end"][:-1])
+    kinds = list(seg["kind"])
+    assert kinds[:2] == ["probe", "survey"] and kinds.count("climb") == 4
+    climbs = [
+        (a, b)
+        for k, a, b in zip(kinds, seg["row_start"], seg["row_end"], strict=True)
+        if k == "climb"
+    ]
+    assert sorted(zip(feats["row_start"], feats["row_end"], strict=True)) == sorted(climbs)
+    assert r.path_nm == pytest.approx(seg["path_nm"].sum())
+    ex = rec.extras["explore"]
+    assert ex["design"]["spacing_nm"][0] == pytest.approx(0.5 * ex["design"]["feature_size_nm"][0])
+    assert ex["candidates"]["x_nm"].size == 4
+    assert sorted(ex["candidates"]["route_order"]) == [0, 1, 2, 3]
+    assert set(ex["climbs"]["outcome"]) == {"feature", "reference"}
+    assert "probe" in rec.extras and ex["map"]["image_nm"].ndim == 2
+    # the CSV beside it is the same table
+    with open(tmp_path / "e.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(x["x_nm"]) for x in rows] == pytest.approx(list(feats["x_nm"]))
+    assert all(x["drift_corrected"] == "1" for x in rows)
+
+
+@pytest.mark.parametrize("kind", ["flat", "tilt", "ridge"])
+def test_no_feature_on_a_field_without_an_extremum(tmp_path: Path, kind: str) -> None:
+    topo = field(kind=kind)
+    for h in (None, 1e-4):  # the default, and an asked prominence far below the noise
+        r, rec = _run(tmp_path, topo, name=f"{kind}-{h}.h5", min_prominence_nm=h)
+        assert r.exit_status == "success"
+        assert rec.extras["features"]["x_nm"].size == 0, kind
+        assert r.features == []
+
+
+def test_a_candidate_below_the_asked_prominence_is_dropped_with_the_reason(tmp_path: Path) -> None:
+    # a tall bump and a small one: the small one's map peak clears half of H, its climb less than H
+    topo = field(((20.5, 30.2, 8.0, 2.5), (44.3, 33.6, 2.4, 2.5)))
+    r, rec = _run(tmp_path, topo, min_prominence_nm=3.0)
+    ex = rec.extras["explore"]
+    assert ex["candidates"]["x_nm"].size == 2
+    climbs = ex["climbs"]
+    dropped = [i for i, o in enumerate(climbs["outcome"]) if o == "dropped"]
+    assert len(dropped) == 1 and r.dropped == 1
+    assert "below the asked 3 nm" in climbs["reason"][dropped[0]]
+    assert 1.5 < climbs["prominence_nm"][dropped[0]] < 3.0  # measured by its own climb
+    assert rec.extras["features"]["x_nm"].size == 1
+
+
+def test_locks_on_one_extremum_merge() -> None:
+    r0 = 1.0
+    # within the climbing orbit: one extremum, however small the uncertainties
+    assert merge_radius_nm(0.001, 0.002, r0, 5.0) == r0
+    # large uncertainties widen it to k times the larger one
+    assert merge_radius_nm(0.5, 0.1, r0, 5.0) == pytest.approx(2.5)
+
+
+def test_the_reference_relocks_are_merged_into_it(tmp_path: Path) -> None:
+    topo = field()
+    _r, rec = _run(tmp_path, topo, relocks=1)
+    ex = rec.extras["explore"]
+    ref = ex["drift"]["reference_feature"]
+    n_ref = int(np.sum(ex["climbs"]["outcome"] == "reference"))
+    assert n_ref == 2  # one during the climbs, one at the end
+    assert rec.extras["features"]["climbs"][ref] == 1 + n_ref
+    assert ex["reference"]["t_s"].size == 1 + n_ref
+    assert ex["drift"]["reference_locks"] == 1 + n_ref
+
+
+def test_the_drift_is_measured_and_every_position_corrected(tmp_path: Path) -> None:
+    """0.5 nm/s of plant drift on a 10 nm/px field: the sample moves 3 px over the run."""
+    topo = field(n_px=96, pixel_nm=10.0, bumps=(
+        (30.3, 40.2, 5.0, 2.5), (60.7, 35.1, 6.0, 2.4), (45.2, 62.8, 4.5, 2.6), (70.4, 70.9, 5.5, 2.5),
+    ))  # fmt: skip
+    px = topo.pixel_size_nm
+    stage = direct(topo, drift_nm_s=(0.5, -0.3))
+    region = (8 * px, 8 * px, 88 * px, 88 * px)  # the sample drifts under the region, not off it
+    r, rec = _run(tmp_path, topo, stage=stage, region_nm=region)
+    d = rec.extras["explore"]["drift"]
+    assert d["corrected"] == 1 and d["reference_locks"] >= 3
+    assert d["vx_nm_s"] == pytest.approx(0.5, abs=max(0.01, 3 * d["vx_se_nm_s"]))
+    assert d["vy_nm_s"] == pytest.approx(-0.3, abs=max(0.01, 3 * d["vy_se_nm_s"]))
+    want = [
+        e
+        for e in truth(topo, r.min_prominence_nm / 2)
+        if e.prominence_nm >= 1.5 * r.min_prominence_nm
+    ]
+    feats = rec.extras["features"]
+    corrected = match_px(feats, want, px)
+    assert len(want) == 4 and max(corrected) <= 0.1, corrected
+    measured = match_px({"x_nm": feats["x_measured_nm"], "y_nm": feats["y_measured_nm"]}, want, px)
+    assert max(measured) > 1.0  # as locked, late in the run: off by the drift
+
+
+def test_minima_with_descend(tmp_path: Path) -> None:
+    base = field()
+    topo = replace(base, height_nm=-base.height_nm)
+    _r, rec = _run(tmp_path, topo, climb=ClimbSettings(law="descend"))
+    assert rec.extras["features"]["x_nm"].size == 4
+    d = match_px(rec.extras["features"], truth(base, 1.0), topo.pixel_size_nm)
+    assert max(d) < 0.05
+
+
+def test_bad_jobs_are_one_clear_error(tmp_path: Path) -> None:
+    topo = field()
+    sample = SampleSpec(path=write_field(tmp_path / "f.gsf", topo))
+    with pytest.raises(ConfigError, match="not inside the sample"):
+        run_explore_job(
+            ExploreJob(sample=sample, region_nm=(-50, 0, 30, 30), out=str(tmp_path / "a.h5"))
+        )
+    with pytest.raises(ConfigError, match="X0 < X1"):
+        ExploreJob(sample=sample, region_nm=(30, 0, 10, 30))
+    with pytest.raises(ConfigError, match="--region: required"):
+        ExploreJob(sample=None)
+    with pytest.raises(ConfigError, match="--k1/--k2 are not taken"):
+        ExploreJob(sample=sample, climb=ClimbSettings(k1_rad_s=10.0, k2_s_nm=0.1))
+    with pytest.raises(ConfigError, match="larger than the region"):
+        run_explore_job(
+            ExploreJob(
+                sample=sample, feature_size_nm=500.0, out=str(tmp_path / "b.h5"), stage=direct(topo)
+            )
+        )
