@@ -46,7 +46,7 @@ def _cmd_explore(a: argparse.Namespace) -> int:
         raise ConfigError(f"--figure {figure}: expected a .png file name")
     job = ExploreJob(
         sample=sample_spec(a) if a.sample is not None else None,
-        region_nm=tuple(a.region) if a.region is not None else None,  # type: ignore[arg-type]
+        region_nm=tuple(a.region) if a.region is not None else None,
         min_prominence_nm=a.min_prominence_nm,
         feature_size_nm=a.feature_size_nm,
         climb=climb_settings(a),

@@ -195,7 +195,11 @@ def design_survey(
     check_positive("dt_s", dt_s)
     check_positive("spacing_per_size", spacing_per_size)
     given = feature_size_nm is not None
-    d = float(feature_size_nm) if given else default_feature_size_nm(region_nm, pixel_size_nm)
+    d = (
+        float(feature_size_nm)
+        if feature_size_nm is not None
+        else default_feature_size_nm(region_nm, pixel_size_nm)
+    )
     check_positive("feature_size_nm", d)
     if d > min(x1 - x0, y1 - y0):
         raise ConfigError(

@@ -570,7 +570,7 @@ class ExplorePlanner:
             self._finish("the survey gave too few readings to map")
             return
         if c.grid_method == "kriging":
-            img, valid, std = reconstruct_kriging(
+            img, valid, std = reconstruct_kriging(  # type: ignore[misc]
                 x, y, z, grid, max_gap_nm=d.spacing_nm, return_std=True, rng=c.seed
             )
         else:
@@ -942,7 +942,7 @@ class ExplorePlanner:
         out: dict[str, dict[str, Any]] = {"explore/drift": fin["drift"]}
         if self.probe is not None:
             out["probe"] = self.probe.to_dict()
-        if self.map_image is not None and self.map_grid is not None:
+        if self.map_image is not None and self.map_grid is not None and self.map_valid is not None:
             g = self.map_grid
             out["explore/map"] = {
                 "image_nm": np.where(self.map_valid, self.map_image, np.nan),

@@ -1,0 +1,28 @@
+"""``spm_scan.explore``: the command's job from Python, returning the record read back."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import spm_scan
+from tests.spm_scan.jobs.explore_fields import field, plant_for, write_field
+
+
+def test_explore_returns_the_record_read_back(tmp_path: Path) -> None:
+    topo = field()
+    path = write_field(tmp_path / "bumps.gsf", topo)
+    found = spm_scan.explore(
+        path, out=tmp_path / "e.h5", noise_nm=plant_for(topo).height_noise_nm, relocks=0
+    )
+    assert isinstance(found, spm_scan.Exploration)
+    assert found.exit_status == "success" and found.path == tmp_path / "e.h5"
+    assert found.features["x_nm"].size == 4
+    again = spm_scan.read_scan(found.path)  # what is on disk is what was returned
+    assert np.array_equal(again.record.extras["features"]["x_nm"], found.features["x_nm"])
+    assert found.result is not None and len(found.result.features) == 4
+    assert set(found.explore) >= {"design", "candidates", "climbs", "segments", "drift", "map"}
+    fig = found.figure()
+    assert fig.axes and fig.axes[0].get_title().startswith("e.h5")
+    assert (tmp_path / "e.csv").exists()
