@@ -75,10 +75,13 @@ def _cmd_explore(a: argparse.Namespace) -> int:
 
     print(f"{r.exit_status}: {r.reason}")
     d = r.drift
-    print(
-        f"{r.candidates} candidates (prominence >= {r.min_prominence_nm:.4g} nm asked), "
-        f"{len(r.features)} features, {r.dropped} dropped"
-    )
+    if math.isnan(r.min_prominence_nm):
+        print("the survey did not finish: no candidates")
+    else:
+        print(
+            f"{r.candidates} candidates (prominence >= {r.min_prominence_nm:.4g} nm asked), "
+            f"{len(r.features)} features, {r.dropped} dropped"
+        )
     if d["corrected"]:
         print(
             f"drift ({d['vx_nm_s']:.4g} +- {d['vx_se_nm_s']:.2g}, {d['vy_nm_s']:.4g} +- "

@@ -214,6 +214,125 @@ class ExploreConfig:
         return d
 
 
+@dataclass(frozen=True, kw_only=True)
+class Candidates:
+    """What the survey's samples say: the map, all its peaks, and the candidates among them.
+
+    Attributes
+    ----------
+    image_nm, valid : ndarray, shape (ny, nx)
+        The survey gridded (``grid``) and the pixels it supports.
+    grid : GridSpec
+        The map's grid (``design.grid_pixel_nm``).
+    peaks : MapPeaks
+        Every local extremum of the map with its prominence.
+    peak_xy : ndarray, shape (n, 2)
+        The peaks' pixel centres, nm.
+    peak_t : ndarray, shape (n,)
+        When the survey passed nearest to each peak, s.
+    floor_nm : ndarray, shape (n,)
+        The prominence the map's noise could fake at each peak.
+    selected : ndarray of int
+        Indices into ``peaks`` of the candidates, most prominent first.
+    x_nm, y_nm, height_nm : ndarray
+        The candidates, placed to sub-pixel on the map.
+    min_prominence_nm : float
+        ``H`` (given, or from the survey's height range).
+    """
+
+    image_nm: np.ndarray
+    valid: np.ndarray
+    grid: GridSpec
+    peaks: MapPeaks
+    peak_xy: np.ndarray
+    peak_t: np.ndarray
+    floor_nm: np.ndarray
+    selected: np.ndarray
+    x_nm: np.ndarray
+    y_nm: np.ndarray
+    height_nm: np.ndarray
+    min_prominence_nm: float
+
+
+def find_candidates(
+    samples: np.ndarray,
+    design: SurveyDesign,
+    *,
+    min_prominence_nm: float | None,
+    extremum: str = "max",
+    method: str = "kriging",
+    seed: int = 0,
+) -> Candidates:
+    """The survey's candidates (module docstring, step 3).
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n, 4)
+        ``(x_nm, y_nm, z_nm, t_s)`` of the survey's readings (measured positions).
+    design : SurveyDesign
+        Its region, grid pixel, spacing, noise and candidate threshold.
+    min_prominence_nm : float or None
+        ``H`` (None: :func:`~spm_scan.control.survey.default_prominence_nm` of the heights).
+    extremum, method, seed
+        ``max`` or ``min``; the gridding (:data:`reconstruction.grid.METHODS`; kriging gives
+        the map's own standard error for the noise margin, the others the probe's noise);
+        the kriging fit's subsample.
+    """
+    x, y, z, t = (np.asarray(samples[:, k], float) for k in range(4))
+    h = float(min_prominence_nm) if min_prominence_nm is not None else default_prominence_nm(z)
+    x0, y0, x1, y1 = design.region_nm
+    g = design.grid_pixel_nm
+    grid = GridSpec(
+        x0_nm=x0,
+        y0_nm=y0,
+        pixel_size_nm=g,
+        nx=max(3, math.ceil((x1 - x0) / g)),
+        ny=max(3, math.ceil((y1 - y0) / g)),
+    )
+    if method == "kriging":
+        img, valid, std = reconstruct_kriging(  # type: ignore[misc]
+            x, y, z, grid, max_gap_nm=design.spacing_nm, return_std=True, rng=seed
+        )
+    else:
+        img, valid = reconstruct(x, y, z, grid, method, max_gap_nm=design.spacing_nm)
+        std = np.full(img.shape, design.noise_nm)
+    std = np.where(np.isfinite(std), std, design.noise_nm)
+    pk = map_peaks(img, valid, kind=extremum)
+    floor = candidate_floor_nm(std[pk.row, pk.col], std[pk.saddle_row, pk.saddle_col])
+    px_, py_ = pixel_to_xy(pk.row.astype(float), pk.col.astype(float), g, grid.origin_nm)
+    peak_xy = np.column_stack([np.asarray(px_, float), np.asarray(py_, float)])
+    peak_t = t[cKDTree(np.column_stack([x, y])).query(peak_xy)[1]] if len(pk) else np.zeros(0)
+    sel = np.flatnonzero(
+        pk.interior
+        & (pk.prominence_nm >= design.candidate_fraction * h)
+        & (pk.prominence_nm >= floor)
+    )
+    if sel.size > MAX_CANDIDATES:
+        log.warning(
+            "explore: %d candidates; climbing the %d most prominent", sel.size, MAX_CANDIDATES
+        )
+        sel = sel[:MAX_CANDIDATES]
+    refined = [refine_peak(img, int(pk.row[k]), int(pk.col[k]), kind=extremum) for k in sel]
+    cx, cy = pixel_to_xy(
+        np.array([r[0] for r in refined], float), np.array([r[1] for r in refined], float),
+        g, grid.origin_nm,
+    )  # fmt: skip
+    return Candidates(
+        image_nm=img,
+        valid=valid,
+        grid=grid,
+        peaks=pk,
+        peak_xy=peak_xy,
+        peak_t=peak_t,
+        floor_nm=floor,
+        selected=sel,
+        x_nm=np.asarray(cx, float).reshape(-1),
+        y_nm=np.asarray(cy, float).reshape(-1),
+        height_nm=np.array([r[2] for r in refined], float),
+        min_prominence_nm=h,
+    )
+
+
 @dataclass
 class _Segment:
     kind: str  # probe | survey | travel | climb | relock
@@ -546,75 +665,37 @@ class ExplorePlanner:
         assert d is not None
         rows = np.concatenate(self._seg.kept) if self._seg.kept else np.zeros((0, 8))
         self._seg.kept = []
-        x, y, z, t = rows[:, COL_X_NM], rows[:, COL_Y_NM], rows[:, COL_Z_NM], rows[:, COL_T_S]
-        ok = np.isfinite(z)
-        x, y, z, t = x[ok], y[ok], z[ok], t[ok]
-        if self.min_prominence_nm is None:
-            self.min_prominence_nm = default_prominence_nm(z)
-            log.info(
-                "explore: asked prominence %.4g nm (%s of the survey's height range)",
-                self.min_prominence_nm,
-                "0.2",
-            )
-        h = float(self.min_prominence_nm)
-        x0, y0, x1, y1 = d.region_nm
-        g = d.grid_pixel_nm
-        grid = GridSpec(
-            x0_nm=x0,
-            y0_nm=y0,
-            pixel_size_nm=g,
-            nx=max(3, math.ceil((x1 - x0) / g)),
-            ny=max(3, math.ceil((y1 - y0) / g)),
-        )
-        if z.size < 16:
+        ok = np.isfinite(rows[:, COL_Z_NM])
+        if int(ok.sum()) < 16:
             self._finish("the survey gave too few readings to map")
             return
-        if c.grid_method == "kriging":
-            img, valid, std = reconstruct_kriging(  # type: ignore[misc]
-                x, y, z, grid, max_gap_nm=d.spacing_nm, return_std=True, rng=c.seed
-            )
-        else:
-            img, valid = reconstruct(x, y, z, grid, c.grid_method, max_gap_nm=d.spacing_nm)
-            std = np.full(img.shape, d.noise_nm)
-        std = np.where(np.isfinite(std), std, d.noise_nm)
-        self.map_image, self.map_valid, self.map_grid = img, valid, grid
-        pk = map_peaks(img, valid, kind=c.extremum)
-        self.peaks = pk
-        floor = candidate_floor_nm(std[pk.row, pk.col], std[pk.saddle_row, pk.saddle_col])
-        px_, py_ = pixel_to_xy(pk.row.astype(float), pk.col.astype(float), g, grid.origin_nm)
-        self._peak_xy = np.column_stack([np.asarray(px_, float), np.asarray(py_, float)])
-        tree = cKDTree(np.column_stack([x, y]))
-        self._peak_t = t[tree.query(self._peak_xy)[1]] if len(pk) else np.zeros(0)
-        sel = np.flatnonzero(
-            pk.interior
-            & (pk.prominence_nm >= d.candidate_fraction * h)
-            & (pk.prominence_nm >= floor)
+        found = find_candidates(
+            rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]],
+            d,
+            min_prominence_nm=self.min_prominence_nm,
+            extremum=c.extremum,
+            method=c.grid_method,
+            seed=c.seed,
         )
-        if sel.size > MAX_CANDIDATES:
-            log.warning(
-                "explore: %d candidates; climbing the %d most prominent", sel.size, MAX_CANDIDATES
-            )
-            sel = sel[:MAX_CANDIDATES]
-        cx, cy, ch = [], [], []
-        for k in sel:
-            r, col, zz = refine_peak(img, int(pk.row[k]), int(pk.col[k]), kind=c.extremum)
-            xx, yy = pixel_to_xy(r, col, g, grid.origin_nm)
-            cx.append(float(xx))
-            cy.append(float(yy))
-            ch.append(zz)
-        pts = np.column_stack([cx, cy]) if sel.size else np.zeros((0, 2))
+        self.min_prominence_nm = found.min_prominence_nm
+        h = found.min_prominence_nm
+        self.map_image, self.map_valid, self.map_grid = found.image_nm, found.valid, found.grid
+        self.peaks, self._peak_xy, self._peak_t = found.peaks, found.peak_xy, found.peak_t
+        pts = np.column_stack([found.x_nm, found.y_nm])
         order = plan_route(self._set, pts)
         self.route_nm = route_length_nm(self._set, pts, order)
-        route_pos = np.full(sel.size, -1, dtype=np.int64)
+        route_pos = np.full(pts.shape[0], -1, dtype=np.int64)
         route_pos[order] = np.arange(order.size)
+        sel = found.selected
+        pk = found.peaks
         self.candidates = {
-            "x_nm": pts[:, 0],
-            "y_nm": pts[:, 1],
-            "height_nm": np.asarray(ch, float),
+            "x_nm": found.x_nm,
+            "y_nm": found.y_nm,
+            "height_nm": found.height_nm,
             "prominence_nm": pk.prominence_nm[sel],
             "saddle_nm": pk.saddle_nm[sel],
-            "floor_nm": floor[sel],
-            "t_seen_s": self._peak_t[sel],
+            "floor_nm": found.floor_nm[sel],
+            "t_seen_s": found.peak_t[sel],
             "peak": sel.astype(np.int64),
             "route_order": route_pos,
         }

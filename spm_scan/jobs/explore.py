@@ -28,6 +28,7 @@ from instruments.factory import StageConfig
 from spm_scan.base.errors import ConfigError, RecordingError, check_positive
 from spm_scan.base.files import atomic_path
 from spm_scan.base.serial import jsonable
+from spm_scan.control.survey import SAMPLES_PER_SIZE, default_feature_size_nm
 from spm_scan.engine.explore import ExploreConfig, ExplorePlanner
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
@@ -429,13 +430,19 @@ class ExploreRecorder:
             log.warning("%s", exc)
             self._pending.clear()
         finally:
-            pl = self.planner
-            if pl.finished or reason.startswith("path complete"):
-                reason = (
-                    f"{pl.end_reason or 'explored'}: {len(pl.features)} features, "
-                    f"{pl.path_nm:.6g} nm of path"
-                )
-            self.writer.close(exit_status, reason)
+            self.writer.close(exit_status, ended_because(self.planner, reason))
+
+
+def ended_because(planner: ExplorePlanner, reason: str) -> str:
+    """The run's reason in explore's words: the runner counts path at the climbs' speed, the
+    planner every segment at its own, so a finished run or a spent time budget says the
+    planner's path and what was found; an interruption or a failure keeps its own words."""
+    found = f"{len(planner.features)} features, {planner.path_nm:.6g} nm of path"
+    if planner.finished or reason.startswith("path complete"):
+        return f"{planner.end_reason or 'explored'}: {found}"
+    if reason.startswith("budget spent"):
+        return f"time budget spent at {planner.samples} samples: {found}"
+    return reason
 
 
 def _csv_value(v: Any) -> Any:
@@ -493,6 +500,21 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
             )
         )
 
+    # the survey alone: about 2 area / D of path at D / (32 dt) per tick (control.survey)
+    d = (
+        job.feature_size_nm
+        if job.feature_size_nm is not None
+        else default_feature_size_nm(region, px)
+    )
+    area = (region[2] - region[0]) * (region[3] - region[1])
+    survey_ticks = 2.0 * area / d / (d / SAMPLES_PER_SIZE)
+    if not survey_ticks <= MAX_TICKS:
+        raise ConfigError(
+            f"--feature-size-nm: a survey for features of {d:.4g} nm (lines {d / 2:.4g} nm apart, "
+            f"{d / SAMPLES_PER_SIZE:.3g} nm per control period) over this region is "
+            f"{survey_ticks:.3g} control periods, above the limit of {MAX_TICKS:.0e}; give a "
+            "larger feature size or a smaller --region"
+        )
     planner = ExplorePlanner(cfg, make_climb=make_climb)
     max_time = job.max_time_s if job.max_time_s is not None else MAX_TICKS * c.dt_s
     check_ticks(max_time / c.dt_s, f"--max-time-s {max_time:g} s at --dt-s {c.dt_s:g} s")
@@ -555,12 +577,7 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
         for k, f in enumerate(planner.features)
     ]
     dropped = sum(1 for c_ in planner.climbs if c_["outcome"] == "dropped")
-    reason = (
-        f"{planner.end_reason or 'explored'}: {len(features)} features, "
-        f"{planner.path_nm:.6g} nm of path"
-        if result.stop == "path-complete"
-        else result.reason
-    )
+    reason = ended_because(planner, result.reason)
     return ExploreResult(
         scan=replace(result, path_nm=planner.path_nm),
         features=features,

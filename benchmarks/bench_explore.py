@@ -1,0 +1,678 @@
+"""``spm-scan explore`` against the truth and against the rasters a user would run instead.
+
+Every run is the real job (:func:`spm_scan.jobs.explore.run_explore_job`: the record, the CSV)
+at its defaults, on the matched instrument (``--plant auto``'s scanner class) with the probe's
+height noise at a fraction of the field's height range (its 0.5-99.9 percentiles).  Scored
+against the truth only here (:func:`spm_scan.sample.truth.prominent_extrema`, the maxima of the
+continuous surface with their dynamic, 3 px from the border):
+
+* **recall**: the share of true maxima of prominence >= 1.5 H (H the asked minimum, here the
+  one the run took: a fifth of the height range its survey measured) with a feature within
+  1 px (``recall@H``: of those >= H);
+* **precision**: the share of features within 1 px of a true maximum of prominence >= H / 2 (a
+  real maximum near the asked size; a feature on noise or on no maximum is a false one);
+* **error**: the distance of each recalled maximum's feature, px (median, 90th percentile);
+* **path**: every segment's (probe, survey, travel, climbs, re-locks), px, and its ratio to a
+  1 px raster of the region with fly-back (``spm-scan raster``'s pattern) and to a 1 px
+  serpentine (no fly-back);
+* beside it, on the same instrument and noise, at the survey's tip speed: **(a)** rasters of the
+  region with fly-back at line spacings 4, 2, 1, 0.5, 0.25 px (up to ``--max-raster-ticks``),
+  each image's peaks of prominence >= H located by a local quadratic on the raster's samples
+  (as ``compare`` does), and the coarsest that reaches explore's recall and median error (its
+  path over explore's: the path ratio; ``>`` when none does); **(b)** a raster of explore's
+  total path; **(c)** the survey alone: its kriging map's candidates placed to sub-pixel
+  (explore's own survey, before any climb).
+
+Fields: every bundled height image; synthetic particle fields (12 Gaussian particles of
+2-12 px height and 2-4 px sigma on a tilt, 128 px) at 0.02-40 nm/px; fields without an extremum
+(flat, tilted, ridge; 96 px) at the same scales.  Noise 0.1, 0.5 and 1 %.
+
+Examples::
+
+    python benchmarks/bench_explore.py                          # everything (long)
+    python benchmarks/bench_explore.py --quick                  # 0.5 % noise, fewer cells
+    python benchmarks/bench_explore.py --images pto-particles --no-synthetic --no-featureless
+    python benchmarks/bench_explore.py --patterns               # serpentine vs spiral vs mu-path
+    python benchmarks/bench_explore.py --drift 0.5              # plant drift on, nm/s
+    python benchmarks/bench_explore.py --can                    # over CAN with an external node
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from instruments.direct import DirectStage
+from instruments.factory import StageConfig, fit_travel
+from instruments.sim import PlantConfig, scanner_for
+from reconstruction.features import map_peaks
+from reconstruction.grid import GridSpec
+from reconstruction.localisation import fit_quadratic_extremum
+from spm_scan.base.rows import COL_X_NM, COL_Y_NM, COL_Z_NM
+from spm_scan.base.units import pixel_to_xy
+from spm_scan.engine.paths import raster_path
+from spm_scan.engine.planners import PathPlanner
+from spm_scan.engine.runner import StopRules, run_scan
+from spm_scan.jobs.compare import raster_image
+from spm_scan.jobs.explore import ExploreJob, run_explore_job
+from spm_scan.records.scan import read_scan
+from spm_scan.sample.readers.gsf import write_gsf
+from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.surface import Surface, image_surface
+from spm_scan.sample.synthetic import feature_image, gaussian_particles
+from spm_scan.sample.topography import Topography
+from spm_scan.sample.truth import Extremum, prominent_extrema
+
+IMAGES = (
+    "pto-particles",
+    "chip",
+    "bipm-grating",
+    "ibw-grains",
+    "sxm-grains",
+    "stm-lattice",
+    "spiepy-vacancies",
+)
+SCALES = (0.02, 0.2, 1.0, 5.0, 40.0)
+NOISES = (0.001, 0.005, 0.01)
+FEATURELESS = ("flat", "tilt", "ridge")
+RASTER_SPACINGS_PX = (4.0, 2.0, 1.0, 0.5, 0.25)
+MATCH_PX = 1.0
+
+
+def height_span(topo: Topography) -> float:
+    lo, hi = np.percentile(topo.height_nm, [0.5, 99.9])
+    span = float(hi - lo)
+    return span if span > 1e-12 * max(1.0, abs(float(hi))) else float(topo.pixel_size_nm)
+
+
+def particles(px: float, seed: int) -> Topography:
+    s = gaussian_particles(
+        n_px=128,
+        pixel_size_nm=px,
+        n_particles=12,
+        height_nm=(2.0 * px, 12.0 * px),
+        sigma_px=(2.0, 4.0),
+        tilt_nm_per_px=(0.02 * px, -0.01 * px),
+        noise_nm=0.0,
+        border_px=8,
+        seed=seed,
+    )
+    return s.topography
+
+
+# -- scoring -----------------------------------------------------------------------------------
+def score(
+    fx: np.ndarray, fy: np.ndarray, truth: list[Extremum], h: float, px: float
+) -> dict[str, float]:
+    """Recall (>= 1.5 H, >= H), precision (within 1 px of a maximum >= H / 2), errors (px)."""
+    fx, fy = np.asarray(fx, float), np.asarray(fy, float)
+
+    def nearest(e: Extremum) -> float:
+        return float(np.hypot(fx - e.x_nm, fy - e.y_nm).min()) / px if fx.size else math.inf
+
+    targets = [e for e in truth if e.prominence_nm >= 1.5 * h]
+    at_h = [e for e in truth if e.prominence_nm >= h]
+    d = np.array([nearest(e) for e in targets])
+    hits = d[d <= MATCH_PX]
+    d1 = np.array([nearest(e) for e in at_h])
+    real = [e for e in truth if e.prominence_nm >= 0.5 * h]
+    tx = np.array([e.x_nm for e in real])
+    ty = np.array([e.y_nm for e in real])
+    good = sum(
+        1
+        for x, y in zip(fx, fy, strict=True)
+        if tx.size and np.hypot(tx - x, ty - y).min() / px <= MATCH_PX
+    )
+    return {
+        "targets": len(targets),
+        "recall": float(hits.size / len(targets)) if targets else math.nan,
+        "recall_at_h": float(np.mean(d1 <= MATCH_PX)) if at_h else math.nan,
+        "found": int(fx.size),
+        "precision": float(good / fx.size) if fx.size else math.nan,
+        "median_px": float(np.median(hits)) if hits.size else math.nan,
+        "p90_px": float(np.percentile(hits, 90)) if hits.size else math.nan,
+    }
+
+
+# -- the rasters ---------------------------------------------------------------------------------
+def raster_run(
+    surface: Surface,
+    plant: PlantConfig,
+    region: tuple[float, float, float, float],
+    spacing_nm: float,
+    h: float,
+    speed_nm_s: float,
+    dt_s: float,
+    px: float,
+    seed: int,
+    max_ticks: int,
+) -> dict[str, Any] | None:
+    """A raster with fly-back over ``region`` at ``spacing_nm``: its peaks >= ``h`` (same map
+    rules as explore), each placed by a local quadratic on the raster's samples."""
+    x0, y0, x1, y1 = region
+    lines = max(2, math.ceil((y1 - y0) / spacing_nm))
+    planner = PathPlanner(
+        raster_path(region, lines), speed_nm_s=speed_nm_s, dt_s=dt_s, kind="raster"
+    )
+    if planner.n_ticks > max_ticks:
+        return None
+    start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
+    stage = DirectStage(surface, dt_s=dt_s, config=plant, seed=seed, start_nm=start)
+
+    class Keep:
+        def __init__(self) -> None:
+            self.parts: list[np.ndarray] = []
+
+        def append(self, block: np.ndarray) -> None:
+            self.parts.append(np.array(block[:, [COL_X_NM, COL_Y_NM, COL_Z_NM]], copy=True))
+
+        def set_lock(self, lock: dict[str, Any]) -> None:
+            return
+
+        def close(self, exit_status: str, reason: str = "") -> None:
+            return
+
+    keep = Keep()
+    step = speed_nm_s * dt_s
+    res = run_scan(
+        planner,
+        stage,
+        StopRules(max_path_nm=planner.path_nm + 10 * step, stop_on_lock=False),
+        step_nm=step,
+        sinks=(keep,),  # type: ignore[arg-type]
+    )
+    xyz = np.concatenate(keep.parts) if keep.parts else np.zeros((0, 3))
+    g = (y1 - y0) / lines
+    grid = GridSpec(
+        x0_nm=x0, y0_nm=y0, pixel_size_nm=g, nx=max(3, round((x1 - x0) / g)), ny=max(3, lines)
+    )
+    rows = np.zeros((xyz.shape[0], 8))
+    rows[:, COL_X_NM], rows[:, COL_Y_NM], rows[:, COL_Z_NM] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    img, valid = raster_image(rows, grid)
+    pk = map_peaks(img, valid)
+    sel = np.flatnonzero(pk.interior & (pk.prominence_nm >= h))
+    rad = max(0.5 * px, 1.5 * g)
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(xyz[:, :2])
+    fx, fy = [], []
+    for k in sel:
+        cx, cy = pixel_to_xy(float(pk.row[k]), float(pk.col[k]), g, (x0, y0))
+        near = tree.query_ball_point((float(cx), float(cy)), rad)
+        x, y = float(cx), float(cy)
+        if len(near) >= 7:
+            q = xyz[near]
+            fit = fit_quadratic_extremum(q[:, 0], q[:, 1], q[:, 2])
+            if fit.ok and fit.kind == "max" and math.hypot(fit.x_nm - x, fit.y_nm - y) <= rad:
+                x, y = fit.x_nm, fit.y_nm
+        fx.append(x)
+        fy.append(y)
+    return {"x": np.array(fx), "y": np.array(fy), "path_nm": res.path_nm, "spacing_nm": g}
+
+
+# -- one field ----------------------------------------------------------------------------------
+def explore_field(
+    name: str,
+    topo: Topography,
+    surface: Surface,
+    sample: SampleSpec,
+    noise_fraction: float,
+    *,
+    seed: int,
+    baselines: bool,
+    max_raster_ticks: int,
+    drift_nm_s: tuple[float, float] = (0.0, 0.0),
+    region_nm: tuple[float, float, float, float] | None = None,
+    stage: StageConfig | None = None,
+    featureless: bool = False,
+) -> dict[str, Any]:
+    px = float(topo.pixel_size_nm)
+    noise = noise_fraction * (height_span(topo) if not featureless else px)
+    plant = replace(scanner_for(topo), height_noise_nm=noise, drift_nm_s=drift_nm_s)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "explore.h5"
+        job = ExploreJob(
+            sample=sample,
+            region_nm=region_nm,
+            seed=seed,
+            stage=stage or StageConfig(kind="direct", plant=plant),
+            out=str(out),
+        )
+        t0 = time.perf_counter()
+        r = run_explore_job(job)
+        wall = time.perf_counter() - t0
+        rec = read_scan(out)
+    ex = rec.extras["explore"]
+    design = {
+        k: (v[0] if hasattr(v, "__len__") and not isinstance(v, str) else v)
+        for k, v in ex["design"].items()
+    }
+    h = float(r.min_prominence_nm)
+    region = (design["x0_nm"], design["y0_nm"], design["x1_nm"], design["y1_nm"])
+    w, hh = (region[2] - region[0]) / px, (region[3] - region[1]) / px
+    raster1 = 2.0 * w * hh  # 1 px lines with fly-back, px of path
+    truth = (
+        prominent_extrema(topo, surface, prominence_nm=0.5 * h, border_px=3)
+        if not featureless
+        else []
+    )
+    feats = rec.extras["features"]
+    sc = score(feats["x_nm"], feats["y_nm"], truth, h, px)
+    seg = ex["segments"]
+    survey_nm = float(
+        sum(p for k, p in zip(seg["kind"], seg["path_nm"], strict=True) if k in ("probe", "survey"))
+    )
+    row: dict[str, Any] = {
+        "field": name,
+        "px_nm": px,
+        "noise": noise_fraction,
+        "H_nm": h,
+        "D_nm": design["feature_size_nm"],
+        "spacing_px": design["spacing_nm"] / px,
+        **sc,
+        "candidates": int(ex["candidates"]["x_nm"].size),
+        "dropped": int(np.sum(ex["climbs"]["outcome"] == "dropped")),
+        "path_px": r.path_nm / px,
+        "survey_px": survey_nm / px,
+        "path_vs_raster1": r.path_nm / px / raster1,
+        "path_vs_serpentine1": r.path_nm / px / (0.5 * raster1),
+        "wall_s": wall,
+        "exit": r.exit_status,
+        "drift": {k: v for k, v in r.drift.items() if k != "model"},
+    }
+    if featureless or not baselines or not truth:
+        return row
+    # (c) the survey alone: its map's candidates
+    cand = ex["candidates"]
+    c = score(cand["x_nm"], cand["y_nm"], truth, h, px)
+    row["survey_only"] = {**c, "path_px": survey_nm / px}
+    speed, dt = float(design["speed_nm_s"]), float(design["dt_s"])
+    plant_fit = fit_travel(plant, surface.bounds_nm)
+    # (b) a raster of the same path
+    same = raster_run(
+        surface, plant_fit, region, max(2.0 * (region[2] - region[0]) * (region[3] - region[1]) / r.path_nm, 1e-9),
+        h, speed, dt, px, seed, max_raster_ticks,
+    )  # fmt: skip
+    if same is not None:
+        row["raster_same_path"] = {
+            **score(same["x"], same["y"], truth, h, px),
+            "spacing_px": same["spacing_nm"] / px,
+        }
+    # (a) the sweep
+    sweep = []
+    for s_px in RASTER_SPACINGS_PX:
+        got = raster_run(
+            surface, plant_fit, region, s_px * px, h, speed, dt, px, seed, max_raster_ticks
+        )
+        if got is None:
+            sweep.append({"spacing_px": s_px, "censored": True})
+            continue
+        sweep.append(
+            {
+                **score(got["x"], got["y"], truth, h, px),
+                "spacing_px": s_px,
+                "path_px": got["path_nm"] / px,
+            }
+        )
+    row["raster_sweep"] = sweep
+    reach = [
+        s for s in sweep
+        if not s.get("censored") and s["recall"] >= sc["recall"] - 1e-9
+        and math.isfinite(s["median_px"]) and s["median_px"] <= sc["median_px"]
+    ]  # fmt: skip
+    err_only = [
+        s
+        for s in sweep
+        if not s.get("censored")
+        and math.isfinite(s["median_px"])
+        and s["median_px"] <= sc["median_px"]
+    ]
+    done = [s for s in sweep if not s.get("censored")]
+    finest = max((s["path_px"] for s in done), default=math.nan)
+    row["raster_for_same_recall_and_error"] = (
+        {"path_px": reach[0]["path_px"], "ratio": row["path_px"] / reach[0]["path_px"], "censored": False}
+        if reach else {"path_px": finest, "ratio": row["path_px"] / finest, "censored": True}
+    )  # fmt: skip
+    row["raster_for_same_error"] = (
+        {"path_px": err_only[0]["path_px"], "ratio": row["path_px"] / err_only[0]["path_px"], "censored": False}
+        if err_only else {"path_px": finest, "ratio": row["path_px"] / finest, "censored": True}
+    )  # fmt: skip
+    return row
+
+
+def fmt(v: Any, spec: str = ".3g") -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else format(v, spec)
+    return str(v)
+
+
+def print_row(r: dict[str, Any]) -> None:
+    head = (
+        f"{r['field']:<26} {r['px_nm']:>6g} {100 * r['noise']:>4.1f}% H={fmt(r['H_nm'])} "
+        f"D={fmt(r['D_nm'] / r['px_nm'])}px  recall {fmt(r['recall'])} ({r['targets']}) "
+        f"@H {fmt(r['recall_at_h'])} prec {fmt(r['precision'])} ({r['found']}) "
+        f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cand {r['candidates']} drop {r['dropped']}  "
+        f"path {r['path_px']:.0f} px = {r['path_vs_raster1']:.3f} raster1 ({r['path_vs_serpentine1']:.3f} serp)  "
+        f"{r['wall_s']:.1f} s"
+    )
+    print(head, flush=True)
+    if "survey_only" in r:
+        s = r["survey_only"]
+        print(
+            f"    (c) survey alone: recall {fmt(s['recall'])} prec {fmt(s['precision'])} "
+            f"err {fmt(s['median_px'])} px, path {s['path_px']:.0f} px"
+        )
+    if "raster_same_path" in r:
+        s = r["raster_same_path"]
+        print(
+            f"    (b) raster, same path ({s['spacing_px']:.3g} px lines): recall {fmt(s['recall'])} "
+            f"prec {fmt(s['precision'])} err {fmt(s['median_px'])} px"
+        )
+    if "raster_sweep" in r:
+        parts = [
+            f"{s['spacing_px']:g}px:"
+            + ("censored" if s.get("censored") else f"{fmt(s['recall'])}/{fmt(s['median_px'])}")
+            for s in r["raster_sweep"]
+        ]
+        a, e = r["raster_for_same_recall_and_error"], r["raster_for_same_error"]
+
+        def ratio(q: dict[str, Any]) -> str:
+            return ("< " if q["censored"] else "") + fmt(q["ratio"])
+
+        print(f"    (a) raster sweep (recall/median px) {' '.join(parts)}")
+        print(
+            f"        explore path / raster path for the same recall and error {ratio(a)}, for the "
+            f"same error {ratio(e)} (censored: no raster up to {a['path_px']:.0f} px reaches it)"
+        )
+
+
+def run_patterns(args: argparse.Namespace) -> None:
+    """Recall of the survey's candidates per path: serpentine, spiral, µ-path, at spacings."""
+    from spm_scan.control.probe import ProbeMeasurement
+    from spm_scan.control.survey import design_survey
+    from spm_scan.engine.explore import find_candidates
+    from spm_scan.engine.survey import survey_path
+
+    fields: list[tuple[str, Topography, Surface]] = []
+    for name in args.images:
+        topo, surf = load_sample(SampleSpec(path=name))
+        fields.append((name, topo, surf))
+    for px in (1.0, 40.0):
+        for seed in (1, 2):
+            topo = particles(px, seed)
+            fields.append((f"particles {px:g} nm/px #{seed}", topo, image_surface(topo)))
+    print(
+        "field                       pattern     spacing/D  path px   recall(>=1.5H)  candidates  false"
+    )
+    for name, topo, surf in fields:
+        px = float(topo.pixel_size_nm)
+        h = 0.2 * height_span(topo)
+        plant = fit_travel(
+            replace(scanner_for(topo), height_noise_nm=0.005 * height_span(topo)), surf.bounds_nm
+        )
+        bx0, bx1, by0, by1 = surf.bounds_nm
+        region = (bx0 + 0.25 * px, by0 + 0.25 * px, bx1 - 0.25 * px, by1 - 0.25 * px)
+        truth = prominent_extrema(topo, surf, prominence_nm=0.5 * h, border_px=3)
+        probe = ProbeMeasurement(
+            noise_nm=plant.height_noise_nm, noise_loop_nm=plant.height_noise_nm, z_seed_nm=0.0,
+            slope=0.0, slope_se=1.0, slope_direction_rad=0.0, drift_nm_s=0.0, dwell_samples=64,
+            loop_samples=200,
+        )  # fmt: skip
+        for pattern in ("serpentine", "spiral", "mupath"):
+            for c in (0.5, 0.75, 1.0):
+                d = design_survey(
+                    probe, region_nm=region, pixel_size_nm=px, dt_s=1e-3, pattern=pattern,
+                    spacing_per_size=c, stage_f0_hz=plant.f0_hz, z_bandwidth_hz=plant.z_bandwidth_hz,
+                )  # fmt: skip
+                v = d.speed_nm_s
+                verts = survey_path(pattern, region, d.spacing_nm, step_nm=v * 1e-3, seed=args.seed)
+                pl = PathPlanner(verts, speed_nm_s=v, dt_s=1e-3)
+                stage = DirectStage(
+                    surf, dt_s=1e-3, config=plant, seed=args.seed, start_nm=tuple(verts[0])
+                )
+
+                class Keep:
+                    def __init__(self) -> None:
+                        self.parts: list[np.ndarray] = []
+
+                    def append(self, b: np.ndarray) -> None:
+                        self.parts.append(np.array(b[:, [3, 4, 5, 0]], copy=True))
+
+                    def set_lock(self, lock: Any) -> None:
+                        return
+
+                    def close(self, *a: Any) -> None:
+                        return
+
+                k = Keep()
+                res = run_scan(
+                    pl,
+                    stage,
+                    StopRules(max_path_nm=pl.path_nm * 1.01 + 1.0, stop_on_lock=False),
+                    step_nm=v * 1e-3,
+                    sinks=(k,),
+                )  # type: ignore[arg-type]
+                samples = np.concatenate(k.parts)
+                found = find_candidates(samples, d, min_prominence_nm=h, seed=args.seed)
+                sc = score(found.x_nm, found.y_nm, truth, h, px)
+                # a candidate counts when it lies in the feature's basin: within D/2 (not 1 px)
+                targets = [e for e in truth if e.prominence_nm >= 1.5 * h]
+                dd = [
+                    float(np.hypot(found.x_nm - e.x_nm, found.y_nm - e.y_nm).min())
+                    if found.x_nm.size
+                    else math.inf
+                    for e in targets
+                ]
+                rec_c = (
+                    float(np.mean(np.array(dd) <= max(0.5 * d.feature_size_nm, 2 * px)))
+                    if targets
+                    else math.nan
+                )
+                real = np.array([(e.x_nm, e.y_nm) for e in truth]) if truth else np.zeros((0, 2))
+                near = max(0.5 * d.feature_size_nm, 2 * px)
+                false = sum(
+                    1 for x, y in zip(found.x_nm, found.y_nm, strict=True)
+                    if real.size == 0 or np.hypot(real[:, 0] - x, real[:, 1] - y).min() > near
+                )  # fmt: skip
+                print(
+                    f"{name:<27} {pattern:<11} {c:>5.2f}  {res.path_nm / px:>9.0f}   "
+                    f"{fmt(rec_c):>6} ({len(targets)})   {found.x_nm.size:>6}     {false}",
+                    flush=True,
+                )
+                del sc
+
+
+def run_can(args: argparse.Namespace) -> None:
+    """The same exploration over CAN with an external node (``spm-scan stage-sim`` through
+    ``spm-scan can-hub``, two more processes; the controller has no image) and on the direct
+    stage: the features matched one to one."""
+    import json as _json
+    import selectors
+    import signal
+    import subprocess
+
+    from spm_scan.jobs.climb import ClimbSettings
+
+    cli = [sys.executable, "-m", "spm_scan.cli"]
+
+    def spawn(a: list[str]) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [*cli, *a], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+
+    def first_line(proc: subprocess.Popen[str]) -> str:
+        sel = selectors.DefaultSelector()
+        assert proc.stdout is not None
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(300):
+            raise SystemExit(f"no answer from {proc.args}")
+        return proc.stdout.readline().strip()
+
+    def stop(proc: subprocess.Popen[str]) -> None:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+    for name in args.images:
+        topo, surf = load_sample(SampleSpec(path=name))
+        px = float(topo.pixel_size_nm)
+        noise = 0.005 * height_span(topo)
+        plant = replace(scanner_for(topo), height_noise_nm=noise)
+        b = surf.bounds_nm
+        region = (b[0] + 0.25 * px, b[2] + 0.25 * px, b[1] - 0.25 * px, b[3] - 0.25 * px)
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            direct = run_explore_job(
+                ExploreJob(
+                    sample=SampleSpec(path=name), region_nm=region, seed=args.seed,
+                    stage=StageConfig(kind="direct", plant=plant), out=str(Path(tmp) / "direct.h5"),
+                )
+            )  # fmt: skip
+            t_direct = time.perf_counter() - t0
+            hub = spawn(["can-hub", "--port", "0"])
+            port = int(first_line(hub).rsplit(":", 1)[1])
+            cfg = {"host": "127.0.0.1", "port": port}
+            node = spawn(
+                ["stage-sim", name, "--can-interface", "socketcand", "--can-config", _json.dumps(cfg),
+                 "--noise-nm", str(noise), "--seed", str(args.seed)]
+            )  # fmt: skip
+            try:
+                first_line(node)
+                t0 = time.perf_counter()
+                can = run_explore_job(
+                    ExploreJob(
+                        sample=None, region_nm=region, seed=args.seed,
+                        climb=ClimbSettings(orbit_radius_nm=px, speed_nm_s=25.0 * px),
+                        stage=StageConfig(
+                            kind="can", interface="socketcand", bus_config=cfg, embedded_node=False,
+                            timeout_s=2.0, plant=plant,
+                        ),
+                        out=str(Path(tmp) / "can.h5"),
+                    )
+                )  # fmt: skip
+                t_can = time.perf_counter() - t0
+            finally:
+                stop(node)
+                stop(hub)
+        a = np.array([(f["x_nm"], f["y_nm"]) for f in direct.features]).reshape(-1, 2)
+        c = np.array([(f["x_nm"], f["y_nm"]) for f in can.features]).reshape(-1, 2)
+        d = [float(np.hypot(*(c - p).T).min()) / px if c.size else math.inf for p in a]
+        same = sum(1 for v in d if v < 0.1)
+        print(
+            f"{name}: direct {len(a)} features ({t_direct:.0f} s), CAN with an external node "
+            f"{len(c)} features ({t_can:.0f} s, {can.samples} samples); {same} of the direct's within "
+            f"0.1 px of a CAN feature, median distance {fmt(float(np.median(d)) if d else math.nan)} px, "
+            f"max {fmt(max(d) if d else math.nan)} px",
+            flush=True,
+        )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--images", nargs="*", default=list(IMAGES))
+    p.add_argument("--scales", type=float, nargs="*", default=list(SCALES))
+    p.add_argument("--noises", type=float, nargs="*", default=list(NOISES))
+    p.add_argument("--no-images", action="store_true")
+    p.add_argument("--no-synthetic", action="store_true")
+    p.add_argument("--no-featureless", action="store_true")
+    p.add_argument("--no-baselines", action="store_true")
+    p.add_argument("--quick", action="store_true", help="0.5 %% noise only, two synthetic scales")
+    p.add_argument("--patterns", action="store_true", help="the survey pattern study only")
+    p.add_argument(
+        "--drift", type=float, default=0.0, help="plant drift speed, nm/s (0.8, -0.6 direction)"
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--max-raster-ticks", type=int, default=4_000_000)
+    p.add_argument("--json", metavar="FILE", help="write every row here")
+    p.add_argument("--can", action="store_true", help="direct against CAN with an external node")
+    args = p.parse_args()
+    if args.patterns:
+        run_patterns(args)
+        return
+    if args.can:
+        run_can(args)
+        return
+    if args.quick:
+        args.noises, args.scales = [0.005], [0.2, 5.0]
+    rows: list[dict[str, Any]] = []
+    drift = (0.8 * args.drift, -0.6 * args.drift)
+    with tempfile.TemporaryDirectory() as tmp:
+        if not args.no_images:
+            for name in args.images:
+                topo, surf = load_sample(SampleSpec(path=name))
+                region = None
+                if args.drift:  # the sample drifts under the region, not off it
+                    px = float(topo.pixel_size_nm)
+                    b = surf.bounds_nm
+                    m = 16 * px
+                    region = (b[0] + m, b[2] + m, b[1] - m, b[3] - m)
+                for noise in args.noises:
+                    r = explore_field(
+                        name, topo, surf, SampleSpec(path=name), noise, seed=args.seed,
+                        baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
+                        drift_nm_s=drift, region_nm=region,
+                    )  # fmt: skip
+                    print_row(r)
+                    rows.append(r)
+        if not args.no_synthetic:
+            for px in args.scales:
+                topo = particles(px, args.seed)
+                path = Path(tmp) / f"particles-{px:g}.gsf"
+                write_gsf(path, topo)
+                surf = image_surface(topo)
+                region = None
+                if args.drift:
+                    b = surf.bounds_nm
+                    m = 12 * px
+                    region = (b[0] + m, b[2] + m, b[1] - m, b[3] - m)
+                for noise in args.noises:
+                    r = explore_field(
+                        f"particles {px:g} nm/px", topo, surf, SampleSpec(path=str(path)), noise,
+                        seed=args.seed, baselines=not args.no_baselines,
+                        max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
+                    )  # fmt: skip
+                    print_row(r)
+                    rows.append(r)
+        if not args.no_featureless and not args.drift:
+            for kind in FEATURELESS:
+                for px in args.scales:
+                    topo = feature_image(kind, n_px=96, pixel_size_nm=px)
+                    path = Path(tmp) / f"{kind}-{px:g}.gsf"
+                    write_gsf(path, topo)
+                    surf = image_surface(topo)
+                    for noise in args.noises:
+                        r = explore_field(
+                            f"{kind} {px:g} nm/px", topo, surf, SampleSpec(path=str(path)), noise,
+                            seed=args.seed, baselines=False, max_raster_ticks=0, featureless=True,
+                        )  # fmt: skip
+                        print(
+                            f"{r['field']:<26} {100 * noise:>4.1f}%  features {r['found']}  candidates "
+                            f"{r['candidates']}  path {r['path_px']:.0f} px  {r['wall_s']:.1f} s",
+                            flush=True,
+                        )
+                        rows.append(r)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, default=float, indent=1))
+
+
+if __name__ == "__main__":
+    main()
