@@ -11,7 +11,10 @@ the one with the lower peak ends there, and its prominence is its peak's height 
 meeting pixel's, the *saddle*).  The highest peak of each connected valid region is given
 its height above the lowest pixel of that region (as :func:`spm_scan.sample.truth.dynamics`
 does on the image).  Invalid pixels (NaN, or ``valid`` False) are not ground: a region
-between tracks that the map does not trust separates nothing and joins nothing.
+between tracks that the map does not trust separates nothing and joins nothing.  This is the
+textbook definition on the map alone: what lies beyond the map's edge is not guessed (a rule
+that ended the highest peak where its component first reached the edge, tried for level
+ridges running off the map, cost real images their tallest grain: docs/explore.md).
 
 :func:`refine_peak` places a peak to sub-pixel by a quadratic fit over its 3 x 3
 neighbourhood (:func:`reconstruction.localisation.fit_quadratic_extremum`).
@@ -52,8 +55,7 @@ class MapPeaks:
     saddle_nm : ndarray
         The height of its key saddle (where its component met higher ground), nm; for the
         highest peak of a region, the region's lowest height (lowest for maxima, highest
-        for minima), or with ``edges_unknown`` the level at which it reached the map's edge
-        when that is higher.
+        for minima).
     saddle_row, saddle_col : ndarray of int
         Where that saddle (or that lowest pixel) is.
     interior : ndarray of bool
@@ -88,17 +90,15 @@ def _find(parent: np.ndarray, i: int) -> int:
 
 @njit(cache=True)
 def _flood(
-    h: np.ndarray, ok: np.ndarray, edge: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    h: np.ndarray, ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Union-find from the top: per peak found, ``(peak pixel, saddle height, saddle pixel,
-    region minimum, region minimum's pixel, edge level, edge pixel)`` (flat indices; saddle
-    NaN and -1 for a region's highest peak; the edge level is the height at which the peak's
-    component first reached an ``edge`` pixel before it ended, -inf and -1 if it did not)."""
+    region minimum, region minimum's pixel)`` (flat indices; saddle NaN and -1 for a region's
+    highest peak)."""
     ny, nx = h.shape
     n = ny * nx
     flat = h.ravel()
     okf = ok.ravel()
-    edgef = edge.ravel()
     order = np.argsort(-np.where(okf, flat, -np.inf), kind="mergesort")
     parent = np.full(n, -1, np.int64)
     peak = np.full(n, -1, np.int64)  # root -> its highest pixel
@@ -109,10 +109,6 @@ def _flood(
     saddles = np.empty(n, np.float64)
     saddle_at = np.empty(n, np.int64)
     owner_root = np.empty(n, np.int64)
-    touch = np.full(n, -np.inf)  # root -> height at which it first reached an edge pixel
-    touch_at = np.full(n, -1, np.int64)
-    edge_level = np.full(n, -np.inf)
-    edge_at = np.full(n, -1, np.int64)
     m = 0
     roots = np.empty(8, np.int64)
     for t in range(n):
@@ -149,8 +145,6 @@ def _flood(
             saddles[m] = np.nan
             saddle_at[m] = -1
             owner_root[m] = p
-            if edgef[p]:
-                touch[p], touch_at[p] = flat[p], p
             m += 1
             continue
         # the component with the highest peak absorbs the others; they end here
@@ -161,31 +155,21 @@ def _flood(
         parent[p] = best
         if flat[p] < low[best]:
             low[best], low_at[best] = flat[p], p
-        if edgef[p] and touch_at[best] < 0:
-            touch[best], touch_at[best] = flat[p], p
         for u in range(k):
             r = roots[u]
             if r == best:
                 continue
             saddles[slot[r]] = flat[p]  # the lower peak ends at this pixel: its saddle
             saddle_at[slot[r]] = p
-            edge_level[slot[r]], edge_at[slot[r]] = touch[r], touch_at[r]
             parent[r] = best
             if low[r] < low[best]:
                 low[best], low_at[best] = low[r], low_at[r]
-            if touch[r] > touch[best]:
-                touch[best], touch_at[best] = touch[r], touch_at[r]
     region_low = np.empty(m)
     region_low_at = np.empty(m, np.int64)
     for s in range(m):
         root = _find(parent, owner_root[s])
         region_low[s], region_low_at[s] = low[root], low_at[root]
-        if np.isnan(saddles[s]):  # a region's highest peak: its component's edge level
-            edge_level[s], edge_at[s] = touch[root], touch_at[root]
-    return (
-        peaks[:m], saddles[:m], saddle_at[:m], region_low, region_low_at, edge_level[:m],
-        edge_at[:m],
-    )  # fmt: skip
+    return peaks[:m], saddles[:m], saddle_at[:m], region_low, region_low_at
 
 
 def map_peaks(
@@ -193,7 +177,6 @@ def map_peaks(
     valid: np.ndarray | None = None,
     *,
     kind: str = "max",
-    edges_unknown: bool = True,
 ) -> MapPeaks:
     """Every local maximum (``kind="max"``) or minimum of a map, with its prominence.
 
@@ -205,16 +188,6 @@ def map_peaks(
         Pixels the map trusts (default: the finite ones).
     kind : str
         ``max`` or ``min``.
-    edges_unknown : bool
-        The ground beyond the map's edge (and beyond invalid pixels) may be higher: the highest
-        peak of a region, which has no saddle on the map, counts down only to the level at
-        which its component first reaches the edge, instead of to the region's lowest pixel
-        (default).  A map of part of a sample cannot tell a level ridge running off its edge
-        from a summit; with this rule the ridge's highest wiggle has the prominence of the
-        wiggles, not the ridge's height; an isolated bump on a plane keeps its height above
-        the plane at its uphill side.  Lower peaks keep their saddles (a rule for them too
-        costs a bump on a tilted plane the tilt's rise to the edge).  False: the textbook
-        definition on the map alone (the highest peak down to the map's minimum).
 
     Returns
     -------
@@ -240,17 +213,13 @@ def map_peaks(
         for dj in (-1, 0, 1):
             edge |= ~padded[1 + di : padded.shape[0] - 1 + di, 1 + dj : padded.shape[1] - 1 + dj]
     edge &= ok
-    flat_peaks, saddles, saddle_at, region_low, low_at, edge_level, edge_at = _flood(
-        np.ascontiguousarray(h), np.ascontiguousarray(ok), np.ascontiguousarray(edge)
+    flat_peaks, saddles, saddle_at, region_low, low_at = _flood(
+        np.ascontiguousarray(h), np.ascontiguousarray(ok)
     )
     top = h.ravel()[flat_peaks]
     highest = np.isnan(saddles)
     base = np.where(highest, region_low, saddles)
     base_at = np.where(highest, low_at, saddle_at)
-    if edges_unknown:
-        by_edge = highest & (edge_level > base)
-        base = np.where(by_edge, edge_level, base)
-        base_at = np.where(by_edge, edge_at, base_at)
     prom = top - base
     nx = img.shape[1]
     rows, cols = flat_peaks // nx, flat_peaks % nx

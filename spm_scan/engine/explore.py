@@ -410,8 +410,6 @@ class ExplorePlanner:
         self.map_valid: np.ndarray | None = None
         self.map_grid: GridSpec | None = None
         self.peaks: MapPeaks | None = None
-        self._peak_xy = np.zeros((0, 2))
-        self._peak_t = np.zeros(0)
         self.candidates: dict[str, np.ndarray] = {}
         self._queue: list[int] = []
         self.route_nm = 0.0
@@ -680,7 +678,7 @@ class ExplorePlanner:
         self.min_prominence_nm = found.min_prominence_nm
         h = found.min_prominence_nm
         self.map_image, self.map_valid, self.map_grid = found.image_nm, found.valid, found.grid
-        self.peaks, self._peak_xy, self._peak_t = found.peaks, found.peak_xy, found.peak_t
+        self.peaks = found.peaks
         pts = np.column_stack([found.x_nm, found.y_nm])
         order = plan_route(self._set, pts)
         self.route_nm = route_length_nm(self._set, pts, order)
@@ -731,8 +729,8 @@ class ExplorePlanner:
         if self._ref_feature >= 0:
             due = bool(self._queue) and bool(self._relock_after)
             due = due and self._climbs_done >= self._relock_after[0]
-            if due:
-                self._relock_after.pop(0)
+            while self._relock_after and self._climbs_done >= self._relock_after[0]:
+                self._relock_after.pop(0)  # one re-lock however many thresholds passed
             if due or (not self._queue and self._needs_final_relock()):
                 t, x, y, _ = self.reference[-1]
                 target = self._predict(x, y, t, self._t)
@@ -772,17 +770,19 @@ class ExplorePlanner:
         return float(np.max(zs[near]) if want == "max" else np.min(zs[near]))
 
     def _saddle_for(self, x: float, y: float, t: float) -> tuple[float, int]:
-        """The key saddle of the map peak nearest to ``(x, y)`` at time ``t`` (map peaks moved
-        by the drift from when the survey saw them): ``(saddle_nm, peak index)``."""
-        pk = self.peaks
-        if pk is None or len(pk) == 0:
+        """The key saddle of the candidate nearest to ``(x, y)`` at time ``t`` (candidates
+        moved by the drift from when the survey saw them): ``(saddle_nm, candidate)``.  Only
+        candidates: a map's wrinkle next to a top (a local maximum with no prominence) must
+        not lend the top its saddle."""
+        cand = self.candidates
+        if not cand or cand["x_nm"].size == 0:
             return math.nan, -1
+        cx, cy, ts = cand["x_nm"], cand["y_nm"], cand["t_seen_s"]
         vx, vy = self._drift[0], self._drift[1]
-        xy = self._peak_xy
         if math.isfinite(vx) and math.isfinite(vy):
-            xy = xy + np.column_stack([vx * (t - self._peak_t), vy * (t - self._peak_t)])
-        k = int(np.argmin(np.hypot(xy[:, 0] - x, xy[:, 1] - y)))
-        return float(pk.saddle_nm[k]), k
+            cx, cy = cx + vx * (t - ts), cy + vy * (t - ts)
+        k = int(np.argmin(np.hypot(cx - x, cy - y)))
+        return float(cand["saddle_nm"][k]), k
 
     def _lock_summary(self, seg: _Segment) -> dict[str, Any]:
         pl: ReactivePlanner = seg.planner

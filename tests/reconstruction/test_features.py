@@ -18,7 +18,7 @@ def _bump(x0: float, y0: float, a: float, s2: float) -> np.ndarray:
 
 def test_two_bumps_prominence_and_saddle() -> None:
     img = _bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0)
-    pk = map_peaks(img, edges_unknown=False)
+    pk = map_peaks(img)
     assert len(pk) == 2
     assert (pk.row[0], pk.col[0]) == (20, 15) and (pk.row[1], pk.col[1]) == (20, 32)
     # the lower bump ends where the two meet: the lowest point of the ridge between them
@@ -35,33 +35,18 @@ def test_two_bumps_prominence_and_saddle() -> None:
 
 def test_minima_are_the_maxima_of_the_negative() -> None:
     img = -(_bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0))
-    lo = map_peaks(img, kind="min", edges_unknown=False)
-    hi = map_peaks(-img, edges_unknown=False)
+    lo = map_peaks(img, kind="min")
+    hi = map_peaks(-img)
     assert np.array_equal(lo.row, hi.row) and np.array_equal(lo.col, hi.col)
     assert np.allclose(lo.prominence_nm, hi.prominence_nm)
     assert np.allclose(lo.height_nm, -hi.height_nm) and np.allclose(lo.saddle_nm, -hi.saddle_nm)
-
-
-def test_a_level_ridge_off_the_edge_is_not_a_summit() -> None:
-    rng = np.random.default_rng(0)
-    ridge = np.exp(-((Y - 20) ** 2) / 8.0) + 1e-3 * rng.standard_normal(Y.shape)
-    pk = map_peaks(ridge)  # the ground beyond the edge is unknown
-    assert pk.prominence_nm.max() < 0.01
-    textbook = map_peaks(ridge, edges_unknown=False)
-    assert textbook.prominence_nm.max() > 0.9  # its highest wiggle, down to the map's minimum
-
-
-def test_an_isolated_bump_keeps_its_height_with_edges_unknown() -> None:
-    img = _bump(25, 20, 4.0, 6.0)
-    pk = map_peaks(img)
-    assert pk.interior[0] and pk.prominence_nm[0] == pytest.approx(4.0 - img[0].max(), rel=1e-6)
 
 
 def test_invalid_pixels_join_nothing_and_mark_the_edge() -> None:
     img = _bump(15, 20, 5.0, 9.0) + _bump(32, 20, 3.0, 9.0)
     valid = np.ones(img.shape, bool)
     valid[:, 24] = False  # a gap between the two
-    pk = map_peaks(img, valid, edges_unknown=False)
+    pk = map_peaks(img, valid)
     assert len(pk) == 2
     # each is the highest of its own region: down to that region's minimum
     assert np.all(np.isnan(pk.saddle_nm) == False)  # noqa: E712 - the regions' minima
