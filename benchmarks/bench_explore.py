@@ -64,6 +64,7 @@ from reconstruction.grid import GridSpec
 from reconstruction.localisation import fit_quadratic_extremum
 from spm_scan.base.rows import COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.base.units import pixel_to_xy
+from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import PathPlanner
 from spm_scan.engine.runner import StopRules, run_scan
@@ -239,6 +240,7 @@ def explore_field(
     region_nm: tuple[float, float, float, float] | None = None,
     stage: StageConfig | None = None,
     featureless: bool = False,
+    spacing_per_size: float = SPACING_PER_SIZE,
 ) -> dict[str, Any]:
     px = float(topo.pixel_size_nm)
     noise = noise_fraction * (height_span(topo) if not featureless else px)
@@ -249,6 +251,7 @@ def explore_field(
             sample=sample,
             region_nm=region_nm,
             seed=seed,
+            spacing_per_size=spacing_per_size,
             stage=stage or StageConfig(kind="direct", plant=plant),
             out=str(out),
         )
@@ -265,13 +268,34 @@ def explore_field(
     region = (design["x0_nm"], design["y0_nm"], design["x1_nm"], design["y1_nm"])
     w, hh = (region[2] - region[0]) / px, (region[3] - region[1]) / px
     raster1 = 2.0 * w * hh  # 1 px lines with fly-back, px of path
+    if not math.isfinite(h):  # the survey did not finish (the tip left the sample for good)
+        return {"field": name, "px_nm": px, "noise": noise_fraction, "exit": r.reason, "found": 0,
+                "failed": True, "wall_s": wall}  # fmt: skip
     truth = (
         prominent_extrema(topo, surface, prominence_nm=0.5 * h, border_px=3)
         if not featureless
         else []
     )
+    if region_nm is not None:  # only what lies in the region (at t = 0) can be found
+        t_run = float(rec.columns["t_s"][-1]) if rec.n_committed else 0.0
+        m = 3.0 * px + math.hypot(*drift_nm_s) * t_run
+        truth = [
+            e for e in truth
+            if region[0] + m <= e.x_nm <= region[2] - m and region[1] + m <= e.y_nm <= region[3] - m
+        ]  # fmt: skip
     feats = rec.extras["features"]
     sc = score(feats["x_nm"], feats["y_nm"], truth, h, px)
+    moved = []  # the recalled features' positions as locked (no drift correction), px off
+    for e in truth:
+        if feats["x_nm"].size and e.prominence_nm >= 1.5 * h:
+            k = int(np.argmin(np.hypot(feats["x_nm"] - e.x_nm, feats["y_nm"] - e.y_nm)))
+            if math.hypot(feats["x_nm"][k] - e.x_nm, feats["y_nm"][k] - e.y_nm) <= MATCH_PX * px:
+                moved.append(
+                    math.hypot(
+                        feats["x_measured_nm"][k] - e.x_nm, feats["y_measured_nm"][k] - e.y_nm
+                    )
+                    / px
+                )
     seg = ex["segments"]
     survey_nm = float(
         sum(p for k, p in zip(seg["kind"], seg["path_nm"], strict=True) if k in ("probe", "survey"))
@@ -293,6 +317,8 @@ def explore_field(
         "wall_s": wall,
         "exit": r.exit_status,
         "drift": {k: v for k, v in r.drift.items() if k != "model"},
+        "drift_true": drift_nm_s,
+        "measured_median_px": float(np.median(moved)) if moved else math.nan,
     }
     if featureless or not baselines or not truth:
         return row
@@ -361,6 +387,12 @@ def fmt(v: Any, spec: str = ".3g") -> str:
 
 
 def print_row(r: dict[str, Any]) -> None:
+    if r.get("failed"):
+        print(
+            f"{r['field']:<26} {r['px_nm']:>6g} {100 * r['noise']:>4.1f}% FAILED: {r['exit']}",
+            flush=True,
+        )
+        return
     head = (
         f"{r['field']:<26} {r['px_nm']:>6g} {100 * r['noise']:>4.1f}% H={fmt(r['H_nm'])} "
         f"D={fmt(r['D_nm'] / r['px_nm'])}px  recall {fmt(r['recall'])} ({r['targets']}) "
@@ -370,6 +402,14 @@ def print_row(r: dict[str, Any]) -> None:
         f"{r['wall_s']:.1f} s"
     )
     print(head, flush=True)
+    d = r.get("drift", {})
+    if d.get("corrected") and any(v != 0 for v in r.get("drift_true", (0.0, 0.0))):
+        vx, vy = r["drift_true"]
+        print(
+            f"    drift ({fmt(d['vx_nm_s'], '.4g')} +- {fmt(d['vx_se_nm_s'], '.2g')}, {fmt(d['vy_nm_s'], '.4g')} "
+            f"+- {fmt(d['vy_se_nm_s'], '.2g')}) nm/s (true {vx:g}, {vy:g}) from {d['reference_locks']} locks; "
+            f"features as locked: median {fmt(r['measured_median_px'])} px from the truth"
+        )
     if "survey_only" in r:
         s = r["survey_only"]
         print(
@@ -416,7 +456,7 @@ def run_patterns(args: argparse.Namespace) -> None:
             topo = particles(px, seed)
             fields.append((f"particles {px:g} nm/px #{seed}", topo, image_surface(topo)))
     print(
-        "field                       pattern     spacing/D  path px   recall(>=1.5H)  candidates  false"
+        "field                       pattern     grid     spacing/D  path px   recall(>=1.5H)  candidates  false"
     )
     for name, topo, surf in fields:
         px = float(topo.pixel_size_nm)
@@ -432,68 +472,74 @@ def run_patterns(args: argparse.Namespace) -> None:
             slope=0.0, slope_se=1.0, slope_direction_rad=0.0, drift_nm_s=0.0, dwell_samples=64,
             loop_samples=200,
         )  # fmt: skip
-        for pattern in ("serpentine", "spiral", "mupath"):
-            for c in (0.5, 0.75, 1.0):
-                d = design_survey(
-                    probe, region_nm=region, pixel_size_nm=px, dt_s=1e-3, pattern=pattern,
-                    spacing_per_size=c, stage_f0_hz=plant.f0_hz, z_bandwidth_hz=plant.z_bandwidth_hz,
-                )  # fmt: skip
-                v = d.speed_nm_s
-                verts = survey_path(pattern, region, d.spacing_nm, step_nm=v * 1e-3, seed=args.seed)
-                pl = PathPlanner(verts, speed_nm_s=v, dt_s=1e-3)
-                stage = DirectStage(
-                    surf, dt_s=1e-3, config=plant, seed=args.seed, start_nm=tuple(verts[0])
-                )
+        configs = (
+            [("serpentine", c, m) for m in args.grid_methods for c in (0.5, 1.0)]
+            if args.grid_methods
+            else [
+                (pat, c, "kriging")
+                for pat in ("serpentine", "spiral", "mupath")
+                for c in (0.5, 0.75, 1.0)
+            ]
+        )
+        for pattern, c, method in configs:
+            d = design_survey(
+                probe, region_nm=region, pixel_size_nm=px, dt_s=1e-3, pattern=pattern,
+                spacing_per_size=c, stage_f0_hz=plant.f0_hz, z_bandwidth_hz=plant.z_bandwidth_hz,
+            )  # fmt: skip
+            v = d.speed_nm_s
+            verts = survey_path(pattern, region, d.spacing_nm, step_nm=v * 1e-3, seed=args.seed)
+            pl = PathPlanner(verts, speed_nm_s=v, dt_s=1e-3)
+            stage = DirectStage(
+                surf, dt_s=1e-3, config=plant, seed=args.seed, start_nm=tuple(verts[0])
+            )
 
-                class Keep:
-                    def __init__(self) -> None:
-                        self.parts: list[np.ndarray] = []
+            class Keep:
+                def __init__(self) -> None:
+                    self.parts: list[np.ndarray] = []
 
-                    def append(self, b: np.ndarray) -> None:
-                        self.parts.append(np.array(b[:, [3, 4, 5, 0]], copy=True))
+                def append(self, b: np.ndarray) -> None:
+                    self.parts.append(np.array(b[:, [3, 4, 5, 0]], copy=True))
 
-                    def set_lock(self, lock: Any) -> None:
-                        return
+                def set_lock(self, lock: Any) -> None:
+                    return
 
-                    def close(self, *a: Any) -> None:
-                        return
+                def close(self, *a: Any) -> None:
+                    return
 
-                k = Keep()
-                res = run_scan(
-                    pl,
-                    stage,
-                    StopRules(max_path_nm=pl.path_nm * 1.01 + 1.0, stop_on_lock=False),
-                    step_nm=v * 1e-3,
-                    sinks=(k,),
-                )  # type: ignore[arg-type]
-                samples = np.concatenate(k.parts)
-                found = find_candidates(samples, d, min_prominence_nm=h, seed=args.seed)
-                sc = score(found.x_nm, found.y_nm, truth, h, px)
-                # a candidate counts when it lies in the feature's basin: within D/2 (not 1 px)
-                targets = [e for e in truth if e.prominence_nm >= 1.5 * h]
-                dd = [
-                    float(np.hypot(found.x_nm - e.x_nm, found.y_nm - e.y_nm).min())
-                    if found.x_nm.size
-                    else math.inf
-                    for e in targets
-                ]
-                rec_c = (
-                    float(np.mean(np.array(dd) <= max(0.5 * d.feature_size_nm, 2 * px)))
-                    if targets
-                    else math.nan
-                )
-                real = np.array([(e.x_nm, e.y_nm) for e in truth]) if truth else np.zeros((0, 2))
-                near = max(0.5 * d.feature_size_nm, 2 * px)
-                false = sum(
-                    1 for x, y in zip(found.x_nm, found.y_nm, strict=True)
-                    if real.size == 0 or np.hypot(real[:, 0] - x, real[:, 1] - y).min() > near
-                )  # fmt: skip
-                print(
-                    f"{name:<27} {pattern:<11} {c:>5.2f}  {res.path_nm / px:>9.0f}   "
-                    f"{fmt(rec_c):>6} ({len(targets)})   {found.x_nm.size:>6}     {false}",
-                    flush=True,
-                )
-                del sc
+            k = Keep()
+            res = run_scan(
+                pl,
+                stage,
+                StopRules(max_path_nm=pl.path_nm * 1.01 + 1.0, stop_on_lock=False),
+                step_nm=v * 1e-3,
+                sinks=(k,),
+            )  # type: ignore[arg-type]
+            samples = np.concatenate(k.parts)
+            found = find_candidates(samples, d, min_prominence_nm=h, seed=args.seed, method=method)
+            # a candidate counts when it lies in the feature's basin: within D/2 (not 1 px)
+            targets = [e for e in truth if e.prominence_nm >= 1.5 * h]
+            dd = [
+                float(np.hypot(found.x_nm - e.x_nm, found.y_nm - e.y_nm).min())
+                if found.x_nm.size
+                else math.inf
+                for e in targets
+            ]
+            rec_c = (
+                float(np.mean(np.array(dd) <= max(0.5 * d.feature_size_nm, 2 * px)))
+                if targets
+                else math.nan
+            )
+            real = np.array([(e.x_nm, e.y_nm) for e in truth]) if truth else np.zeros((0, 2))
+            near = max(0.5 * d.feature_size_nm, 2 * px)
+            false = sum(
+                1 for x, y in zip(found.x_nm, found.y_nm, strict=True)
+                if real.size == 0 or np.hypot(real[:, 0] - x, real[:, 1] - y).min() > near
+            )  # fmt: skip
+            print(
+                f"{name:<27} {pattern:<11} {method:<8} {c:>5.2f}  {res.path_nm / px:>9.0f}   "
+                f"{fmt(rec_c):>6} ({len(targets)})   {found.x_nm.size:>6}     {false}",
+                flush=True,
+            )
 
 
 def run_can(args: argparse.Namespace) -> None:
@@ -598,9 +644,16 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="0.5 %% noise only, two synthetic scales")
     p.add_argument("--patterns", action="store_true", help="the survey pattern study only")
     p.add_argument(
+        "--grid-methods",
+        nargs="*",
+        default=[],
+        help="with --patterns: the gridding methods instead",
+    )
+    p.add_argument(
         "--drift", type=float, default=0.0, help="plant drift speed, nm/s (0.8, -0.6 direction)"
     )
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--spacing-per-size", type=float, default=SPACING_PER_SIZE)
     p.add_argument("--max-raster-ticks", type=int, default=4_000_000)
     p.add_argument("--json", metavar="FILE", help="write every row here")
     p.add_argument("--can", action="store_true", help="direct against CAN with an external node")
@@ -629,7 +682,7 @@ def main() -> None:
                     r = explore_field(
                         name, topo, surf, SampleSpec(path=name), noise, seed=args.seed,
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
-                        drift_nm_s=drift, region_nm=region,
+                        drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -649,6 +702,7 @@ def main() -> None:
                         f"particles {px:g} nm/px", topo, surf, SampleSpec(path=str(path)), noise,
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
+                        spacing_per_size=args.spacing_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)

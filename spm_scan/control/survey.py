@@ -8,10 +8,13 @@ noise cannot fake become candidates for the climb.  The design fixes:
 
 * **line spacing** ``s = SPACING_PER_SIZE * D`` for the smallest feature diameter ``D`` asked
   for (``--feature-size-nm``; the diameter at half its prominence): every top then lies within
-  ``s / 2 = D / 4`` of a line, where a Gaussian of that diameter is still at 84 % of its height,
-  so its peak survives on the map at nearly its prominence and lies well inside the basin the
-  climb starts in.  Without ``D`` the default is :func:`default_feature_size_nm`, a fraction of
-  the region (no image needed);
+  ``s / 2 = 0.375 D`` of a line, where a Gaussian of that diameter is still at 68 % of its
+  height, so even a feature of prominence ``H`` shows on the map above the candidate threshold
+  (half of ``H``) and its map peak lies well inside the basin the climb starts in.  Chosen by
+  measurement (docs/explore.md): at ``0.5 D`` the same features were found with 25-35 % more
+  path; at ``1.0 D`` (a top up to ``D / 2`` off its line, at half its height) pto-particles lost
+  2 of 15 and ibw-grains a third of its grains at the candidate stage.  Without ``D`` the
+  default is :func:`default_feature_size_nm`, a fraction of the region (no image needed);
 * **the survey's tip speed**: ``SAMPLES_PER_SIZE`` samples per ``D`` along a line (the map's
   gridding resolves a feature with room to spare), the z feedback's lag and the stage's
   tracking lag each at most ``LAG_FRACTION * D`` along the line, and, when ``H`` is given,
@@ -55,7 +58,7 @@ __all__ = [
 ]
 
 #: line spacing over the smallest feature diameter
-SPACING_PER_SIZE = 0.5
+SPACING_PER_SIZE = 0.75
 #: samples per smallest feature diameter along a survey line
 SAMPLES_PER_SIZE = 32.0
 #: the noise bound slows the survey by at most this factor below the sampling bound

@@ -28,7 +28,7 @@ from instruments.factory import StageConfig
 from spm_scan.base.errors import ConfigError, RecordingError, check_positive
 from spm_scan.base.files import atomic_path
 from spm_scan.base.serial import jsonable
-from spm_scan.control.survey import SAMPLES_PER_SIZE, default_feature_size_nm
+from spm_scan.control.survey import SAMPLES_PER_SIZE, SPACING_PER_SIZE, default_feature_size_nm
 from spm_scan.engine.explore import ExploreConfig, ExplorePlanner
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
@@ -203,6 +203,9 @@ class ExploreJob:
         for minima).
     pattern : str
         Survey pattern (``serpentine``, ``spiral``, ``mupath``).
+    spacing_per_size : float
+        Survey line spacing over ``D`` (:data:`spm_scan.control.survey.SPACING_PER_SIZE`,
+        chosen by measurement: docs/explore.md).
     relocks : int
         Re-locks of the reference during the climbing (one more at the end).
     max_path_nm, max_time_s : float or None
@@ -217,6 +220,7 @@ class ExploreJob:
     feature_size_nm: float | None = None
     climb: ClimbSettings = field(default_factory=ClimbSettings)
     pattern: str = "serpentine"
+    spacing_per_size: float = SPACING_PER_SIZE
     relocks: int = 2
     max_path_nm: float | None = None
     max_time_s: float | None = None
@@ -228,6 +232,7 @@ class ExploreJob:
 
     def __post_init__(self) -> None:
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
+        check_positive("spacing_per_size", self.spacing_per_size)
         for name in ("min_prominence_nm", "feature_size_nm", "max_path_nm", "max_time_s"):
             if getattr(self, name) is not None:
                 check_positive(name, getattr(self, name))
@@ -486,6 +491,7 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
         min_prominence_nm=job.min_prominence_nm,
         feature_size_nm=job.feature_size_nm,
         pattern=job.pattern,
+        spacing_per_size=job.spacing_per_size,
         relocks=job.relocks,
         max_path_nm=job.max_path_nm,
         stage_f0_hz=plant.f0_hz if plant is not None and plant.f0_hz > 0 else math.inf,
@@ -507,10 +513,11 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
         else default_feature_size_nm(region, px)
     )
     area = (region[2] - region[0]) * (region[3] - region[1])
-    survey_ticks = 2.0 * area / d / (d / SAMPLES_PER_SIZE)
+    survey_ticks = area / (job.spacing_per_size * d) / (d / SAMPLES_PER_SIZE)
     if not survey_ticks <= MAX_TICKS:
         raise ConfigError(
-            f"--feature-size-nm: a survey for features of {d:.4g} nm (lines {d / 2:.4g} nm apart, "
+            f"--feature-size-nm: a survey for features of {d:.4g} nm (lines "
+            f"{job.spacing_per_size * d:.4g} nm apart, "
             f"{d / SAMPLES_PER_SIZE:.3g} nm per control period) over this region is "
             f"{survey_ticks:.3g} control periods, above the limit of {MAX_TICKS:.0e}; give a "
             "larger feature size or a smaller --region"

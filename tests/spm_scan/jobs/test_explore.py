@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.explore import merge_radius_nm
 from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.explore import ExploreJob, run_explore_job
@@ -56,7 +57,9 @@ def test_every_bump_is_found_and_located(tmp_path: Path) -> None:
     assert sorted(zip(feats["row_start"], feats["row_end"], strict=True)) == sorted(climbs)
     assert r.path_nm == pytest.approx(seg["path_nm"].sum())
     ex = rec.extras["explore"]
-    assert ex["design"]["spacing_nm"][0] == pytest.approx(0.5 * ex["design"]["feature_size_nm"][0])
+    assert ex["design"]["spacing_nm"][0] == pytest.approx(
+        SPACING_PER_SIZE * ex["design"]["feature_size_nm"][0]
+    )
     assert ex["candidates"]["x_nm"].size == 4
     assert sorted(ex["candidates"]["route_order"]) == [0, 1, 2, 3]
     assert set(ex["climbs"]["outcome"]) == {"feature", "reference"}
