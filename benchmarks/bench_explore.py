@@ -117,9 +117,15 @@ def particles(px: float, seed: int) -> Topography:
 
 # -- scoring -----------------------------------------------------------------------------------
 def score(
-    fx: np.ndarray, fy: np.ndarray, truth: list[Extremum], h: float, px: float
+    fx: np.ndarray,
+    fy: np.ndarray,
+    truth: list[Extremum],
+    h: float,
+    px: float,
+    every: list[Extremum] | None = None,
 ) -> dict[str, float]:
-    """Recall (>= 1.5 H, >= H), precision (within 1 px of a maximum >= H / 2), errors (px)."""
+    """Recall (>= 1.5 H, >= H) of ``truth``, precision (within 1 px of a maximum >= H / 2 of
+    ``every``, default ``truth``), errors (px)."""
     fx, fy = np.asarray(fx, float), np.asarray(fy, float)
 
     def nearest(e: Extremum) -> float:
@@ -130,7 +136,7 @@ def score(
     d = np.array([nearest(e) for e in targets])
     hits = d[d <= MATCH_PX]
     d1 = np.array([nearest(e) for e in at_h])
-    real = [e for e in truth if e.prominence_nm >= 0.5 * h]
+    real = [e for e in (truth if every is None else every) if e.prominence_nm >= 0.5 * h]
     tx = np.array([e.x_nm for e in real])
     ty = np.array([e.y_nm for e in real])
     good = sum(
@@ -276,7 +282,8 @@ def explore_field(
         if not featureless
         else []
     )
-    if region_nm is not None:  # only what lies in the region (at t = 0) can be found
+    every = truth  # precision: a feature anywhere on a real maximum is right
+    if region_nm is not None:  # recall: only what lies in the region (at t = 0) can be found
         t_run = float(rec.columns["t_s"][-1]) if rec.n_committed else 0.0
         m = 3.0 * px + math.hypot(*drift_nm_s) * t_run
         truth = [
@@ -284,7 +291,7 @@ def explore_field(
             if region[0] + m <= e.x_nm <= region[2] - m and region[1] + m <= e.y_nm <= region[3] - m
         ]  # fmt: skip
     feats = rec.extras["features"]
-    sc = score(feats["x_nm"], feats["y_nm"], truth, h, px)
+    sc = score(feats["x_nm"], feats["y_nm"], truth, h, px, every)
     moved = []  # the recalled features' positions as locked (no drift correction), px off
     for e in truth:
         if feats["x_nm"].size and e.prominence_nm >= 1.5 * h:
