@@ -17,9 +17,11 @@ continuous surface with their dynamic, 3 px from the border):
   serpentine (no fly-back);
 * beside it, on the same instrument and noise, at the survey's tip speed: **(a)** rasters of the
   region with fly-back at line spacings 4, 2, 1, 0.5, 0.25 px (up to ``--max-raster-ticks``),
-  each image's peaks of prominence >= H located by a local quadratic on the raster's samples
-  (as ``compare`` does), and the coarsest that reaches explore's recall and median error (its
-  path over explore's: the path ratio; ``>`` when none does); **(b)** a raster of explore's
+  each image's peaks of prominence >= H (the same map rules as explore's) located by a local
+  quadratic on the raster's samples, with the better (chosen with the truth: the raster's best
+  case) of two fit radii, ``compare``'s 1.5 line spacings and the feature's scale ``D / 4``;
+  the coarsest that reaches explore's recall and median error gives the path ratio (explore's
+  path over the raster's; ``<`` when none does); **(b)** a raster of explore's
   total path; **(c)** the survey alone: its kriging map's candidates placed to sub-pixel
   (explore's own survey, before any climb).
 
@@ -167,9 +169,12 @@ def raster_run(
     px: float,
     seed: int,
     max_ticks: int,
+    feature_nm: float,
 ) -> dict[str, Any] | None:
     """A raster with fly-back over ``region`` at ``spacing_nm``: its peaks >= ``h`` (same map
-    rules as explore), each placed by a local quadratic on the raster's samples."""
+    rules as explore), each placed by a local quadratic on the raster's samples, once within
+    ``max(0.5 px, 1.5 spacings)`` (``compare``'s) and once within ``max(1.5 spacings, D / 4)``
+    (the top at the feature's scale): :func:`best_placed` keeps the better."""
     x0, y0, x1, y1 = region
     lines = max(2, math.ceil((y1 - y0) / spacing_nm))
     planner = PathPlanner(
@@ -212,23 +217,38 @@ def raster_run(
     img, valid = raster_image(rows, grid)
     pk = map_peaks(img, valid)
     sel = np.flatnonzero(pk.interior & (pk.prominence_nm >= h))
-    rad = max(0.5 * px, 1.5 * g)
     from scipy.spatial import cKDTree
 
     tree = cKDTree(xyz[:, :2])
-    fx, fy = [], []
-    for k in sel:
-        cx, cy = pixel_to_xy(float(pk.row[k]), float(pk.col[k]), g, (x0, y0))
-        near = tree.query_ball_point((float(cx), float(cy)), rad)
-        x, y = float(cx), float(cy)
-        if len(near) >= 7:
-            q = xyz[near]
-            fit = fit_quadratic_extremum(q[:, 0], q[:, 1], q[:, 2])
-            if fit.ok and fit.kind == "max" and math.hypot(fit.x_nm - x, fit.y_nm - y) <= rad:
-                x, y = fit.x_nm, fit.y_nm
-        fx.append(x)
-        fy.append(y)
-    return {"x": np.array(fx), "y": np.array(fy), "path_nm": res.path_nm, "spacing_nm": g}
+    placed: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for label, rad in (
+        ("spacing", max(0.5 * px, 1.5 * g)),
+        ("feature", max(1.5 * g, 0.25 * feature_nm)),
+    ):
+        fx, fy = [], []
+        for k in sel:
+            cx, cy = pixel_to_xy(float(pk.row[k]), float(pk.col[k]), g, (x0, y0))
+            near = tree.query_ball_point((float(cx), float(cy)), rad)
+            x, y = float(cx), float(cy)
+            if len(near) >= 7:
+                q = xyz[near]
+                fit = fit_quadratic_extremum(q[:, 0], q[:, 1], q[:, 2])
+                if fit.ok and fit.kind == "max" and math.hypot(fit.x_nm - x, fit.y_nm - y) <= rad:
+                    x, y = fit.x_nm, fit.y_nm
+            fx.append(x)
+            fy.append(y)
+        placed[label] = (np.array(fx), np.array(fy))
+    return {"placed": placed, "path_nm": res.path_nm, "spacing_nm": g}
+
+
+def best_placed(
+    got: dict[str, Any], truth: list[Extremum], h: float, px: float
+) -> dict[str, float]:
+    """The raster's score with the better of its two fit radii (``compare``'s, at 1.5 line
+    spacings, or at the feature's scale, ``D / 4``), chosen with the truth: its best case."""
+    scores = [score(fx, fy, truth, h, px) for fx, fy in got["placed"].values()]
+    return min(scores, key=lambda c: (-c["recall"] if math.isfinite(c["recall"]) else 0.0,
+                                      c["median_px"] if math.isfinite(c["median_px"]) else math.inf))  # fmt: skip
 
 
 # -- one field ----------------------------------------------------------------------------------
@@ -338,25 +358,26 @@ def explore_field(
     # (b) a raster of the same path
     same = raster_run(
         surface, plant_fit, region, max(2.0 * (region[2] - region[0]) * (region[3] - region[1]) / r.path_nm, 1e-9),
-        h, speed, dt, px, seed, max_raster_ticks,
+        h, speed, dt, px, seed, max_raster_ticks, float(design["feature_size_nm"]),
     )  # fmt: skip
     if same is not None:
         row["raster_same_path"] = {
-            **score(same["x"], same["y"], truth, h, px),
+            **best_placed(same, truth, h, px),
             "spacing_px": same["spacing_nm"] / px,
         }
     # (a) the sweep
     sweep = []
     for s_px in RASTER_SPACINGS_PX:
         got = raster_run(
-            surface, plant_fit, region, s_px * px, h, speed, dt, px, seed, max_raster_ticks
-        )
+            surface, plant_fit, region, s_px * px, h, speed, dt, px, seed, max_raster_ticks,
+            float(design["feature_size_nm"]),
+        )  # fmt: skip
         if got is None:
             sweep.append({"spacing_px": s_px, "censored": True})
             continue
         sweep.append(
             {
-                **score(got["x"], got["y"], truth, h, px),
+                **best_placed(got, truth, h, px),
                 "spacing_px": s_px,
                 "path_px": got["path_nm"] / px,
             }
