@@ -11,7 +11,7 @@ noise cannot fake become candidates for the climb.  The design fixes:
   ``s / 2 = 0.375 D`` of a line, where a Gaussian of that diameter is still at 68 % of its
   height, so even a feature of prominence ``H`` shows on the map above the candidate threshold
   (half of ``H``) and its map peak lies well inside the basin the climb starts in.  Chosen by
-  measurement (docs/explore.md): at ``0.5 D`` the same features were found with 25-35 % more
+  measurement (docs/explore.md): at ``0.5 D`` the same features were found with 35 % more
   path; at ``1.0 D`` (a top up to ``D / 2`` off its line, at half its height) pto-particles lost
   2 of 15 and ibw-grains a third of its grains at the candidate stage.  Without ``D`` the
   default is :func:`default_feature_size_nm`, a fraction of the region (no image needed);
