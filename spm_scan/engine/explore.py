@@ -30,16 +30,19 @@ sequence of segments, each an ordinary planner of this package driven through it
    where the next candidate and the reference are now, and at the end to bring every
    feature's position back to the run's start (``t = 0``).
 
-What it found and decided is handed to a listener as it happens (``listener(kind, payload)``;
-kinds :data:`EVENTS`), so that a record keeps every feature found so far whatever ends the
-run.  The controller sees only the stage's readings; the image and its truth never reach it.
+What it finds and decides leaves as events the moment it happens (:mod:`spm_scan.engine.
+events`): rows of the tables it declares (:data:`TABLES`: a feature, a climb, a segment, a lock
+of the reference...), which the record commits at once, so that a record keeps every feature
+found so far whatever ends the run; at the end (:meth:`ExplorePlanner.final_events`) the
+features' positions rewritten drift-corrected, the drift, the survey's map and a summary.  The
+controller sees only the stage's readings; the image and its truth never reach it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -68,6 +71,7 @@ from spm_scan.control.survey import (
     default_prominence_nm,
     design_survey,
 )
+from spm_scan.engine.events import ROWS_KEY, Emitter, TableSpec
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 from spm_scan.engine.route import plan_route, route_length_nm
@@ -76,20 +80,131 @@ from spm_scan.engine.tracking import fit_drift
 
 __all__ = [
     "CLIMB_BUDGET_PX",
-    "EVENTS",
+    "FEATURE_COLUMNS",
+    "TABLES",
     "ExploreConfig",
     "ExplorePlanner",
-    "Listener",
     "merge_radius_nm",
 ]
 
 log = logging.getLogger(__name__)
 
-Listener = Callable[[str, dict[str, Any]], None]
-"""``listener(kind, payload)``: what the planner found or decided, as it happens."""
+FEATURE_COLUMNS: TableSpec = (
+    ("x_nm", "f"),
+    ("y_nm", "f"),
+    ("uncertainty_nm", "f"),
+    ("height_nm", "f"),
+    ("prominence_nm", "f"),
+    ("saddle_nm", "f"),
+    ("curvature_per_nm", "f"),
+    ("lock_z", "f"),
+    ("t_s", "f"),
+    ("row_start", "i"),
+    ("row_end", "i"),
+    ("candidate", "i"),
+    ("climbs", "i"),
+    ("x_measured_nm", "f"),
+    ("y_measured_nm", "f"),
+    ("uncertainty_measured_nm", "f"),
+    ("drift_corrected", "i"),
+)
+"""``/entry/features``: one row per feature, written the moment it is accepted.  ``x_nm,
+y_nm`` are the position at the run's start once the run ends (``drift_corrected`` 1; before
+that, and without a measured drift, the lock's own, also in ``x_measured_nm``, measured at
+``t_s``); ``uncertainty_nm`` the lock's (plus the drift correction's); ``height_nm`` the top's
+height from the climb's samples, ``prominence_nm`` its height above the key saddle the survey
+map gives it (``saddle_nm``); ``curvature_per_nm`` and ``lock_z`` the lock test's;
+``row_start``/``row_end`` the climb's rows in ``/entry/samples``; ``candidate`` the survey
+candidate it was climbed from; ``climbs`` how many climbs (merged ones and re-locks included)
+ended on it."""
 
-EVENTS = ("design", "candidates", "segment", "climb", "feature", "reference", "finish")
-"""The kinds a listener is called with (payloads: module docstring and :class:`ExplorePlanner`)."""
+TABLES: Mapping[str, TableSpec] = {
+    "features": FEATURE_COLUMNS,
+    "explore/design": (
+        ("pattern", "s16"),
+        ("x0_nm", "f"),
+        ("y0_nm", "f"),
+        ("x1_nm", "f"),
+        ("y1_nm", "f"),
+        ("feature_size_nm", "f"),
+        ("feature_size_given", "i"),
+        ("spacing_nm", "f"),
+        ("speed_nm_s", "f"),
+        ("speed_limited_by", "s16"),
+        ("grid_pixel_nm", "f"),
+        ("min_prominence_nm", "f"),
+        ("prominence_given", "i"),
+        ("candidate_fraction", "f"),
+        ("noise_sigmas", "f"),
+        ("noise_nm", "f"),
+        ("slope", "f"),
+        ("dt_s", "f"),
+        ("survey_path_nm", "f"),
+        ("notes", "s1024"),
+    ),
+    "explore/candidates": (
+        ("x_nm", "f"),
+        ("y_nm", "f"),
+        ("height_nm", "f"),
+        ("prominence_nm", "f"),
+        ("saddle_nm", "f"),
+        ("floor_nm", "f"),
+        ("t_seen_s", "f"),
+        ("route_order", "i"),
+    ),
+    "explore/climbs": (
+        ("kind", "s8"),
+        ("candidate", "i"),
+        ("feature", "i"),
+        ("outcome", "s16"),
+        ("reason", "s200"),
+        ("row_start", "i"),
+        ("row_end", "i"),
+        ("t_s", "f"),
+        ("x_nm", "f"),
+        ("y_nm", "f"),
+        ("uncertainty_nm", "f"),
+        ("height_nm", "f"),
+        ("prominence_nm", "f"),
+        ("lock_z", "f"),
+        ("path_nm", "f"),
+    ),
+    "explore/segments": (
+        ("kind", "s8"),
+        ("index", "i"),
+        ("row_start", "i"),
+        ("row_end", "i"),
+        ("t_start_s", "f"),
+        ("t_end_s", "f"),
+        ("path_nm", "f"),
+    ),
+    "explore/reference": (
+        ("t_s", "f"),
+        ("x_nm", "f"),
+        ("y_nm", "f"),
+        ("uncertainty_nm", "f"),
+        ("climb", "i"),
+    ),
+}
+"""The tables an explore run fills as it goes (:mod:`spm_scan.engine.events`, "Tables"): the
+design after the probe, the candidates (with their place on the route) after the survey, one
+row per segment, per climb (dropped ones with the reason), per feature, per lock of the
+reference."""
+
+_DESIGN_KEYS = (
+    "pattern",
+    "feature_size_nm",
+    "spacing_nm",
+    "speed_nm_s",
+    "speed_limited_by",
+    "grid_pixel_nm",
+    "min_prominence_nm",
+    "candidate_fraction",
+    "noise_sigmas",
+    "noise_nm",
+    "slope",
+    "dt_s",
+)
 
 #: a climb from a candidate may spend this many scan pixels of path (the robustness
 #: benchmark's budget: every right lock there took less, the lattices' up to 286 px)
@@ -371,8 +486,14 @@ class _Feature:
     climbs: int = 1
 
 
-class ExplorePlanner:
+class ExplorePlanner(Emitter):
     """The whole ``explore`` run as one planner (module docstring).
+
+    Its events (:mod:`spm_scan.engine.events`): the rows of :data:`TABLES` as they happen, the
+    start's ``probe``; at the end (:meth:`final_events`) the features' positions rewritten
+    drift-corrected and the groups ``explore/drift``, ``explore/map``, ``explore/summary``.
+    The climbs' own events (their probes, designs, tests, locks) stay with them: each climb is
+    one row of ``explore/climbs``.
 
     Parameters
     ----------
@@ -381,20 +502,22 @@ class ExplorePlanner:
     make_climb : callable
         ``make_climb(start_nm, heading_rad) -> ReactivePlanner``: a climb with ``scan``'s
         settings from that seed (the job builds it: :func:`spm_scan.jobs.climb.climb_config`).
-    listener : callable, optional
-        ``listener(kind, payload)`` for each of :data:`EVENTS` as it happens.
     """
+
+    #: the tables its events fill (:class:`spm_scan.engine.events.HasTables`)
+    tables: Mapping[str, TableSpec] = TABLES
+    #: explore never refuses its own end (the runner's stop rule for a refused lock)
+    refusal: str | None = None
 
     def __init__(
         self,
         config: ExploreConfig,
         *,
         make_climb: Callable[[tuple[float, float], float], ReactivePlanner],
-        listener: Listener | None = None,
     ) -> None:
+        super().__init__()
         self.config = config
         self.make_climb = make_climb
-        self.listener = listener
         c = config
         self._row = 0  # index of the next row
         self._t = 0.0
@@ -402,7 +525,6 @@ class ExplorePlanner:
         self._set = c.start_nm  # the last set-point
         self._done = False
         self._end_reason = ""
-        self._finalised = False
         self.probe: ProbeMeasurement | None = None
         self.design: SurveyDesign | None = None
         self.min_prominence_nm = c.min_prominence_nm
@@ -422,7 +544,6 @@ class ExplorePlanner:
         self._climbs_done = 0
         self._last_ref_t = math.nan
         self._drift: tuple[float, float, float, float] = (math.nan,) * 4  # vx, vy, se x, y
-        self._survey_rows: list[np.ndarray] = []
         self._seg = _Segment(
             kind="probe",
             planner=make_climb(c.start_nm, 0.0),
@@ -469,6 +590,9 @@ class ExplorePlanner:
         seg = self._seg
         n = max(1, min(n, seg.remaining))
         rows, on_sample, error = seg.planner.advance(stage, n)
+        for name, doc in seg.planner.events():  # the start's probe is the run's
+            if seg.kind == "probe" and name == "probe":
+                self.emit("probe", doc)
         k = int(rows.shape[0])
         if k:
             seg.ticks += k
@@ -492,7 +616,7 @@ class ExplorePlanner:
                 return rows, False, None
             # an open-loop path goes on past the set-point off the sample (that tick was
             # executed, with no reading): the stretch of the path off the sample is skipped
-            seg.planner.pos += 1
+            seg.planner.skip()
             seg.ticks += 1
             self._path += seg.step_nm
             if seg.planner.finished:
@@ -502,10 +626,6 @@ class ExplorePlanner:
         return rows, True, None
 
     # -- segments ------------------------------------------------------------------------------
-    def _emit(self, kind: str, payload: dict[str, Any]) -> None:
-        if self.listener is not None:
-            self.listener(kind, payload)
-
     def _after_block(self, seg: _Segment, rows: np.ndarray) -> None:
         c = self.config
         if c.max_path_nm is not None and self._path >= c.max_path_nm and seg.kind not in ("probe",):
@@ -557,7 +677,7 @@ class ExplorePlanner:
             "path_nm": seg.ticks * seg.step_nm,
         }
         self.segments.append(row)
-        self._emit("segment", row)
+        self.emit("explore/segments", row)
         if seg.kind == "climb":
             self._after_climb(seg)
         elif seg.kind == "relock":
@@ -634,9 +754,20 @@ class ExplorePlanner:
         )
         verts = np.vstack([np.asarray(self._set, float)[None, :], verts])
         planner_s = PathPlanner(verts, speed_nm_s=d.speed_nm_s, dt_s=c.dt_s, kind="survey")
-        self._emit(
-            "design",
-            {**d.to_dict(), "survey_path_nm": planner_s.path_nm, "probe": probe.to_dict()},
+        x0, y0, x1, y1 = d.region_nm
+        self.emit(
+            "explore/design",
+            {
+                **{k: getattr(d, k) for k in _DESIGN_KEYS},
+                "x0_nm": x0,
+                "y0_nm": y0,
+                "x1_nm": x1,
+                "y1_nm": y1,
+                "feature_size_given": int(d.feature_size_given),
+                "prominence_given": int(c.min_prominence_nm is not None),
+                "survey_path_nm": planner_s.path_nm,
+                "notes": "; ".join(d.notes),
+            },
         )
         log.info(
             "explore: survey %s, spacing %.4g nm, %.4g nm/s, %.6g nm of path",
@@ -697,9 +828,11 @@ class ExplorePlanner:
             "peak": sel.astype(np.int64),
             "route_order": route_pos,
         }
-        self._emit(
-            "candidates", {**self.candidates, "min_prominence_nm": h, "route_nm": self.route_nm}
+        self.emit(
+            "explore/candidates",
+            {k: v for k, v in self.candidates.items() if k != "peak"},
         )
+        self.emit("explore/design", {ROWS_KEY: 0, "min_prominence_nm": h})
         log.info(
             "explore: %d map peaks, %d candidates (prominence >= %.4g nm and the noise's margin); "
             "route %.6g nm",
@@ -786,7 +919,7 @@ class ExplorePlanner:
 
     def _lock_summary(self, seg: _Segment) -> dict[str, Any]:
         pl: ReactivePlanner = seg.planner
-        lk = pl.result if pl.locked else None
+        lk = pl.final_lock if pl.locked else None
         base = {
             "kind": seg.kind,
             "candidate": seg.index if seg.kind == "climb" else -1,
@@ -877,7 +1010,16 @@ class ExplorePlanner:
                     candidate=seg.index,
                 )
                 self.features.append(f)
-                self._emit("feature", {"index": k, **asdict(f)})
+                self.emit(
+                    "features",
+                    {
+                        **asdict(f),
+                        "x_measured_nm": f.x_nm,
+                        "y_measured_nm": f.y_nm,
+                        "uncertainty_measured_nm": f.uncertainty_nm,
+                        "drift_corrected": 0,
+                    },
+                )
                 log.info(
                     "explore: feature %d at (%.6g, %.6g) nm +- %.3g nm, prominence %.4g nm",
                     k,
@@ -913,15 +1055,19 @@ class ExplorePlanner:
         }
         row.update(outcome=outcome, reason=reason)
         self.climbs.append(row)
-        self._emit("climb", row)
+        self.emit("explore/climbs", row)
+        k = int(s["feature"])
+        if outcome in ("merged", "reference") and 0 <= k < len(self.features):
+            self.emit("features", {ROWS_KEY: k, "climbs": self.features[k].climbs})
         if outcome == "dropped":
             log.info("explore: candidate %d dropped: %s", s["candidate"], reason)
 
     def _add_reference(self, t: float, x: float, y: float, u: float, climb: int) -> None:
         self.reference.append((t, x, y, u))
         self._last_ref_t = t
-        self._emit(
-            "reference", {"t_s": t, "x_nm": x, "y_nm": y, "uncertainty_nm": u, "climb": climb}
+        self.emit(
+            "explore/reference",
+            {"t_s": t, "x_nm": x, "y_nm": y, "uncertainty_nm": u, "climb": climb},
         )
         self._drift = self._fit_drift()
 
@@ -1008,37 +1154,54 @@ class ExplorePlanner:
             "model": "linear: p(t) = p(0) + v t on the reference's locks; positions at t = 0",
         }
 
-    def finalise(self) -> dict[str, Any]:
-        """The run's end, however it came: the drift and the corrected positions (emitted once
-        as ``finish``); idempotent."""
-        out = {"drift": self.drift(), "features": self.corrected(), "reason": self._end_reason}
-        if not self._finalised:
-            self._finalised = True
-            self._emit("finish", out)
-        return out
-
-    def records(self) -> dict[str, dict[str, Any]]:
-        """Groups for the record's close: the first probe, the drift, the survey's map."""
-        fin = self.finalise()
-        out: dict[str, dict[str, Any]] = {"explore/drift": fin["drift"]}
-        if self.probe is not None:
-            out["probe"] = self.probe.to_dict()
+    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
+        """The run's end, however it came (the runner takes them once): every feature's
+        position rewritten at ``t = 0`` where the drift was measured (``features``, their
+        rows), and the groups ``explore/drift``, ``explore/map`` (the survey gridded) and
+        ``explore/summary``."""
+        out: list[tuple[str, dict[str, Any]]] = []
+        fc = self.corrected()
+        n = len(self.features)
+        if n and bool(np.all(fc["corrected"])):
+            out.append(
+                (
+                    "features",
+                    {
+                        ROWS_KEY: np.arange(n),
+                        "x_nm": fc["x_nm"],
+                        "y_nm": fc["y_nm"],
+                        "uncertainty_nm": fc["uncertainty_nm"],
+                        "drift_corrected": np.ones(n, np.int64),
+                    },
+                )
+            )
+        out.append(("explore/drift", self.drift()))
         if self.map_image is not None and self.map_grid is not None and self.map_valid is not None:
             g = self.map_grid
-            out["explore/map"] = {
-                "image_nm": np.where(self.map_valid, self.map_image, np.nan),
-                "valid": np.asarray(self.map_valid, np.uint8),
-                "x0_nm": g.x0_nm,
-                "y0_nm": g.y0_nm,
-                "pixel_size_nm": g.pixel_size_nm,
-            }
-        out["explore/summary"] = {
-            "features": len(self.features),
-            "candidates": int(self.candidates["x_nm"].size) if self.candidates else 0,
-            "climbs": len(self.climbs),
-            "path_nm": self._path,
-            "route_nm": self.route_nm,
-            "min_prominence_nm": float(self.min_prominence_nm or math.nan),
-            "end": self._end_reason,
-        }
+            out.append(
+                (
+                    "explore/map",
+                    {
+                        "image_nm": np.where(self.map_valid, self.map_image, np.nan),
+                        "valid": np.asarray(self.map_valid, np.uint8),
+                        "x0_nm": g.x0_nm,
+                        "y0_nm": g.y0_nm,
+                        "pixel_size_nm": g.pixel_size_nm,
+                    },
+                )
+            )
+        out.append(
+            (
+                "explore/summary",
+                {
+                    "features": n,
+                    "candidates": int(self.candidates["x_nm"].size) if self.candidates else 0,
+                    "climbs": len(self.climbs),
+                    "path_nm": self._path,
+                    "route_nm": self.route_nm,
+                    "min_prominence_nm": float(self.min_prominence_nm or math.nan),
+                    "end": self._end_reason,
+                },
+            )
+        )
         return out

@@ -64,6 +64,7 @@ from spm_scan.base.rows import (
 )
 from spm_scan.control.laws import ControllerConfig, estimate_dsdt, estimator_alpha
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement, measure_probe
+from spm_scan.engine.events import Emitter
 from spm_scan.engine.lock import (
     H_HEADING,
     H_T,
@@ -445,7 +446,7 @@ def run_block(
 # --------------------------------------------------------------------------------------
 # the planner's side
 # --------------------------------------------------------------------------------------
-class CompiledPlanner:
+class CompiledPlanner(Emitter):
     """A planner whose per-tick math is a compiled tick (the boilerplate every one shares).
 
     A subclass sets :attr:`tick` (its compiled tick), builds ``cstate`` and ``cparams`` (the
@@ -463,6 +464,7 @@ class CompiledPlanner:
     reads_rows: ClassVar[bool] = False
 
     def __init__(self, cstate: np.ndarray, cparams: np.ndarray) -> None:
+        super().__init__()
         self.cstate = cstate
         self.cparams = cparams
         self.history: History | None = None
@@ -470,7 +472,6 @@ class CompiledPlanner:
         self.final_lock: LockResult | None = None
         self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test), see record_test
         self._final = False
-        self._events: list[tuple[str, dict[str, Any]]] = []
         self._feed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._feed_key: tuple[Any, ...] = ()
 
@@ -503,15 +504,6 @@ class CompiledPlanner:
     def describe(self) -> dict[str, Any]:
         raise NotImplementedError
 
-    def events(self) -> list[tuple[str, dict[str, Any]]]:
-        """The named events emitted since the last call (``(name, document)``, oldest first)."""
-        out, self._events = self._events, []
-        return out
-
-    def final_events(self) -> list[tuple[str, dict[str, Any]]]:
-        """Events of the run's end (summaries of the whole run), emitted by the runner at stop."""
-        return []
-
     # the template ----------------------------------------------------------------------
     def after_block(self, rows: np.ndarray) -> None:
         """The end of a block: :meth:`observe` the rows, then act where the tick asked.
@@ -530,10 +522,6 @@ class CompiledPlanner:
     def on_pending(self, code: int) -> None:
         """Act on the tick's request ``code`` (``PENDING_*``)."""
         raise NotImplementedError(f"{type(self).__name__}: no action for PENDING {code}")
-
-    def emit(self, name: str, document: dict[str, Any]) -> None:
-        """A named event for the sinks (``probe``, ``design``, ``test``, ...)."""
-        self._events.append((name, document))
 
     # what the probing controllers share ------------------------------------------------
     @property

@@ -45,6 +45,7 @@ from spm_scan.engine.kernel import (
     CompiledPlanner,
     controller_params,
     controller_state,
+    place,
 )
 from spm_scan.engine.lock import (
     H_T,
@@ -710,6 +711,15 @@ class PathPlanner(CompiledPlanner):
 
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
         return super().advance(stage, min(n, self.n_ticks - self.pos))
+
+    def skip(self) -> None:
+        """Go past the set-point being executed without its reading (the stage found it off
+        the sample): the next one is sent (the last one ends the path)."""
+        k = self.pos + 1
+        self.cstate[F_POS] = k
+        if k < self.n_ticks:
+            x, y = self.path[k]
+            place(self.cstate, self.cparams, float(x), float(y))
 
     def describe(self) -> dict[str, Any]:
         return {

@@ -22,7 +22,7 @@ from instruments.stage import Stage
 from spm_scan.base import signals
 from spm_scan.base.errors import ConfigError, Terminated, check_positive
 from spm_scan.base.rows import COL_X_SET_NM, COL_Y_SET_NM
-from spm_scan.engine.events import MemorySink, ProgressSink, Sink
+from spm_scan.engine.events import HasTables, MemorySink, ProgressSink, Sink
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import Planner
 
@@ -206,6 +206,8 @@ def run_scan(
     interrupted = latch.__enter__()
     try:
         start = {"planner": planner.describe(), "step_nm": step_nm, "dt_s": stage.dt_s}
+        if isinstance(planner, HasTables):  # its events fill these (engine.events, Tables)
+            start["tables"] = dict(planner.tables)
         for s in sinks:
             s.start({**start, "budget_ticks": budget})
         on_sample, last = True, None

@@ -19,6 +19,7 @@ from instruments.sim import PlantConfig
 from instruments.stage import Settles
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.serial import jsonable
+from spm_scan.engine.events import HasTables
 from spm_scan.engine.planners import Planner
 from spm_scan.engine.runner import MemorySink, ScanResult, Sink, StopRules, run_scan
 from spm_scan.records.scan import ScanWriter
@@ -135,6 +136,27 @@ class GroupAtCloseSink:
             self.writer.close(exit_status, reason)
 
 
+class ReasonAtCloseSink:
+    """The scan record, closed with the job's own words for the runner's reason
+    (``words(reason)``: explore counts its path segment by segment)."""
+
+    def __init__(self, sink: Sink, words: Callable[[str], str]) -> None:
+        self.sink = sink
+        self.words = words
+
+    def start(self, document: Mapping[str, Any]) -> None:
+        self.sink.start(document)
+
+    def append(self, block: np.ndarray) -> None:
+        self.sink.append(block)
+
+    def event(self, name: str, document: Mapping[str, Any]) -> None:
+        self.sink.event(name, document)
+
+    def close(self, exit_status: str, reason: str = "") -> None:
+        self.sink.close(exit_status, self.words(reason))
+
+
 def record_run(
     planner: Planner,
     stage_cfg: StageConfig,
@@ -153,13 +175,16 @@ def record_run(
     final_group: tuple[str, Callable[[str], dict[str, Any]]] | None = None,
     keep_rows: bool = False,
     sinks: tuple[Sink, ...] = (),
+    close_reason: Callable[[str], str] | None = None,
 ) -> tuple[ScanResult, MemorySink | None]:
     """Open the stage, create the scan record and run the planner: what every scan job shares.
 
     ``final_group = (name, items)`` writes ``/entry/<name>`` from ``items(reason)`` when the
     run ends, however it ends (the job's own results: track, contour); ``keep_rows`` also keeps
     every row in memory (figures); ``sinks`` receive the run's documents too (a progress
-    report: :class:`~spm_scan.engine.events.ProgressSink`).
+    report: :class:`~spm_scan.engine.events.ProgressSink`); ``close_reason(reason)`` is the
+    record's reason for the runner's.  A planner's tables (:class:`~spm_scan.engine.events.
+    HasTables`) are created with the record's layout.
     """
     sample_info = (
         sample_record(topo)
@@ -187,10 +212,13 @@ def record_run(
             sample=sample_info,
             controller=controller,
             overwrite=overwrite,
+            tables=planner.tables if isinstance(planner, HasTables) else None,
         )
         record: list[Sink] = [
             writer if final_group is None else GroupAtCloseSink(writer, *final_group)
         ]
+        if close_reason is not None:
+            record[0] = ReasonAtCloseSink(record[0], close_reason)
         memory = MemorySink() if keep_rows else None
         if memory is not None:
             record.append(memory)

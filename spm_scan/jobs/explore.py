@@ -5,11 +5,12 @@ The run is one :class:`~spm_scan.engine.explore.ExplorePlanner` (probe, survey, 
 route, climbs, re-locks of a reference for the drift; docs/explore.md) driven by the runner
 on the stage; every climb is ``scan``'s (:func:`spm_scan.jobs.climb.climb_config` with the
 job's :class:`~spm_scan.jobs.climb.ClimbSettings`).  The record is a scan record (every row of
-every segment in ``/entry/samples``) with appendable tables written as things happen
-(:data:`TABLES`): ``/entry/features`` gets a row the moment a feature is accepted, so Ctrl-C,
-SIGTERM or kill -9 keep every feature found so far.  At the end the features' positions are
-rewritten drift-corrected (``x_measured_nm`` keeps what the lock said) and ``FILE.csv``
-beside the record holds the same table.
+every segment in ``/entry/samples``) with the planner's tables
+(:data:`spm_scan.engine.explore.TABLES`), whose rows its events carry to the writer as they
+happen: ``/entry/features`` gets a row the moment a feature is accepted, so Ctrl-C, SIGTERM
+or kill -9 keep every feature found so far.  At the end the features' positions are rewritten
+drift-corrected (``x_measured_nm`` keeps what the lock said) and ``FILE.csv`` beside the
+record holds the same table (:class:`FeatureCsvSink`, rewritten at every change).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import csv
 import json
 import logging
 import math
+import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,10 +28,11 @@ from typing import Any
 import numpy as np
 
 from instruments.factory import StageConfig
-from spm_scan.base.errors import ConfigError, RecordingError, check_positive
+from spm_scan.base.errors import ConfigError, RecordingError, check_positive, check_seed
 from spm_scan.base.files import atomic_path
 from spm_scan.base.serial import jsonable
 from spm_scan.control.survey import SAMPLES_PER_SIZE, SPACING_PER_SIZE, default_feature_size_nm
+from spm_scan.engine.events import EventGroups, Sink
 from spm_scan.engine.explore import ExploreConfig, ExplorePlanner
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
@@ -40,121 +44,28 @@ from spm_scan.jobs.climb import (
     climb_config,
     resolved_climb,
 )
-from spm_scan.jobs.common import _flat, known_plant, record_run, with_height_noise
+from spm_scan.jobs.common import (
+    PreparedSample,
+    _flat,
+    job_sample,
+    known_plant,
+    record_run,
+    with_height_noise,
+)
 from spm_scan.jobs.scan import MAX_TICKS, check_ticks
-from spm_scan.records.scan import ScanWriter
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.registry import resolve_sample
+from spm_scan.sample.spec import SampleSpec
 
 __all__ = [
     "CSV_COLUMNS",
-    "FEATURE_COLUMNS",
-    "TABLES",
     "ExploreJob",
     "ExploreResult",
+    "FeatureCsvSink",
     "csv_path_for",
     "run_explore_job",
 ]
 
 log = logging.getLogger(__name__)
-
-FEATURE_COLUMNS = (
-    ("x_nm", "f"),
-    ("y_nm", "f"),
-    ("uncertainty_nm", "f"),
-    ("height_nm", "f"),
-    ("prominence_nm", "f"),
-    ("saddle_nm", "f"),
-    ("curvature_per_nm", "f"),
-    ("lock_z", "f"),
-    ("t_s", "f"),
-    ("row_start", "i"),
-    ("row_end", "i"),
-    ("candidate", "i"),
-    ("climbs", "i"),
-    ("x_measured_nm", "f"),
-    ("y_measured_nm", "f"),
-    ("uncertainty_measured_nm", "f"),
-)
-"""``/entry/features``: one row per feature.  ``x_nm, y_nm`` are the position at the run's
-start (drift-corrected once the run ends; the lock's own in ``x_measured_nm``, measured at
-``t_s``); ``uncertainty_nm`` the lock's (plus the drift correction's); ``height_nm`` the top's
-height from the climb's samples, ``prominence_nm`` its height above the key saddle the survey
-map gives it; ``curvature_per_nm`` and ``lock_z`` the lock test's; ``row_start``/``row_end``
-the climb's rows in ``/entry/samples``; ``candidate`` the survey candidate it was climbed from;
-``climbs`` how many climbs (merged ones and re-locks included) ended on it."""
-
-TABLES: dict[str, tuple[tuple[str, str], ...]] = {
-    "features": FEATURE_COLUMNS,
-    "explore/design": (
-        ("pattern", "s16"),
-        ("x0_nm", "f"),
-        ("y0_nm", "f"),
-        ("x1_nm", "f"),
-        ("y1_nm", "f"),
-        ("feature_size_nm", "f"),
-        ("feature_size_given", "i"),
-        ("spacing_nm", "f"),
-        ("speed_nm_s", "f"),
-        ("speed_limited_by", "s16"),
-        ("grid_pixel_nm", "f"),
-        ("min_prominence_nm", "f"),
-        ("prominence_given", "i"),
-        ("candidate_fraction", "f"),
-        ("noise_sigmas", "f"),
-        ("noise_nm", "f"),
-        ("slope", "f"),
-        ("dt_s", "f"),
-        ("survey_path_nm", "f"),
-        ("notes", "s1024"),
-    ),
-    "explore/candidates": (
-        ("x_nm", "f"),
-        ("y_nm", "f"),
-        ("height_nm", "f"),
-        ("prominence_nm", "f"),
-        ("saddle_nm", "f"),
-        ("floor_nm", "f"),
-        ("t_seen_s", "f"),
-        ("route_order", "i"),
-    ),
-    "explore/climbs": (
-        ("kind", "s8"),
-        ("candidate", "i"),
-        ("feature", "i"),
-        ("outcome", "s16"),
-        ("reason", "s200"),
-        ("row_start", "i"),
-        ("row_end", "i"),
-        ("t_s", "f"),
-        ("x_nm", "f"),
-        ("y_nm", "f"),
-        ("uncertainty_nm", "f"),
-        ("height_nm", "f"),
-        ("prominence_nm", "f"),
-        ("lock_z", "f"),
-        ("path_nm", "f"),
-    ),
-    "explore/segments": (
-        ("kind", "s8"),
-        ("index", "i"),
-        ("row_start", "i"),
-        ("row_end", "i"),
-        ("t_start_s", "f"),
-        ("t_end_s", "f"),
-        ("path_nm", "f"),
-    ),
-    "explore/reference": (
-        ("t_s", "f"),
-        ("x_nm", "f"),
-        ("y_nm", "f"),
-        ("uncertainty_nm", "f"),
-        ("climb", "i"),
-    ),
-}
-"""The record's appendable tables (:mod:`spm_scan.records.tables`), written as things happen:
-the design after the probe, the candidates (with their place on the route) after the survey,
-one row per segment, per climb (dropped ones with the reason), per feature, per lock of the
-reference."""
 
 CSV_COLUMNS = (
     "index",
@@ -231,6 +142,7 @@ class ExploreJob:
     overwrite: bool = False
 
     def __post_init__(self) -> None:
+        check_seed("seed", self.seed)
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
         check_positive("spacing_per_size", self.spacing_per_size)
         for name in ("min_prominence_nm", "feature_size_nm", "max_path_nm", "max_time_s"):
@@ -312,130 +224,44 @@ def _region(
     return job.region_nm
 
 
-def _design_row(payload: dict[str, Any], prominence_given: bool) -> dict[str, Any]:
-    x0, y0, x1, y1 = payload["region_nm"]
-    keys = (
-        "pattern",
-        "feature_size_nm",
-        "spacing_nm",
-        "speed_nm_s",
-        "speed_limited_by",
-        "grid_pixel_nm",
-        "min_prominence_nm",
-        "candidate_fraction",
-        "noise_sigmas",
-        "noise_nm",
-        "slope",
-        "dt_s",
-        "survey_path_nm",
-    )
-    return {
-        **{k: payload[k] for k in keys},
-        "x0_nm": x0,
-        "y0_nm": y0,
-        "x1_nm": x1,
-        "y1_nm": y1,
-        "feature_size_given": int(payload["feature_size_given"]),
-        "prominence_given": int(prominence_given),
-        "notes": "; ".join(payload["notes"]),
-    }
+class FeatureCsvSink:
+    """``FILE.csv`` beside the record: ``/entry/features`` as the run's events build it
+    (:data:`spm_scan.engine.explore.TABLES`), rewritten whole (atomically) at every change of
+    the table: a new feature, a merge, the drift correction at the end."""
 
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._groups = EventGroups()
 
-class ExploreRecorder:
-    """The record's sink for an explore run: the rows (the scan writer), and the planner's
-    events (:data:`spm_scan.engine.explore.EVENTS`) into :data:`TABLES`, each written after
-    the rows of the block it happened in (a feature's ``row_end`` is on disk with it); the
-    CSV beside the record after every feature and at the end."""
+    def start(self, document: Mapping[str, Any]) -> None:
+        self._groups.declare(document.get("tables", {}))
 
-    def __init__(
-        self, writer: ScanWriter, planner: ExplorePlanner, csv_path: Path, *, prominence_given: bool
-    ) -> None:
-        self.writer = writer
-        self.planner = planner
-        self.csv_path = csv_path
-        self.prominence_given = prominence_given
-        self._pending: list[tuple[str, dict[str, Any]]] = []
-        self._features: list[dict[str, Any]] = []
-        self._corrected = False
-        planner.listener = self.event
+    def append(self, block: np.ndarray) -> None:
+        pass
 
-    # the planner's listener
-    def event(self, kind: str, payload: dict[str, Any]) -> None:
-        self._pending.append((kind, payload))
+    def event(self, name: str, document: Mapping[str, Any]) -> None:
+        if name == "features" and self._groups.add(name, document) is not None:
+            self.write()
 
-    def _drain(self) -> None:
-        w = self.writer
-        while self._pending:
-            kind, p = self._pending.pop(0)
-            if kind == "design":
-                w.append_rows("explore/design", _design_row(p, self.prominence_given))
-            elif kind == "candidates":
-                cols = {k: p[k] for k, _ in TABLES["explore/candidates"]}
-                w.append_rows("explore/candidates", cols)
-                w.overwrite_column("explore/design", "min_prominence_nm", [p["min_prominence_nm"]])
-            elif kind == "segment":
-                w.append_rows("explore/segments", p)
-            elif kind == "climb":
-                w.append_rows("explore/climbs", p)
-                f = p["feature"]
-                if p["outcome"] in ("merged", "reference") and 0 <= f < len(self._features):
-                    self._features[f]["climbs"] += 1
-                    w.overwrite_column("features", "climbs", [r["climbs"] for r in self._features])
-            elif kind == "feature":
-                row = {k: p[k] for k, _ in FEATURE_COLUMNS if k in p}
-                row.update(
-                    x_measured_nm=p["x_nm"],
-                    y_measured_nm=p["y_nm"],
-                    uncertainty_measured_nm=p["uncertainty_nm"],
-                )
-                w.append_rows("features", row)
-                self._features.append({**row, "index": p["index"], "drift_corrected": 0})
-                self._write_csv()
-            elif kind == "reference":
-                w.append_rows("explore/reference", p)
-            elif kind == "finish":
-                fc = p["features"]
-                n = len(self._features)
-                if n and bool(np.all(fc["corrected"][:n])):
-                    for name in ("x_nm", "y_nm", "uncertainty_nm"):
-                        w.overwrite_column("features", name, fc[name][:n])
-                        for k in range(n):
-                            self._features[k][name] = float(fc[name][k])
-                    for r in self._features:
-                        r["drift_corrected"] = 1
-                    self._corrected = True
-                self._write_csv()
+    def close(self, exit_status: str, reason: str = "") -> None:
+        pass
 
-    def _write_csv(self) -> None:
+    def write(self) -> None:
+        """The table as it is now (a warning, not an error, when it cannot: the record is
+        the data, the CSV a copy of one of its tables)."""
+        t = self._groups.groups.get("features", {})
+        n = len(t.get("x_nm", ()))
         try:
-            with atomic_path(self.csv_path, what="the feature table") as tmp:
+            with atomic_path(self.path, what="the feature table") as tmp:
                 with open(tmp, "w", newline="", encoding="utf-8") as fh:
                     out = csv.writer(fh)
                     out.writerow(CSV_COLUMNS)
-                    for r in self._features:
-                        out.writerow([_csv_value(r.get(c, "")) for c in CSV_COLUMNS])
-        except RecordingError as exc:  # the record is the data; the CSV a copy of a table
+                    for k in range(n):
+                        out.writerow(
+                            [k if c == "index" else _csv_value(t[c][k]) for c in CSV_COLUMNS]
+                        )
+        except (RecordingError, OSError) as exc:
             log.warning("%s", exc)
-
-    # the Sink protocol
-    def append(self, block: np.ndarray) -> None:
-        self.writer.append(block)
-        self._drain()
-
-    def set_lock(self, lock: dict[str, Any]) -> None:  # explore has features, not one lock
-        return
-
-    def set_extra(self, group: str, items: dict[str, Any]) -> None:
-        self.writer.set_extra(group, items)
-
-    def close(self, exit_status: str, reason: str = "") -> None:
-        try:
-            self._drain()
-        except RecordingError as exc:  # the writer's own failure already ends the run
-            log.warning("%s", exc)
-            self._pending.clear()
-        finally:
-            self.writer.close(exit_status, ended_because(self.planner, reason))
 
 
 def ended_because(planner: ExplorePlanner, reason: str) -> str:
@@ -451,16 +277,31 @@ def ended_because(planner: ExplorePlanner, reason: str) -> str:
 
 
 def _csv_value(v: Any) -> Any:
-    if isinstance(v, float):
-        return "" if math.isnan(v) else repr(v)
+    if isinstance(v, float | np.floating):
+        return "" if math.isnan(v) else repr(float(v))
+    if isinstance(v, np.integer):
+        return int(v)
     return v
 
 
-def run_explore_job(job: ExploreJob) -> ExploreResult:
-    """The ``spm-scan explore`` job: load, connect, probe, survey, climb, re-lock, record."""
+def run_explore_job(
+    job: ExploreJob, *, prepared: PreparedSample | None = None, sinks: tuple[Sink, ...] = ()
+) -> ExploreResult:
+    """The ``spm-scan explore`` job: load, connect, probe, survey, climb, re-lock, record.
+
+    Parameters
+    ----------
+    job : ExploreJob
+        What to do.
+    prepared : PreparedSample, optional
+        ``job.sample`` already read and prepared (not read again).
+    sinks : tuple of Sink
+        Receive the run's documents too (a progress report, a benchmark's collector).
+    """
     topo = surface = None
-    if job.sample is not None:
-        topo, surface = load_sample(job.sample)
+    ps = job_sample(job.sample, prepared)
+    if ps is not None:
+        topo, surface = ps.topography, ps.surface
     stage = with_height_noise(job.stage, job.noise_nm)
     plant = known_plant(stage)
     if topo is not None:
@@ -526,20 +367,16 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
     max_time = job.max_time_s if job.max_time_s is not None else MAX_TICKS * c.dt_s
     check_ticks(max_time / c.dt_s, f"--max-time-s {max_time:g} s at --dt-s {c.dt_s:g} s")
     rules = StopRules(max_time_s=max_time, stop_on_lock=False)
-    config = {
+    config: dict[str, Any] = {
         "job": jsonable(asdict(job)),
         "explore": jsonable(cfg.to_dict()),
         "rules": asdict(rules),
     }
-    recorder: list[ExploreRecorder] = []
-
-    def wrap(writer: ScanWriter) -> ExploreRecorder:
-        r = ExploreRecorder(
-            writer, planner, csv_path, prominence_given=job.min_prominence_nm is not None
-        )
-        recorder.append(r)
-        return r
-
+    if job.sample is not None and topo is not None:  # as scan records it (a replay's sample)
+        config["sample_file"] = {
+            "path": os.path.abspath(resolve_sample(job.sample.path)[0]),
+            "sha256": str(topo.metadata.get("sha256") or ""),
+        }
     result, _ = record_run(
         planner,
         stage,
@@ -559,11 +396,10 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
             "planner": json.dumps(jsonable(planner.describe())),
             "climb_settings": json.dumps(jsonable(settings.to_dict())),
         },
-        tables=TABLES,
-        wrap=wrap,
+        sinks=(FeatureCsvSink(csv_path), *sinks),
+        close_reason=lambda reason: ended_because(planner, reason),
     )
-    fin = planner.finalise()
-    corr = fin["features"]
+    corr = planner.corrected()
     features = [
         {
             "index": k,
@@ -586,13 +422,13 @@ def run_explore_job(job: ExploreJob) -> ExploreResult:
     dropped = sum(1 for c_ in planner.climbs if c_["outcome"] == "dropped")
     reason = ended_because(planner, result.reason)
     return ExploreResult(
-        scan=replace(result, path_nm=planner.path_nm),
+        scan=replace(result, path_nm=planner.path_nm, reason=reason),
         features=features,
         path_nm=planner.path_nm,
         samples=planner.samples,
         exit_status=result.exit_status,
         reason=reason,
-        drift=fin["drift"],
+        drift=planner.drift(),
         candidates=int(planner.candidates["x_nm"].size) if planner.candidates else 0,
         dropped=dropped,
         min_prominence_nm=float(planner.min_prominence_nm or math.nan),

@@ -24,6 +24,9 @@ One scan is one HDF5 file.  Its paths are an external contract (outside tools re
                             path_to_lock_nm: float64[0|1] (length 0 = not written);
                             further lock fields: float64 scalars
         <extra>/            groups added by :meth:`ScanWriter.set_extra` (e.g. track, contour)
+        <table>/            appendable tables the planner fills row by row (``tables=``, e.g.
+                            explore's features: :mod:`spm_scan.records.tables`), committed as
+                            each row comes
 
 Writing protocol
 ----------------
@@ -112,7 +115,7 @@ from spm_scan.base import signals
 from spm_scan.base.errors import ConfigError, RecordingError, Terminated, check_positive
 from spm_scan.base.files import refuse_to_replace, sibling
 from spm_scan.base.rows import LONG_NAMES, ROW, UNITS
-from spm_scan.engine.events import EventGroups
+from spm_scan.engine.events import EventGroups, TableSpec, table_rows
 from spm_scan.records.atomic import ClosesOnExit, _publish
 from spm_scan.records.nexus import (
     CHUNK_ROWS,
@@ -142,6 +145,7 @@ from spm_scan.records.opening import (
     probe_lock,
     recorded_writer,
 )
+from spm_scan.records.tables import create_table, table_length, write_rows
 
 __all__ = [
     "EXIT_STATUSES",
@@ -179,6 +183,9 @@ LOCK_FIELDS: tuple[str, ...] = (
 """Chunk length of the sample columns (rows)."""
 
 _RESERVED = frozenset({"samples", "instrument", "sample", "controller", "lock"})
+_TOP_LEVEL = frozenset(
+    {"run_uid", "start_time", "end_time", "exit_status", "reason", "config_json", "program_name"}
+)
 _META_GROUPS = {"instrument": "NXinstrument", "sample": "NXsample", "controller": "NXcollection"}
 _STATUS_BYTES = 16
 _TIME_BYTES = 64
@@ -226,6 +233,10 @@ class ScanWriter(ClosesOnExit):
         every append.
     page_rows : int, default 8192
         Rows buffered in RAM before a page is written; bounds the writer's memory.
+    tables : Mapping[str, TableSpec], optional
+        Appendable tables created with the layout under ``/entry/<name>`` (``name`` may be
+        ``group/table``), filled by the run's events of their names (:meth:`event`), each
+        committed at once (:mod:`spm_scan.records.tables`).
 
     Raises
     ------
@@ -256,8 +267,13 @@ class ScanWriter(ClosesOnExit):
         overwrite: bool = False,
         flush_interval_s: float = 1.0,
         page_rows: int = 8192,
+        tables: Mapping[str, TableSpec] | None = None,
     ) -> None:
         self._path = Path(path)
+        self._tables: dict[str, TableSpec] = {k: tuple(v) for k, v in (tables or {}).items()}
+        for name in self._tables:
+            if name.split("/")[0] in _RESERVED | _TOP_LEVEL:
+                raise ConfigError(f"tables: {name!r} is one of the record's own names")
         self._flush_interval_s = check_positive(
             "flush_interval_s", flush_interval_s, allow_zero=True
         )
@@ -411,6 +427,8 @@ class ScanWriter(ClosesOnExit):
                     name, shape=(0,), maxshape=(None,), chunks=(1,), dtype=np.float64
                 )
             )
+        for name, columns in self._tables.items():
+            create_table(entry, name, columns)
 
     # -- properties -------------------------------------------------------------------------
 
@@ -503,6 +521,24 @@ class ScanWriter(ClosesOnExit):
             self._hdf5_flush()
             self._last_flush = _clock()
 
+    def write_table(self, table: str, document: Mapping[str, Any]) -> int:
+        """Commit one event's rows of ``/entry/<table>`` (:func:`spm_scan.engine.events.
+        table_rows`: appended, or rewritten with ``row``) after the samples buffered so far (a
+        row that points at sample rows finds them on disk); returns the table's row count."""
+        self._check_open(f"write {table}")
+        if table not in self._tables:
+            raise ConfigError(f"table: expected one of {sorted(self._tables)}, got {table!r}")
+        group = self._file["entry"][table]
+        where, values = table_rows(table, self._tables[table], document, table_length(group))
+        self.flush()
+        try:
+            return write_rows(group, where, values)
+        except (OSError, ValueError, RuntimeError) as exc:
+            self._write_failed = True
+            raise RecordingError(
+                f"{self._path}: cannot write {table}{_space_hint(exc)} ({_one_line(str(exc))})"
+            ) from exc
+
     def _write_buffer(self) -> None:
         self._write_rows(self._buffer[:, : self._n_buffered])
         self._n_buffered = 0
@@ -582,8 +618,15 @@ class ScanWriter(ClosesOnExit):
             NeXus class attribute of the group.
         """
         self._check_open("set an extra group")
-        _check_name("group", group)
-        if group in _RESERVED or group in self._file["entry"]:
+        parent, _, leaf = group.rpartition("/")
+        entry = self._file["entry"]
+        if parent:  # a group inside one of the layout's tables' groups (explore/drift)
+            _check_name("group", leaf)
+            if not isinstance(entry.get(parent), h5py.Group) or parent in self._tables:
+                raise ConfigError(f"group: {parent!r} is not a group of the record's layout")
+        else:
+            _check_name("group", group)
+        if group.split("/")[0] in _RESERVED or group in entry:
             raise ConfigError(f"group: expected a name not used by the record, got {group!r}")
         _check_items(items, group)
         previous = self._extras.get(group, (nx_class, {}))[1]
@@ -592,13 +635,24 @@ class ScanWriter(ClosesOnExit):
     # -- a run's documents (the Sink of spm_scan.engine.events) ---------------------------
 
     def start(self, document: Mapping[str, Any]) -> None:
-        """A run starts (its metadata was given when the record was created)."""
+        """A run starts (its metadata was given when the record was created; the tables its
+        planner fills, ``tables``, must be the layout's)."""
         self._check_open("start a run")
+        for name, columns in dict(document.get("tables", {})).items():
+            if self._tables.get(name) != tuple(columns):
+                raise ConfigError(
+                    f"tables: the planner fills {name!r}, which the record's layout "
+                    "does not have as such (give the planner's tables to the writer)"
+                )
 
     def event(self, name: str, document: Mapping[str, Any]) -> None:
-        """A named event of the run: ``lock`` is ``/entry/lock``, ``test`` a row of
+        """A named event of the run: a table's rows are committed at once
+        (:meth:`write_table`), ``lock`` is ``/entry/lock``, ``test`` a row of
         ``/entry/lock_tests``, any other name the group ``/entry/<name>`` (written by
         :meth:`close`; a later event of that name adds to it)."""
+        if name in self._tables:
+            self.write_table(name, document)
+            return
         group = self._groups.add(name, document)
         if group is None:
             self.set_lock(document)
