@@ -27,7 +27,7 @@ from typing import Any, NoReturn
 
 from spm_scan.base import signals
 from spm_scan.base.errors import SpmScanError
-from spm_scan.cli import can_bus, datasets, dbc, plot, records, scans, studies
+from spm_scan.cli import can_bus, datasets, dbc, explore, plot, records, scans, studies
 from spm_scan.cli.options import LazyOptions, Subparsers, check_paths_of
 
 __all__ = ["build_parser", "main"]
@@ -43,6 +43,7 @@ examples:
 
 SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
     scans.add_scan,
+    explore.add_explore,
     scans.add_contour,
     scans.add_track,
     can_bus.add_stage_sim,

@@ -1,30 +1,53 @@
 """``spm-scan explore``: find and locate every feature of a region, no seeds, no overview raster.
 
 The sample, plant and stage options are ``scan``'s (the same option groups, declared once in
-:mod:`spm_scan.cli.options`), and so are the climb's (every climb is ``scan``'s).
+:mod:`spm_scan.cli.options`), and so are the climb's (every climb is ``scan``'s).  Its files
+(the record, ``FILE.csv`` and the figure beside it, a CAN log) are declared for the one path
+check before any work (:func:`~spm_scan.cli.options.declare_paths`).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
     add_record_and_stage_args,
     add_sample_args,
     climb_settings,
+    declare_paths,
     finite,
     int_in,
     positive,
     sample_spec,
     stage_config,
 )
+
+
+def _figure(a: argparse.Namespace) -> Path | None:
+    """The figure ``explore`` writes: ``--figure``, else FILE.png beside ``--out`` (None with
+    ``--no-figure``)."""
+    if a.no_figure:
+        return None
+    return Path(a.figure) if a.figure is not None else Path(a.out).with_suffix(".png")
+
+
+def _companions(a: argparse.Namespace) -> list[Any]:
+    """The files beside the record: FILE.csv, and FILE.png unless ``--figure`` names another
+    (declared as an output itself) or ``--no-figure``."""
+    from spm_scan.base.files import Output
+    from spm_scan.jobs.explore import csv_path_for
+
+    out = [Output(csv_path_for(a.out), "--out's FILE.csv", replace=a.overwrite)]
+    if a.figure is None and not a.no_figure:
+        out.append(Output(Path(a.out).with_suffix(".png"), "--out's FILE.png", replace=a.overwrite))
+    return out
 
 
 def _cmd_explore(a: argparse.Namespace) -> int:
@@ -39,9 +62,7 @@ def _cmd_explore(a: argparse.Namespace) -> int:
             "SAMPLE: required (only --stage can --external-node runs without one: the node "
             "carries the sample)"
         )
-    figure = None if a.no_figure else Path(a.figure or Path(a.out).with_suffix(".png"))
-    if figure is not None and figure.exists() and not a.overwrite:
-        raise ConfigError(f"--figure {figure}: exists; pass --overwrite to replace it")
+    figure = _figure(a)
     if figure is not None and figure.suffix.lower() != ".png":
         raise ConfigError(f"--figure {figure}: expected a .png file name")
     job = ExploreJob(
@@ -68,8 +89,7 @@ def _cmd_explore(a: argparse.Namespace) -> int:
         write_figure(read_scan(a.out), figure, title=f"{a.sample or 'external node'}: explore")
         files.append(str(figure))
     if a.json:
-        out = {**r.to_dict(), "figure": str(figure) if figure else None}
-        print(json.dumps(_finite(out), allow_nan=False))
+        print(json_text({**r.to_dict(), "figure": str(figure) if figure else None}))
         return 0
     from spm_scan.reports.explore import format_features
 
@@ -95,19 +115,6 @@ def _cmd_explore(a: argparse.Namespace) -> int:
             print(line)
     print(f"{r.samples} samples, {r.path_nm:.6g} nm path -> " + ", ".join(files))
     return 0
-
-
-def _finite(v: Any) -> Any:
-    """``v`` with every NaN or infinity as None (strict JSON: ``jq`` and browsers refuse NaN)."""
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if hasattr(v, "item") and callable(v.item):  # numpy scalars
-        return _finite(v.item())
-    return v
 
 
 def add_explore(sub: Subparsers) -> None:
@@ -172,10 +179,14 @@ def add_explore(sub: Subparsers) -> None:
         metavar="T",
         help="time budget of the run, s (at most 10^8 control periods)",
     )
-    g.add_argument(
+    fig = g.add_mutually_exclusive_group()
+    fig.add_argument(
         "--figure", metavar="FILE.png", help="the figure (default: FILE.png beside --out)"
     )
-    g.add_argument("--no-figure", action="store_true", help="write no figure")
+    fig.add_argument("--no-figure", action="store_true", help="write no figure")
     add_climb_args(p)
     add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
+    declare_paths(
+        p, inputs=("sample",), outputs=("out", "figure", "can_log"), more=_companions
+    )
     p.set_defaults(func=_cmd_explore)

@@ -93,6 +93,23 @@ _NM = (
     "crb_translation_nm",
     "rmse_nm",
     "mae_nm",
+    # explore (spm_scan.engine.explore): features, candidates, the survey's design
+    "height_nm",
+    "saddle_nm",
+    "floor_nm",
+    "x_measured_nm",
+    "y_measured_nm",
+    "uncertainty_measured_nm",
+    "x0_nm",
+    "y0_nm",
+    "x1_nm",
+    "y1_nm",
+    "feature_size_nm",
+    "spacing_nm",
+    "grid_pixel_nm",
+    "min_prominence_nm",
+    "survey_path_nm",
+    "route_nm",
 )
 _S = (
     "dt_s",
@@ -108,6 +125,10 @@ _S = (
     "window_t_s",
     "time_s",
     "seconds",
+    "t_seen_s",
+    "t_start_s",
+    "t_end_s",
+    "span_s",
 )
 _NM_S = (
     "speed_nm_s",
@@ -163,6 +184,9 @@ _ONE = (
     "curvature_z",
     "z_score",
     "dsdt_snr_per_tick",
+    "lock_z",
+    "candidate_fraction",
+    "noise_sigmas",
     "error_over_bound",
     "path_ratio",
     "path_ratio_at_equal_error",
@@ -190,6 +214,9 @@ _ONE = (
     "images",
     "images_failed",
     "features",
+    "candidates",
+    "n_rows",
+    "reference_locks",
     # 0/1 flags
     "present",
     "locked",
@@ -209,6 +236,10 @@ _ONE = (
     "roi",
     "censored",
     "path_for_equal_error_censored",
+    "drift_corrected",
+    "corrected",
+    "feature_size_given",
+    "prominence_given",
     # indices and identifiers
     "seed",
     "row",
@@ -219,6 +250,12 @@ _ONE = (
     "follow_first_row",
     "loop_first_row",
     "loop_end_row",
+    "row_start",
+    "row_end",
+    "candidate",
+    "index",
+    "route_order",
+    "reference_feature",
 )
 
 UNITS: Mapping[str, str] = MappingProxyType(

@@ -1,24 +1,42 @@
 """The figure of an ``explore`` record: the survey's map, the path, the route, the features.
 
 Drawn from the record alone (what is on disk is what is shown): ``/entry/explore/map`` (the
-survey gridded), the rows of each segment (``/entry/explore/segments``), the candidates in
-route order, the features (drift-corrected positions, numbered) and the candidates whose climb
-was dropped.  Matplotlib's object API only: the global backend is left alone.
+survey gridded; a record cut short before its close has none: the measured heights are not
+drawn then), the rows of each segment (``/entry/explore/segments``; every k-th row of a long
+record), the candidates in route order, the features (numbered; drift-corrected positions
+once the run ended) and the candidates whose climb was dropped.  In the project's one look
+(:mod:`spm_scan.reports.style`: Gwyddion's view, y pointing down, afmhot heights, pixels
+without data grey and hatched).  Matplotlib's object API only: the global backend is left
+alone.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from spm_scan.reports import style
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from spm_scan.records.scan import ScanRecord
 
-__all__ = ["explore_figure", "format_features"]
+__all__ = ["MAX_PATH_POINTS", "explore_figure", "format_features", "write_figure"]
+
+MAX_PATH_POINTS = 200_000
+"""Most path points drawn (a longer record draws every k-th row of each segment)."""
+
+_COLOURS = {
+    "probe": "white",
+    "survey": "0.6",
+    "travel": style.TIP,
+    "climb": style.SEED,
+    "relock": "tab:purple",
+}
 
 
 def _str(v: Any) -> str:
@@ -26,95 +44,88 @@ def _str(v: Any) -> str:
 
 
 def explore_figure(rec: ScanRecord, *, title: str = "") -> Figure:
-    """One panel: the survey map (heights), the tip's path (survey thin, climbs and travel
-    coloured), the route through the candidates, the features found (numbered circles) and
-    the dropped candidates (crosses)."""
-    from matplotlib.figure import Figure
-
+    """One panel: the survey map (heights), the tip's path (the survey thin, the travels and
+    climbs coloured), the route through the candidates, the features found (numbered circles)
+    and the dropped candidates (crosses), over the explored region."""
     ex = rec.extras.get("explore", {})
     feats = rec.extras.get("features", {})
     cols = rec.columns
-    fig = Figure(figsize=(7.2, 6.4))
+    fig = style.new_figure(7.4, 6.4)
     ax = fig.subplots()
+    no_data = False
     m = ex.get("map")
     if isinstance(m, dict) and "image_nm" in m:
         img = np.asarray(m["image_nm"], float)
         px = float(m["pixel_size_nm"])
         x0, y0 = float(m["x0_nm"]), float(m["y0_nm"])
+        valid = np.asarray(m.get("valid", np.isfinite(img)), bool)
         extent = (x0, x0 + img.shape[1] * px, y0, y0 + img.shape[0] * px)
-        im = ax.imshow(img, origin="lower", extent=extent, cmap="afmhot", interpolation="nearest")
-        fig.colorbar(im, ax=ax, label="survey map: height (nm)", shrink=0.8)
+        im = style.show_image(ax, img, extent, valid=valid)
+        fig.colorbar(im, ax=ax, label="survey map: " + style.height_label(), shrink=0.8)
+        no_data = bool((~valid).any())
     seg = ex.get("segments", {})
     x, y = cols["x_nm"], cols["y_nm"]
-    colours = {
-        "probe": "w",
-        "survey": "0.55",
-        "travel": "tab:cyan",
-        "climb": "tab:blue",
-        "relock": "tab:purple",
-    }
+    step = max(1, math.ceil(x.size / MAX_PATH_POINTS))
     drawn: set[str] = set()
     kinds = [_str(k) for k in seg.get("kind", [])]
     for kind, a, b in zip(kinds, seg.get("row_start", []), seg.get("row_end", []), strict=False):
         a, b = int(a), min(int(b), x.size)
         if b <= a:
             continue
-        lw = 0.3 if kind == "survey" else 0.7
         label = kind if kind not in drawn else None
         drawn.add(kind)
-        ax.plot(x[a:b], y[a:b], color=colours.get(kind, "k"), lw=lw, label=label)
+        ax.plot(x[a:b:step], y[a:b:step], color=_COLOURS.get(kind, "k"),
+                lw=0.3 if kind == "survey" else 0.7, label=label)  # fmt: skip
     cand = ex.get("candidates", {})
-    if len(cand.get("x_nm", [])):
+    cx_all, cy_all = np.asarray(cand.get("x_nm", [])), np.asarray(cand.get("y_nm", []))
+    if cx_all.size:
         order = np.argsort(np.asarray(cand["route_order"]))
-        cx, cy = np.asarray(cand["x_nm"])[order], np.asarray(cand["y_nm"])[order]
-        ax.plot(cx, cy, "--", color="lime", lw=0.8, label="route")
-        ax.plot(cx, cy, "+", color="lime", ms=6)
+        ax.plot(cx_all[order], cy_all[order], "--", color=style.TRUTH, lw=0.8, label="route")
+        ax.plot(cx_all[order], cy_all[order], "+", color=style.TRUTH, ms=6)
     climbs = ex.get("climbs", {})
     outcome = [_str(o) for o in climbs.get("outcome", [])]
     dropped = [
-        int(c) for c, o in zip(climbs.get("candidate", []), outcome, strict=False) if o == "dropped"
+        int(c)
+        for c, o in zip(climbs.get("candidate", []), outcome, strict=False)
+        if o == "dropped" and 0 <= int(c) < cx_all.size
     ]
-    if dropped and len(cand.get("x_nm", [])):
-        ax.plot(
-            np.asarray(cand["x_nm"])[dropped],
-            np.asarray(cand["y_nm"])[dropped],
-            "x",
-            color="red",
-            ms=8,
-            mew=1.5,
-            label=f"dropped ({len(dropped)})",
-        )
+    if dropped:
+        ax.plot(cx_all[dropped], cy_all[dropped], "x", color="red", ms=8, mew=1.5,
+                label=f"dropped ({len(dropped)})")  # fmt: skip
     fx, fy = np.asarray(feats.get("x_nm", [])), np.asarray(feats.get("y_nm", []))
     if fx.size:
-        ax.plot(
-            fx, fy, "o", mfc="none", mec="magenta", ms=10, mew=1.5, label=f"features ({fx.size})"
-        )
+        ax.plot(fx, fy, "o", mfc="none", mec=style.LOCK, ms=10, mew=1.5,
+                label=f"features ({fx.size})")  # fmt: skip
         for k, (a, b) in enumerate(zip(fx, fy, strict=True)):
-            ax.annotate(
-                str(k),
-                (a, b),
-                xytext=(5, 5),
-                textcoords="offset points",
-                color="magenta",
-                fontsize=7,
-            )
-    ax.set_xlabel("x (nm)")
-    ax.set_ylabel("y (nm)")
-    ax.set_aspect("equal", adjustable="box")
+            ax.annotate(str(k), (a, b), xytext=(5, -9), textcoords="offset points",
+                        color=style.LOCK, fontsize=style.FONT_SMALL)  # fmt: skip
     design = ex.get("design", {})
     if len(design.get("x0_nm", [])):
-        ax.set_xlim(float(design["x0_nm"][0]), float(design["x1_nm"][0]))
-        ax.set_ylim(float(design["y0_nm"][0]), float(design["y1_nm"][0]))
-    ax.set_title(title or f"explore: {fx.size} features, {rec.exit_status}")
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.7)
+        region = [float(design[k][0]) for k in ("x0_nm", "x1_nm", "y0_nm", "y1_nm")]
+        style.view(ax, *region)
+    else:
+        style.view(ax, *_span(x, y))
+    status = rec.exit_status or "no exit status (being written, or the writer was killed)"
+    ax.set_title(title or f"explore: {fx.size} features, {status}", fontsize=style.FONT_TITLE)
+    style.no_data_legend(ax, needed=no_data, loc="upper right", framealpha=0.7)
     return fig
 
 
+def _span(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if not ok.any():
+        return (0.0, 1.0, 0.0, 1.0)
+    return (float(x[ok].min()), float(x[ok].max()), float(y[ok].min()), float(y[ok].max()))
+
+
 def write_figure(rec: ScanRecord, path: str | Path, *, title: str = "") -> Path:
-    """:func:`explore_figure` saved as a PNG; its path."""
+    """:func:`explore_figure` saved as a PNG (replaced whole: a reader never sees half)."""
+    from spm_scan.base.files import atomic_path
+
     fig = explore_figure(rec, title=title)
     out = Path(path)
-    fig.savefig(out, dpi=130, bbox_inches="tight")
+    with atomic_path(out, what="the figure") as tmp:
+        fig.savefig(tmp, format="png", dpi=130)
     return out
 
 

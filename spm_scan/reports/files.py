@@ -17,6 +17,8 @@ contour        planner ``contour``  the path, the reported contour over the samp
                or ``feature``       error along the path
 raster         planner ``raster``,  the image the raster measured (bins of its line spacing);
                serpentine, spiral   the height against time
+explore        planner ``explore``  the survey's map, the path by segment, the route, the
+                                    features found and the candidates dropped
 scan           ``/entry/samples``   the path, seed and lock over the sample; the height
                (any other planner)  under the tip against time
 map            ``/entry/map``       the map, uncovered pixels "no data" (grey, hatched)
@@ -278,6 +280,61 @@ def _record_kind(name: str, detect: Callable[[h5py.File], bool]) -> FileKind:
         record=True,
         streamed=True,
     )
+
+
+# -- explore records ---------------------------------------------------------------------------
+
+
+def _describe_explore(p: Path) -> dict[str, Any]:
+    """A scan record's description, and what ``explore`` found: the features (committed as
+    they were found), candidates, climbs dropped, the drift and the path."""
+    from spm_scan.records.scan import read_scan
+
+    d = _describe_record("explore")(p)
+    rec = read_scan(p)
+    ex = rec.extras.get("explore", {})
+    feats = rec.extras.get("features", {})
+    outcome = [str(_decode(o)) for o in ex.get("climbs", {}).get("outcome", [])]
+    drift = ex.get("drift", {})
+    design = ex.get("design", {})
+    h = design.get("min_prominence_nm", [])
+    d.update(
+        features=int(np.size(feats.get("x_nm", []))),
+        candidates=int(np.size(ex.get("candidates", {}).get("x_nm", []))),
+        climbs=len(outcome),
+        dropped=outcome.count("dropped"),
+        min_prominence_nm=float(h[0]) if np.size(h) else None,
+        drift={k: _plain(v) for k, v in drift.items()} if drift else None,
+        path_nm=float(np.sum(ex.get("segments", {}).get("path_nm", []))),
+    )
+    return d
+
+
+def _explore_lines(d: dict[str, Any]) -> list[str]:
+    out = _record_lines(d)
+    h = d["min_prominence_nm"]
+    asked = f" (prominence >= {h:.4g} nm)" if h is not None and math.isfinite(h) else ""
+    out.append(
+        f"{d['features']} features in /entry/features{asked}, {d['candidates']} candidates, "
+        f"{d['climbs']} climbs ({d['dropped']} dropped), {d['path_nm']:.6g} nm of path"
+    )
+    dr = d["drift"]
+    if dr and dr.get("corrected"):
+        out.append(
+            f"drift ({dr['vx_nm_s']:.4g} +- {dr['vx_se_nm_s']:.2g}, {dr['vy_nm_s']:.4g} +- "
+            f"{dr['vy_se_nm_s']:.2g}) nm/s from {dr['reference_locks']} locks; positions at t = 0"
+        )
+    return out
+
+
+def _explore_figure(p: Path) -> Figure:
+    from spm_scan.records.scan import read_scan
+    from spm_scan.reports.explore import explore_figure
+
+    rec = read_scan(p)
+    n = int(np.size(rec.extras.get("features", {}).get("x_nm", [])))
+    status = rec.exit_status or "no exit status"
+    return explore_figure(rec, title=f"{p.name}: explore, {n} features, {status}")
 
 
 # -- sweeps ----------------------------------------------------------------------------------
@@ -567,6 +624,16 @@ KINDS: tuple[FileKind, ...] = (
     _record_kind("track", _record_of("track")),
     _record_kind("contour", _record_of("contour", "feature")),
     _record_kind("raster", _record_of("raster", "serpentine", "spiral")),
+    FileKind(
+        name="explore",
+        title="explore record",
+        detect=_record_of("explore"),
+        describe=_describe_explore,
+        lines=_explore_lines,
+        figure=_explore_figure,
+        record=True,
+        streamed=True,
+    ),
     _record_kind("scan", _is_record),
     FileKind(
         name="map",

@@ -383,6 +383,10 @@ class RecordView:
         if "pos_x_nm" in track and np.size(track["pos_x_nm"]):
             ax.plot(track["pos_x_nm"], track["pos_y_nm"], ".-", color="tab:orange", ms=4,
                     lw=0.8, label="tracked centre")  # fmt: skip
+        features = extras.get("features", {})  # explore's table
+        if "x_nm" in features and np.size(features["x_nm"]):
+            ax.plot(features["x_nm"], features["y_nm"], "o", mfc="none", mec=style.LOCK, ms=9,
+                    mew=1.2, label=f"features ({np.size(features['x_nm'])})")  # fmt: skip
 
     def _right(
         self, ax: Axes, extras: dict[str, dict[str, Any]], lock: dict[str, float] | None, live: bool

@@ -16,6 +16,7 @@ KINDS: tuple[str, ...] = (
     "track",
     "contour",
     "raster",
+    "explore",
     "map",
     "report",
     "sweep",
@@ -43,6 +44,8 @@ def write_every_file(d: Path) -> dict[str, Path]:
          "--out", str(p["contour"]))  # fmt: skip
     _run("raster", "pto-particles", "--region", "9400", "4000", "9700", "4300", "--lines", "4",
          "--out", str(p["raster"]))  # fmt: skip
+    _run("explore", "pto-particles", "--region", "9400", "3900", "9950", "4450",
+         "--out", str(p["explore"]))  # fmt: skip
     _run("reconstruct", str(p["scan"]), "--out", str(p["map"]))
     _run("compare", str(particles), "--features", "1", "--prominence-nm", "10",
          "--out", str(p["report"]))  # fmt: skip
