@@ -489,16 +489,11 @@ def explore(
     from spm_scan.jobs.climb import ClimbSettings
     from spm_scan.jobs.explore import ExploreJob, run_explore_job
     from spm_scan.records.scan import read_scan as _read
-    from spm_scan.sample.spec import read_sample
 
-    spec = _sample_spec(sample)
-    if plant == "auto":
-        topo = sample.topography if isinstance(sample, Sample) else read_sample(spec)
-        plant_config = scanner_for(topo)
-    else:
-        plant_config = PlantConfig.named(plant)
+    ps = _prepared(sample)
+    plant_config = scanner_for(ps.topography) if plant == "auto" else PlantConfig.named(plant)
     job = ExploreJob(
-        sample=spec,
+        sample=ps.spec,
         region_nm=region_nm,
         min_prominence_nm=min_prominence_nm,
         feature_size_nm=feature_size_nm,
@@ -512,6 +507,6 @@ def explore(
         out=os.fspath(out),
         overwrite=overwrite,
     )
-    result = run_explore_job(job)
+    result = run_explore_job(job, prepared=ps)
     path = Path(out)
     return Exploration(path=path, record=_read(path), result=result)

@@ -98,8 +98,8 @@ def table_rows(
     columns : TableSpec
         Its columns.
     document : Mapping
-        The event: column -> value or 1-D sequence (all of one length), and optionally
-        :data:`ROWS_KEY` -> the row indices rewritten.
+        The event: column -> a 1-D sequence (all of one length) or a single value (each
+        row's), and optionally :data:`ROWS_KEY` -> the row indices rewritten.
     n_rows : int
         Rows the table holds so far.
 
@@ -116,16 +116,19 @@ def table_rows(
     unknown = sorted(set(given) - set(kinds))
     if unknown:
         raise ConfigError(f"table {name}: no column {unknown[0]!r}")
-    arrays = {k: np.atleast_1d(np.asarray(v, dtype=object)) for k, v in given.items()}
+    arrays = {k: np.asarray(v, dtype=object) for k, v in given.items()}
     where = None
     if ROWS_KEY in document:
         where = np.atleast_1d(np.asarray(document[ROWS_KEY], dtype=np.int64))
         if where.size and not (0 <= int(where.min()) and int(where.max()) < n_rows):
             raise ConfigError(f"table {name}: rows {where.tolist()} not among its {n_rows}")
-    shapes = [a.shape for a in arrays.values()] + ([where.shape] if where is not None else [])
+    shapes = [a.shape for a in arrays.values() if a.ndim] + (
+        [where.shape] if where is not None else []
+    )
     if len(set(shapes)) > 1 or any(len(sh) != 1 for sh in shapes):
         raise ConfigError(f"table {name}: columns of different shapes {sorted(set(shapes))}")
-    m = shapes[0][0] if shapes else 0
+    m = shapes[0][0] if shapes else 1  # single values: one row (or each row's, beside others)
+    arrays = {k: np.full(m, a.item(), dtype=object) if not a.ndim else a for k, a in arrays.items()}
     out: dict[str, np.ndarray] = {}
     for col, kind in columns:
         if col not in arrays and where is not None:

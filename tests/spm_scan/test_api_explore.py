@@ -26,3 +26,23 @@ def test_explore_returns_the_record_read_back(tmp_path: Path) -> None:
     fig = found.figure()
     assert fig.axes and fig.axes[0].get_title().startswith("e.h5")
     assert (tmp_path / "e.csv").exists()
+
+
+def test_a_loaded_sample_is_explored_as_it_is(tmp_path: Path, monkeypatch) -> None:
+    """Not read and prepared again by the job (issue 19: jobs take the prepared sample)."""
+    from spm_scan.sample import spec as spec_module
+
+    reads: list[str] = []
+    real = spec_module.load_topography
+
+    def counting(path, **kw):
+        reads.append(str(path))
+        return real(path, **kw)
+
+    monkeypatch.setattr(spec_module, "load_topography", counting)
+    topo = field()
+    sample = spm_scan.load_sample(write_field(tmp_path / "bumps.gsf", topo))
+    assert len(reads) == 1
+    found = spm_scan.explore(sample, out=tmp_path / "e.h5", region_nm=(30, 30, 60, 60), relocks=0)
+    assert len(reads) == 1 and found.exit_status == "success"
+    assert found.record.sample["sha256"] == sample.topography.metadata["sha256"]

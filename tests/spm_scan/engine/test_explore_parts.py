@@ -125,3 +125,15 @@ def test_the_default_prominence_is_a_fifth_of_the_surveyed_range() -> None:
     z = np.linspace(0.0, 10.0, 10001)
     assert default_prominence_nm(z) == pytest.approx(0.2 * (9.99 - 0.05), rel=1e-3)
     assert math.isnan(default_prominence_nm(np.array([math.nan])))
+
+
+def test_an_open_loop_path_goes_past_a_set_point_without_its_reading() -> None:
+    from spm_scan.engine.planners import PathPlanner
+
+    p = PathPlanner(np.array([[0.0, 0.0], [10.0, 0.0]]), speed_nm_s=1000.0, dt_s=1e-3)
+    assert p.pos == 0 and p.n_ticks == 11
+    p.skip()  # the stage found the first set-point off the sample
+    assert p.pos == 1 and p.cstate[:2].tolist() == [1.0, 0.0]  # the next one is sent
+    for _ in range(10):
+        p.skip()
+    assert p.finished

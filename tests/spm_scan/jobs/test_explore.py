@@ -12,7 +12,8 @@ import pytest
 
 from spm_scan.base.errors import ConfigError
 from spm_scan.control.survey import SPACING_PER_SIZE
-from spm_scan.engine.explore import merge_radius_nm
+from spm_scan.engine.events import MemorySink
+from spm_scan.engine.explore import TABLES, merge_radius_nm
 from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.explore import ExploreJob, run_explore_job
 from spm_scan.records.scan import read_scan
@@ -20,13 +21,37 @@ from spm_scan.sample.spec import SampleSpec
 from tests.spm_scan.jobs.explore_fields import direct, field, match_px, truth, write_field
 
 
-def _run(tmp_path: Path, topo, name: str = "e.h5", **kw) -> tuple:
+def _run(tmp_path: Path, topo, name: str = "e.h5", sinks: tuple = (), **kw) -> tuple:
     sample = SampleSpec(path=write_field(tmp_path / f"{name}.gsf", topo))
     job = ExploreJob(
         sample=sample, stage=kw.pop("stage", direct(topo)), out=str(tmp_path / name), **kw
     )
-    result = run_explore_job(job)
+    result = run_explore_job(job, sinks=sinks)
     return result, read_scan(tmp_path / name)
+
+
+def _table(rec, name: str) -> dict:
+    group = rec.extras
+    for part in name.split("/"):
+        group = group[part]
+    return {k: v for k, v in group.items() if k != "n_rows"}
+
+
+def test_the_record_holds_what_the_events_carried(tmp_path: Path) -> None:
+    """The tables ride the event data path: a memory sink beside the writer folds the same
+    events into the same columns, and the probe at the start is the record's."""
+    mem = MemorySink()
+    _r, rec = _run(tmp_path, field(), sinks=(mem,))
+    assert set(mem.started["tables"]) == set(TABLES)
+    for name in TABLES:
+        on_disk, in_memory = _table(rec, name), mem.groups[name]
+        assert set(on_disk) == set(in_memory), name
+        for col, v in on_disk.items():
+            assert list(v) == pytest.approx(list(in_memory[col]), nan_ok=True), (name, col)
+    assert rec.extras["probe"]["noise_nm"] == mem.groups["probe"]["noise_nm"]
+    assert mem.groups["explore/drift"]["reference_locks"] == 4
+    assert mem.exit_status == "success" and mem.reason.startswith("path complete")
+    assert rec.reason.startswith("explored: 4 features")  # the job's words for the record
 
 
 def test_every_bump_is_found_and_located(tmp_path: Path) -> None:
