@@ -186,7 +186,5 @@ def add_explore(sub: Subparsers) -> None:
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
     add_climb_args(p)
     add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
-    declare_paths(
-        p, inputs=("sample",), outputs=("out", "figure", "can_log"), more=_companions
-    )
+    declare_paths(p, inputs=("sample",), outputs=("out", "figure", "can_log"), more=_companions)
     p.set_defaults(func=_cmd_explore)

@@ -190,9 +190,7 @@ class EventGroups:
         """The run's tables (its start document's ``tables``), each empty."""
         for name, columns in tables.items():
             self.tables[name] = tuple(columns)
-            self.groups[name] = {
-                c: np.empty(0, dtype=_kind_dtype(k)) for c, k in self.tables[name]
-            }
+            self.groups[name] = {c: np.empty(0, dtype=_kind_dtype(k)) for c, k in self.tables[name]}
 
     def add(self, name: str, document: Mapping[str, Any]) -> str | None:
         """Fold one event in; returns the group it updated (None: the lock)."""
