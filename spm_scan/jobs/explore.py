@@ -19,7 +19,6 @@ import csv
 import json
 import logging
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -53,7 +52,6 @@ from spm_scan.jobs.common import (
     with_height_noise,
 )
 from spm_scan.jobs.scan import MAX_TICKS, check_ticks
-from spm_scan.sample.registry import resolve_sample
 from spm_scan.sample.spec import SampleSpec
 
 __all__ = [
@@ -372,11 +370,6 @@ def run_explore_job(
         "explore": jsonable(cfg.to_dict()),
         "rules": asdict(rules),
     }
-    if job.sample is not None and topo is not None:  # as scan records it (a replay's sample)
-        config["sample_file"] = {
-            "path": os.path.abspath(resolve_sample(job.sample.path)[0]),
-            "sha256": str(topo.metadata.get("sha256") or ""),
-        }
     result, _ = record_run(
         planner,
         stage,
