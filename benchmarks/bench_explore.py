@@ -42,7 +42,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -64,17 +63,19 @@ from instruments.sim import PlantConfig, scanner_for
 from reconstruction.features import map_peaks
 from reconstruction.grid import GridSpec
 from reconstruction.localisation import fit_quadratic_extremum
-from spm_scan.base.rows import COL_X_NM, COL_Y_NM, COL_Z_NM
+from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
+from spm_scan.base.serial import json_text
 from spm_scan.base.units import pixel_to_xy
 from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import PathPlanner
 from spm_scan.engine.runner import StopRules, run_scan
+from spm_scan.jobs.common import PreparedSample, prepare_sample
 from spm_scan.jobs.compare import raster_image
 from spm_scan.jobs.explore import ExploreJob, run_explore_job
 from spm_scan.records.scan import read_scan
 from spm_scan.sample.readers.gsf import write_gsf
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.spec import SampleSpec
 from spm_scan.sample.surface import Surface, image_surface
 from spm_scan.sample.synthetic import feature_image, gaussian_particles
 from spm_scan.sample.topography import Topography
@@ -115,6 +116,29 @@ def particles(px: float, seed: int) -> Topography:
         seed=seed,
     )
     return s.topography
+
+
+class Keep:
+    """A sink that keeps some columns of every row (a raster's or a survey's samples)."""
+
+    def __init__(self, columns: list[int]) -> None:
+        self.columns = columns
+        self.parts: list[np.ndarray] = []
+
+    def start(self, document: Any) -> None:
+        pass
+
+    def append(self, block: np.ndarray) -> None:
+        self.parts.append(np.array(block[:, self.columns], copy=True))
+
+    def event(self, name: str, document: Any) -> None:
+        pass
+
+    def close(self, exit_status: str, reason: str = "") -> None:
+        pass
+
+    def rows(self) -> np.ndarray:
+        return np.concatenate(self.parts) if self.parts else np.zeros((0, len(self.columns)))
 
 
 # -- scoring -----------------------------------------------------------------------------------
@@ -184,30 +208,16 @@ def raster_run(
         return None
     start = (float(planner.points[0, 0]), float(planner.points[0, 1]))
     stage = DirectStage(surface, dt_s=dt_s, config=plant, seed=seed, start_nm=start)
-
-    class Keep:
-        def __init__(self) -> None:
-            self.parts: list[np.ndarray] = []
-
-        def append(self, block: np.ndarray) -> None:
-            self.parts.append(np.array(block[:, [COL_X_NM, COL_Y_NM, COL_Z_NM]], copy=True))
-
-        def set_lock(self, lock: dict[str, Any]) -> None:
-            return
-
-        def close(self, exit_status: str, reason: str = "") -> None:
-            return
-
-    keep = Keep()
+    keep = Keep([COL_X_NM, COL_Y_NM, COL_Z_NM])
     step = speed_nm_s * dt_s
     res = run_scan(
         planner,
         stage,
         StopRules(max_path_nm=planner.path_nm + 10 * step, stop_on_lock=False),
         step_nm=step,
-        sinks=(keep,),  # type: ignore[arg-type]
+        sinks=(keep,),
     )
-    xyz = np.concatenate(keep.parts) if keep.parts else np.zeros((0, 3))
+    xyz = keep.rows()
     g = (y1 - y0) / lines
     grid = GridSpec(
         x0_nm=x0, y0_nm=y0, pixel_size_nm=g, nx=max(3, round((x1 - x0) / g)), ny=max(3, lines)
@@ -254,9 +264,7 @@ def best_placed(
 # -- one field ----------------------------------------------------------------------------------
 def explore_field(
     name: str,
-    topo: Topography,
-    surface: Surface,
-    sample: SampleSpec,
+    prepared: PreparedSample,
     noise_fraction: float,
     *,
     seed: int,
@@ -268,13 +276,14 @@ def explore_field(
     featureless: bool = False,
     spacing_per_size: float = SPACING_PER_SIZE,
 ) -> dict[str, Any]:
+    topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
     noise = noise_fraction * (height_span(topo) if not featureless else px)
     plant = replace(scanner_for(topo), height_noise_nm=noise, drift_nm_s=drift_nm_s)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "explore.h5"
         job = ExploreJob(
-            sample=sample,
+            sample=prepared.spec,
             region_nm=region_nm,
             seed=seed,
             spacing_per_size=spacing_per_size,
@@ -282,7 +291,7 @@ def explore_field(
             out=str(out),
         )
         t0 = time.perf_counter()
-        r = run_explore_job(job)
+        r = run_explore_job(job, prepared=prepared)
         wall = time.perf_counter() - t0
         rec = read_scan(out)
     ex = rec.extras["explore"]
@@ -477,8 +486,8 @@ def run_patterns(args: argparse.Namespace) -> None:
 
     fields: list[tuple[str, Topography, Surface]] = []
     for name in args.images:
-        topo, surf = load_sample(SampleSpec(path=name))
-        fields.append((name, topo, surf))
+        ps = prepare_sample(SampleSpec(path=name))
+        fields.append((name, ps.topography, ps.surface))
     for px in (1.0, 40.0):
         for seed in (1, 2):
             topo = particles(px, seed)
@@ -520,29 +529,15 @@ def run_patterns(args: argparse.Namespace) -> None:
             stage = DirectStage(
                 surf, dt_s=1e-3, config=plant, seed=args.seed, start_nm=tuple(verts[0])
             )
-
-            class Keep:
-                def __init__(self) -> None:
-                    self.parts: list[np.ndarray] = []
-
-                def append(self, b: np.ndarray) -> None:
-                    self.parts.append(np.array(b[:, [3, 4, 5, 0]], copy=True))
-
-                def set_lock(self, lock: Any) -> None:
-                    return
-
-                def close(self, *a: Any) -> None:
-                    return
-
-            k = Keep()
+            k = Keep([COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S])
             res = run_scan(
                 pl,
                 stage,
                 StopRules(max_path_nm=pl.path_nm * 1.01 + 1.0, stop_on_lock=False),
                 step_nm=v * 1e-3,
                 sinks=(k,),
-            )  # type: ignore[arg-type]
-            samples = np.concatenate(k.parts)
+            )
+            samples = k.rows()
             found = find_candidates(samples, d, min_prominence_nm=h, seed=args.seed, method=method)
             # a candidate counts when it lies in the feature's basin: within D/2 (not 1 px)
             targets = [e for e in truth if e.prominence_nm >= 1.5 * h]
@@ -605,7 +600,8 @@ def run_can(args: argparse.Namespace) -> None:
                 proc.kill()
 
     for name in args.images:
-        topo, surf = load_sample(SampleSpec(path=name))
+        ps = prepare_sample(SampleSpec(path=name))
+        topo, surf = ps.topography, ps.surface
         px = float(topo.pixel_size_nm)
         noise = 0.005 * height_span(topo)
         plant = replace(scanner_for(topo), height_noise_nm=noise)
@@ -615,9 +611,10 @@ def run_can(args: argparse.Namespace) -> None:
             t0 = time.perf_counter()
             direct = run_explore_job(
                 ExploreJob(
-                    sample=SampleSpec(path=name), region_nm=region, seed=args.seed,
+                    sample=ps.spec, region_nm=region, seed=args.seed,
                     stage=StageConfig(kind="direct", plant=plant), out=str(Path(tmp) / "direct.h5"),
-                )
+                ),
+                prepared=ps,
             )  # fmt: skip
             t_direct = time.perf_counter() - t0
             hub = spawn(["can-hub", "--port", "0"])
@@ -699,7 +696,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if not args.no_images:
             for name in args.images:
-                topo, surf = load_sample(SampleSpec(path=name))
+                ps = prepare_sample(SampleSpec(path=name))
+                topo, surf = ps.topography, ps.surface
                 region = None
                 if args.drift:  # the sample drifts under the region, not off it
                     px = float(topo.pixel_size_nm)
@@ -708,7 +706,7 @@ def main() -> None:
                     region = (b[0] + m, b[2] + m, b[1] - m, b[3] - m)
                 for noise in args.noises:
                     r = explore_field(
-                        name, topo, surf, SampleSpec(path=name), noise, seed=args.seed,
+                        name, ps, noise, seed=args.seed,
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
                         drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
                     )  # fmt: skip
@@ -719,7 +717,8 @@ def main() -> None:
                 topo = particles(px, args.seed)
                 path = Path(tmp) / f"particles-{px:g}.gsf"
                 write_gsf(path, topo)
-                surf = image_surface(topo)
+                ps = prepare_sample(SampleSpec(path=str(path)))
+                surf = ps.surface
                 region = None
                 if args.drift:
                     b = surf.bounds_nm
@@ -727,7 +726,7 @@ def main() -> None:
                     region = (b[0] + m, b[2] + m, b[1] - m, b[3] - m)
                 for noise in args.noises:
                     r = explore_field(
-                        f"particles {px:g} nm/px", topo, surf, SampleSpec(path=str(path)), noise,
+                        f"particles {px:g} nm/px", ps, noise,
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
                         spacing_per_size=args.spacing_per_size,
@@ -740,10 +739,10 @@ def main() -> None:
                     topo = feature_image(kind, n_px=96, pixel_size_nm=px)
                     path = Path(tmp) / f"{kind}-{px:g}.gsf"
                     write_gsf(path, topo)
-                    surf = image_surface(topo)
+                    ps = prepare_sample(SampleSpec(path=str(path)))
                     for noise in args.noises:
                         r = explore_field(
-                            f"{kind} {px:g} nm/px", topo, surf, SampleSpec(path=str(path)), noise,
+                            f"{kind} {px:g} nm/px", ps, noise,
                             seed=args.seed, baselines=False, max_raster_ticks=0, featureless=True,
                         )  # fmt: skip
                         print(
@@ -753,7 +752,7 @@ def main() -> None:
                         )
                         rows.append(r)
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, default=float, indent=1))
+        Path(args.json).write_text(json_text(rows))
 
 
 if __name__ == "__main__":
