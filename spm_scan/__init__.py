@@ -5,8 +5,8 @@ The Python API (:mod:`spm_scan.api`, docs/python_api.md)::
     import spm_scan
 
     sample = spm_scan.load_sample("pto-particles")
-    run = spm_scan.scan(sample, start_nm=(5100, 4500), out="climb.h5")
-    print(run.lock, run.path)
+    run = spm_scan.scan(sample, (9674, 4132), out="climb.h5", noise_nm=0.2)
+    run          # Scan(climb.h5: climb success, lock (9556.99, 4131.84) nm +- 0.045 nm, ...)
 
 ``import spm_scan`` loads nothing else: the names below are imported on first use (a module
 ``__getattr__``), so the command line and ``__version__`` do not pay for numba, h5py or
@@ -23,28 +23,58 @@ kernel_cache.configure()  # before anything imports numba: its cache never goes 
 
 if TYPE_CHECKING:
     from spm_scan.api import (
+        Contour,
+        Design,
         Map,
         Report,
         Sample,
         Scan,
+        Sweep,
+        Track,
         compare,
+        contour,
+        datasets,
+        gains,
+        inspect,
         load_sample,
+        plot,
+        raster,
         read_scan,
+        read_sweep,
         reconstruct,
+        recover,
+        replay,
         scan,
+        sweep,
+        track,
     )
 
 __all__ = [
+    "Contour",
+    "Design",
     "Map",
     "Report",
     "Sample",
     "Scan",
+    "Sweep",
+    "Track",
     "__version__",
     "compare",
+    "contour",
+    "datasets",
+    "gains",
+    "inspect",
     "load_sample",
+    "plot",
+    "raster",
     "read_scan",
+    "read_sweep",
     "reconstruct",
+    "recover",
+    "replay",
     "scan",
+    "sweep",
+    "track",
 ]
 
 _API = frozenset(__all__) - {"__version__"}

@@ -35,8 +35,9 @@ __all__ = ["build_parser", "main"]
 EXAMPLES = """\
 examples:
   spm-scan demo --out demo-out
-  spm-scan scan datasets/pto_110_virgin.gsf --start 5100 4500 --out climb.h5 --json
-  spm-scan gains datasets/pto_110_virgin.gsf --region 4800 4200 5600 5000
+  spm-scan datasets list                  # the bundled images, by name
+  spm-scan scan pto-particles --start 9674 4132 --out climb.h5 --json
+  spm-scan gains pto-particles --region 9160 3740 9950 4520
   spm-scan track pto-particles --start 9674 4132 --drift-nm-s 0.5 -0.3 --out drift.h5
   spm-scan reproduce-paper --out paper-figures
 """

@@ -15,6 +15,7 @@ symbolic link that points outside).
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -35,6 +36,7 @@ __all__ = [
     "REGISTRY_FILE",
     "DatasetEntry",
     "DatasetError",
+    "close_dataset",
     "dataset_candidates",
     "dataset_dir",
     "dataset_path",
@@ -374,11 +376,48 @@ def resolve_sample(name_or_path: str | os.PathLike[str]) -> tuple[Path, str | No
             if e.name == s:
                 return e.path, e.channel, e.pixel_size_nm
         if not Path(s).exists():
+            hint = close_dataset(s)
             raise DatasetError(
-                f"sample {s!r}: neither a bundled dataset nor an existing file; datasets: "
-                f"{', '.join(e.name for e in entries)}"
+                f"sample {s!r}: neither a bundled dataset nor an existing file; "
+                + (f"did you mean {hint!r}? " if hint else "")
+                + f"datasets: {', '.join(e.name for e in entries)}"
             )
     return Path(s), None, None
+
+
+#: how alike (difflib's ratio) a missing file's name and a dataset's name must be
+_CLOSE_RATIO = 0.6
+
+
+def close_dataset(name_or_path: str | os.PathLike[str]) -> str | None:
+    """The bundled dataset a missing sample's name most likely meant, or None.
+
+    A dataset is close when the file's name is the dataset's file name (``pto_110_virgin.gsf``,
+    wherever it was looked for), when the name without its suffix is (the start of) the
+    dataset's name or of one of its words (``pto.gsf``: ``pto-particles``), or when the two are
+    alike (:class:`difflib.SequenceMatcher` ratio at least 0.6, ``pto-particle``).  Among
+    several, the most alike wins (one of the same format first).  None without a registry.
+    """
+    try:
+        entries = _load_table()
+    except ConfigError:
+        return None
+    base = PurePosixPath(os.fspath(name_or_path).replace("\\", "/")).name.lower()
+    stem, _, suffix = base.partition(".")
+    best: tuple[float, str] | None = None
+    for e in entries:
+        file = PurePosixPath(e.file).name.lower()
+        if base == file:
+            return e.name
+        words = [e.name, *re.split(r"[-_]", e.name), *re.split(r"[-_.]", file)]
+        prefix = len(stem) >= 3 and any(w.startswith(stem) for w in words)
+        ratio = max(difflib.SequenceMatcher(None, stem, k).ratio() for k in (e.name, file))
+        if not (prefix or ratio >= _CLOSE_RATIO):
+            continue
+        score = ratio + (0.1 if suffix and file.endswith("." + suffix) else 0.0)
+        if best is None or score > best[0]:
+            best = (score, e.name)
+    return best[1] if best is not None else None
 
 
 def load_dataset(name: str, *, verify_checksum: bool = True) -> Topography:

@@ -40,13 +40,13 @@ from spm_scan.testing import SURFACE, StageContract, check_stage
 ROOT = Path(__file__).resolve().parents[2]
 TOY = Path(__file__).resolve().parent / "toy_plugin"
 DOC = ROOT / "docs" / "own_stage.md"
-#: the scan of docs/own_stage.md (in the datasets folder's parent, as the doc runs it)
+#: the scan of docs/own_stage.md (a bundled dataset by name: it runs from any folder)
 TOY_SCAN = [
     "scan",
-    "datasets/pto_110_virgin.gsf",
+    "pto-particles",
     "--start",
-    "5100",
-    "4500",
+    "9674",
+    "4132",
     "--stage",
     "toy",
     "--stage-option",
