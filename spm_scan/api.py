@@ -69,6 +69,7 @@ import difflib
 import json
 import math
 import os
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,8 +195,13 @@ class Sample:
         h = self.height_nm
         steps = len(self.topography.metadata.get("processing", []))
         prepared = f", {steps} preparation step{'s' * (steps != 1)}" if steps else ""
+        from spm_scan.sample.spec import IN_MEMORY
+
+        name = self.spec.path
+        if name == IN_MEMORY:
+            name = str(self.topography.metadata.get("source", name))
         return (
-            f"Sample({self.spec.path!r}: {ny}x{nx} px of {self.pixel_size_nm:.4g} nm, heights "
+            f"Sample({name!r}: {ny}x{nx} px of {self.pixel_size_nm:.4g} nm, heights "
             f"{float(h.min()):.4g} to {float(h.max()):.4g} nm{prepared}, sha256 "
             f"{self.sha256[:12]})"
         )
@@ -348,13 +354,11 @@ class Track(Scan):
         )
 
     def _overlay(self, ax: Axes) -> None:
-        from spm_scan.reports import style
 
         t = self.track
         if np.size(t.get("pos_x_nm", [])):
             ax.plot(t["pos_x_nm"], t["pos_y_nm"], ".-", color="tab:orange", ms=4, lw=0.8,
                     label="tracked centre")  # fmt: skip
-            ax.set_title("", fontsize=style.FONT_TITLE)
 
 
 @dataclass(frozen=True, repr=False)
@@ -642,6 +646,10 @@ def _split(call: str, options: Mapping[str, Any], **groups: Iterable[str]) -> di
     return out
 
 
+_FLOAT = re.compile(r"^float( \| None)?$")
+_NUMBER = re.compile(r"^(float|int)( \| None)?$")
+
+
 def _make(cls: type, **values: Any) -> Any:
     """``cls(**values)``, as the command line makes it: an integer given for a float field is
     the float (``speed_nm_s=800`` is recorded as ``--speed-nm-s 800`` is, 800.0), and a value
@@ -649,16 +657,13 @@ def _make(cls: type, **values: Any) -> Any:
     name, but a comparison with a string raises TypeError first)."""
     kinds = {f.name: str(f.type) for f in dataclasses.fields(cls)}
     for name, v in values.items():
-        kind = kinds.get(name, "")
-        if "float" in kind and "int" not in kind and isinstance(v, int) and not isinstance(v, bool):
+        if _FLOAT.match(kinds.get(name, "")) and isinstance(v, int) and not isinstance(v, bool):
             values[name] = float(v)
     try:
         return cls(**values)
     except TypeError as exc:
         for name, v in values.items():
-            kind = kinds.get(name, "")
-            number = ("float" in kind or "int" in kind) and "str" not in kind
-            if number and not isinstance(v, int | float | type(None)):
+            if _NUMBER.match(kinds.get(name, "")) and not isinstance(v, int | float | type(None)):
                 raise ConfigError(f"{name}: expected a number, got {v!r}") from None
         raise ConfigError(f"a value of the wrong type ({exc})") from None
 
@@ -740,8 +745,9 @@ def stage_config(stage: Any, plant: PlantConfig) -> StageConfig:
             "stage: expected 'direct', 'can', a plug-in's name, a mapping of StageConfig "
             f"fields or a StageConfig, got {stage!r}"
         )
-    bus_keys = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")  # BUS_FLAGS
-    opt = _split("stage", stage, bus=bus_keys, config=_fields(StageConfig) - {"bus_source"})
+    from instruments.busconfig import BUS_FLAGS, resolve_bus
+
+    opt = _split("stage", stage, bus=BUS_FLAGS, config=_fields(StageConfig) - {"bus_source"})
     config, bus = opt["config"], opt["bus"]
     kind = config.get("kind", "direct")
     if kind != "can" and (bus or "bus_config" in config):
@@ -757,8 +763,6 @@ def stage_config(stage: Any, plant: PlantConfig) -> StageConfig:
             BusFaults, **_split("node_faults", faults, f=_fields(BusFaults))["f"]
         )
     if kind == "can":  # the bus as the command line resolves it (instruments.busconfig)
-        from instruments.busconfig import resolve_bus
-
         choice = resolve_bus(bus, config.pop("bus_config", None))
         config.update(
             interface=choice.interface,
@@ -855,7 +859,10 @@ def load_sample(
         else:
             if pixel_size_nm is not None or origin_nm is not None:
                 raise ConfigError("pixel_size_nm, origin_nm: a Topography has its own")
-            topo, path = source, str(source.metadata.get("source", IN_MEMORY))
+            # its file, when it is one as read (a replay reads it again), else in memory
+            file = str(source.metadata.get("source", ""))
+            as_read = os.path.isfile(file) and not source.metadata.get("processing")
+            topo, path = source, file if as_read else IN_MEMORY
         pre = _make(
             Preprocessing, **_split("load_sample", preprocessing, p=_fields(Preprocessing))["p"]
         )
@@ -1028,7 +1035,8 @@ def raster(
     ``speed_nm_s``, ``dt_s``, ``seed``) and :data:`PLANT_OPTIONS`."""
     from spm_scan.jobs.raster import RasterJob, run_raster_job
 
-    opt = _split("raster", options, plant=PLANT_OPTIONS, job=_fields(RasterJob))
+    job_fields = _fields(RasterJob) - {"region_nm", "lines"}  # arguments of the call
+    opt = _split("raster", options, plant=PLANT_OPTIONS, job=job_fields)
     ps = _prepared(sample)
     if ps is None:
         raise ConfigError("sample: a raster needs its sample")
@@ -1040,7 +1048,7 @@ def raster(
         lines=lines,
         stage=stage_config(stage, _plant(ps, **opt["plant"])),
         **_outputs(out, overwrite, ps),
-        **{k: v for k, v in opt["job"].items() if k not in ("region_nm", "lines")},
+        **opt["job"],
     )
     return _read(out, run_raster_job(job, prepared=ps))
 

@@ -22,6 +22,7 @@ from spm_scan.sample.surface import Surface, image_surface
 from spm_scan.sample.topography import Topography
 
 __all__ = [
+    "ARRAY_SOURCE",
     "IN_MEMORY",
     "SampleSpec",
     "array_topography",
@@ -29,9 +30,11 @@ __all__ = [
     "read_sample",
 ]
 
-IN_MEMORY = "in-memory array"
-"""The ``source`` (and the :class:`SampleSpec` ``path``) of a sample given as an array: there is
-no file to read again, its ``sha256`` identifies it."""
+IN_MEMORY = "in memory"
+"""The :class:`SampleSpec` ``path`` of a sample given in memory (an array, a topography not read
+from a file as it is): there is no file to read again, its ``sha256`` identifies it."""
+ARRAY_SOURCE = "in-memory array"
+"""The ``source`` of a sample given as an array (:func:`array_topography`)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,21 +77,24 @@ def array_topography(
     Returns
     -------
     Topography
-        ``metadata``: ``source`` and ``format`` say it is an in-memory array (:data:`IN_MEMORY`,
-        ``"array"``), ``sha256`` is the digest of its float64 C-order bytes (as for a synthetic
-        sample), ``pixel_size_source`` is ``"caller"``.
+        ``metadata``: ``source`` and ``format`` say it is an in-memory array
+        (:data:`ARRAY_SOURCE`, ``"array"``), ``sha256`` is the digest of its float64 C-order
+        bytes (as for a synthetic sample), ``pixel_size_source`` is ``"caller"``.
     """
     try:
         px = float(pixel_size_nm)
     except (TypeError, ValueError):
         raise TopographyError(
-            f"{IN_MEMORY}: pixel_size_nm: expected a number, got {pixel_size_nm!r}"
+            f"{ARRAY_SOURCE}: pixel_size_nm: expected a number, got {pixel_size_nm!r}"
         ) from None
     first = Topography(
-        height_nm=height_nm, pixel_size_nm=px, origin_nm=origin_nm, metadata={"source": IN_MEMORY}
+        height_nm=height_nm,
+        pixel_size_nm=px,
+        origin_nm=origin_nm,
+        metadata={"source": ARRAY_SOURCE},
     )  # validated: 2-D, finite, large enough, a pixel > 0, a finite origin
     meta = {
-        "source": IN_MEMORY,
+        "source": ARRAY_SOURCE,
         "sha256": hashlib.sha256(first.height_nm.tobytes()).hexdigest(),
         "format": "array",
         "channel": "height",
@@ -111,8 +117,9 @@ def read_sample(spec: SampleSpec) -> Topography:
 
     if spec.path == IN_MEMORY:
         raise TopographyError(
-            f"sample: it was an {IN_MEMORY}, which no file holds (its sha256 is in the "
-            "record's /entry/sample): save it (numpy.save, write_gsf) to scan it again"
+            "sample: it was given in memory (an array, a Topography), which no file holds (its "
+            "sha256 is in the record's /entry/sample): save it (numpy.save, write_gsf) and "
+            "scan the file to be able to replay it"
         )
     path, channel, px = resolve_sample(spec.path)  # a registry name or a path
     if not path.exists() and (hint := close_dataset(spec.path)) is not None:

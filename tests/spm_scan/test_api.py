@@ -238,7 +238,7 @@ def test_every_field_of_the_configuration_is_an_option(tmp_path: Path) -> None:
     )
     region = (9300, 3900, 9800, 4400)
     assert _options_of(spm_scan.raster, "pto-particles", region_nm=region, lines=4, out=out) == (
-        names(RasterJob) | {"plant", "noise_nm"}
+        names(RasterJob) - {"region_nm", "lines"} | {"plant", "noise_nm"}
     )
     assert _options_of(spm_scan.sweep, "pto-particles", out=out) == (
         climb | names(SweepConfig) - {"grid"} | {"plant"}
@@ -347,11 +347,18 @@ def test_an_array_is_a_sample_recorded_as_one(tmp_path: Path) -> None:
     assert abs(run.lock["x_nm"] - 2.5) < 0.5 and abs(run.lock["y_nm"] - 192.5) < 0.5
     s = run.record.sample
     assert (s["source"], s["format"], s["sha256"]) == ("in-memory array", "array", mine.sha256)
-    with pytest.raises(TopographyError, match="in-memory array, which no file holds"):
+    with pytest.raises(
+        TopographyError, match=r"given in memory \(an array, a Topography\), which no file holds"
+    ):
         spm_scan.replay(run.path, out=tmp_path / "b.h5")
     levelled = spm_scan.load_sample(h, pixel_size_nm=5.0, plane=True)
     flat = spm_scan.scan(levelled, (50, 50), out=tmp_path / "c.h5", max_path_nm=50)
     assert json.loads(flat.record.sample["processing"])[0]["step"] == "level_plane"
+    from spm_scan.sample.synthetic import gaussian_particles
+
+    synthetic = spm_scan.load_sample(gaussian_particles(seed=1, n_px=64, n_particles=2).topography)
+    assert repr(synthetic).startswith("Sample('synthetic:gaussian_particles': 64x64 px")
+    assert synthetic.spec.path == "in memory"  # no file holds it: a replay says so
     with pytest.raises(ConfigError, match=r"^pixel_size_nm: an array has no pixel size"):
         spm_scan.load_sample(h)
     with pytest.raises(TopographyError, match="2-D"):

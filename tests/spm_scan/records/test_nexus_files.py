@@ -41,7 +41,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     run = scan(
         ROOT / "datasets" / "pto_110_virgin.gsf", (5100, 4500), out=d / "scan.h5", max_path_nm=600
     )
-    reconstruct(run, out=d / "map.h5")
+    reconstruct(run, out=d / "map.h5", method="linear")
     write_gsf(d / "particles.gsf", particle_image())
     cmp = compare_sample(
         SampleSpec(path=str(d / "particles.gsf")),
