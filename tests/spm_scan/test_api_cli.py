@@ -158,3 +158,22 @@ def test_replay_is_scan_config(tmp_path: Path) -> None:
     assert other.record.config["job"]["seed"] == 8 and other.path_nm < 600
     with pytest.raises(spm_scan.api.ConfigError, match="unknown option 'noise_nm'"):
         spm_scan.replay(run.path, out=tmp_path / "n.h5", noise_nm=1.0)
+
+
+@pytest.mark.slow
+def test_compare_writes_what_the_subcommand_writes(tmp_path: Path) -> None:
+    """The comparison's table (every feature's errors and paths for the climb, atom tracking
+    and the raster) is the command line's, number for number."""
+    from spm_scan.reports.files import identify
+
+    argv = ["compare", "pto-particles", "--features", "1", "--noise-nm", "0.3", "--seed", "2"]
+    assert main([*argv, "--out", str(tmp_path / "cli.h5")]) == 0
+    rep = spm_scan.compare(
+        "pto-particles", out=tmp_path / "api.h5", features=1, noise_nm=0.3, seed=2
+    )
+    cli = identify(tmp_path / "cli.h5").describe(tmp_path / "cli.h5")
+    api = identify(rep.path).describe(rep.path)
+    assert _text({k: v for k, v in cli.items() if k != "file"}) == _text(
+        {k: v for k, v in api.items() if k != "file"}
+    )
+    assert rep.aggregate["features"] == 1
