@@ -21,6 +21,7 @@ import numpy as np
 from spm_scan.reports import style
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
     from spm_scan.records.scan import ScanRecord
@@ -43,15 +44,18 @@ def _str(v: Any) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
-def explore_figure(rec: ScanRecord, *, title: str = "") -> Figure:
+def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) -> Figure:
     """One panel: the survey map (heights), the tip's path (the survey thin, the travels and
     climbs coloured), the route through the candidates, the features found (numbered circles)
-    and the dropped candidates (crosses), over the explored region."""
+    and the dropped candidates (crosses), over the explored region; into ``ax`` when given."""
     ex = rec.extras.get("explore", {})
     feats = rec.extras.get("features", {})
     cols = rec.columns
-    fig = style.new_figure(7.4, 6.4)
-    ax = fig.subplots()
+    if ax is None:
+        fig = style.new_figure(7.4, 6.4)
+        ax = fig.subplots()
+    else:
+        fig = ax.get_figure()  # type: ignore[assignment]
     no_data = False
     m = ex.get("map")
     if isinstance(m, dict) and "image_nm" in m:

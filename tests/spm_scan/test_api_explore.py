@@ -46,3 +46,22 @@ def test_a_loaded_sample_is_explored_as_it_is(tmp_path: Path, monkeypatch) -> No
     found = spm_scan.explore(sample, out=tmp_path / "e.h5", region_nm=(30, 30, 60, 60), relocks=0)
     assert len(reads) == 1 and found.exit_status == "success"
     assert found.record.sample["sha256"] == sample.topography.metadata["sha256"]
+
+
+def test_explore_speaks_as_the_other_calls(tmp_path: Path) -> None:
+    """A short repr, a figure into the caller's axes, an unknown option named with its neighbour."""
+    import pytest
+    from matplotlib.figure import Figure
+
+    from spm_scan.base.errors import ConfigError
+
+    topo = field()
+    path = write_field(tmp_path / "bumps.gsf", topo)
+    with pytest.raises(ConfigError, match=r"unknown option 'min_prominence'.*'min_prominence_nm'"):
+        spm_scan.explore(path, out=tmp_path / "e.h5", min_prominence=1.0)
+    assert not (tmp_path / "e.h5").exists()
+    found = spm_scan.explore(path, out=tmp_path / "e.h5", relocks=0)
+    text = repr(found)
+    assert text.startswith("Exploration(e.h5: success, 4 features,") and len(text) < 120, text
+    ax = Figure().subplots()
+    assert found.figure(ax=ax) is ax.get_figure() and ax.get_title().startswith("e.h5")
