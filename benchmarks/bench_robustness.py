@@ -37,8 +37,9 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -51,15 +52,21 @@ from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
 from spm_scan.engine.planners import ReactivePlanner
-from spm_scan.engine.runner import StopRules, run_scan
+from spm_scan.engine.runner import StopRules
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
 from spm_scan.jobs.compare import CompareConfig, run_raster, target_prominence_nm
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.spec import Preprocessing, SampleSpec, load_sample
 from spm_scan.sample.surface import Surface, image_surface
 from spm_scan.sample.synthetic import FEATURE_KINDS, NO_EXTREMUM_KINDS, feature_image
 from spm_scan.sample.topography import Topography
-from spm_scan.sample.truth import Extremum, prominent_extrema
+from spm_scan.sample.truth import (
+    Extremum,
+    basin_at,
+    basin_labels,
+    prominent_extrema,
+    steepest_ascent,
+)
 
 SCALES = (0.02, 0.2, 1.0, 5.0, 40.0)
 NOISES = (0.001, 0.005, 0.01)
@@ -90,41 +97,77 @@ def plant_for(kind: str, topo: Topography, surface: Surface, noise_nm: float) ->
 
 @dataclass
 class Score:
+    """One method's runs of a cell.
+
+    *right*: stopped with a lock within ``RIGHT_PX`` of the seed's target; error and path over
+    those.  *basin*: of the seeds whose steepest ascent ends in the target's basin (the basins
+    the noise lets an instrument tell apart: :func:`~spm_scan.sample.truth.basin_labels` at three
+    times the height noise), the share whose lock lies in another basin (steepest ascent from
+    the lock ends elsewhere).  *coverage*: the share of right locks whose error is at most twice
+    their stated uncertainty; *sigma_ratio*: the median stated uncertainty over the error's own
+    spread (the median error / 1.1774, the median of a 2-D normal's radius in sigmas).
+    """
+
     right: int = 0
     n: int = 0
-    errors: list[float] | None = None
-    paths: list[float] | None = None
     left: int = 0
+    in_basin: int = 0
+    escaped: int = 0
+    errors: list[float] = field(default_factory=list)
+    paths: list[float] = field(default_factory=list)
+    sigmas: list[float] = field(default_factory=list)
 
-    def add(self, locked: bool, err_px: float, path_px: float, left: bool = False) -> None:
+    def add(
+        self,
+        locked: bool,
+        err_px: float,
+        path_px: float,
+        left: bool = False,
+        *,
+        in_basin: bool = False,
+        same_basin: bool = True,
+        sigma_px: float = math.nan,
+    ) -> None:
         self.n += 1
         self.left += left
-        if self.errors is None:
-            self.errors, self.paths = [], []
+        self.in_basin += in_basin
+        self.escaped += in_basin and locked and not same_basin
         if locked and err_px < RIGHT_PX:
             self.right += 1
             self.errors.append(err_px)
-            assert self.paths is not None
             self.paths.append(path_px)
+            self.sigmas.append(sigma_px)
 
     def row(self) -> dict[str, float]:
-        e = np.asarray(self.errors or [], float)
-        p = np.asarray(self.paths or [], float)
+        e = np.asarray(self.errors, float)
+        p = np.asarray(self.paths, float)
+        sg = np.asarray(self.sigmas, float)
+        ok = np.isfinite(sg)
+        spread = float(np.median(e)) / 1.1774 if e.size else math.nan
         return {
             "right": self.right / self.n if self.n else math.nan,
             "median_px": float(np.median(e)) if e.size else math.nan,
             "p90_px": float(np.percentile(e, 90)) if e.size else math.nan,
             "path_px": float(np.median(p)) if p.size else math.nan,
             "n": self.n,
+            "in_basin": self.in_basin,
+            "basin": self.escaped / self.in_basin if self.in_basin else math.nan,
+            "coverage": float(np.mean(e[ok] <= 2.0 * sg[ok])) if ok.any() else math.nan,
+            "sigma_ratio": float(np.median(sg[ok])) / spread
+            if ok.any() and spread > 0
+            else math.nan,
         }
 
 
 def seeds(
     truth: Extremum, px: float, n: int, rng: np.random.Generator
 ) -> list[tuple[tuple[float, float], float]]:
+    """``n`` seeds 2.5-3 px from ``truth``, at ``n`` evenly spread directions (each jittered
+    within its sector), random headings."""
     out = []
-    for _ in range(n):
-        a, d = rng.uniform(0, 2 * math.pi), rng.uniform(2.5, 3.0) * px
+    for k in range(n):
+        a = 2.0 * math.pi * (k + rng.uniform(0.0, 1.0)) / n
+        d = rng.uniform(2.5, 3.0) * px
         out.append(
             (
                 (truth.x_nm + d * math.cos(a), truth.y_nm + d * math.sin(a)),
@@ -153,59 +196,74 @@ def run_cell(
     out: dict[str, dict[str, float]] = {}
     tx = np.array([t.x_nm for t in truths])
     ty = np.array([t.y_nm for t in truths])
+    labels = basin_labels(topo, resolvable_nm=max(3.0 * plant.height_noise_nm, 1e-12))
+
+    def basin(x: float, y: float) -> int:
+        return basin_at(labels, topo, *steepest_ascent(surface, x, y, step_nm=0.05 * px))
+
+    target_basin = {id(t): basin_at(labels, topo, t.x_nm, t.y_nm) for t in truths}
+    seed_in_basin = [basin(s[0][0], s[0][1]) == target_basin[id(t)] for t, s in jobs]
 
     def score(target: Extremum, x: float, y: float) -> float:
         j = int(np.argmin(np.hypot(tx - x, ty - y)))  # the right feature: the seed's target
         err = math.hypot(x - target.x_nm, y - target.y_nm) / px
         return err if truths[j] is target else math.inf
 
-    if "climb" in methods:
+    def scored(planners: list[Any], runs: list[Any]) -> dict[str, float]:
         sc = Score()
+        for (t, _), inb, o in zip(jobs, seed_in_basin, runs, strict=True):
+            lk = o.lock
+            ok = o.stop == "lock" and lk is not None
+            same = ok and basin(lk.x_nm, lk.y_nm) == target_basin[id(t)]
+            sc.add(
+                ok,
+                score(t, lk.x_nm, lk.y_nm) if ok else math.inf,
+                o.path_nm / px,
+                o.stop == "left-sample",
+                in_basin=inb,
+                same_basin=same,
+                sigma_px=lk.uncertainty_nm / px if ok else math.nan,
+            )
+        return sc.row()
+
+    def batched(make: Any) -> dict[str, float]:
+        runs: list[Any] = []
+        planners: list[Any] = []
         for k in range(0, len(jobs), 128):
             chunk = jobs[k : k + 128]
-            planners = [
-                ReactivePlanner(
-                    climb_config(
-                        settings, start_nm=s[0], heading_rad=s[1], pixel_size_nm=px, plant=plant
-                    )
-                )
-                for _, s in chunk
-            ]
+            ps = [make(s) for _, s in chunk]
             stages = [
                 DirectStage(surface, dt_s=dt, config=plant, seed=seed * 7919 + k + i, start_nm=s[0])
                 for i, (_, s) in enumerate(chunk)
             ]
-            for (t, _), o in zip(chunk, run_climbs(planners, stages, rules), strict=True):
-                lk = o.lock
-                ok = o.stop == "lock" and lk is not None
-                sc.add(
-                    ok,
-                    score(t, lk.x_nm, lk.y_nm) if ok else math.inf,
-                    o.path_nm / px,
-                    o.stop == "left-sample",
+            runs += run_climbs(ps, stages, rules)
+            planners += ps
+        return scored(planners, runs)
+
+    if "climb" in methods:
+        out["climb"] = batched(
+            lambda s: ReactivePlanner(
+                climb_config(
+                    settings, start_nm=s[0], heading_rad=s[1], pixel_size_nm=px, plant=plant
                 )
-        out["climb"] = sc.row()
-    if "atom" in methods:
-        sc = Score()
-        for i, (t, s) in enumerate(jobs):
-            cfg = AtomTrackConfig.for_pixel(
-                px, start_nm=s[0], heading_rad=s[1], speed_nm_s=v, dt_s=dt,
-                dac_lsb_nm=plant.dac_lsb_nm, dac_zero_nm=plant.travel_min_nm,
-                stage_f0_hz=plant.f0_hz if plant.f0_hz > 0 else math.inf,
-                z_bandwidth_hz=plant.z_bandwidth_hz,
-            )  # fmt: skip
-            planner = AtomTrackingPlanner(cfg)
-            stage = DirectStage(surface, dt_s=dt, config=plant, seed=seed * 7919 + i, start_nm=s[0])
-            r = run_scan(planner, stage, rules, step_nm=v * dt)
-            lk = r.lock
-            ok = r.stop == "lock" and lk is not None
-            sc.add(
-                ok,
-                score(t, lk.x_nm, lk.y_nm) if ok else math.inf,
-                r.path_nm / px,
-                r.stop == "left-sample",
             )
-        out["atom"] = sc.row()
+        )
+    if "atom" in methods:
+        out["atom"] = batched(
+            lambda s: AtomTrackingPlanner(
+                AtomTrackConfig.for_pixel(
+                    px,
+                    start_nm=s[0],
+                    heading_rad=s[1],
+                    speed_nm_s=v,
+                    dt_s=dt,
+                    dac_lsb_nm=plant.dac_lsb_nm,
+                    dac_zero_nm=plant.travel_min_nm,
+                    stage_f0_hz=plant.f0_hz if plant.f0_hz > 0 else math.inf,
+                    z_bandwidth_hz=plant.z_bandwidth_hz,
+                )  # fmt: skip
+            )
+        )
     if "raster" in methods:
         sc = Score()
         ccfg = CompareConfig(climb=settings, plant=plant, seed=seed)
@@ -251,10 +309,28 @@ def synthetic_cells(args: argparse.Namespace) -> list[dict]:
     return rows
 
 
+def image_spec(text: str) -> SampleSpec:
+    """A bundled name or a file, with levelling asked after a colon:
+    ``FILE[:plane][:polyN][:align=median]`` (the user's own images, which the file alone may
+    not make climbable: raw tilt, scan lines)."""
+    path, *opts = text.split(":")
+    prep: dict[str, Any] = {}
+    for o in opts:
+        if o == "plane":
+            prep["plane"] = True
+        elif o.startswith("poly"):
+            prep["polynomial_order"] = int(o[4:])
+        elif o.startswith("align="):
+            prep["align_rows"] = o.split("=", 1)[1]
+        elif o:
+            raise SystemExit(f"--images: unknown option {o!r} in {text!r}")
+    return SampleSpec(path=path, preprocessing=Preprocessing(**prep))
+
+
 def real_cells(args: argparse.Namespace) -> list[dict]:
     rows = []
-    for name in args.real_names:
-        topo, surface = load_sample(SampleSpec(path=name))
+    for name in [*args.real_names, *args.images]:
+        topo, surface = load_sample(image_spec(name))
         prom = target_prominence_nm(topo, CompareConfig())
         truths = prominent_extrema(topo, surface, prominence_nm=prom, kind="max", border_px=8)[
             : args.features
@@ -357,7 +433,12 @@ def false_lock_cells(args: argparse.Namespace) -> list[dict]:
 def fmt(r: dict[str, float] | None) -> str:
     if not r:
         return "-"
-    return f"{r['right']:.2f} / {r['median_px']:.4f} / {r['p90_px']:.3f} / {r['path_px']:.0f}"
+    out = f"{r['right']:.2f} / {r['median_px']:.4f} / {r['p90_px']:.3f} / {r['path_px']:.0f}"
+    if math.isfinite(r.get("basin", math.nan)):
+        out += f" / basin {r['basin']:.3f} of {r['in_basin']}"
+    if math.isfinite(r.get("coverage", math.nan)):
+        out += f" / cov {r['coverage']:.2f} x{r['sigma_ratio']:.1f}"
+    return out
 
 
 def line(row: dict) -> str:
@@ -379,6 +460,13 @@ def main() -> None:
     ap.add_argument("--all-ideal", action="store_true", help="the ideal stage at every scale too")
     ap.add_argument("--real", action="store_true", help="also the bundled real images")
     ap.add_argument("--real-names", default=",".join(REAL))
+    ap.add_argument(
+        "--images",
+        nargs="*",
+        default=[],
+        metavar="FILE[:plane][:polyN][:align=median]",
+        help="further images (yours, or public ones the project has never seen), with --real",
+    )
     ap.add_argument("--features", type=int, default=8, help="targets per real image (default 8)")
     ap.add_argument("--false-locks", type=int, default=0, metavar="N")
     ap.add_argument("--skip-cells", action="store_true", help="no synthetic cells")
@@ -391,7 +479,12 @@ def main() -> None:
     args.plants = args.plants.split(",")
     args.methods = tuple(args.methods.split(","))
     args.real_names = args.real_names.split(",")
-    print("cells: right-feature lock rate / median error px / p90 px / median path px", flush=True)
+    print(
+        "cells: right-feature lock rate / median error px / p90 px / median path px / "
+        "in-basin seeds ending in another basin (of N in-basin seeds) / coverage of 2 sigma, "
+        "sigma over the error's spread",
+        flush=True,
+    )
     t0 = time.perf_counter()
     out: dict[str, list[dict]] = {}
     if not args.skip_cells:

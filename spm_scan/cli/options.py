@@ -699,6 +699,14 @@ def add_climb_args(p: argparse.ArgumentParser) -> None:
         "extremum test (a warning says when the budget or the noise cannot reach it)",
     )
     p.add_argument(
+        "--min-prominence-nm",
+        type=positive,
+        metavar="H",
+        help="refuse a lock on an extremum the climb saw rise (fall) less than H nm above "
+        "(below) the lowest (highest) height it met: a substrate bump, not a feature; the run "
+        "ends with 'no lock' (exit 3 with --require-lock)",
+    )
+    p.add_argument(
         "--law",
         choices=["ascend", "descend"],
         default="ascend",
@@ -725,5 +733,6 @@ def climb_settings(a: argparse.Namespace) -> Any:
         estimator_tau_s=a.tau_s,
         refine=a.refine,
         precision_nm=a.precision_nm,
+        min_prominence_nm=getattr(a, "min_prominence_nm", None),
         strict=a.strict,
     )

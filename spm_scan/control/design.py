@@ -12,6 +12,8 @@ from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.laws import Gains
 
 __all__ = [
+    "APPROACH_KAPPA",
+    "APPROACH_LOOPS",
     "ClimbDesign",
     "GainCheck",
     "check_gains",
@@ -188,6 +190,12 @@ def check_gains(
 # --------------------------------------------------------------------------------------
 #: K2 = CLIMB_KAPPA / (V M0): the trapping region regulates dS/dt to 1/K2 = V M0 / kappa
 CLIMB_KAPPA = 2.0
+#: the approach: the climbing orbit's K2 follows the slope it meets, K2 = APPROACH_KAPPA / (V M),
+#: below 1 so that K2 V M < 1 (no trapping region: the orbit circles and its centre ascends the
+#: gradient, which keeps the tip in the basin it starts in; docs/climb.md), at most the designed K2
+APPROACH_KAPPA = 0.5
+#: the slope's running mean square averages about this many loops of the climbing orbit
+APPROACH_LOOPS = 4.0
 #: the heading jitter K1 K2 sigma_z the design allows, rad
 JITTER_MAX_RAD = 0.25
 #: estimator time constant tau = ESTIMATOR_TURN / K1 (the low-pass lags a quarter radian of turn)
@@ -238,6 +246,12 @@ class ClimbDesign:
         dS/dt low-pass time constant.
     k2_limited_by : str
         ``slope`` (``K2 = kappa / (V M0)``) or ``noise`` (the heading-jitter cap).
+    k2_approach_s_nm : float
+        The climbing orbit's first K2, ``min(K2, approach_kappa / (V M0))``; while it climbs,
+        K2 follows the slope it meets, ``approach_kappa / (V M)``, at most ``k2_s_nm`` (the
+        test and estimate orbits use ``k2_s_nm``).  0 with given gains (no approach design).
+    approach_kappa : float
+        ``K2 V M`` held during the approach (< 1: no trapping region).
     heading_jitter_rad : float
         ``K1 K2 sigma_z``: how far one noisy height turns the heading (bounded, not summed).
     climb_rate_nm_s : float
@@ -264,6 +278,8 @@ class ClimbDesign:
     k2_s_nm: float
     estimator_tau_s: float
     k2_limited_by: str
+    k2_approach_s_nm: float
+    approach_kappa: float
     noise_nm: float
     slope: float
     heading_jitter_rad: float
@@ -306,6 +322,7 @@ def design_climb(
     given: Gains | None = None,
     kappa: float = CLIMB_KAPPA,
     jitter_max_rad: float = JITTER_MAX_RAD,
+    approach_kappa: float = APPROACH_KAPPA,
 ) -> ClimbDesign:
     """Speed, gains and estimator of a climb from what the probe measured (ours).
 
@@ -378,6 +395,10 @@ def design_climb(
         k2_s_nm=k2,
         estimator_tau_s=tau,
         k2_limited_by=limited,
+        k2_approach_s_nm=0.0
+        if given is not None
+        else (min(k2, approach_kappa / (v * m_design)) if m_design > 0 else k2),
+        approach_kappa=0.0 if given is not None else approach_kappa,
         noise_nm=sigma_z,
         slope=float(probe.slope),
         heading_jitter_rad=k1 * k2 * sigma_z,

@@ -6,12 +6,16 @@ The probe is two short moves at the seed:
 1. a **dwell**: the set-point held for ``dwell_ticks`` control periods.  The heights then
    differ only by the instrument's noise (and any slow drift, removed by a straight-line
    fit), so their robust spread is the height noise per sample, ``noise_nm``.
-2. a **test loop**: one circle of radius ``r_t`` at constant turn rate ``V / r_t``, starting at
-   the seed.  A plane fitted to its heights over the executed set-points gives the gradient
-   at the loop's centre (on a circle a plane fit is the first harmonic: a quadratic field's
-   curvature adds only a constant and a second harmonic, which the fit ignores), hence the
-   local slope ``|grad S|`` and its direction.  The second differences of the loop's heights
-   give a second, independent noise reading (``noise_loop_nm``, white noise assumed).
+2. a **test loop**: one circle of radius ``r_t`` at constant turn rate ``V / r_t``.  Centred
+   (the default): the tip first goes straight out ``r_t`` from the seed, then circles the seed,
+   so the slope is measured *at the seed* and the climb's first orbit is centred on it (its
+   centre of curvature is the seed when the climb starts); not centred: the circle starts at
+   the seed, its centre ``r_t`` to the left of the first heading.  A plane fitted to its
+   heights over the executed set-points gives the gradient at the loop's centre (on a circle
+   a plane fit is the first harmonic: a quadratic field's curvature adds only a constant and a
+   second harmonic, which the fit ignores), hence the local slope ``|grad S|`` and its direction.
+   The second differences of the loop's heights give a second, independent noise reading
+   (``noise_loop_nm``, white noise assumed).
 
 Both use the set-points the controller itself commanded for positions: the stage's position
 sensors are noisier than the stage's tracking of a slow circle, and the controller knows its
@@ -46,11 +50,15 @@ class ProbeConfig:
         Radius of the test loop (slope), nm.
     loops : float
         Turns of the test loop (>= 1).
+    centred : bool
+        The loop circles the seed (after a straight move out to its radius); False: it starts
+        at the seed.
     """
 
     dwell_ticks: int = 64
     loop_radius_nm: float
     loops: float = 1.0
+    centred: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.dwell_ticks, bool) or not isinstance(self.dwell_ticks, int):
@@ -74,6 +82,17 @@ class ProbeConfig:
                 f"takes {n} control periods of {dt_s:g} s (expected >= 16); lower the speed or dt_s"
             )
         return n
+
+    def ticks(self, speed_nm_s: float, dt_s: float) -> tuple[int, int]:
+        """Rows of the dwell, and of the whole probe (dwell, move out, test loop)."""
+        d = self.dwell_ticks
+        return d, d + self.out_ticks(speed_nm_s, dt_s) + self.loop_ticks(speed_nm_s, dt_s)
+
+    def out_ticks(self, speed_nm_s: float, dt_s: float) -> int:
+        """Control periods of the straight move out to the loop's radius (0 when not centred)."""
+        if not self.centred:
+            return 0
+        return max(1, round(self.loop_radius_nm / (speed_nm_s * dt_s)))
 
     def turn_rate_rad_s(self, speed_nm_s: float) -> float:
         """The test loop's constant turn rate ``V / r_t``, rad/s."""

@@ -381,7 +381,9 @@ class AtomTrackConfig:
             "convergence_nm": DEFAULT_CONVERGENCE_PX * px,
             "probe": probe
             if probe is not None
-            else ProbeConfig(dwell_ticks=64, loop_radius_nm=PROBE_LOOP_PX * px),
+            # the climb's dwell and test loop; the loop starts at the seed (not centred), so
+            # that the dither circle drawn from its end is the tracker's own, as tuned
+            else ProbeConfig(dwell_ticks=64, loop_radius_nm=PROBE_LOOP_PX * px, centred=False),
         }
         kw.update(overrides)
         return cls(
@@ -411,8 +413,7 @@ class AtomTrackConfig:
         """Rows of the dwell and of dwell + test loop (0, 0 without a probe)."""
         if self.probe is None:
             return 0, 0
-        d = self.probe.dwell_ticks
-        return d, d + self.probe.loop_ticks(self.speed_nm_s, self.dt_s)
+        return self.probe.ticks(self.speed_nm_s, self.dt_s)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

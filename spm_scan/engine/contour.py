@@ -485,6 +485,9 @@ class FeaturePlanner:
         Level as a fraction of the measured base-to-peak height, in (0, 1).
     """
 
+    #: a composed planner never refuses a lock (the Planner protocol)
+    refusal: str | None = None
+
     def __init__(
         self,
         climb: ReactivePlanner,

@@ -107,6 +107,7 @@ __all__ = [
     "P_DT",
     "P_DWELL",
     "P_PROBE_END",
+    "P_PROBE_OUT",
     "P_PROBE_W",
     "P_SIGN",
     "P_SPEED",
@@ -165,11 +166,12 @@ __all__ = [
     P_DWELL,  # rows of the probe's dwell
     P_PROBE_END,  # rows of dwell + test loop (0: no probe)
     P_PROBE_W,  # the test loop's turn rate, rad/s
+    P_PROBE_OUT,  # rows of the straight move out to a centred test loop's radius (0: none)
     P_A,  # law (11): omega = A (1 - B sign dS/dt)
     P_B,
     P_SIGN,
     N_PARAMS,
-) = range(12)
+) = range(13)
 
 # phases every probing controller shares (its own phases follow)
 PH_DWELL = 0
@@ -225,8 +227,8 @@ def prefix_params(
     p[P_ALPHA] = alpha
     p[P_DAC_LSB], p[P_DAC_ZERO] = dac
     if probe is not None:
-        p[P_DWELL] = probe.dwell_ticks
-        p[P_PROBE_END] = probe.dwell_ticks + probe.loop_ticks(speed_nm_s, dt_s)
+        p[P_DWELL], p[P_PROBE_END] = probe.ticks(speed_nm_s, dt_s)
+        p[P_PROBE_OUT] = probe.out_ticks(speed_nm_s, dt_s)
         p[P_PROBE_W] = probe.turn_rate_rad_s(speed_nm_s)
     p[P_A], p[P_B], p[P_SIGN] = law
     return p
@@ -343,8 +345,9 @@ def move(cs: np.ndarray, cp: np.ndarray, w_rad_s: float, step_nm: float) -> floa
 @njit(cache=True, **NO_REFCOUNTS)
 def probe_phase(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
     """The probe at the seed (:mod:`spm_scan.control.probe`): the dwell holds the set-point for
-    ``P_DWELL`` rows, then the test loop turns at ``P_PROBE_W``; ``PENDING_DESIGN`` once
-    ``P_PROBE_END`` rows are recorded."""
+    ``P_DWELL`` rows; then, for a centred test loop, ``P_PROBE_OUT`` straight steps out to its
+    radius and a quarter turn, after which the loop turns at ``P_PROBE_W`` around the seed;
+    ``PENDING_DESIGN`` once ``P_PROBE_END`` rows are recorded."""
     if cs[S_PHASE] == PH_DWELL:
         if rows >= cp[P_DWELL]:
             if rows >= cp[P_PROBE_END]:
@@ -354,7 +357,13 @@ def probe_phase(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
         return
     if rows >= cp[P_PROBE_END]:
         cs[S_PENDING] = PENDING_DESIGN
-    move(cs, cp, cp[P_PROBE_W], cp[P_SPEED] * cp[P_DT])
+    k = rows - cp[P_DWELL]  # this tick's move is the probe's k-th
+    w = cp[P_PROBE_W]
+    if k <= cp[P_PROBE_OUT]:
+        w = 0.0  # straight out along the first heading
+    elif k == cp[P_PROBE_OUT] + 1.0 and cp[P_PROBE_OUT] > 0.0:
+        w += 0.5 * math.pi / cp[P_DT]  # a quarter turn left: the loop circles the seed
+    move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
 
 
 @njit(cache=True, **NO_REFCOUNTS)
@@ -469,6 +478,8 @@ class CompiledPlanner:
         self.path: np.ndarray = NO_PATH
         self.final_lock: LockResult | None = None
         self.tests: list[tuple[float, ExtremumTest]] = []  # (t_s, test), see record_test
+        #: why the run ends without the lock it found (e.g. too little prominence), or None
+        self.refusal: str | None = None
         self._final = False
         self._events: list[tuple[str, dict[str, Any]]] = []
         self._feed: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -553,8 +564,9 @@ class CompiledPlanner:
         h = self.history.last(end) if self.history is not None else NO_RING
         if h.shape[0] != end or int(self.cstate[S_TICKS]) != end:
             raise RuntimeError("the lock history must hold the whole probe, and only it")
+        lo = dwell + int(self.cparams[P_PROBE_OUT])  # the loop, without the move out to it
         pm = measure_probe(
-            h[:dwell, H_T], h[:dwell, H_Z], h[dwell:end, H_X], h[dwell:end, H_Y], h[dwell:end, H_Z]
+            h[:dwell, H_T], h[:dwell, H_Z], h[lo:end, H_X], h[lo:end, H_Y], h[lo:end, H_Z]
         )
         self.emit("probe", pm.to_dict())
         return pm

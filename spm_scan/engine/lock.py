@@ -33,7 +33,7 @@ at ``z_crit = 5`` about 3e-7 per test.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, astuple, dataclass
 from typing import Any
 
 import numpy as np
@@ -55,10 +55,14 @@ __all__ = [
     "extremum_test",
     "history_push",
     "lock_test_columns",
+    "lock_uncertainty",
     "loop_starts",
+    "orbit_se",
 ]
 
 TWO_PI = 2.0 * math.pi
+#: a second opinion this many combined uncertainties away raises the lock's uncertainty
+SECOND_OPINION_SIGMAS = 3.0
 
 # history columns kept for the lock (a ring buffer), taken from the ROW layout
 HISTORY_COLUMNS = ("t_s", "x_set_nm", "y_set_nm", "z_nm", "heading_rad")
@@ -91,6 +95,10 @@ class LockConfig:
         The extremum test also fits the climb's earlier samples within this many ``r0`` of the
         candidate's centre; the second-opinion quadratic the samples within this many ``r0`` of
         the estimate.
+    settle_loops : int
+        After the skipped loops the estimate waits for a settled orbit (its centre moved less
+        than ``candidate_tolerance * r`` in each of two loops), at most this many more loops
+        (0: it averages right after the skipped loops).
     """
 
     candidate_tolerance: float = 0.1
@@ -102,6 +110,7 @@ class LockConfig:
     estimate_loops: int = 17
     richardson_sigmas: float = 3.0
     fit_radius_factor: float = 1.5
+    settle_loops: int = 50
 
     def __post_init__(self) -> None:
         for name in (
@@ -114,7 +123,12 @@ class LockConfig:
             check_positive(f"lock {name}", getattr(self, name))
         if not (math.isfinite(self.shrink) and 1.0 < self.shrink <= 8.0):
             raise ConfigError(f"lock shrink: expected a factor in (1, 8], got {self.shrink!r}")
-        for name, lo in (("test_loops", 1), ("skip_loops", 0), ("estimate_loops", 1)):
+        for name, lo in (
+            ("test_loops", 1),
+            ("skip_loops", 0),
+            ("estimate_loops", 1),
+            ("settle_loops", 0),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10**4:
                 raise ConfigError(f"lock {name}: expected an integer in [{lo}, 10000], got {v!r}")
@@ -212,7 +226,7 @@ def extremum_test(
     )
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)
 class LockResult:
     """Where the locked orbit says the extremum is (lengths nm, times s).
 
@@ -238,6 +252,27 @@ class LockResult:
     curvature_per_nm: float = math.nan
     curvature_z: float = math.nan
     noise_nm: float = math.nan
+    noise_uncertainty_nm: float = math.nan
+    bias_nm: float = math.nan
+    settle_drift_nm: float = math.nan
+    big_x_nm: float = math.nan
+    big_y_nm: float = math.nan
+    big_residual_nm: float = math.nan
+    quadratic_se_nm: float = math.nan
+    height_nm: float = math.nan
+    prominence_nm: float = math.nan
+    rise_nm: float = math.nan
+
+    def __eq__(self, other: object) -> bool:
+        """Equal field by field, a NaN equal to a NaN (two runs that agree to the bit)."""
+        if not isinstance(other, LockResult):
+            return NotImplemented
+        return all(
+            a == b or (isinstance(a, float) and isinstance(b, float) and a != a and b != b)
+            for a, b in zip(astuple(self), astuple(other), strict=True)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as numbers (``/entry/lock``): ``estimator`` as ``two_radius_used`` (0/1)."""
@@ -273,8 +308,8 @@ def estimate_extremum(
         (f2 * e1[0] - big_centre_nm[0]) / (f2 - 1.0),
         (f2 * e1[1] - big_centre_nm[1]) / (f2 - 1.0),
     )
-    se1 = _orbit_se(noise_nm, curvature_per_nm, r0_nm / shrink, small_samples)
-    se0 = _orbit_se(noise_nm, curvature_per_nm, r0_nm, big_samples)
+    se1 = orbit_se(noise_nm, curvature_per_nm, r0_nm / shrink, small_samples)
+    se0 = orbit_se(noise_nm, curvature_per_nm, r0_nm, big_samples)
     gap = math.hypot(e1[0] - big_centre_nm[0], e1[1] - big_centre_nm[1])
     if (
         math.isfinite(se0 + se1)
@@ -286,7 +321,54 @@ def estimate_extremum(
     return e1[0], e1[1], se1, "orbit", e1, e2
 
 
-def _orbit_se(noise_nm: float, h: float, r: float, n: int) -> float:
+def lock_uncertainty(
+    noise_se_nm: float,
+    reported_nm: tuple[float, float],
+    orbit_estimates_nm: tuple[tuple[float, float], ...],
+    *,
+    settle_drift_nm: float = math.nan,
+    big_residual_nm: float = math.nan,
+    second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
+    second_opinion_se_nm: float = math.nan,
+) -> tuple[float, float]:
+    """The lock's per-axis standard uncertainty and its bias share, nm (ours, docs/climb.md).
+
+    The noise share ``noise_se_nm`` counts the measured noise only; the error of a lock on a
+    real top is mostly the bias of the estimator's model at the orbit's scale (an asymmetric
+    top, an orbit still settling).  Its share adds, in quadrature: the largest distance from
+    the reported estimate to the orbit estimates (the small orbit's centre and the two-radius
+    centre: how far the asymmetry correction had to move it), the drift of the averaged orbit
+    between its first and second halves, and how far the big orbit's centre may still have
+    been moving.  A second opinion (the local quadratic) that disagrees with the estimate by
+    more than ``SECOND_OPINION_SIGMAS`` of both their uncertainties is evidence of a bias
+    none of these measured, and the uncertainty is raised to cover it.  Calibrated on the
+    robustness benchmark (``benchmarks/bench_robustness.py``: the share of locks within two
+    uncertainties of the truth, :data:`UNCERTAINTY_COVERAGE`).
+    """
+    rx, ry = reported_nm
+    gaps = [
+        math.hypot(rx - cx, ry - cy)
+        for cx, cy in orbit_estimates_nm
+        if math.isfinite(cx) and math.isfinite(cy)
+    ]
+    terms = [max([0.0, *gaps])]
+    terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
+    bias = math.sqrt(sum(t * t for t in terms))
+    se = noise_se_nm if math.isfinite(noise_se_nm) else 0.0
+    sigma = math.hypot(se, bias)
+    qx, qy = second_opinion_nm
+    if math.isfinite(qx) and math.isfinite(qy):
+        gap = math.hypot(rx - qx, ry - qy)
+        q = second_opinion_se_nm if math.isfinite(second_opinion_se_nm) else 0.0
+        if gap > SECOND_OPINION_SIGMAS * math.hypot(sigma, q) and gap > sigma:
+            bias = math.sqrt(max(gap * gap - se * se, bias * bias))
+            sigma = math.hypot(se, bias)
+    return sigma, bias
+
+
+def orbit_se(noise_nm: float, h: float, r: float, n: int) -> float:
+    """Per-axis standard error of an orbit's centre over ``n`` samples on a circle of radius
+    ``r`` on a top of curvature ``h`` (the noise's share, docs/climb.md)."""
     if not (h > 0 and r > 0 and n > 0):
         return math.inf
     return noise_nm * math.sqrt(2.0 / n) / (h * r)

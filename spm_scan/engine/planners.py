@@ -24,7 +24,13 @@ import numpy as np
 
 from instruments.stage import Stage
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
-from spm_scan.control.design import ESTIMATOR_TURN, ClimbDesign, design_climb
+from spm_scan.control.design import (
+    APPROACH_LOOPS,
+    ESTIMATOR_TURN,
+    ClimbDesign,
+    design_climb,
+    lowpass_dsdt_noise_nm_s,
+)
 from spm_scan.control.laws import ControllerConfig, Gains, estimator_alpha, law_coefficients
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement
 from spm_scan.engine.kernel import (
@@ -57,6 +63,7 @@ from spm_scan.engine.lock import (
     LockResult,
     estimate_extremum,
     extremum_test,
+    lock_uncertainty,
     second_opinion,
 )
 from spm_scan.engine.paths import resample_polyline
@@ -67,9 +74,13 @@ from spm_scan.engine.ticks import (
     C_CY0,
     C_CY1,
     C_CY2,
+    C_EST_FROM,
     C_EST_N,
+    C_EST_N1,
     C_EST_SX,
+    C_EST_SX1,
     C_EST_SY,
+    C_EST_SY1,
     C_LE0,
     C_LOOP_H0,
     C_LOOP_N,
@@ -77,12 +88,21 @@ from spm_scan.engine.ticks import (
     C_LOOP_SY,
     C_LOOPS,
     C_LS1,
+    C_MS2,
     C_SHIFT_END,
     C_SHIFT_H0,
+    C_ZMAX,
+    C_ZMIN,
     F_POS,
+    K_APPROACH,
+    K_B_CAP,
     K_CAND_TOL,
     K_EST_LOOPS,
     K_LOCKING,
+    K_MS_NOISE,
+    K_MS_WEIGHT,
+    K_SETTLE_MAX,
+    K_SETTLE_TOL,
     K_SHIFT_A,
     K_SHIFT_ALPHA,
     K_SHIFT_B,
@@ -131,6 +151,11 @@ class Planner(Protocol):
         """True when an open-loop path has been executed to its end."""
         ...
 
+    @property
+    def refusal(self) -> str | None:
+        """Why the run ends without a lock it found (a refused lock), or None."""
+        ...
+
     def describe(self) -> dict[str, Any]: ...
 
     def events(self) -> list[tuple[str, dict[str, Any]]]:
@@ -165,6 +190,10 @@ class ClimbConfig:
     precision_nm : float or None
         Per-axis precision asked of the estimate: the estimate's loops are chosen after the
         extremum test (its measured curvature) to reach it, within the budget.
+    min_prominence_nm : float or None
+        A lock whose prominence as the climb saw it (:attr:`LockResult.prominence_nm`) is below
+        this is refused: the run ends without a lock (:attr:`ReactivePlanner.refusal`), and the
+        refused estimate is the ``refused_lock`` event.
     dac_lsb_nm, dac_zero_nm : float
         The stage's DAC step and zero (0: set-points sent unquantised): the controller sends
         the DAC's value of its set-point, and so knows exactly what the stage was told.
@@ -184,6 +213,7 @@ class ClimbConfig:
     design: bool = False
     lock: LockConfig | None = field(default_factory=LockConfig)
     precision_nm: float | None = None
+    min_prominence_nm: float | None = None
     dac_lsb_nm: float = 0.0
     dac_zero_nm: float = 0.0
     stage_f0_hz: float = math.inf
@@ -201,6 +231,8 @@ class ClimbConfig:
             raise ConfigError("design: the gains are designed from a probe; give probe=")
         if self.precision_nm is not None:
             check_positive("precision_nm", self.precision_nm)
+        if self.min_prominence_nm is not None:
+            check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("dac_lsb_nm", self.dac_lsb_nm, allow_zero=True)
         check_positive("k2_scale", self.k2_scale)
         check_finite("dac_zero_nm", self.dac_zero_nm)
@@ -227,9 +259,7 @@ class ClimbConfig:
         """Rows of the dwell and of dwell + test loop (0, 0 without a probe)."""
         if self.probe is None:
             return 0, 0
-        c = self.controller
-        d = self.probe.dwell_ticks
-        return d, d + self.probe.loop_ticks(c.speed_nm_s, c.dt_s)
+        return self.probe.ticks(self.controller.speed_nm_s, self.controller.dt_s)
 
 
 def climb_params(config: ClimbConfig) -> np.ndarray:
@@ -247,6 +277,7 @@ def climb_params(config: ClimbConfig) -> np.ndarray:
         p[K_TEST_LOOPS] = lk.test_loops
         p[K_SKIP_LOOPS] = lk.skip_loops
         p[K_EST_LOOPS] = lk.estimate_loops
+        p[K_SETTLE_MAX] = lk.settle_loops
     return p
 
 
@@ -372,9 +403,20 @@ class ReactivePlanner(CompiledPlanner):
         elif code == PENDING_TESTED:
             self._decide()
         elif code == PENDING_ESTIMATED:
-            self.final_lock = self._estimate(final=True)
-            self._final = True
+            lock = self._estimate(final=True)
             self.cstate[S_PHASE] = PH_DONE
+            floor = self.config.min_prominence_nm
+            if floor is not None and not lock.prominence_nm >= floor:
+                self.refusal = (
+                    f"the extremum at ({lock.x_nm:.6g}, {lock.y_nm:.6g}) nm rose only "
+                    f"{lock.prominence_nm:.3g} nm above the climb's lowest height (at least "
+                    f"{floor:.3g} nm asked: --min-prominence-nm)"
+                )
+                self._passed = None
+                self.emit("refused_lock", {**lock.to_dict(), "min_prominence_nm": floor})
+                return
+            self.final_lock = lock
+            self._final = True
 
     # the steps -------------------------------------------------------------------------
     def _rows(self) -> int:
@@ -442,7 +484,29 @@ class ReactivePlanner(CompiledPlanner):
         self._k1, self._k2 = self.design.k1_rad_s, self.design.k2_s_nm * cfg.k2_scale
         if cfg.design:
             self._set_orbit(self._k1, self._k2)
+            self._approach(self._k2)
         self._new_phase(PH_CLIMB)
+
+    def _approach(self, k2_cap: float) -> None:
+        """The climbing orbit's K2 follows the slope it meets (compiled, docs/climb.md): from
+        the seed's measured slope, ``K2 = kappa / (V M)``, at most ``k2_cap``."""
+        cs, cp, d = self.cstate, self.cparams, self.design
+        assert d is not None and self.probe_result is not None
+        pm = self.probe_result
+        m = max(pm.slope, 3.0 * pm.slope_se)
+        v = self.config.controller.speed_nm_s
+        cp[K_APPROACH] = d.approach_kappa
+        cp[K_B_CAP] = k2_cap
+        cp[K_MS_WEIGHT] = min(1.0, cp[P_DT] * cp[P_A] / (2.0 * math.pi * APPROACH_LOOPS))
+        noise = (
+            lowpass_dsdt_noise_nm_s(pm.noise_nm, cp[P_ALPHA], cp[P_DT])
+            if cp[P_ALPHA] > 0
+            else (math.sqrt(2.0) * pm.noise_nm / cp[P_DT])
+        )
+        cp[K_MS_NOISE] = noise**2
+        cs[C_MS2] = 0.5 * (v * m) ** 2 + noise**2
+        if d.approach_kappa > 0 and m > 0:
+            cp[P_B] = min(k2_cap, d.approach_kappa / (v * m))
 
     @property
     def r0_nm(self) -> float:
@@ -522,6 +586,7 @@ class ReactivePlanner(CompiledPlanner):
                 self._scale *= 2.0
                 self._grow_history()
             k1, k2 = self._gains()
+            self.cparams[K_B_CAP] = k2
             self._shift_orbit(k1, k2, PH_CLIMB)
             return
         self._passed = test
@@ -531,7 +596,25 @@ class ReactivePlanner(CompiledPlanner):
             need = self._loops_for(self.config.precision_nm, test.mean_curvature_per_nm)
             self.cparams[K_EST_LOOPS] = float(min(max(need, 1), self._estimate_loops_cap(lk)))
         self._new_phase(PH_ESTIMATE)
-        self.cstate[C_EST_SX] = self.cstate[C_EST_SY] = self.cstate[C_EST_N] = 0.0
+        cs = self.cstate
+        cs[C_EST_SX] = cs[C_EST_SY] = cs[C_EST_N] = 0.0
+        cs[C_EST_SX1] = cs[C_EST_SY1] = cs[C_EST_N1] = 0.0
+        cs[C_EST_FROM] = -1.0
+        self.cparams[K_SETTLE_TOL] = self._settle_tolerance()
+
+    def _settle_tolerance(self) -> float:
+        """How little the estimate orbit's centre must move per loop before its loops are
+        averaged: three times what the noise moves it anyway (the centre's random walk over one
+        loop, docs/climb.md: diffusion ``(V K1 K2 sigma_z)^2 dt / 2`` per axis), at least 1 %
+        of the orbit's radius (a settling orbit moving more would bias the average)."""
+        lk = self.config.lock or LockConfig()
+        c = self.config.controller
+        k1, k2 = self._gains()
+        r1 = self.r0_nm / lk.shrink
+        loop_s = 2.0 * math.pi * r1 / c.speed_nm_s
+        diffusion = (c.speed_nm_s * k1 * k2 * self._noise()) ** 2 * c.dt_s / 2.0
+        wander = math.sqrt(2.0 * 2.0 * diffusion * loop_s)  # 2-D, between two loops
+        return max(0.01 * r1, 3.0 * wander)
 
     def _grow_history(self) -> None:
         """A history for the grown orbit (the batch engine picks up the new arrays)."""
@@ -583,6 +666,17 @@ class ReactivePlanner(CompiledPlanner):
             richardson_sigmas=lk.richardson_sigmas,
             big_residual_nm=self._big_residual,
         )
+        drift = math.nan
+        n1, n2 = cs[C_EST_N1], cs[C_EST_N] - cs[C_EST_N1]
+        if n1 > 0 and n2 > 0:
+            # the averaged orbit's centre, its first whole loops against the rest, beyond what
+            # the noise alone moves it (each half's centre has twice the whole's variance)
+            d = math.hypot(
+                (cs[C_EST_SX] - cs[C_EST_SX1]) / n2 - cs[C_EST_SX1] / n1,
+                (cs[C_EST_SY] - cs[C_EST_SY1]) / n2 - cs[C_EST_SY1] / n1,
+            )
+            noise_d = 2.0 * math.sqrt(2.0) * se if math.isfinite(se) else 0.0  # 2-D, two halves
+            drift = math.sqrt(max(d * d - noise_d * noise_d, 0.0))
         near = (
             np.hypot(rows[:, H_X] - e1[0], rows[:, H_Y] - e1[1])
             <= lk.fit_radius_factor * self.r0_nm
@@ -590,16 +684,42 @@ class ReactivePlanner(CompiledPlanner):
         quad = second_opinion(
             rows[near, H_X], rows[near, H_Y], rows[near, H_Z], noise_nm=self._noise()
         )
+        sigma, bias = lock_uncertainty(
+            se,
+            (x, y),
+            (e1, e2),
+            settle_drift_nm=drift,
+            big_residual_nm=self._big_residual,
+            second_opinion_nm=(quad.x_nm, quad.y_nm),
+            second_opinion_se_nm=quad.stderr_nm,
+        )
+        # the extremum's height, and how far the climb's own samples rose (fell) to it: the
+        # prominence seen by this climb, a lower bound of the feature's (its lowest (highest)
+        # height since the seed, which may already lie on the feature)
+        top = quad.z_nm if quad.ok else float(rows[near, H_Z].max() if near.any() else math.nan)
+        s_ = 1.0 if self.config.extremum == "max" else -1.0
+        low = cs[C_ZMIN] if s_ > 0 else cs[C_ZMAX]
+        seed_z = self.probe_result.z_seed_nm if self.probe_result is not None else math.nan
         c = self.config.controller
         return LockResult(
             x_nm=float(x),
             y_nm=float(y),
-            uncertainty_nm=float(se) if math.isfinite(se) else math.nan,
+            uncertainty_nm=float(sigma) if math.isfinite(sigma) else math.nan,
+            noise_uncertainty_nm=float(se) if math.isfinite(se) else math.nan,
+            bias_nm=float(bias),
+            settle_drift_nm=float(drift),
+            big_x_nm=float(self._big_centre[0]),
+            big_y_nm=float(self._big_centre[1]),
+            big_residual_nm=float(self._big_residual),
+            quadratic_se_nm=float(quad.stderr_nm),
+            height_nm=float(top),
+            prominence_nm=float(s_ * (top - low)),
+            rise_nm=float(s_ * (top - seed_z)),
             estimator=which,
             orbit_radius_nm=self.r0_nm / lk.shrink,
             t_lock_s=self._t_lock,
             path_to_lock_nm=self._rows_at_lock * c.speed_nm_s * c.dt_s,
-            loops=int(max(cs[C_LOOPS] - lk.skip_loops, 0))
+            loops=int(max(cs[C_LOOPS] - max(cs[C_EST_FROM], lk.skip_loops), 0))
             if final or cs[S_PHASE] >= PH_ESTIMATE
             else 0,
             orbit_x_nm=float(e1[0]),
@@ -626,6 +746,7 @@ class ReactivePlanner(CompiledPlanner):
             "design": "from the probe (docs/climb.md)" if cfg.design else "given gains",
             "lock": cfg.lock.to_dict() if cfg.lock is not None else None,
             "precision_nm": cfg.precision_nm,
+            "min_prominence_nm": cfg.min_prominence_nm,
             "dac_lsb_nm": cfg.dac_lsb_nm,
         }
 

@@ -170,8 +170,9 @@ def verdict(
     """Whether a run stops after a block, and why: ``(stop, reason)`` or None (go on).
 
     The first rule that fires: the tip left the sample (``last``: the block's last row, whose
-    set-point the reason names), the open-loop path is complete, the lock is reached (with ``stop_on_lock``), the
-    budget of ``budget`` ticks is spent.  Both runners decide with it.
+    set-point the reason names), the open-loop path is complete, the planner refused the lock
+    it found (:attr:`Planner.refusal`), the lock is reached (with ``stop_on_lock``), the budget
+    of ``budget`` ticks is spent.  Both runners decide with it.
     """
     if not on_sample:
         where = (
@@ -182,6 +183,8 @@ def verdict(
         return "left-sample", f"the tip left the sample{where}"
     if planner.finished:
         return "path-complete", f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
+    if planner.refusal is not None:
+        return "refused", planner.refusal
     lk = planner.lock if rules.stop_on_lock and planner.locked else None
     if lk is not None:
         return "lock", f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"

@@ -78,8 +78,15 @@ __all__ = [
     C_EST_N,
     C_SHIFT_H0,  # heading where the orbit change began, rad
     C_SHIFT_END,  # row index where the last orbit change ended
+    C_MS2,  # the climbing orbit's running mean square of dS/dt, (nm/s)^2 (K2 follows the slope)
+    C_EST_FROM,  # estimate loops after which the loops are averaged (-1: the orbit not settled)
+    C_ZMIN,  # the lowest and highest heights of the climb so far, nm
+    C_ZMAX,
+    C_EST_SX1,  # the estimate's sums over the first half of its loops
+    C_EST_SY1,
+    C_EST_N1,
     N_CLIMB_STATE,
-) = range(N_STATE, N_STATE + 20)
+) = range(N_STATE, N_STATE + 27)
 
 # climb parameters: the kernel's prefix, then
 (
@@ -92,8 +99,14 @@ __all__ = [
     K_SHIFT_B,
     K_SHIFT_ALPHA,
     K_SHIFT_PHASE,
+    K_APPROACH,  # > 0: the climbing orbit's K2 follows the slope, K2 = K_APPROACH / sqrt(2 <s^2>)
+    K_B_CAP,  # ... at most the designed K2
+    K_MS_WEIGHT,  # the mean square's weight per tick (its time constant: a few loops)
+    K_SETTLE_MAX,  # the estimate waits for a settled orbit, at most this many more loops
+    K_SETTLE_TOL,  # ... settled: its centre moved less than this in each of two loops, nm
+    K_MS_NOISE,  # the dS/dt estimate's own noise variance, (nm/s)^2 (not slope: subtracted)
     N_CLIMB_PARAMS,
-) = range(N_PARAMS, N_PARAMS + 10)
+) = range(N_PARAMS, N_PARAMS + 16)
 
 # the climb's phases after the kernel's PH_DWELL, PH_PROBE
 PH_CLIMB = 2
@@ -101,6 +114,14 @@ PH_TEST = 3
 PH_ESTIMATE = 4
 PH_DONE = 5
 PH_SHIFT = 6  # half a turn at the mean radius onto the concentric orbit of the next phase
+
+
+@njit(cache=True, **NO_REFCOUNTS)
+def _settled(cs: np.ndarray, tol: float) -> bool:
+    """The centres of the last three whole loops moved less than ``tol`` in each step."""
+    d1 = math.hypot(cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1])
+    d2 = math.hypot(cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2])
+    return d1 < tol and d2 < tol
 
 
 @njit(cache=True, **NO_REFCOUNTS)
@@ -121,20 +142,35 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
     ph = cs[S_PHASE]
     if cp[K_LOCKING] > 0.0 and cs[S_PENDING] == PENDING_NONE:
         if ph == PH_CLIMB and loops >= 3.0:
+            # the centre moves in proportion to K2: where K2 follows the slope below the
+            # design, the centre must move as much less to count as stopped
             tol = cp[K_CAND_TOL] * cp[P_SPEED] / cp[P_A]
-            d1 = math.hypot(cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1])
-            d2 = math.hypot(cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2])
-            if d1 < tol and d2 < tol:
+            if cp[K_APPROACH] > 0.0:
+                tol *= min(1.0, cp[P_B] / cp[K_B_CAP])
+            if _settled(cs, tol):
                 cs[S_PENDING] = PENDING_CANDIDATE
         elif ph == PH_TEST and loops >= cp[K_TEST_LOOPS]:
             cs[S_PENDING] = PENDING_TESTED
         elif ph == PH_ESTIMATE:
-            if loops > cp[K_SKIP_LOOPS]:
+            if cs[C_EST_FROM] < 0.0:
+                # average a settled orbit: after the skipped loops, once its centre moved less
+                # than K_SETTLE_TOL in each of two loops (at most K_SETTLE_MAX loops later,
+                # settled or not; K_SETTLE_MAX 0: right after the skipped loops)
+                if loops >= cp[K_SKIP_LOOPS] and (
+                    loops >= cp[K_SKIP_LOOPS] + cp[K_SETTLE_MAX]
+                    or (loops >= 3.0 and _settled(cs, cp[K_SETTLE_TOL]))
+                ):
+                    cs[C_EST_FROM] = loops
+            else:
                 cs[C_EST_SX] += cs[C_LOOP_SX]
                 cs[C_EST_SY] += cs[C_LOOP_SY]
                 cs[C_EST_N] += cnt
-            if loops >= cp[K_SKIP_LOOPS] + cp[K_EST_LOOPS]:
-                cs[S_PENDING] = PENDING_ESTIMATED
+                if 2.0 * (loops - cs[C_EST_FROM]) <= cp[K_EST_LOOPS]:
+                    cs[C_EST_SX1] += cs[C_LOOP_SX]
+                    cs[C_EST_SY1] += cs[C_LOOP_SY]
+                    cs[C_EST_N1] += cnt
+                if loops >= cs[C_EST_FROM] + cp[K_EST_LOOPS]:
+                    cs[S_PENDING] = PENDING_ESTIMATED
     cs[C_LOOP_SX] = 0.0
     cs[C_LOOP_SY] = 0.0
     cs[C_LOOP_N] = 0.0
@@ -157,10 +193,26 @@ def climb_tick(
     """
     sense(cs, cp, z_nm)
     rows = write_row(cs, t_s, x_nm, y_nm, z_nm, row)
+    if rows == 1.0 or z_nm < cs[C_ZMIN]:
+        cs[C_ZMIN] = z_nm
+    if rows == 1.0 or z_nm > cs[C_ZMAX]:
+        cs[C_ZMAX] = z_nm
     ph = cs[S_PHASE]
     if ph <= PH_PROBE:
         probe_phase(cs, cp, rows)
         return end_tick(cs, fd, p, row, False)
+    if ph == PH_CLIMB and cp[K_APPROACH] > 0.0:
+        # K2 follows the slope the orbit meets (sqrt(2 <s^2>) = V |grad S| on a circle), so that
+        # K2 V |grad S| stays at K_APPROACH < 1: the orbit keeps circling while its centre
+        # ascends the gradient, instead of the trapping region's straight run across the
+        # contour lines (docs/climb.md, "Staying in the basin")
+        d = cs[S_DSDT]
+        cs[C_MS2] += cp[K_MS_WEIGHT] * (d * d - cs[C_MS2])
+        slope2 = cs[C_MS2] - cp[K_MS_NOISE]  # what the slope makes of it, not the noise
+        if slope2 > 0.0:
+            cp[P_B] = min(cp[K_B_CAP], cp[K_APPROACH] / math.sqrt(2.0 * slope2))
+        else:
+            cp[P_B] = cp[K_B_CAP]
     w = omega_rad_s(cp[P_A], cp[P_B], cp[P_SIGN], cs[S_DSDT])
     if ph != PH_SHIFT:
         cs[C_LOOP_SX] += cs[S_X]

@@ -298,6 +298,9 @@ class TrackingPlanner:
     runs to its time budget), ``lock`` is the latest orbit centre once acquired.
     """
 
+    #: a composed planner never refuses a lock (the Planner protocol)
+    refusal: str | None = None
+
     def __init__(self, config: TrackConfig) -> None:
         self.config = config
         cc = config.controller

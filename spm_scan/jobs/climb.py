@@ -65,6 +65,8 @@ class ClimbSettings:
         The lock's test and estimate orbit is ``r0 / refine``.
     precision_nm : float or None
         Per-axis precision asked of the estimate (the estimate's loops are chosen for it).
+    min_prominence_nm : float or None
+        A lock whose prominence, as the climb saw it, is below this is refused.
     probe_dwell_ticks : int
         Control periods of the dwell that measures the noise.
     k2_scale : float
@@ -82,6 +84,7 @@ class ClimbSettings:
     estimator_tau_s: float | None = None
     refine: float = 2.0
     precision_nm: float | None = None
+    min_prominence_nm: float | None = None
     probe_dwell_ticks: int = 64
     k2_scale: float = 1.0
     strict: bool = False
@@ -109,6 +112,8 @@ class ClimbSettings:
             )
         if self.precision_nm is not None:
             check_positive("precision_nm", self.precision_nm)
+        if self.min_prominence_nm is not None:
+            check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("k2_scale", self.k2_scale)
         if self.law == "known-gradient" and self.k1_rad_s is None:
             raise ConfigError("law known-gradient (25): give --k1 and the slope as --k2 (M)")
@@ -208,6 +213,7 @@ def climb_config(
         design=given is None,
         lock=replace(LockConfig(), shrink=s.refine) if lock else None,
         precision_nm=s.precision_nm,
+        min_prominence_nm=s.min_prominence_nm,
         k2_scale=s.k2_scale,
         tau_follows_orbit=s.estimator_tau_s is None,
         dac_lsb_nm=lsb,

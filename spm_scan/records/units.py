@@ -55,6 +55,16 @@ _NM = (
     "quadratic_x_nm",
     "quadratic_y_nm",
     "uncertainty_nm",
+    "noise_uncertainty_nm",
+    "bias_nm",
+    "settle_drift_nm",
+    "big_x_nm",
+    "big_y_nm",
+    "big_residual_nm",
+    "quadratic_se_nm",
+    "height_nm",
+    "rise_nm",
+    "min_prominence_nm",
     "path_to_lock_nm",
     "test_radius_nm",
     "stationary_offset_nm",
@@ -140,12 +150,14 @@ _RAD_S = (
     "drift_turn_rad_s",
     "drift_turn_se_rad_s",
 )
-_S_NM = ("b_s_nm", "k2_s_nm", "gain_k2_s_nm", "k2_min_s_nm")
+_S_NM = ("b_s_nm", "k2_s_nm", "gain_k2_s_nm", "k2_min_s_nm", "k2_approach_s_nm")
 _PER_NM = ("curvature_per_nm", "curvature_se_per_nm", "theorem1_eta_max", "eta_per_nm")
 _NM2 = ("area_nm2", "feature_area_nm2")
 _PX = ("error_px", "shape")
 _ONE = (
     # ratios, factors, slopes (nm/nm), scores
+    "approach_kappa",
+    "uncertainty_coverage",
     "slope",
     "slope_se",
     "slope_designed",

@@ -18,14 +18,17 @@ from scipy import ndimage
 from skimage.morphology import h_maxima
 
 from spm_scan.base.errors import ConfigError, check_positive
-from spm_scan.base.units import pixel_to_xy
+from spm_scan.base.units import pixel_to_xy, xy_to_pixel
 from spm_scan.sample.surface import Surface
 from spm_scan.sample.topography import Topography
 
 __all__ = [
     "Extremum",
+    "basin_at",
+    "basin_labels",
     "prominent_extrema",
     "refine_extremum",
+    "steepest_ascent",
     "true_contour",
 ]
 
@@ -167,6 +170,71 @@ def dynamics(h: np.ndarray, peaks: list[tuple[int, int]], levels: int = 256) -> 
         if not open_[np.argsort(-z)[1:]].any():
             break
     return dyn
+
+
+# --------------------------------------------------------------------------------------
+# truth (evaluation only): which extremum's basin a point lies in
+# --------------------------------------------------------------------------------------
+def steepest_ascent(
+    surface: Surface,
+    x_nm: float,
+    y_nm: float,
+    *,
+    step_nm: float,
+    kind: str = "max",
+    max_steps: int = 20_000,
+) -> tuple[float, float]:
+    """Where steepest ascent (descent for ``kind="min"``) on the continuous surface from
+    ``(x, y)`` ends: fixed steps of ``step_nm`` along the gradient, then Newton
+    (:func:`refine_extremum`) within a step of the end.  NaN if it leaves the surface."""
+    sign = 1.0 if kind == "max" else -1.0
+    x, y = float(x_nm), float(y_nm)
+    for _ in range(max_steps):
+        _, gx, gy = surface.derivatives(np.array([x]), np.array([y]))[:3, 0] * sign
+        n = math.hypot(gx, gy)
+        if not math.isfinite(n):
+            return math.nan, math.nan
+        if n == 0.0:
+            break
+        xn, yn = x + step_nm * gx / n, y + step_nm * gy / n
+        if not bool(surface.contains(xn, yn)):
+            return math.nan, math.nan
+        gn = surface.derivatives(np.array([xn]), np.array([yn]))[1:3, 0] * sign
+        x, y = xn, yn
+        if gn[0] * gx + gn[1] * gy < 0.0:  # stepped over the top: close enough for Newton
+            break
+    rx, ry, ok = refine_extremum(surface, x, y, kind=kind, max_step_nm=step_nm)
+    if ok and math.hypot(rx - x, ry - y) <= 2.0 * step_nm:
+        return rx, ry
+    return x, y
+
+
+def basin_labels(topo: Topography, *, resolvable_nm: float, kind: str = "max") -> np.ndarray:
+    """The basins of the extrema an instrument can tell apart, ``(ny, nx)`` int labels.
+
+    An extremum whose dynamic is below ``resolvable_nm`` (a few times the height noise: two
+    maxima whose saddle lies less than the noise below the lower cannot be told apart by any
+    measurement at that noise) is merged into the basin it drains into: a watershed of the
+    image from the h-maxima of that depth (:func:`skimage.morphology.h_maxima`).  Two points
+    lie in the same basin when their labels are equal.
+    """
+    from skimage.segmentation import watershed
+
+    check_positive("resolvable_nm", resolvable_nm)
+    h = topo.height_nm if kind == "max" else -topo.height_nm
+    markers, _ = ndimage.label(h_maxima(h, resolvable_nm))
+    return np.asarray(watershed(-h, markers))
+
+
+def basin_at(labels: np.ndarray, topo: Topography, x_nm: float, y_nm: float) -> int:
+    """The basin label of the pixel holding ``(x, y)`` (-1 for a point off the image or NaN)."""
+    if not (math.isfinite(x_nm) and math.isfinite(y_nm)):
+        return -1
+    i, j = xy_to_pixel(x_nm, y_nm, topo.pixel_size_nm, topo.origin_nm)
+    i, j = int(np.rint(i)), int(np.rint(j))
+    if not (0 <= i < labels.shape[0] and 0 <= j < labels.shape[1]):
+        return -1
+    return int(labels[i, j])
 
 
 # --------------------------------------------------------------------------------------

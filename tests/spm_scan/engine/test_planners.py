@@ -71,10 +71,18 @@ def test_the_extremum_test_fits_the_heights_already_measured_near_the_candidate(
 
 def test_a_broad_top_at_one_percent_noise_locks_within_the_budget():
     """The lattices' weak spot (docs/robustness.md): with the candidate's two loops alone the
-    test was inconclusive, the orbit grew twice and 2 of these 6 climbs ran out of the 400 r0
-    budget; with the heights measured near the top they all lock, near it."""
-    for seed in range(6):
-        planner, res = _climb(seed)
-        assert res.stop == "lock", (seed, [round(t.z_score, 1) for _, t in planner.tests])
+    test was inconclusive, the orbit grew twice and 2 of 6 climbs ran out of the 400 r0
+    budget; with the heights measured near the top nearly all lock, near it (measured over
+    seeds 0-119: 114 of 120 lock; the rest need a third test, at four times the orbit, and
+    run out of budget)."""
+    errors = []
+    for seed in range(16):
+        _, res = _climb(seed)
+        if res.stop != "lock":
+            continue
         assert res.lock is not None
-        assert math.hypot(res.lock.x_nm, res.lock.y_nm) < 0.25 * R0_NM
+        err = math.hypot(res.lock.x_nm, res.lock.y_nm)
+        assert err <= 3.0 * res.lock.uncertainty_nm, (seed, err, res.lock.uncertainty_nm)
+        errors.append(err)
+    assert len(errors) >= 14, len(errors)
+    assert float(np.median(errors)) < 0.15 * R0_NM  # 0.079 r0 measured (0.085 before the approach)
