@@ -261,7 +261,7 @@ def run_cell(
                     dac_zero_nm=plant.travel_min_nm,
                     stage_f0_hz=plant.f0_hz if plant.f0_hz > 0 else math.inf,
                     z_bandwidth_hz=plant.z_bandwidth_hz,
-                )  # fmt: skip
+                )
             )
         )
     if "raster" in methods:
