@@ -76,11 +76,8 @@ from spm_scan.engine.ticks import (
     C_CY2,
     C_EST_FROM,
     C_EST_N,
-    C_EST_N1,
     C_EST_SX,
-    C_EST_SX1,
     C_EST_SY,
-    C_EST_SY1,
     C_LE0,
     C_LOOP_H0,
     C_LOOP_N,
@@ -97,6 +94,7 @@ from spm_scan.engine.ticks import (
     K_APPROACH,
     K_B_CAP,
     K_CAND_TOL,
+    K_EST_EVERY,
     K_EST_LOOPS,
     K_LOCKING,
     K_MS_NOISE,
@@ -278,6 +276,7 @@ def climb_params(config: ClimbConfig) -> np.ndarray:
         p[K_SKIP_LOOPS] = lk.skip_loops
         p[K_EST_LOOPS] = lk.estimate_loops
         p[K_SETTLE_MAX] = lk.settle_loops
+        p[K_EST_EVERY] = 1.0 if config.precision_nm is None else 0.0
     return p
 
 
@@ -328,6 +327,8 @@ class ReactivePlanner(CompiledPlanner):
         self._passed: ExtremumTest | None = None
         self._t_lock = math.nan
         self._rows_at_lock = 0
+        # the estimate's cumulative sums (x, y, samples) after each averaged loop
+        self._est_sums: list[tuple[float, float, float]] = []
         lk = config.lock or LockConfig()
         big = 2.0 * math.pi * self._r0_base / (c.speed_nm_s * c.dt_s)
         small = big / lk.shrink
@@ -403,6 +404,13 @@ class ReactivePlanner(CompiledPlanner):
         elif code == PENDING_TESTED:
             self._decide()
         elif code == PENDING_ESTIMATED:
+            cs = self.cstate
+            k = int(cs[C_LOOPS] - cs[C_EST_FROM])
+            self._est_sums.append((float(cs[C_EST_SX]), float(cs[C_EST_SY]), float(cs[C_EST_N])))
+            if k < self.cparams[K_EST_LOOPS]:
+                lock = self._estimate(final=False)
+                if not self._bias_dominates(lock, k):
+                    return  # the next loop
             lock = self._estimate(final=True)
             self.cstate[S_PHASE] = PH_DONE
             floor = self.config.min_prominence_nm
@@ -598,9 +606,18 @@ class ReactivePlanner(CompiledPlanner):
         self._new_phase(PH_ESTIMATE)
         cs = self.cstate
         cs[C_EST_SX] = cs[C_EST_SY] = cs[C_EST_N] = 0.0
-        cs[C_EST_SX1] = cs[C_EST_SY1] = cs[C_EST_N1] = 0.0
         cs[C_EST_FROM] = -1.0
+        self._est_sums = []
         self.cparams[K_SETTLE_TOL] = self._settle_tolerance()
+
+    def _bias_dominates(self, lock: LockResult, loops: int) -> bool:
+        """End the estimate after ``loops`` averaged loops: at least ``ESTIMATE_MIN_LOOPS``, and
+        the noise's share of the uncertainty already below ``1 / BIAS_DOMINANCE`` of the bias
+        share (more loops would shrink only the noise's share: docs/climb.md, "Precision per
+        path").  Never with ``precision_nm`` (its loops are the user's)."""
+        if self.config.precision_nm is not None or loops < ESTIMATE_MIN_LOOPS:
+            return False
+        return bool(lock.noise_uncertainty_nm * BIAS_DOMINANCE <= lock.bias_nm)
 
     def _settle_tolerance(self) -> float:
         """How little the estimate orbit's centre must move per loop before its loops are
@@ -667,14 +684,13 @@ class ReactivePlanner(CompiledPlanner):
             big_residual_nm=self._big_residual,
         )
         drift = math.nan
-        n1, n2 = cs[C_EST_N1], cs[C_EST_N] - cs[C_EST_N1]
-        if n1 > 0 and n2 > 0:
+        sums = self._est_sums
+        if len(sums) >= 2:
             # the averaged orbit's centre, its first whole loops against the rest, beyond what
             # the noise alone moves it (each half's centre has twice the whole's variance)
-            d = math.hypot(
-                (cs[C_EST_SX] - cs[C_EST_SX1]) / n2 - cs[C_EST_SX1] / n1,
-                (cs[C_EST_SY] - cs[C_EST_SY1]) / n2 - cs[C_EST_SY1] / n1,
-            )
+            sx1, sy1, n1 = sums[len(sums) // 2 - 1]
+            sx, sy, n = sums[-1]
+            d = math.hypot((sx - sx1) / (n - n1) - sx1 / n1, (sy - sy1) / (n - n1) - sy1 / n1)
             noise_d = 2.0 * math.sqrt(2.0) * se if math.isfinite(se) else 0.0  # 2-D, two halves
             drift = math.sqrt(max(d * d - noise_d * noise_d, 0.0))
         near = (
@@ -758,6 +774,10 @@ def heading_grid(n: int) -> np.ndarray:
 
 """Most points an open-loop path may have (two float64 columns: 800 MB)."""
 MAX_LOOP_TICKS = 10**7
+#: the estimate ends early once its noise share is this many times below its bias share ...
+BIAS_DOMINANCE = 3.0
+#: ... after at least this many averaged loops
+ESTIMATE_MIN_LOOPS = 6
 #: the climbing orbit grows at most to this multiple of the configured radius
 MAX_ORBIT_SCALE = 8.0
 """Most ticks one orbit loop may take (the lock detector keeps a loop's samples)."""

@@ -82,11 +82,8 @@ __all__ = [
     C_EST_FROM,  # estimate loops after which the loops are averaged (-1: the orbit not settled)
     C_ZMIN,  # the lowest and highest heights of the climb so far, nm
     C_ZMAX,
-    C_EST_SX1,  # the estimate's sums over the first half of its loops
-    C_EST_SY1,
-    C_EST_N1,
     N_CLIMB_STATE,
-) = range(N_STATE, N_STATE + 27)
+) = range(N_STATE, N_STATE + 24)
 
 # climb parameters: the kernel's prefix, then
 (
@@ -105,8 +102,9 @@ __all__ = [
     K_SETTLE_MAX,  # the estimate waits for a settled orbit, at most this many more loops
     K_SETTLE_TOL,  # ... settled: its centre moved less than this in each of two loops, nm
     K_MS_NOISE,  # the dS/dt estimate's own noise variance, (nm/s)^2 (not slope: subtracted)
+    K_EST_EVERY,  # 1: hand the planner every averaged estimate loop (it may end the estimate)
     N_CLIMB_PARAMS,
-) = range(N_PARAMS, N_PARAMS + 16)
+) = range(N_PARAMS, N_PARAMS + 17)
 
 # the climb's phases after the kernel's PH_DWELL, PH_PROBE
 PH_CLIMB = 2
@@ -165,11 +163,9 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
                 cs[C_EST_SX] += cs[C_LOOP_SX]
                 cs[C_EST_SY] += cs[C_LOOP_SY]
                 cs[C_EST_N] += cnt
-                if 2.0 * (loops - cs[C_EST_FROM]) <= cp[K_EST_LOOPS]:
-                    cs[C_EST_SX1] += cs[C_LOOP_SX]
-                    cs[C_EST_SY1] += cs[C_LOOP_SY]
-                    cs[C_EST_N1] += cnt
-                if loops >= cs[C_EST_FROM] + cp[K_EST_LOOPS]:
+                # every averaged loop with K_EST_EVERY (the planner may end the estimate early,
+                # where the bias outweighs what more loops would take off the noise), else the last
+                if cp[K_EST_EVERY] > 0.0 or loops >= cs[C_EST_FROM] + cp[K_EST_LOOPS]:
                     cs[S_PENDING] = PENDING_ESTIMATED
     cs[C_LOOP_SX] = 0.0
     cs[C_LOOP_SY] = 0.0
