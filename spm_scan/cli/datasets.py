@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
-from spm_scan.cli.options import Subparsers, positive
+from spm_scan.base.files import Output, atomic_path
+from spm_scan.base.serial import json_text
+from spm_scan.cli.options import Subparsers, declare_paths, positive
+
+PREVIEW_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg", "tif", "tiff", "webp", "eps", "ps")
+"""What ``--preview`` writes (by the file's suffix; matplotlib's formats)."""
 
 
 def _cmd_datasets_list(a: argparse.Namespace) -> int:
@@ -17,7 +21,7 @@ def _cmd_datasets_list(a: argparse.Namespace) -> int:
     entries = list_datasets()
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 [
                     {
                         "name": e.name,
@@ -41,6 +45,20 @@ def _cmd_datasets_list(a: argparse.Namespace) -> int:
     return 0
 
 
+def _preview_output(a: argparse.Namespace) -> list[Output]:
+    """``--preview FILE``: a picture format matplotlib writes, known by its suffix (checked
+    before the image is read)."""
+    if a.preview is None:
+        return []
+    fmt = Path(a.preview).suffix.lower().removeprefix(".")
+    if fmt not in PREVIEW_FORMATS:
+        raise ConfigError(
+            f"--preview {a.preview}: expected a picture file name ending in "
+            + ", ".join("." + f for f in PREVIEW_FORMATS)
+        )
+    return [Output(a.preview, "--preview", replace=True)]
+
+
 def _cmd_datasets_show(a: argparse.Namespace) -> int:
     from spm_scan.sample.levelling import Preprocessing
     from spm_scan.sample.registry import describe
@@ -59,7 +77,7 @@ def _cmd_datasets_show(a: argparse.Namespace) -> int:
         _preview(topo, a.preview)
         d["preview"] = a.preview
     if a.json:
-        print(json.dumps(d, default=str))
+        print(json_text(d))
         return 0
     for k, v in d.items():
         print(f"{k:<18} {v}")
@@ -73,10 +91,9 @@ def _preview(topo: Any, path: str) -> None:
         topo,
         title=f"{Path(str(topo.metadata.get('source', ''))).name} [{topo.metadata.get('channel', '')}]",
     )
-    try:
-        fig.savefig(path)
-    except OSError as exc:
-        raise ConfigError(f"--preview: cannot write {path} ({exc.strerror or exc})") from None
+    fmt = Path(path).suffix.lower().removeprefix(".")
+    with atomic_path(path, what="the preview", error=ConfigError) as tmp:
+        fig.savefig(tmp, format=fmt)
 
 
 def add_datasets(sub: Subparsers) -> None:
@@ -102,5 +119,10 @@ def add_datasets(sub: Subparsers) -> None:
         action="store_true",
         help="one object with shape, pixel_size_nm, z_min_nm, z_max_nm, channel, ...",
     )
-    q.add_argument("--preview", metavar="FILE.png", help="write a picture of the image")
+    q.add_argument(
+        "--preview",
+        metavar="FILE.png",
+        help="write a picture of the image (.png, .pdf, .svg, ...; replaced if it exists)",
+    )
+    declare_paths(q, inputs=("sample",), more=_preview_output)
     q.set_defaults(func=_cmd_datasets_show)

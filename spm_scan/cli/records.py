@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
-from spm_scan.cli.options import Subparsers, finite, positive
+from spm_scan.base.files import Output
+from spm_scan.base.serial import json_text
+from spm_scan.cli.options import Subparsers, declare_paths, finite, positive
 
 
 def _cmd_reconstruct(a: argparse.Namespace) -> int:
@@ -44,7 +45,7 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
     finally:
         bar.close()
     if a.json:
-        print(json.dumps(d))
+        print(json_text(d))
     else:
         chose = ""
         if a.pixel_size_nm is None:
@@ -57,6 +58,15 @@ def _cmd_reconstruct(a: argparse.Namespace) -> int:
             f"{chose}, {100 * d['coverage']:.1f}% valid -> {', '.join(d['files'])}"
         )
     return 0
+
+
+def _gsf_mask(a: argparse.Namespace) -> list[Output]:
+    """``--gsf MAP.gsf``'s companion ``MAP.mask.gsf``."""
+    from spm_scan.jobs.reconstruct import mask_path
+
+    if a.gsf is None:
+        return []
+    return [Output(mask_path(a.gsf), "--gsf's mask", replace=a.overwrite)]
 
 
 def add_reconstruct(sub: Subparsers) -> None:
@@ -98,6 +108,7 @@ def add_reconstruct(sub: Subparsers) -> None:
     )
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true")
+    declare_paths(p, inputs=("scan",), outputs=("out", "gsf"), more=_gsf_mask)
     p.set_defaults(func=_cmd_reconstruct)
 
 
@@ -110,7 +121,7 @@ def _cmd_inspect(a: argparse.Namespace) -> int:
     d = kind.describe(Path(a.file))
     d["file"] = a.file
     if a.json:
-        print(json.dumps({k: v for k, v in d.items() if k != "writer_says"}, default=str))
+        print(json_text({k: v for k, v in d.items() if k != "writer_says"}))
         return 0
     for line in kind.lines(d):
         print(line)
@@ -133,6 +144,7 @@ def add_inspect(sub: Subparsers) -> None:
     )
     p.add_argument("file", metavar="FILE.h5")
     p.add_argument("--json", action="store_true")
+    declare_paths(p, inputs=("file",))
     p.set_defaults(func=_cmd_inspect)
 
 
@@ -190,4 +202,5 @@ def add_recover(sub: Subparsers) -> None:
         "writer is still running.  Exit 0 when the file opens afterwards, 2 otherwise.",
     )
     p.add_argument("file", metavar="FILE.h5")
+    declare_paths(p, inputs=("file",))
     p.set_defaults(func=_cmd_recover)

@@ -8,20 +8,23 @@ paper's figures and claims) and ``demo``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.files import Output
+from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
     add_plant_args,
     add_sample_args,
     add_speed_arg,
+    at_most,
     count_int,
+    declare_paths,
+    in_folder,
     int_in,
     nonnegative,
     parse_features,
@@ -30,35 +33,9 @@ from spm_scan.cli.options import (
     sample_spec,
 )
 
-
-def check_out(path: str, *, overwrite: bool, resume: bool = False, hint: str = "") -> None:
-    """Refuse, before any work, an ``--out`` that cannot be written (one line, exit 2).
-
-    The folder must exist and take a new file (tried: a probe file is created and removed,
-    which catches /proc, /sys, read-only mounts and missing permissions alike); an existing
-    file needs ``overwrite`` (or ``resume``, which writes into it).
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"--out {p}: is a folder; expected a file name")
-    if p.exists() and not (overwrite or resume):
-        raise ConfigError(f"--out {p}: exists; pass --overwrite to replace it{hint}")
-    parent = p.parent
-    if not parent.is_dir():
-        raise ConfigError(f"--out {p}: folder {parent} does not exist")
-    if p.exists() and resume:
-        if not os.access(p, os.W_OK):
-            raise ConfigError(f"--out {p}: not writable")
-        return
-    probe = parent / f".{p.name}.{os.getpid()}.probe"
-    try:
-        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ConfigError(
-            f"--out {p}: cannot create a file in {parent} ({exc.strerror or exc})"
-        ) from None
+MAX_SEED_RADIUS_PX = 1000.0
+"""``--seed-radius-px`` at most (``spm_scan.jobs.compare_setup.MAX_SEED_RADIUS_PX``; not imported
+here: it loads numpy and the engine)."""
 
 
 def progress_off(a: argparse.Namespace) -> bool:
@@ -89,9 +66,10 @@ def add_compare_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--seed-radius-px",
-        type=positive,
+        type=at_most(positive, MAX_SEED_RADIUS_PX),
         default=4.0,
-        help="prior: the feature is within this radius of its seed (raster half-width), px",
+        help="prior: the feature is within this radius of its seed (raster half-width), px "
+        f"(at most {MAX_SEED_RADIUS_PX:g})",
     )
     g.add_argument(
         "--seed-offset-px", type=nonnegative, default=3.0, help="simulated seeds' distance, px"
@@ -130,7 +108,6 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     from spm_scan.reports.compare import format_table, write_figures, write_report
 
     cfg = compare_config(a)
-    check_out(a.out, overwrite=a.overwrite)
     seeds = read_seeds(a.seeds) if a.seeds else None
     bar = tqdm(total=None, unit="feature", desc="compare", disable=progress_off(a))
 
@@ -143,7 +120,7 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     write_report(cmp, a.out, overwrite=a.overwrite)
     figures = write_figures(cmp, a.figures) if a.figures else []
     if a.json:
-        print(json.dumps(cmp.to_json()))
+        print(json_text(cmp.to_json()))
         return 0
     for line in format_table(cmp):
         print(line)
@@ -151,6 +128,12 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     for p in figures:
         print(f"figure  {p}")
     return 0
+
+
+def _compare_figures(a: argparse.Namespace) -> list[Output]:
+    from spm_scan.reports.compare import FIGURE_NAMES
+
+    return in_folder(a, "figures", FIGURE_NAMES)
 
 
 def add_compare(sub: Subparsers) -> None:
@@ -173,6 +156,9 @@ def add_compare(sub: Subparsers) -> None:
     )
     add_compare_args(p)
     add_plant_args(p)
+    declare_paths(
+        p, inputs=("sample", "seeds"), outputs=("out",), folders=("figures",), more=_compare_figures
+    )
     p.set_defaults(func=_cmd_compare)
 
 
@@ -201,7 +187,6 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     )
     if a.resume and a.overwrite:
         raise ConfigError("--resume continues the file, --overwrite replaces it: give one")
-    check_out(a.out, overwrite=a.overwrite, resume=a.resume, hint=" (or --resume to continue it)")
     # from the start (loading the sample, designing the gains); its total once the file is open
     bar = tqdm(total=None, unit="climb", desc="sweep", disable=progress_off(a))
     committed: list[int] = []  # climbs already in the file (a resumed sweep)
@@ -233,7 +218,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
             title=f"{a.sample}: {res.climbs} climbs, {cfg.seeds_per_point} per point",
         )
     if a.json:
-        print(json.dumps({**res.to_json(), "figure": str(figure) if figure else None}))
+        print(json_text({**res.to_json(), "figure": str(figure) if figure else None}))
         return 0
     for line in format_sweep_table(res.points, list(cfg.names)):
         print(line)
@@ -247,6 +232,17 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     elif a.figures:
         print("figure  none: more than 6 combinations of the parameters beyond the first two")
     return 0
+
+
+def _sweep_outputs(a: argparse.Namespace) -> list[Output]:
+    """``--out`` (``--resume`` writes into an existing one) and the heat map in --figures."""
+    out = Output(
+        a.out,
+        "--out",
+        replace=a.overwrite or a.resume,
+        hint=" (or --resume to continue it)",
+    )
+    return [out, *in_folder(a, "figures", [Path(a.out).stem + ".png"])]
 
 
 def add_sweep(sub: Subparsers) -> None:
@@ -328,6 +324,7 @@ def add_sweep(sub: Subparsers) -> None:
         help="climbs advanced together (memory, default 256)",
     )
     add_plant_args(p)
+    declare_paths(p, inputs=("sample",), folders=("figures",), more=_sweep_outputs)
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -372,7 +369,7 @@ def _cmd_batch(a: argparse.Namespace) -> int:
     bar.close()
     if a.json:
         print(
-            json.dumps(
+            json_text(
                 {
                     "images": len(res.results),
                     "skipped": list(res.skipped),
@@ -416,6 +413,12 @@ def _batch_exit(res: Any) -> int:
     return 2
 
 
+def _batch_summary(a: argparse.Namespace) -> list[Output]:
+    from spm_scan.reports.batch import summary_names
+
+    return in_folder(a, "out", summary_names(figures=not a.no_figures))
+
+
 def add_batch(sub: Subparsers) -> None:
     """Register ``spm-scan batch`` on ``sub``."""
     p = sub.add_parser(
@@ -457,6 +460,7 @@ def add_batch(sub: Subparsers) -> None:
     sp.add_argument("--smooth-px", type=nonnegative, default=1.0)
     add_compare_args(p)
     add_plant_args(p)
+    declare_paths(p, folders=("out",), more=_batch_summary)
     p.set_defaults(func=_cmd_batch)
 
 
@@ -484,6 +488,7 @@ def add_reproduce_paper(sub: Subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the figures")
     p.add_argument("--quick", action="store_true", help="fewer headings and gains (for tests)")
+    declare_paths(p, folders=("out",))
     p.set_defaults(func=_cmd_reproduce)
 
 
@@ -508,4 +513,5 @@ def add_demo(sub: Subparsers) -> None:
         metavar="DIR",
         help="output folder (default spm-scan-demo)",
     )
+    declare_paths(p, folders=("out",))
     p.set_defaults(func=_cmd_demo)

@@ -18,6 +18,7 @@ from spm_scan.sample.topography import Topography
 __all__ = [
     "MAX_DEFAULT_PIXELS",
     "ReconstructJob",
+    "mask_path",
     "run_reconstruct_job",
     "samples_spacing_nm",
 ]
@@ -63,6 +64,12 @@ def samples_spacing_nm(
     return px, why
 
 
+def mask_path(gsf: str | Path) -> Path:
+    """The Gwyddion mask written beside ``MAP.gsf``: ``MAP.mask.gsf``."""
+    p = Path(gsf)
+    return p.with_name(p.stem + ".mask.gsf")
+
+
 @dataclass(frozen=True, kw_only=True)
 class ReconstructJob:
     """Grid the samples of a scan record.
@@ -98,6 +105,35 @@ class ReconstructJob:
     out: str = "map.h5"
     gsf: str | None = None
     overwrite: bool = False
+
+
+HULL_METHODS = ("nearest", "linear", "cubic")
+"""The methods whose maps are valid only inside the samples' convex hull."""
+
+
+def _any_pixel_near(x: np.ndarray, y: np.ndarray, grid: Any, gap_nm: float) -> bool:
+    """Whether a pixel centre of ``grid`` is within ``gap_nm`` of a sample."""
+    from scipy.spatial import cKDTree
+
+    cx = grid.x0_nm + (np.arange(grid.nx) + 0.5) * grid.pixel_size_nm
+    cy = grid.y0_nm + (np.arange(grid.ny) + 0.5) * grid.pixel_size_nm
+    gx, gy = np.meshgrid(cx, cy)
+    d, _ = cKDTree(np.column_stack([x, y])).query(np.column_stack([gx.ravel(), gy.ravel()]))
+    return bool((d <= gap_nm).any())
+
+
+def _image_pixel_nm(scan: str, recorded: Any) -> float | None:
+    """The sample image's pixel the record names (``/entry/sample/pixel_size_nm``), nm; None
+    when it names none.  ConfigError for a value that is not one positive number (a string,
+    a bool, an array: a record someone edited)."""
+    if recorded is None:
+        return None
+    value = np.asarray(recorded)
+    if value.size != 1 or value.dtype.kind not in "iuf":
+        raise ConfigError(
+            f"{scan}: /entry/sample/pixel_size_nm: expected a number in nm, got {recorded!r}"
+        )
+    return check_positive(f"{scan}: /entry/sample/pixel_size_nm", value.item())
 
 
 def run_reconstruct_job(
@@ -138,6 +174,14 @@ def run_reconstruct_job(
             f"{job.scan}: {rec.n_committed} committed samples; a map needs at least 3"
         )
     x, y, z = rec.columns["x_nm"], rec.columns["y_nm"], rec.columns["z_nm"]
+    bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
+    if bad.any():  # a record someone edited, or a broken writer: say which rows
+        raise ConfigError(
+            f"{job.scan}: {int(bad.sum())} of {rec.n_committed} committed samples have a "
+            f"non-finite x_nm, y_nm or z_nm (first at row {int(np.argmax(bad))}); a map needs "
+            "finite samples"
+        )
+    image_px = _image_pixel_nm(job.scan, rec.sample.get("pixel_size_nm"))
     if job.region_nm is not None:
         x0, y0, x1, y1 = job.region_nm
         inside = int(np.count_nonzero((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)))
@@ -174,7 +218,15 @@ def run_reconstruct_job(
         stage("grid")
         img, valid = reconstruct(x, y, z, grid, job.method, **opts)
     if not valid.any():
+        gap_nm = job.max_gap_nm if job.max_gap_nm is not None else 3.0 * px
         gap = f"--max-gap-nm {job.max_gap_nm:g} nm" if job.max_gap_nm is not None else "3 pixels"
+        if job.method in HULL_METHODS and _any_pixel_near(x, y, grid, gap_nm):
+            raise ConfigError(
+                f"{job.scan}: no pixel centre of the {ny}x{nx} map lies inside the samples' "
+                f"convex hull ({job.method} maps only inside it, within {gap} of a sample); "
+                "give a smaller --pixel-size-nm, or use rbf, kriging or biharmonic; nothing "
+                "written"
+            )
         raise ConfigError(
             f"{job.scan}: no pixel of the {ny}x{nx} map is within {gap} of a sample "
             f"({job.method}); nothing written"
@@ -191,8 +243,8 @@ def run_reconstruct_job(
         **opts,
     }
     gsf = Path(job.gsf) if job.gsf is not None else None
-    mask_path = gsf.with_name(gsf.stem + ".mask.gsf") if gsf is not None else None
-    for p in (gsf, mask_path):
+    mask = mask_path(gsf) if gsf is not None else None
+    for p in (gsf, mask):
         if p is not None and p.exists() and not job.overwrite:
             raise ConfigError(f"{p}: exists; pass --overwrite to replace it")
     write_map(
@@ -206,7 +258,7 @@ def run_reconstruct_job(
         overwrite=job.overwrite,
     )
     files = [job.out]
-    if gsf is not None and mask_path is not None:
+    if gsf is not None and mask is not None:
         filled = np.where(valid, img, np.nanmin(img[valid]))
         md = {
             "source": str(job.scan),
@@ -218,16 +270,13 @@ def run_reconstruct_job(
                 height_nm=filled, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
             ),
         )
-        write_gsf_mask(
-            mask_path, valid, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md
-        )
-        files += [str(gsf), str(mask_path)]
-    image_px = rec.sample.get("pixel_size_nm")
+        write_gsf_mask(mask, valid, pixel_size_nm=px, origin_nm=(float(x0), float(y0)), metadata=md)
+        files += [str(gsf), str(mask)]
     return {
         "shape": [ny, nx],
         "pixel_size_nm": px,
         "pixel_size_from": pixel_from,
-        "image_pixel_size_nm": float(np.asarray(image_px)) if image_px is not None else None,
+        "image_pixel_size_nm": image_px,
         "coverage": float(valid.mean()),
         "files": files,
         "method": job.method,

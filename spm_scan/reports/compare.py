@@ -48,11 +48,16 @@ from spm_scan.records.nexus import (
 from spm_scan.reports import style
 
 __all__ = [
+    "FIGURE_NAMES",
     "feature_table",
     "format_table",
     "write_figures",
     "write_report",
 ]
+
+
+FIGURE_NAMES = ("trajectories.png", "reconstructions.png", "error_vs_path.png")
+"""The files :func:`write_figures` writes into its folder."""
 
 
 def feature_table(cmp: Comparison) -> dict[str, np.ndarray]:
@@ -324,7 +329,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     fig.suptitle(
         "climbs (cyan), atom tracking (orange) and raster scans of the climb's path length (white)"
     )
-    p = out / "trajectories.png"
+    p = out / FIGURE_NAMES[0]
     fig.savefig(p)
     paths.append(p)
 
@@ -370,7 +375,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
             f"{cmp.config.roi_radius_px:g} px around each maximum; grey, hatched: no data "
             "(outside the disc, or no sample within reach)"
         )
-        p = out / "reconstructions.png"
+        p = out / FIGURE_NAMES[1]
         fig.savefig(p)
         paths.append(p)
 
@@ -428,7 +433,7 @@ def write_figures(cmp: Comparison, out_dir: str | Path) -> list[Path]:
     )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=6, ncol=legend_cols, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    p = out / "error_vs_path.png"
+    p = out / FIGURE_NAMES[2]
     fig.savefig(p)
     paths.append(p)
     return paths
