@@ -25,6 +25,7 @@ import numpy as np
 from instruments.stage import Stage
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import (
+    APPROACH_KAPPA,
     APPROACH_LOOPS,
     ESTIMATOR_TURN,
     ClimbDesign,
@@ -202,6 +203,10 @@ class ClimbConfig:
     tau_follows_orbit : bool
         The dS/dt low-pass time constant is ``ESTIMATOR_TURN / K1`` of whatever orbit the
         climb draws (False: the controller's ``estimator_tau_s`` throughout).
+    approach_kappa : float
+        With ``design``, the climbing orbit's K2 follows the slope it meets, ``K2 V M`` held at
+        this value (< 1: no trapping region; docs/climb.md, "Staying in the basin"); 0: the
+        designed K2 throughout (the trapping region's straight runs across contour lines).
     """
 
     start_nm: tuple[float, float]
@@ -218,6 +223,7 @@ class ClimbConfig:
     z_bandwidth_hz: float = math.inf
     k2_scale: float = 1.0
     tau_follows_orbit: bool = False
+    approach_kappa: float = APPROACH_KAPPA
 
     def __post_init__(self) -> None:
         if len(self.start_nm) != 2:
@@ -234,6 +240,11 @@ class ClimbConfig:
         check_positive("dac_lsb_nm", self.dac_lsb_nm, allow_zero=True)
         check_positive("k2_scale", self.k2_scale)
         check_finite("dac_zero_nm", self.dac_zero_nm)
+        if not (math.isfinite(self.approach_kappa) and 0.0 <= self.approach_kappa < 1.0):
+            raise ConfigError(
+                f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
+                f"got {self.approach_kappa!r}"
+            )
         c = self.controller
         if self.lock is not None:
             turn = c.coefficients()[0] * self.lock.shrink * c.dt_s
@@ -482,6 +493,7 @@ class ReactivePlanner(CompiledPlanner):
             z_bandwidth_hz=cfg.z_bandwidth_hz,
             dac_lsb_nm=cfg.dac_lsb_nm,
             given=None if cfg.design else c.gains,
+            approach_kappa=cfg.approach_kappa,
         )
         self.emit("design", self.design.to_dict())
         if self.design.speed_nm_s != c.speed_nm_s:
@@ -612,12 +624,20 @@ class ReactivePlanner(CompiledPlanner):
 
     def _bias_dominates(self, lock: LockResult, loops: int) -> bool:
         """End the estimate after ``loops`` averaged loops: at least ``ESTIMATE_MIN_LOOPS``, and
-        the noise's share of the uncertainty already below ``1 / BIAS_DOMINANCE`` of the bias
-        share (more loops would shrink only the noise's share: docs/climb.md, "Precision per
-        path").  Never with ``precision_nm`` (its loops are the user's)."""
+        the noise's share of the uncertainty already below ``1 / BIAS_DOMINANCE`` of the top's
+        asymmetry at the orbit's scale (more loops would shrink only the noise's share:
+        docs/climb.md, "Precision per path").  Never with ``precision_nm`` (its loops are the
+        user's)."""
         if self.config.precision_nm is not None or loops < ESTIMATE_MIN_LOOPS:
             return False
-        return bool(lock.noise_uncertainty_nm * BIAS_DOMINANCE <= lock.bias_nm)
+        # the bias measured beyond the noise: the asymmetry correction, where it was significant
+        # (the two-radius centre reported: the top's asymmetry moved the small orbit's centre
+        # by more than the noise explains); the drift and the big orbit's residual, themselves
+        # noisy, only widen the uncertainty
+        if lock.estimator != "two-radius":
+            return False
+        asym = math.hypot(lock.x_nm - lock.orbit_x_nm, lock.y_nm - lock.orbit_y_nm)
+        return bool(lock.noise_uncertainty_nm * BIAS_DOMINANCE <= asym)
 
     def _settle_tolerance(self) -> float:
         """How little the estimate orbit's centre must move per loop before its loops are

@@ -1,0 +1,212 @@
+"""The climb stays in the basin it starts in, and the uncertainty it reports covers its error
+(docs/climb.md, "Staying in the basin" and "The uncertainty"; issue 22)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from instruments.direct import DirectStage
+from instruments.sim import PlantConfig
+from spm_scan.control.laws import ControllerConfig, Gains
+from spm_scan.control.probe import ProbeConfig
+from spm_scan.engine.kernel import S_HEADING, S_UX, S_UY
+from spm_scan.engine.lock import LockConfig, lock_uncertainty
+from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ClimbConfig, ReactivePlanner
+from spm_scan.engine.runner import MemorySink, StopRules, run_scan
+from spm_scan.engine.swarm import run_climbs
+from spm_scan.engine.ticks import K_EST_LOOPS
+from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
+from spm_scan.sample.surface import RadialSurface, image_surface
+from spm_scan.sample.synthetic import feature_image
+from spm_scan.sample.topography import Topography
+from spm_scan.sample.truth import steepest_ascent
+
+R0 = 1.0
+CC = ControllerConfig(
+    gains=Gains(k1_rad_s=25.0, k2_s_nm=1.0), speed_nm_s=25.0, dt_s=1e-3, estimator_tau_s=0.01
+)
+CONE = RadialSurface("cone", amplitude_nm=1.0, width_nm=1.0, half_width_nm=100.0)
+
+
+def _climb(surface, start, *, seed=0, noise=0.01, heading=0.0, **config):
+    cfg = ClimbConfig(
+        start_nm=start,
+        heading_rad=heading,
+        controller=CC,
+        probe=ProbeConfig(loop_radius_nm=R0),
+        design=True,
+        tau_follows_orbit=True,
+        **config,
+    )
+    sink = MemorySink()
+    planner = ReactivePlanner(cfg)
+    stage = DirectStage(surface, dt_s=CC.dt_s, seed=seed, config=PlantConfig(height_noise_nm=noise))
+    res = run_scan(
+        planner, stage, StopRules(max_path_nm=400 * R0), step_nm=CC.speed_nm_s * CC.dt_s,
+        sinks=(sink,),
+    )  # fmt: skip
+    return planner, res, sink.rows
+
+
+def test_the_test_loop_circles_the_seed_and_the_climb_starts_centred_on_it():
+    """Out r0, a quarter turn, one loop around the seed: the slope is measured at the seed, and
+    the climbing orbit's centre of curvature is the seed when law (11) takes over."""
+    planner = ReactivePlanner(
+        ClimbConfig(
+            start_nm=(5.0, -3.0), heading_rad=0.7, controller=CC,
+            probe=ProbeConfig(loop_radius_nm=R0), design=True,
+        )
+    )  # fmt: skip
+    stage = DirectStage(CONE, dt_s=CC.dt_s, seed=0)
+    rows, _, _ = planner.advance(stage, planner.block_ticks)  # the probe is one block
+    dwell, end = planner.config.probe_ticks()
+    out = planner.config.probe.out_ticks(CC.speed_nm_s, CC.dt_s)
+    loop = rows[dwell + out : end, 1:3]
+    assert np.hypot(loop[:, 0] - 5.0, loop[:, 1] + 3.0) == pytest.approx(R0, abs=0.02)
+    cs = planner.cstate
+    h = cs[S_HEADING]
+    centre = (cs[S_UX] - R0 * math.sin(h), cs[S_UY] + R0 * math.cos(h))
+    assert math.hypot(centre[0] - 5.0, centre[1] + 3.0) < 0.02 * R0
+    # the slope at the seed of a cone of unit slope, pointing at its apex
+    assert planner.probe_result.slope == pytest.approx(1.0, rel=0.02)
+    assert math.cos(planner.probe_result.slope_direction_rad - math.atan2(3.0, -5.0)) > 0.999
+
+
+def test_on_a_steep_flank_the_orbit_keeps_circling_up_the_gradient():
+    """With K2 V M above 1 the law's trapping region runs the tip straight across the contour
+    lines (60 degrees off the gradient at the design's K2 V M0 = 2): on a cone it swings 4-7 r0
+    off the line to the apex.  The approach holds K2 V M at 0.5: the orbit's centre climbs the
+    gradient, the tip never more than its orbit's diameter off the line."""
+    for seed in range(3):
+        _, res, rows = _climb(CONE, (12.0, 0.0), seed=seed, heading=1.3 * seed)
+        _, res0, rows0 = _climb(
+            CONE, (12.0, 0.0), seed=seed, heading=1.3 * seed, approach_kappa=0.0
+        )
+        assert res.stop == res0.stop == "lock"
+        far, far0 = rows[:, 1] > 2.0, rows0[:, 1] > 2.0
+        assert np.abs(rows[far, 2]).max() < 2.2 * R0
+        assert np.abs(rows0[far0, 2]).max() > 4.0 * R0
+
+
+def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
+    """A 4 nm bump 8.5 px from an 8 nm one, 0.5 % noise: of 40 seeds 2.5-3 px from the small
+    top in its basin (steepest ascent ends there), the trapping region's runs carried 5 over the
+    saddle to the big one; the approach 2 (measured; the threshold leaves one of margin)."""
+    n = 64
+    yy, xx = (np.mgrid[0:n, 0:n] + 0.5) * 1.0
+
+    def bump(cx, a, w):
+        return a * np.exp(-((xx - cx) ** 2 + (yy - 32.0) ** 2) / (2 * w * w))
+
+    topo = Topography(height_nm=bump(28.0, 4.0, 2.5) + bump(36.5, 8.0, 3.0), pixel_size_nm=1.0)
+    surf = image_surface(topo)
+    top = steepest_ascent(surf, 27.5, 32.0, step_nm=0.02)
+    rng = np.random.default_rng(0)
+    seeds = []
+    for _ in range(48):
+        a, d = 2 * math.pi * rng.uniform(), rng.uniform(2.5, 3.0)
+        s = (top[0] + d * math.cos(a), top[1] + d * math.sin(a))
+        end = steepest_ascent(surf, *s, step_nm=0.02)
+        if math.hypot(end[0] - top[0], end[1] - top[1]) < 0.3:
+            seeds.append((s, rng.uniform(0, 2 * math.pi)))
+    assert len(seeds) == 40
+    settings = resolved_climb(ClimbSettings(), 1.0, None)
+    escaped = {}
+    for kappa in (0.0, 0.5):
+        planners = [
+            ReactivePlanner(
+                replace(
+                    climb_config(
+                        settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
+                    ),
+                    approach_kappa=kappa,
+                )
+            )
+            for s, h in seeds
+        ]
+        stages = [
+            DirectStage(surf, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=0.02), seed=i,
+                        start_nm=s)
+            for i, (s, _) in enumerate(seeds)
+        ]  # fmt: skip
+        out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
+        assert all(o.stop == "lock" for o in out)
+        escaped[kappa] = sum(
+            math.hypot(o.lock.x_nm - top[0], o.lock.y_nm - top[1]) > 1.0 for o in out
+        )
+    assert escaped[0.0] >= 4 and escaped[0.5] <= 3, escaped
+
+
+def test_the_estimate_ends_early_only_where_the_tops_asymmetry_outweighs_the_noise():
+    """A symmetric top at 1 % noise: no asymmetry to correct, all 17 loops are averaged; an
+    asymmetric (skewed) top without noise: more loops would not shrink the error (it is the
+    asymmetry's), the estimate takes the fewest; a precision the user asks is never cut short."""
+    top = RadialSurface("gaussian", amplitude_nm=1.0, width_nm=4.0 * R0, half_width_nm=100.0)
+    for seed in range(3):
+        _, res, _ = _climb(top, (3.0, 0.0), noise=0.01, seed=seed)
+        assert res.stop == "lock" and res.lock.loops == LockConfig().estimate_loops
+    skew = image_surface(feature_image("skew", pixel_size_nm=R0, seed=1))
+    x0, x1, y0, y1 = skew.bounds_nm
+    c = (0.5 * (x0 + x1) + 2.0 * R0, 0.5 * (y0 + y1) + 1.5 * R0)
+    _, res, _ = _climb(skew, c, noise=0.0)
+    assert res.stop == "lock" and res.lock.estimator == "two-radius"
+    assert res.lock.loops == ESTIMATE_MIN_LOOPS
+    planner, res, _ = _climb(skew, c, noise=0.002, precision_nm=0.001)
+    asked = int(planner.cparams[K_EST_LOOPS])
+    assert asked > ESTIMATE_MIN_LOOPS and res.lock.loops == asked
+
+
+def test_the_lock_is_never_worse_than_its_best_component_by_more_than_its_uncertainty():
+    """Issue 22's case: a broad bump with given gains that converge slowly (K1 1, K2 2, V 10,
+    dt 0.01, no noise, refine 8).  The small orbit used to be averaged while it still moved
+    and the lock landed 1.18 nm from the top, its quadratic second opinion 0.003 nm, with an
+    uncertainty of 0; now the estimate waits for the orbit to settle."""
+    bump = RadialSurface(
+        "gaussian", centre_nm=(128.3, 127.7), amplitude_nm=20.0, width_nm=40.0, half_width_nm=128.0
+    )
+    cc = ControllerConfig(gains=Gains(k1_rad_s=1.0, k2_s_nm=2.0), speed_nm_s=10.0, dt_s=0.01)
+    for start in ((124.0, 124.0), (114.0, 134.0)):
+        planner = ReactivePlanner(
+            ClimbConfig(
+                start_nm=start, controller=cc, probe=ProbeConfig(loop_radius_nm=10.0),
+                design=False, lock=LockConfig(shrink=8.0),
+            )
+        )  # fmt: skip
+        res = run_scan(
+            planner, DirectStage(bump, dt_s=cc.dt_s, seed=0, config=PlantConfig()),
+            StopRules(max_path_nm=1e5), step_nm=0.1,
+        )  # fmt: skip
+        lk = res.lock
+        assert res.stop == "lock" and lk is not None
+        err = math.hypot(lk.x_nm - 128.3, lk.y_nm - 127.7)
+        parts = [
+            math.hypot(x - 128.3, y - 127.7)
+            for x, y in (
+                (lk.orbit_x_nm, lk.orbit_y_nm),
+                (lk.two_radius_x_nm, lk.two_radius_y_nm),
+                (lk.quadratic_x_nm, lk.quadratic_y_nm),
+            )
+        ]
+        assert err <= min(parts) + lk.uncertainty_nm
+        assert err < 0.05  # was 1.18 nm
+
+
+def test_the_uncertainty_adds_the_bias_the_estimators_disagree_by():
+    sigma, bias = lock_uncertainty(0.01, (0.0, 0.0), ((0.3, 0.4), (0.0, 0.0)))
+    assert bias == pytest.approx(0.5) and sigma == pytest.approx(math.hypot(0.01, 0.5))
+    # a drift of the averaged orbit and an unfinished big orbit add in quadrature
+    sigma, bias = lock_uncertainty(
+        0.0, (0.0, 0.0), ((0.0, 0.0),), settle_drift_nm=0.3, big_residual_nm=0.4
+    )
+    assert bias == pytest.approx(0.5)
+    # a second opinion far beyond both uncertainties is covered; one within them is not added
+    s1, _ = lock_uncertainty(0.01, (0.0, 0.0), ((0.0, 0.0),), second_opinion_nm=(1.0, 0.0))
+    assert s1 == pytest.approx(1.0)
+    s2, _ = lock_uncertainty(
+        0.1, (0.0, 0.0), ((0.0, 0.0),), second_opinion_nm=(0.2, 0.0), second_opinion_se_nm=0.1
+    )
+    assert s2 == pytest.approx(0.1)
