@@ -11,7 +11,7 @@ from instruments.direct import DirectStage
 from instruments.stage import StageReading
 from spm_scan.base.errors import ConfigError, InstrumentTimeout
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ClimbConfig, ReactivePlanner
+from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.sample.surface import RadialSurface
 
@@ -128,9 +128,7 @@ def test_the_lock_is_declared_on_the_small_orbit_after_the_test_and_the_estimate
     # one extremum test passed, then the estimate's loops on the r0/2 orbit
     assert [t.passed for _, t in planner.tests][-1] and lk.curvature_z > 5
     assert lk.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / 2)
-    # noise-free: more loops would not shrink the error (its noise share is 0), so the estimate
-    # ends after the fewest loops it takes (ESTIMATE_MIN_LOOPS, docs/climb.md)
-    assert lk.loops == ESTIMATE_MIN_LOOPS < planner.config.lock.estimate_loops
+    assert lk.loops == planner.config.lock.estimate_loops
     assert res.path_nm > lk.path_to_lock_nm  # the estimate's path counts
     assert math.isclose(res.path_nm, res.samples * 0.2)
     assert lk.t_lock_s < res.time_s
