@@ -45,8 +45,10 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
 
 __all__ = [
+    "BIAS_CALIBRATION",
     "HISTORY_COLUMNS",
     "TEST_COLUMNS",
+    "UNCERTAINTY_COVERAGE",
     "ExtremumTest",
     "History",
     "LockConfig",
@@ -63,6 +65,15 @@ __all__ = [
 TWO_PI = 2.0 * math.pi
 #: a second opinion this many combined uncertainties away raises the lock's uncertainty
 SECOND_OPINION_SIGMAS = 3.0
+#: the bias share's scale, calibrated so that |error| <= 2 uncertainties in >= 90 % of locks:
+#: measured on the robustness benchmark's synthetic cells (0.94 of 720 locks at 1.25, 0.89 at 1)
+#: and checked on the real images (0.93 of 923 locks, 0.91 of 526 on images the climb was not
+#: developed on); docs/climb.md, section 6
+BIAS_CALIBRATION = 1.25
+#: the share of locks within two uncertainties of the truth, as the robustness benchmark
+#: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells and the
+#: real images together; recorded in /entry/lock)
+UNCERTAINTY_COVERAGE = 0.93
 
 # history columns kept for the lock (a ring buffer), taken from the ROW layout
 HISTORY_COLUMNS = ("t_s", "x_set_nm", "y_set_nm", "z_nm", "heading_rad")
@@ -278,6 +289,7 @@ class LockResult:
         """The fields as numbers (``/entry/lock``): ``estimator`` as ``two_radius_used`` (0/1)."""
         d = asdict(self)
         d["two_radius_used"] = float(d.pop("estimator") == "two-radius")
+        d["uncertainty_coverage"] = UNCERTAINTY_COVERAGE
         return d
 
 
@@ -353,7 +365,7 @@ def lock_uncertainty(
     ]
     terms = [max([0.0, *gaps])]
     terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
-    bias = math.sqrt(sum(t * t for t in terms))
+    bias = BIAS_CALIBRATION * math.sqrt(sum(t * t for t in terms))
     se = noise_se_nm if math.isfinite(noise_se_nm) else 0.0
     sigma = math.hypot(se, bias)
     qx, qy = second_opinion_nm

@@ -14,7 +14,7 @@ from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
 from spm_scan.engine.kernel import S_HEADING, S_UX, S_UY
-from spm_scan.engine.lock import LockConfig, lock_uncertainty
+from spm_scan.engine.lock import BIAS_CALIBRATION, LockConfig, lock_uncertainty
 from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ClimbConfig, ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
@@ -196,13 +196,14 @@ def test_the_lock_is_never_worse_than_its_best_component_by_more_than_its_uncert
 
 
 def test_the_uncertainty_adds_the_bias_the_estimators_disagree_by():
+    c = BIAS_CALIBRATION
     sigma, bias = lock_uncertainty(0.01, (0.0, 0.0), ((0.3, 0.4), (0.0, 0.0)))
-    assert bias == pytest.approx(0.5) and sigma == pytest.approx(math.hypot(0.01, 0.5))
+    assert bias == pytest.approx(0.5 * c) and sigma == pytest.approx(math.hypot(0.01, 0.5 * c))
     # a drift of the averaged orbit and an unfinished big orbit add in quadrature
     sigma, bias = lock_uncertainty(
         0.0, (0.0, 0.0), ((0.0, 0.0),), settle_drift_nm=0.3, big_residual_nm=0.4
     )
-    assert bias == pytest.approx(0.5)
+    assert bias == pytest.approx(0.5 * c)
     # a second opinion far beyond both uncertainties is covered; one within them is not added
     s1, _ = lock_uncertainty(0.01, (0.0, 0.0), ((0.0, 0.0),), second_opinion_nm=(1.0, 0.0))
     assert s1 == pytest.approx(1.0)
