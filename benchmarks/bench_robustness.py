@@ -50,6 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from instruments.direct import DirectStage
 from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
+from spm_scan.control.design import APPROACH_KAPPA
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules
@@ -80,6 +81,8 @@ REAL = (
     "spiepy-vacancies",
 )
 BUDGET_PX = 400.0
+#: the climb's approach K2 V M (--approach-kappa; 0: the designed K2 throughout)
+APPROACH = [APPROACH_KAPPA]
 RIGHT_PX = 1.0
 
 
@@ -241,13 +244,14 @@ def run_cell(
         return scored(planners, runs)
 
     if "climb" in methods:
-        out["climb"] = batched(
-            lambda s: ReactivePlanner(
-                climb_config(
-                    settings, start_nm=s[0], heading_rad=s[1], pixel_size_nm=px, plant=plant
-                )
+
+        def climber(s: tuple[tuple[float, float], float]) -> ReactivePlanner:
+            cfg = climb_config(
+                settings, start_nm=s[0], heading_rad=s[1], pixel_size_nm=px, plant=plant
             )
-        )
+            return ReactivePlanner(replace(cfg, approach_kappa=APPROACH[0]))
+
+        out["climb"] = batched(climber)
     if "atom" in methods:
         out["atom"] = batched(
             lambda s: AtomTrackingPlanner(
@@ -449,6 +453,80 @@ def line(row: dict) -> str:
     )
 
 
+def _cell(r: dict[str, float] | None, *, basin: bool = True, coverage: bool = False) -> str:
+    if not r:
+        return "-"
+    out = f"{r['right']:.2f} / {r['median_px']:.4f} / {r['p90_px']:.3f} / {r['path_px']:.0f}"
+    if basin and r.get("in_basin"):
+        out += f" / {100 * r['basin']:.1f} %"
+    if coverage and math.isfinite(r.get("coverage", math.nan)):
+        out += f" / {r['coverage']:.2f} (x{r['sigma_ratio']:.1f})"
+    return out
+
+
+def markdown(out: dict[str, list[dict]]) -> str:
+    """The tables of docs/robustness.md, as this run measured them."""
+    lines: list[str] = []
+    head = (
+        "| {first} | noise | climb: right / median px / p90 px / path px / basin / coverage "
+        "(sigma/spread) | atom tracking: right / median / p90 / path / basin | raster |"
+    )
+    if out.get("synthetic"):
+        lines += [head.format(first="field (0.02-40 nm/px, matched)"), "|---|---|---|---|---|"]
+        groups: dict[tuple[str, float], list[dict]] = {}
+        for r in out["synthetic"]:
+            if r["plant"] == "matched":
+                groups.setdefault((r["field"], r["noise"]), []).append(r)
+        for (field_, noise), rs in groups.items():
+            cells = []
+            for m in ("climb", "atom", "raster"):
+                ok = [r[m] for r in rs if r.get(m)]
+                if not ok:
+                    cells.append("-")
+                    continue
+                med = [x["median_px"] for x in ok]
+                n_in = sum(x.get("in_basin", 0) for x in ok)
+                esc = sum(
+                    round(x.get("basin", 0) * x.get("in_basin", 0)) for x in ok if x.get("in_basin")
+                )
+                c = f"{min(x['right'] for x in ok):.2f} / {min(med):.4f}-{max(med):.4f} / "
+                c += f"{max(x['p90_px'] for x in ok):.3f} / {max(x['path_px'] for x in ok):.0f}"
+                if m != "raster" and n_in:
+                    c += f" / {100 * esc / n_in:.1f} %"
+                if m == "climb":
+                    cov = [x["coverage"] for x in ok if math.isfinite(x.get("coverage", math.nan))]
+                    rat = [
+                        x["sigma_ratio"]
+                        for x in ok
+                        if math.isfinite(x.get("sigma_ratio", math.nan))
+                    ]
+                    if cov:
+                        c += f" / {min(cov):.2f}-{max(cov):.2f} (x{min(rat):.1f}-{max(rat):.1f})"
+                cells.append(c)
+            lines.append(f"| {field_} | {100 * noise:g} % | " + " | ".join(cells) + " |")
+        lines.append("")
+    if out.get("real"):
+        lines += [head.format(first="image"), "|---|---|---|---|---|"]
+        for r in out["real"]:
+            name = Path(r["field"].split(":")[0]).name if "/" in r["field"] else r["field"]
+            lines.append(
+                f"| {name} | {100 * r['noise']:g} % | {_cell(r.get('climb'), coverage=True)} | "
+                f"{_cell(r.get('atom'))} | {_cell(r.get('raster'), basin=False)} |"
+            )
+        lines.append("")
+    if out.get("false_locks"):
+        lines += [
+            "| field | noise | instrument | false locks | extremum tests run | climbs that left the sample |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in out["false_locks"]:
+            lines.append(
+                f"| {r['field']} | {100 * r['noise']:.1f} % | {r['plant']} | {r['false_locks']} / "
+                f"{r['climbs']} | {r['extremum_tests']} | {r['left_sample']} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--climbs", type=int, default=50, help="runs per cell and method (default 50)")
@@ -471,14 +549,38 @@ def main() -> None:
     ap.add_argument("--false-locks", type=int, default=0, metavar="N")
     ap.add_argument("--skip-cells", action="store_true", help="no synthetic cells")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--approach-kappa",
+        type=float,
+        default=APPROACH_KAPPA,
+        help="the climb's approach K2 V M (default %(default)s; 0: the designed K2 throughout, "
+        "the trapping region's runs: what the approach changed)",
+    )
+    ap.add_argument(
+        "--from-json",
+        metavar="FILE",
+        nargs="*",
+        help="no runs: --markdown from earlier --json files",
+    )
     ap.add_argument("--json", metavar="FILE", help="write every row here")
+    ap.add_argument("--markdown", metavar="FILE", help="write docs/robustness.md's tables here")
     args = ap.parse_args()
+    APPROACH[0] = args.approach_kappa
     args.kinds = [k for k in args.kinds.split(",") if k]
     args.scales = [float(v) for v in args.scales.split(",")]
     args.noises = [float(v) for v in args.noises.split(",")]
     args.plants = args.plants.split(",")
     args.methods = tuple(args.methods.split(","))
     args.real_names = args.real_names.split(",")
+    if args.from_json:
+        merged: dict[str, list[dict]] = {}
+        for f in args.from_json:
+            for k, v in json.loads(Path(f).read_text()).items():
+                merged.setdefault(k, []).extend(v)
+        if args.markdown:
+            Path(args.markdown).write_text(markdown(merged))
+        print(markdown(merged))
+        return
     print(
         "cells: right-feature lock rate / median error px / p90 px / median path px / "
         "in-basin seeds ending in another basin (of N in-basin seeds) / coverage of 2 sigma, "
@@ -496,6 +598,8 @@ def main() -> None:
     print(f"{time.perf_counter() - t0:.0f} s in all")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1, default=float))
+    if args.markdown:
+        Path(args.markdown).write_text(markdown(out))
 
 
 if __name__ == "__main__":

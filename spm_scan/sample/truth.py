@@ -185,24 +185,32 @@ def steepest_ascent(
     max_steps: int = 20_000,
 ) -> tuple[float, float]:
     """Where steepest ascent (descent for ``kind="min"``) on the continuous surface from
-    ``(x, y)`` ends: fixed steps of ``step_nm`` along the gradient, then Newton
-    (:func:`refine_extremum`) within a step of the end.  NaN if it leaves the surface."""
+    ``(x, y)`` ends: steps of ``step_nm`` along the gradient, each accepted only if it climbs
+    (else halved, down to a thousandth of ``step_nm``: along a ridge the gradient swings from
+    side to side), then Newton (:func:`refine_extremum`) within a step of the end.  NaN if it
+    leaves the surface."""
     sign = 1.0 if kind == "max" else -1.0
     x, y = float(x_nm), float(y_nm)
+    d = surface.derivatives(np.array([x]), np.array([y]))[:3, 0] * sign
+    h = float(step_nm)
     for _ in range(max_steps):
-        _, gx, gy = surface.derivatives(np.array([x]), np.array([y]))[:3, 0] * sign
+        z, gx, gy = float(d[0]), float(d[1]), float(d[2])
         n = math.hypot(gx, gy)
         if not math.isfinite(n):
             return math.nan, math.nan
         if n == 0.0:
             break
-        xn, yn = x + step_nm * gx / n, y + step_nm * gy / n
+        xn, yn = x + h * gx / n, y + h * gy / n
         if not bool(surface.contains(xn, yn)):
             return math.nan, math.nan
-        gn = surface.derivatives(np.array([xn]), np.array([yn]))[1:3, 0] * sign
-        x, y = xn, yn
-        if gn[0] * gx + gn[1] * gy < 0.0:  # stepped over the top: close enough for Newton
-            break
+        dn = surface.derivatives(np.array([xn]), np.array([yn]))[:3, 0] * sign
+        if dn[0] > z:
+            x, y, d = xn, yn, dn
+            h = min(2.0 * h, float(step_nm))
+        else:
+            h *= 0.5
+            if h < 1e-3 * step_nm:
+                break
     rx, ry, ok = refine_extremum(surface, x, y, kind=kind, max_step_nm=step_nm)
     if ok and math.hypot(rx - x, ry - y) <= 2.0 * step_nm:
         return rx, ry
