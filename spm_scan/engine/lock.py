@@ -68,7 +68,7 @@ SECOND_OPINION_SIGMAS = 3.0
 #: the bias share's scale, calibrated so that |error| <= 2 uncertainties in >= 90 % of locks:
 #: measured on the robustness benchmark's synthetic cells (0.94 of 720 locks at 1.25, 0.89 at 1)
 #: and checked on the real images (0.93 of 923 locks, 0.91 of 526 on images the climb was not
-#: developed on); docs/climb.md, section 6
+#: developed on); docs/climb.md, section 5
 BIAS_CALIBRATION = 1.25
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells and the
