@@ -88,35 +88,54 @@ def _joined(blocks: list[np.ndarray]) -> np.ndarray:
 class _Rings:
     """The planners' lock histories as one pool (the feed's ring pool): each history's ring is a
     view of its rows of the pool and its meta a row of ``meta``.  A planner that replaced its
-    history (a grown orbit) is picked up by :meth:`sync`."""
+    history (a grown orbit) is picked up by :meth:`sync`: its new ring goes to the pool's free
+    end, which grows geometrically, so that growing ``k`` histories of ``m`` climbs copies the
+    pool ``O(log k)`` times, not ``k`` times (a 256-climb batch on a flat field, every climb
+    growing its orbit three times, spent most of its time copying the pool)."""
 
     def __init__(self, planners: Sequence[CompiledPlanner], counters: np.ndarray) -> None:
         self.planners = planners
         self.counters = counters
         self.meta = np.zeros((len(planners), 2), dtype=np.int64)
         self.pool = NO_RING
+        self.used = 0  # rows of the pool handed out
         self.held: list[History | None] = [None] * len(planners)
-        self._build()
+        self._place(range(len(planners)))
 
-    def _build(self) -> None:
-        hs = [p.history for p in self.planners]
-        caps = [h.capacity if h is not None else 0 for h in hs]
-        offs = np.concatenate([[0], np.cumsum(caps)[:-1]]).astype(np.int64)
-        pool = np.empty((int(sum(caps)), NO_RING.shape[1]))
-        for i, h in enumerate(hs):
-            self.counters[i, B_RING_OFF], self.counters[i, B_RING_CAP] = offs[i], caps[i]
+    def _place(self, changed: Sequence[int] | range) -> None:
+        """Give the histories of planners ``changed`` rows at the pool's free end (a larger
+        pool, with every held ring moved into it, only when they do not fit)."""
+        hs = [self.planners[i].history for i in changed]
+        need = sum(h.capacity for h in hs if h is not None)
+        if self.used + need > self.pool.shape[0]:
+            pool = np.empty((max(2 * self.pool.shape[0], self.used + need), NO_RING.shape[1]))
+            pool[: self.used] = self.pool[: self.used]
+            for i, h in enumerate(self.held):
+                if h is not None and i not in changed:
+                    o, cap = int(self.counters[i, B_RING_OFF]), int(self.counters[i, B_RING_CAP])
+                    h.ring = pool[o : o + cap]
+            self.pool = pool
+        for i, h in zip(changed, hs, strict=True):
+            self.held[i] = h
             if h is None:
+                self.counters[i, B_RING_OFF], self.counters[i, B_RING_CAP] = 0, 0
                 continue
-            o = int(offs[i])
-            pool[o : o + caps[i]] = h.ring
+            o, cap = self.used, h.capacity
+            self.counters[i, B_RING_OFF], self.counters[i, B_RING_CAP] = o, cap
+            self.pool[o : o + cap] = h.ring
             self.meta[i] = h.meta
-            h.ring, h.meta = pool[o : o + caps[i]], self.meta[i]
-        self.pool, self.held = pool, hs
+            h.ring, h.meta = self.pool[o : o + cap], self.meta[i]
+            self.used += cap
 
     def sync(self) -> None:
         """Take in the histories the planners replaced since the last call."""
-        if any(p.history is not h for p, h in zip(self.planners, self.held, strict=True)):
-            self._build()
+        changed = [
+            i
+            for i, (p, h) in enumerate(zip(self.planners, self.held, strict=True))
+            if p.history is not h
+        ]
+        if changed:
+            self._place(changed)
 
 
 def _paths(planners: Sequence[CompiledPlanner], counters: np.ndarray) -> np.ndarray:
