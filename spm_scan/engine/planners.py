@@ -418,10 +418,8 @@ class ReactivePlanner(CompiledPlanner):
             cs = self.cstate
             k = int(cs[C_LOOPS] - cs[C_EST_FROM])
             self._est_sums.append((float(cs[C_EST_SX]), float(cs[C_EST_SY]), float(cs[C_EST_N])))
-            if k < self.cparams[K_EST_LOOPS]:
-                lock = self._estimate(final=False)
-                if not self._bias_dominates(lock, k):
-                    return  # the next loop
+            if k < self.cparams[K_EST_LOOPS] and not self._bias_dominates(k):
+                return  # the next loop
             lock = self._estimate(final=True)
             self.cstate[S_PHASE] = PH_DONE
             floor = self.config.min_prominence_nm
@@ -622,7 +620,7 @@ class ReactivePlanner(CompiledPlanner):
         self._est_sums = []
         self.cparams[K_SETTLE_TOL] = self._settle_tolerance()
 
-    def _bias_dominates(self, lock: LockResult, loops: int) -> bool:
+    def _bias_dominates(self, loops: int) -> bool:
         """End the estimate after ``loops`` averaged loops: at least ``ESTIMATE_MIN_LOOPS``, and
         the noise's share of the uncertainty already below ``1 / BIAS_DOMINANCE`` of the top's
         asymmetry at the orbit's scale (more loops would shrink only the noise's share:
@@ -634,10 +632,10 @@ class ReactivePlanner(CompiledPlanner):
         # (the two-radius centre reported: the top's asymmetry moved the small orbit's centre
         # by more than the noise explains); the drift and the big orbit's residual, themselves
         # noisy, only widen the uncertainty
-        if lock.estimator != "two-radius":
+        x, y, se, which, e1, _ = self._orbit_estimate(*self._since(self._big_start))
+        if which != "two-radius":
             return False
-        asym = math.hypot(lock.x_nm - lock.orbit_x_nm, lock.y_nm - lock.orbit_y_nm)
-        return bool(lock.noise_uncertainty_nm * BIAS_DOMINANCE <= asym)
+        return bool(se * BIAS_DOMINANCE <= math.hypot(x - e1[0], y - e1[1]))
 
     def _settle_tolerance(self) -> float:
         """How little the estimate orbit's centre must move per loop before its loops are
@@ -676,12 +674,16 @@ class ReactivePlanner(CompiledPlanner):
         per_loop = 2.0 * math.pi * r1 / (c.speed_nm_s * c.dt_s)
         return min(math.ceil(2.0 * ratio**2 / per_loop), 10**9)
 
-    def _estimate(self, *, final: bool) -> LockResult:
+    def _orbit_estimate(
+        self, rows: np.ndarray, first: int
+    ) -> tuple[float, float, float, str, tuple[float, float], tuple[float, float]]:
+        """E1 (the averaged small orbit) and E2 (two-radius), the reported one with its noise
+        share (:func:`~spm_scan.engine.lock.estimate_extremum`), from the rows since the big
+        orbit's candidate loops (``first``: the index of ``rows[0]``)."""
         cs = self.cstate
         lk = self.config.lock or LockConfig()
         test = self._passed
         assert test is not None
-        rows, first = self._since(self._big_start)
         if cs[C_EST_N] > 0:
             n = int(cs[C_EST_N])
             e1 = (cs[C_EST_SX] / n, cs[C_EST_SY] / n)
@@ -691,7 +693,7 @@ class ReactivePlanner(CompiledPlanner):
                 after = rows[max(self._test_start - first, 0) :]
             n = int(after.shape[0])
             e1 = (float(after[:, H_X].mean()), float(after[:, H_Y].mean()))
-        x, y, se, which, e1, e2 = estimate_extremum(
+        return estimate_extremum(
             e1,
             n,
             self._big_centre,
@@ -703,6 +705,14 @@ class ReactivePlanner(CompiledPlanner):
             richardson_sigmas=lk.richardson_sigmas,
             big_residual_nm=self._big_residual,
         )
+
+    def _estimate(self, *, final: bool) -> LockResult:
+        cs = self.cstate
+        lk = self.config.lock or LockConfig()
+        test = self._passed
+        assert test is not None
+        rows, first = self._since(self._big_start)
+        x, y, se, which, e1, e2 = self._orbit_estimate(rows, first)
         drift = math.nan
         sums = self._est_sums
         if len(sums) >= 2:
@@ -792,12 +802,12 @@ def heading_grid(n: int) -> np.ndarray:
     return np.arange(n) * (2.0 * math.pi / n)
 
 
-"""Most points an open-loop path may have (two float64 columns: 800 MB)."""
-MAX_LOOP_TICKS = 10**7
-#: the estimate ends early once its noise share is this many times below its bias share ...
+#: the estimate ends early once its noise share is this many times below the top's asymmetry ...
 BIAS_DOMINANCE = 3.0
 #: ... after at least this many averaged loops
 ESTIMATE_MIN_LOOPS = 6
+"""Most points an open-loop path may have (two float64 columns: 800 MB)."""
+MAX_LOOP_TICKS = 10**7
 #: the climbing orbit grows at most to this multiple of the configured radius
 MAX_ORBIT_SCALE = 8.0
 """Most ticks one orbit loop may take (the lock detector keeps a loop's samples)."""
