@@ -160,6 +160,9 @@ class ExtremumTest:
     mean_curvature_per_nm: float  # |tr H| / 2
     samples: int
     reason: str
+    # the other principal curvature's z-score (of the extremum's sign): large while the test's
+    # own is inconclusive means a ridge (a maximum across, level along), not a broad top
+    cross_z_score: float = math.nan
 
     def document(self, t_s: float) -> dict[str, Any]:
         """The ``test`` event of a planner: this test at ``t_s`` (one row of ``/entry/lock_tests``,
@@ -170,6 +173,7 @@ class ExtremumTest:
             "curvature_per_nm": self.curvature_per_nm,
             "curvature_se_per_nm": self.curvature_se_per_nm,
             "z_score": self.z_score,
+            "cross_z_score": self.cross_z_score,
             "stationary_offset_nm": self.stationary_offset_nm,
             "samples": int(self.samples),
         }
@@ -182,6 +186,7 @@ TEST_COLUMNS = (
     "curvature_per_nm",
     "curvature_se_per_nm",
     "z_score",
+    "cross_z_score",
     "stationary_offset_nm",
     "samples",
 )
@@ -215,9 +220,12 @@ def extremum_test(
         )  # fmt: skip
     if extremum == "max":
         lam, se, z = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm, -fit.lambda_max_per_nm
+        other, other_se = -fit.lambda_min_per_nm, fit.lambda_min_se_per_nm
     else:
         lam, se, z = fit.lambda_min_per_nm, fit.lambda_min_se_per_nm, fit.lambda_min_per_nm
+        other, other_se = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm
     score = z / se if se > 0 else (math.inf if z > 0 else -math.inf)
+    cross = other / other_se if other_se > 0 else (math.inf if other > 0 else -math.inf)
     off = math.hypot(fit.x_nm - centre_nm[0], fit.y_nm - centre_nm[1])
     if not score > z_crit:
         reason = f"curvature {lam:.3g} +- {se:.2g} /nm: {score:.2f} sigma, not a {extremum}imum"
@@ -234,6 +242,7 @@ def extremum_test(
         mean_curvature_per_nm=fit.mean_curvature_per_nm,
         samples=fit.n,
         reason=reason,
+        cross_z_score=cross,
     )
 
 

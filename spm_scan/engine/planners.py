@@ -27,6 +27,7 @@ from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import (
     APPROACH_KAPPA,
     APPROACH_LOOPS,
+    APPROACH_RMS_SHARE,
     ESTIMATOR_TURN,
     ClimbDesign,
     design_climb,
@@ -86,6 +87,7 @@ from spm_scan.engine.ticks import (
     C_LOOP_SY,
     C_LOOPS,
     C_LS1,
+    C_MPLANE,
     C_MS2,
     C_SHIFT_END,
     C_SHIFT_H0,
@@ -100,6 +102,7 @@ from spm_scan.engine.ticks import (
     K_LOCKING,
     K_MS_NOISE,
     K_MS_WEIGHT,
+    K_RMS_SHARE,
     K_SETTLE_MAX,
     K_SETTLE_TOL,
     K_SHIFT_A,
@@ -522,7 +525,9 @@ class ReactivePlanner(CompiledPlanner):
             else (math.sqrt(2.0) * pm.noise_nm / cp[P_DT])
         )
         cp[K_MS_NOISE] = noise**2
+        cp[K_RMS_SHARE] = APPROACH_RMS_SHARE
         cs[C_MS2] = 0.5 * (v * m) ** 2 + noise**2
+        cs[C_MPLANE] = m
         if d.approach_kappa > 0 and m > 0:
             cp[P_B] = min(k2_cap, d.approach_kappa / (v * m))
 
@@ -598,7 +603,11 @@ class ReactivePlanner(CompiledPlanner):
         self.record_test(t, test)
         if not test.passed:
             inconclusive = not math.isfinite(test.z_score) or abs(test.z_score) <= lk.z_crit
-            if inconclusive and self._scale < MAX_ORBIT_SCALE:
+            # a ridge (the other curvature significant, this one not) is not a broad top: a
+            # larger orbit only samples more of its cross-section, whose departure from a
+            # quadratic the fit then reads as curvature along it (false locks on a level ridge)
+            ridge = math.isfinite(test.cross_z_score) and test.cross_z_score > lk.z_crit
+            if inconclusive and not ridge and self._scale < MAX_ORBIT_SCALE:
                 # too little curvature for the noise at this radius (a broad top): the
                 # information per sample grows as (h r)^2, so draw a twice larger orbit
                 self._scale *= 2.0

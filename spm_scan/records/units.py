@@ -157,6 +157,7 @@ _PX = ("error_px", "shape")
 _ONE = (
     # ratios, factors, slopes (nm/nm), scores
     "approach_kappa",
+    "cross_z_score",
     "uncertainty_coverage",
     "slope",
     "slope_se",
