@@ -46,6 +46,7 @@ from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET
 
 __all__ = [
     "BIAS_CALIBRATION",
+    "CURVATURE_LEAK",
     "HISTORY_COLUMNS",
     "TEST_COLUMNS",
     "UNCERTAINTY_COVERAGE",
@@ -74,6 +75,13 @@ BIAS_CALIBRATION = 1.25
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells and the
 #: real images together; recorded in /entry/lock)
 UNCERTAINTY_COVERAGE = 0.93
+#: the weak principal curvature must also exceed this share of the strong one.  The fit places
+#: each height at its set-point, and a scanner lags by different amounts on the big and the
+#: small orbit, so a little of a ridge's cross curvature leaks into the level direction along
+#: it: 1e-3 to 7e-3 of it on the level ridge at 0.1 % noise (matched instrument), where at 5
+#: standard errors it passed for a maximum in 25 of 1,000 climbs.  A top 7x longer than wide
+#: (curvature ratio 1/50) is still one; a ridge is not (docs/climb.md, section 3)
+CURVATURE_LEAK = 0.02
 
 # history columns kept for the lock (a ring buffer), taken from the ROW layout
 HISTORY_COLUMNS = ("t_s", "x_set_nm", "y_set_nm", "z_nm", "heading_rad")
@@ -229,6 +237,11 @@ def extremum_test(
     off = math.hypot(fit.x_nm - centre_nm[0], fit.y_nm - centre_nm[1])
     if not score > z_crit:
         reason = f"curvature {lam:.3g} +- {se:.2g} /nm: {score:.2f} sigma, not a {extremum}imum"
+    elif not z > CURVATURE_LEAK * abs(other):
+        reason = (
+            f"curvature {lam:.3g} /nm is less than {CURVATURE_LEAK:g} of the cross curvature "
+            f"{-other if extremum == 'max' else other:.3g} /nm: a ridge, not a {extremum}imum"
+        )
     elif not off < within_nm:
         reason = f"the fitted {extremum}imum lies {off:.3g} nm from the orbit centre"
     else:

@@ -104,6 +104,21 @@ def test_extremum_test_for_a_minimum() -> None:
     assert not extremum_test(x, y, z, extremum="max", **kw).passed
 
 
+def test_a_ridge_whose_level_direction_reads_a_trace_of_curvature_is_no_maximum() -> None:
+    """At very low noise a ridge's along-ridge curvature leaked from its cross curvature (1/200 of
+    it here, as the scanner's lag puts it) is many standard errors below zero: still a ridge.  A
+    top ten times flatter along than across is a maximum."""
+    rng = np.random.default_rng(6)
+    kw = {"centre_nm": (0.0, 0.0), "noise_nm": 1e-4, "z_crit": 5.0, "within_nm": 2.0}
+    for along, is_max in ((1.0 / 200, False), (1.0 / 10, True)):
+        field = lambda x, y, a=along: 5.0 * np.exp(-(y**2 + a * x**2) / (2 * 25.0))  # noqa: E731
+        x, y, z = _orbit_samples(field, (0.0, 0.0), (2.0, 1.0), 250, 1e-4, rng)
+        t = extremum_test(x, y, z, extremum="max", **kw)
+        assert t.z_score > 5 and t.passed == is_max, t
+        if not is_max:
+            assert "a ridge" in t.reason
+
+
 def test_extremum_test_needs_the_extremum_inside_the_orbit() -> None:
     rng = np.random.default_rng(5)
     x, y, z = _orbit_samples(FIELDS["peak"], (3.5, 0.0), (1.0, 0.5), 250, 0.001, rng)
