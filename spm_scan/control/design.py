@@ -14,7 +14,6 @@ from spm_scan.control.laws import Gains
 __all__ = [
     "APPROACH_KAPPA",
     "APPROACH_LOOPS",
-    "APPROACH_RMS_SHARE",
     "ClimbDesign",
     "GainCheck",
     "check_gains",
@@ -197,9 +196,6 @@ CLIMB_KAPPA = 2.0
 APPROACH_KAPPA = 0.5
 #: the slope's running mean square averages about this many loops of the climbing orbit
 APPROACH_LOOPS = 4.0
-#: ... and counts at this share against the last loop's plane fit (it carries the curvature the
-#: orbit sees around a top or across a ridge, which is not slope; it reacts within a loop)
-APPROACH_RMS_SHARE = 0.5
 #: the heading jitter K1 K2 sigma_z the design allows, rad
 JITTER_MAX_RAD = 0.25
 #: estimator time constant tau = ESTIMATOR_TURN / K1 (the low-pass lags a quarter radian of turn)

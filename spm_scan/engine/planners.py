@@ -27,7 +27,6 @@ from spm_scan.base.errors import ConfigError, check_finite, check_positive
 from spm_scan.control.design import (
     APPROACH_KAPPA,
     APPROACH_LOOPS,
-    APPROACH_RMS_SHARE,
     ESTIMATOR_TURN,
     ClimbDesign,
     design_climb,
@@ -87,7 +86,6 @@ from spm_scan.engine.ticks import (
     C_LOOP_SY,
     C_LOOPS,
     C_LS1,
-    C_MPLANE,
     C_MS2,
     C_SHIFT_END,
     C_SHIFT_H0,
@@ -102,7 +100,6 @@ from spm_scan.engine.ticks import (
     K_LOCKING,
     K_MS_NOISE,
     K_MS_WEIGHT,
-    K_RMS_SHARE,
     K_SETTLE_MAX,
     K_SETTLE_TOL,
     K_SHIFT_A,
@@ -525,9 +522,7 @@ class ReactivePlanner(CompiledPlanner):
             else (math.sqrt(2.0) * pm.noise_nm / cp[P_DT])
         )
         cp[K_MS_NOISE] = noise**2
-        cp[K_RMS_SHARE] = APPROACH_RMS_SHARE
         cs[C_MS2] = 0.5 * (v * m) ** 2 + noise**2
-        cs[C_MPLANE] = m
         if d.approach_kappa > 0 and m > 0:
             cp[P_B] = min(k2_cap, d.approach_kappa / (v * m))
 

@@ -82,20 +82,8 @@ __all__ = [
     C_EST_FROM,  # estimate loops after which the loops are averaged (-1: the orbit not settled)
     C_ZMIN,  # the lowest and highest heights of the climb so far, nm
     C_ZMAX,
-    C_PX0,  # the climbing loop's plane fit: its origin (first set-point, height) and sums
-    C_PY0,
-    C_PZ0,
-    C_PSU,
-    C_PSV,
-    C_PSZ,
-    C_PSUU,
-    C_PSVV,
-    C_PSUV,
-    C_PSUZ,
-    C_PSVZ,
-    C_MPLANE,  # the slope at the last whole climbing loop's centre (its plane fit), nm/nm
     N_CLIMB_STATE,
-) = range(N_STATE, N_STATE + 36)
+) = range(N_STATE, N_STATE + 24)
 
 # climb parameters: the kernel's prefix, then
 (
@@ -115,9 +103,8 @@ __all__ = [
     K_SETTLE_TOL,  # ... settled: its centre moved less than this in each of two loops, nm
     K_MS_NOISE,  # the dS/dt estimate's own noise variance, (nm/s)^2 (not slope: subtracted)
     K_EST_EVERY,  # 1: hand the planner every averaged estimate loop (it may end the estimate)
-    K_RMS_SHARE,  # the slope from dS/dt's running RMS counts at this fraction (it carries curvature)
     N_CLIMB_PARAMS,
-) = range(N_PARAMS, N_PARAMS + 18)
+) = range(N_PARAMS, N_PARAMS + 17)
 
 # the climb's phases after the kernel's PH_DWELL, PH_PROBE
 PH_CLIMB = 2
@@ -125,50 +112,6 @@ PH_TEST = 3
 PH_ESTIMATE = 4
 PH_DONE = 5
 PH_SHIFT = 6  # half a turn at the mean radius onto the concentric orbit of the next phase
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def _plane_sums(cs: np.ndarray, z_nm: float) -> None:
-    """The executed set-point and its height into the climbing loop's plane-fit sums (relative
-    to the loop's first sample, for conditioning)."""
-    if cs[C_LOOP_N] == 0.0:
-        cs[C_PX0] = cs[S_X]
-        cs[C_PY0] = cs[S_Y]
-        cs[C_PZ0] = z_nm
-        cs[C_PSU] = cs[C_PSV] = cs[C_PSZ] = 0.0
-        cs[C_PSUU] = cs[C_PSVV] = cs[C_PSUV] = cs[C_PSUZ] = cs[C_PSVZ] = 0.0
-    u = cs[S_X] - cs[C_PX0]
-    v = cs[S_Y] - cs[C_PY0]
-    q = z_nm - cs[C_PZ0]
-    cs[C_PSU] += u
-    cs[C_PSV] += v
-    cs[C_PSZ] += q
-    cs[C_PSUU] += u * u
-    cs[C_PSVV] += v * v
-    cs[C_PSUV] += u * v
-    cs[C_PSUZ] += u * q
-    cs[C_PSVZ] += v * q
-
-
-@njit(cache=True, **NO_REFCOUNTS)
-def _plane_slope(cs: np.ndarray) -> float:
-    """The slope of the plane fitted to a whole loop's heights: the first harmonic, i.e. the
-    gradient at the loop's centre (-1 when the loop's samples cannot carry the fit)."""
-    n = cs[C_LOOP_N]
-    if n < 4.0:
-        return -1.0
-    mu = cs[C_PSU] / n
-    mv = cs[C_PSV] / n
-    mz = cs[C_PSZ] / n
-    cuu = cs[C_PSUU] / n - mu * mu
-    cvv = cs[C_PSVV] / n - mv * mv
-    cuv = cs[C_PSUV] / n - mu * mv
-    cuz = cs[C_PSUZ] / n - mu * mz
-    cvz = cs[C_PSVZ] / n - mv * mz
-    det = cuu * cvv - cuv * cuv
-    if not det > 0.0:
-        return -1.0
-    return math.hypot((cvv * cuz - cuv * cvz) / det, (cuu * cvz - cuv * cuz) / det)
 
 
 @njit(cache=True, **NO_REFCOUNTS)
@@ -195,10 +138,6 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
     loops = cs[C_LOOPS] + 1.0
     cs[C_LOOPS] = loops
     ph = cs[S_PHASE]
-    if ph == PH_CLIMB and cp[K_APPROACH] > 0.0:
-        m = _plane_slope(cs)
-        if m >= 0.0:
-            cs[C_MPLANE] = m
     if cp[K_LOCKING] > 0.0 and cs[S_PENDING] == PENDING_NONE:
         if ph == PH_CLIMB and loops >= 3.0:
             # the centre moves in proportion to K2: where K2 follows the slope below the
@@ -263,25 +202,15 @@ def climb_tick(
         # K2 V |grad S| stays at K_APPROACH < 1: the orbit keeps circling while its centre
         # ascends the gradient, instead of the trapping region's straight run across the
         # contour lines (docs/climb.md, "Staying in the basin")
-        # The slope: the last whole loop's plane fit (the gradient at its centre), or, where
-        # dS/dt's running RMS says more (sqrt(2 <s^2>) = V |grad S| on a circle), a share of
-        # that: the RMS reacts within a loop (a straight run's constant dS/dt raises it) but
-        # also carries the curvature the orbit sees around a top or across a ridge, where the
-        # plane fit rightly finds no slope and K2 returns to the design
         d = cs[S_DSDT]
         cs[C_MS2] += cp[K_MS_WEIGHT] * (d * d - cs[C_MS2])
         slope2 = cs[C_MS2] - cp[K_MS_NOISE]  # what the slope makes of it, not the noise
-        m = cs[C_MPLANE]
         if slope2 > 0.0:
-            m = max(m, cp[K_RMS_SHARE] * math.sqrt(2.0 * slope2) / cp[P_SPEED])
-        if m > 0.0:
-            cp[P_B] = min(cp[K_B_CAP], cp[K_APPROACH] / (cp[P_SPEED] * m))
+            cp[P_B] = min(cp[K_B_CAP], cp[K_APPROACH] / math.sqrt(2.0 * slope2))
         else:
             cp[P_B] = cp[K_B_CAP]
     w = omega_rad_s(cp[P_A], cp[P_B], cp[P_SIGN], cs[S_DSDT])
     if ph != PH_SHIFT:
-        if ph == PH_CLIMB:
-            _plane_sums(cs, z_nm)
         cs[C_LOOP_SX] += cs[S_X]
         cs[C_LOOP_SY] += cs[S_Y]
         cs[C_LOOP_N] += 1.0
