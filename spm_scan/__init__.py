@@ -6,7 +6,7 @@ The Python API (:mod:`spm_scan.api`, docs/python_api.md)::
 
     sample = spm_scan.load_sample("pto-particles")
     run = spm_scan.scan(sample, (9674, 4132), out="climb.h5", noise_nm=0.2)
-    run          # Scan(climb.h5: climb success, lock (9556.99, 4131.84) nm +- 0.045 nm, ...)
+    run          # Scan(climb.h5: climb success, lock (9556.74, 4131.82) nm +- 0.6 nm, ...)
 
 ``import spm_scan`` loads nothing else: the names below are imported on first use (a module
 ``__getattr__``), so the command line and ``__version__`` do not pay for numba, h5py or

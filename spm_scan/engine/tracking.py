@@ -314,6 +314,11 @@ class TrackingPlanner:
                 design=config.design,
                 tau_follows_orbit=config.design,
                 lock=None,
+                # law (28) with Theorem 1's K2 throughout: the climb's approach K2 (lowered
+                # with the slope so the orbit keeps circling up the basin) would stay lowered
+                # on a moving feature's flank and let the orbit lag it (measured: 0.29 of a
+                # 0.5 nm/s drift, 3 sigma off, instead of 0.505 +- 0.003)
+                approach_kappa=0.0,
                 dac_lsb_nm=config.dac_lsb_nm,
                 dac_zero_nm=config.dac_zero_nm,
             )

@@ -176,7 +176,11 @@ def run_track_job(
             Gains(k1_rad_s=speed / r0, k2_s_nm=1.0),
             {"gains": "designed from the probe (docs/climb.md), then Theta1, Theta2 (39, 40)"},
         )
-        probe = ProbeConfig(loop_radius_nm=r0)
+        # the test loop starts at the seed (not centred on it, as the climb's is): on a
+        # drifting feature the centred start let the track acquire before its orbit had
+        # converged, and the constant-drift fit over every good loop since carried it
+        # (pto-particles, 0.5 nm/s: 0.484 +- 0.007 nm/s against 0.505 +- 0.003)
+        probe = ProbeConfig(loop_radius_nm=r0, centred=False)
     known = known_plant(with_height_noise(replace(job.stage, plant=plant), job.noise_nm))
     cfg = TrackConfig(
         start_nm=job.start_nm,

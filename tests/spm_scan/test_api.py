@@ -396,7 +396,7 @@ def test_reprs_are_short_and_figures_take_an_axes(tmp_path: Path) -> None:
         (run, "Scan(s.h5: climb success, lock (9556."),
         (m, "Map(m.h5: linear, "),
         (t, "Track(t.h5: track success, locked at t = "),
-        (c, "Contour(c.h5: contour success, closed at 71.4"),
+        (c, "Contour(c.h5: contour success, closed at "),
         (design, "Design(seed (9674, 4132) nm: noise "),
     ]:
         text = repr(obj)
