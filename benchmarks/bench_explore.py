@@ -57,6 +57,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+# FILE[:plane][:polyN][:align=median]: the robustness benchmark's own images, read the same way
+from bench_robustness import image_spec
+
 from instruments.direct import DirectStage
 from instruments.factory import StageConfig, fit_travel
 from instruments.sim import PlantConfig, scanner_for
@@ -486,7 +489,7 @@ def run_patterns(args: argparse.Namespace) -> None:
 
     fields: list[tuple[str, Topography, Surface]] = []
     for name in args.images:
-        ps = prepare_sample(SampleSpec(path=name))
+        ps = prepare_sample(image_spec(name))
         fields.append((name, ps.topography, ps.surface))
     for px in (1.0, 40.0):
         for seed in (1, 2):
@@ -659,7 +662,13 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--images", nargs="*", default=list(IMAGES))
+    p.add_argument(
+        "--images",
+        nargs="*",
+        default=list(IMAGES),
+        metavar="NAME|FILE[:plane][:polyN][:align=median]",
+        help="bundled names or your own files, levelled as asked after a colon",
+    )
     p.add_argument("--scales", type=float, nargs="*", default=list(SCALES))
     p.add_argument("--noises", type=float, nargs="*", default=list(NOISES))
     p.add_argument("--no-images", action="store_true")
@@ -696,7 +705,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if not args.no_images:
             for name in args.images:
-                ps = prepare_sample(SampleSpec(path=name))
+                ps = prepare_sample(image_spec(name))
                 topo, surf = ps.topography, ps.surface
                 region = None
                 if args.drift:  # the sample drifts under the region, not off it

@@ -1224,8 +1224,8 @@ def explore(
         "explore",
         options,
         plant=PLANT_OPTIONS,
+        job=_fields(ExploreJob),  # before the climb's: min_prominence_nm is the features'
         climb=_fields(ClimbSettings),
-        job=_fields(ExploreJob),
     )
     j = opt["job"]
     if j.get("region_nm") is not None:

@@ -184,7 +184,7 @@ def add_explore(sub: Subparsers) -> None:
         "--figure", metavar="FILE.png", help="the figure (default: FILE.png beside --out)"
     )
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
-    add_climb_args(p)
+    add_climb_args(p, lock_prominence=False)
     add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
     declare_paths(p, inputs=("sample",), outputs=("out", "figure", "can_log"), more=_companions)
     p.set_defaults(func=_cmd_explore)

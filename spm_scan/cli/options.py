@@ -780,7 +780,7 @@ def bus_faults(a: argparse.Namespace) -> Any:
     return faults if faults.active else None
 
 
-def add_climb_args(p: argparse.ArgumentParser) -> None:
+def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) -> None:
     """The climb's options (:class:`spm_scan.jobs.climb.ClimbSettings`)."""
     p.add_argument(
         "--gains",
@@ -823,14 +823,16 @@ def add_climb_args(p: argparse.ArgumentParser) -> None:
         help="per-axis precision asked of the estimate: its loops are chosen for it after the "
         "extremum test (a warning says when the budget or the noise cannot reach it)",
     )
-    p.add_argument(
-        "--min-prominence-nm",
-        type=positive,
-        metavar="H",
-        help="refuse a lock on an extremum the climb saw rise (fall) less than H nm above "
-        "(below) the lowest (highest) height it met: a substrate bump, not a feature; the run "
-        "ends with 'no lock' (exit 3 with --require-lock)",
-    )
+    if lock_prominence:  # explore's --min-prominence-nm is its features' (its map's saddles)
+        p.add_argument(
+            "--min-prominence-nm",
+            dest="lock_min_prominence_nm",
+            type=positive,
+            metavar="H",
+            help="refuse a lock on an extremum the climb saw rise (fall) less than H nm above "
+            "(below) the lowest (highest) height it met: a substrate bump, not a feature; the "
+            "run ends with 'no lock' (exit 3 with --require-lock)",
+        )
     p.add_argument(
         "--law",
         choices=["ascend", "descend"],
@@ -858,6 +860,6 @@ def climb_settings(a: argparse.Namespace) -> Any:
         estimator_tau_s=a.tau_s,
         refine=a.refine,
         precision_nm=a.precision_nm,
-        min_prominence_nm=getattr(a, "min_prominence_nm", None),
+        min_prominence_nm=getattr(a, "lock_min_prominence_nm", None),
         strict=a.strict,
     )
