@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from spm_scan.api import (
         Contour,
         Design,
+        Exploration,
         Map,
         Report,
         Sample,
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
         compare,
         contour,
         datasets,
+        explore,
         gains,
         inspect,
         load_sample,
@@ -52,6 +54,7 @@ if TYPE_CHECKING:
 __all__ = [
     "Contour",
     "Design",
+    "Exploration",
     "Map",
     "Report",
     "Sample",
@@ -62,6 +65,7 @@ __all__ = [
     "compare",
     "contour",
     "datasets",
+    "explore",
     "gains",
     "inspect",
     "load_sample",

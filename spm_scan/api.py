@@ -15,10 +15,12 @@
     spm_scan.contour(sample, (9674, 4132), fraction=0.5, out="contour.h5")
     spm_scan.sweep(sample, grid={"k2_scale": [0.5, 1, 2]}, seeds_per_point=8, out="sweep.h5")
     spm_scan.compare(sample, out="report.h5", features=1)
+    found = spm_scan.explore(sample, out="explore.h5", noise_nm=0.2)   # every feature, no seeds
+    found.features["x_nm"], found.features["uncertainty_nm"], found.figure()
 
 One call per subcommand (``scan``, ``replay`` for ``scan --config``, ``raster``, ``track``,
-``contour``, ``gains``, ``reconstruct``, ``compare``, ``sweep``, ``inspect``, ``plot``,
-``recover``, ``datasets``).  Each call that runs something writes the file the matching
+``contour``, ``explore``, ``gains``, ``reconstruct``, ``compare``, ``sweep``, ``inspect``,
+``plot``, ``recover``, ``datasets``).  Each call that runs something writes the file the matching
 ``spm-scan`` subcommand writes (the same configuration, the same rows) and returns it read back
 from disk, with its path: what a notebook shows is what is on disk.
 
@@ -43,21 +45,8 @@ numbers; the arrays are attributes.  Figures are made with matplotlib's object A
 (:class:`matplotlib.figure.Figure`, no ``pyplot``): the global backend is left alone, and each
 ``figure(ax=None)`` draws into the given axes (one panel of your own figure) or a new figure.
 
-A new job is one more function of the same shape (``explore``: its ``ExploreJob`` has ``climb``,
-``stage``, ``out`` and ``overwrite`` like ``ScanJob``)::
-
-    def explore(sample, *, out, overwrite=False, stage=None, **options) -> Exploration:
-        from spm_scan.jobs.climb import ClimbSettings
-        from spm_scan.jobs.explore import ExploreJob, run_explore_job
-
-        ps = _prepared(sample)
-        opt = _split("explore", options, plant=PLANT_OPTIONS, climb=_fields(ClimbSettings),
-                     job=_fields(ExploreJob))
-        job = _make(ExploreJob, sample=_spec(ps), climb=_make(ClimbSettings, **opt["climb"]),
-                    stage=stage_config(stage, _plant(ps, **opt["plant"])),
-                    **_outputs(out, overwrite, ps), **opt["job"])
-        result = run_explore_job(job, prepared=ps)
-        return Exploration(path=Path(out), record=_read(out), result=result)
+A new job is one more function of the same shape as :func:`explore` (its ``ExploreJob`` has
+``climb``, ``stage``, ``out`` and ``overwrite`` like ``ScanJob``).
 
 docs/python_api.md has a worked example per job (run by tests/spm_scan/test_api.py).
 """
@@ -88,6 +77,7 @@ if TYPE_CHECKING:
     from spm_scan.engine.runner import ScanResult
     from spm_scan.jobs.common import PreparedSample
     from spm_scan.jobs.compare import Comparison
+    from spm_scan.jobs.explore import ExploreResult
     from spm_scan.jobs.sweep import SweepResult
     from spm_scan.records.scan import ScanRecord
     from spm_scan.records.sweep import SweepState
@@ -99,6 +89,7 @@ __all__ = [
     "PLANT_OPTIONS",
     "Contour",
     "Design",
+    "Exploration",
     "Map",
     "Report",
     "Sample",
@@ -108,6 +99,7 @@ __all__ = [
     "compare",
     "contour",
     "datasets",
+    "explore",
     "gains",
     "inspect",
     "load_sample",
@@ -571,6 +563,72 @@ class Sweep:
         from spm_scan.reports.sweep import sweep_plot
 
         return sweep_plot(_read(self.path, climbs=not self.params), title=self.path.name)
+
+
+@dataclass(frozen=True, repr=False)
+class Exploration:
+    """An ``explore`` record, as read from its file: every feature found in the region.
+
+    Attributes
+    ----------
+    path : Path
+        The record (HDF5/NeXus): every sample, ``/entry/features``, ``/entry/explore/...``.
+    record : ScanRecord
+        Everything the file holds (:func:`spm_scan.records.scan.read_scan`).
+    result : ExploreResult or None
+        How the run ended, as the job saw it (None when read from disk).
+    """
+
+    path: Path
+    record: ScanRecord
+    result: ExploreResult | None = None
+
+    @property
+    def features(self) -> dict[str, np.ndarray]:
+        """One array per column of ``/entry/features`` (``x_nm``, ``y_nm``, ``uncertainty_nm``,
+        ``prominence_nm``, ``height_nm``, ``lock_z``, ``t_s``, ``row_start``, ...), one entry per
+        feature; positions at the run's start (drift-corrected)."""
+        table = self.record.extras.get("features", {})
+        return {k: np.asarray(v) for k, v in table.items() if k != "n_rows"}
+
+    @property
+    def explore(self) -> dict[str, Any]:
+        """``/entry/explore``: ``design``, ``candidates``, ``climbs`` (dropped ones with the
+        reason), ``segments``, ``reference``, ``drift``, ``map``, ``summary``."""
+        return dict(self.record.extras.get("explore", {}))
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every sample of the run (survey, travel, climbs), by column."""
+        return self.record.columns
+
+    @property
+    def exit_status(self) -> str | None:
+        return self.record.exit_status
+
+    @property
+    def reason(self) -> str:
+        return self.record.reason
+
+    @property
+    def path_nm(self) -> float:
+        """Length of the tip's path (survey, travels and climbs), nm."""
+        x, y = self.columns["x_nm"], self.columns["y_nm"]
+        return float(np.hypot(np.diff(x), np.diff(y)).sum()) if x.size > 1 else 0.0
+
+    def __repr__(self) -> str:
+        n = len(self.features.get("x_nm", ()))
+        return (
+            f"Exploration({self.path.name}: {self.exit_status or 'incomplete'}, {n} feature"
+            f"{'' if n == 1 else 's'}, {int(self.record.n_committed):,} samples, "
+            f"{self.path_nm:,.0f} nm path)"
+        )
+
+    def figure(self, *, ax: Axes | None = None) -> Figure:
+        """The survey map, the path, the route and the features; into ``ax`` when given."""
+        from spm_scan.reports.explore import explore_figure
+
+        return explore_figure(self.record, title=self.path.name, ax=ax)
 
 
 @dataclass(frozen=True, repr=False)
@@ -1138,6 +1196,52 @@ def contour(
     )
     rep = run_contour_job(job, prepared=ps)
     return _read(out, rep.scan)  # type: ignore[return-value]
+
+
+def explore(
+    sample: Any,
+    *,
+    out: PathLike,
+    overwrite: bool = False,
+    stage: Any = None,
+    **options: Any,
+) -> Exploration:
+    """Every feature of a region, found and located with the instrument alone, recorded to
+    ``out`` (``spm-scan explore``; ``out``'s ``.csv`` beside it).
+
+    ``sample``: as for :func:`scan` (None: an external CAN node carries it; then ``region_nm``
+    is required).  ``options``: the fields of :class:`spm_scan.jobs.explore.ExploreJob`
+    (``region_nm`` ``(x0, y0, x1, y1)``, ``min_prominence_nm``, ``feature_size_nm``,
+    ``pattern``, ``relocks``, ``max_path_nm``, ``max_time_s``, ``seed``), of
+    :class:`spm_scan.jobs.climb.ClimbSettings` (``law``: ``ascend`` for maxima, ``descend`` for
+    minima, ...) and :data:`PLANT_OPTIONS`; ``stage``: :func:`stage_config`.
+    """
+    from spm_scan.jobs.climb import ClimbSettings
+    from spm_scan.jobs.explore import ExploreJob, run_explore_job
+    from spm_scan.records.scan import read_scan as _read_record
+
+    opt = _split(
+        "explore",
+        options,
+        plant=PLANT_OPTIONS,
+        job=_fields(ExploreJob),  # before the climb's: min_prominence_nm is the features'
+        climb=_fields(ClimbSettings),
+    )
+    j = opt["job"]
+    if j.get("region_nm") is not None:
+        j["region_nm"] = _region("region_nm", j["region_nm"])
+    ps = _prepared(sample)
+    job = _make(
+        ExploreJob,
+        sample=_spec(ps),
+        climb=_make(ClimbSettings, **opt["climb"]),
+        stage=stage_config(stage, _plant(ps, **opt["plant"])),
+        **_outputs(out, overwrite, ps),
+        **j,
+    )
+    result = run_explore_job(job, prepared=ps)
+    path = Path(out)
+    return Exploration(path=path, record=_read_record(path), result=result)
 
 
 def gains(
