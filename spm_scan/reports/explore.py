@@ -111,7 +111,16 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
         style.view(ax, *_span(x, y))
     status = rec.exit_status or "no exit status (being written, or the writer was killed)"
     ax.set_title(title or f"explore: {fx.size} features, {status}", fontsize=style.FONT_TITLE)
-    style.no_data_legend(ax, needed=no_data, loc="upper right", framealpha=0.7)
+    # below the map, in one row: over it the legend hides the features in a corner
+    style.no_data_legend(
+        ax,
+        needed=no_data,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.09),
+        ncol=4,
+        facecolor="0.75",
+        framealpha=1.0,  # grey: the probe's white line shows
+    )
     return fig
 
 
