@@ -278,6 +278,7 @@ def explore_field(
     stage: StageConfig | None = None,
     featureless: bool = False,
     spacing_per_size: float = SPACING_PER_SIZE,
+    feature_size_px: float | None = None,
 ) -> dict[str, Any]:
     topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
@@ -288,6 +289,7 @@ def explore_field(
         job = ExploreJob(
             sample=prepared.spec,
             region_nm=region_nm,
+            feature_size_nm=None if feature_size_px is None else feature_size_px * px,
             seed=seed,
             spacing_per_size=spacing_per_size,
             stage=stage or StageConfig(kind="direct", plant=plant),
@@ -688,6 +690,11 @@ def main() -> None:
     )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--spacing-per-size", type=float, default=SPACING_PER_SIZE)
+    p.add_argument(
+        "--feature-size-px",
+        type=float,
+        help="explore's --feature-size-nm D, in pixels of each image (default: explore's own)",
+    )
     p.add_argument("--max-raster-ticks", type=int, default=4_000_000)
     p.add_argument("--json", metavar="FILE", help="write every row here")
     p.add_argument("--can", action="store_true", help="direct against CAN with an external node")
@@ -718,6 +725,7 @@ def main() -> None:
                         name, ps, noise, seed=args.seed,
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
                         drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
+                        feature_size_px=args.feature_size_px,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
