@@ -265,6 +265,11 @@ def contour_tick(
 TWO_PI = 2.0 * math.pi
 #: heading turn (rad) that counts as a whole loop: a full winding, less 5 % for the noisy heading
 LOOP_TURN_RAD = 1.9 * math.pi
+#: heading turn (rad) after which a loop that has not come back within the close radius ends
+#: open: a winding and a quarter.  The tip's heading swings about the contour's tangent by a few
+#: tenths of a radian, so at its start again it can have turned 2 pi + 0.4 (a pto-particles
+#: particle, issue 22's climb: ended open 99 nm short at 2.1 pi, closes at this one)
+OPEN_TURN_RAD = 2.5 * math.pi
 
 
 # --------------------------------------------------------------------------------------
@@ -441,7 +446,7 @@ class ContourPlanner(CompiledPlanner):
             k = int(np.argmax(cand))
             self._loop_end = lo + k + 1
             self._closed = True
-        elif turn[-1] >= TWO_PI + (TWO_PI - LOOP_TURN_RAD):
+        elif turn[-1] >= OPEN_TURN_RAD:
             # a whole loop of the heading and more without coming within the radius (a wide
             # lateral oscillation): the loop ends at the nearest approach of the first turn,
             # open, and its gap is reported
@@ -451,7 +456,7 @@ class ContourPlanner(CompiledPlanner):
                 seg[:, COL_X_SET_NM] - p0[COL_X_SET_NM], seg[:, COL_Y_SET_NM] - p0[COL_Y_SET_NM]
             )
             turn = np.abs(seg[:, COL_HEADING_RAD] - p0[COL_HEADING_RAD])
-            window = (turn >= LOOP_TURN_RAD) & (turn <= TWO_PI + (TWO_PI - LOOP_TURN_RAD))
+            window = (turn >= LOOP_TURN_RAD) & (turn <= OPEN_TURN_RAD)
             k = int(np.argmin(np.where(window, d, np.inf)))
             self._loop_end = lo + k + 1
         else:

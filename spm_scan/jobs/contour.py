@@ -150,7 +150,7 @@ def stop_reason(planner: ContourPlanner, runner_reason: str) -> str:
     if planner.finished:
         gap = planner.result().closure_gap_nm
         return (
-            f"open: a whole turn of the heading and more without coming back within "
+            f"open: a turn and a quarter of the heading without coming back within "
             f"{planner.close_radius_nm:.4g} nm of the loop's start (gap {gap:.4g} nm)"
         )
     return f"open: {runner_reason}"

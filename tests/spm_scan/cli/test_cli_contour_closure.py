@@ -54,7 +54,7 @@ def test_a_loop_is_closed_only_within_the_close_radius(
         assert gap <= 1.0 and "closed (loop closed)" in first and "area" in second
     else:
         assert gap > 100.0 and math.isnan(float(c["area_nm2"]))
-        assert "nm open (a whole turn of the heading" in first and "gap 137" in first
+        assert "nm open (a turn and a quarter of the heading" in first and "gap 137" in first
         assert f"open: its end {gap:.4g} nm from its start" in second
 
 
