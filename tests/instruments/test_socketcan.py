@@ -73,7 +73,7 @@ CLI_ENV = {
 PROCESS_S = 600.0 if IN_VM else 60.0
 
 # The README's commands ("On a real Linux host with SocketCAN"), word for word.
-SAMPLE = "datasets/pto_110_virgin.gsf"
+SAMPLE = "pto-particles"  # the registry name, as the README gives it
 README_STAGE_SIM = ["stage-sim", SAMPLE, "--can-interface", "socketcan", "--can-channel", "vcan0"]
 README_CANDUMP = ["candump", "-l", "vcan0,0:0,#FFFFFFFF"]
 README_SCAN = [
@@ -104,7 +104,7 @@ DT_S = 1e-3  # stage-sim's default control period
 def stage_sim_sample():
     """(topography, surface) exactly as ``stage-sim SAMPLE`` builds them (its default: no
     preparation, the file is the sample)."""
-    return load_sample(SampleSpec(path=str(ROOT / SAMPLE)))
+    return load_sample(SampleSpec(path=SAMPLE))
 
 
 class Node:
