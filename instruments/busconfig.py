@@ -1,13 +1,12 @@
-"""Which CAN bus: python-can's own command-line options, environment and configuration files.
-
-The options are python-can's (:func:`can.cli.add_bus_arguments` with the prefix ``can``):
-``--can-interface``, ``--can-channel``, ``--can-bitrate``, ``--can-fd``,
-``--can-data-bitrate``, ``--can-timing`` and ``--can-bus-kwargs``; spm-scan adds
-``--can-config JSON`` (extra ``can.Bus`` keyword arguments, as before).
+"""Which CAN bus: what the command line and the stage config file name, then python-can's own
+environment and configuration files, then a fresh ``virtual`` bus.
 
 :func:`resolve_bus` decides the bus, each setting from the first place that has it:
 
-1. the command line (the flags above, then ``--can-config`` and ``--can-bus-kwargs``);
+1. what is given: ``interface``, ``channel``, ``bitrate``, ``fd``, ``data_bitrate``,
+   ``timing`` and further ``can.Bus`` keyword arguments (spm-scan's ``--can-interface``,
+   ``--can-channel``, ``--can-config`` over the ``[bus]`` of a stage config file,
+   :mod:`spm_scan.cli.transport`), each with a label saying where it came from;
 2. python-can's configuration, read as :func:`can.util.load_config` reads it: ``can.rc``, the
    environment (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG`` a JSON
    object), then the ``[default]`` section of the configuration files
@@ -15,29 +14,25 @@ The options are python-can's (:func:`can.cli.add_bus_arguments` with the prefix 
    Linux and macOS, a later file overriding an earlier one);
 3. the built-in default: python-can's ``virtual`` interface (a fresh in-process bus).
 
-python-can's configuration describes *one* bus: when the command line names another
-interface (``--can-interface socketcan`` while ``~/.canrc`` says ``pcan``) none of it is
-used, so an adapter's channel is never handed to another interface.  :class:`BusChoice`
-keeps where each setting came from (``source``), which the scan records with the bus.
+python-can's configuration describes *one* bus: when what is given names another interface
+(``--can-interface socketcan`` while ``~/.canrc`` says ``pcan``) none of it is used, so an
+adapter's channel is never handed to another interface.  :class:`BusChoice` keeps where each
+setting came from (``source``, ``sources``), which the scan records with the bus.
 
 The configuration files are read here, not by python-can's loader: a malformed file (no
 section, a section twice, a bad ``%(...)s`` interpolation, bytes that are not UTF-8, a FIFO)
-is one :class:`~spm_scan.base.errors.ConfigError` naming it, and, when the command line names
-the interface, only a warning (the files are not used then).  The bus is then opened with what
+is one :class:`~spm_scan.base.errors.ConfigError` naming it, and, when the interface is
+given, only a warning (the files are not used then).  The bus is then opened with what
 :func:`resolve_bus` chose and nothing else (:func:`bus_kwargs`, ``can.Bus(...,
 ignore_config=True)``): python-can's own loader read the files again for every bus, so a
 malformed ``~/.canrc`` failed even ``spm-scan demo`` (exit 1).
 
-This module imports python-can only (``can.cli``, ``can.util``), not the protocol: the CLI
-builds its parser with it.
+This module imports python-can only (``can.util``), not the protocol.
 """
 
 from __future__ import annotations
 
-import argparse
 import configparser
-import contextlib
-import io
 import logging
 import os
 import stat
@@ -46,7 +41,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import can.cli
 import can.typechecking
 import can.util
 
@@ -56,8 +50,6 @@ __all__ = [
     "BUS_FLAGS",
     "DEFAULT_INTERFACE",
     "BusChoice",
-    "add_bus_options",
-    "bus_from_namespace",
     "bus_kwargs",
     "check_port",
     "python_can_config",
@@ -68,7 +60,7 @@ log = logging.getLogger(__name__)
 
 #: the interface when neither the command line nor python-can's configuration names one
 DEFAULT_INTERFACE = "virtual"
-#: python-can's bus options, by ``can.Bus`` keyword (the flag is ``--can-`` + the keyword)
+#: the bus settings :func:`resolve_bus` takes as ``given``, by ``can.Bus`` keyword
 BUS_FLAGS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
 _ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE"}
 
@@ -99,33 +91,6 @@ class BusChoice:
     config: dict[str, Any] = field(default_factory=dict)
     source: str = ""
     sources: dict[str, str] = field(default_factory=dict)
-
-
-def add_bus_options(parser: argparse.ArgumentParser, *, title: str) -> argparse._ArgumentGroup:
-    """python-can's bus options (:func:`can.cli.add_bus_arguments`, prefix ``can``) on
-    ``parser``, in a group titled ``title``; returns that group (more options may join it).
-
-    python-can's ``--can-timing`` action prints the parsed timing to stdout; here it does not
-    (stdout is the command's, e.g. one JSON object)."""
-    before = list(parser._action_groups)
-    can.cli.add_bus_arguments(parser, prefix="can", group_title=title)
-    (group,) = [g for g in parser._action_groups if g not in before]
-    for action in group._group_actions:
-        if action.dest == "can_timing":
-            action.__class__ = _quiet(type(action))
-    return group
-
-
-def _quiet(action_class: type[argparse.Action]) -> type[argparse.Action]:
-    """``action_class`` with its ``__call__``'s prints kept off stdout."""
-
-    class Quiet(action_class):  # type: ignore[valid-type, misc]
-        def __call__(self, *args: Any, **kwargs: Any) -> None:
-            with contextlib.redirect_stdout(io.StringIO()):
-                super().__call__(*args, **kwargs)
-
-    Quiet.__name__ = f"Quiet{action_class.__name__}"
-    return Quiet
 
 
 def _cast(value: Any) -> Any:
@@ -246,39 +211,51 @@ def bus_kwargs(config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def resolve_bus(
-    given: Mapping[str, Any] | None = None, extra: Mapping[str, Any] | None = None
+    given: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+    *,
+    labels: Mapping[str, str] | None = None,
 ) -> BusChoice:
-    """The bus the command line, python-can's configuration and the default make up.
+    """The bus what is given, python-can's configuration and the default make up.
 
     Parameters
     ----------
     given : mapping or None
-        The bus flags given on the command line, by ``can.Bus`` keyword (``interface``,
-        ``channel``, ``bitrate``, ``fd``, ``data_bitrate``, ``timing``).
+        The bus settings given (the command line, a stage config file), by ``can.Bus``
+        keyword (``interface``, ``channel``, ``bitrate``, ``fd``, ``data_bitrate``,
+        ``timing``: a mapping of python-can's bit-timing keys).
     extra : mapping or None
-        Further keyword arguments given on the command line (``--can-config``,
-        ``--can-bus-kwargs``).
+        Further keyword arguments given (``--can-config``, a stage config file's
+        ``[bus] kwargs``).
+    labels : mapping or None
+        Where each key of ``given`` and ``extra`` came from (``--can-interface``,
+        ``lab.toml: bus.bitrate``): its source in :attr:`BusChoice.sources` and the name an
+        error about it starts with.  Without one: ``command line`` (named ``--can-KEY`` for
+        a key of ``given``, ``--can-config`` for one of ``extra``).
 
     Raises
     ------
     ConfigError
-        An unknown interface, a bitrate that is not a positive integer, naming where it came
-        from (``CAN_INTERFACE: ...``, ``~/.canrc: ...``, ``--can-bitrate: ...``).
+        An unknown interface, a bitrate that is not a positive integer, a bad port, naming
+        where it came from (``CAN_INTERFACE: ...``, ``~/.canrc: ...``, ``lab.toml:
+        bus.bitrate: ...``).
     """
+    labels = dict(labels or {})
     cli = {k: v for k, v in dict(extra or {}).items() if v is not None}
     cli.update({k: v for k, v in dict(given or {}).items() if v is not None})
     conf, where = python_can_config(files_needed="interface" not in cli)
     named = cli.get("interface")
     if named is not None and conf.get("interface") not in (None, named):
         log.info(
-            "python-can's configuration (%s: interface %s) not used: --can-interface %s given",
+            "python-can's configuration (%s: interface %s) not used: interface %s given (%s)",
             where["interface"],
             conf["interface"],
             named,
+            labels.get("interface", "command line"),
         )
         conf, where = {}, {}
     merged = {**conf, **cli}
-    sources = {k: ("command line" if k in cli else where[k]) for k in merged}
+    sources = {k: (labels.get(k, "command line") if k in cli else where[k]) for k in merged}
     interface = merged.pop("interface", None)
     if interface is None:
         interface, sources["interface"] = DEFAULT_INTERFACE, "default"
@@ -322,15 +299,3 @@ def resolve_bus(
         source="; ".join(f"{k}: {v}" for k, v in what.items()),
         sources=sources,
     )
-
-
-def bus_from_namespace(
-    ns: argparse.Namespace, *, extra: Mapping[str, Any] | None = None
-) -> BusChoice:
-    """:func:`resolve_bus` of the options :func:`add_bus_options` parsed into ``ns`` (absent
-    when not given: python-can's options default to ``argparse.SUPPRESS``), plus ``extra``
-    (``--can-config``) and ``--can-bus-kwargs``."""
-    given = {k: getattr(ns, f"can_{k}") for k in BUS_FLAGS if hasattr(ns, f"can_{k}")}
-    more = dict(extra or {})
-    more.update(getattr(ns, "can_bus_kwargs", None) or {})
-    return resolve_bus(given, more)

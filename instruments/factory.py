@@ -195,6 +195,12 @@ class StageConfig:
         ``~/.canrc`` ...: :func:`instruments.busconfig.resolve_bus`); None: given in code.
     stage_options : dict
         A plug-in stage's own settings (:attr:`StageRequest.options`).
+    sources : dict
+        Where each setting came from, by field (``bus_config.KEY`` for a key of the bus's
+        config, ``stage_options.KEY`` for a plug-in's): a command-line flag (``--stage``,
+        ``--can-channel``), ``FILE: key`` of a stage config file (``lab.toml: node.id``),
+        python-can's ``CAN_INTERFACE`` or ``~/.canrc``, or ``default``; empty when the stage
+        is given in code.  Recorded with it (``/entry/instrument/stage_config``).
     """
 
     kind: str = "direct"
@@ -212,6 +218,7 @@ class StageConfig:
     can_log: str | None = None
     bus_source: str | None = None
     stage_options: dict[str, str] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_stage_kind(self.kind)
@@ -246,6 +253,10 @@ class StageConfig:
                 f"can_log: there is no CAN traffic to log on the {self.kind} stage "
                 "(--can-log needs --stage can)"
             )
+        if not isinstance(self.sources, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in self.sources.items()
+        ):
+            raise ConfigError(f"sources: expected string keys and values, got {self.sources!r}")
         if self.node_faults is not None and not isinstance(self.node_faults, BusFaults):
             raise ConfigError(
                 f"node_faults: expected a BusFaults or None, got {self.node_faults!r}"

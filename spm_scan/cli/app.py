@@ -28,7 +28,7 @@ from typing import Any, NoReturn
 from spm_scan.base import signals
 from spm_scan.base.errors import SpmScanError
 from spm_scan.cli import can_bus, datasets, dbc, plot, records, scans, studies
-from spm_scan.cli.options import LazyOptions, Subparsers, check_paths_of
+from spm_scan.cli.options import Subparsers, check_paths_of
 
 __all__ = ["build_parser", "main"]
 
@@ -65,22 +65,43 @@ SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
 
 
 NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
-"""What argparse takes for a negative number, not an option: its own matcher misses ``-1e9``
+"""A negative number, of every notation (``-1e9``, ``-inf``): a value, not an option."""
+ARGPARSE_NUMBER = re.compile(r"^-\d+$|^-\d*\.\d+$")
+"""The negative numbers argparse itself takes for values: its own matcher misses ``-1e9``
 (``--region -1e9 0 1 1`` was "expected 4 arguments") and ``-inf``."""
 
 
-class Parser(LazyOptions):
-    """``spm-scan``'s parser class (its subcommands' too, argparse makes them of the same class):
-    negative numbers of every notation are values, an error is one line naming where the
-    usage is instead of printing it, and python-can's bus options are added when a
-    subcommand that takes them is used (:class:`~spm_scan.cli.options.LazyOptions`)."""
+def as_values(words: Sequence[str]) -> list[str]:
+    """The command line with the negative numbers argparse misses made values: a space
+    appended (argparse takes an argument with a space for a value, and the argument types
+    read numbers with surrounding white space ignored, :mod:`spm_scan.cli.argtypes`)."""
+    return [w + " " if NUMBER.match(w) and not ARGPARSE_NUMBER.match(w) else w for w in words]
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._negative_number_matcher = NUMBER
+
+class Parser(argparse.ArgumentParser):
+    """``spm-scan``'s parser: negative numbers of every notation are values
+    (:func:`as_values`), and an error is one line naming where the usage is instead of
+    printing it."""
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        words = as_values(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(words, namespace)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+class CommandParser(Parser):
+    """A subcommand's parser (``add_subparsers(parser_class=...)``, nested ones too): ``-v`` and
+    ``-q`` after the subcommand as well, and itself as the namespace's ``command_parser`` (the
+    innermost command's parser wins: its defaults are copied last)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        _add_output_options(self, after=True)
+        self.set_defaults(command_parser=self)
 
 
 class _Version(argparse.Action):
@@ -100,8 +121,7 @@ class _Version(argparse.Action):
 def _add_output_options(p: argparse.ArgumentParser, *, after: bool) -> None:
     """``-v``/``-q``; after the subcommand they count into separate names (argparse gives each
     subcommand a namespace of its own, copied over the main one), which :func:`main` adds to
-    those given before it.  A subcommand that declares one of them itself keeps its own, with
-    its default suppressed so that the one given before the subcommand is not reset."""
+    those given before it."""
     options: tuple[tuple[str, str, str, str], ...] = (
         ("-v", "--verbose", "count", "more log output (-vv: debug); before or after COMMAND"),
         (
@@ -113,10 +133,6 @@ def _add_output_options(p: argparse.ArgumentParser, *, after: bool) -> None:
     )
     for short, long, action, help_ in options:
         dest = long[2:]
-        own = p._option_string_actions.get(long)
-        if after and own is not None:
-            own.default = argparse.SUPPRESS
-            continue
         default: Any = argparse.SUPPRESS if after else 0 if action == "count" else False
         p.add_argument(
             short,
@@ -126,31 +142,6 @@ def _add_output_options(p: argparse.ArgumentParser, *, after: bool) -> None:
             default=default,
             help=help_,
         )
-
-
-def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
-    """Every subcommand's parser under ``parser``, nested ones too (aliases once)."""
-    found: dict[int, argparse.ArgumentParser] = {}
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for sub in action.choices.values():
-                if id(sub) not in found:
-                    found[id(sub)] = sub
-                    for inner in _subparsers(sub):
-                        found.setdefault(id(inner), inner)
-    return list(found.values())
-
-
-def _command_parser(
-    parser: argparse.ArgumentParser, a: argparse.Namespace
-) -> argparse.ArgumentParser:
-    """The parser of the (sub)subcommand ``a`` was parsed for."""
-    while True:
-        subs = [x for x in parser._actions if isinstance(x, argparse._SubParsersAction)]
-        name = getattr(a, subs[0].dest, None) if subs else None
-        if name is None or name not in subs[0].choices:
-            return parser
-        parser = subs[0].choices[name]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -164,12 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action=_Version)
     _add_output_options(parser, after=False)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
     sub.required = True
     for add in SUBCOMMANDS:
         add(sub)
-    for p in _subparsers(parser):
-        _add_output_options(p, after=True)
     return parser
 
 
@@ -183,9 +172,11 @@ def _setup_logging(verbosity: int) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``spm-scan`` console script."""
     parser = build_parser()
-    a, unknown = parser.parse_known_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    a, unknown = parser.parse_known_args(words)
     if unknown:  # said by the subcommand's parser: its --help is the one to read
-        _command_parser(parser, a).error(f"unrecognized arguments: {' '.join(unknown)}")
+        a.command_parser.error(f"unrecognized arguments: {' '.join(w.strip() for w in unknown)}")
+    a.argv = words  # what the command was given (options.given_options)
     a.verbose = (a.verbose or 0) + getattr(a, "verbose_after", 0)
     a.quiet = bool(a.quiet or getattr(a, "quiet_after", False))
     if a.quiet and a.verbose:

@@ -21,13 +21,12 @@ from spm_scan.cli.options import (
     add_plant_args,
     add_sample_args,
     bus_faults,
-    bus_settings,
     declare_paths,
     finite,
     int_in,
-    plant_config,
     positive,
-    sample_spec,
+    prepared_sample,
+    stage_config,
 )
 
 if TYPE_CHECKING:
@@ -38,18 +37,14 @@ log = logging.getLogger("spm_scan")
 
 def _cmd_stage_sim(a: argparse.Namespace) -> int:
     from instruments.bus import open_bus
-    from instruments.factory import StageConfig, fit_travel
+    from instruments.factory import fit_travel
     from instruments.node import serve
-    from spm_scan.sample.spec import load_sample
 
-    topo, surface = load_sample(sample_spec(a))
-    cfg = StageConfig(
-        kind="can",
-        **bus_settings(a),
-        node_id=a.node_id,
-        mode=a.mode,
-        plant=plant_config(a),
-    )
+    # the node this process serves: the stage config file's [bus], [node] and [faults], the
+    # bus shortcuts and the fault flags over them, the plant for the sample (read once)
+    cfg = stage_config(a)
+    ps = prepared_sample(a)
+    topo, surface = ps.topography, ps.surface
     x0, x1, y0, y1 = topo.extent_nm
     start = (a.start[0], a.start[1]) if a.start is not None else (0.5 * (x0 + x1), 0.5 * (y0 + y1))
     channel = cfg.resolved_channel()
@@ -59,7 +54,7 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
             bus,
             surface,
             on_ready=lambda node: print(
-                f"node {cfg.node_id} ready on {cfg.interface}:{channel} ({a.mode}, plant {a.plant})",
+                f"node {cfg.node_id} ready on {cfg.interface}:{channel} ({cfg.mode}, plant {a.plant})",
                 flush=True,
             ),
             node_id=cfg.node_id,
@@ -68,7 +63,7 @@ def _cmd_stage_sim(a: argparse.Namespace) -> int:
             seed=a.seed,
             mode=cfg.mode,
             start_nm=start,
-            faults=bus_faults(a),
+            faults=cfg.node_faults,
         )
     finally:
         bus.shutdown()
@@ -106,7 +101,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         default=None,
         help="initial stage position (default: the image centre)",
     )
-    add_fault_args(p, who="the node")
+    add_fault_args(p, who="the node (over the stage config file's [faults])")
     declare_paths(p, inputs=("sample", "drift_profile"))
     p.set_defaults(func=_cmd_stage_sim)
 

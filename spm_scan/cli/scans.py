@@ -17,7 +17,6 @@ from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
     add_drift_args,
-    add_later,
     add_plant_args,
     add_record_and_stage_args,
     add_region_arg,
@@ -29,11 +28,13 @@ from spm_scan.cli.options import (
     declare_paths,
     finite,
     fraction,
+    given_options,
     in_folder,
     input_path,
     int_in,
     nonnegative,
     positive,
+    prepared_sample,
     sample_spec,
     stage_config,
 )
@@ -41,60 +42,28 @@ from spm_scan.cli.options import (
 EXIT_NO_LOCK = 3
 """``scan --require-lock``: the exit code of a scan that ended without a lock."""
 
-_GIVEN = "_options_given"
-"""Namespace attribute: the options given on the command line (``--config`` refuses the
-options it would otherwise silently ignore)."""
-
 _REPLAY_OPTIONS = {
-    "--config",
-    "--out",
-    "--overwrite",
-    "--json",
-    "--require-lock",
-    "--allow-remote-bus",
-    "--verbose",
-    "--quiet",
+    "config",
+    "out",
+    "overwrite",
+    "json",
+    "require_lock",
+    "allow_remote_bus",
 }
-"""What ``scan --config`` takes besides the record: the outputs and how to report."""
+"""What ``scan --config`` takes besides the record (by destination): the outputs and how to
+report (``-v``/``-q`` are not the command's options)."""
 _REPLAY_OVERRIDES = {
-    "--seed": "seed",
-    "--max-path-nm": "max_path_nm",
-    "--max-time-s": "max_time_s",
-    "--no-stop-on-lock": "stop_on_lock",
+    "seed": "seed",
+    "max_path_nm": "max_path_nm",
+    "max_time_s": "max_time_s",
+    "no_stop_on_lock": "stop_on_lock",
 }
-"""The recorded job's fields ``scan --config`` lets the command line replace."""
+"""The options (by destination) whose recorded job's field ``scan --config`` lets the
+command line replace."""
 
 
-_NOTING: dict[type[argparse.Action], type[argparse.Action]] = {}
-
-
-def _noting(base: type[argparse.Action]) -> type[argparse.Action]:
-    """``base`` that also notes, on the namespace, that its option was given."""
-    if base in _NOTING:
-        return _NOTING[base]
-
-    class Noting(base):  # type: ignore[valid-type, misc]
-        def __call__(
-            self,
-            parser: argparse.ArgumentParser,
-            namespace: argparse.Namespace,
-            values: Any,
-            option_string: str | None = None,
-        ) -> None:
-            given = set(getattr(namespace, _GIVEN, ()))
-            given.add(max(self.option_strings, key=len))
-            setattr(namespace, _GIVEN, given)
-            super().__call__(parser, namespace, values, option_string)
-
-    Noting.__name__ = Noting.__qualname__ = base.__name__
-    _NOTING[base] = Noting
-    return Noting
-
-
-def _note_given_options(p: argparse.ArgumentParser) -> None:
-    for action in p._actions:
-        if action.option_strings and not isinstance(action, argparse._HelpAction):
-            action.__class__ = _noting(type(action))
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
 
 
 def _replay_job(a: argparse.Namespace) -> Any:
@@ -106,19 +75,19 @@ def _replay_job(a: argparse.Namespace) -> Any:
         raise ConfigError(
             f"--config: the recorded job's sample is replayed; leave SAMPLE ({a.sample}) out"
         )
-    given = set(getattr(a, _GIVEN, ()))
-    other = sorted(given - _REPLAY_OPTIONS - set(_REPLAY_OVERRIDES))
+    given = given_options(a) - {"sample"}
+    other = sorted(_flag(d) for d in given - _REPLAY_OPTIONS - set(_REPLAY_OVERRIDES))
     if other:
         raise ConfigError(
             f"--config: {other[0]} cannot be combined with a replay (the recorded job is run "
             "as it was); besides --out, --overwrite, --json, --require-lock and "
-            "--allow-remote-bus only " + ", ".join(_REPLAY_OVERRIDES) + " may be given"
+            "--allow-remote-bus only " + ", ".join(map(_flag, _REPLAY_OVERRIDES)) + " may be given"
         )
     overrides: dict[str, Any] = {}
-    for flag, name in _REPLAY_OVERRIDES.items():
-        if flag in given:
-            overrides[name] = False if name == "stop_on_lock" else getattr(a, name)
-    job = replay_scan_job(
+    for dest, name in _REPLAY_OVERRIDES.items():
+        if dest in given:
+            overrides[name] = False if name == "stop_on_lock" else getattr(a, dest)
+    job, prepared = replay_scan_job(
         a.config,
         out=a.out,
         overwrite=a.overwrite,
@@ -127,21 +96,21 @@ def _replay_job(a: argparse.Namespace) -> Any:
     )
     if job.sample is not None:  # the recorded sample is an input too (--out must not be it)
         check_paths_of(a, [("the recorded sample", input_path("sample", job.sample.path))])
-    return job
+    return job, prepared
 
 
 def _cmd_scan(a: argparse.Namespace) -> int:
     from spm_scan.jobs.scan import ScanJob, run_scan_job
 
     if a.config is not None:
-        job = _replay_job(a)
+        job, prepared = _replay_job(a)
     elif a.allow_remote_bus:
         raise ConfigError("--allow-remote-bus: only with --config (a replayed bus)")
     else:
         if a.start is None:
             raise ConfigError("--start: the seed X_NM Y_NM is required (or --config FILE)")
-        if a.gains != "auto":
-            raise ConfigError(f"--gains: expected 'auto' (or give --k1 and --k2), got {a.gains!r}")
+        stage = stage_config(a)  # the transport first; the sample read once (--plant auto)
+        prepared = prepared_sample(a)
         job = ScanJob(
             sample=sample_spec(a) if a.sample is not None else None,
             start_nm=(a.start[0], a.start[1]),
@@ -151,11 +120,11 @@ def _cmd_scan(a: argparse.Namespace) -> int:
             max_time_s=a.max_time_s,
             stop_on_lock=not a.no_stop_on_lock,
             seed=a.seed,
-            stage=stage_config(a),
+            stage=stage,
             out=a.out,
             overwrite=a.overwrite,
         )
-    result, _ = run_scan_job(job)
+    result, _ = run_scan_job(job, prepared=prepared)
     locked = result.lock is not None
     if a.json:
         d = result.to_dict()
@@ -195,7 +164,7 @@ def add_scan(sub: Subparsers) -> None:
         "scan",
         usage="%(prog)s SAMPLE --start X_NM Y_NM --out FILE.h5 [options]\n"
         "       %(prog)s --config FILE.h5|FILE.json --out FILE.h5 [options]\n"
-        "       %(prog)s --stage can --external-node --start X_NM Y_NM --out FILE.h5 [options]",
+        "       %(prog)s --stage-config FILE.toml --start X_NM Y_NM --out FILE.h5 [options]",
         help="climb to an extremum from a seed and record the scan",
         description="Run one climb on a simulated sample and stream it to HDF5: the probe measures the "
         "noise and the slope at the seed, the gains are designed from them (docs/climb.md), law (11) "
@@ -251,9 +220,7 @@ def add_scan(sub: Subparsers) -> None:
         "--no-stop-on-lock", action="store_true", help="keep orbiting after the estimate"
     )
     add_record_and_stage_args(p)
-    # when p is first used: python-can's bus options are added then (options.add_later)
-    add_later(p, _note_given_options)
-    declare_paths(p, inputs=("sample", "config"), outputs=("out", "can_log"))
+    declare_paths(p, inputs=("sample", "config"), outputs=("out",))
     p.set_defaults(func=_cmd_scan)
 
 
@@ -261,6 +228,7 @@ def _cmd_raster(a: argparse.Namespace) -> int:
     from spm_scan.jobs.raster import RasterJob, run_raster_job
 
     x0, y0, x1, y1 = a.region
+    stage = stage_config(a)
     job = RasterJob(
         sample=sample_spec(a),
         region_nm=(x0, y0, x1, y1),
@@ -269,11 +237,11 @@ def _cmd_raster(a: argparse.Namespace) -> int:
         speed_nm_s=a.speed_nm_s,
         dt_s=a.dt_s,
         seed=a.seed,
-        stage=stage_config(a),
+        stage=stage,
         out=a.out,
         overwrite=a.overwrite,
     )
-    r = run_raster_job(job)
+    r = run_raster_job(job, prepared=prepared_sample(a))
     if a.json:
         print(
             json_text(
@@ -315,7 +283,7 @@ def add_raster(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true")
     add_plant_args(p)
     add_stage_args(p)
-    declare_paths(p, inputs=("sample",), outputs=("out", "can_log"))
+    declare_paths(p, inputs=("sample",), outputs=("out",))
     p.set_defaults(func=_cmd_raster)
 
 
@@ -371,11 +339,12 @@ def _cmd_gains(a: argparse.Namespace) -> int:
             "gains: give --start X Y (the climb's design from the probe there) or --region"
         )
     if a.start is not None:
+        stage = stage_config(a)
         design = design_at_seed(
-            sample_spec(a),
+            prepared_sample(a),
             (a.start[0], a.start[1]),
             settings=climb_settings(a),
-            stage=stage_config(a),
+            stage=stage,
             seed=a.seed,
         )
         if a.json:
@@ -453,7 +422,7 @@ def add_gains(sub: Subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_plant_args(p)
     add_stage_args(p)
-    declare_paths(p, inputs=("sample",), outputs=("can_log",))
+    declare_paths(p, inputs=("sample",))
     p.set_defaults(func=_cmd_gains)
 
 
@@ -462,6 +431,7 @@ def _cmd_track(a: argparse.Namespace) -> int:
 
     if (a.k1 is None) != (a.k2 is None):
         raise ConfigError("gains: give both --k1 and --k2, or neither (automatic gains)")
+    stage = stage_config(a)
     job = TrackJob(
         sample=sample_spec(a) if a.sample is not None else None,
         start_nm=(a.start[0], a.start[1]),
@@ -480,7 +450,7 @@ def _cmd_track(a: argparse.Namespace) -> int:
         window_loops=a.window_loops,
         strict=a.strict,
         seed=a.seed,
-        stage=stage_config(a),
+        stage=stage,
         out=a.out,
         overwrite=a.overwrite,
     )
@@ -502,7 +472,7 @@ def _cmd_track(a: argparse.Namespace) -> int:
         bar.update(min(t_s, job.duration_s) - bar.n)
 
     try:
-        result, _ = run_track_job(job, progress=progress)
+        result, _ = run_track_job(job, progress=progress, prepared=prepared_sample(a))
     finally:
         bar.close()
     t = result.track
@@ -536,7 +506,7 @@ def add_track(sub: Subparsers) -> None:
     p = sub.add_parser(
         "track",
         usage="%(prog)s SAMPLE --start X_NM Y_NM --out FILE.h5 [options]\n"
-        "       %(prog)s --stage can --external-node --start X_NM Y_NM --out FILE.h5 [options]",
+        "       %(prog)s --stage-config FILE.toml --start X_NM Y_NM --out FILE.h5 [options]",
         help="lock onto a feature of a drifting sample, stay locked, measure the drift",
         description="Track a feature with law (28) and Proposition 1's gains (39, 40): the lock centre "
         "over time goes to /entry/track/{t_s,x_nm,y_nm,...} with the drift velocity estimated from it. "
@@ -585,15 +555,17 @@ def add_track(sub: Subparsers) -> None:
     )
     p.add_argument("--strict", action="store_true", help="gains outside Theorem 1 are an error")
     add_record_and_stage_args(p, out_help="HDF5 record to create")
-    declare_paths(p, inputs=("sample", "drift_profile"), outputs=("out", "can_log"))
+    declare_paths(p, inputs=("sample", "drift_profile"), outputs=("out",))
     p.set_defaults(func=_cmd_track)
 
 
 def _cmd_contour(a: argparse.Namespace) -> int:
     from spm_scan.jobs.contour import ContourJob, run_contour_job
 
-    if a.stage == "can" and a.external_node:
-        raise ConfigError("--external-node: contour needs the sample here (truth and gains)")
+    stage = stage_config(a)
+    if stage.kind == "can" and stage.embedded_node is False:
+        where = stage.sources.get("embedded_node", "node.embedded")
+        raise ConfigError(f"{where} = false: contour needs the sample here (truth and gains)")
     job = ContourJob(
         sample=sample_spec(a),
         start_nm=(a.start[0], a.start[1]),
@@ -609,12 +581,12 @@ def _cmd_contour(a: argparse.Namespace) -> int:
         close_radius_nm=a.close_radius_nm,
         max_path_nm=a.max_path_nm,
         seed=a.seed,
-        stage=stage_config(a),
+        stage=stage,
         out=a.out,
         overwrite=a.overwrite,
         keep_rows=a.figures is not None,
     )
-    rep = run_contour_job(job)
+    rep = run_contour_job(job, prepared=prepared_sample(a))
     if a.figures is not None:
         from spm_scan.reports.contour import contour_figures
 
@@ -727,10 +699,6 @@ def add_contour(sub: Subparsers) -> None:
     add_plant_args(p)
     add_stage_args(p)
     declare_paths(
-        p,
-        inputs=("sample",),
-        outputs=("out", "can_log"),
-        folders=("figures",),
-        more=_contour_figures,
+        p, inputs=("sample",), outputs=("out",), folders=("figures",), more=_contour_figures
     )
     p.set_defaults(func=_cmd_contour)

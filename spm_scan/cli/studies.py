@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from spm_scan.cli.options import (
     parse_features,
     plant_config,
     positive,
+    prepared_sample,
     sample_spec,
 )
 
@@ -115,7 +117,7 @@ def _cmd_compare(a: argparse.Namespace) -> int:
         bar.total = n
         bar.update(k - bar.n)
 
-    cmp = compare_sample(sample_spec(a), cfg, seeds=seeds, progress=progress)
+    cmp = compare_sample(prepared_sample(a), cfg, seeds=seeds, progress=progress)
     bar.close()
     write_report(cmp, a.out, overwrite=a.overwrite)
     figures = write_figures(cmp, a.figures) if a.figures else []
@@ -171,6 +173,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     from spm_scan.reports.sweep import format_sweep_table, sweep_figure
 
     features = parse_features(a.features)
+    # the grid and its cap are checked before the sample is read (--plant auto reads it)
     cfg = SweepConfig(
         grid=tuple(parse_param(t) for t in a.param),
         seeds_per_point=a.seeds,
@@ -179,7 +182,6 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
         prominence_nm=a.prominence_nm,
         kind=a.extremum,
         climb=ClimbSettings(speed_nm_s=a.speed_nm_s, dt_s=a.dt_s, estimator_tau_s=a.tau_s),
-        plant=plant_config(argparse.Namespace(**{**vars(a), "noise_nm": None})),
         noise_nm=a.noise_nm,
         max_path_nm=a.max_path_nm,
         batch_size=a.batch_size,
@@ -187,6 +189,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
     )
     if a.resume and a.overwrite:
         raise ConfigError("--resume continues the file, --overwrite replaces it: give one")
+    cfg = replace(cfg, plant=plant_config(a, noise=False))  # the sweep's noise_nm overrides it
     # from the start (loading the sample, designing the gains); its total once the file is open
     bar = tqdm(total=None, unit="climb", desc="sweep", disable=progress_off(a))
     committed: list[int] = []  # climbs already in the file (a resumed sweep)
@@ -199,7 +202,7 @@ def _cmd_sweep(a: argparse.Namespace) -> int:
 
     try:
         res = run_sweep(
-            sample_spec(a),
+            prepared_sample(a),
             cfg,
             a.out,
             overwrite=a.overwrite,

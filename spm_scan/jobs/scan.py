@@ -27,6 +27,7 @@ from spm_scan.jobs.common import (
     check_start,
     job_sample,
     known_plant,
+    prepare_sample,
     record_run,
     with_height_noise,
 )
@@ -351,10 +352,11 @@ def replay_scan_job(
     overwrite: bool = False,
     allow_remote_bus: bool = False,
     **overrides: Any,
-) -> ScanJob:
+) -> tuple[ScanJob, PreparedSample]:
     """The job recorded in ``path`` (a scan record, or its ``config_json`` as a JSON file),
-    to be run again with :func:`run_scan_job`: the same sample, seed, stage and settings give
-    the same rows, bit for bit.
+    and its sample read and prepared once (its sha256 checked on it), to be run again with
+    ``run_scan_job(job, prepared=...)``: the same sample, seed, stage and settings give the
+    same rows, bit for bit.
 
     A recorded bus that connects to another machine (a ``host`` in its ``bus_config`` that is
     not loopback: a file can say anything) is refused unless ``allow_remote_bus``
@@ -390,26 +392,22 @@ def replay_scan_job(
         )
     if job.stage.kind == "can" and job.stage.mode == "realtime":
         log.warning(
-            "%s: the node ran on its own clock (--mode realtime): the replay's rows will not be "
+            "%s: the node ran on its own clock (node.mode = realtime): the replay's rows will not be "
             "bit-identical",
             p,
         )
+    unknown = sorted(set(overrides) - {"seed", "max_path_nm", "max_time_s", "stop_on_lock"})
+    if unknown:
+        raise ConfigError(f"replay: cannot override {unknown[0]!r}")
+    prepared = prepare_sample(job.sample)
     if recorded_sha:
-        from spm_scan.sample.spec import read_sample
-
-        now = str(read_sample(job.sample).metadata.get("sha256") or "")
+        now = str(prepared.topography.metadata.get("sha256") or "")
         if now and now != recorded_sha:
             raise ConfigError(
                 f"{p}: cannot be replayed exactly: the sample {job.sample.path} is no longer the "
                 f"recorded file (sha256 {now[:12]}..., recorded {recorded_sha[:12]}...)"
             )
-    unknown = sorted(set(overrides) - {"seed", "max_path_nm", "max_time_s", "stop_on_lock"})
-    if unknown:
-        raise ConfigError(f"replay: cannot override {unknown[0]!r}")
-    return replace(
-        job,
-        out=out,
-        overwrite=overwrite,
-        stage=replace(job.stage, can_log=None),
-        **overrides,
+    again = replace(
+        job, out=out, overwrite=overwrite, stage=replace(job.stage, can_log=None), **overrides
     )
+    return again, prepared

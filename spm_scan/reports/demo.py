@@ -28,12 +28,13 @@ import numpy as np
 from instruments.factory import StageConfig
 from instruments.sim import PlantConfig
 from spm_scan.base.rows import COL_X_NM, COL_Y_NM
+from spm_scan.jobs.common import prepare_sample
 from spm_scan.jobs.compare import CompareConfig, compare_sample
 from spm_scan.jobs.reconstruct import ReconstructJob, run_reconstruct_job
 from spm_scan.jobs.scan import ScanJob, run_scan_job
 from spm_scan.reports.compare import format_table, write_figures, write_report
 from spm_scan.sample.registry import dataset_path
-from spm_scan.sample.spec import SampleSpec, load_sample
+from spm_scan.sample.spec import SampleSpec
 from spm_scan.sample.truth import prominent_extrema
 
 __all__ = [
@@ -65,7 +66,8 @@ def run_demo(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     spec = demo_sample()
-    topo, surface = load_sample(spec)
+    ps = prepare_sample(spec)  # read once: every climb and the comparison scan it
+    topo, surface = ps.topography, ps.surface
     px = topo.pixel_size_nm
     truth = prominent_extrema(topo, surface, prominence_nm=DEMO_PROMINENCE_NM, border_px=8)[
         :features
@@ -101,7 +103,7 @@ def run_demo(
             out=str(path),
             overwrite=overwrite,
         )
-        result, mem = run_scan_job(job, keep_rows=True)
+        result, mem = run_scan_job(job, keep_rows=True, prepared=ps)
         runs.append((t, start, result, mem.rows if mem is not None else np.empty((0, 8))))
         lk = result.lock
         if lk is None:
@@ -140,9 +142,7 @@ def run_demo(
         f"map     {d['shape'][0]}x{d['shape'][1]} px, {100 * d['coverage']:.0f}% valid -> {', '.join(d['files'])}",
     ]
     if compare:
-        cmp = compare_sample(
-            spec, CompareConfig(features=features, prominence_nm=DEMO_PROMINENCE_NM)
-        )
+        cmp = compare_sample(ps, CompareConfig(features=features, prominence_nm=DEMO_PROMINENCE_NM))
         report = write_report(cmp, out / "report.h5", overwrite=overwrite)
         figs = write_figures(cmp, out)
         lines += [

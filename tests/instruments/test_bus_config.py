@@ -1,10 +1,11 @@
 """The CAN bus the way python-can users configure it (issue 15).
 
-python-can's own options (``can.cli.add_bus_arguments``: ``--can-interface``,
-``--can-channel``, ``--can-bitrate``, ``--can-fd`` ...), its environment (``CAN_INTERFACE``,
+The command line's bus shortcuts (``--can-interface``, ``--can-channel``, ``--can-config``)
+over the ``[bus]`` of a stage config file (``--stage-config FILE``: ``bitrate``, ``fd``,
+``data_bitrate``, ``timing``, ``kwargs``), then python-can's environment (``CAN_INTERFACE``,
 ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG``) and its configuration file (``~/.canrc``)
-choose the bus when no bus flag does; with none of them it is a fresh ``virtual`` bus, as
-before.  The scan records the interface and channel it ran on and where they came from.
+choose the bus; with none of them it is a fresh ``virtual`` bus, as before.  The scan records
+the interface and channel it ran on and where they came from.
 
 Frames stay on loopback: python-can's ``virtual`` bus (in-process) and our socketcand hub on
 127.0.0.1.  Every test isolates python-can's configuration: ``HOME`` is a temporary folder,
@@ -53,6 +54,13 @@ def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         can.util, "CONFIG_FILES", [p for p in can.util.CONFIG_FILES if p.startswith("~")]
     )
     return home
+
+
+def _stage_file(folder: Path, text: str) -> str:
+    """A stage config file (``--stage-config``) holding ``text`` (TOML) in ``folder``."""
+    path = folder / "stage.toml"
+    path.write_text(text)
+    return str(path)
 
 
 def _stage_config(path: Path) -> dict[str, Any]:
@@ -145,7 +153,7 @@ def test_command_line_beats_environment_beats_file(
     choice = resolve_bus({"channel": "cli", "bitrate": 1_000_000})
     assert (choice.channel, choice.config["bitrate"]) == ("cli", 1_000_000)
     assert choice.source == "interface: ~/.canrc; channel: command line"
-    # the same through the parser: python-can's options, unset unless given
+    # the same through the parser: the bus shortcuts, unset unless given
     a = build_parser().parse_args([*SCAN, "--stage", "can", "--can-channel", "cli", "--out", "x"])
     assert bus_settings(a)["channel"] == "cli"
     a = build_parser().parse_args([*SCAN, "--stage", "can", "--out", "x"])
@@ -172,10 +180,13 @@ def test_can_config_env_json_and_bus_kwargs(home: Path, monkeypatch: pytest.Monk
     values, sources = python_can_config()
     assert values == {"receive_own_messages": False, "rx_queue_size": 64}
     assert sources == {"receive_own_messages": "CAN_CONFIG", "rx_queue_size": "CAN_CONFIG"}
-    a = build_parser().parse_args(
-        [*SCAN, "--stage", "can", "--can-bus-kwargs", "rx_queue_size=128", "--out", "x"]
-    )
+    # the stage config file's [bus] kwargs over CAN_CONFIG, --can-config over both
+    cfg = _stage_file(home, "[bus]\nkwargs = {rx_queue_size = 128}\n")
+    args = [*SCAN, "--stage", "can", "--stage-config", cfg, "--out", "x"]
+    a = build_parser().parse_args(args)
     assert bus_settings(a)["bus_config"] == {"receive_own_messages": False, "rx_queue_size": 128}
+    a = build_parser().parse_args([*args, "--can-config", '{"rx_queue_size": 256}'])
+    assert bus_settings(a)["bus_config"] == {"receive_own_messages": False, "rx_queue_size": 256}
 
 
 @pytest.mark.parametrize(
@@ -216,8 +227,8 @@ def test_bad_configuration_is_one_line_naming_its_source(
 # -- CAN FD, bitrate ------------------------------------------------------------------------------
 def test_can_fd_on_an_interface_that_has_it_is_recorded(home: Path, tmp_path: Path) -> None:
     out = tmp_path / "fd.h5"
-    args = [*SCAN, "--stage", "can", "--can-fd", "--can-data-bitrate", "4000000"]
-    assert main([*args, "--can-bitrate", "1000000", "--out", str(out)]) == 0
+    cfg = _stage_file(tmp_path, "[bus]\nfd = true\ndata_bitrate = 4000000\nbitrate = 1000000\n")
+    assert main([*SCAN, "--stage", "can", "--stage-config", cfg, "--out", str(out)]) == 0
     cfg = _stage_config(out)
     assert cfg["bus_config"] == {"fd": True, "data_bitrate": 4_000_000, "bitrate": 1_000_000}
     assert read_scan(out).instrument["bus"]["can_protocol"] == "CAN_FD"
@@ -241,7 +252,8 @@ def test_can_fd_on_an_interface_without_it_is_one_line(
                 "socketcand",
                 "--can-config",
                 json.dumps({"host": host, "port": port}),
-                "--can-fd",
+                "--stage-config",
+                _stage_file(tmp_path, "[bus]\nfd = true\n"),
                 "--out",
                 str(out),
             ]
@@ -251,14 +263,20 @@ def test_can_fd_on_an_interface_without_it_is_one_line(
     assert not out.exists()
 
 
-def test_bitrate_options_are_bounded_integers(capsys: pytest.CaptureFixture[str]) -> None:
-    parser = build_parser()
-    for flag in ("--can-bitrate", "--can-data-bitrate"):
+def test_bitrates_are_bounded_integers(
+    home: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The stage config file's ``bitrate`` and ``data_bitrate`` (``--can-bitrate`` and
+    ``--can-data-bitrate`` before): one line naming the file and the key, exit 2, nothing
+    written."""
+    out = tmp_path / "x.h5"
+    for key in ("bitrate", "data_bitrate"):
         for bad in ("-1", "0", "1e6", "100000000000000000000"):
-            with pytest.raises(SystemExit) as info:
-                parser.parse_args([*SCAN, "--stage", "can", flag, bad, "--out", "x"])
-            assert info.value.code == 2
-            assert flag in capsys.readouterr().err
+            cfg = _stage_file(tmp_path, f"[bus]\n{key} = {bad}\n")
+            assert main([*SCAN, "--stage", "can", "--stage-config", cfg, "--out", str(out)]) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and f"{cfg}: bus.{key}: expected an integer" in err[0], err
+            assert not out.exists()
 
 
 def test_stage_sim_takes_its_bus_the_same_way(home: Path, monkeypatch: pytest.MonkeyPatch) -> None:

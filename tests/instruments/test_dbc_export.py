@@ -44,8 +44,10 @@ def traffic(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("dbc")
     dbc, log = d / "node5.dbc", d / "traffic.log"
     assert main(["dbc", "--node-id", str(NODE), "--out", str(dbc)]) == 0
+    stage = d / "node5.toml"  # the scan's node id: the stage config file's [node] id
+    stage.write_text(f'stage = "can"\n[node]\nid = {NODE}\n')
     scan = ["scan", "pto-particles", "--start", "9674", "4132", "--max-path-nm", "300",
-            "--stage", "can", "--node-id", str(NODE), "--can-log", str(log), "--out",
+            "--stage-config", str(stage), "--can-log", str(log), "--out",
             str(d / "climb.h5")]  # fmt: skip
     assert main(scan) == 0
     return dbc, log

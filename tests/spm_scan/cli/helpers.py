@@ -1,4 +1,4 @@
-"""What the CLI tests share: the one-error-line check and a short climb record."""
+"""What the CLI tests share: the one-error-line check, a short climb record, a stage config file."""
 
 from __future__ import annotations
 
@@ -27,3 +27,10 @@ def short_climb(folder: Path) -> Path:
     out = folder / "rec.h5"
     assert main(["scan", PTO, "--start", *START, *SHORT, "--out", str(out)]) == 0
     return out
+
+
+def stage_file(folder: Path, text: str, name: str = "stage.toml") -> Path:
+    """A stage config file (``--stage-config``) holding ``text`` (TOML) in ``folder``."""
+    path = folder / name
+    path.write_text(text)
+    return path

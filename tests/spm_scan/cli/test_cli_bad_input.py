@@ -27,7 +27,14 @@ import pytest
 from spm_scan.base.errors import ConfigError
 from spm_scan.cli import main
 from spm_scan.records.scan import ScanWriter, read_scan
-from tests.spm_scan.cli.helpers import PTO, SHORT, START, one_error_line, short_climb
+from tests.spm_scan.cli.helpers import (
+    PTO,
+    SHORT,
+    START,
+    one_error_line,
+    short_climb,
+    stage_file,
+)
 
 
 @pytest.fixture(scope="module")
@@ -62,21 +69,32 @@ def test_a_record_whose_pixel_size_is_not_a_number_is_one_line(
 
 # -- numbers without a bound -----------------------------------------------------------------
 @pytest.mark.parametrize(
-    ("args", "says"),
+    ("setting", "says"),
     [
-        (["--stage", "can", "--can-timeout-s", "1e300"], "--can-timeout-s: expected a number in"),
-        (["--stage", "can", "--can-retry-s", "1e300"], "--can-retry-s: expected a number in"),
-        (["--stage", "can", "--can-retries", "1000000000"], "--can-retries: expected an integer"),
-        (["--noise-nm", "1e300"], "--noise-nm: expected a number in [0, 1e+06]"),
+        ("timeout_s = 1e300", "driver.timeout_s: expected a number in (0, 3600], got 1e+300"),
+        ("retry_s = 1e300", "driver.retry_s: expected a number in (0, 3600], got 1e+300"),
+        ("retries = 1000000000", "driver.retries: expected an integer in [0, 1000], got 1"),
     ],
 )
-def test_bounded_scan_options(
-    args: list[str], says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_bounded_driver_settings(
+    setting: str, says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """``--can-timeout-s 1e300`` (OverflowError, exit 1) and ``--can-retries 10^9`` (flooded
+    the bus) before: the driver's settings are the stage config file's now, with the same
+    bounds, one line naming the file and the key, exit 2, before any work."""
+    cfg = stage_file(tmp_path, f'stage = "can"\n[driver]\n{setting}\n')
+    args = ["scan", PTO, "--start", *START, "--stage-config", str(cfg)]
+    assert main([*args, "--out", str(tmp_path / "s.h5")]) == 2
+    assert f"{cfg}: {says}" in one_error_line(capsys, "scan")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stage.toml"]
+
+
+def test_bounded_scan_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
-        main(["scan", PTO, "--start", *START, *args, "--out", str(tmp_path / "s.h5")])
+        args = ["scan", PTO, "--start", *START, "--noise-nm", "1e300"]
+        main([*args, "--out", str(tmp_path / "s.h5")])
     assert exc.value.code == 2
-    assert says in capsys.readouterr().err
+    assert "--noise-nm: expected a number in [0, 1e+06]" in capsys.readouterr().err
 
 
 def test_plot_interval_is_bounded(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -101,7 +119,7 @@ def test_seed_radius_is_bounded(
 
 def test_the_same_bounds_hold_below_the_command_line() -> None:
     from instruments.factory import MAX_RETRIES, MAX_TIMEOUT_S, StageConfig
-    from spm_scan.cli import options
+    from spm_scan.cli import argtypes as options
     from spm_scan.cli.studies import MAX_SEED_RADIUS_PX
     from spm_scan.jobs import compare
 
@@ -230,7 +248,8 @@ def test_a_malformed_canrc(
     scan = ["scan", PTO, "--start", *START, *SHORT, "--stage", "can"]
     assert main([*scan, "--out", str(tmp_path / "a.h5")]) == 2
     assert ".canrc" in one_error_line(capsys, "scan")
-    given = ["--can-interface", "virtual", "--can-channel", "x", "--can-bitrate", "1000000"]
+    cfg = stage_file(tmp_path, "[bus]\nbitrate = 1000000\n")
+    given = ["--can-interface", "virtual", "--can-channel", "x", "--stage-config", str(cfg)]
     assert main([*scan, *given, "--out", str(tmp_path / "b.h5")]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) <= 1 and all("not used: the command line names the bus" in e for e in err)

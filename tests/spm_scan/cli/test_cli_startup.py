@@ -35,10 +35,27 @@ def _talks_can(names: set[str]) -> list[str]:
 
 @pytest.mark.parametrize(
     "argv",
-    [["--version"], ["datasets", "list"], ["inspect", "not-a-record.h5"], ["can-hub", "--help"]],
-    ids=["--version", "datasets list", "inspect", "can-hub --help"],
+    [
+        ["--version"],
+        ["datasets", "list"],
+        ["inspect", "not-a-record.h5"],
+        ["can-hub", "--help"],
+        ["scan", "--help"],
+        ["stage-sim", "--help"],
+    ],
+    ids=[
+        "--version",
+        "datasets list",
+        "inspect",
+        "can-hub --help",
+        "scan --help",
+        "stage-sim --help",
+    ],
 )
 def test_commands_without_a_bus_import_no_python_can(argv: list[str], tmp_path: Path) -> None:
+    """The bus options are spm-scan's own (``--can-interface``, ``--can-channel``,
+    ``--can-config``; the rest in the stage config file): no command imports python-can to
+    build its parser or print its help."""
     (tmp_path / "not-a-record.h5").write_bytes(b"not HDF5")
     r = _python("-X", "importtime", "-m", "spm_scan", *argv, cwd=tmp_path)
     assert r.returncode in (0, 2), r.stderr[-2000:]
@@ -52,31 +69,37 @@ import contextlib, io, sys
 from spm_scan.cli import build_parser, main
 
 parser = build_parser()
-assert "can" not in sys.modules, "building the parser imported python-can"
+out = io.StringIO()
+with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+    parser.parse_args(["scan", "--help"])
+assert "--can-interface" in out.getvalue() and "--stage-config" in out.getvalue()
+assert "can" not in sys.modules, "scan --help imported python-can"
 
-# the bus options are there, where they always were, once the command is used: in the help
-# and in the usage (raster's; scan's usage is written out)
-order = ["--can-timeout-s", "--can-log", "--can-interface", "--can-bitrate", "--can-bus-kwargs",
-         "--can-config", "--node-id", "--mode", "--drop-p"]
-for command in ("scan", "raster"):
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
-        parser.parse_args([command, "--help"])
-    assert "can" in sys.modules
-    usage, _, options = out.getvalue().partition("\\n\\n")
-    for part in (usage, options) if command == "raster" else (options,):
-        at = [part.find(flag) for flag in order]
-        assert -1 not in at and at == sorted(at), (command, at, part)
-
-# the python-can options, added late, still count as given (scan --config refuses them)
+# the direct stage resolves no bus: python-can is not imported by a scan on it
 err = io.StringIO()
 with contextlib.redirect_stderr(err):
-    rc = main(["scan", "--config", "none.h5", "--out", "o.h5", "--can-bitrate", "500000"])
-assert rc == 2 and "--can-bitrate cannot be combined" in err.getvalue(), err.getvalue()
+    rc = main(["scan", "pto-particles", "--start", "9674", "4132", "--max-path-nm", "50",
+               "--out", "direct.h5"])
+assert rc == 0, err.getvalue()
+assert "can" not in sys.modules, "a scan on the direct stage imported python-can"
+# the can stage does, when it runs
+with contextlib.redirect_stderr(err):
+    rc = main(["scan", "pto-particles", "--start", "9674", "4132", "--max-path-nm", "50",
+               "--stage", "can", "--out", "can.h5"])
+assert rc == 0 and "can" in sys.modules, err.getvalue()
 print("ok")
 """
 
 
-def test_bus_options_are_added_in_place_when_the_command_is_used(tmp_path: Path) -> None:
-    r = _python("-c", CHECK, cwd=tmp_path)
-    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-3000:]
+def test_python_can_is_imported_by_the_command_that_opens_a_bus(tmp_path: Path) -> None:
+    env_free = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env = {**env_free, "PYTHONPATH": str(ROOT), "HOME": str(tmp_path)}
+    r = subprocess.run(
+        [sys.executable, "-c", CHECK],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+        env=env,
+    )
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "ok", r.stderr[-3000:]

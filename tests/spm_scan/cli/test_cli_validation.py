@@ -66,11 +66,7 @@ def _walk(
 
 
 OPTIONS = sorted(
-    # complete_options: python-can's bus options join a parser when it is first used
-    {
-        (path, a.option_strings[-1]): a
-        for path, a in _walk(cli_options.complete_options(build_parser()))
-    }.items(),
+    {(path, a.option_strings[-1]): a for path, a in _walk(build_parser())}.items(),
     key=lambda kv: kv[0],
 )
 IDS = [f"{' '.join(p)} {o}" for (p, o), _ in OPTIONS]
@@ -104,9 +100,9 @@ def test_the_walker_finds_the_options() -> None:
         "scan --seed",
         "raster --lines",
         "batch --jobs",
-        "scan --can-bitrate",
-        "track --can-data-bitrate",
-        "stage-sim --node-id",
+        "stage-sim --drop-p",
+        "stage-sim --fault-seed",
+        "can-hub --bus-off-after-frames",
     ):
         assert must in found
     assert len(OPTIONS) > 50
@@ -169,8 +165,9 @@ BASE: dict[str, list[str]] = {
         "raster", "pto-particles", "--region", "9500", "4000", "9800", "4300", "--lines", "4",
     ],
 }  # fmt: skip
-SKIP_RUN = {"--can-timeout-s", "--can-retries", "--can-retry-s", "--node-id", "--bus-off-s"}
-"""CAN-only options: without ``--stage can`` they are parsed and not used."""
+SKIP_RUN: set[str] = set()
+"""Options parsed and not used by these commands (none since the CAN settings moved into the
+stage config file: its values are walked by tests/spm_scan/cli/test_stage_config.py)."""
 
 
 def _smallest(action: argparse.Action) -> str | None:

@@ -186,8 +186,16 @@ def test_a_tail_reads_only_the_rows_added_since_its_last_poll(tmp_path):
 
 SCAN = (
     "scan", "pto-particles", "--start", "9674", "4132", "--no-stop-on-lock", "--max-time-s", "6",
-    "--stage", "can", "--mode", "realtime",
+    "--stage", "can",
 )  # fmt: skip
+REALTIME = 'stage = "can"\n[node]\nmode = "realtime"\n'
+"""The stage config file of a node on its own clock (``--stage-config``)."""
+
+
+def _realtime(folder: Path) -> list[str]:
+    cfg = folder / "realtime.toml"
+    cfg.write_text(REALTIME)
+    return ["--stage-config", str(cfg)]
 
 
 def _spm_scan(*argv: str, **kw: object) -> subprocess.Popen[str]:
@@ -209,7 +217,7 @@ def test_follow_redraws_a_scan_running_in_another_process(tmp_path):
     rec, png = tmp_path / "live.h5", tmp_path / "live.png"
     plot = _spm_scan("plot", str(rec), "--follow", "--out", str(png), "--json",
                      "--interval-s", "0.3")  # fmt: skip
-    scan = _spm_scan(*SCAN, "--out", str(rec))
+    scan = _spm_scan(*SCAN, *_realtime(tmp_path), "--out", str(rec))
     frames: list[dict[str, object]] = []
     live_frames_while_running = 0
     try:
