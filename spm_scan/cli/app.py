@@ -27,7 +27,7 @@ from typing import Any, NoReturn
 
 from spm_scan.base import signals
 from spm_scan.base.errors import SpmScanError
-from spm_scan.cli import can_bus, datasets, dbc, plot, records, scans, studies
+from spm_scan.cli import can_bus, datasets, dbc, explore, plot, records, scans, studies
 from spm_scan.cli.options import Subparsers, check_paths_of
 
 __all__ = ["build_parser", "main"]
@@ -35,14 +35,16 @@ __all__ = ["build_parser", "main"]
 EXAMPLES = """\
 examples:
   spm-scan demo --out demo-out
-  spm-scan scan datasets/pto_110_virgin.gsf --start 5100 4500 --out climb.h5 --json
-  spm-scan gains datasets/pto_110_virgin.gsf --region 4800 4200 5600 5000
+  spm-scan datasets list                  # the bundled images, by name
+  spm-scan scan pto-particles --start 9674 4132 --out climb.h5 --json
+  spm-scan gains pto-particles --region 9160 3740 9950 4520
   spm-scan track pto-particles --start 9674 4132 --drift-nm-s 0.5 -0.3 --out drift.h5
   spm-scan reproduce-paper --out paper-figures
 """
 
 SUBCOMMANDS: tuple[Callable[[Subparsers], None], ...] = (
     scans.add_scan,
+    explore.add_explore,
     scans.add_contour,
     scans.add_track,
     can_bus.add_stage_sim,

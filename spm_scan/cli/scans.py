@@ -563,9 +563,11 @@ def _cmd_contour(a: argparse.Namespace) -> int:
     from spm_scan.jobs.contour import ContourJob, run_contour_job
 
     stage = stage_config(a)
-    if stage.kind == "can" and stage.embedded_node is False:
-        where = stage.sources.get("embedded_node", "node.embedded")
-        raise ConfigError(f"{where} = false: contour needs the sample here (truth and gains)")
+    if stage.kind == "can" and not stage.embedded:
+        raise ConfigError(
+            "the stage's node is external (node.embedded = false, or a bus other than virtual): "
+            "contour needs the sample here (truth and gains)"
+        )
     job = ContourJob(
         sample=sample_spec(a),
         start_nm=(a.start[0], a.start[1]),

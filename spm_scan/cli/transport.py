@@ -61,7 +61,9 @@ __all__ = [
     "add_stage_args",
     "bus_faults",
     "bus_settings",
+    "file_settings",
     "read_stage_file",
+    "stage_document",
     "stage_settings",
 ]
 
@@ -392,6 +394,21 @@ def read_stage_file(path: str) -> StageFile:
     except ValueError as exc:  # a number of more than 4,300 digits
         what = " ".join(str(exc).split(";")[0].split())
         raise ConfigError(f"{path}: not TOML this program reads ({what})") from None
+    return stage_document(doc, path)
+
+
+def stage_document(doc: Mapping[str, Any], path: str) -> StageFile:
+    """Check the settings of a stage config file already read (``doc``: its TOML as a
+    mapping, e.g. the ``stage=`` of :mod:`spm_scan.api`), ``path`` naming it in messages.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`read_stage_file`: a key that is not a setting, a value of the wrong kind or
+        out of its bounds.
+    """
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f"{path}: expected a table of settings, got {_shown(doc)}")
     values: dict[str, Any] = {}
     top = [s.key for s in SETTINGS if "." not in s.key]
     for name, value in doc.items():
@@ -596,8 +613,9 @@ def bus_faults(a: argparse.Namespace, base: Mapping[str, Any] | None = None) -> 
 
 
 def _stage_file(a: argparse.Namespace) -> StageFile | None:
-    path = getattr(a, "stage_config", None)
-    return read_stage_file(path) if path is not None else None
+    """``--stage-config FILE`` read (a :class:`StageFile` already read is taken as it is)."""
+    given = getattr(a, "stage_config", None)
+    return read_stage_file(given) if isinstance(given, str) else given
 
 
 def _bus(a: argparse.Namespace, file: StageFile | None) -> Any:
@@ -767,3 +785,18 @@ def stage_settings(a: argparse.Namespace) -> dict[str, Any]:
     sources.setdefault("channel", "default")
     settings["sources"] = sources
     return settings
+
+
+def file_settings(file: StageFile) -> dict[str, Any]:
+    """:func:`stage_settings` of a stage config file alone, no shortcut over it (the
+    ``stage=`` of :mod:`spm_scan.api` given a file or its mapping)."""
+    alone = argparse.Namespace(
+        stage=None,
+        stage_config=file,
+        stage_option=[],
+        can_interface=None,
+        can_channel=None,
+        can_config=None,
+        can_log=None,
+    )
+    return stage_settings(alone)

@@ -33,7 +33,7 @@ at ``z_crit = 5`` about 3e-7 per test.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, astuple, dataclass
 from typing import Any
 
 import numpy as np
@@ -45,8 +45,11 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
 
 __all__ = [
+    "BIAS_CALIBRATION",
+    "CURVATURE_LEAK",
     "HISTORY_COLUMNS",
     "TEST_COLUMNS",
+    "UNCERTAINTY_COVERAGE",
     "ExtremumTest",
     "History",
     "LockConfig",
@@ -55,10 +58,30 @@ __all__ = [
     "extremum_test",
     "history_push",
     "lock_test_columns",
+    "lock_uncertainty",
     "loop_starts",
+    "orbit_se",
 ]
 
 TWO_PI = 2.0 * math.pi
+#: a second opinion this many combined uncertainties away raises the lock's uncertainty
+SECOND_OPINION_SIGMAS = 3.0
+#: the bias share's scale, calibrated so that |error| <= 2 uncertainties in >= 90 % of locks:
+#: measured on the robustness benchmark's synthetic cells (0.94 of 720 locks at 1.25, 0.89 at 1)
+#: and checked on the real images (0.93 of 923 locks, 0.91 of 526 on images the climb was not
+#: developed on); docs/climb.md, section 5
+BIAS_CALIBRATION = 1.25
+#: the share of locks within two uncertainties of the truth, as the robustness benchmark
+#: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells and the
+#: real images together; recorded in /entry/lock)
+UNCERTAINTY_COVERAGE = 0.93
+#: the weak principal curvature must also exceed this share of the strong one.  The fit places
+#: each height at its set-point, and a scanner lags by different amounts on the big and the
+#: small orbit, so a little of a ridge's cross curvature leaks into the level direction along
+#: it: 1e-3 to 7e-3 of it on the level ridge at 0.1 % noise (matched instrument), where at 5
+#: standard errors it passed for a maximum in 25 of 1,000 climbs.  A top 7x longer than wide
+#: (curvature ratio 1/50) is still one; a ridge is not (docs/climb.md, section 3)
+CURVATURE_LEAK = 0.02
 
 # history columns kept for the lock (a ring buffer), taken from the ROW layout
 HISTORY_COLUMNS = ("t_s", "x_set_nm", "y_set_nm", "z_nm", "heading_rad")
@@ -91,6 +114,10 @@ class LockConfig:
         The extremum test also fits the climb's earlier samples within this many ``r0`` of the
         candidate's centre; the second-opinion quadratic the samples within this many ``r0`` of
         the estimate.
+    settle_loops : int
+        After the skipped loops the estimate waits for a settled orbit (its centre moved less
+        than ``candidate_tolerance * r`` in each of two loops), at most this many more loops
+        (0: it averages right after the skipped loops).
     """
 
     candidate_tolerance: float = 0.1
@@ -102,6 +129,7 @@ class LockConfig:
     estimate_loops: int = 17
     richardson_sigmas: float = 3.0
     fit_radius_factor: float = 1.5
+    settle_loops: int = 50
 
     def __post_init__(self) -> None:
         for name in (
@@ -114,7 +142,12 @@ class LockConfig:
             check_positive(f"lock {name}", getattr(self, name))
         if not (math.isfinite(self.shrink) and 1.0 < self.shrink <= 8.0):
             raise ConfigError(f"lock shrink: expected a factor in (1, 8], got {self.shrink!r}")
-        for name, lo in (("test_loops", 1), ("skip_loops", 0), ("estimate_loops", 1)):
+        for name, lo in (
+            ("test_loops", 1),
+            ("skip_loops", 0),
+            ("estimate_loops", 1),
+            ("settle_loops", 0),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 10**4:
                 raise ConfigError(f"lock {name}: expected an integer in [{lo}, 10000], got {v!r}")
@@ -135,6 +168,9 @@ class ExtremumTest:
     mean_curvature_per_nm: float  # |tr H| / 2
     samples: int
     reason: str
+    # the other principal curvature's z-score (of the extremum's sign): large while the test's
+    # own is inconclusive means a ridge (a maximum across, level along), not a broad top
+    cross_z_score: float = math.nan
 
     def document(self, t_s: float) -> dict[str, Any]:
         """The ``test`` event of a planner: this test at ``t_s`` (one row of ``/entry/lock_tests``,
@@ -145,6 +181,7 @@ class ExtremumTest:
             "curvature_per_nm": self.curvature_per_nm,
             "curvature_se_per_nm": self.curvature_se_per_nm,
             "z_score": self.z_score,
+            "cross_z_score": self.cross_z_score,
             "stationary_offset_nm": self.stationary_offset_nm,
             "samples": int(self.samples),
         }
@@ -157,6 +194,7 @@ TEST_COLUMNS = (
     "curvature_per_nm",
     "curvature_se_per_nm",
     "z_score",
+    "cross_z_score",
     "stationary_offset_nm",
     "samples",
 )
@@ -190,12 +228,20 @@ def extremum_test(
         )  # fmt: skip
     if extremum == "max":
         lam, se, z = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm, -fit.lambda_max_per_nm
+        other, other_se = -fit.lambda_min_per_nm, fit.lambda_min_se_per_nm
     else:
         lam, se, z = fit.lambda_min_per_nm, fit.lambda_min_se_per_nm, fit.lambda_min_per_nm
+        other, other_se = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm
     score = z / se if se > 0 else (math.inf if z > 0 else -math.inf)
+    cross = other / other_se if other_se > 0 else (math.inf if other > 0 else -math.inf)
     off = math.hypot(fit.x_nm - centre_nm[0], fit.y_nm - centre_nm[1])
     if not score > z_crit:
         reason = f"curvature {lam:.3g} +- {se:.2g} /nm: {score:.2f} sigma, not a {extremum}imum"
+    elif not z > CURVATURE_LEAK * abs(other):
+        reason = (
+            f"curvature {lam:.3g} /nm is less than {CURVATURE_LEAK:g} of the cross curvature "
+            f"{-other if extremum == 'max' else other:.3g} /nm: a ridge, not a {extremum}imum"
+        )
     elif not off < within_nm:
         reason = f"the fitted {extremum}imum lies {off:.3g} nm from the orbit centre"
     else:
@@ -209,10 +255,11 @@ def extremum_test(
         mean_curvature_per_nm=fit.mean_curvature_per_nm,
         samples=fit.n,
         reason=reason,
+        cross_z_score=cross,
     )
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)
 class LockResult:
     """Where the locked orbit says the extremum is (lengths nm, times s).
 
@@ -238,11 +285,33 @@ class LockResult:
     curvature_per_nm: float = math.nan
     curvature_z: float = math.nan
     noise_nm: float = math.nan
+    noise_uncertainty_nm: float = math.nan
+    bias_nm: float = math.nan
+    settle_drift_nm: float = math.nan
+    big_x_nm: float = math.nan
+    big_y_nm: float = math.nan
+    big_residual_nm: float = math.nan
+    quadratic_se_nm: float = math.nan
+    height_nm: float = math.nan
+    prominence_nm: float = math.nan
+    rise_nm: float = math.nan
+
+    def __eq__(self, other: object) -> bool:
+        """Equal field by field, a NaN equal to a NaN (two runs that agree to the bit)."""
+        if not isinstance(other, LockResult):
+            return NotImplemented
+        return all(
+            a == b or (isinstance(a, float) and isinstance(b, float) and a != a and b != b)
+            for a, b in zip(astuple(self), astuple(other), strict=True)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as numbers (``/entry/lock``): ``estimator`` as ``two_radius_used`` (0/1)."""
         d = asdict(self)
         d["two_radius_used"] = float(d.pop("estimator") == "two-radius")
+        d["uncertainty_coverage"] = UNCERTAINTY_COVERAGE
         return d
 
 
@@ -273,8 +342,8 @@ def estimate_extremum(
         (f2 * e1[0] - big_centre_nm[0]) / (f2 - 1.0),
         (f2 * e1[1] - big_centre_nm[1]) / (f2 - 1.0),
     )
-    se1 = _orbit_se(noise_nm, curvature_per_nm, r0_nm / shrink, small_samples)
-    se0 = _orbit_se(noise_nm, curvature_per_nm, r0_nm, big_samples)
+    se1 = orbit_se(noise_nm, curvature_per_nm, r0_nm / shrink, small_samples)
+    se0 = orbit_se(noise_nm, curvature_per_nm, r0_nm, big_samples)
     gap = math.hypot(e1[0] - big_centre_nm[0], e1[1] - big_centre_nm[1])
     if (
         math.isfinite(se0 + se1)
@@ -286,7 +355,54 @@ def estimate_extremum(
     return e1[0], e1[1], se1, "orbit", e1, e2
 
 
-def _orbit_se(noise_nm: float, h: float, r: float, n: int) -> float:
+def lock_uncertainty(
+    noise_se_nm: float,
+    reported_nm: tuple[float, float],
+    orbit_estimates_nm: tuple[tuple[float, float], ...],
+    *,
+    settle_drift_nm: float = math.nan,
+    big_residual_nm: float = math.nan,
+    second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
+    second_opinion_se_nm: float = math.nan,
+) -> tuple[float, float]:
+    """The lock's per-axis standard uncertainty and its bias share, nm (ours, docs/climb.md).
+
+    The noise share ``noise_se_nm`` counts the measured noise only; the error of a lock on a
+    real top is mostly the bias of the estimator's model at the orbit's scale (an asymmetric
+    top, an orbit still settling).  Its share adds, in quadrature: the largest distance from
+    the reported estimate to the orbit estimates (the small orbit's centre and the two-radius
+    centre: how far the asymmetry correction had to move it), the drift of the averaged orbit
+    between its first and second halves, and how far the big orbit's centre may still have
+    been moving.  A second opinion (the local quadratic) that disagrees with the estimate by
+    more than ``SECOND_OPINION_SIGMAS`` of both their uncertainties is evidence of a bias
+    none of these measured, and the uncertainty is raised to cover it.  Calibrated on the
+    robustness benchmark (``benchmarks/bench_robustness.py``: the share of locks within two
+    uncertainties of the truth, :data:`UNCERTAINTY_COVERAGE`).
+    """
+    rx, ry = reported_nm
+    gaps = [
+        math.hypot(rx - cx, ry - cy)
+        for cx, cy in orbit_estimates_nm
+        if math.isfinite(cx) and math.isfinite(cy)
+    ]
+    terms = [max([0.0, *gaps])]
+    terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
+    bias = BIAS_CALIBRATION * math.sqrt(sum(t * t for t in terms))
+    se = noise_se_nm if math.isfinite(noise_se_nm) else 0.0
+    sigma = math.hypot(se, bias)
+    qx, qy = second_opinion_nm
+    if math.isfinite(qx) and math.isfinite(qy):
+        gap = math.hypot(rx - qx, ry - qy)
+        q = second_opinion_se_nm if math.isfinite(second_opinion_se_nm) else 0.0
+        if gap > SECOND_OPINION_SIGMAS * math.hypot(sigma, q) and gap > sigma:
+            bias = math.sqrt(max(gap * gap - se * se, bias * bias))
+            sigma = math.hypot(se, bias)
+    return sigma, bias
+
+
+def orbit_se(noise_nm: float, h: float, r: float, n: int) -> float:
+    """Per-axis standard error of an orbit's centre over ``n`` samples on a circle of radius
+    ``r`` on a top of curvature ``h`` (the noise's share, docs/climb.md)."""
     if not (h > 0 and r > 0 and n > 0):
         return math.inf
     return noise_nm * math.sqrt(2.0 / n) / (h * r)

@@ -22,7 +22,7 @@ from instruments.stage import Stage
 from spm_scan.base import signals
 from spm_scan.base.errors import ConfigError, Terminated, check_positive
 from spm_scan.base.rows import COL_X_SET_NM, COL_Y_SET_NM
-from spm_scan.engine.events import MemorySink, ProgressSink, Sink
+from spm_scan.engine.events import HasTables, MemorySink, ProgressSink, Sink
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import Planner
 
@@ -126,8 +126,9 @@ def verdict(
     """Whether a run stops after a block, and why: ``(stop, reason)`` or None (go on).
 
     The first rule that fires: the tip left the sample (``last``: the block's last row, whose
-    set-point the reason names), the open-loop path is complete, the lock is reached (with ``stop_on_lock``), the
-    budget of ``budget`` ticks is spent.  Both runners decide with it.
+    set-point the reason names), the open-loop path is complete, the planner refused the lock
+    it found (:attr:`Planner.refusal`), the lock is reached (with ``stop_on_lock``), the budget
+    of ``budget`` ticks is spent.  Both runners decide with it.
     """
     if not on_sample:
         where = (
@@ -138,6 +139,8 @@ def verdict(
         return "left-sample", f"the tip left the sample{where}"
     if planner.finished:
         return "path-complete", f"path complete: {ticks * step_nm:.6g} nm in {ticks} samples"
+    if planner.refusal is not None:
+        return "refused", planner.refusal
     lk = planner.lock if rules.stop_on_lock and planner.locked else None
     if lk is not None:
         return "lock", f"locked on ({lk.x_nm:.6g}, {lk.y_nm:.6g}) nm +- {lk.uncertainty_nm:.3g} nm"
@@ -206,6 +209,8 @@ def run_scan(
     interrupted = latch.__enter__()
     try:
         start = {"planner": planner.describe(), "step_nm": step_nm, "dt_s": stage.dt_s}
+        if isinstance(planner, HasTables):  # its events fill these (engine.events, Tables)
+            start["tables"] = dict(planner.tables)
         for s in sinks:
             s.start({**start, "budget_ticks": budget})
         on_sample, last = True, None

@@ -55,6 +55,16 @@ _NM = (
     "quadratic_x_nm",
     "quadratic_y_nm",
     "uncertainty_nm",
+    "noise_uncertainty_nm",
+    "bias_nm",
+    "settle_drift_nm",
+    "big_x_nm",
+    "big_y_nm",
+    "big_residual_nm",
+    "quadratic_se_nm",
+    "height_nm",
+    "rise_nm",
+    "min_prominence_nm",
     "path_to_lock_nm",
     "test_radius_nm",
     "stationary_offset_nm",
@@ -93,6 +103,23 @@ _NM = (
     "crb_translation_nm",
     "rmse_nm",
     "mae_nm",
+    # explore (spm_scan.engine.explore): features, candidates, the survey's design
+    "height_nm",
+    "saddle_nm",
+    "floor_nm",
+    "x_measured_nm",
+    "y_measured_nm",
+    "uncertainty_measured_nm",
+    "x0_nm",
+    "y0_nm",
+    "x1_nm",
+    "y1_nm",
+    "feature_size_nm",
+    "spacing_nm",
+    "grid_pixel_nm",
+    "min_prominence_nm",
+    "survey_path_nm",
+    "route_nm",
 )
 _S = (
     "dt_s",
@@ -108,6 +135,10 @@ _S = (
     "window_t_s",
     "time_s",
     "seconds",
+    "t_seen_s",
+    "t_start_s",
+    "t_end_s",
+    "span_s",
 )
 _NM_S = (
     "speed_nm_s",
@@ -140,12 +171,15 @@ _RAD_S = (
     "drift_turn_rad_s",
     "drift_turn_se_rad_s",
 )
-_S_NM = ("b_s_nm", "k2_s_nm", "gain_k2_s_nm", "k2_min_s_nm")
+_S_NM = ("b_s_nm", "k2_s_nm", "gain_k2_s_nm", "k2_min_s_nm", "k2_approach_s_nm")
 _PER_NM = ("curvature_per_nm", "curvature_se_per_nm", "theorem1_eta_max", "eta_per_nm")
 _NM2 = ("area_nm2", "feature_area_nm2")
 _PX = ("error_px", "shape")
 _ONE = (
     # ratios, factors, slopes (nm/nm), scores
+    "approach_kappa",
+    "cross_z_score",
+    "uncertainty_coverage",
     "slope",
     "slope_se",
     "slope_designed",
@@ -163,6 +197,9 @@ _ONE = (
     "curvature_z",
     "z_score",
     "dsdt_snr_per_tick",
+    "lock_z",
+    "candidate_fraction",
+    "noise_sigmas",
     "error_over_bound",
     "path_ratio",
     "path_ratio_at_equal_error",
@@ -190,6 +227,9 @@ _ONE = (
     "images",
     "images_failed",
     "features",
+    "candidates",
+    "n_rows",
+    "reference_locks",
     # 0/1 flags
     "present",
     "locked",
@@ -209,6 +249,10 @@ _ONE = (
     "roi",
     "censored",
     "path_for_equal_error_censored",
+    "drift_corrected",
+    "corrected",
+    "feature_size_given",
+    "prominence_given",
     # indices and identifiers
     "seed",
     "row",
@@ -219,6 +263,12 @@ _ONE = (
     "follow_first_row",
     "loop_first_row",
     "loop_end_row",
+    "row_start",
+    "row_end",
+    "candidate",
+    "index",
+    "route_order",
+    "reference_feature",
 )
 
 UNITS: Mapping[str, str] = MappingProxyType(

@@ -41,9 +41,10 @@ COMMANDS: dict[str, list[str]] = {
     "contour": ["contour", PTO, "--start", "9549", "3900", "--fraction", "0.5"],  # the README's
     "raster": ["raster", PTO, "--region", "9500", "4000", "9800", "4300", "--lines", "4"],
     "gains": ["gains", PTO, "--start", *START],
+    "explore": ["explore", PTO, "--region", "9300", "3900", "9800", "4400", "--no-figure"],
 }
 #: what each command writes (gains writes nothing)
-WRITES = {"scan": True, "track": True, "contour": True, "raster": True, "gains": False}
+WRITES = {c: c != "gains" for c in COMMANDS}
 
 
 def _run(command: str, folder: Path, *more: str) -> list[str]:
@@ -346,3 +347,39 @@ def test_the_package_uses_no_argparse_private_attribute() -> None:
         if PRIVATE.search(line)
     ]
     assert not found, "\n".join(found)
+
+
+# -- the Python API's stage= takes the same description -----------------------------------------
+def test_the_api_takes_the_stage_config_file_and_its_mapping(tmp_path: Path) -> None:
+    import tomllib
+
+    import numpy as np
+
+    import spm_scan
+
+    text = LAB.replace('can_log = "{log}"\n', "")
+    cfg = stage_file(tmp_path, text)
+    cli = tmp_path / "cli.h5"
+    assert main([*COMMANDS["scan"], "--stage-config", str(cfg), "--out", str(cli)]) == 0
+    start = (float(START[0]), float(START[1]))
+    by_file = spm_scan.scan(PTO, start, out=tmp_path / "file.h5", max_path_nm=300, stage=cfg)
+    by_map = spm_scan.scan(
+        PTO, start, out=tmp_path / "map.h5", max_path_nm=300, stage=tomllib.loads(text)
+    )
+    stages = [json.loads(read_scan(p).instrument["stage_config"]) for p in (cli, by_file.path)]
+    assert stages[0] == stages[1]  # the same settings, from the same places
+    mapped = json.loads(by_map.record.instrument["stage_config"])
+    assert mapped.pop("sources")["node_id"] == "stage: node.id"
+    assert (
+        mapped.pop("bus_source") == "interface: stage: bus.interface; channel: stage: bus.channel"
+    )
+    where = ("sources", "bus_source")
+    assert {k: v for k, v in stages[0].items() if k not in where} == mapped
+    rows = read_scan(cli).columns
+    for run in (by_file, by_map):
+        for k, v in rows.items():
+            np.testing.assert_array_equal(run.columns[k], v, err_msg=k)
+    with pytest.raises(ConfigError, match=r"^stage: node.id: expected an integer in \[1, 127\]"):
+        spm_scan.scan(
+            PTO, start, out=tmp_path / "bad.h5", stage={"stage": "can", "node": {"id": 0}}
+        )
