@@ -16,7 +16,6 @@ import spm_scan
 from spm_scan.base.errors import TopographyError
 from spm_scan.cli import main
 from spm_scan.cli.app import build_parser
-from spm_scan.cli.options import complete_options
 from spm_scan.sample.registry import close_dataset, resolve_sample
 from tests.spm_scan.cli.helpers import one_error_line
 
@@ -36,7 +35,7 @@ def _parsers(p: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
 
 
 def _epilog_commands() -> list[str]:
-    parser = complete_options(build_parser())
+    parser = build_parser()  # every option is there when it is built
     lines = [ln for p in _parsers(parser) for ln in (p.epilog or "").splitlines()]
     return [ln.split("#")[0].strip() for ln in lines if ln.strip().startswith("spm-scan ")]
 
