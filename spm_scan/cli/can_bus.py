@@ -101,7 +101,7 @@ def add_stage_sim(sub: Subparsers) -> None:
         default=None,
         help="initial stage position (default: the image centre)",
     )
-    add_fault_args(p, who="the node (over the stage config file's [faults])")
+    add_fault_args(p, who="the node sends")
     declare_paths(p, inputs=("sample", "drift_profile"))
     p.set_defaults(func=_cmd_stage_sim)
 

@@ -523,12 +523,11 @@ def _add_bus_shortcuts(g: Any) -> None:
     )
 
 
-def _add_stage_config(g: Any) -> None:
+def _add_stage_config(g: Any, what: str) -> None:
     g.add_argument(
         "--stage-config",
         metavar="FILE.toml",
-        help="the transport in one file (TOML): stage, bus, node, driver timing, CAN log, an "
-        "embedded node's faults (docs/stage_config.md); the options below override it",
+        help=f"{what} in one file (TOML, docs/stage_config.md); the options below override it",
     )
 
 
@@ -541,7 +540,7 @@ def add_can_args(p: argparse.ArgumentParser) -> None:
         "CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG, then ~/.canrc and python-can's other config "
         "files, else a fresh virtual bus)"
     )
-    _add_stage_config(g)
+    _add_stage_config(g, "the node's [bus], [node] and [faults]")
     _add_bus_shortcuts(g)
     add_moved(p, MOVED_BUS)
 
@@ -556,7 +555,9 @@ def add_stage_args(p: argparse.ArgumentParser) -> None:
         "CAN_CHANNEL, CAN_BITRATE, CAN_CONFIG, ~/.canrc, else a fresh virtual bus with an "
         "embedded node)"
     )
-    _add_stage_config(g)
+    _add_stage_config(
+        g, "the transport: stage, bus, node, driver timing, CAN log, an embedded node's faults"
+    )
     g.add_argument(
         "--stage",
         type=stage_name,
@@ -584,9 +585,11 @@ def add_stage_args(p: argparse.ArgumentParser) -> None:
 
 
 def add_fault_args(p: argparse.ArgumentParser, *, who: str, node: bool = True) -> None:
-    """The fault-injection flags (:data:`FAULTS`; ``node``: ``--restart-after-frames`` too)
-    of a process that injects faults on purpose (``stage-sim``, ``can-hub``)."""
-    g = p.add_argument_group(f"fault injection (every frame {who} sends; default: none)")
+    """The fault-injection flags (:data:`FAULTS`; ``node``: ``--restart-after-frames`` too,
+    over the stage config file's ``[faults]``) of a process that injects faults on purpose
+    (``stage-sim``, ``can-hub``)."""
+    over = "over the stage config file's [faults]; " if node else ""
+    g = p.add_argument_group(f"fault injection (every frame {who}; {over}default: none)")
     for s in FAULTS:
         if s.name == "restart_after_frames" and not node:
             continue
