@@ -764,6 +764,19 @@ def _plant(
     return replace(config, height_noise_nm=float(noise_nm))
 
 
+def _stage_description(stage: Any) -> Any:
+    """The :class:`~spm_scan.cli.transport.StageFile` a ``stage=`` describes in the stage config
+    file's terms (a ``.toml`` path or a mapping with the file's keys), else None."""
+    from spm_scan.cli.transport import SECTIONS, read_stage_file, stage_document
+
+    if isinstance(stage, os.PathLike) or (isinstance(stage, str) and stage.endswith(".toml")):
+        _check_paths(inputs={"stage": stage})
+        return read_stage_file(os.fspath(stage))
+    if isinstance(stage, Mapping) and set(stage) & {"stage", "options", *SECTIONS}:
+        return stage_document(stage, "stage")
+    return None
+
+
 def stage_config(stage: Any, plant: PlantConfig) -> StageConfig:
     """The :class:`~instruments.factory.StageConfig` of a call's ``stage=`` (the command line's
     stage options, as one argument), on the simulated instrument ``plant``.
@@ -780,7 +793,11 @@ def stage_config(stage: Any, plant: PlantConfig) -> StageConfig:
       ``bitrate``, ``fd``, ``data_bitrate``, ``timing`` (``--can-interface`` ...).  As on the
       command line, a CAN bus not named comes from python-can's configuration
       (``CAN_INTERFACE``, ``~/.canrc``), else a fresh virtual bus;
-    * a :class:`~instruments.factory.StageConfig` (its plant replaced by ``plant``).
+    * a :class:`~instruments.factory.StageConfig` (its plant replaced by ``plant``);
+    * a stage config file (``--stage-config``: a path ending in ``.toml``, or any
+      :class:`os.PathLike`), or its content as a mapping (``{"stage": "can", "node": {"id":
+      4}, "driver": {"timeout_s": 2.0}}``: the file's keys, docs/stage_config.md), read and
+      checked as the command line reads it (:mod:`spm_scan.cli.transport`).
 
     Raises
     ------
@@ -796,6 +813,11 @@ def stage_config(stage: Any, plant: PlantConfig) -> StageConfig:
         stage = "direct"
     if isinstance(stage, StageConfig):
         return replace(stage, plant=plant)
+    described = _stage_description(stage)
+    if described is not None:  # the stage config file's description: the CLI's reader
+        from spm_scan.cli.transport import file_settings
+
+        return _make(StageConfig, **file_settings(described), plant=plant)
     if isinstance(stage, str):
         stage = {"kind": stage}
     if not isinstance(stage, Mapping):
@@ -1059,7 +1081,7 @@ def replay(
 
     opt = _split("replay", overrides, o={"seed", "max_path_nm", "max_time_s", "stop_on_lock"})
     _check_paths(inputs={"record": record}, outputs={"out": out}, overwrite=overwrite)
-    job = replay_scan_job(
+    job, prepared = replay_scan_job(  # the recorded sample read once, its sha256 checked
         Path(record),
         out=os.fspath(out),
         overwrite=overwrite,
@@ -1073,7 +1095,7 @@ def replay(
         _check_paths(
             inputs={"the recorded sample": sample_file}, outputs={"out": out}, overwrite=overwrite
         )
-    result, _ = run_scan_job(job)
+    result, _ = run_scan_job(job, prepared=prepared)
     return _read(out, result)
 
 

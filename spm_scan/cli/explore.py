@@ -25,6 +25,7 @@ from spm_scan.cli.options import (
     finite,
     int_in,
     positive,
+    prepared_sample,
     sample_spec,
     stage_config,
 )
@@ -53,14 +54,12 @@ def _companions(a: argparse.Namespace) -> list[Any]:
 def _cmd_explore(a: argparse.Namespace) -> int:
     from spm_scan.jobs.explore import ExploreJob, run_explore_job
 
-    if a.gains != "auto":
+    stage = stage_config(a)  # the transport first; the sample read once (--plant auto)
+    if a.sample is None and not (stage.kind == "can" and not stage.embedded):
         raise ConfigError(
-            f"--gains: expected 'auto' (explore designs every climb), got {a.gains!r}"
-        )
-    if a.sample is None and not (a.stage == "can" and a.external_node):
-        raise ConfigError(
-            "SAMPLE: required (only --stage can --external-node runs without one: the node "
-            "carries the sample)"
+            "SAMPLE: required (only an external CAN node runs without one: the node carries the "
+            "sample; a stage config file with [node] embedded = false, or a bus other than "
+            "virtual)"
         )
     figure = _figure(a)
     if figure is not None and figure.suffix.lower() != ".png":
@@ -76,11 +75,11 @@ def _cmd_explore(a: argparse.Namespace) -> int:
         max_path_nm=a.max_path_nm,
         max_time_s=a.max_time_s,
         seed=a.seed,
-        stage=stage_config(a),
+        stage=stage,
         out=a.out,
         overwrite=a.overwrite,
     )
-    r = run_explore_job(job)
+    r = run_explore_job(job, prepared=prepared_sample(a))
     files = [a.out, r.csv]
     if figure is not None:
         from spm_scan.records.scan import read_scan
@@ -123,7 +122,7 @@ def add_explore(sub: Subparsers) -> None:
         "explore",
         usage="%(prog)s SAMPLE [--region X0 Y0 X1 Y1] [--min-prominence-nm H] "
         "[--feature-size-nm D] [--law ascend|descend] --out FILE.h5 [options]\n"
-        "       %(prog)s --stage can --external-node --region X0 Y0 X1 Y1 --out FILE.h5 [options]",
+        "       %(prog)s --stage-config FILE.toml --region X0 Y0 X1 Y1 --out FILE.h5 [options]",
         help="find and locate every feature of a region: survey, candidates, a climb at each, drift",
         description="Explore a region with the instrument alone (docs/explore.md): the probe measures "
         "the noise and the slope, a sparse survey designed from them and the smallest feature asked "
@@ -186,5 +185,5 @@ def add_explore(sub: Subparsers) -> None:
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
     add_climb_args(p, lock_prominence=False)
     add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
-    declare_paths(p, inputs=("sample",), outputs=("out", "figure", "can_log"), more=_companions)
+    declare_paths(p, inputs=("sample",), outputs=("out", "figure"), more=_companions)
     p.set_defaults(func=_cmd_explore)

@@ -25,14 +25,24 @@ def _text(d: Any) -> str:
 
 
 def _without_out(config: dict[str, Any]) -> str:
+    """The configuration but for the output's name and where the stage's settings came from
+    (the command line's flags and files; a call gives them in code)."""
     job = {k: v for k, v in config.get("job", {}).items() if k != "out"}
+    if isinstance(job.get("stage"), dict):
+        job["stage"] = {k: v for k, v in job["stage"].items() if k not in ("sources", "bus_source")}
     return _text({**config, "job": job})
 
 
 def _same_record(cli: Path, api: Path) -> None:
     a, b = read_scan(cli), read_scan(api)
     assert _without_out(a.config) == _without_out(b.config)
-    assert a.instrument["stage_config"] == b.instrument["stage_config"]
+    # the same stage; where each setting came from is the command line's own (the flags, a
+    # stage config file's keys), the API's call gives it in code
+    stage_a, stage_b = (json.loads(r.instrument["stage_config"]) for r in (a, b))
+    sources = stage_a.pop("sources")
+    assert stage_b.pop("sources") == {} and all(isinstance(v, str) for v in sources.values())
+    assert (stage_a.pop("bus_source", None) is None) == (stage_b.pop("bus_source", None) is None)
+    assert stage_a == stage_b
     assert _text(a.sample) == _text(b.sample) and _text(a.lock) == _text(b.lock)
     assert a.exit_status == b.exit_status
     assert set(a.columns) == set(b.columns) and a.n_committed == b.n_committed > 0
@@ -58,7 +68,7 @@ CASES = [
     ),
     (
         "scan over a CAN bus (virtual, the node here)",
-        ["scan", "pto-particles", "--start", "9674", "4132", "--stage", "can", "--node-id", "4",
+        ["scan", "pto-particles", "--start", "9674", "4132", "--stage-config", "NODE4",
          "--max-path-nm", "800", "--can-interface", "virtual", "--can-channel", "api-vs-cli"],
         lambda out: spm_scan.scan("pto-particles", SEED, out=out, max_path_nm=800,
                                   stage={"kind": "can", "node_id": 4, "interface": "virtual",
@@ -91,6 +101,10 @@ CASES = [
 def test_the_call_writes_what_the_subcommand_writes(
     what: str, argv: list[str], call: Any, tmp_path: Path
 ) -> None:
+    if "NODE4" in argv:  # a stage config file: the can stage on node 4
+        node4 = tmp_path / "node4.toml"
+        node4.write_text('stage = "can"\n[node]\nid = 4\n')
+        argv = [str(node4) if w == "NODE4" else w for w in argv]
     assert main([*argv, "--out", str(tmp_path / "cli.h5")]) == 0
     got = call(tmp_path / "api.h5")
     _same_record(tmp_path / "cli.h5", tmp_path / "api.h5")

@@ -61,7 +61,6 @@ def test_the_table_names_the_files(bumps, tmp_path: Path, capsys) -> None:
         (["--region", "30", "0", "10", "30"], "region: expected finite X0 < X1 and Y0 < Y1"),
         (["--feature-size-nm", "500"], "--feature-size-nm: 500 nm is larger than the region"),
         (["--k1", "10", "--k2", "0.1"], "--k1/--k2 are not taken"),
-        (["--gains", "manual"], "--gains: expected 'auto'"),
         (["--figure", "x.jpg"], "expected a .png file name"),
     ],
 )
@@ -78,9 +77,22 @@ def test_no_sample_needs_an_external_node(tmp_path: Path, capsys) -> None:
     code = main(["explore", "--out", str(tmp_path / "x.h5")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "SAMPLE: required" in err[0]
-    code = main(["explore", "--stage", "can", "--external-node", "--out", str(tmp_path / "x.h5")])
+    external = tmp_path / "external.toml"  # an external node: the stage config file says so
+    external.write_text('stage = "can"\n[node]\nembedded = false\n')
+    args = ["explore", "--stage-config", str(external), "--out", str(tmp_path / "x.h5")]
+    code = main(args)
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--region: required" in err[0]
+
+
+def test_gains_is_gone_saying_what_to_do(bumps, tmp_path: Path, capsys) -> None:
+    """``--gains`` took only ``auto`` (explore designs every climb): giving it is one line."""
+    path, _ = bumps
+    with pytest.raises(SystemExit) as info:
+        main(["explore", path, "--out", str(tmp_path / "g.h5"), "--gains", "manual"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert info.value.code == 2 and len(err) == 1, err
+    assert "--gains: gone: the gains are designed from the probe" in err[0]
 
 
 @pytest.mark.parametrize("value", ["nan", "-1", "inf", "0"])
