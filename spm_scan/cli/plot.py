@@ -31,6 +31,8 @@ __all__ = ["MAX_INTERVAL_S", "add_plot"]
 
 MAX_INTERVAL_S = 3600.0
 """``--interval-s`` at most (10^300 overflowed the clock: exit 1)."""
+MAX_WAIT_S = 86400.0
+"""``--wait-s`` at most: a day."""
 
 EPILOG = """\
 examples:
@@ -158,9 +160,19 @@ def _show_once(fig: Figure, out: Path | None, window: bool, path: Path) -> int:
 
 
 def _wait_for(path: Path, a: argparse.Namespace) -> None:
-    print(f"{path}: waiting for the file to appear (Ctrl-C to stop)", flush=True)
+    """Until ``path`` exists, at most ``--wait-s`` (a scan that failed to start never makes it:
+    an unbounded wait was a hang)."""
+    from spm_scan.base.errors import ConfigError
+
+    print(
+        f"{path}: waiting for the file to appear (at most {a.wait_s:g} s; Ctrl-C to stop)",
+        flush=True,
+    )
+    deadline = time.monotonic() + a.wait_s
     while not path.exists():
-        time.sleep(min(a.interval_s, 0.5))
+        if time.monotonic() >= deadline:
+            raise ConfigError(f"{path}: no such file after waiting {a.wait_s:g} s (--wait-s)")
+        time.sleep(min(a.interval_s, 0.5, max(deadline - time.monotonic(), 0.01)))
 
 
 class _Pace:
@@ -334,6 +346,14 @@ def add_plot(sub: Subparsers) -> None:
         default=1.0,
         metavar="S",
         help="seconds between frames of --follow (default 1)",
+    )
+    p.add_argument(
+        "--wait-s",
+        type=at_most(positive, MAX_WAIT_S),
+        default=120.0,
+        metavar="S",
+        help="with --follow, how long to wait for a FILE that does not exist yet (the scan "
+        "about to start) before giving up with exit 2 (default 120)",
     )
     p.add_argument("--no-window", action="store_true", help="never open a window")
     p.add_argument(

@@ -346,3 +346,15 @@ def test_follow_waits_for_a_file_that_does_not_exist_yet(tmp_path):
     out, err = plot.communicate(timeout=60)
     assert plot.returncode == 0, err
     assert "waiting for the file" in out and "closed with exit_status success" in out
+
+
+def test_follow_gives_up_on_a_file_that_never_appears(tmp_path):
+    """A scan that failed to start never writes its record: one line and exit 2, not a hang."""
+    t0 = time.monotonic()
+    plot = _spm_scan("plot", str(tmp_path / "never.h5"), "--follow", "--wait-s", "0.5",
+                     "--out", str(tmp_path / "n.png"))  # fmt: skip
+    _out, err = plot.communicate(timeout=60)
+    assert plot.returncode == 2 and time.monotonic() - t0 < 30
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no such file after waiting 0.5 s (--wait-s)" in lines[0], err
+    assert not (tmp_path / "n.png").exists()
