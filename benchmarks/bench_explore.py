@@ -486,7 +486,7 @@ def run_patterns(args: argparse.Namespace) -> None:
     """Recall of the survey's candidates per path: serpentine, spiral, µ-path, at spacings."""
     from spm_scan.control.probe import ProbeMeasurement
     from spm_scan.control.survey import design_survey
-    from spm_scan.engine.explore import find_candidates
+    from spm_scan.engine.explore_candidates import find_candidates
     from spm_scan.engine.survey import survey_path
 
     fields: list[tuple[str, Topography, Surface]] = []

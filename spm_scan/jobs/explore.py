@@ -6,8 +6,8 @@ route, climbs, re-locks of a reference for the drift; docs/explore.md) driven by
 on the stage; every climb is ``scan``'s (:func:`spm_scan.jobs.climb.climb_config` with the
 job's :class:`~spm_scan.jobs.climb.ClimbSettings`).  The record is a scan record (every row of
 every segment in ``/entry/samples``) with the planner's tables
-(:data:`spm_scan.engine.explore.TABLES`), whose rows its events carry to the writer as they
-happen: ``/entry/features`` gets a row the moment a feature is accepted, so Ctrl-C, SIGTERM
+(:data:`spm_scan.engine.explore_tables.TABLES`), whose rows its events carry to the writer as
+they happen: ``/entry/features`` gets a row the moment a feature is accepted, so Ctrl-C, SIGTERM
 or kill -9 keep every feature found so far.  At the end the features' positions are rewritten
 drift-corrected (``x_measured_nm`` keeps what the lock said) and ``FILE.csv`` beside the
 record holds the same table (:class:`FeatureCsvSink`, rewritten at every change).
@@ -32,7 +32,8 @@ from spm_scan.base.files import atomic_path
 from spm_scan.base.serial import jsonable
 from spm_scan.control.survey import SAMPLES_PER_SIZE, SPACING_PER_SIZE, default_feature_size_nm
 from spm_scan.engine.events import EventGroups, Sink
-from spm_scan.engine.explore import ExploreConfig, ExplorePlanner
+from spm_scan.engine.explore import ExplorePlanner
+from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
 from spm_scan.engine.survey import SURVEY_PATTERNS, check_region
@@ -224,8 +225,8 @@ def _region(
 
 class FeatureCsvSink:
     """``FILE.csv`` beside the record: ``/entry/features`` as the run's events build it
-    (:data:`spm_scan.engine.explore.TABLES`), rewritten whole (atomically) at every change of
-    the table: a new feature, a merge, the drift correction at the end."""
+    (:data:`spm_scan.engine.explore_tables.TABLES`), rewritten whole (atomically) at every change
+    of the table: a new feature, a merge, the drift correction at the end."""
 
     def __init__(self, path: Path) -> None:
         self.path = path

@@ -13,7 +13,8 @@ import pytest
 from spm_scan.base.errors import ConfigError
 from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.events import MemorySink
-from spm_scan.engine.explore import TABLES, merge_radius_nm
+from spm_scan.engine.explore_features import merge_radius_nm
+from spm_scan.engine.explore_tables import TABLES
 from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.explore import ExploreJob, run_explore_job
 from spm_scan.records.scan import read_scan

@@ -1,0 +1,120 @@
+"""What ``explore`` is asked to do and the instrument it does it with: :class:`ExploreConfig`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from spm_scan.base.errors import ConfigError, check_positive
+from spm_scan.control.survey import SPACING_PER_SIZE
+from spm_scan.engine.survey import SURVEY_PATTERNS, check_region
+
+__all__ = ["CLIMB_BUDGET_PX", "ExploreConfig"]
+
+#: a climb from a candidate may spend this many scan pixels of path (the robustness
+#: benchmark's budget: every right lock there took less, the lattices' up to 286 px)
+CLIMB_BUDGET_PX = 400.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExploreConfig:
+    """What ``explore`` is asked to do and the instrument it does it with.
+
+    Attributes
+    ----------
+    region_nm : (float, float, float, float)
+        ``(x0, y0, x1, y1)`` to explore, nm (inside the sample).
+    extremum : str
+        ``max`` (ascend) or ``min`` (descend).
+    pixel_size_nm : float
+        The scan's resolution (the climbing orbit is one pixel by default), nm.
+    dt_s : float
+        Control period, s.
+    climb_speed_nm_s, climb_orbit_nm : float
+        The climbs' tip speed and climbing orbit ``r0`` (the job's climb settings).
+    min_prominence_nm : float or None
+        ``H``: the least prominence of a feature (None: from the survey's height range).
+    feature_size_nm : float or None
+        ``D``: the smallest feature diameter (at half its prominence) looked for (None: from
+        the region, :func:`spm_scan.control.survey.default_feature_size_nm`).
+    pattern : str
+        Survey pattern (:data:`spm_scan.engine.survey.SURVEY_PATTERNS`).
+    spacing_per_size : float
+        Survey line spacing over ``D``.
+    grid_method : str
+        How the survey is gridded for candidates (:data:`reconstruction.grid.METHODS`).
+    climb_budget_nm : float or None
+        Path one climb may spend (None: ``CLIMB_BUDGET_PX`` pixels).
+    relocks : int
+        Re-locks of the reference spread over the climbing (one more at the end).
+    merge_sigmas : float
+        Two locks within ``merge_sigmas`` times the larger uncertainty (or ``r0``) are one
+        extremum.
+    max_path_nm : float or None
+        Path budget of the whole run (None: none beyond the runner's).
+    stage_f0_hz, z_bandwidth_hz : float
+        The stage's resonance and z bandwidth, where known (the survey's speed respects them).
+    seed : int
+        Seed of what is random in the design (the µ-path layout, the kriging fit's subsample).
+    """
+
+    region_nm: tuple[float, float, float, float]
+    extremum: str = "max"
+    pixel_size_nm: float
+    dt_s: float
+    climb_speed_nm_s: float
+    climb_orbit_nm: float
+    min_prominence_nm: float | None = None
+    feature_size_nm: float | None = None
+    pattern: str = "serpentine"
+    spacing_per_size: float = SPACING_PER_SIZE
+    grid_method: str = "kriging"
+    climb_budget_nm: float | None = None
+    relocks: int = 2
+    merge_sigmas: float = 5.0
+    max_path_nm: float | None = None
+    stage_f0_hz: float = math.inf
+    z_bandwidth_hz: float = math.inf
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "region_nm", check_region(self.region_nm))
+        if self.extremum not in ("max", "min"):
+            raise ConfigError(f"extremum: expected 'max' or 'min', got {self.extremum!r}")
+        for name in ("pixel_size_nm", "dt_s", "climb_speed_nm_s", "climb_orbit_nm"):
+            check_positive(name, getattr(self, name))
+        for name in ("min_prominence_nm", "feature_size_nm", "climb_budget_nm", "max_path_nm"):
+            if getattr(self, name) is not None:
+                check_positive(name, getattr(self, name))
+        if self.pattern not in SURVEY_PATTERNS:
+            raise ConfigError(
+                f"pattern: expected one of {', '.join(SURVEY_PATTERNS)}, got {self.pattern!r}"
+            )
+        check_positive("spacing_per_size", self.spacing_per_size)
+        check_positive("merge_sigmas", self.merge_sigmas)
+        if isinstance(self.relocks, bool) or not isinstance(self.relocks, int):
+            raise ConfigError(f"relocks: expected an integer >= 0, got {self.relocks!r}")
+        if not 0 <= self.relocks <= 1000:
+            raise ConfigError(f"relocks: expected an integer in [0, 1000], got {self.relocks}")
+
+    @property
+    def start_nm(self) -> tuple[float, float]:
+        """Where the probe measures: inside the region's lower-left corner by two orbit radii
+        (the test loop turns left of +x, into the region)."""
+        x0, y0, x1, y1 = self.region_nm
+        m = 2.0 * self.climb_orbit_nm
+        return (min(x0 + m, 0.5 * (x0 + x1)), min(y0 + 0.5 * m, 0.5 * (y0 + y1)))
+
+    @property
+    def budget_nm(self) -> float:
+        return (
+            self.climb_budget_nm
+            if self.climb_budget_nm is not None
+            else CLIMB_BUDGET_PX * self.pixel_size_nm
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["region_nm"] = list(self.region_nm)
+        return d
