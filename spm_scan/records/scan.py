@@ -1,37 +1,13 @@
 """The HDF5 scan record: a crash-safe streaming writer (:class:`ScanWriter`) and a reader.
 
-One scan is one HDF5 file.  Its paths are an external contract (outside tools read them)::
-
-    /                       NX_class=NXroot, default="entry", creator="spm-scan"
-    /entry                  NXentry, default="samples", writer_pid (int), writer_host (str):
-                            the process that recorded it (for ``recover``'s live-writer test)
-        run_uid             str, uuid4 hex
-        start_time          str, ISO 8601 UTC
-        end_time            str[0|1]   ISO 8601 UTC, length 0 until the run closes
-        exit_status         str[0|1]   "success" | "abort" | "fail", length 0 = absent
-        reason              str[0|1]   one line, length 0 until the run closes
-        config_json         str, the full run configuration as JSON
-        program_name        str "spm-scan", attr version
-        samples/            NXdata, signal="z_nm", axes=["x_nm", "y_nm"]
-            t_s x_set_nm y_set_nm x_nm y_nm z_nm heading_rad dsdt_nm_s
-                            float64[n], chunked, gzip 4 + shuffle, attrs units, long_name
-            n_committed     int64 scalar: rows ``< n_committed`` are safely on disk
-        instrument/         NXinstrument   } one dataset per key of the caller's mapping;
-        sample/             NXsample       } nested mappings / odd values as JSON strings
-        controller/         NXcollection   } (attr encoding="json")
-        lock/               NXcollection, present int8 (0 | 1),
-                            x_nm y_nm orbit_radius_nm uncertainty_nm t_lock_s
-                            path_to_lock_nm: float64[0|1] (length 0 = not written);
-                            further lock fields: float64 scalars
-        <extra>/            groups added by :meth:`ScanWriter.set_extra` (e.g. track, contour)
-        <table>/            appendable tables the planner fills row by row (``tables=``, e.g.
-                            explore's features: :mod:`spm_scan.records.tables`), committed as
-                            each row comes
+The record's paths (an external contract: outside tools read them) are those of
+:mod:`spm_scan.records.scan_layout`; reading it back is :mod:`spm_scan.records.scan_reader`
+(:func:`read_scan`, re-exported here).
 
 Writing protocol
 ----------------
 The file is created with ``libver=('v110', 'v110')`` as a sibling ``<name>.<run_uid>.creating``,
-the whole layout above is created, SWMR mode is switched on, and only then is the file moved
+the whole layout is created, SWMR mode is switched on, and only then is the file moved
 to its name (exclusively, by a hard link, unless ``overwrite``): a crash while the layout is
 built leaves an orphan ``*.creating`` file, never an unreadable record.  From then on the writer only
 appends along unlimited dimensions and overwrites existing data, the two operations SWMR
@@ -77,26 +53,20 @@ lost record.  So:
   transactionally; the copy is the price of crash safety at close, paid only while the disk
   can pay it.
 
-Readers must open with ``swmr=True`` while a run is being written and after a crash: HDF5
-refuses a plain read-only open of such a file until :func:`recover_scan` (``spm-scan recover
-FILE.h5``) has cleared the superblock's status flags (nothing else is changed: rows from
-``n_committed`` on stay in the file, untrusted).  :func:`read_scan` opens through
-:func:`spm_scan.records.opening.open_record`: SWMR only when the flags say a writer has the
-file, with HDF5's metadata read retries bounded, so a corrupt record fails in well under a
-second instead of sleeping in the retries for hours.
+Readers open with ``swmr=True`` while a run is being written and after a crash
+(:mod:`spm_scan.records.scan_reader`).
 
 While it records, the writer holds a shared ``flock`` on the file (taken once SWMR is on,
 released when the file is closed; the kernel drops it when the process dies), which SWMR
 readers share and ``recover`` needs exclusively: ``recover`` refuses a live record.
 
-Only this module (and report writing) imports :mod:`h5py`.
+Only :mod:`spm_scan.records` (and report writing) imports :mod:`h5py`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import logging
 import os
 import shutil
@@ -104,7 +74,6 @@ import socket
 import time
 import uuid
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -122,13 +91,10 @@ from spm_scan.records.nexus import (
     PROGRAM_NAME,
     _check_items,
     _check_name,
-    _decode,
     _fit_utf8,
     _one_line,
     _optional_string_dataset,
     _program_version,
-    _read_items,
-    _read_optional_string,
     _set_one,
     _space_hint,
     _to_json,
@@ -136,15 +102,18 @@ from spm_scan.records.nexus import (
     _write_items,
     set_units,
 )
-from spm_scan.records.opening import (
-    H5_ERRORS,
-    WriterState,
-    hold_writer_lock,
-    judge,
-    open_record,
-    probe_lock,
-    recorded_writer,
+from spm_scan.records.opening import hold_writer_lock
+from spm_scan.records.scan_layout import (
+    _META_GROUPS,
+    _REASON_BYTES,
+    _RESERVED,
+    _STATUS_BYTES,
+    _TIME_BYTES,
+    _TOP_LEVEL,
+    EXIT_STATUSES,
+    LOCK_FIELDS,
 )
+from spm_scan.records.scan_reader import ScanRecord, read_scan
 from spm_scan.records.tables import create_table, table_length, write_rows
 
 __all__ = [
@@ -156,43 +125,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-EXIT_STATUSES: tuple[str, ...] = ("success", "abort", "fail")
-"""Allowed values of ``/entry/exit_status``."""
-
-LOCK_FIELDS: tuple[str, ...] = (
-    "x_nm",
-    "y_nm",
-    "uncertainty_nm",
-    "two_radius_used",
-    "orbit_radius_nm",
-    "t_lock_s",
-    "path_to_lock_nm",
-    "loops",
-    "orbit_x_nm",
-    "orbit_y_nm",
-    "two_radius_x_nm",
-    "two_radius_y_nm",
-    "quadratic_x_nm",
-    "quadratic_y_nm",
-    "curvature_per_nm",
-    "curvature_z",
-    "noise_nm",
-)
-"""Standard fields of ``/entry/lock``, pre-created so they can be written under SWMR."""
-"""Chunk length of the sample columns (rows)."""
-
-_RESERVED = frozenset({"samples", "instrument", "sample", "controller", "lock"})
-_TOP_LEVEL = frozenset(
-    {"run_uid", "start_time", "end_time", "exit_status", "reason", "config_json", "program_name"}
-)
-_META_GROUPS = {"instrument": "NXinstrument", "sample": "NXsample", "controller": "NXcollection"}
-_STATUS_BYTES = 16
-_TIME_BYTES = 64
-_REASON_BYTES = 4096
-
-UNKNOWN_WRITER = WriterState("unknown")
-"""The writer state of a record read without the test (e.g. built in memory)."""
 
 _clock = time.monotonic  # module-level so tests can substitute a fake clock
 
@@ -840,199 +772,3 @@ class ScanWriter(ClosesOnExit):
     def __repr__(self) -> str:
         state = "closed" if self._closed else "open"
         return f"ScanWriter({str(self._path)!r}, {state}, rows_committed={self._n_committed})"
-
-
-@dataclass(frozen=True)
-class ScanRecord:
-    """A scan record as read from disk.
-
-    Attributes
-    ----------
-    columns : dict[str, numpy.ndarray]
-        Each of :data:`spm_scan.base.rows.ROW`, float64, shape (n_committed,), in :data:`UNITS`.
-    n_committed : int
-        Rows trusted (the file's ``n_committed``, capped by the rows present).
-    n_rows_on_disk : int
-        Rows present in every column dataset (>= n_committed; the excess is untrusted).
-    exit_status : str or None
-        ``"success"``, ``"abort"``, ``"fail"``, or ``None`` while running / after a crash.
-    reason : str
-        Why the run ended (``""`` if not written).
-    config : dict
-        The run configuration (from ``config_json``).
-    instrument, sample, controller : dict
-        The metadata groups.
-    lock : dict[str, float] or None
-        The lock, or ``None`` if none was written.
-    extras : dict[str, dict]
-        Further groups under ``/entry`` (e.g. ``track``, ``contour``).
-    run_uid, start_time : str
-        uuid4 hex and ISO 8601 UTC start.
-    end_time : str or None
-        ISO 8601 UTC end, ``None`` if not written.
-    writer : WriterState
-        Whether the process that wrote it still has it open (``state == "live"``), with its
-        recorded pid and host (``None`` in records made before they were recorded).
-    """
-
-    columns: dict[str, np.ndarray]
-    n_committed: int
-    n_rows_on_disk: int
-    exit_status: str | None
-    reason: str
-    config: dict[str, Any]
-    instrument: dict[str, Any]
-    sample: dict[str, Any]
-    controller: dict[str, Any]
-    lock: dict[str, float] | None
-    extras: dict[str, dict[str, Any]]
-    run_uid: str
-    start_time: str
-    end_time: str | None
-    writer: WriterState = UNKNOWN_WRITER
-
-    @property
-    def writer_pid(self) -> int | None:
-        """The recording process's pid (``None`` if not recorded)."""
-        return self.writer.pid
-
-    @property
-    def writer_host(self) -> str | None:
-        """The recording process's host name (``None`` if not recorded)."""
-        return self.writer.host
-
-    @property
-    def complete(self) -> bool:
-        """Whether the writer finished (an exit status was written)."""
-        return self.exit_status is not None
-
-    @property
-    def n_rows(self) -> int:
-        """Trusted rows, the length of every column."""
-        return self.n_committed
-
-
-def _read_lock(group: h5py.Group | None) -> dict[str, float] | None:
-    if not isinstance(group, h5py.Group):
-        return None
-    present = group.get("present")
-    if not isinstance(present, h5py.Dataset) or int(present[()]) != 1:
-        return None
-    lock: dict[str, float] = {}
-    for key, ds in group.items():
-        if key == "present" or not isinstance(ds, h5py.Dataset):
-            continue
-        value = np.asarray(ds[()], dtype=np.float64)
-        if value.size == 1:
-            lock[key] = float(value.reshape(()))
-    return lock
-
-
-_LIVE_READ_TRIES = 3
-"""Reads of a live record: a read can meet a flush in progress (checksum failures beyond the
-bounded retries); it is tried again, 0.2 s later, up to this many times in all."""
-
-
-def read_scan(path: str | os.PathLike[str]) -> ScanRecord:
-    """Read a scan record, complete, still being written, or left by a crash.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The scan file.
-
-    Returns
-    -------
-    ScanRecord
-        Columns truncated to ``n_committed`` rows; ``exit_status`` ``None`` if the run has not
-        finished (or crashed); ``lock`` ``None`` if no lock was written.
-
-    Raises
-    ------
-    RecordingError
-        The file is missing, is not HDF5, is truncated or corrupt, or is not a scan record
-        (the message names the file and what is wrong).  Bounded: a corrupt file fails in
-        well under a second (see :mod:`spm_scan.records.opening`).
-    """
-    p = Path(path)
-    if not p.exists():
-        raise RecordingError(f"{p}: no such scan file")
-    if not p.is_file():
-        raise RecordingError(f"{p}: not a file")
-    for attempt in range(1, _LIVE_READ_TRIES + 1):
-        lock = probe_lock(p)  # before HDF5 opens it (HDF5 holds a shared lock while open)
-        f, sb = open_record(p)
-        writer = WriterState("unknown")
-        try:
-            with f:
-                pid, host = recorded_writer(f)
-                writer = judge(lock, pid, host) if sb.flags else WriterState("gone", pid, host)
-                return _read_record(p, f, writer)
-        except RecordingError:
-            raise
-        except MemoryError:
-            raise RecordingError(
-                f"{p}: cannot read the scan record: it claims more data than fits in memory"
-            ) from None
-        except H5_ERRORS as exc:
-            if sb.flags and writer.state == "live" and attempt < _LIVE_READ_TRIES:
-                logger.info("%s: read during a flush failed (%s); again", p, exc)
-                time.sleep(0.2)
-                continue
-            raise RecordingError(
-                f"{p}: cannot read the scan record (corrupt?): {_one_line(str(exc))}"
-            ) from None
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-def _read_record(p: Path, f: h5py.File, writer: WriterState) -> ScanRecord:
-    entry = f.get("entry")
-    samples = entry.get("samples") if isinstance(entry, h5py.Group) else None
-    if not isinstance(samples, h5py.Group) or "n_committed" not in samples:
-        raise RecordingError(f"{p}: not an spm-scan record (no /entry/samples/n_committed)")
-    missing = [c for c in ROW if not isinstance(samples.get(c), h5py.Dataset)]
-    if missing:
-        raise RecordingError(f"{p}: not an spm-scan record (missing columns {missing})")
-
-    ds_n = samples["n_committed"]
-    ds_n.refresh()
-    n_claimed = int(ds_n[()])  # read before the columns: they are never shorter
-    cols = [samples[c] for c in ROW]
-    for ds in cols:
-        ds.refresh()
-    n_on_disk = min(ds.shape[0] for ds in cols)
-    n = min(max(n_claimed, 0), n_on_disk)
-    if n < n_claimed:
-        logger.warning("%s: n_committed=%d but only %d rows on disk", p, n_claimed, n_on_disk)
-    columns = {c: np.asarray(ds[:n], dtype=np.float64) for c, ds in zip(ROW, cols, strict=True)}
-
-    def group_items(name: str) -> dict[str, Any]:
-        g = entry.get(name)
-        return _read_items(g) if isinstance(g, h5py.Group) else {}
-
-    config_ds = entry.get("config_json")
-    config = json.loads(_decode(config_ds[()])) if isinstance(config_ds, h5py.Dataset) else {}
-    if not isinstance(config, dict):
-        raise RecordingError(f"{p}: corrupt: /entry/config_json is not a JSON object")
-    extras = {
-        name: _read_items(g)
-        for name, g in entry.items()
-        if isinstance(g, h5py.Group) and name not in _RESERVED
-    }
-    return ScanRecord(
-        columns=columns,
-        n_committed=n,
-        n_rows_on_disk=n_on_disk,
-        exit_status=_read_optional_string(entry, "exit_status"),
-        reason=_read_optional_string(entry, "reason") or "",
-        config=config,
-        instrument=group_items("instrument"),
-        sample=group_items("sample"),
-        controller=group_items("controller"),
-        lock=_read_lock(entry.get("lock")),
-        extras=extras,
-        run_uid=_read_optional_string(entry, "run_uid") or "",
-        start_time=_read_optional_string(entry, "start_time") or "",
-        end_time=_read_optional_string(entry, "end_time"),
-        writer=writer,
-    )

@@ -37,7 +37,8 @@ from spm_scan.base.errors import RecordingError
 from spm_scan.base.rows import ROW
 from spm_scan.records.nexus import _decode, _read_items, _read_optional_string
 from spm_scan.records.opening import H5_ERRORS, judge, open_record, recorded_writer
-from spm_scan.records.scan import _RESERVED, _read_lock
+from spm_scan.records.scan_layout import _RESERVED
+from spm_scan.records.scan_reader import _read_lock
 
 __all__ = [
     "RecordTail",
