@@ -143,6 +143,11 @@ class SegmentedRun(Emitter, ABC):
     def advance(self, stage: Stage, n: int) -> tuple[np.ndarray, bool, BaseException | None]:
         seg = self._seg
         n = max(1, min(n, seg.remaining))
+        budget = self.config.max_path_nm
+        if budget is not None and seg.kind != "probe" and seg.step_nm > 0.0:
+            # a block ends at the path budget, not after it (a survey's block is many lines long:
+            # --max-path-nm 10 spent 20 um before it was looked at)
+            n = max(1, min(n, math.ceil((budget - self._path) / seg.step_nm)))
         rows, on_sample, error = seg.planner.advance(stage, n)
         for name, doc in seg.planner.events():  # the start's probe is the run's
             if seg.kind == "probe" and name == "probe":

@@ -194,3 +194,18 @@ def test_bad_jobs_are_one_clear_error(tmp_path: Path) -> None:
                 sample=sample, feature_size_nm=500.0, out=str(tmp_path / "b.h5"), stage=direct(topo)
             )
         )
+
+
+def test_the_path_budget_ends_the_run_where_it_is_spent(tmp_path: Path) -> None:
+    """A survey advances in long blocks; the budget cuts the block, it is not looked at after
+    it (--max-path-nm 10 once spent 20 um). Only the probe at the start is run whole."""
+    topo = field()
+    full, _ = _run(tmp_path, topo, name="full.h5", relocks=0)
+    probe_nm = float(_table(read_scan(tmp_path / "full.h5"), "explore/segments")["path_nm"][0])
+    budget = probe_nm + 0.1 * (full.path_nm - probe_nm)
+    r, rec = _run(tmp_path, topo, name="cut.h5", relocks=0, max_path_nm=budget)
+    px = float(topo.pixel_size_nm)
+    assert "path budget spent" in r.reason
+    assert budget <= r.path_nm <= budget + px, (budget, r.path_nm)
+    x, y = rec.columns["x_set_nm"], rec.columns["y_set_nm"]
+    assert rec.n_committed == r.samples and x.size == r.samples and y.size == r.samples
