@@ -15,9 +15,9 @@ import tempfile
 import time
 
 from spm_scan.jobs.compare import CompareConfig
-from spm_scan.reports.batch import BatchJob, expand_inputs, run_batch
 from spm_scan.sample.levelling import Preprocessing
 from spm_scan.sample.registry import list_datasets
+from spm_scan.studies.batch import BatchJob, expand_inputs, run_batch
 
 
 def main() -> None:

@@ -27,8 +27,8 @@ from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.records.scan import ScanWriter
-from spm_scan.reports.demo import demo_sample
 from spm_scan.sample.spec import load_sample
+from spm_scan.studies.demo import demo_sample
 
 TARGET = 200_000
 START = (9555.8 + 100.0, 4131.8)

@@ -31,7 +31,7 @@ from spm_scan.sample.registry import dataset_path
 from spm_scan.engine.runner import StopRules, run_scan
 heavy = sorted({m.split(".")[0] for m in sys.modules} & {"matplotlib", "skimage", "dask", "sklearn", "pandas"})
 n = int(sys.argv[1])
-# the demo's sample and preprocessing (spm_scan.reports.demo.demo_sample, without importing the demo)
+# the demo's sample and preprocessing (spm_scan.studies.demo.demo_sample, without importing the demo)
 spec = SampleSpec(path=str(dataset_path("pto_110_virgin.gsf")),
                   preprocessing=Preprocessing(plane=True, align_rows="median", smooth_sigma_px=1.0))
 _, surf = load_sample(spec)

@@ -40,8 +40,8 @@ from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
-from spm_scan.reports.demo import demo_sample
 from spm_scan.sample.spec import load_sample
+from spm_scan.studies.demo import demo_sample
 
 TARGET = 5_000_000
 CC = ControllerConfig(gains=Gains(k1_rad_s=25.5, k2_s_nm=0.06), speed_nm_s=1000.0, dt_s=1e-3)

@@ -334,7 +334,7 @@ def add_sweep(sub: Subparsers) -> None:
 def _cmd_batch(a: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from spm_scan.reports.batch import BatchJob, expand_inputs, run_batch
+    from spm_scan.studies.batch import BatchJob, expand_inputs, run_batch
 
     cfg = compare_config(a)
     spec = sample_spec(argparse.Namespace(**{**vars(a), "sample": "-"}))
@@ -417,7 +417,7 @@ def _batch_exit(res: Any) -> int:
 
 
 def _batch_summary(a: argparse.Namespace) -> list[Output]:
-    from spm_scan.reports.batch import summary_names
+    from spm_scan.studies.batch import summary_names
 
     return in_folder(a, "out", summary_names(figures=not a.no_figures))
 
@@ -468,7 +468,7 @@ def add_batch(sub: Subparsers) -> None:
 
 
 def _cmd_reproduce(a: argparse.Namespace) -> int:
-    from spm_scan.reports.paper import reproduce_paper
+    from spm_scan.studies.paper import reproduce_paper
 
     rows = reproduce_paper(a.out, quick=a.quick)
     width = max(len(r["claim"]) for r in rows)
@@ -496,7 +496,7 @@ def add_reproduce_paper(sub: Subparsers) -> None:
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
-    from spm_scan.reports.demo import run_demo
+    from spm_scan.studies.demo import run_demo
 
     for line in run_demo(a.out, overwrite=True):
         print(line)

@@ -589,7 +589,7 @@ def _batch_lines(d: dict[str, Any]) -> list[str]:
 
 
 def _batch_figure(p: Path) -> Figure:
-    from spm_scan.reports.batch import summary_plot
+    from spm_scan.reports.summary import summary_plot
 
     tables, _ = _read_tables(p, "features", "images")
     t = tables["features"]

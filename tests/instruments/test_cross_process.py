@@ -132,7 +132,7 @@ def _position_error_nm(rec) -> np.ndarray:
 
 
 def _sample():
-    from spm_scan.reports.demo import demo_sample
+    from spm_scan.studies.demo import demo_sample
 
     return demo_sample()
 

@@ -272,7 +272,7 @@ def test_batch_resume_over_a_foreign_result_json_is_one_line_before_any_work(
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import spm_scan.reports.batch as batch
+    import spm_scan.studies.batch as batch
 
     def never(*a: object, **k: object) -> None:
         raise AssertionError("an image was compared")

@@ -300,7 +300,7 @@ def test_batch_folders_are_names_of_their_own_inside_out(
 def test_batch_refuses_a_summary_that_is_not_a_file_before_any_work(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import spm_scan.reports.batch as batch
+    import spm_scan.studies.batch as batch
 
     def never(*a: object, **k: object) -> None:
         raise AssertionError("an image was compared before the outputs were checked")

@@ -19,8 +19,8 @@ import pytest
 from spm_scan.api import reconstruct, scan
 from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.compare import CompareConfig, compare_sample
-from spm_scan.reports.batch import write_summary
 from spm_scan.reports.compare import write_report
+from spm_scan.reports.summary import write_summary
 from spm_scan.sample.readers.gsf import write_gsf
 from spm_scan.sample.spec import SampleSpec
 from tests.conftest import particle_image

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 from spm_scan.records.scan import read_scan
-from spm_scan.reports.demo import run_demo
+from spm_scan.studies.demo import run_demo
 
 
 def test_demo_locks_every_feature_subpixel(tmp_path):

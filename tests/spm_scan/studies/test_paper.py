@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spm_scan.reports.paper import (
+from spm_scan.studies.paper import (
     FIG_GAINS,
     claim_beyond_vmax,
     claim_corollary1,

@@ -15,9 +15,9 @@ import pytest
 
 from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.compare import CompareConfig
-from spm_scan.reports.batch import BatchJob, expand_inputs, run_batch
 from spm_scan.sample.levelling import Preprocessing
 from spm_scan.sample.readers.gsf import write_gsf
+from spm_scan.studies.batch import BatchJob, expand_inputs, run_batch
 from tests.conftest import particle_image
 
 CFG = CompareConfig(
