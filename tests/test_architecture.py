@@ -1,5 +1,5 @@
 """The house keeps its shape: the import contracts of ``.importlinter`` hold (layers, the
-controller sees only readings, CAN only in instruments, HDF5 only in records and reports), and
+controller sees only readings, CAN only in instruments, HDF5 only in records), and
 the library draws with matplotlib's object API, never touching the global backend."""
 
 from __future__ import annotations

@@ -60,7 +60,7 @@ While it records, the writer holds a shared ``flock`` on the file (taken once SW
 released when the file is closed; the kernel drops it when the process dies), which SWMR
 readers share and ``recover`` needs exclusively: ``recover`` refuses a live record.
 
-Only :mod:`spm_scan.records` (and report writing) imports :mod:`h5py`.
+Only :mod:`spm_scan.records` imports :mod:`h5py`.
 """
 
 from __future__ import annotations

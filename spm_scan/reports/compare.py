@@ -1,50 +1,22 @@
 """Comparison reports: ``report.h5`` (NeXus), PNG figures and the printed table.
 
-Layout of ``report.h5`` (stable paths):
-
-``/`` (NXroot, ``default = summary``)
-``/summary`` (NXentry, ``default = errors``)
-    ``errors`` (NXdata, the default plot: ``nonraster_error_nm`` over ``feature`` with
-    ``atom_error_nm`` and ``raster_error_nm`` as auxiliary signals, hard links into
-    ``features``), ``config_json``, ``program_name``, ``sample`` (NXsample: source, sha256,
-    pixel size), ``features`` (NXcollection: one column per quantity, one row per feature),
-    ``aggregate``
-    (NXcollection: medians and 90th percentiles), ``sweep`` (NXcollection: the raster sweep as
-    columns ``feature``, ``lines``, ``path_nm``, ``error_nm``).
-``/feature_NN_nonraster``, ``/feature_NN_raster``, ``/feature_NN_atom`` (NXentry, NN from 01)
-    ``samples`` (NXdata: the run's rows, same columns and ``*_indices`` as a scan record), and
-    the run's estimate, error and Cramer-Rao bounds as attributes; the climb's and the raster's
-    also
-    ``reconstruction`` (NXdata: ``image_nm`` with axes ``y_nm``, ``x_nm`` and ``valid``),
-    ``truth`` (NXdata: the continuous surface on the same grid) and ``roi`` (the scored
-    region).
-
-The file is written to a temporary name and renamed, so a report is either whole or absent.
+What ``report.h5`` holds is decided here; how it lies in HDF5 (its stable paths) is
+:mod:`spm_scan.records.report`'s.  The file is written to a temporary name and renamed, so a
+report is either whole or absent.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
-from spm_scan.base.rows import COL_X_NM, COL_Y_NM, ROW
+from spm_scan.base.rows import COL_X_NM, COL_Y_NM
 from spm_scan.jobs.compare import Comparison, FeatureResult, config_dict
-from spm_scan.records.atomic import atomic_h5
 from spm_scan.records.maps import _extent
-from spm_scan.records.nexus import (
-    PROGRAM_NAME,
-    _program_version,
-    nexus_root,
-    set_units,
-    write_columns,
-    write_default_nxdata,
-    write_image,
-)
+from spm_scan.records.report import RunEntry, write_comparison_report
 from spm_scan.reports import style
 
 __all__ = [
@@ -102,101 +74,53 @@ def feature_table(cmp: Comparison) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in rows.items()}
 
 
-def _feature_entry(f: h5py.File, feat: FeatureResult, which: str) -> None:
+def _run_entry(feat: FeatureResult, which: str) -> RunEntry:
+    """A method's run on a feature, as ``report.h5`` holds it (``/feature_NN_<which>``)."""
     run = {"nonraster": feat.nonraster, "raster": feat.raster, "atom": feat.atom}[which]
-    e = f.create_group(f"feature_{feat.index + 1:02d}_{which}")
-    e.attrs["NX_class"] = "NXentry"
-    e.attrs["default"] = "reconstruction" if feat.maps.get(which) else "samples"
-    for k in ("x_nm", "y_nm", "error_nm", "path_nm", "uncertainty_nm"):
-        e.attrs[k] = float(getattr(run, k))
-    e.attrs["crb_translation_nm"] = run.crb_translation_nm
-    e.attrs["crb_quadratic_nm"] = run.crb_quadratic_nm
-    e.attrs["locked"] = bool(run.ok)
-    e.attrs["samples"] = run.samples
-    e.attrs["lines"] = run.lines
-    e.attrs["method"] = run.method
-    e.attrs["truth_x_nm"] = feat.truth.x_nm
-    e.attrs["truth_y_nm"] = feat.truth.y_nm
-    g = e.create_group("samples")
-    g.attrs["NX_class"] = "NXdata"
-    g.attrs["signal"] = "z_nm"
-    g.attrs["axes"] = ["x_nm", "y_nm"]
-    # scattered samples, as in a scan record: both coordinates index the one sample dimension
-    g.attrs["x_nm_indices"] = 0
-    g.attrs["y_nm_indices"] = 0
-    rows = feat.rows[which]
-    for col, name in enumerate(ROW):
-        ds = g.create_dataset(
-            name, data=rows[:, col], compression="gzip", shuffle=True, chunks=True
-        )
-        set_units(ds, name)
-    m = feat.maps.get(which) or {}
-    if m:
-        x0, y0, px = float(m["x0_nm"]), float(m["y0_nm"]), float(m["pixel_size_nm"])
-        write_image(
-            e, "reconstruction", m["image_nm"], x0, y0, px, valid=m["valid"].astype(np.uint8)
-        )
-        write_image(e, "truth", m["truth_nm"], x0, y0, px, roi=m["roi"].astype(np.uint8))
-        g = e.create_group("reconstruction_metrics")
-        g.attrs["NX_class"] = "NXcollection"
-        for k, v in run.reconstruction.items():
-            g.attrs[k] = float(v)
+    keys = ("x_nm", "y_nm", "error_nm", "path_nm", "uncertainty_nm")
+    attrs: dict[str, Any] = {k: float(getattr(run, k)) for k in keys}
+    attrs.update(
+        crb_translation_nm=run.crb_translation_nm,
+        crb_quadratic_nm=run.crb_quadratic_nm,
+        locked=bool(run.ok),
+        samples=run.samples,
+        lines=run.lines,
+        method=run.method,
+        truth_x_nm=feat.truth.x_nm,
+        truth_y_nm=feat.truth.y_nm,
+    )
+    return RunEntry(
+        name=f"feature_{feat.index + 1:02d}_{which}",
+        attrs=attrs,
+        rows=feat.rows[which],
+        image=feat.maps.get(which) or None,
+        metrics=run.reconstruction,
+    )
 
 
 def write_report(cmp: Comparison, path: str | Path, *, overwrite: bool = False) -> Path:
-    """Write ``report.h5``; returns its path."""
-    out = Path(path)
-    with atomic_h5(out, overwrite, "the report") as f:
-        nexus_root(f, "summary")
-        s = f.create_group("summary")
-        s.attrs["NX_class"] = "NXentry"
-        s.create_dataset("program_name", data=PROGRAM_NAME).attrs["version"] = _program_version()
-        s.create_dataset("config_json", data=json.dumps(config_dict(cmp.config)))
-        samp = s.create_group("sample")
-        samp.attrs["NX_class"] = "NXsample"
-        md = dict(cmp.topography.metadata)
-        samp.create_dataset("source", data=str(md.get("source", cmp.sample.path)))
-        samp.create_dataset("sha256", data=str(md.get("sha256", "")))
-        set_units(samp.create_dataset("pixel_size_nm", data=cmp.pixel_size_nm))
-        samp.create_dataset(
-            "processing", data=json.dumps(list(md.get("processing", [])), default=str)
-        )
-        t = s.create_group("features")
-        t.attrs["NX_class"] = "NXcollection"
-        write_columns(t, feature_table(cmp))
-        if cmp.features:  # the default plot: each method's error, feature by feature
-            write_default_nxdata(
-                s,
-                "errors",
-                {
-                    **{k: t[k] for k in ("nonraster_error_nm", "atom_error_nm", "raster_error_nm")},
-                    "feature": np.array([fe.index + 1 for fe in cmp.features], dtype=np.int64),
-                },
-                signal="nonraster_error_nm",
-                auxiliary=("atom_error_nm", "raster_error_nm"),
-                axis="feature",
-                title="localisation error per feature: climb (signal), atom tracking, raster",
-            )
-        a = s.create_group("aggregate")
-        a.attrs["NX_class"] = "NXcollection"
-        for k, v in cmp.aggregate().items():
-            a.attrs[k] = float(v)
-        sw = s.create_group("sweep")
-        sw.attrs["NX_class"] = "NXcollection"
-        feats = [(fe.index + 1, r) for fe in cmp.features for r in fe.sweep]
-        write_columns(
-            sw,
-            {
-                "feature": np.array([k for k, _ in feats], dtype=np.int64),
-                "lines": np.array([r.lines for _, r in feats], dtype=np.int64),
-                "path_nm": np.array([r.path_nm for _, r in feats]),
-                "error_nm": np.array([r.error_nm for _, r in feats]),
-            },
-        )
-        for fe in cmp.features:
-            for which in ("nonraster", "raster", "atom"):
-                _feature_entry(f, fe, which)
-    return out
+    """Write ``report.h5`` (layout: :mod:`spm_scan.records.report`); returns its path."""
+    md = dict(cmp.topography.metadata)
+    feats = [(fe.index + 1, r) for fe in cmp.features for r in fe.sweep]
+    return write_comparison_report(
+        path,
+        config=config_dict(cmp.config),
+        source=str(md.get("source", cmp.sample.path)),
+        sha256=str(md.get("sha256", "")),
+        pixel_size_nm=cmp.pixel_size_nm,
+        processing=list(md.get("processing", [])),
+        features=feature_table(cmp),
+        feature_numbers=np.array([fe.index + 1 for fe in cmp.features], dtype=np.int64),
+        aggregate=cmp.aggregate(),
+        sweep={
+            "feature": np.array([k for k, _ in feats], dtype=np.int64),
+            "lines": np.array([r.lines for _, r in feats], dtype=np.int64),
+            "path_nm": np.array([r.path_nm for _, r in feats]),
+            "error_nm": np.array([r.error_nm for _, r in feats]),
+        },
+        runs=[_run_entry(fe, w) for fe in cmp.features for w in ("nonraster", "raster", "atom")],
+        overwrite=overwrite,
+    )
 
 
 def format_table(cmp: Comparison) -> list[str]:

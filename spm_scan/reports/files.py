@@ -32,7 +32,6 @@ Scan records and sweeps are streamed while they are written: ``plot --follow`` r
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Callable
@@ -40,12 +39,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import h5py
 import numpy as np
 
 from spm_scan.base.errors import ConfigError, RecordingError, SpmScanError
 from spm_scan.records.nexus import _decode
 from spm_scan.records.opening import H5_ERRORS, open_record
+from spm_scan.records.report import (
+    H5File,
+    is_dataset,
+    is_group,
+    is_scan_record,
+    read_summary_tables,
+    record_planner,
+)
 from spm_scan.reports import style
 
 if TYPE_CHECKING:
@@ -89,7 +95,7 @@ class FileKind:
 
     name: str
     title: str
-    detect: Callable[[h5py.File], bool]
+    detect: Callable[[H5File], bool]
     describe: Callable[[Path], dict[str, Any]]
     lines: Callable[[dict[str, Any]], list[str]]
     figure: Callable[[Path], Figure]
@@ -100,30 +106,9 @@ class FileKind:
 # -- recognising ------------------------------------------------------------------------------
 
 
-def _group(f: h5py.File, name: str) -> bool:
-    return isinstance(f.get(name), h5py.Group)
-
-
-def _is_record(f: h5py.File) -> bool:
-    g = f.get("entry/samples")
-    return isinstance(g, h5py.Group) and "n_committed" in g
-
-
-def _planner(f: h5py.File) -> str:
-    """The planner that wrote a scan record (``/entry/controller/planner``), or ``""``."""
-    ds = f.get("entry/controller/planner")
-    if not isinstance(ds, h5py.Dataset):
-        return ""
-    try:
-        d = json.loads(_decode(ds[()]))
-    except (ValueError, TypeError):
-        return ""
-    return str(d.get("planner", "")) if isinstance(d, dict) else ""
-
-
-def _record_of(*planners: str) -> Callable[[h5py.File], bool]:
-    def detect(f: h5py.File) -> bool:
-        return _is_record(f) and _planner(f).startswith(planners)
+def _record_of(*planners: str) -> Callable[[H5File], bool]:
+    def detect(f: H5File) -> bool:
+        return is_scan_record(f) and record_planner(f).startswith(planners)
 
     return detect
 
@@ -269,7 +254,7 @@ def _record_figure(kind: str) -> Callable[[Path], Figure]:
     return figure
 
 
-def _record_kind(name: str, detect: Callable[[h5py.File], bool]) -> FileKind:
+def _record_kind(name: str, detect: Callable[[H5File], bool]) -> FileKind:
     return FileKind(
         name=name,
         title=f"{name} record",
@@ -461,35 +446,8 @@ def _map_figure(p: Path) -> Figure:
 # -- comparison reports and batch summaries -----------------------------------------------------
 
 
-def _columns(g: h5py.Group) -> dict[str, np.ndarray]:
-    return {k: np.asarray(ds[()]) for k, ds in g.items() if isinstance(ds, h5py.Dataset)}
-
-
-def _read_tables(p: Path, *groups: str) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
-    """The column groups ``/summary/<group>`` and ``/summary/aggregate``'s attributes."""
-    f, _ = open_record(p, "the file")
-    try:
-        with f:
-            s = f["summary"]
-            tables: dict[str, dict[str, Any]] = {
-                g: _columns(s[g]) if isinstance(s.get(g), h5py.Group) else {} for g in groups
-            }
-            agg = {k: v for k, v in s["aggregate"].attrs.items() if k != "NX_class"}
-            if "images" in groups and isinstance(s.get("images"), h5py.Group):
-                tables["images"] = {
-                    name: {k: v for k, v in g.attrs.items() if k != "NX_class"}
-                    for name, g in s["images"].items()
-                }
-            source = s.get("sample/source")
-            if isinstance(source, h5py.Dataset):
-                agg["source"] = _decode(source[()])
-    except H5_ERRORS as exc:
-        raise RecordingError(f"{p}: cannot read the file: {exc}") from None
-    return tables, agg
-
-
 def _describe_report(p: Path) -> dict[str, Any]:
-    _, agg = _read_tables(p)
+    _, agg = read_summary_tables(p)
     return {"file": str(p), "kind": "report", **{k: _plain(v) for k, v in agg.items()}}
 
 
@@ -522,7 +480,7 @@ _METHODS = (
 
 
 def _report_figure(p: Path) -> Figure:
-    tables, agg = _read_tables(p, "features", "sweep")
+    tables, agg = read_summary_tables(p, "features", "sweep")
     t, sw = tables["features"], tables["sweep"]
     fig = style.new_figure(12.0, 4.8)
     left, right = fig.subplots(1, 2)
@@ -565,7 +523,7 @@ def _report_figure(p: Path) -> Figure:
 
 
 def _describe_batch(p: Path) -> dict[str, Any]:
-    tables, agg = _read_tables(p, "images")
+    tables, agg = read_summary_tables(p, "images")
     images = tables.get("images", {})
     return {
         "file": str(p),
@@ -591,7 +549,7 @@ def _batch_lines(d: dict[str, Any]) -> list[str]:
 def _batch_figure(p: Path) -> Figure:
     from spm_scan.reports.summary import summary_plot
 
-    tables, _ = _read_tables(p, "features", "images")
+    tables, _ = read_summary_tables(p, "features", "images")
     t = tables["features"]
     n = len(next(iter(t.values()))) if t else 0
     rows = [
@@ -607,8 +565,8 @@ def _batch_figure(p: Path) -> Figure:
     return fig
 
 
-def _sweep_detect(f: h5py.File) -> bool:
-    return _group(f, "entry/sweep")
+def _sweep_detect(f: H5File) -> bool:
+    return is_group(f, "entry/sweep")
 
 
 KINDS: tuple[FileKind, ...] = (
@@ -634,11 +592,11 @@ KINDS: tuple[FileKind, ...] = (
         record=True,
         streamed=True,
     ),
-    _record_kind("scan", _is_record),
+    _record_kind("scan", is_scan_record),
     FileKind(
         name="map",
         title="map",
-        detect=lambda f: isinstance(f.get("entry/map/image_nm"), h5py.Dataset),
+        detect=lambda f: is_dataset(f, "entry/map/image_nm"),
         describe=_describe_map,
         lines=_map_lines,
         figure=_map_figure,
@@ -646,7 +604,7 @@ KINDS: tuple[FileKind, ...] = (
     FileKind(
         name="batch summary",
         title="batch summary",
-        detect=lambda f: _group(f, "summary/images"),
+        detect=lambda f: is_group(f, "summary/images"),
         describe=_describe_batch,
         lines=_batch_lines,
         figure=_batch_figure,
@@ -654,7 +612,7 @@ KINDS: tuple[FileKind, ...] = (
     FileKind(
         name="report",
         title="comparison report",
-        detect=lambda f: _group(f, "summary/features") and _group(f, "summary/aggregate"),
+        detect=lambda f: is_group(f, "summary/features") and is_group(f, "summary/aggregate"),
         describe=_describe_report,
         lines=_report_lines,
         figure=_report_figure,

@@ -2,7 +2,7 @@
 
 From the images' ``result.json`` dicts (:mod:`spm_scan.studies.batch`): one row per feature
 (:data:`FEATURE_COLUMNS`), per-image aggregates, the overall aggregate, failures.  The HDF5
-layout is written here; ``inspect`` and
+layout is written by :func:`spm_scan.records.report.write_batch_summary`; ``inspect`` and
 ``plot`` draw :func:`summary_plot` from it again.
 """
 
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from spm_scan.base.files import atomic_path
+from spm_scan.records.report import write_batch_summary
 
 __all__ = [
     "FEATURE_COLUMNS",
@@ -134,11 +135,6 @@ def write_summary(
     results: tuple[dict[str, Any], ...], out: Path, *, figures: bool = True
 ) -> list[Path]:
     """``summary.csv``, ``summary.h5`` and (with ``figures``) ``summary.png`` (atomic writes)."""
-    import h5py
-
-    from spm_scan.records.atomic import atomic_h5
-    from spm_scan.records.nexus import nexus_root, set_units, write_default_nxdata
-
     rows = feature_rows(results)
     csv_path = out / SUMMARY_NAMES[0]
     with atomic_path(csv_path, what="the batch summary") as tmp, open(tmp, "w", newline="") as fh:
@@ -148,52 +144,28 @@ def write_summary(
             w.writerow(r)
 
     h5_path = out / SUMMARY_NAMES[1]
-    with atomic_h5(h5_path, True, "the batch summary") as f:
-        nexus_root(f, "summary")
-        e = f.create_group("summary")
-        e.attrs["NX_class"] = "NXentry"
-        t = e.create_group("features")
-        t.attrs["NX_class"] = "NXcollection"
-        for col in FEATURE_COLUMNS:
-            vals = [r[col] for r in rows]
-            data = (
-                np.array(vals, dtype=h5py.string_dtype())
-                if col == "image"
-                else np.array(vals, float)
-            )
-            set_units(t.create_dataset(col, data=data), col)
-        if rows:  # the default plot: each method's error in pixels (images of every scale)
-            write_default_nxdata(
-                e,
-                "errors",
-                {
-                    **{k: t[k] for k in ("nonraster_error_px", "atom_error_px", "raster_error_px")},
-                    "row": np.arange(1, len(rows) + 1, dtype=np.int64),
-                },
-                signal="nonraster_error_px",
-                auxiliary=("atom_error_px", "raster_error_px"),
-                axis="row",
-                title="localisation error per feature (rows of features), px: climb (signal), "
-                "atom tracking, raster",
-            )
-        per = e.create_group("images")
-        per.attrs["NX_class"] = "NXcollection"
-        for r in results:
-            g = per.create_group(r["name"])
-            g.attrs["NX_class"] = "NXcollection"
-            g.attrs["status"] = r.get("status", "")
-            g.attrs["path"] = r.get("path", "")
-            g.attrs["seconds"] = float(r.get("seconds", math.nan))
-            if r.get("error"):
-                g.attrs["error"] = r["error"]
-            for k, v in _agg([x for x in rows if x["image"] == r["name"]]).items():
-                g.attrs[k] = v
-        a = e.create_group("aggregate")
-        a.attrs["NX_class"] = "NXcollection"
-        for k, v in _agg(rows).items():
-            a.attrs[k] = v
-        a.attrs["images"] = len(results)
-        a.attrs["images_failed"] = sum(r.get("status") != "done" for r in results)
+    images = []
+    for r in results:
+        attrs: dict[str, Any] = {
+            "status": r.get("status", ""),
+            "path": r.get("path", ""),
+            "seconds": float(r.get("seconds", math.nan)),
+        }
+        if r.get("error"):
+            attrs["error"] = r["error"]
+        attrs.update(_agg([x for x in rows if x["image"] == r["name"]]))
+        images.append((r["name"], attrs))
+    write_batch_summary(
+        h5_path,
+        columns={col: [r[col] for r in rows] for col in FEATURE_COLUMNS},
+        images=images,
+        aggregate={
+            **_agg(rows),
+            "images": len(results),
+            "images_failed": sum(r.get("status") != "done" for r in results),
+        },
+        text_columns=("image",),
+    )
 
     if not figures:
         return [csv_path, h5_path]

@@ -36,6 +36,7 @@ from spm_scan.base.errors import ConfigError, SpmScanError
 from spm_scan.base.files import Input, Output, atomic_path, check_paths
 from spm_scan.base.serial import json_default_or_str, parse_json, read_text, sha256_file
 from spm_scan.jobs.compare import CompareConfig, config_dict
+from spm_scan.records.report import has_summary
 from spm_scan.reports.summary import SUMMARY_NAMES, summary_names, write_summary
 from spm_scan.sample.levelling import Preprocessing
 
@@ -261,13 +262,7 @@ def _finished(job: BatchJob, out_dir: str) -> dict[str, Any] | None:
     if d.get("config_hash") != job.config_hash() or d.get("status") != "done":
         return None
     report = p.parent / "report.h5"
-    try:  # the report must be there and open, not only its result.json
-        import h5py
-
-        with h5py.File(report, "r") as f:
-            ok = "summary" in f
-    except (OSError, ValueError):
-        ok = False
+    ok = has_summary(report)  # the report must be there and open, not only its result.json
     if not ok:
         log.warning("%s: report.h5 missing or unreadable: comparing the image again", job.name)
     return d if ok else None
