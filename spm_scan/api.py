@@ -218,39 +218,16 @@ def _planner_kind(record: ScanRecord) -> str:
 
 
 @dataclass(frozen=True, repr=False)
-class Scan:
-    """A scan record (``scan``, ``raster``, ``replay``), as read from its file.
-
-    Attributes
-    ----------
-    path : Path
-        The record (HDF5/NeXus).
-    record : ScanRecord
-        Everything the file holds (:func:`spm_scan.records.scan.read_scan`): ``columns``,
-        ``lock``, ``exit_status``, ``reason``, ``config``, ``extras`` (``probe``, ``design``,
-        ``track``, ``contour``, ...), the metadata groups.
-    result : ScanResult or None
-        How the run ended, as the runner saw it (None when read from disk).
-    """
+class _Recorded:
+    """What every record read back from its file has (a scan's, an exploration's)."""
 
     path: Path
     record: ScanRecord
-    result: ScanResult | None = None
-
-    @property
-    def kind(self) -> str:
-        """``climb``, ``raster``, ``serpentine``, ``spiral``, ``track`` or ``contour``."""
-        return _planner_kind(self.record)
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
         """The rows by column (``t_s``, ``x_nm``, ``y_nm``, ``z_nm``, ...), float64 arrays."""
         return self.record.columns
-
-    @property
-    def lock(self) -> dict[str, float] | None:
-        """The extremum estimate (``x_nm``, ``y_nm``, ``uncertainty_nm``, ...), or None."""
-        return self.record.lock
 
     @property
     def exit_status(self) -> str | None:
@@ -270,6 +247,35 @@ class Scan:
         """Length of the tip's path, nm."""
         x, y = self.columns["x_nm"], self.columns["y_nm"]
         return float(np.hypot(np.diff(x), np.diff(y)).sum()) if x.size > 1 else 0.0
+
+
+@dataclass(frozen=True, repr=False)
+class Scan(_Recorded):
+    """A scan record (``scan``, ``raster``, ``replay``), as read from its file.
+
+    Attributes
+    ----------
+    path : Path
+        The record (HDF5/NeXus).
+    record : ScanRecord
+        Everything the file holds (:func:`spm_scan.records.scan.read_scan`): ``columns``,
+        ``lock``, ``exit_status``, ``reason``, ``config``, ``extras`` (``probe``, ``design``,
+        ``track``, ``contour``, ...), the metadata groups.
+    result : ScanResult or None
+        How the run ended, as the runner saw it (None when read from disk).
+    """
+
+    result: ScanResult | None = None
+
+    @property
+    def kind(self) -> str:
+        """``climb``, ``raster``, ``serpentine``, ``spiral``, ``track`` or ``contour``."""
+        return _planner_kind(self.record)
+
+    @property
+    def lock(self) -> dict[str, float] | None:
+        """The extremum estimate (``x_nm``, ``y_nm``, ``uncertainty_nm``, ...), or None."""
+        return self.record.lock
 
     def _lock_text(self) -> str:
         lock = self.lock
@@ -566,7 +572,7 @@ class Sweep:
 
 
 @dataclass(frozen=True, repr=False)
-class Exploration:
+class Exploration(_Recorded):
     """An ``explore`` record, as read from its file: every feature found in the region.
 
     Attributes
@@ -579,8 +585,6 @@ class Exploration:
         How the run ended, as the job saw it (None when read from disk).
     """
 
-    path: Path
-    record: ScanRecord
     result: ExploreResult | None = None
 
     @property
@@ -597,30 +601,11 @@ class Exploration:
         reason), ``segments``, ``reference``, ``drift``, ``map``, ``summary``."""
         return dict(self.record.extras.get("explore", {}))
 
-    @property
-    def columns(self) -> dict[str, np.ndarray]:
-        """Every sample of the run (survey, travel, climbs), by column."""
-        return self.record.columns
-
-    @property
-    def exit_status(self) -> str | None:
-        return self.record.exit_status
-
-    @property
-    def reason(self) -> str:
-        return self.record.reason
-
-    @property
-    def path_nm(self) -> float:
-        """Length of the tip's path (survey, travels and climbs), nm."""
-        x, y = self.columns["x_nm"], self.columns["y_nm"]
-        return float(np.hypot(np.diff(x), np.diff(y)).sum()) if x.size > 1 else 0.0
-
     def __repr__(self) -> str:
         n = len(self.features.get("x_nm", ()))
         return (
             f"Exploration({self.path.name}: {self.exit_status or 'incomplete'}, {n} feature"
-            f"{'' if n == 1 else 's'}, {int(self.record.n_committed):,} samples, "
+            f"{'' if n == 1 else 's'}, {self.samples:,} samples, "
             f"{self.path_nm:,.0f} nm path)"
         )
 
