@@ -57,8 +57,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-# FILE[:plane][:polyN][:align=median]: the robustness benchmark's own images, read the same way
-from bench_robustness import image_spec
+# the climb benchmark's evaluation grid (every bundled height image, its pixel sizes and noise
+# levels) and its reader of FILE[:plane][:polyN][:align=median]
+from bench_robustness import NOISES, SCALES, image_spec
+from bench_robustness import REAL as IMAGES
 
 from instruments.direct import DirectStage
 from instruments.factory import StageConfig, fit_travel
@@ -84,17 +86,6 @@ from spm_scan.sample.synthetic import feature_image, gaussian_particles
 from spm_scan.sample.topography import Topography
 from spm_scan.sample.truth import Extremum, prominent_extrema
 
-IMAGES = (
-    "pto-particles",
-    "chip",
-    "bipm-grating",
-    "ibw-grains",
-    "sxm-grains",
-    "stm-lattice",
-    "spiepy-vacancies",
-)
-SCALES = (0.02, 0.2, 1.0, 5.0, 40.0)
-NOISES = (0.001, 0.005, 0.01)
 FEATURELESS = ("flat", "tilt", "ridge")
 RASTER_SPACINGS_PX = (4.0, 2.0, 1.0, 0.5, 0.25)
 MATCH_PX = 1.0
