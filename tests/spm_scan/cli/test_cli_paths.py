@@ -32,7 +32,14 @@ from spm_scan.base.files import atomic_path, publish
 from spm_scan.cli import main
 from spm_scan.records.scan import ScanWriter, read_scan
 from spm_scan.sample.registry import resolve_sample
-from tests.spm_scan.cli.helpers import PTO, SHORT, START, one_error_line, short_climb
+from tests.spm_scan.cli.helpers import (
+    PTO,
+    SHORT,
+    START,
+    long_scan,
+    one_error_line,
+    short_climb,
+)
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -235,25 +242,7 @@ def test_a_second_scan_cannot_overwrite_a_running_one(tmp_path: Path) -> None:
     """The reviewer's case with real processes: A records, B --overwrite is refused, A keeps
     every row and ends with its own status."""
     out = tmp_path / "a.h5"
-    long = ["--no-stop-on-lock", "--max-time-s", "50000"]
-    a = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "spm_scan",
-            "scan",
-            PTO,
-            "--start",
-            *START,
-            *long,
-            "--out",
-            str(out),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    a = long_scan(out, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:

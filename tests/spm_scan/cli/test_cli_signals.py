@@ -23,11 +23,7 @@ import pytest
 
 from spm_scan.cli import main
 from spm_scan.records.scan import read_scan
-
-ROOT = Path(__file__).resolve().parents[3]
-PTO = "pto-particles"
-START = ("9674", "4132")
-LONG = ["--no-stop-on-lock", "--max-time-s", "50000"]  # 5x10^7 periods: minutes, never reached
+from tests.spm_scan.cli.helpers import LONG, PTO, ROOT, START, long_scan
 
 LOSE_A_SIGNAL = """
 import os, signal, sys, weakref
@@ -143,24 +139,7 @@ def test_sigterm_during_the_close_leaves_abort_not_incomplete(
 
 def _trial(sig: signal.Signals, delay_s: float, out: Path) -> tuple[str, str]:
     """One real ``spm-scan scan`` sent ``sig`` ``delay_s`` after it started: its outcome."""
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "spm_scan",
-            "scan",
-            PTO,
-            "--start",
-            *START,
-            *LONG,
-            "--out",
-            str(out),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
+    p = long_scan(out, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     time.sleep(delay_s)
     p.send_signal(sig)
     try:
