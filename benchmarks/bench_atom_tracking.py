@@ -47,6 +47,7 @@ from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.jobs.climb import ClimbSettings, climb_config
 from spm_scan.sample.surface import image_surface
+from spm_scan.sample.synthetic import feature_profile
 from spm_scan.sample.topography import Topography
 
 N_PX = 48
@@ -58,29 +59,6 @@ PEAKS = ("gauss2.5", "gauss4", "ellip", "skew", "lorentz")
 NO_EXTREMUM = ("flat", "ridge")
 
 
-def profile(kind: str, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """Height (amplitude 1) at offsets ``dx, dy`` (px) from the feature's nominal centre."""
-    r2 = dx * dx + dy * dy
-    if kind == "gauss2.5":
-        return np.exp(-r2 / (2 * 2.5**2))
-    if kind == "gauss4":
-        return np.exp(-r2 / (2 * 4.0**2))
-    if kind == "ellip":  # 2 x 4 px, rotated 30 degrees
-        c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
-        u, v = c * dx + s * dy, -s * dx + c * dy
-        return np.exp(-(u * u) / (2 * 2.0**2) - (v * v) / (2 * 4.0**2))
-    if kind == "skew":  # widths 2 and 4 px either side
-        w = 3.0 + np.tanh(dx / 2.0)
-        return np.exp(-r2 / (2 * w * w))
-    if kind == "lorentz":
-        return 1.0 / (1.0 + r2 / 3.0**2) ** 1.5
-    if kind == "flat":
-        return np.zeros_like(dx)
-    if kind == "ridge":  # straight level ridge along x
-        return np.exp(-(dy * dy) / (2 * 2.5**2))
-    raise ValueError(kind)
-
-
 class Field:
     """A synthetic feature on the package's surface, and its true maximum (nm)."""
 
@@ -89,7 +67,7 @@ class Field:
         self.kind, self.px, self.a_nm = kind, px, px  # 1 px high: slopes equal at every scale
         self.c_px = (N_PX / 2 + rng.uniform(-0.5, 0.5), N_PX / 2 + rng.uniform(-0.5, 0.5))
         jj, ii = np.meshgrid(np.arange(N_PX) + 0.5, np.arange(N_PX) + 0.5)
-        h = self.a_nm * profile(kind, jj - self.c_px[0], ii - self.c_px[1])
+        h = self.a_nm * feature_profile(kind, jj - self.c_px[0], ii - self.c_px[1])
         self.surface = image_surface(Topography(height_nm=h, pixel_size_nm=px))
         self.has_max = kind in PEAKS
         self.truth_nm = self._true_max() if self.has_max else (self.c_px[0] * px, self.c_px[1] * px)

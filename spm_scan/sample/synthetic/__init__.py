@@ -35,7 +35,12 @@ Units: lengths and heights in nm, angles in rad, pixel quantities named ``*_px``
 
 from spm_scan.sample.fields import EdgeProfileField, GaussianSumField, HeightField
 from spm_scan.sample.synthetic._common import MIN_N_PX, Generator, Layout, SyntheticSample
-from spm_scan.sample.synthetic._features import FEATURE_KINDS, NO_EXTREMUM_KINDS, feature_image
+from spm_scan.sample.synthetic._features import (
+    FEATURE_KINDS,
+    NO_EXTREMUM_KINDS,
+    feature_image,
+    feature_profile,
+)
 from spm_scan.sample.synthetic._lattice import (
     ATOM_SIGMA_FRACTION,
     MAX_VACANCY_FRACTION,
@@ -77,6 +82,7 @@ __all__ = [
     "TerracesParams",
     "calibration_grating",
     "feature_image",
+    "feature_profile",
     "gaussian_particles",
     "hexagonal_lattice",
     "make",

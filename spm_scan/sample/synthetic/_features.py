@@ -15,7 +15,7 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.sample.synthetic._common import MAX_N_PX, MIN_N_PX, _int, _real, _seed
 from spm_scan.sample.topography import Topography
 
-__all__ = ["FEATURE_KINDS", "NO_EXTREMUM_KINDS", "feature_image"]
+__all__ = ["FEATURE_KINDS", "NO_EXTREMUM_KINDS", "feature_image", "feature_profile"]
 
 #: the single-feature classes of :func:`feature_image` (maxima) and the fields without any
 FEATURE_KINDS = ("gauss2.5", "gauss4", "ellip", "skew", "lorentz")
@@ -23,7 +23,7 @@ FEATURE_KINDS = ("gauss2.5", "gauss4", "ellip", "skew", "lorentz")
 NO_EXTREMUM_KINDS = ("flat", "tilt", "ridge", "saddle")
 
 
-def _feature_profile(kind: str, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+def feature_profile(kind: str, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     """Height (peak 1) at offsets ``dx, dy`` (px) from the feature's centre."""
     r2 = dx * dx + dy * dy
     if kind == "gauss2.5":
@@ -77,7 +77,7 @@ def feature_image(
     rng = np.random.default_rng(_seed(seed))
     cx, cy = n / 2 + rng.uniform(-0.5, 0.5), n / 2 + rng.uniform(-0.5, 0.5)
     jj, ii = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5)
-    h = a * _feature_profile(kind, jj - cx, ii - cy)
+    h = a * feature_profile(kind, jj - cx, ii - cy)
     meta = {"source": f"synthetic:{kind}", "params": {"kind": kind, "n_px": n, "pixel_size_nm": px,
             "height_px": float(height_px), "seed": int(seed), "centre_px": [cx, cy]}}  # fmt: skip
     return Topography(height_nm=h, pixel_size_nm=px, metadata=meta)
