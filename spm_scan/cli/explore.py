@@ -154,7 +154,8 @@ def add_explore(sub: Subparsers) -> None:
         type=positive,
         metavar="D",
         help="the smallest feature diameter (at half its prominence) looked for, nm; the survey's "
-        "lines are 3D/4 apart (default: 1/32 of the region's shorter side, at least 4 px)",
+        "lines are 3D/4 apart (default: 1/32 of the region's shorter side, at least 4 px, and "
+        "when the first pass's line profiles measure narrower features, lines filled in for them)",
     )
     g.add_argument(
         "--pattern",

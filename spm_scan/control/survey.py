@@ -26,13 +26,24 @@ noise cannot fake become candidates for the climb.  The design fixes:
   map's height difference between the peak and its saddle (:func:`candidate_floor_nm`);
 * **the asked prominence** ``H`` (``--min-prominence-nm``); without it
   ``DEFAULT_PROMINENCE_FRACTION`` of the height range the survey itself measures (its 0.5-99.9
-  percentiles, as ``compare`` takes on an image), decided after the survey.
+  percentiles, as ``compare`` takes on an image), decided after the survey;
+* **the feature size the survey measures** (only when ``D`` was not given): the default ``D``
+  is a guess from the region, so the first pass measures it.  Along a survey line the samples
+  are dense (``SAMPLES_PER_SIZE`` per ``D``) where the lines are sparse, so every feature a line
+  crosses shows in the line's profile with its width: the profile's peaks whose prominence
+  clears the candidate threshold and the noise (:func:`measure_feature_size`, SciPy's
+  ``find_peaks`` and its widths at half prominence) give the median width, which is ``D`` as
+  defined above (a Gaussian's section along any line has the Gaussian's own width, whatever
+  its offset; a crowded field's peaks are measured from the saddles between them, so their
+  width falls with their pitch).  When it is below ``REFINE_BELOW`` of the ``D`` the pass was
+  designed for, a second pass fills in lines between the first's, at the spacing and speed
+  designed for the measured size (:func:`refined_feature_size_nm`, :func:`infill_design`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -46,15 +57,23 @@ __all__ = [
     "DEFAULT_SIZE_PER_REGION",
     "LAG_FRACTION",
     "MAX_SLOWDOWN",
+    "MIN_PEAK_SAMPLES",
+    "MIN_PROFILE_PEAKS",
     "MIN_SIZE_PX",
     "NOISE_SIGMAS",
+    "REFINE_BELOW",
     "SAMPLES_PER_SIZE",
     "SPACING_PER_SIZE",
+    "WINDOW_PER_SIZE",
+    "FeatureSize",
     "SurveyDesign",
     "candidate_floor_nm",
     "default_feature_size_nm",
     "default_prominence_nm",
     "design_survey",
+    "infill_design",
+    "measure_feature_size",
+    "refined_feature_size_nm",
 ]
 
 #: line spacing over the smallest feature diameter
@@ -75,6 +94,14 @@ CANDIDATE_FRACTION = 0.5
 NOISE_SIGMAS = 5.0
 #: without --min-prominence-nm: this fraction of the height range the survey measured
 DEFAULT_PROMINENCE_FRACTION = 0.2
+#: a first pass that measures features narrower than this fraction of its D gets an in-fill
+REFINE_BELOW = 0.75
+#: the line profiles measure the feature size from at least this many peaks
+MIN_PROFILE_PEAKS = 8
+#: a profile peak narrower than this many samples at half its prominence is not a feature
+MIN_PEAK_SAMPLES = 3.0
+#: a profile peak's prominence is taken within this many D of path around it
+WINDOW_PER_SIZE = 2.0
 
 
 def default_feature_size_nm(
@@ -260,4 +287,102 @@ def design_survey(
         slope=probe.slope,
         dt_s=dt_s,
         notes=tuple(notes),
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class FeatureSize:
+    """The feature size a survey pass measured in its line profiles (:func:`measure_feature_size`).
+
+    Attributes
+    ----------
+    width_nm : float
+        Median width at half prominence of the profile's peaks, nm (NaN: fewer than
+        ``MIN_PROFILE_PEAKS`` peaks).
+    peaks : int
+        Peaks that cleared the threshold.
+    threshold_nm : float
+        The prominence a profile peak needed, nm.
+    """
+
+    width_nm: float
+    peaks: int
+    threshold_nm: float
+
+
+def measure_feature_size(
+    z_nm: np.ndarray,
+    step_nm: float,
+    *,
+    min_prominence_nm: float,
+    noise_nm: float,
+    window_nm: float = math.inf,
+) -> FeatureSize:
+    """The feature size in a survey's line profiles (module docstring), nm.
+
+    Parameters
+    ----------
+    z_nm : ndarray, shape (n,)
+        The heights in the order the survey took them (one profile along its path; the short
+        turns between lines count as path).
+    step_nm : float
+        Path between consecutive samples, nm.
+    min_prominence_nm : float
+        The prominence a peak of the profile needs (the candidate threshold), nm; raised to
+        ``NOISE_SIGMAS`` standard errors of a two-sample difference of the measured noise.
+    noise_nm : float
+        Height noise per sample, nm.
+    window_nm : float
+        A peak's prominence is taken within this much path around it (SciPy's ``wlen``; the
+        pass passes ``WINDOW_PER_SIZE`` times its ``D``): on a tilted sample a peak's base
+        would otherwise be far down the slope, and its width at half that prominence the
+        slope's, not the feature's.
+    """
+    from scipy.signal import find_peaks  # here: scipy.signal takes 0.6 s to import
+
+    z = np.asarray(z_nm, float)
+    z = z[np.isfinite(z)]
+    threshold = max(float(min_prominence_nm), NOISE_SIGMAS * math.sqrt(2.0) * float(noise_nm))
+    if z.size < 3 or not (math.isfinite(threshold) and threshold > 0 and step_nm > 0):
+        return FeatureSize(width_nm=math.nan, peaks=0, threshold_nm=threshold)
+    wlen = max(3, int(window_nm / step_nm)) if math.isfinite(window_nm) else None
+    _, props = find_peaks(
+        z, prominence=threshold, width=MIN_PEAK_SAMPLES, rel_height=0.5, wlen=wlen
+    )
+    widths = np.asarray(props.get("widths", np.zeros(0)), float)
+    n = int(widths.size)
+    width = float(np.median(widths)) * step_nm if n >= MIN_PROFILE_PEAKS else math.nan
+    return FeatureSize(width_nm=width, peaks=n, threshold_nm=threshold)
+
+
+def refined_feature_size_nm(
+    designed_nm: float, measured: FeatureSize, pixel_size_nm: float
+) -> float | None:
+    """The feature size of an in-fill pass, nm, or None when the first pass is fine enough:
+    the measured width, at least ``MIN_SIZE_PX`` scan pixels, when that is below
+    ``REFINE_BELOW`` of the size the first pass was designed for."""
+    if not math.isfinite(measured.width_nm):
+        return None
+    d = max(measured.width_nm, MIN_SIZE_PX * pixel_size_nm)
+    return d if d < REFINE_BELOW * designed_nm else None
+
+
+def infill_design(first: SurveyDesign, second: SurveyDesign, measured: FeatureSize) -> SurveyDesign:
+    """The in-fill pass: ``second`` (designed for the measured size) with its spacing brought to
+    an integer division of ``first``'s (``k - 1`` lines between two of the first's, ``k =
+    ceil(s1 / s2)``), the map's pixel with it, and why in its notes."""
+    k = max(2, math.ceil(first.spacing_nm / second.spacing_nm - 1e-9))
+    spacing = first.spacing_nm / k
+    note = (
+        f"feature size {second.feature_size_nm:.4g} nm measured by the first pass (median width "
+        f"at half prominence of {measured.peaks} peaks of its line profiles, "
+        f"{measured.width_nm:.4g} nm), below {REFINE_BELOW:g} of its {first.feature_size_nm:.4g} nm:"
+        f" {k - 1} line(s) filled in between two of its lines, {spacing:.4g} nm apart"
+    )
+    return replace(
+        second,
+        feature_size_given=False,
+        spacing_nm=spacing,
+        grid_pixel_nm=0.5 * spacing,
+        notes=(note, *(n for n in second.notes if not n.startswith("feature size"))),
     )

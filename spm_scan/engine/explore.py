@@ -56,7 +56,15 @@ from reconstruction.grid import GridSpec
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.control.probe import ProbeMeasurement
-from spm_scan.control.survey import SurveyDesign, design_survey
+from spm_scan.control.survey import (
+    WINDOW_PER_SIZE,
+    SurveyDesign,
+    default_prominence_nm,
+    design_survey,
+    infill_design,
+    measure_feature_size,
+    refined_feature_size_nm,
+)
 from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
@@ -66,7 +74,7 @@ from spm_scan.engine.explore_segments import Segment, SegmentedRun
 from spm_scan.engine.explore_tables import CLIMB_KEYS, TABLES, design_row
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 from spm_scan.engine.route import plan_route, route_length_nm
-from spm_scan.engine.survey import survey_path
+from spm_scan.engine.survey import infill_path, survey_path
 
 __all__ = ["ExplorePlanner"]
 
@@ -105,7 +113,9 @@ class ExplorePlanner(SegmentedRun):
         super().__init__(config, make_climb=make_climb)
         c = config
         self.probe: ProbeMeasurement | None = None
-        self.design: SurveyDesign | None = None
+        self.design: SurveyDesign | None = None  # the last survey pass's
+        self._survey_rows: list[np.ndarray] = []  # the first pass's, when an in-fill followed
+        self._travel_speed_nm_s = math.nan  # the first pass's speed
         self.min_prominence_nm = c.min_prominence_nm
         self.map_image: np.ndarray | None = None
         self.map_valid: np.ndarray | None = None
@@ -145,11 +155,18 @@ class ExplorePlanner(SegmentedRun):
             z_bandwidth_hz=c.z_bandwidth_hz,
         )
         d = self.design
-        for note in d.notes:
-            log.info("explore: %s", note)
+        self._travel_speed_nm_s = d.speed_nm_s
         verts = survey_path(
             d.pattern, d.region_nm, d.spacing_nm, step_nm=d.speed_nm_s * c.dt_s, seed=c.seed
         )
+        self._start_survey(d, verts, 0)
+
+    def _start_survey(self, d: SurveyDesign, verts: np.ndarray, survey_pass: int) -> None:
+        """Start survey pass ``survey_pass`` (0 the first, 1 the in-fill) along ``verts`` from
+        where the tip is, and write its design row."""
+        c = self.config
+        for note in d.notes:
+            log.info("explore: %s", note)
         verts = np.vstack([np.asarray(self._set, float)[None, :], verts])
         planner_s = PathPlanner(verts, speed_nm_s=d.speed_nm_s, dt_s=c.dt_s, kind="survey")
         self.emit(
@@ -158,10 +175,12 @@ class ExplorePlanner(SegmentedRun):
                 d,
                 prominence_given=c.min_prominence_nm is not None,
                 survey_path_nm=planner_s.path_nm,
+                survey_pass=survey_pass,
             ),
         )
         log.info(
-            "explore: survey %s, spacing %.4g nm, %.4g nm/s, %.6g nm of path",
+            "explore: survey pass %d, %s, spacing %.4g nm, %.4g nm/s, %.6g nm of path",
+            survey_pass,
             d.pattern,
             d.spacing_nm,
             d.speed_nm_s,
@@ -175,9 +194,70 @@ class ExplorePlanner(SegmentedRun):
                 budget_ticks=planner_s.n_ticks + 1,
                 row_start=self._row,
                 t_start_s=self._t,
+                index=survey_pass,
                 keep=True,
             )
         )
+
+    def _infill(self, rows: np.ndarray) -> bool:
+        """After the first pass, without a given ``D``: measure the feature size in its line
+        profiles and, when it is below what the pass was designed for, start the in-fill pass
+        (:func:`spm_scan.control.survey.measure_feature_size`); True when it started."""
+        c, d, probe = self.config, self.design, self.probe
+        assert d is not None and probe is not None
+        if c.feature_size_nm is not None or rows.shape[0] < 3:
+            return False
+        z = rows[:, COL_Z_NM]
+        h = c.min_prominence_nm if c.min_prominence_nm is not None else default_prominence_nm(z)
+        step = float(np.median(np.hypot(np.diff(rows[:, COL_X_NM]), np.diff(rows[:, COL_Y_NM]))))
+        m = measure_feature_size(
+            z,
+            step,
+            min_prominence_nm=d.candidate_fraction * h,
+            noise_nm=d.noise_nm,
+            window_nm=WINDOW_PER_SIZE * d.feature_size_nm,
+        )
+        self.emit(
+            "explore/design",
+            {ROWS_KEY: 0, "width_measured_nm": m.width_nm, "profile_peaks": m.peaks},
+        )
+        log.info(
+            "explore: the first pass's line profiles: %d peaks of prominence >= %.4g nm, median "
+            "width %.4g nm",
+            m.peaks,
+            m.threshold_nm,
+            m.width_nm,
+        )
+        size = refined_feature_size_nm(d.feature_size_nm, m, c.pixel_size_nm)
+        if size is None:
+            return False
+        second = design_survey(
+            probe,
+            region_nm=c.region_nm,
+            pixel_size_nm=c.pixel_size_nm,
+            dt_s=c.dt_s,
+            feature_size_nm=size,
+            min_prominence_nm=c.min_prominence_nm,
+            pattern=c.pattern,
+            spacing_per_size=c.spacing_per_size,
+            stage_f0_hz=c.stage_f0_hz,
+            z_bandwidth_hz=c.z_bandwidth_hz,
+        )
+        fill = infill_design(d, second, m)
+        k = round(d.spacing_nm / fill.spacing_nm)
+        verts = infill_path(
+            d.pattern,
+            d.region_nm,
+            d.spacing_nm,
+            k,
+            step_nm=fill.speed_nm_s * c.dt_s,
+            start_nm=self._set,
+            seed=c.seed,
+        )
+        self._survey_rows.append(rows)
+        self.design = fill
+        self._start_survey(fill, verts, 1)
+        return True
 
     def _after_survey(self) -> None:
         c = self.config
@@ -185,6 +265,9 @@ class ExplorePlanner(SegmentedRun):
         assert d is not None
         rows = np.concatenate(self._seg.kept) if self._seg.kept else np.zeros((0, 8))
         self._seg.kept = []
+        if self._seg.index == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
+            return
+        rows = np.concatenate([*self._survey_rows, rows])
         ok = np.isfinite(rows[:, COL_Z_NM])
         if int(ok.sum()) < 16:
             self._finish("the survey gave too few readings to map")
@@ -223,7 +306,10 @@ class ExplorePlanner(SegmentedRun):
             "explore/candidates",
             {k: v for k, v in self.candidates.items() if k != "peak"},
         )
-        self.emit("explore/design", {ROWS_KEY: 0, "min_prominence_nm": h})
+        passes = 1 + len(self._survey_rows)
+        self.emit(
+            "explore/design", {ROWS_KEY: np.arange(passes), "min_prominence_nm": [h] * passes}
+        )
         log.info(
             "explore: %d map peaks, %d candidates (prominence >= %.4g nm and the noise's margin); "
             "route %.6g nm",
@@ -244,8 +330,7 @@ class ExplorePlanner(SegmentedRun):
         """The next stop: a re-lock when one is due, else the next candidate, else the end."""
         if self._done:
             return
-        assert self.design is not None  # the survey's: travels go at its speed
-        speed = self.design.speed_nm_s
+        speed = self._travel_speed_nm_s  # the first pass's: travels need not sample finely
         if self._ref_feature >= 0:
             due = bool(self._queue) and bool(self._relock_after)
             due = due and self._climbs_done >= self._relock_after[0]

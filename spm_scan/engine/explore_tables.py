@@ -47,6 +47,7 @@ ended on it."""
 TABLES: Mapping[str, TableSpec] = {
     "features": FEATURE_COLUMNS,
     "explore/design": (
+        ("survey_pass", "i"),
         ("pattern", "s16"),
         ("x0_nm", "f"),
         ("y0_nm", "f"),
@@ -66,6 +67,8 @@ TABLES: Mapping[str, TableSpec] = {
         ("slope", "f"),
         ("dt_s", "f"),
         ("survey_path_nm", "f"),
+        ("width_measured_nm", "f"),
+        ("profile_peaks", "i"),
         ("notes", "s1024"),
     ),
     "explore/candidates": (
@@ -113,7 +116,9 @@ TABLES: Mapping[str, TableSpec] = {
     ),
 }
 """The tables an explore run fills as it goes (:mod:`spm_scan.engine.events`, "Tables"): the
-design after the probe, the candidates (with their place on the route) after the survey, one
+design after the probe (one row per survey pass: the in-fill's, when the first pass measured
+smaller features than it was designed for, after it; ``width_measured_nm`` and
+``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing), the candidates (with their place on the route) after the survey, one
 row per segment, per climb (dropped ones with the reason), per feature, per lock of the
 reference."""
 
@@ -153,14 +158,17 @@ CLIMB_KEYS = (
 
 
 def design_row(
-    design: SurveyDesign, *, prominence_given: bool, survey_path_nm: float
+    design: SurveyDesign, *, prominence_given: bool, survey_path_nm: float, survey_pass: int = 0
 ) -> dict[str, Any]:
-    """The ``explore/design`` row of a survey design (written once the probe is done).
+    """The ``explore/design`` row of a survey pass's design (the first written once the probe
+    is done, the in-fill's once the first pass has measured the feature size).
 
     Parameters
     ----------
     design : SurveyDesign
-        The survey designed from the probe.
+        The pass's design.
+    survey_pass : int
+        0 for the first pass, 1 for the in-fill.
     prominence_given : bool
         ``H`` was asked for (not taken from the survey's height range).
     survey_path_nm : float
@@ -168,6 +176,7 @@ def design_row(
     """
     x0, y0, x1, y1 = design.region_nm
     return {
+        "survey_pass": survey_pass,
         **{k: getattr(design, k) for k in DESIGN_KEYS},
         "x0_nm": x0,
         "y0_nm": y0,
@@ -176,5 +185,7 @@ def design_row(
         "feature_size_given": int(design.feature_size_given),
         "prominence_given": int(prominence_given),
         "survey_path_nm": survey_path_nm,
+        "width_measured_nm": float("nan"),
+        "profile_peaks": 0,
         "notes": "; ".join(design.notes),
     }

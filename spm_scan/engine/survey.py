@@ -12,6 +12,11 @@ Three patterns, all of about ``area / spacing`` of path (docs/explore.md compare
 * ``mupath`` -- short straight segments (µ-path sampling, Andersson et al.) of length
   ``4 spacing`` at random orientations, one per cell of a jittered grid, visited in a short
   order (the joins sample too).
+
+A second, **in-fill** pass (:func:`infill_path`, when the first measured features smaller than
+it was designed for: :mod:`spm_scan.control.survey`) puts ``k - 1`` lines between two of a
+serpentine's, so that the two passes together are a serpentine ``spacing / k`` apart; the
+other patterns are run again whole at ``spacing / k``.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.engine.paths import serpentine_path, spiral_path
 from spm_scan.engine.route import plan_route
 
-__all__ = ["SURVEY_PATTERNS", "check_region", "survey_path"]
+__all__ = ["SURVEY_PATTERNS", "check_region", "infill_path", "survey_path"]
 
 SURVEY_PATTERNS: tuple[str, ...] = ("serpentine", "spiral", "mupath")
 """Names accepted by :func:`survey_path`."""
@@ -109,3 +114,49 @@ def survey_path(
     raise ConfigError(
         f"survey pattern: expected one of {', '.join(SURVEY_PATTERNS)}, got {pattern!r}"
     )
+
+
+def infill_path(
+    pattern: str,
+    region_nm: tuple[float, float, float, float],
+    spacing_nm: float,
+    factor: int,
+    *,
+    step_nm: float,
+    start_nm: tuple[float, float],
+    seed: int = 0,
+) -> np.ndarray:
+    """Vertices of the in-fill pass over a first pass of ``spacing_nm`` (module docstring),
+    shape ``(m, 2)``, nm.
+
+    Parameters
+    ----------
+    pattern, region_nm, spacing_nm, step_nm, seed
+        The first pass's (:func:`survey_path`).
+    factor : int
+        ``k >= 2``: the two passes together are ``spacing_nm / k`` apart.
+    start_nm : (float, float)
+        Where the tip is (the first pass's end): a serpentine's in-fill starts at the line
+        nearest to it, at its nearer end.
+    """
+    x0, y0, x1, y1 = check_region(region_nm)
+    k = int(factor)
+    if k < 2:
+        raise ConfigError(f"in-fill factor: expected an integer >= 2, got {factor!r}")
+    if pattern != "serpentine":
+        return survey_path(pattern, region_nm, spacing_nm / k, step_nm=step_nm, seed=seed)
+    n = max(2, math.ceil((y1 - y0) / spacing_nm))
+    a = (y1 - y0) / n  # the first pass's lines, y0 + (i + 0.5) a (serpentine_path)
+    c0 = y0 + 0.5 * a
+    m = np.arange(math.floor((y0 - c0) * k / a), math.ceil((y1 - c0) * k / a) + 1)
+    m = m[m % k != 0]
+    ys = c0 + m * a / k
+    ys = ys[(ys >= y0 - 1e-9 * a) & (ys <= y1 + 1e-9 * a)]
+    if abs(ys[-1] - start_nm[1]) < abs(ys[0] - start_nm[1]):
+        ys = ys[::-1]
+    left = abs(start_nm[0] - x0) <= abs(start_nm[0] - x1)
+    pts = []
+    for y in ys:
+        pts += [(x0, y), (x1, y)] if left else [(x1, y), (x0, y)]
+        left = not left
+    return np.asarray(pts, float)

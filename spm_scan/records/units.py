@@ -119,6 +119,7 @@ _NM = (
     "grid_pixel_nm",
     "min_prominence_nm",
     "survey_path_nm",
+    "width_measured_nm",
     "route_nm",
 )
 _S = (
@@ -268,6 +269,8 @@ _ONE = (
     "candidate",
     "index",
     "route_order",
+    "survey_pass",
+    "profile_peaks",
     "reference_feature",
 )
 

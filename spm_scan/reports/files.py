@@ -289,6 +289,16 @@ def _describe_explore(p: Path) -> dict[str, Any]:
         climbs=len(outcome),
         dropped=outcome.count("dropped"),
         min_prominence_nm=float(h[0]) if np.size(h) else None,
+        survey=[
+            {
+                "feature_size_nm": float(np.atleast_1d(design["feature_size_nm"])[k]),
+                "spacing_nm": float(np.atleast_1d(design["spacing_nm"])[k]),
+                "width_measured_nm": _plain(
+                    np.atleast_1d(design.get("width_measured_nm", [math.nan] * (k + 1)))[k]
+                ),
+            }
+            for k in range(np.size(design.get("feature_size_nm", [])))
+        ],
         drift={k: _plain(v) for k, v in drift.items()} if drift else None,
         path_nm=float(np.sum(ex.get("segments", {}).get("path_nm", []))),
     )
@@ -303,6 +313,17 @@ def _explore_lines(d: dict[str, Any]) -> list[str]:
         f"{d['features']} features in /entry/features{asked}, {d['candidates']} candidates, "
         f"{d['climbs']} climbs ({d['dropped']} dropped), {d['path_nm']:.6g} nm of path"
     )
+    for k, sv in enumerate(d.get("survey", [])):
+        w = sv["width_measured_nm"]
+        measured = (
+            f"; its line profiles measured features {w:.4g} nm wide"
+            if w is not None and math.isfinite(w)
+            else ""
+        )
+        out.append(
+            f"survey pass {k}{' (in-fill)' if k else ''}: features of {sv['feature_size_nm']:.4g} nm, "
+            f"lines {sv['spacing_nm']:.4g} nm apart{measured}"
+        )
     dr = d["drift"]
     if dr and dr.get("corrected"):
         out.append(

@@ -12,15 +12,22 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.control.probe import ProbeMeasurement
 from spm_scan.control.survey import (
     DEFAULT_SIZE_PER_REGION,
+    MIN_PROFILE_PEAKS,
     MIN_SIZE_PX,
+    REFINE_BELOW,
     SPACING_PER_SIZE,
+    WINDOW_PER_SIZE,
+    FeatureSize,
     default_feature_size_nm,
     default_prominence_nm,
     design_survey,
+    infill_design,
+    measure_feature_size,
+    refined_feature_size_nm,
 )
 from spm_scan.engine.paths import resample_polyline
 from spm_scan.engine.route import plan_route, route_length_nm
-from spm_scan.engine.survey import survey_path
+from spm_scan.engine.survey import infill_path, survey_path
 
 
 def test_route_is_optimal_on_small_sets() -> None:
@@ -119,6 +126,94 @@ def test_the_design_follows_the_feature_asked_for() -> None:
         design_survey(
             _probe(), region_nm=(0, 0, 10, 10), pixel_size_nm=1.0, dt_s=1e-3, feature_size_nm=20.0
         )
+
+
+@pytest.mark.parametrize("fwhm_nm", [3.0, 12.0])
+def test_the_line_profiles_measure_the_features_width_whatever_the_lines_offset(
+    fwhm_nm: float,
+) -> None:
+    # one line crossing 20 Gaussian bumps of one width, each at a random offset from it: every
+    # section has the bump's own width at half its (lower) prominence
+    rng = np.random.default_rng(3)
+    step, sigma = 0.05, fwhm_nm / (2 * math.sqrt(2 * math.log(2)))
+    s = np.arange(0.0, 2000.0, step)
+    z = np.zeros_like(s)
+    for c in np.linspace(50.0, 1950.0, 20):
+        offset = rng.uniform(0.0, 0.375 * fwhm_nm)  # at most half a line spacing (0.75 D)
+        z += (
+            2.0 * math.exp(-(offset**2) / (2 * sigma**2)) * np.exp(-((s - c) ** 2) / (2 * sigma**2))
+        )
+    z += rng.normal(0.0, 0.01, z.size)
+    m = measure_feature_size(z, step, min_prominence_nm=0.5, noise_nm=0.01)
+    assert m.peaks == 20 and m.width_nm == pytest.approx(fwhm_nm, rel=0.05)
+    # a serpentine over a sample tilted along its lines (unlevelled): every line's far end is
+    # a peak of the profile as wide as the line, unless a peak's prominence is taken within a
+    # window of a few D around it
+    line = 40.0  # 50 lines of 40 nm, to and fro: 25 far ends up the slope
+    slope = 0.02 * (line - np.abs((s % (2 * line)) - line))
+    whole = measure_feature_size(
+        slope + rng.normal(0, 0.01, s.size), step, min_prominence_nm=0.5, noise_nm=0.01
+    )
+    assert whole.peaks == 25 and whole.width_nm == pytest.approx(line, rel=0.1)
+    windowed = measure_feature_size(
+        slope + rng.normal(0, 0.01, s.size),
+        step,
+        min_prominence_nm=0.5,
+        noise_nm=0.01,
+        window_nm=WINDOW_PER_SIZE * fwhm_nm,
+    )
+    assert windowed.peaks == 0
+    ramp = z + slope
+    tilted = measure_feature_size(
+        ramp, step, min_prominence_nm=0.5, noise_nm=0.01, window_nm=WINDOW_PER_SIZE * fwhm_nm
+    )
+    assert tilted.peaks == 20 and tilted.width_nm == pytest.approx(fwhm_nm, rel=0.15)
+    # noise alone (and fewer peaks than the floor) measures nothing
+    flat = measure_feature_size(
+        rng.normal(0, 0.01, 40000), step, min_prominence_nm=0.002, noise_nm=0.01
+    )
+    assert flat.peaks < MIN_PROFILE_PEAKS and math.isnan(flat.width_nm)
+    assert flat.threshold_nm == pytest.approx(5 * math.sqrt(2) * 0.01)
+
+
+def test_a_narrower_measured_feature_gets_an_infill_between_the_first_lines() -> None:
+    region = (0.0, 0.0, 320.0, 320.0)
+    first = design_survey(_probe(), region_nm=region, pixel_size_nm=1.0, dt_s=1e-3)
+    d0 = first.feature_size_nm  # 10 nm
+    wide = FeatureSize(width_nm=0.9 * d0, peaks=30, threshold_nm=1.0)
+    assert refined_feature_size_nm(d0, wide, 1.0) is None  # fine as it is
+    assert (
+        refined_feature_size_nm(d0, FeatureSize(width_nm=math.nan, peaks=3, threshold_nm=1.0), 1.0)
+        is None
+    )
+    narrow = FeatureSize(width_nm=0.3 * d0, peaks=30, threshold_nm=1.0)
+    size = refined_feature_size_nm(d0, narrow, 1.0)
+    assert size is not None and size == pytest.approx(max(0.3 * d0, MIN_SIZE_PX))
+    assert refined_feature_size_nm(d0, narrow, 0.8 * d0 / MIN_SIZE_PX) is None  # the floor
+    second = design_survey(
+        _probe(), region_nm=region, pixel_size_nm=1.0, dt_s=1e-3, feature_size_nm=size
+    )
+    fill = infill_design(first, second, narrow)
+    k = round(first.spacing_nm / fill.spacing_nm)
+    assert k >= 2 and fill.spacing_nm <= second.spacing_nm + 1e-9
+    assert fill.spacing_nm == pytest.approx(first.spacing_nm / k)
+    assert not fill.feature_size_given and "measured by the first pass" in fill.notes[0]
+    assert fill.speed_nm_s < first.speed_nm_s  # sampled for the smaller feature
+    # the two passes together: a serpentine spacing / k apart, no line run twice
+    coarse = survey_path("serpentine", region, first.spacing_nm, step_nm=0.1)
+    fine = infill_path(
+        "serpentine", region, first.spacing_nm, k, step_nm=0.1, start_nm=tuple(coarse[-1])
+    )
+    assert tuple(fine[0]) == pytest.approx((coarse[-1][0], fine[0][1]))  # starts at the nearer end
+    both = np.vstack([coarse, fine])
+    assert _covering_radius(both, region) <= 0.5 * fill.spacing_nm + 1e-6
+    ys = np.unique(np.round(both[:, 1], 9))
+    assert np.allclose(np.diff(ys), fill.spacing_nm) or np.diff(ys).max() <= fill.spacing_nm + 1e-9
+    assert len(np.unique(np.round(fine[:, 1], 9))) == fine.shape[0] // 2
+    assert not set(np.round(fine[:, 1], 9)) & set(np.round(coarse[:, 1], 9))
+    with pytest.raises(ConfigError, match="in-fill"):
+        infill_path("serpentine", region, 4.0, 1, step_nm=0.1, start_nm=(0.0, 0.0))
+    assert REFINE_BELOW < 1
 
 
 def test_the_default_prominence_is_a_fifth_of_the_surveyed_range() -> None:

@@ -97,6 +97,44 @@ def test_every_bump_is_found_and_located(tmp_path: Path) -> None:
     assert all(x["drift_corrected"] == "1" for x in rows)
 
 
+def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
+    tmp_path: Path,
+) -> None:
+    """The default D (1/32 of a 192 px region: 6 px, lines 4.5 px apart) is wider than these
+    bumps (FWHM 3 px); half of them sit midway between two of the first pass's lines, where
+    their section is a fifth of their height.  The first pass's line profiles measure their
+    width, an in-fill pass halves the spacing, and every bump is found; with D given as the
+    default (no measurement) the ones between the lines are missed."""
+    n_px, fwhm_px = 192, 3.0
+    sigma = fwhm_px / 2.3548
+    a = n_px / np.ceil(n_px / (SPACING_PER_SIZE * n_px / 32))  # the first pass's line spacing
+    bumps = tuple(
+        (24.3 + 36.1 * i, (round((30.0 + 44.0 * j) / a) + (0.5 if (i + j) % 2 else 0.0)) * a, 4.0, sigma)
+        for i in range(4)
+        for j in range(4)
+    )  # fmt: skip
+    topo = field(bumps, n_px=n_px)
+    r, rec = _run(tmp_path, topo)
+    design = rec.extras["explore"]["design"]
+    assert list(design["survey_pass"]) == [0, 1] and list(design["feature_size_given"]) == [0, 0]
+    assert design["width_measured_nm"][0] == pytest.approx(fwhm_px, rel=0.2)
+    assert design["profile_peaks"][0] >= 8
+    assert design["spacing_nm"][1] == pytest.approx(design["spacing_nm"][0] / 2)
+    kinds = list(rec.extras["explore"]["segments"]["kind"])
+    assert kinds[:3] == ["probe", "survey", "survey"]
+    h = r.min_prominence_nm
+    want = [e for e in truth(topo, h / 2) if e.prominence_nm >= 1.5 * h]
+    assert len(want) == 16
+    d = match_px(rec.extras["features"], want, topo.pixel_size_nm)
+    assert max(d) < 0.1, d
+    # the same region with D given as the default's 6 px: one pass, and the bumps between its
+    # lines are missed
+    _r6, rec6 = _run(tmp_path, topo, name="given.h5", feature_size_nm=n_px / 32)
+    assert list(rec6.extras["explore"]["design"]["survey_pass"]) == [0]
+    missed = sum(x > 1.0 for x in match_px(rec6.extras["features"], want, topo.pixel_size_nm))
+    assert missed >= 4, missed
+
+
 @pytest.mark.parametrize("kind", ["flat", "tilt", "ridge"])
 def test_no_feature_on_a_field_without_an_extremum(tmp_path: Path, kind: str) -> None:
     topo = field(kind=kind)
