@@ -2,7 +2,8 @@
 ones worth a climb (:func:`find_candidates`, step 3 of :mod:`spm_scan.engine.explore`).
 
 A peak is a candidate when it is interior, its prominence clears the asked fraction of ``H``
-and the margin the map's noise could fake (:func:`spm_scan.control.survey.candidate_floor_nm`).
+and the margin the map's noise could fake (:func:`spm_scan.control.survey.candidate_floor_nm`,
+from the map's standard error where it is below one sample's measured noise, else that noise).
 """
 
 from __future__ import annotations
@@ -110,7 +111,11 @@ def find_candidates(
     else:
         img, valid = reconstruct(x, y, z, grid, method, max_gap_nm=design.spacing_nm)
         std = np.full(img.shape, design.noise_nm)
-    std = np.where(np.isfinite(std), std, design.noise_nm)
+    # the noise's share of the map's error: at most one sample's noise.  Kriging's posterior
+    # standard deviation also holds the map's ignorance between the lines (up to the field's
+    # own spread), which no noise can fake a peak with, and which made the threshold hang on
+    # the fitted covariance (a grating: 476-671 candidates over four fit subsamples)
+    std = np.minimum(np.where(np.isfinite(std), std, design.noise_nm), design.noise_nm)
     pk = map_peaks(img, valid, kind=extremum)
     floor = candidate_floor_nm(std[pk.row, pk.col], std[pk.saddle_row, pk.saddle_col])
     px_, py_ = pixel_to_xy(pk.row.astype(float), pk.col.astype(float), g, grid.origin_nm)
