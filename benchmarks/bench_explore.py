@@ -26,7 +26,9 @@ continuous surface with their dynamic, 3 px from the border):
   (explore's own survey, before any climb).
 
 Fields: every bundled height image; synthetic particle fields (12 Gaussian particles of
-2-12 px height and 2-4 px sigma on a tilt, 128 px) at 0.02-40 nm/px; fields without an extremum
+2-12 px height and 2-4 px sigma on a tilt, 128 px) and crowded fields (80 particles of 2-6 px
+height and 1-1.6 px sigma, at least 8 px apart, on a tilt, 320 px: smaller than the default
+``D``) at 0.02-40 nm/px; fields without an extremum
 (flat, tilted, ridge; 96 px) at the same scales.  Noise 0.1, 0.5 and 1 %.
 
 Examples::
@@ -42,6 +44,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import sys
@@ -107,6 +110,24 @@ def particles(px: float, seed: int) -> Topography:
         tilt_nm_per_px=(0.02 * px, -0.01 * px),
         noise_nm=0.0,
         border_px=8,
+        seed=seed,
+    )
+    return s.topography
+
+
+def crowded(px: float, seed: int) -> Topography:
+    """Many small particles (FWHM 2.4-3.8 px, 80 on 320 px): smaller than the default D (10 px),
+    so only the survey's own measurement of the feature size finds them."""
+    s = gaussian_particles(
+        n_px=320,
+        pixel_size_nm=px,
+        n_particles=80,
+        height_nm=(2.0 * px, 6.0 * px),
+        sigma_px=(1.0, 1.6),
+        tilt_nm_per_px=(0.02 * px, -0.01 * px),
+        noise_nm=0.0,
+        border_px=8,
+        min_separation_px=8.0,
         seed=seed,
     )
     return s.topography
@@ -291,10 +312,12 @@ def explore_field(
         wall = time.perf_counter() - t0
         rec = read_scan(out)
     ex = rec.extras["explore"]
+    # the last survey pass's design (the in-fill's when the first pass measured smaller features)
     design = {
-        k: (v[0] if hasattr(v, "__len__") and not isinstance(v, str) else v)
+        k: (v[-1] if hasattr(v, "__len__") and not isinstance(v, str) else v)
         for k, v in ex["design"].items()
     }
+    d_first = float(np.atleast_1d(ex["design"]["feature_size_nm"])[0])
     h = float(r.min_prominence_nm)
     region = (design["x0_nm"], design["y0_nm"], design["x1_nm"], design["y1_nm"])
     w, hh = (region[2] - region[0]) / px, (region[3] - region[1]) / px
@@ -338,6 +361,7 @@ def explore_field(
         "noise": noise_fraction,
         "H_nm": h,
         "D_nm": design["feature_size_nm"],
+        "D_first_nm": d_first,
         "spacing_px": design["spacing_nm"] / px,
         **sc,
         "candidates": int(ex["candidates"]["x_nm"].size),
@@ -428,7 +452,12 @@ def print_row(r: dict[str, Any]) -> None:
         return
     head = (
         f"{r['field']:<26} {r['px_nm']:>6g} {100 * r['noise']:>4.1f}% H={fmt(r['H_nm'])} "
-        f"D={fmt(r['D_nm'] / r['px_nm'])}px  recall {fmt(r['recall'])} ({r['targets']}) "
+        + (
+            f"D={fmt(r['D_first_nm'] / r['px_nm'])}->{fmt(r['D_nm'] / r['px_nm'])}px"
+            if r.get("D_first_nm", r["D_nm"]) != r["D_nm"]
+            else f"D={fmt(r['D_nm'] / r['px_nm'])}px"
+        )
+        + f"  recall {fmt(r['recall'])} ({r['targets']}) "
         f"@H {fmt(r['recall_at_h'])} prec {fmt(r['precision'])} ({r['found']}) "
         f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cand {r['candidates']} drop {r['dropped']}  "
         f"path {r['path_px']:.0f} px = {r['path_vs_raster1']:.3f} raster1 ({r['path_vs_serpentine1']:.3f} serp)  "
@@ -721,9 +750,11 @@ def main() -> None:
                     print_row(r)
                     rows.append(r)
         if not args.no_synthetic:
-            for px in args.scales:
-                topo = particles(px, args.seed)
-                path = Path(tmp) / f"particles-{px:g}.gsf"
+            for (kind, make), px in itertools.product(
+                (("particles", particles), ("crowded", crowded)), args.scales
+            ):
+                topo = make(px, args.seed)
+                path = Path(tmp) / f"{kind}-{px:g}.gsf"
                 write_gsf(path, topo)
                 ps = prepare_sample(SampleSpec(path=str(path)))
                 surf = ps.surface
@@ -734,7 +765,7 @@ def main() -> None:
                     region = (b[0] + m, b[2] + m, b[1] - m, b[3] - m)
                 for noise in args.noises:
                     r = explore_field(
-                        f"particles {px:g} nm/px", ps, noise,
+                        f"{kind} {px:g} nm/px", ps, noise,
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
                         spacing_per_size=args.spacing_per_size,
