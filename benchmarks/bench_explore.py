@@ -366,6 +366,7 @@ def explore_field(
         **sc,
         "candidates": int(ex["candidates"]["x_nm"].size),
         "dropped": int(np.sum(ex["climbs"]["outcome"] == "dropped")),
+        "shoulders": int(sum("a shoulder" in str(r) for r in ex["climbs"]["reason"])),
         "path_px": r.path_nm / px,
         "survey_px": survey_nm / px,
         "path_vs_raster1": r.path_nm / px / raster1,
@@ -459,7 +460,8 @@ def print_row(r: dict[str, Any]) -> None:
         )
         + f"  recall {fmt(r['recall'])} ({r['targets']}) "
         f"@H {fmt(r['recall_at_h'])} prec {fmt(r['precision'])} ({r['found']}) "
-        f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cand {r['candidates']} drop {r['dropped']}  "
+        f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cand {r['candidates']} drop {r['dropped']} "
+        f"(shoulder {r.get('shoulders', 0)})  "
         f"path {r['path_px']:.0f} px = {r['path_vs_raster1']:.3f} raster1 ({r['path_vs_serpentine1']:.3f} serp)  "
         f"{r['wall_s']:.1f} s"
     )

@@ -54,7 +54,7 @@ import numpy as np
 from reconstruction.features import MapPeaks
 from reconstruction.grid import GridSpec
 from spm_scan.base.errors import ConfigError
-from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
+from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
 from spm_scan.control.probe import ProbeMeasurement
 from spm_scan.control.survey import (
     WINDOW_PER_SIZE,
@@ -69,7 +69,13 @@ from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.explore_drift import ReferenceDrift
-from spm_scan.engine.explore_features import Feature, climb_top_nm, same_feature
+from spm_scan.engine.explore_features import (
+    Feature,
+    climb_top_nm,
+    higher_ground,
+    lowest_on_way_nm,
+    same_feature,
+)
 from spm_scan.engine.explore_segments import Segment, SegmentedRun
 from spm_scan.engine.explore_tables import CLIMB_KEYS, TABLES, design_row
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
@@ -79,6 +85,11 @@ from spm_scan.engine.survey import infill_path, survey_path
 __all__ = ["ExplorePlanner"]
 
 log = logging.getLogger(__name__)
+
+#: ground higher than the top by this many noise sigmas on the circle is higher ground
+SUMMIT_NOISE_SIGMAS = 5.0
+#: a candidate whose climb ends on a shoulder is climbed again from the higher ground so often
+MAX_RECLIMBS = 2
 
 
 class ExplorePlanner(SegmentedRun):
@@ -130,6 +141,7 @@ class ExplorePlanner(SegmentedRun):
         self._ref_feature = -1
         self._relock_after: list[float] = []
         self._climbs_done = 0
+        self._reclimbs: dict[int, int] = {}  # candidate -> climbs again from higher ground
         self._last_ref_t = math.nan
 
     def describe(self) -> dict[str, Any]:
@@ -422,47 +434,139 @@ class ExplorePlanner(SegmentedRun):
                 outcome, reason = "merged", f"the same extremum as feature {k}"
                 self.features[k].climbs += 1
                 s["feature"] = k
+            elif self.config.summit_per_size > 0:  # a new top: a summit, or a shoulder?
+                self._summit_loop(s, seg.index)
+                return
             else:
-                outcome, reason = "feature", ""
-                k = len(self.features)
-                s["feature"] = k
-                f = Feature(
-                    x_nm=s["x_nm"],
-                    y_nm=s["y_nm"],
-                    uncertainty_nm=s["uncertainty_nm"],
-                    height_nm=s["height_nm"],
-                    prominence_nm=s["prominence_nm"],
-                    saddle_nm=s["saddle_nm"],
-                    curvature_per_nm=s["curvature_per_nm"],
-                    lock_z=s["lock_z"],
-                    t_s=s["t_s"],
-                    row_start=seg.row_start,
-                    row_end=self._row,
-                    candidate=seg.index,
-                )
-                self.features.append(f)
-                self.emit(
-                    "features",
-                    {
-                        **asdict(f),
-                        "x_measured_nm": f.x_nm,
-                        "y_measured_nm": f.y_nm,
-                        "uncertainty_measured_nm": f.uncertainty_nm,
-                        "drift_corrected": 0,
-                    },
-                )
-                log.info(
-                    "explore: feature %d at (%.6g, %.6g) nm +- %.3g nm, prominence %.4g nm",
-                    k,
-                    f.x_nm,
-                    f.y_nm,
-                    f.uncertainty_nm,
-                    f.prominence_nm,
-                )
-                if self._ref_feature < 0:
-                    self._ref_feature = k
-                    self._add_reference(s["t_s"], s["x_nm"], s["y_nm"], s["uncertainty_nm"], k)
+                self._accept(s)
+                return
         self._record_climb(s, outcome, reason)
+        self._next()
+
+    def _summit_loop(self, s: dict[str, Any], candidate: int) -> None:
+        """Circle a new top at ``config.summit_per_size`` D (at least two climbing orbits)
+        before it is a feature: the climb ends on the local extremum of the basin it
+        starts in, which on a crowded or blurred map can be a shoulder a few pixels from a
+        taller top that the map showed as one peak (:meth:`_after_summit`)."""
+        assert self.design is not None
+        d = self.design
+        rho = max(self.config.summit_per_size * d.feature_size_nm, 2.0 * float(s["r0_nm"]))
+        x, y = float(s["x_nm"]), float(s["y_nm"])
+        a0 = math.atan2(self._set[1] - y, self._set[0] - x)  # start on the side the tip is
+        a = a0 + np.linspace(0.0, 2.0 * math.pi, 97)
+        ring = np.column_stack([x + rho * np.cos(a), y + rho * np.sin(a)])
+        verts = np.vstack([np.asarray(self._set, float)[None, :], ring])
+        self._run_path(
+            verts,
+            d.speed_nm_s,
+            lambda: self._after_summit(s, candidate, rho),
+            kind="summit",
+            keep=True,
+        )
+
+    def _after_summit(self, s: dict[str, Any], candidate: int, rho: float) -> None:
+        """A top whose circle found no ground higher by ``SUMMIT_NOISE_SIGMAS`` sigma is a
+        feature.  Where it did, the tip goes back to the top and straight to that higher
+        point, and the top is a feature only if its height above the lowest reading on that
+        way (a col at or below the key saddle) is at least ``H`` (its prominence is then at
+        most that: :meth:`_after_col`)."""
+        rows = self._climb_rows(self._seg)
+        self._seg.kept = []
+        assert self.probe is not None and self.design is not None
+        x, y = float(s["x_nm"]), float(s["y_nm"])
+        top = float(s["height_nm"])
+        iq = higher_ground(
+            rows, x, y, rho, top, SUMMIT_NOISE_SIGMAS * self.probe.noise_nm, self.config.extremum
+        )
+        if iq < 0:
+            self._accept(s)
+            return
+        q = (float(rows[iq, COL_X_SET_NM]), float(rows[iq, COL_Y_SET_NM]))
+        p = (x, y)
+        higher = abs(float(rows[iq, COL_Z_NM]) - top)
+        self._run_path(
+            np.array([self._set, p, q]),
+            self.design.speed_nm_s,
+            lambda: self._after_col(s, candidate, p, q, higher),
+            kind="summit",
+            keep=True,
+        )
+
+    def _after_col(
+        self,
+        s: dict[str, Any],
+        candidate: int,
+        p: tuple[float, float],
+        q: tuple[float, float],
+        higher_nm: float,
+    ) -> None:
+        """The straight way from the top ``p`` to the higher ground ``q`` is measured: the top
+        is a feature when it stands at least ``H`` above the lowest reading on it, else it is
+        dropped as a shoulder and a climb starts again at ``q`` (where the tip is; at most
+        ``MAX_RECLIMBS`` times per candidate)."""
+        rows = self._climb_rows(self._seg)
+        self._seg.kept = []
+        sign = 1.0 if self.config.extremum == "max" else -1.0
+        low = lowest_on_way_nm(rows, p, self.config.extremum)
+        h = float(self.min_prominence_nm or math.nan)
+        bound = sign * (float(s["height_nm"]) - low) if math.isfinite(low) else math.inf
+        if bound >= h:
+            s["prominence_nm"] = min(float(s["prominence_nm"]), bound)
+            self._accept(s)
+            return
+        reason = (
+            f"a shoulder: ground {higher_nm:.4g} nm higher "
+            f"{math.hypot(q[0] - p[0], q[1] - p[1]):.4g} nm away, prominence at most {bound:.4g} nm"
+        )
+        self._reclimbs[candidate] = self._reclimbs.get(candidate, 0) + 1
+        again = self._reclimbs[candidate] <= MAX_RECLIMBS
+        self._record_climb(s, "dropped", reason + ("; climbing again from there" if again else ""))
+        if again:
+            self._climb("climb", q, candidate)
+        else:
+            self._next()
+
+    def _accept(self, s: dict[str, Any]) -> None:
+        """A lock that is a new feature: its row, the reference if it is the first."""
+        k = len(self.features)
+        s["feature"] = k
+        f = Feature(
+            x_nm=s["x_nm"],
+            y_nm=s["y_nm"],
+            uncertainty_nm=s["uncertainty_nm"],
+            height_nm=s["height_nm"],
+            prominence_nm=s["prominence_nm"],
+            saddle_nm=s["saddle_nm"],
+            curvature_per_nm=s["curvature_per_nm"],
+            lock_z=s["lock_z"],
+            t_s=s["t_s"],
+            row_start=int(s["row_start"]),
+            row_end=int(s["row_end"]),
+            candidate=int(s["candidate"]),
+        )
+        self.features.append(f)
+        self.emit(
+            "features",
+            {
+                **asdict(f),
+                "x_measured_nm": f.x_nm,
+                "y_measured_nm": f.y_nm,
+                "uncertainty_measured_nm": f.uncertainty_nm,
+                "drift_corrected": 0,
+            },
+        )
+        log.info(
+            "explore: feature %d at (%.6g, %.6g) nm +- %.3g nm, prominence %.4g nm",
+            k,
+            f.x_nm,
+            f.y_nm,
+            f.uncertainty_nm,
+            f.prominence_nm,
+        )
+        if self._ref_feature < 0:
+            self._ref_feature = k
+            self._add_reference(s["t_s"], s["x_nm"], s["y_nm"], s["uncertainty_nm"], k)
+        self._record_climb(s, "feature", "")
         self._next()
 
     def _record_climb(self, s: dict[str, Any], outcome: str, reason: str) -> None:

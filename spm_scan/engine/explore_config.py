@@ -15,6 +15,8 @@ __all__ = ["CLIMB_BUDGET_PX", "ExploreConfig"]
 #: a climb from a candidate may spend this many scan pixels of path (the robustness
 #: benchmark's budget: every right lock there took less, the lattices' up to 286 px)
 CLIMB_BUDGET_PX = 400.0
+#: a new top is circled at this many D before it is a feature (a summit or a shoulder?)
+SUMMIT_PER_SIZE = 0.75
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -51,6 +53,9 @@ class ExploreConfig:
     merge_sigmas : float
         Two locks within ``merge_sigmas`` times the larger uncertainty (or ``r0``) are one
         extremum.
+    summit_per_size : float
+        A new top is circled at this many ``D`` (at least two orbits ``r0``) before it is a
+        feature, to tell a summit from a shoulder of higher ground (0: not; an ablation).
     max_path_nm : float or None
         Path budget of the whole run (None: none beyond the runner's).
     stage_f0_hz, z_bandwidth_hz : float
@@ -73,6 +78,7 @@ class ExploreConfig:
     climb_budget_nm: float | None = None
     relocks: int = 2
     merge_sigmas: float = 5.0
+    summit_per_size: float = SUMMIT_PER_SIZE
     max_path_nm: float | None = None
     stage_f0_hz: float = math.inf
     z_bandwidth_hz: float = math.inf
@@ -93,6 +99,7 @@ class ExploreConfig:
             )
         check_positive("spacing_per_size", self.spacing_per_size)
         check_positive("merge_sigmas", self.merge_sigmas)
+        check_positive("summit_per_size", self.summit_per_size, allow_zero=True)
         if isinstance(self.relocks, bool) or not isinstance(self.relocks, int):
             raise ConfigError(f"relocks: expected an integer >= 0, got {self.relocks!r}")
         if not 0 <= self.relocks <= 1000:

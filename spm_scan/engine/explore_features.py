@@ -2,7 +2,10 @@
 found (step 5 of :mod:`spm_scan.engine.explore`).
 
 A lock is a feature when its prominence -- the climb's own top height (:func:`climb_top_nm`)
-above the key saddle the survey map gives that peak -- is at least ``H``; a lock within
+above the key saddle the survey map gives that peak -- is at least ``H``, and when a circle
+round it finds higher ground (:func:`higher_ground`), its height above the lowest reading on
+the straight way there (:func:`lowest_on_way_nm`: a col at or below the key saddle, so a bound
+on the prominence) is at least ``H`` too; a lock within
 :func:`merge_radius_nm` of a feature already found (moved by the drift to the lock's time) is
 the same extremum (:func:`same_feature`: the climbs are merged).
 """
@@ -17,9 +20,16 @@ from typing import Any
 import numpy as np
 
 from reconstruction.localisation import fit_quadratic_extremum
-from spm_scan.base.rows import COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
+from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
 
-__all__ = ["Feature", "climb_top_nm", "merge_radius_nm", "same_feature"]
+__all__ = [
+    "Feature",
+    "climb_top_nm",
+    "higher_ground",
+    "lowest_on_way_nm",
+    "merge_radius_nm",
+    "same_feature",
+]
 
 
 @dataclass
@@ -105,3 +115,44 @@ def climb_top_nm(rows: np.ndarray, x: float, y: float, r: float, extremum: str) 
     if fit.ok and fit.kind == extremum and math.hypot(fit.x_nm - x, fit.y_nm - y) <= r:
         return float(fit.z_nm)
     return float(np.max(zs[near]) if extremum == "max" else np.min(zs[near]))
+
+
+def higher_ground(
+    rows: np.ndarray, x: float, y: float, rho: float, top_nm: float, margin_nm: float, extremum: str
+) -> int:
+    """The row of the highest reading on a circle of radius ``rho`` round a top ``(x, y)``
+    when it stands more than ``margin_nm`` above the top's height ``top_nm``, else -1.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (n, 8)
+        The circle's rows (:mod:`spm_scan.base.rows`; the way out to it, inside ``0.9 rho``,
+        is not looked at).
+    x, y, rho : float
+        The top's estimate and the circle's radius, nm.
+    top_nm, margin_nm : float
+        The top's height, and by how much more a reading is higher ground (some noise sigmas).
+    extremum : str
+        ``max`` (higher) or ``min`` (deeper).
+    """
+    sign = 1.0 if extremum == "max" else -1.0
+    z = np.where(np.isfinite(rows[:, COL_Z_NM]), sign * rows[:, COL_Z_NM], -np.inf)
+    on = np.flatnonzero(np.hypot(rows[:, COL_X_NM] - x, rows[:, COL_Y_NM] - y) >= 0.9 * rho)
+    if on.size == 0:
+        return -1
+    k = int(on[np.argmax(z[on])])
+    return k if z[k] > sign * top_nm + margin_nm else -1
+
+
+def lowest_on_way_nm(rows: np.ndarray, p: tuple[float, float], extremum: str) -> float:
+    """The lowest reading (the highest for minima) on the way from ``p`` on: the rows after
+    the set-point nearest to ``p`` (the way there from where the tip was comes before it),
+    nm; NaN without a reading.  Any way from a top to higher ground passes at or below its
+    key saddle, so ``top - lowest`` bounds the top's prominence from above."""
+    xs, ys = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
+    k = int(np.argmin(np.hypot(xs - p[0], ys - p[1]))) if rows.shape[0] else 0
+    z = rows[k:, COL_Z_NM]
+    z = z[np.isfinite(z)]
+    if z.size == 0:
+        return math.nan
+    return float(z.min() if extremum == "max" else z.max())

@@ -35,7 +35,7 @@ MAX_OFF_SAMPLE_BLOCKS = 1000
 
 @dataclass
 class Segment:
-    kind: str  # probe | survey | travel | climb | relock
+    kind: str  # probe | survey | travel | climb | summit | relock
     planner: Any
     step_nm: float
     budget_ticks: int
@@ -197,7 +197,7 @@ class SegmentedRun(Emitter, ABC):
                 self._end_segment()
                 self._after_probe(seg.planner)
             return
-        if seg.kind in ("survey", "travel"):
+        if seg.kind in ("survey", "travel", "summit"):
             if seg.planner.finished:
                 self._end_segment()
                 if seg.kind == "survey":
@@ -251,18 +251,30 @@ class SegmentedRun(Emitter, ABC):
         if math.hypot(target[0] - here[0], target[1] - here[1]) < 2.0 * step:
             then()
             return
-        planner = PathPlanner(
-            np.array([here, target]), speed_nm_s=speed_nm_s, dt_s=self.config.dt_s, kind="travel"
-        )
+        self._run_path(np.array([here, target]), speed_nm_s, then, kind="travel")
+
+    def _run_path(
+        self,
+        vertices: np.ndarray,
+        speed_nm_s: float,
+        then: Callable[[], None],
+        *,
+        kind: str,
+        keep: bool = False,
+    ) -> None:
+        """Run the polyline ``vertices`` (from where the tip is) at ``speed_nm_s`` as a segment
+        of ``kind`` (``travel``, or ``summit`` with its rows kept), then ``then()``."""
+        planner = PathPlanner(vertices, speed_nm_s=speed_nm_s, dt_s=self.config.dt_s, kind=kind)
         self._start(
             Segment(
-                kind="travel",
+                kind=kind,
                 planner=planner,
-                step_nm=step,
+                step_nm=speed_nm_s * self.config.dt_s,
                 budget_ticks=planner.n_ticks + 1,
                 row_start=self._row,
                 t_start_s=self._t,
                 then=then,
+                keep=keep,
             )
         )
 

@@ -118,9 +118,10 @@ TABLES: Mapping[str, TableSpec] = {
 """The tables an explore run fills as it goes (:mod:`spm_scan.engine.events`, "Tables"): the
 design after the probe (one row per survey pass: the in-fill's, when the first pass measured
 smaller features than it was designed for, after it; ``width_measured_nm`` and
-``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing), the candidates (with their place on the route) after the survey, one
-row per segment, per climb (dropped ones with the reason), per feature, per lock of the
-reference."""
+``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing),
+the candidates (with their place on the route) after the survey, one row per segment (a
+``summit`` segment: the circle round a new top, and the way to higher ground when it found
+some), per climb (dropped ones with the reason), per feature, per lock of the reference."""
 
 DESIGN_KEYS = (
     "pattern",

@@ -232,3 +232,57 @@ def test_an_open_loop_path_goes_past_a_set_point_without_its_reading() -> None:
     for _ in range(10):
         p.skip()
     assert p.finished
+
+
+def _rows_along(path: np.ndarray, surface, noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """Rows (spm_scan.base.rows) of a tip that follows ``path`` over ``surface(x, y)``."""
+    from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
+
+    pts = resample_polyline(path, 0.02)
+    rows = np.zeros((pts.shape[0], 8))
+    rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM] = pts[:, 0], pts[:, 1]
+    rows[:, COL_X_NM], rows[:, COL_Y_NM] = pts[:, 0], pts[:, 1]
+    rows[:, COL_Z_NM] = surface(pts[:, 0], pts[:, 1]) + np.random.default_rng(seed).normal(
+        0.0, noise, pts.shape[0]
+    )
+    return rows
+
+
+def _two_tops(depth: float):
+    """A tall top (7 nm) at (0, 0) and a lower one at (3, 0) nm, with a valley ``depth`` deep
+    between them (0: the lower one is a shoulder of the tall one)."""
+
+    def z(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        a = 7.0 * np.exp(-(x**2 + y**2) / (2 * 1.2**2))
+        b = 5.0 * np.exp(-((x - 3.0) ** 2 + y**2) / (2 * 1.0**2))
+        valley = depth * np.exp(-((x - 1.6) ** 2) / (2 * 0.4**2)) * np.exp(-(y**2) / 8.0)
+        return a + b - valley
+
+    return z
+
+
+def test_a_circle_round_a_shoulder_finds_the_higher_top_and_the_way_there_bounds_its_prominence() -> (
+    None
+):
+    from spm_scan.engine.explore_features import higher_ground, lowest_on_way_nm
+
+    a = np.linspace(0, 2 * np.pi, 200)
+    circle = np.column_stack([3.0 + 2.25 * np.cos(a), 2.25 * np.sin(a)])  # round the lower top
+    for depth, is_shoulder in ((0.0, True), (4.0, False)):
+        z = _two_tops(depth)
+        top = float(z(np.array([3.0]), np.array([0.0]))[0])
+        rows = _rows_along(np.vstack([[3.5, 0.0], circle]), z, noise=0.01)
+        k = higher_ground(rows, 3.0, 0.0, 2.25, top, 0.05, "max")
+        assert k >= 0 and math.hypot(rows[k, 3], rows[k, 4]) < 1.0  # near the tall top
+        way = _rows_along(np.array([rows[-1, 1:3], [3.0, 0.0], rows[k, 1:3]]), z, noise=0.01)
+        bound = top - lowest_on_way_nm(way, (3.0, 0.0), "max")
+        # the true prominence of the lower top is below this bound; a shoulder's is small
+        assert (bound < 1.0) == is_shoulder, bound
+    # an isolated top: nothing higher on its circle
+    lone = _rows_along(circle, lambda x, y: 5.0 * np.exp(-((x - 3.0) ** 2 + y**2) / 2.0))
+    assert higher_ground(lone, 3.0, 0.0, 2.25, 5.0, 0.05, "max") == -1
+    # minima: the same with depths
+    k = higher_ground(
+        _rows_along(circle, lambda x, y: -_two_tops(0.0)(x, y)), 3.0, 0.0, 2.25, -top, 0.05, "min"
+    )
+    assert k >= 0
