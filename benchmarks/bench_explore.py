@@ -92,6 +92,8 @@ from spm_scan.sample.truth import Extremum, prominent_extrema
 FEATURELESS = ("flat", "tilt", "ridge")
 RASTER_SPACINGS_PX = (4.0, 2.0, 1.0, 0.5, 0.25)
 MATCH_PX = 1.0
+#: print each target's fate under its row (``--targets``)
+SHOW_TARGETS = False
 
 
 def height_span(topo: Topography) -> float:
@@ -194,6 +196,57 @@ def score(
         "median_px": float(np.median(hits)) if hits.size else math.nan,
         "p90_px": float(np.percentile(hits, 90)) if hits.size else math.nan,
     }
+
+
+def target_fates(
+    truth: list[Extremum],
+    h: float,
+    px: float,
+    feature_nm: float,
+    ex: dict[str, Any],
+    feats: dict[str, np.ndarray],
+) -> list[dict[str, Any]]:
+    """Where each target (a true maximum of prominence >= 1.5 H) was found or lost, px: a
+    feature within ``MATCH_PX``; else the climbs of the candidates within ``D / 2`` of it (their
+    outcome and reason from ``/entry/explore/climbs``, where they locked); else no candidate."""
+    cand, climbs = ex["candidates"], ex["climbs"]
+    cx, cy = np.asarray(cand["x_nm"], float), np.asarray(cand["y_nm"], float)
+    kind = [str(k) for k in climbs["kind"]]
+    out = []
+    for e in truth:
+        if e.prominence_nm < 1.5 * h:
+            continue
+        d = np.hypot(feats["x_nm"] - e.x_nm, feats["y_nm"] - e.y_nm) / px
+        row: dict[str, Any] = {
+            "x_px": e.x_nm / px,
+            "y_px": e.y_nm / px,
+            "prominence_nm": e.prominence_nm,
+            "feature_px": float(d.min()) if d.size else math.inf,
+        }
+        dc = np.hypot(cx - e.x_nm, cy - e.y_nm) / px
+        near = np.flatnonzero(dc <= 0.5 * feature_nm / px)
+        fates = []
+        for k in near:
+            for j in range(len(kind)):
+                if kind[j] != "climb" or int(climbs["candidate"][j]) != k:
+                    continue
+                lx, ly = float(climbs["x_nm"][j]), float(climbs["y_nm"][j])
+                off = math.hypot(lx - e.x_nm, ly - e.y_nm) / px
+                what = str(climbs["outcome"][j])
+                if what in ("feature", "merged") and off > MATCH_PX:
+                    what += f" {off:.3g} px away"
+                elif what == "dropped":
+                    what += f": {climbs['reason'][j]}"
+                fates.append(f"candidate {k} ({dc[k]:.3g} px): {what}")
+        if row["feature_px"] <= MATCH_PX:
+            row["fate"] = "found"
+        elif fates:
+            row["fate"] = "; ".join(fates)
+        else:
+            nearest = f" (nearest {dc.min():.3g} px)" if dc.size else ""
+            row["fate"] = f"no candidate within D/2{nearest}"
+        out.append(row)
+    return out
 
 
 # -- the rasters ---------------------------------------------------------------------------------
@@ -376,6 +429,7 @@ def explore_field(
         "drift": {k: v for k, v in r.drift.items() if k != "model"},
         "drift_true": drift_nm_s,
         "measured_median_px": float(np.median(moved)) if moved else math.nan,
+        "targets_fate": target_fates(truth, h, px, float(design["feature_size_nm"]), ex, feats),
     }
     if featureless or not baselines or not truth:
         return row
@@ -466,6 +520,12 @@ def print_row(r: dict[str, Any]) -> None:
         f"{r['wall_s']:.1f} s"
     )
     print(head, flush=True)
+    if SHOW_TARGETS:
+        for t in r.get("targets_fate", []):
+            print(
+                f"    target ({t['x_px']:.1f}, {t['y_px']:.1f}) px, prominence "
+                f"{t['prominence_nm']:.4g} nm: {t['fate']}"
+            )
     d = r.get("drift", {})
     if d.get("corrected") and any(v != 0 for v in r.get("drift_true", (0.0, 0.0))):
         vx, vy = r["drift_true"]
@@ -719,8 +779,16 @@ def main() -> None:
     )
     p.add_argument("--max-raster-ticks", type=int, default=4_000_000)
     p.add_argument("--json", metavar="FILE", help="write every row here")
+    p.add_argument(
+        "--targets",
+        action="store_true",
+        help="print each target's fate: found, its candidate's climb dropped (the reason), "
+        "locked elsewhere, or no candidate",
+    )
     p.add_argument("--can", action="store_true", help="direct against CAN with an external node")
     args = p.parse_args()
+    global SHOW_TARGETS
+    SHOW_TARGETS = args.targets
     if args.patterns:
         run_patterns(args)
         return
