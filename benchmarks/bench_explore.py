@@ -75,6 +75,7 @@ from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.base.serial import json_text
 from spm_scan.base.units import pixel_to_xy
 from spm_scan.control.survey import SPACING_PER_SIZE
+from spm_scan.engine.explore_config import SUMMIT_PER_SIZE
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import PathPlanner
 from spm_scan.engine.runner import StopRules, run_scan
@@ -344,6 +345,7 @@ def explore_field(
     featureless: bool = False,
     spacing_per_size: float = SPACING_PER_SIZE,
     feature_size_px: float | None = None,
+    summit_per_size: float = SUMMIT_PER_SIZE,
 ) -> dict[str, Any]:
     topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
@@ -357,6 +359,7 @@ def explore_field(
             feature_size_nm=None if feature_size_px is None else feature_size_px * px,
             seed=seed,
             spacing_per_size=spacing_per_size,
+            summit_per_size=summit_per_size,
             stage=stage or StageConfig(kind="direct", plant=plant),
             out=str(out),
         )
@@ -773,6 +776,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--spacing-per-size", type=float, default=SPACING_PER_SIZE)
     p.add_argument(
+        "--summit-per-size",
+        type=float,
+        default=SUMMIT_PER_SIZE,
+        help="the circle round a new top, in D (0: no summit check; the ablation)",
+    )
+    p.add_argument(
         "--feature-size-px",
         type=float,
         help="explore's --feature-size-nm D, in pixels of each image (default: explore's own)",
@@ -815,7 +824,7 @@ def main() -> None:
                         name, ps, noise, seed=args.seed,
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
                         drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
-                        feature_size_px=args.feature_size_px,
+                        feature_size_px=args.feature_size_px, summit_per_size=args.summit_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -838,7 +847,7 @@ def main() -> None:
                         f"{kind} {px:g} nm/px", ps, noise,
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
-                        spacing_per_size=args.spacing_per_size,
+                        spacing_per_size=args.spacing_per_size, summit_per_size=args.summit_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -853,6 +862,7 @@ def main() -> None:
                         r = explore_field(
                             f"{kind} {px:g} nm/px", ps, noise,
                             seed=args.seed, baselines=False, max_raster_ticks=0, featureless=True,
+                            summit_per_size=args.summit_per_size,
                         )  # fmt: skip
                         print(
                             f"{r['field']:<26} {100 * noise:>4.1f}%  features {r['found']}  candidates "
