@@ -660,11 +660,10 @@ def run_can(args: argparse.Namespace) -> None:
     ``spm-scan can-hub``, two more processes; the controller has no image) and on the direct
     stage: the features matched one to one."""
     import json as _json
-    import selectors
-    import signal
     import subprocess
 
     from spm_scan.jobs.climb import ClimbSettings
+    from tests.children import first_line, stop
 
     cli = [sys.executable, "-m", "spm_scan.cli"]
 
@@ -672,22 +671,6 @@ def run_can(args: argparse.Namespace) -> None:
         return subprocess.Popen(
             [*cli, *a], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
-
-    def first_line(proc: subprocess.Popen[str]) -> str:
-        sel = selectors.DefaultSelector()
-        assert proc.stdout is not None
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        if not sel.select(300):
-            raise SystemExit(f"no answer from {proc.args}")
-        return proc.stdout.readline().strip()
-
-    def stop(proc: subprocess.Popen[str]) -> None:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
     for name in args.images:
         ps = prepare_sample(SampleSpec(path=name))
@@ -708,14 +691,14 @@ def run_can(args: argparse.Namespace) -> None:
             )  # fmt: skip
             t_direct = time.perf_counter() - t0
             hub = spawn(["can-hub", "--port", "0"])
-            port = int(first_line(hub).rsplit(":", 1)[1])
+            port = int(first_line(hub, 300).rsplit(":", 1)[1])
             cfg = {"host": "127.0.0.1", "port": port}
             node = spawn(
                 ["stage-sim", name, "--can-interface", "socketcand", "--can-config", _json.dumps(cfg),
                  "--noise-nm", str(noise), "--seed", str(args.seed)]
             )  # fmt: skip
             try:
-                first_line(node)
+                first_line(node, 300)
                 t0 = time.perf_counter()
                 can = run_explore_job(
                     ExploreJob(

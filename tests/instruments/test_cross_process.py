@@ -28,6 +28,7 @@ from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.scan import ScanJob, run_scan_job
 from spm_scan.records.scan import read_scan
 from spm_scan.sample.registry import dataset_path
+from tests.children import first_line, stop
 
 SAMPLE = str(dataset_path("pto_110_virgin.gsf"))
 START = (9674.0, 4132.0)  # 3 px from the bundled image's tallest particle
@@ -45,37 +46,14 @@ def _spawn(args: list[str]) -> subprocess.Popen[str]:
     )
 
 
-def _first_line(proc: subprocess.Popen[str], timeout_s: float = READY_S) -> str:
-    """First stdout line of a child, with a deadline (never hangs the test run)."""
-    import selectors
-
-    sel = selectors.DefaultSelector()
-    assert proc.stdout is not None
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    if not sel.select(timeout_s):
-        proc.kill()
-        raise AssertionError(f"no output from {proc.args} within {timeout_s} s")
-    return proc.stdout.readline().strip()
-
-
-def _stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 @pytest.fixture
 def hub() -> Iterator[dict[str, object]]:
     proc = _spawn(["can-hub", "--port", "0"])
-    line = _first_line(proc)
+    line = first_line(proc, READY_S)
     assert line.startswith("listening on 127.0.0.1:"), line
     port = int(line.rsplit(":", 1)[1])
     yield {"host": "127.0.0.1", "port": port}
-    _stop(proc)
+    stop(proc)
     assert proc.returncode == 143  # SIGTERM: a clean stop, the README's code
 
 
@@ -97,7 +75,7 @@ def _stage_sim(
             "3",
         ]
     )
-    line = _first_line(proc)
+    line = first_line(proc, READY_S)
     assert line.startswith("node 1 ready on socketcand:vcan0"), line
     return proc
 
@@ -142,7 +120,7 @@ def test_climb_over_the_hub_matches_the_direct_stage(hub, tmp_path):
     try:
         r_can, m_can = run_scan_job(_job(_can(hub), tmp_path / "can.h5"), keep_rows=True)
     finally:
-        _stop(node)
+        stop(node)
     # the node was started with the demo preprocessing defaults of stage-sim: same as demo_sample()
     direct = StageConfig(kind="direct", plant=PlantConfig.realistic())
     r_dir, m_dir = run_scan_job(_job(direct, tmp_path / "direct.h5"), keep_rows=True)
@@ -198,14 +176,14 @@ def test_scans_on_one_node_process_each_start_settled_at_time_zero(hub, tmp_path
             assert rec.instrument["settle"]["periods"] > round(SETTLE_DWELL_S / DT_S) + 1
             assert rec.instrument["clock_origin_s"] > 0.0
     finally:
-        _stop(node)
+        stop(node)
     assert node.returncode == 143
 
 
 def test_stage_sim_exits_with_one_line_when_the_hub_dies(tmp_path):
     hub_proc = _spawn(["can-hub", "--port", "0"])
     try:
-        line = _first_line(hub_proc)
+        line = first_line(hub_proc, READY_S)
         port = int(line.rsplit(":", 1)[1])
         node = _stage_sim({"host": "127.0.0.1", "port": port})
         os.kill(hub_proc.pid, signal.SIGKILL)

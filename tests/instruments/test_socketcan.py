@@ -23,7 +23,6 @@ import itertools
 import json
 import math
 import os
-import selectors
 import shutil
 import signal
 import socket
@@ -53,6 +52,7 @@ from instruments.stage import Stage
 from spm_scan.base.errors import InstrumentError
 from spm_scan.records.scan import read_scan
 from spm_scan.sample.spec import SampleSpec, load_sample
+from tests.children import first_line
 from tests.instruments.test_stage_contract import _close, _setpoints
 
 pytestmark = pytest.mark.socketcan
@@ -145,22 +145,6 @@ class Node:
         self.stderr.close()
         if err.strip():
             print(f"stage-sim (exit {self.proc.returncode}) said on stderr:\n{err}")
-
-
-def first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
-    """First stdout line of a child, with a deadline (never hangs the test run)."""
-    sel = selectors.DefaultSelector()
-    assert proc.stdout is not None
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    if not sel.select(max(timeout_s, 0.0)):
-        proc.kill()
-        proc.wait()
-        raise AssertionError(f"no output from {proc.args!r} within {timeout_s:.0f} s")
-    line = proc.stdout.readline().strip()
-    if not line:
-        proc.wait(timeout=10)
-        raise AssertionError(f"{proc.args!r} exited {proc.returncode} before its first line")
-    return line
 
 
 @pytest.fixture(scope="module")
