@@ -107,6 +107,13 @@ def _cmd_explore(a: argparse.Namespace) -> int:
             f"{d['vy_se_nm_s']:.2g}) nm/s from {d['reference_locks']} locks of feature "
             f"{d['reference_feature']} over {d['span_s']:.4g} s; positions at t = 0"
         )
+    elif r.features and d["reference_locks"] >= 2:
+        print(
+            f"drift ({d['vx_nm_s']:.4g} +- {d['vx_se_nm_s']:.2g}, {d['vy_nm_s']:.4g} +- "
+            f"{d['vy_se_nm_s']:.2g}) nm/s from {d['reference_locks']} locks of feature "
+            f"{d['reference_feature']}: not told from zero, positions as locked (their "
+            "uncertainty counts it)"
+        )
     elif r.features:
         print("drift not measured (the reference was locked once): positions as locked")
     if r.features:

@@ -634,7 +634,7 @@ class ExplorePlanner(SegmentedRun):
         out: list[tuple[str, dict[str, Any]]] = []
         fc = self.corrected()
         n = len(self.features)
-        if n and bool(np.all(fc["corrected"])):
+        if n and math.isfinite(self.reference.velocity[0]):  # a drift measured: positions at t = 0
             out.append(
                 (
                     "features",
@@ -643,7 +643,7 @@ class ExplorePlanner(SegmentedRun):
                         "x_nm": fc["x_nm"],
                         "y_nm": fc["y_nm"],
                         "uncertainty_nm": fc["uncertainty_nm"],
-                        "drift_corrected": np.ones(n, np.int64),
+                        "drift_corrected": np.asarray(fc["corrected"], np.int64),
                     },
                 )
             )

@@ -5,7 +5,12 @@ The first feature is the reference; it is re-locked at intervals and at the end.
 velocity (with its standard errors) is the line through the reference's positions over time
 (:func:`spm_scan.engine.tracking.fit_drift`); it predicts where a point seen earlier is now
 (:meth:`ReferenceDrift.predict`) and, at the end, brings every feature's position back to the
-run's start, ``t = 0`` (:meth:`ReferenceDrift.corrected`).
+run's start, ``t = 0`` (:meth:`ReferenceDrift.corrected`) -- when the drift is significant:
+its chi-square, ``(vx / se_vx)^2 + (vy / se_vy)^2``, at least ``DRIFT_CHI2`` (2 degrees of
+freedom, 95 %).  A correction by a drift the locks cannot tell from zero moves every feature by
+``t`` times noise: on a grating from outside the repository, 680 features over 2,600 s, by
+0.04 px at the end, as much as the locks' own error.  Uncorrected, a feature's uncertainty
+still counts the drift that may be there, ``t sqrt(v^2 + se^2)``.
 """
 
 from __future__ import annotations
@@ -19,7 +24,10 @@ import numpy as np
 from spm_scan.engine.explore_features import Feature
 from spm_scan.engine.tracking import fit_drift
 
-__all__ = ["ReferenceDrift", "fit_reference_drift"]
+__all__ = ["DRIFT_CHI2", "ReferenceDrift", "drift_significant", "fit_reference_drift"]
+
+#: the drift is corrected when its chi-square (2 degrees of freedom) reaches the 95 % point
+DRIFT_CHI2 = 5.991
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm)``
 Lock = tuple[float, float, float, float]
@@ -27,18 +35,36 @@ Lock = tuple[float, float, float, float]
 
 def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, float]:
     """``(vx, vy, se_vx, se_vy)``, nm/s, of the line through the reference's locks (all nan
-    with fewer than two).  With two locks the line has no residuals: the standard errors come
-    from the two locks' uncertainties over the time between them."""
+    with fewer than two).  Each standard error is the larger of the fit's own (from its
+    residuals; none with two locks) and the one the locks' uncertainties give the slope,
+    ``1 / sqrt(sum (t_i - t_w)^2 / u_i^2)`` (``t_w`` their weighted mean time): four locks
+    that happen to lie on a line would otherwise claim a drift far below what each lock
+    can tell."""
     ref = np.array(locks)
     if ref.shape[0] < 2:
         return (math.nan,) * 4
     est = fit_drift(ref[:, 0], ref[:, 1], ref[:, 2])
-    sx, sy = est.vx_se_nm_s, est.vy_se_nm_s
-    if not (math.isfinite(sx) and math.isfinite(sy)):  # two locks: from their uncertainties
-        span = float(ref[-1, 0] - ref[0, 0])
-        se = math.hypot(ref[0, 3], ref[-1, 3]) / span if span > 0 else math.nan
-        sx = sy = se
+    t, u = ref[:, 0], ref[:, 3]
+    se_u = math.nan
+    if np.all(np.isfinite(u)) and np.all(u > 0):
+        w = 1.0 / (u * u)
+        spread = float(np.sum(w * (t - np.sum(w * t) / np.sum(w)) ** 2))
+        se_u = 1.0 / math.sqrt(spread) if spread > 0 else math.nan
+    sx, sy = (
+        float(np.nanmax([s, se_u])) if math.isfinite(s) or math.isfinite(se_u) else math.nan
+        for s in (est.vx_se_nm_s, est.vy_se_nm_s)
+    )
     return (est.vx_nm_s, est.vy_nm_s, sx, sy)
+
+
+def drift_significant(velocity: tuple[float, float, float, float]) -> bool:
+    """The fitted drift ``(vx, vy, se_vx, se_vy)`` is distinguishable from zero: its chi-square
+    reaches ``DRIFT_CHI2`` (a zero standard error with a nonzero drift: significant)."""
+    vx, vy, sx, sy = velocity
+    if not all(math.isfinite(v) for v in (vx, vy, sx, sy)):
+        return False
+    chi2 = sum((v / s) ** 2 if s > 0 else (math.inf if v else 0.0) for v, s in ((vx, sx), (vy, sy)))
+    return chi2 >= DRIFT_CHI2
 
 
 class ReferenceDrift:
@@ -63,9 +89,11 @@ class ReferenceDrift:
         return x + vx * (t_to - t_from), y + vy * (t_to - t_from)
 
     def corrected(self, features: Sequence[Feature]) -> dict[str, np.ndarray]:
-        """Every feature's position brought back to ``t = 0`` with the drift measured so far
-        (unchanged where no drift was measured), and its uncertainty with the correction's:
-        arrays ``x_nm, y_nm, uncertainty_nm`` and ``corrected`` (bool), shape (n,)."""
+        """Every feature's position at ``t = 0``: brought back by the drift measured so far when
+        it is significant (:func:`drift_significant`), else as locked; its uncertainty with the
+        correction's, ``t se``, or with the drift left in, ``t sqrt(v^2 + se^2)``; arrays
+        ``x_nm, y_nm, uncertainty_nm`` and ``corrected`` (bool), shape (n,).  Unchanged where
+        no drift was measured."""
         vx, vy, sx, sy = self.velocity
         f = features
         t = np.array([q.t_s for q in f])
@@ -75,6 +103,14 @@ class ReferenceDrift:
         if not (math.isfinite(vx) and math.isfinite(vy)) or not f:
             return {"x_nm": x, "y_nm": y, "uncertainty_nm": u, "corrected": np.zeros(len(f), bool)}
         se = math.sqrt(0.5 * (sx * sx + sy * sy)) if math.isfinite(sx + sy) else 0.0
+        if not drift_significant(self.velocity):
+            left = math.sqrt(0.5 * (vx * vx + vy * vy) + se * se)
+            return {
+                "x_nm": x,
+                "y_nm": y,
+                "uncertainty_nm": np.sqrt(u * u + (left * t) ** 2),
+                "corrected": np.zeros(len(f), bool),
+            }
         return {
             "x_nm": x - vx * t,
             "y_nm": y - vy * t,
@@ -94,6 +130,7 @@ class ReferenceDrift:
             "reference_feature": reference_feature,
             "reference_locks": int(ref.shape[0]),
             "span_s": float(ref[-1, 0] - ref[0, 0]) if ref.shape[0] > 1 else 0.0,
-            "corrected": int(math.isfinite(vx) and math.isfinite(vy)),
-            "model": "linear: p(t) = p(0) + v t on the reference's locks; positions at t = 0",
+            "corrected": int(drift_significant(self.velocity)),
+            "model": "linear: p(t) = p(0) + v t on the reference's locks; positions at t = 0, "
+            f"corrected when the drift's chi-square reaches {DRIFT_CHI2:g} (2 dof, 95 %)",
         }

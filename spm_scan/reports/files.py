@@ -325,10 +325,15 @@ def _explore_lines(d: dict[str, Any]) -> list[str]:
             f"lines {sv['spacing_nm']:.4g} nm apart{measured}"
         )
     dr = d["drift"]
-    if dr and dr.get("corrected"):
+    if dr and int(dr.get("reference_locks", 0)) >= 2:
         out.append(
             f"drift ({dr['vx_nm_s']:.4g} +- {dr['vx_se_nm_s']:.2g}, {dr['vy_nm_s']:.4g} +- "
-            f"{dr['vy_se_nm_s']:.2g}) nm/s from {dr['reference_locks']} locks; positions at t = 0"
+            f"{dr['vy_se_nm_s']:.2g}) nm/s from {dr['reference_locks']} locks; "
+            + (
+                "positions at t = 0"
+                if dr.get("corrected")
+                else "not told from zero: positions as locked"
+            )
         )
     return out
 

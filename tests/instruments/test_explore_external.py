@@ -14,7 +14,8 @@ from spm_scan.jobs.climb import ClimbSettings
 from spm_scan.jobs.explore import ExploreJob, run_explore_job
 from spm_scan.records.scan import read_scan
 from spm_scan.sample.spec import SampleSpec
-from tests.instruments.test_cross_process import _first_line, _spawn, _stop, hub  # noqa: F401
+from tests.children import first_line, stop
+from tests.instruments.test_cross_process import READY_S, _spawn, hub  # noqa: F401
 from tests.spm_scan.jobs.explore_fields import field, plant_for, write_field
 
 TWO = ((16.4, 30.2, 5.0, 2.4), (33.1, 17.6, 6.0, 2.5))
@@ -39,7 +40,7 @@ def test_explore_over_the_hub_finds_what_the_direct_stage_finds(hub, tmp_path: P
          "--noise-nm", str(plant.height_noise_nm), "--seed", "3", "--start", "2", "1"]
     )  # fmt: skip
     try:
-        assert _first_line(node).startswith("node 1 ready on socketcand:vcan0")
+        assert first_line(node, READY_S).startswith("node 1 ready on socketcand:vcan0")
         can = run_explore_job(
             ExploreJob(
                 sample=None,  # the node carries it: the controller has the readings only
@@ -57,7 +58,7 @@ def test_explore_over_the_hub_finds_what_the_direct_stage_finds(hub, tmp_path: P
             )
         )
     finally:
-        _stop(node)
+        stop(node)
     assert direct.exit_status == can.exit_status == "success"
     assert len(direct.features) == len(can.features) == 2
     a = np.array([(f["x_nm"], f["y_nm"]) for f in direct.features])

@@ -382,7 +382,8 @@ def test_faults_in_node_process_and_hub_rows_identical(tmp_path: Path) -> None:
     from spm_scan.jobs.scan import ScanJob, run_scan_job
     from spm_scan.records.scan import read_scan
     from spm_scan.sample.registry import dataset_path
-    from tests.instruments.test_cross_process import START, _first_line, _stop
+    from tests.children import first_line, stop
+    from tests.instruments.test_cross_process import READY_S, START
 
     hub_faults = BusFaults(
         drop_p=0.005,
@@ -423,7 +424,7 @@ def test_faults_in_node_process_and_hub_rows_identical(tmp_path: Path) -> None:
                 text=True,
             )
             try:
-                assert _first_line(node).startswith("node 1 ready on socketcand:vcan0")
+                assert first_line(node, READY_S).startswith("node 1 ready on socketcand:vcan0")
                 stage = StageConfig(
                     kind="can",
                     interface="socketcand",
@@ -445,7 +446,7 @@ def test_faults_in_node_process_and_hub_rows_identical(tmp_path: Path) -> None:
                 )
                 result, memory = run_scan_job(job, keep_rows=True)
             finally:
-                _stop(node)
+                stop(node)
             return result, memory, hub.stats
 
     r_f, m_f, hub_stats = run(hub_faults, node_faults, tmp_path / "f.h5")

@@ -94,7 +94,12 @@ def test_every_bump_is_found_and_located(tmp_path: Path) -> None:
     with open(tmp_path / "e.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [float(x["x_nm"]) for x in rows] == pytest.approx(list(feats["x_nm"]))
-    assert all(x["drift_corrected"] == "1" for x in rows)
+    # no drift here: the fitted one is not told from zero, so no feature is moved by it, and
+    # each uncertainty counts the drift that may be there
+    assert all(x["drift_corrected"] == "0" for x in rows)
+    assert rec.extras["explore"]["drift"]["corrected"] == 0
+    assert list(feats["x_nm"]) == list(feats["x_measured_nm"])
+    assert np.all(feats["uncertainty_nm"] > feats["uncertainty_measured_nm"])
 
 
 def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
