@@ -154,24 +154,31 @@ class ExplorePlanner(SegmentedRun):
         if probe is None:
             raise ConfigError("explore: the probe at the start did not complete")
         self.probe = probe
-        self.design = design_survey(
-            probe,
-            region_nm=c.region_nm,
-            pixel_size_nm=c.pixel_size_nm,
-            dt_s=c.dt_s,
-            feature_size_nm=c.feature_size_nm,
-            min_prominence_nm=c.min_prominence_nm,
-            pattern=c.pattern,
-            spacing_per_size=c.spacing_per_size,
-            stage_f0_hz=c.stage_f0_hz,
-            z_bandwidth_hz=c.z_bandwidth_hz,
-        )
+        self.design = self._design_for(c.feature_size_nm)
         d = self.design
         self._travel_speed_nm_s = d.speed_nm_s
         verts = survey_path(
             d.pattern, d.region_nm, d.spacing_nm, step_nm=d.speed_nm_s * c.dt_s, seed=c.seed
         )
         self._start_survey(d, verts, 0)
+
+    def _design_for(self, feature_size_nm: float | None) -> SurveyDesign:
+        """The survey designed from the probe for features of ``feature_size_nm`` (None: the
+        default size) with the config's region, instrument and asked prominence."""
+        c = self.config
+        assert self.probe is not None
+        return design_survey(
+            self.probe,
+            region_nm=c.region_nm,
+            pixel_size_nm=c.pixel_size_nm,
+            dt_s=c.dt_s,
+            feature_size_nm=feature_size_nm,
+            min_prominence_nm=c.min_prominence_nm,
+            pattern=c.pattern,
+            spacing_per_size=c.spacing_per_size,
+            stage_f0_hz=c.stage_f0_hz,
+            z_bandwidth_hz=c.z_bandwidth_hz,
+        )
 
     def _start_survey(self, d: SurveyDesign, verts: np.ndarray, survey_pass: int) -> None:
         """Start survey pass ``survey_pass`` (0 the first, 1 the in-fill) along ``verts`` from
@@ -243,19 +250,7 @@ class ExplorePlanner(SegmentedRun):
         size = refined_feature_size_nm(d.feature_size_nm, m, c.pixel_size_nm)
         if size is None:
             return False
-        second = design_survey(
-            probe,
-            region_nm=c.region_nm,
-            pixel_size_nm=c.pixel_size_nm,
-            dt_s=c.dt_s,
-            feature_size_nm=size,
-            min_prominence_nm=c.min_prominence_nm,
-            pattern=c.pattern,
-            spacing_per_size=c.spacing_per_size,
-            stage_f0_hz=c.stage_f0_hz,
-            z_bandwidth_hz=c.z_bandwidth_hz,
-        )
-        fill = infill_design(d, second, m)
+        fill = infill_design(d, self._design_for(size), m)
         k = round(d.spacing_nm / fill.spacing_nm)
         verts = infill_path(
             d.pattern,
