@@ -37,6 +37,7 @@ _COLOURS = {
     "travel": style.TIP,
     "climb": style.SEED,
     "relock": "tab:purple",
+    "summit": "tab:orange",
 }
 
 
