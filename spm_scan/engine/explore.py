@@ -88,6 +88,8 @@ log = logging.getLogger(__name__)
 
 #: ground higher than the top by this many noise sigmas on the circle is higher ground
 SUMMIT_NOISE_SIGMAS = 5.0
+#: an in-fill pass longer than this many control periods is not run (it says so)
+MAX_INFILL_TICKS = 5 * 10**7
 #: a candidate whose climb ends on a shoulder is climbed again from the higher ground so often
 MAX_RECLIMBS = 2
 
@@ -261,6 +263,23 @@ class ExplorePlanner(SegmentedRun):
             start_nm=self._set,
             seed=c.seed,
         )
+        path = float(np.hypot(*np.diff(np.vstack([self._set, verts]), axis=0).T).sum())
+        ticks = path / (fill.speed_nm_s * c.dt_s)
+        left = math.inf if c.max_path_nm is None else c.max_path_nm - self._path
+        if ticks > MAX_INFILL_TICKS or path > left:
+            why = (
+                f"the in-fill for features of {size:.4g} nm ({path:.4g} nm of path, {ticks:.3g} "
+                "control periods) "
+                + (
+                    "is above the limit"
+                    if ticks > MAX_INFILL_TICKS
+                    else "would spend the path budget"
+                )
+                + "; not run: give --feature-size-nm and a smaller --region"
+            )
+            log.warning("explore: %s", why)
+            self.emit("explore/design", {ROWS_KEY: 0, "notes": "; ".join([*d.notes, why])})
+            return False
         self._survey_rows.append(rows)
         self.design = fill
         self._start_survey(fill, verts, 1)

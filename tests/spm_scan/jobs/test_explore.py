@@ -138,6 +138,12 @@ def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
     assert list(rec6.extras["explore"]["design"]["survey_pass"]) == [0]
     missed = sum(x > 1.0 for x in match_px(rec6.extras["features"], want, topo.pixel_size_nm))
     assert missed >= 4, missed
+    # a path budget the in-fill would spend: not run, and the design says why
+    budget = 1.3 * float(design["survey_path_nm"][0])
+    _rb, recb = _run(tmp_path, topo, name="budget.h5", max_path_nm=budget)
+    db = recb.extras["explore"]["design"]
+    assert list(db["survey_pass"]) == [0]
+    assert "would spend the path budget" in str(db["notes"][0])
 
 
 @pytest.mark.parametrize("kind", ["flat", "tilt", "ridge"])
