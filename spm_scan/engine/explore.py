@@ -265,8 +265,7 @@ class ExplorePlanner(SegmentedRun):
         )
         path = float(np.hypot(*np.diff(np.vstack([self._set, verts]), axis=0).T).sum())
         ticks = path / (fill.speed_nm_s * c.dt_s)
-        left = math.inf if c.max_path_nm is None else c.max_path_nm - self._path
-        if ticks > MAX_INFILL_TICKS or path > left:
+        if ticks > MAX_INFILL_TICKS or not self._budget_allows(np.vstack([self._set, verts])):
             why = (
                 f"the in-fill for features of {size:.4g} nm ({path:.4g} nm of path, {ticks:.3g} "
                 "control periods) "
@@ -470,6 +469,9 @@ class ExplorePlanner(SegmentedRun):
         a = a0 + np.linspace(0.0, 2.0 * math.pi, 97)
         ring = np.column_stack([x + rho * np.cos(a), y + rho * np.sin(a)])
         verts = np.vstack([np.asarray(self._set, float)[None, :], ring])
+        if not self._budget_allows(verts):  # a feature found is not lost to its check
+            self._accept(s)
+            return
         self._run_path(
             verts,
             d.speed_nm_s,
@@ -477,6 +479,13 @@ class ExplorePlanner(SegmentedRun):
             kind="summit",
             keep=True,
         )
+
+    def _budget_allows(self, vertices: np.ndarray) -> bool:
+        """The path budget (``--max-path-nm``) has room for this polyline."""
+        if self.config.max_path_nm is None:
+            return True
+        length = float(np.hypot(*np.diff(np.asarray(vertices, float), axis=0).T).sum())
+        return self._path + length < self.config.max_path_nm
 
     def _after_summit(self, s: dict[str, Any], candidate: int, rho: float) -> None:
         """A top whose circle found no ground higher by ``SUMMIT_NOISE_SIGMAS`` sigma is a
@@ -498,6 +507,9 @@ class ExplorePlanner(SegmentedRun):
         q = (float(rows[iq, COL_X_SET_NM]), float(rows[iq, COL_Y_SET_NM]))
         p = (x, y)
         higher = abs(float(rows[iq, COL_Z_NM]) - top)
+        if not self._budget_allows(np.array([self._set, p, q])):
+            self._accept(s)
+            return
         self._run_path(
             np.array([self._set, p, q]),
             self.design.speed_nm_s,

@@ -258,3 +258,19 @@ def test_the_path_budget_ends_the_run_where_it_is_spent(tmp_path: Path) -> None:
     assert budget <= r.path_nm <= budget + px, (budget, r.path_nm)
     x, y = rec.columns["x_set_nm"], rec.columns["y_set_nm"]
     assert rec.n_committed == r.samples and x.size == r.samples and y.size == r.samples
+
+
+def test_a_feature_found_as_the_budget_runs_out_is_kept(tmp_path: Path) -> None:
+    """The summit circle after a lock needs path; when the budget has no room for it, the lock
+    is a feature without it rather than lost with the circle cut short."""
+    topo = field()
+    _full, rec = _run(tmp_path, topo, name="full.h5", relocks=0)
+    seg = _table(rec, "explore/segments")
+    kinds, path = list(seg["kind"]), np.cumsum(seg["path_nm"])
+    first = kinds.index("summit")  # the circle after the first feature's climb
+    assert kinds[first - 1] == "climb"
+    budget = float(path[first - 1] + 0.5 * seg["path_nm"][first])
+    r, cut = _run(tmp_path, topo, name="cut.h5", relocks=0, max_path_nm=budget)
+    assert "path budget spent" in r.reason
+    assert cut.extras["features"]["x_nm"].size == 1
+    assert "summit" not in list(_table(cut, "explore/segments")["kind"])
