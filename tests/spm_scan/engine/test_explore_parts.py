@@ -286,3 +286,25 @@ def test_a_circle_round_a_shoulder_finds_the_higher_top_and_the_way_there_bounds
         _rows_along(circle, lambda x, y: -_two_tops(0.0)(x, y)), 3.0, 0.0, 2.25, -top, 0.05, "min"
     )
     assert k >= 0
+
+
+def test_the_drift_is_corrected_only_when_the_locks_tell_it_from_zero() -> None:
+    from spm_scan.engine.explore_drift import drift_significant, fit_reference_drift
+
+    t = np.array([0.0, 10.0, 20.0, 30.0])
+    # four locks of 0.03 nm that lie on a line by chance: the fit's own residuals would claim
+    # ~1e-6 nm/s; the locks' uncertainties allow ~1e-3
+    still = [(ti, 5.0 + 1e-4 * ti, 3.0, 0.03) for ti in t]
+    vx, vy, sx, sy = fit_reference_drift(still)
+    w_spread = float(np.sum((t - t.mean()) ** 2) / 0.03**2)
+    assert sx == pytest.approx(1 / math.sqrt(w_spread)) and sy == sx
+    assert not drift_significant((vx, vy, sx, sy))
+    # 0.5 nm/s over the same locks: significant
+    moving = [(ti, 5.0 + 0.4 * ti, 3.0 - 0.3 * ti, 0.03) for ti in t]
+    v = fit_reference_drift(moving)
+    assert v[0] == pytest.approx(0.4) and v[1] == pytest.approx(-0.3) and drift_significant(v)
+    # scattered locks: the residuals' error when it is the larger
+    rng = np.random.default_rng(0)
+    noisy = [(ti, 5.0 + rng.normal(0, 0.5), 3.0 + rng.normal(0, 0.5), 0.03) for ti in t]
+    assert fit_reference_drift(noisy)[2] > 1 / math.sqrt(w_spread)
+    assert not drift_significant(fit_reference_drift(still[:1]))  # one lock: nothing measured
