@@ -43,7 +43,7 @@ noise cannot fake become candidates for the climb.  The design fixes:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -64,6 +64,7 @@ __all__ = [
     "REFINE_BELOW",
     "SAMPLES_PER_SIZE",
     "SPACING_PER_SIZE",
+    "VISIBLE_WIDTH_PER_SIZE",
     "WINDOW_PER_SIZE",
     "FeatureSize",
     "SurveyDesign",
@@ -72,6 +73,7 @@ __all__ = [
     "default_prominence_nm",
     "design_survey",
     "infill_design",
+    "infill_is_local",
     "measure_feature_size",
     "refined_feature_size_nm",
 ]
@@ -102,6 +104,11 @@ MIN_PROFILE_PEAKS = 8
 MIN_PEAK_SAMPLES = 3.0
 #: a profile peak's prominence is taken within this many D of path around it
 WINDOW_PER_SIZE = 2.0
+#: features at least this wide (in D) show on a first-pass line wherever they are
+#: (:func:`infill_is_local`): 2 sqrt(2 ln 2) / (2 sqrt(2 ln 3)) * SPACING_PER_SIZE
+VISIBLE_WIDTH_PER_SIZE = (
+    2.0 * math.sqrt(2.0 * math.log(2.0)) / (2.0 * math.sqrt(2.0 * math.log(3.0))) * SPACING_PER_SIZE
+)
 
 
 def default_feature_size_nm(
@@ -303,11 +310,14 @@ class FeatureSize:
         Peaks that cleared the threshold.
     threshold_nm : float
         The prominence a profile peak needed, nm.
+    at : ndarray of int, shape (peaks,)
+        Where the peaks are in the profile (indices of its samples).
     """
 
     width_nm: float
     peaks: int
     threshold_nm: float
+    at: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def measure_feature_size(
@@ -346,13 +356,22 @@ def measure_feature_size(
     if z.size < 3 or not (math.isfinite(threshold) and threshold > 0 and step_nm > 0):
         return FeatureSize(width_nm=math.nan, peaks=0, threshold_nm=threshold)
     wlen = max(3, int(window_nm / step_nm)) if math.isfinite(window_nm) else None
-    _, props = find_peaks(
+    at, props = find_peaks(
         z, prominence=threshold, width=MIN_PEAK_SAMPLES, rel_height=0.5, wlen=wlen
     )
     widths = np.asarray(props.get("widths", np.zeros(0)), float)
     n = int(widths.size)
     width = float(np.median(widths)) * step_nm if n >= MIN_PROFILE_PEAKS else math.nan
-    return FeatureSize(width_nm=width, peaks=n, threshold_nm=threshold)
+    return FeatureSize(width_nm=width, peaks=n, threshold_nm=threshold, at=np.asarray(at, np.int64))
+
+
+def infill_is_local(designed_nm: float, measured: FeatureSize) -> bool:
+    """Features this wide cannot hide between the first pass's lines: a Gaussian of width
+    ``w`` centred half a spacing ``s / 2`` from the nearest line keeps ``exp(-(s/2)^2 / (2
+    sigma^2))`` of its height there, at least a third (a target of ``1.5 H`` still shows above
+    the ``H / 2`` threshold) when ``w >= VISIBLE_WIDTH_PER_SIZE * D`` (``s = 0.75 D``).  Then
+    the in-fill need only cover the line peaks the first pass saw (:func:`local_infill`)."""
+    return bool(measured.width_nm >= VISIBLE_WIDTH_PER_SIZE * designed_nm)
 
 
 def refined_feature_size_nm(

@@ -46,7 +46,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
@@ -62,6 +62,7 @@ from spm_scan.control.survey import (
     default_prominence_nm,
     design_survey,
     infill_design,
+    infill_is_local,
     measure_feature_size,
     refined_feature_size_nm,
 )
@@ -80,7 +81,7 @@ from spm_scan.engine.explore_segments import Segment, SegmentedRun
 from spm_scan.engine.explore_tables import CLIMB_KEYS, TABLES, design_row
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 from spm_scan.engine.route import plan_route, route_length_nm
-from spm_scan.engine.survey import infill_path, survey_path
+from spm_scan.engine.survey import infill_path, local_infill_path, survey_path
 
 __all__ = ["ExplorePlanner"]
 
@@ -128,6 +129,7 @@ class ExplorePlanner(SegmentedRun):
         self.probe: ProbeMeasurement | None = None
         self.design: SurveyDesign | None = None  # the last survey pass's
         self._survey_rows: list[np.ndarray] = []  # the first pass's, when an in-fill followed
+        self._infill_local = False  # the in-fill covers only the first pass's line peaks
         self._travel_speed_nm_s = math.nan  # the first pass's speed
         self.min_prominence_nm = c.min_prominence_nm
         self.map_image: np.ndarray | None = None
@@ -254,15 +256,32 @@ class ExplorePlanner(SegmentedRun):
             return False
         fill = infill_design(d, self._design_for(size), m)
         k = round(d.spacing_nm / fill.spacing_nm)
-        verts = infill_path(
-            d.pattern,
-            d.region_nm,
-            d.spacing_nm,
-            k,
-            step_nm=fill.speed_nm_s * c.dt_s,
-            start_nm=self._set,
-            seed=c.seed,
-        )
+        if d.pattern == "serpentine" and infill_is_local(d.feature_size_nm, m):
+            seen = rows[m.at][:, [COL_X_NM, COL_Y_NM]]
+            verts = local_infill_path(
+                d.region_nm, d.spacing_nm, k, seen, d.feature_size_nm, start_nm=self._set
+            )
+            fill = replace(
+                fill,
+                notes=(
+                    *fill.notes,
+                    f"local: only within {d.feature_size_nm:.4g} nm of the {m.peaks} line peaks the "
+                    f"first pass saw (features {m.width_nm:.4g} nm wide cannot hide between its "
+                    "lines)",
+                ),
+            )
+            if verts.shape[0] == 0:
+                return False
+        else:
+            verts = infill_path(
+                d.pattern,
+                d.region_nm,
+                d.spacing_nm,
+                k,
+                step_nm=fill.speed_nm_s * c.dt_s,
+                start_nm=self._set,
+                seed=c.seed,
+            )
         path = float(np.hypot(*np.diff(np.vstack([self._set, verts]), axis=0).T).sum())
         ticks = path / (fill.speed_nm_s * c.dt_s)
         if ticks > MAX_INFILL_TICKS or not self._budget_allows(np.vstack([self._set, verts])):
@@ -279,6 +298,7 @@ class ExplorePlanner(SegmentedRun):
             log.warning("explore: %s", why)
             self.emit("explore/design", {ROWS_KEY: 0, "notes": "; ".join([*d.notes, why])})
             return False
+        self._infill_local = any(n.startswith("local:") for n in fill.notes)
         self._survey_rows.append(rows)
         self.design = fill
         self._start_survey(fill, verts, 1)
@@ -297,10 +317,15 @@ class ExplorePlanner(SegmentedRun):
         if int(ok.sum()) < 16:
             self._finish("the survey gave too few readings to map")
             return
+        h_asked = self.min_prominence_nm
+        if h_asked is None and self._infill_local:
+            # the height range from uniformly placed samples: the first pass's (a local
+            # in-fill samples the tops more densely than the ground)
+            h_asked = default_prominence_nm(self._survey_rows[0][:, COL_Z_NM])
         found = find_candidates(
             rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]],
             d,
-            min_prominence_nm=self.min_prominence_nm,
+            min_prominence_nm=h_asked,
             extremum=c.extremum,
             method=c.grid_method,
             seed=c.seed,

@@ -29,7 +29,7 @@ from spm_scan.base.errors import ConfigError
 from spm_scan.engine.paths import serpentine_path, spiral_path
 from spm_scan.engine.route import plan_route
 
-__all__ = ["SURVEY_PATTERNS", "check_region", "infill_path", "survey_path"]
+__all__ = ["SURVEY_PATTERNS", "check_region", "infill_path", "local_infill_path", "survey_path"]
 
 SURVEY_PATTERNS: tuple[str, ...] = ("serpentine", "spiral", "mupath")
 """Names accepted by :func:`survey_path`."""
@@ -139,19 +139,13 @@ def infill_path(
         Where the tip is (the first pass's end): a serpentine's in-fill starts at the line
         nearest to it, at its nearer end.
     """
-    x0, y0, x1, y1 = check_region(region_nm)
+    x0, _, x1, _ = check_region(region_nm)
     k = int(factor)
     if k < 2:
         raise ConfigError(f"in-fill factor: expected an integer >= 2, got {factor!r}")
     if pattern != "serpentine":
         return survey_path(pattern, region_nm, spacing_nm / k, step_nm=step_nm, seed=seed)
-    n = max(2, math.ceil((y1 - y0) / spacing_nm))
-    a = (y1 - y0) / n  # the first pass's lines, y0 + (i + 0.5) a (serpentine_path)
-    c0 = y0 + 0.5 * a
-    m = np.arange(math.floor((y0 - c0) * k / a), math.ceil((y1 - c0) * k / a) + 1)
-    m = m[m % k != 0]
-    ys = c0 + m * a / k
-    ys = ys[(ys >= y0 - 1e-9 * a) & (ys <= y1 + 1e-9 * a)]
+    ys = _infill_lines(region_nm, spacing_nm, k)
     if abs(ys[-1] - start_nm[1]) < abs(ys[0] - start_nm[1]):
         ys = ys[::-1]
     left = abs(start_nm[0] - x0) <= abs(start_nm[0] - x1)
@@ -160,3 +154,69 @@ def infill_path(
         pts += [(x0, y), (x1, y)] if left else [(x1, y), (x0, y)]
         left = not left
     return np.asarray(pts, float)
+
+
+def _infill_lines(
+    region_nm: tuple[float, float, float, float], spacing_nm: float, k: int
+) -> np.ndarray:
+    """The in-fill's line heights over a serpentine of ``spacing_nm``: ``k - 1`` between two of
+    its lines (and in the margins), sorted, nm."""
+    _, y0, _, y1 = region_nm
+    n = max(2, math.ceil((y1 - y0) / spacing_nm))
+    a = (y1 - y0) / n  # the first pass's lines, y0 + (i + 0.5) a (serpentine_path)
+    c0 = y0 + 0.5 * a
+    m = np.arange(math.floor((y0 - c0) * k / a), math.ceil((y1 - c0) * k / a) + 1)
+    m = m[m % k != 0]
+    ys = c0 + m * a / k
+    return ys[(ys >= y0 - 1e-9 * a) & (ys <= y1 + 1e-9 * a)]
+
+
+def local_infill_path(
+    region_nm: tuple[float, float, float, float],
+    spacing_nm: float,
+    factor: int,
+    seen_nm: np.ndarray,
+    half_length_nm: float,
+    *,
+    start_nm: tuple[float, float],
+) -> np.ndarray:
+    """Vertices of an in-fill over a serpentine's lines only where its line profiles saw a
+    peak: on each in-fill line within one first-pass spacing of a peak seen at ``(x, y)``, the
+    stretch ``x +- half_length_nm`` (overlapping stretches of a line merged), the stretches in
+    a short order from ``start_nm`` (:func:`spm_scan.engine.route.plan_route`), each from its
+    nearer end; the straight joins between them are path too.  Shape ``(m, 2)``, nm (empty
+    without a peak)."""
+    x0, y0, x1, y1 = check_region(region_nm)
+    ys = _infill_lines((x0, y0, x1, y1), spacing_nm, int(factor))
+    pts = np.asarray(seen_nm, float).reshape(-1, 2)
+    a = (y1 - y0) / max(2, math.ceil((y1 - y0) / spacing_nm))
+    stretches: list[tuple[float, float, float]] = []  # (y, xa, xb)
+    for y in ys:
+        near = pts[np.abs(pts[:, 1] - y) <= a * (1.0 + 1e-9)]
+        if near.shape[0] == 0:
+            continue
+        iv = sorted(
+            (max(x0, px - half_length_nm), min(x1, px + half_length_nm)) for px in near[:, 0]
+        )
+        lo, hi = iv[0]
+        for a_, b_ in iv[1:]:
+            if a_ <= hi:
+                hi = max(hi, b_)
+            else:
+                stretches.append((y, lo, hi))
+                lo, hi = a_, b_
+        stretches.append((y, lo, hi))
+    if not stretches:
+        return np.zeros((0, 2))
+    mid = np.array([[0.5 * (xa + xb), y] for y, xa, xb in stretches])
+    order = plan_route(start_nm, mid)
+    here = np.asarray(start_nm, float)
+    out = []
+    for i in order:
+        y, xa, xb = stretches[int(i)]
+        ends = [(xa, y), (xb, y)]
+        if math.hypot(xb - here[0], y - here[1]) < math.hypot(xa - here[0], y - here[1]):
+            ends.reverse()
+        out += ends
+        here = np.asarray(ends[-1], float)
+    return np.asarray(out, float)

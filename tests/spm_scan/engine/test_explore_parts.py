@@ -308,3 +308,28 @@ def test_the_drift_is_corrected_only_when_the_locks_tell_it_from_zero() -> None:
     noisy = [(ti, 5.0 + rng.normal(0, 0.5), 3.0 + rng.normal(0, 0.5), 0.03) for ti in t]
     assert fit_reference_drift(noisy)[2] > 1 / math.sqrt(w_spread)
     assert not drift_significant(fit_reference_drift(still[:1]))  # one lock: nothing measured
+
+
+def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
+    from spm_scan.control.survey import VISIBLE_WIDTH_PER_SIZE, infill_is_local
+    from spm_scan.engine.survey import local_infill_path
+
+    region = (0.0, 0.0, 100.0, 100.0)
+    # a Gaussian VISIBLE_WIDTH_PER_SIZE D wide, half a spacing (0.375 D) off a line, keeps a
+    # third of its height there
+    sigma = VISIBLE_WIDTH_PER_SIZE / (2 * math.sqrt(2 * math.log(2)))
+    assert math.exp(-(0.375**2) / (2 * sigma**2)) == pytest.approx(1 / 3)
+    assert infill_is_local(10.0, FeatureSize(width_nm=6.0, peaks=9, threshold_nm=1.0))
+    assert not infill_is_local(10.0, FeatureSize(width_nm=5.0, peaks=9, threshold_nm=1.0))
+    seen = np.array([[20.0, 10.0], [24.0, 10.0], [80.0, 70.0]])  # two close, one far
+    path = local_infill_path(region, 7.5, 2, seen, 5.0, start_nm=(0.0, 100.0))
+    ys = np.unique(np.round(path[:, 1], 6))
+    # the in-fill lines within one first-pass spacing of each seen peak, and no others
+    a = 100.0 / 14
+    for y in ys:
+        assert np.any(np.abs(seen[:, 1] - y) <= a + 1e-9)
+    near10 = path[np.abs(path[:, 1] - 10.0) <= a]
+    assert near10[:, 0].min() == pytest.approx(15.0) and near10[:, 0].max() == pytest.approx(29.0)
+    length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    assert length < 0.5 * 100.0 * 100.0 / 7.5  # far less than the global in-fill
+    assert local_infill_path(region, 7.5, 2, np.zeros((0, 2)), 5.0, start_nm=(0, 0)).size == 0

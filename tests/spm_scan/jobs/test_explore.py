@@ -146,6 +146,27 @@ def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
     assert "would spend the path budget" in str(db["notes"][0])
 
 
+def test_features_too_wide_to_hide_between_the_lines_get_a_local_infill(tmp_path: Path) -> None:
+    """Bumps of FWHM 4 px on a 192 px region (default D 6 px): narrower than 0.75 D, so lines
+    are filled in, but wide enough that every one shows on a first-pass line, so only around
+    the peaks the first pass saw; every bump is found for a fraction of a global in-fill."""
+    n_px, fwhm_px = 192, 4.0
+    sigma = fwhm_px / 2.3548
+    bumps = tuple(
+        (30.3 + 44.1 * i, 28.7 + 45.2 * j + 7.0 * (i % 2), 4.0, sigma) for i in range(4) for j in range(3)
+    )  # fmt: skip
+    topo = field(bumps, n_px=n_px)
+    r, rec = _run(tmp_path, topo)
+    design = rec.extras["explore"]["design"]
+    assert list(design["survey_pass"]) == [0, 1]
+    assert "local:" in str(design["notes"][1])
+    assert design["survey_path_nm"][1] < 0.25 * design["survey_path_nm"][0]
+    h = r.min_prominence_nm
+    want = [e for e in truth(topo, h / 2) if e.prominence_nm >= 1.5 * h]
+    assert len(want) == 12
+    assert max(match_px(rec.extras["features"], want, topo.pixel_size_nm)) < 0.1
+
+
 @pytest.mark.parametrize("kind", ["flat", "tilt", "ridge"])
 def test_no_feature_on_a_field_without_an_extremum(tmp_path: Path, kind: str) -> None:
     topo = field(kind=kind)
