@@ -370,7 +370,8 @@ def infill_is_local(designed_nm: float, measured: FeatureSize) -> bool:
     ``w`` centred half a spacing ``s / 2`` from the nearest line keeps ``exp(-(s/2)^2 / (2
     sigma^2))`` of its height there, at least a third (a target of ``1.5 H`` still shows above
     the ``H / 2`` threshold) when ``w >= VISIBLE_WIDTH_PER_SIZE * D`` (``s = 0.75 D``).  Then
-    the in-fill need only cover the line peaks the first pass saw (:func:`local_infill`)."""
+    the in-fill need only cover the line peaks the first pass saw
+    (:func:`spm_scan.engine.survey.local_infill_path`)."""
     return bool(measured.width_nm >= VISIBLE_WIDTH_PER_SIZE * designed_nm)
 
 

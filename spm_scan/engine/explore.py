@@ -54,6 +54,7 @@ import numpy as np
 from reconstruction.features import MapPeaks
 from reconstruction.grid import GridSpec
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.geometry import polyline_length_nm
 from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
 from spm_scan.control.probe import ProbeMeasurement
 from spm_scan.control.survey import (
@@ -95,6 +96,12 @@ MAX_INFILL_TICKS = 5 * 10**7
 MAX_RECLIMBS = 2
 
 
+def _length_nm(vertices: np.ndarray) -> float:
+    """A polyline's length, shape ``(m, 2)`` vertices, nm."""
+    v = np.asarray(vertices, float)
+    return polyline_length_nm(v[:, 0], v[:, 1], closed=False)
+
+
 class ExplorePlanner(SegmentedRun):
     """The whole ``explore`` run as one planner (module docstring).
 
@@ -129,7 +136,7 @@ class ExplorePlanner(SegmentedRun):
         self.probe: ProbeMeasurement | None = None
         self.design: SurveyDesign | None = None  # the last survey pass's
         self._survey_rows: list[np.ndarray] = []  # the first pass's, when an in-fill followed
-        self._infill_local = False  # the in-fill covers only the first pass's line peaks
+        self._h_uniform_nm: float | None = None  # H from the first pass, before a local in-fill
         self._travel_speed_nm_s = math.nan  # the first pass's speed
         self.min_prominence_nm = c.min_prominence_nm
         self.map_image: np.ndarray | None = None
@@ -256,7 +263,8 @@ class ExplorePlanner(SegmentedRun):
             return False
         fill = infill_design(d, self._design_for(size), m)
         k = round(d.spacing_nm / fill.spacing_nm)
-        if d.pattern == "serpentine" and infill_is_local(d.feature_size_nm, m):
+        local = d.pattern == "serpentine" and infill_is_local(d.feature_size_nm, m)
+        if local:
             seen = rows[m.at][:, [COL_X_NM, COL_Y_NM]]
             verts = local_infill_path(
                 d.region_nm, d.spacing_nm, k, seen, d.feature_size_nm, start_nm=self._set
@@ -282,9 +290,9 @@ class ExplorePlanner(SegmentedRun):
                 start_nm=self._set,
                 seed=c.seed,
             )
-        path = float(np.hypot(*np.diff(np.vstack([self._set, verts]), axis=0).T).sum())
+        path = _length_nm(np.vstack([self._set, verts]))
         ticks = path / (fill.speed_nm_s * c.dt_s)
-        if ticks > MAX_INFILL_TICKS or not self._budget_allows(np.vstack([self._set, verts])):
+        if ticks > MAX_INFILL_TICKS or not self._budget_allows(path):
             why = (
                 f"the in-fill for features of {size:.4g} nm ({path:.4g} nm of path, {ticks:.3g} "
                 "control periods) "
@@ -298,7 +306,9 @@ class ExplorePlanner(SegmentedRun):
             log.warning("explore: %s", why)
             self.emit("explore/design", {ROWS_KEY: 0, "notes": "; ".join([*d.notes, why])})
             return False
-        self._infill_local = any(n.startswith("local:") for n in fill.notes)
+        if local:  # the height range from uniformly placed samples: this pass's (the
+            # in-fill samples the tops more densely than the ground)
+            self._h_uniform_nm = h
         self._survey_rows.append(rows)
         self.design = fill
         self._start_survey(fill, verts, 1)
@@ -317,11 +327,7 @@ class ExplorePlanner(SegmentedRun):
         if int(ok.sum()) < 16:
             self._finish("the survey gave too few readings to map")
             return
-        h_asked = self.min_prominence_nm
-        if h_asked is None and self._infill_local:
-            # the height range from uniformly placed samples: the first pass's (a local
-            # in-fill samples the tops more densely than the ground)
-            h_asked = default_prominence_nm(self._survey_rows[0][:, COL_Z_NM])
+        h_asked = self.min_prominence_nm if self._h_uniform_nm is None else self._h_uniform_nm
         found = find_candidates(
             rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]],
             d,
@@ -494,7 +500,7 @@ class ExplorePlanner(SegmentedRun):
         a = a0 + np.linspace(0.0, 2.0 * math.pi, 97)
         ring = np.column_stack([x + rho * np.cos(a), y + rho * np.sin(a)])
         verts = np.vstack([np.asarray(self._set, float)[None, :], ring])
-        if not self._budget_allows(verts):  # a feature found is not lost to its check
+        if not self._budget_allows(_length_nm(verts)):  # a feature is not lost to its check
             self._accept(s)
             return
         self._run_path(
@@ -505,12 +511,10 @@ class ExplorePlanner(SegmentedRun):
             keep=True,
         )
 
-    def _budget_allows(self, vertices: np.ndarray) -> bool:
-        """The path budget (``--max-path-nm``) has room for this polyline."""
-        if self.config.max_path_nm is None:
-            return True
-        length = float(np.hypot(*np.diff(np.asarray(vertices, float), axis=0).T).sum())
-        return self._path + length < self.config.max_path_nm
+    def _budget_allows(self, path_nm: float) -> bool:
+        """The path budget (``--max-path-nm``) has room for ``path_nm`` more."""
+        budget = self.config.max_path_nm
+        return budget is None or self._path + path_nm < budget
 
     def _after_summit(self, s: dict[str, Any], candidate: int, rho: float) -> None:
         """A top whose circle found no ground higher by ``SUMMIT_NOISE_SIGMAS`` sigma is a
@@ -532,7 +536,7 @@ class ExplorePlanner(SegmentedRun):
         q = (float(rows[iq, COL_X_SET_NM]), float(rows[iq, COL_Y_SET_NM]))
         p = (x, y)
         higher = abs(float(rows[iq, COL_Z_NM]) - top)
-        if not self._budget_allows(np.array([self._set, p, q])):
+        if not self._budget_allows(_length_nm(np.array([self._set, p, q]))):
             self._accept(s)
             return
         self._run_path(

@@ -48,6 +48,11 @@ def check_region(region_nm: tuple[float, float, float, float]) -> tuple[float, f
     return x0, y0, x1, y1
 
 
+def _serpentine_lines(height_nm: float, spacing_nm: float) -> int:
+    """Lines of a serpentine at most ``spacing_nm`` apart over ``height_nm`` (at least two)."""
+    return max(2, math.ceil(height_nm / spacing_nm))
+
+
 def survey_path(
     pattern: str,
     region_nm: tuple[float, float, float, float],
@@ -76,8 +81,7 @@ def survey_path(
         raise ConfigError(f"spacing_nm: expected a finite number > 0, got {spacing_nm!r}")
     w, h = x1 - x0, y1 - y0
     if pattern == "serpentine":
-        lines = max(2, math.ceil(h / spacing_nm))
-        return serpentine_path((x0, y0, x1, y1), lines)
+        return serpentine_path((x0, y0, x1, y1), _serpentine_lines(h, spacing_nm))
     if pattern == "spiral":
         centre = (0.5 * (x0 + x1), 0.5 * (y0 + y1))
         radius = 0.5 * math.hypot(w, h)
@@ -162,8 +166,7 @@ def _infill_lines(
     """The in-fill's line heights over a serpentine of ``spacing_nm``: ``k - 1`` between two of
     its lines (and in the margins), sorted, nm."""
     _, y0, _, y1 = region_nm
-    n = max(2, math.ceil((y1 - y0) / spacing_nm))
-    a = (y1 - y0) / n  # the first pass's lines, y0 + (i + 0.5) a (serpentine_path)
+    a = (y1 - y0) / _serpentine_lines(y1 - y0, spacing_nm)  # lines y0 + (i + 0.5) a
     c0 = y0 + 0.5 * a
     m = np.arange(math.floor((y0 - c0) * k / a), math.ceil((y1 - c0) * k / a) + 1)
     m = m[m % k != 0]
@@ -189,7 +192,7 @@ def local_infill_path(
     x0, y0, x1, y1 = check_region(region_nm)
     ys = _infill_lines((x0, y0, x1, y1), spacing_nm, int(factor))
     pts = np.asarray(seen_nm, float).reshape(-1, 2)
-    a = (y1 - y0) / max(2, math.ceil((y1 - y0) / spacing_nm))
+    a = (y1 - y0) / _serpentine_lines(y1 - y0, spacing_nm)  # the first pass's line pitch
     stretches: list[tuple[float, float, float]] = []  # (y, xa, xb)
     for y in ys:
         near = pts[np.abs(pts[:, 1] - y) <= a * (1.0 + 1e-9)]
