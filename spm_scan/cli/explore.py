@@ -101,18 +101,16 @@ def _cmd_explore(a: argparse.Namespace) -> int:
             f"{r.candidates} candidates (prominence >= {r.min_prominence_nm:.4g} nm asked), "
             f"{len(r.features)} features, {r.dropped} dropped"
         )
-    if d["corrected"]:
+    if d["corrected"] or (r.features and d["reference_locks"] >= 2):
         print(
             f"drift ({d['vx_nm_s']:.4g} +- {d['vx_se_nm_s']:.2g}, {d['vy_nm_s']:.4g} +- "
             f"{d['vy_se_nm_s']:.2g}) nm/s from {d['reference_locks']} locks of feature "
-            f"{d['reference_feature']} over {d['span_s']:.4g} s; positions at t = 0"
-        )
-    elif r.features and d["reference_locks"] >= 2:
-        print(
-            f"drift ({d['vx_nm_s']:.4g} +- {d['vx_se_nm_s']:.2g}, {d['vy_nm_s']:.4g} +- "
-            f"{d['vy_se_nm_s']:.2g}) nm/s from {d['reference_locks']} locks of feature "
-            f"{d['reference_feature']}: not told from zero, positions as locked (their "
-            "uncertainty counts it)"
+            f"{d['reference_feature']}"
+            + (
+                f" over {d['span_s']:.4g} s; positions at t = 0"
+                if d["corrected"]
+                else ": not told from zero, positions as locked (their uncertainty counts it)"
+            )
         )
     elif r.features:
         print("drift not measured (the reference was locked once): positions as locked")
