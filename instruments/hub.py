@@ -26,28 +26,28 @@ reordering, delays, truncated or out-of-range payloads, error frames -- sent as 
 and a silent bus) for fault-injection tests.
 
 Only the standard library is used (``selectors``, one thread), plus the project's fault model.
-The command line (``spm-scan can-hub``) is :mod:`spm_scan.cli.can_bus`'s.
+What the hub keeps per connection (``_Client``, its handshake ``_State``) and its counters
+(``_Counters``, snapshot :class:`HubStats`) are :mod:`instruments.hubstate`'s; this module
+re-exports them.  The command line (``spm-scan can-hub``) is :mod:`spm_scan.cli.can_bus`'s.
 """
 
 from __future__ import annotations
 
-import enum
 import functools
 import heapq
 import ipaddress
 import logging
-import math
 import selectors
 import signal
 import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any
 
 from instruments.faults import BusFaults, FaultInjector
+from instruments.hubstate import HubStats, _Client, _Counters, _State
 from instruments.socketcand import (
     ALLOWED_BYTES,
     BUS_NAME,
@@ -74,105 +74,6 @@ _LINGER_S = 1.0  # a client being closed may drain our last message for this lon
 HANDSHAKE_TIMEOUT_S = 5.0
 #: the signals :func:`serve_until_signal` stops on
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
-
-
-@dataclass(frozen=True, slots=True)
-class HubStats:
-    """A snapshot of the hub's counters (see :attr:`CanHub.stats`).
-
-    Attributes
-    ----------
-    clients : int
-        Clients connected now (any protocol state).
-    clients_total : int
-        Clients accepted since start.
-    clients_rejected : int
-        Connections refused because ``max_clients`` were connected.
-    clients_dropped : int
-        Clients the hub disconnected (overlong line, garbage bytes, slow reader, handshake
-        timeout).
-    frames_received : int
-        Valid ``send`` commands accepted (before faults).
-    frames_relayed : int
-        Frames queued to receivers (one per receiver and copy).
-    frames_dropped_fault : int
-        Frames lost on purpose by the fault model (dropped, silenced, during bus-off).
-    frames_duplicated : int
-        Frames duplicated on purpose by the fault model.
-    frames_rate_limited : int
-        Frames discarded because their sender exceeded its rate limit.
-    bad_lines : int
-        Rejected lines (answered with ``< error ... >``).
-    faults_injected : dict of str to int
-        Every counter of the hub's :class:`~instruments.faults.FaultInjector` (empty
-        without faults).
-    handshake_timeouts : int
-        Clients disconnected because they had not reached raw mode within
-        ``handshake_timeout_s`` (also counted in ``clients_dropped``).
-    """
-
-    clients: int
-    clients_total: int
-    clients_rejected: int
-    clients_dropped: int
-    frames_received: int
-    frames_relayed: int
-    frames_dropped_fault: int
-    frames_duplicated: int
-    frames_rate_limited: int
-    bad_lines: int
-    faults_injected: dict[str, int] = field(default_factory=dict)
-    handshake_timeouts: int = 0
-
-    @property
-    def frames_dropped(self) -> int:
-        """Frames not relayed: fault-injected drops plus rate-limited frames."""
-        return self.frames_dropped_fault + self.frames_rate_limited
-
-
-class _State(enum.Enum):
-    HANDSHAKE = "handshake"  # "< hi >" sent, waiting for "< open BUS >"
-    OPEN = "open"  # bus chosen, waiting for "< rawmode >"
-    RAW = "raw"  # member of its bus: sends and receives frames
-    CLOSING = "closing"  # our last message is draining; input is discarded
-
-
-@dataclass(eq=False)
-class _Client:
-    """Per-connection state (owned by the hub's loop thread)."""
-
-    sock: socket.socket
-    peer: str
-    tokens: float
-    refill_t: float
-    state: _State = _State.HANDSHAKE
-    bus: str | None = None
-    inbuf: bytearray = field(default_factory=bytearray)
-    outbuf: bytearray = field(default_factory=bytearray)
-    hold_until: float = 0.0  # frames are held until then after "< rawmode >"
-    want_write: bool = False
-    write_shut: bool = False
-    closed: bool = False
-    bad_lines: int = 0
-    in_garbage: bool = False  # the last input ended inside text outside a message
-    limited: int = 0
-    limit_log_t: float = -math.inf
-
-
-@dataclass(slots=True)
-class _Counters:
-    """Mutable counters behind :class:`HubStats` (written by the loop thread only)."""
-
-    clients_total: int = 0
-    clients_rejected: int = 0
-    clients_dropped: int = 0
-    frames_received: int = 0
-    frames_relayed: int = 0
-    frames_dropped_fault: int = 0
-    frames_duplicated: int = 0
-    frames_rate_limited: int = 0
-    bad_lines: int = 0
-    handshake_timeouts: int = 0
 
 
 def _check_int(name: str, value: Any, lo: int, hi: int) -> int:
@@ -380,21 +281,8 @@ class CanHub:
     @property
     def stats(self) -> HubStats:
         """A snapshot of the counters (see :class:`HubStats`)."""
-        n = self._n
-        return HubStats(
-            clients=len(self._clients),
-            clients_total=n.clients_total,
-            clients_rejected=n.clients_rejected,
-            clients_dropped=n.clients_dropped,
-            frames_received=n.frames_received,
-            frames_relayed=n.frames_relayed,
-            frames_dropped_fault=n.frames_dropped_fault,
-            frames_duplicated=n.frames_duplicated,
-            frames_rate_limited=n.frames_rate_limited,
-            bad_lines=n.bad_lines,
-            faults_injected=dict(self._injector.stats) if self._injector is not None else {},
-            handshake_timeouts=n.handshake_timeouts,
-        )
+        faults = dict(self._injector.stats) if self._injector is not None else {}
+        return self._n.snapshot(len(self._clients), faults)
 
     def serve_forever(self) -> None:
         """Run the event loop in the calling thread until :meth:`stop` (binds if needed)."""
