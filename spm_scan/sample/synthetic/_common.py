@@ -6,17 +6,23 @@ A generator is a :class:`Generator`: a name, a frozen parameters dataclass (vali
 field, its exact extrema and the derived features.  :meth:`Generator.build` is the one path
 from there to a :class:`SyntheticSample`: sample the field at the pixel centres, add the
 seeded noise, write the metadata.
+
+The parameters several generators share are described once, in :data:`_SHARED_DOC`: a
+parameters class names them in its docstring as ``{image}`` (``n_px`` and ``pixel_size_nm``,
+checked by :func:`_image`) and ``{noise_nm}`` (checked by :func:`_noise`), its summary ends
+in ``{validated}``, and :func:`_shared_doc` fills them in.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import math
 import numbers
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from dataclasses import field as dc_field
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -61,6 +67,31 @@ class SyntheticSample:
     kind: str
     params: dict[str, Any]
     field: HeightField = dc_field(compare=False, repr=False)
+
+
+# --------------------------------------------------------------------------------------
+# the parameters' shared descriptions (numpydoc entries, written once)
+# --------------------------------------------------------------------------------------
+#: What a parameters class's docstring says of the parameters several generators share, by
+#: placeholder (``{image}`` in the docstring, on a line of its own in the Attributes section).
+_SHARED_DOC = {
+    "validated": "validated on construction (one message per bad\nvalue, naming it).",
+    "image": (
+        f"n_px : int\n    Image side, px (>= {MIN_N_PX}).\n"
+        "pixel_size_nm : float\n    Pixel side, nm."
+    ),
+    "noise_nm": "noise_nm : float\n    Standard deviation of the white pixel noise, nm (>= 0).",
+}
+
+_T = TypeVar("_T", bound=type)
+
+
+def _shared_doc(cls: _T) -> _T:
+    """Fill the ``{image}``-style placeholders of a parameters class's docstring from
+    :data:`_SHARED_DOC` (the docstring is returned dedented, as :func:`inspect.cleandoc`)."""
+    if cls.__doc__ is not None:  # None under ``python -OO``
+        cls.__doc__ = inspect.cleandoc(cls.__doc__).format_map(_SHARED_DOC)
+    return cls
 
 
 # --------------------------------------------------------------------------------------
@@ -124,6 +155,11 @@ def _seed(value: Any) -> int:
     return _int("seed", value, minimum=0)
 
 
+def _noise(value: Any) -> float:
+    """``noise_nm``, the white pixel noise's standard deviation, nm (>= 0)."""
+    return _real("noise_nm", value, low=0.0)
+
+
 def _set(params: Any, **values: Any) -> None:
     """Store validated values on a frozen parameters dataclass (in its ``__post_init__``)."""
     for name, value in values.items():
@@ -135,6 +171,16 @@ def _image(n_px: Any, pixel_size_nm: Any) -> tuple[int, float]:
     n = _int("n_px", n_px, minimum=MIN_N_PX, maximum=MAX_N_PX)
     px = _real("pixel_size_nm", pixel_size_nm, low=0.0, low_open=True)
     return n, px
+
+
+def _resolved(name: str, value: Any, px: float, what: str) -> float:
+    """A length > 0 nm of at least 4 pixels of ``px`` nm, so that ``what`` is resolved."""
+    v = _real(name, value, low=0.0, low_open=True)
+    if v < 4 * px:
+        raise ConfigError(
+            f"{name}: expected >= 4 pixels = {4 * px:g} nm so that {what} resolved, got {value!r}"
+        )
+    return v
 
 
 # --------------------------------------------------------------------------------------

@@ -19,9 +19,12 @@ from spm_scan.sample.synthetic._common import (
     _image,
     _inside,
     _newton,
+    _noise,
     _real,
+    _resolved,
     _seed,
     _set,
+    _shared_doc,
 )
 from spm_scan.sample.truth import Extremum
 
@@ -42,25 +45,21 @@ ATOM_SIGMA_FRACTION = 0.3
 MAX_VACANCY_FRACTION = 0.2
 
 
+@_shared_doc
 @dataclass(frozen=True, kw_only=True)
 class HexagonalLatticeParams:
-    """Parameters of :func:`hexagonal_lattice`, validated on construction (one message per bad
-    value, naming it).
+    """Parameters of :func:`hexagonal_lattice`, {validated}
 
     Attributes
     ----------
-    n_px : int
-        Image side, px (>= 8).
-    pixel_size_nm : float
-        Pixel side, nm.
+    {image}
     lattice_nm : float
         Nearest-neighbour distance, nm (>= 4 px so that atoms are resolved).
     corrugation_nm : float
         Top-to-hollow height of the perfect lattice, nm.
     vacancy_fraction : float
         Fraction of eligible sites left empty, in ``[0, 0.2]``.
-    noise_nm : float
-        Standard deviation of the white pixel noise, nm (>= 0).
+    {noise_nm}
     seed : int
         Seed of the layout (rotation, offset, vacancies) and of the noise.
     """
@@ -75,12 +74,7 @@ class HexagonalLatticeParams:
 
     def __post_init__(self) -> None:
         n, px = _image(self.n_px, self.pixel_size_nm)
-        a = _real("lattice_nm", self.lattice_nm, low=0.0, low_open=True)
-        if a < 4 * px:
-            raise ConfigError(
-                f"lattice_nm: expected >= 4 pixels = {4 * px:g} nm so that atoms are resolved, "
-                f"got {self.lattice_nm!r}"
-            )
+        a = _resolved("lattice_nm", self.lattice_nm, px, "atoms are")
         _set(
             self,
             n_px=n,
@@ -90,7 +84,7 @@ class HexagonalLatticeParams:
             vacancy_fraction=_real(
                 "vacancy_fraction", self.vacancy_fraction, low=0.0, high=MAX_VACANCY_FRACTION
             ),
-            noise_nm=_real("noise_nm", self.noise_nm, low=0.0),
+            noise_nm=_noise(self.noise_nm),
             seed=_seed(self.seed),
         )
 

@@ -16,23 +16,21 @@ from spm_scan.sample.synthetic._common import (
     _centre_bounds,
     _image,
     _set,
+    _shared_doc,
 )
 from spm_scan.sample.truth import Extremum
 
 __all__ = ["PAPER_FIELD", "PaperFieldParams", "paper_field"]
 
 
+@_shared_doc
 @dataclass(frozen=True, kw_only=True)
 class PaperFieldParams:
-    """Parameters of :func:`paper_field`, validated on construction (one message per bad
-    value, naming it).
+    """Parameters of :func:`paper_field`, {validated}
 
     Attributes
     ----------
-    n_px : int
-        Image side, px (>= 8).
-    pixel_size_nm : float
-        Pixel side, nm.
+    {image}
     """
 
     n_px: int = 256

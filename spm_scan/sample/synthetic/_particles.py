@@ -21,10 +21,12 @@ from spm_scan.sample.synthetic._common import (
     _inside,
     _int,
     _newton,
+    _noise,
     _pair,
     _real,
     _seed,
     _set,
+    _shared_doc,
 )
 from spm_scan.sample.truth import Extremum
 
@@ -37,17 +39,14 @@ log = logging.getLogger("spm_scan.sample.synthetic")  # the public face's name, 
 DENSE_PARTICLES = 256
 
 
+@_shared_doc
 @dataclass(frozen=True, kw_only=True)
 class GaussianParticlesParams:
-    """Parameters of :func:`gaussian_particles`, validated on construction (one message per bad
-    value, naming it).
+    """Parameters of :func:`gaussian_particles`, {validated}
 
     Attributes
     ----------
-    n_px : int
-        Image side, px (>= 8).
-    pixel_size_nm : float
-        Pixel side, nm.
+    {image}
     n_particles : int
         Number of particles (>= 0).  Beyond ``DENSE_PARTICLES`` each Gaussian is summed
         within ``GAUSSIAN_CUTOFF_SIGMAS`` sigmas of its centre (error < 1.3e-14 of its
@@ -58,8 +57,7 @@ class GaussianParticlesParams:
         Range of the Gaussian standard deviations, px.
     tilt_nm_per_px : (float, float)
         Plane slope along x (columns) and y (rows), nm per px.
-    noise_nm : float
-        Standard deviation of the white pixel noise, nm (>= 0).
+    {noise_nm}
     min_separation_px : float or None
         Smallest distance between centres, px; ``None`` means ``4 * max(sigma_px)``, at
         which every particle keeps its own maximum and a neighbour moves it by less than
@@ -88,7 +86,7 @@ class GaussianParticlesParams:
         height = _pair("height_nm", self.height_nm, positive=True)
         sigma = _pair("sigma_px", self.sigma_px, positive=True)
         tilt = _pair("tilt_nm_per_px", self.tilt_nm_per_px, positive=False)
-        noise = _real("noise_nm", self.noise_nm, low=0.0)
+        noise = _noise(self.noise_nm)
         border = _real("border_px", self.border_px, low=0.0)
         if not n - 1 - 2 * border > 0:
             raise ConfigError(

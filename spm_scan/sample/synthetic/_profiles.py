@@ -22,9 +22,12 @@ from spm_scan.sample.synthetic._common import (
     _centre_bounds,
     _image,
     _int,
+    _noise,
     _real,
+    _resolved,
     _seed,
     _set,
+    _shared_doc,
 )
 
 __all__ = [
@@ -50,17 +53,14 @@ def _s_span(bounds: tuple[float, float, float, float], angle: float) -> float:
 # --------------------------------------------------------------------------------------
 # calibration grating
 # --------------------------------------------------------------------------------------
+@_shared_doc
 @dataclass(frozen=True, kw_only=True)
 class CalibrationGratingParams:
-    """Parameters of :func:`calibration_grating`, validated on construction (one message per bad
-    value, naming it).
+    """Parameters of :func:`calibration_grating`, {validated}
 
     Attributes
     ----------
-    n_px : int
-        Image side, px (>= 8).
-    pixel_size_nm : float
-        Pixel side, nm.
+    {image}
     pitch_nm : float
         Period, nm (>= 4 px).
     depth_nm : float
@@ -72,8 +72,7 @@ class CalibrationGratingParams:
         so that they reach full height.
     angle_rad : float
         Direction of the grating vector (normal to the ridges) from +x toward +y, rad.
-    noise_nm : float
-        Standard deviation of the white pixel noise, nm (>= 0).
+    {noise_nm}
     seed : int
         Seed of the noise (the layout is deterministic).
     """
@@ -90,12 +89,7 @@ class CalibrationGratingParams:
 
     def __post_init__(self) -> None:
         n, px = _image(self.n_px, self.pixel_size_nm)
-        pitch = _real("pitch_nm", self.pitch_nm, low=0.0, low_open=True)
-        if pitch < 4 * px:
-            raise ConfigError(
-                f"pitch_nm: expected >= 4 pixels = {4 * px:g} nm so that the grating is resolved, "
-                f"got {self.pitch_nm!r}"
-            )
+        pitch = _resolved("pitch_nm", self.pitch_nm, px, "the grating is")
         depth = _real("depth_nm", self.depth_nm, low=0.0, low_open=True)
         dut = _real("duty", self.duty, low=0.0, high=1.0, low_open=True, high_open=True)
         edge = _real("edge_nm", self.edge_nm, low=0.0, low_open=True)
@@ -114,7 +108,7 @@ class CalibrationGratingParams:
             duty=dut,
             edge_nm=edge,
             angle_rad=_real("angle_rad", self.angle_rad),
-            noise_nm=_real("noise_nm", self.noise_nm, low=0.0),
+            noise_nm=_noise(self.noise_nm),
             seed=_seed(self.seed),
         )
 
@@ -197,17 +191,14 @@ def _terrace_span(
     return bounds, half, 2 * half / (n_steps + 1)
 
 
+@_shared_doc
 @dataclass(frozen=True, kw_only=True)
 class TerracesParams:
-    """Parameters of :func:`terraces`, validated on construction (one message per bad
-    value, naming it).
+    """Parameters of :func:`terraces`, {validated}
 
     Attributes
     ----------
-    n_px : int
-        Image side, px (>= 8).
-    pixel_size_nm : float
-        Pixel side, nm.
+    {image}
     step_nm : float
         Height of one step, nm.
     n_steps : int
@@ -216,8 +207,7 @@ class TerracesParams:
         10-90 % width of an edge, nm; at most ``W / 4`` so that terraces are flat.
     angle_rad : float
         Step-up direction (normal to the edges) from +x toward +y, rad.
-    noise_nm : float
-        Standard deviation of the white pixel noise, nm (>= 0).
+    {noise_nm}
     seed : int
         Seed of the jitter and of the noise.
     """
@@ -237,7 +227,7 @@ class TerracesParams:
         n_st = _int("n_steps", self.n_steps, minimum=1)
         edge = _real("edge_nm", self.edge_nm, low=0.0, low_open=True)
         angle = _real("angle_rad", self.angle_rad)
-        noise = _real("noise_nm", self.noise_nm, low=0.0)
+        noise = _noise(self.noise_nm)
         seed = _seed(self.seed)
         _, half, width = _terrace_span(n, px, angle, n_st)
         if edge > 0.25 * width:
