@@ -12,6 +12,8 @@ continuous surface with their dynamic, 3 px from the border):
 * **precision**: the share of features within 1 px of a true maximum of prominence >= H / 2 (a
   real maximum near the asked size; a feature on noise or on no maximum is a false one);
 * **error**: the distance of each recalled maximum's feature, px (median, 90th percentile);
+  **coverage**: the share of them within two stated uncertainties (``uncertainty_nm``) of the
+  truth, and beside it the median uncertainty over the error's own spread (median / 1.1774);
 * **path**: every segment's (probe, survey, travel, climbs, re-locks), px, and its ratio to a
   1 px raster of the region with fly-back (``spm-scan raster``'s pattern) and to a 1 px
   serpentine (no fly-back);
@@ -397,10 +399,14 @@ def explore_field(
     feats = rec.extras["features"]
     sc = score(feats["x_nm"], feats["y_nm"], truth, h, px, every)
     moved = []  # the recalled features' positions as locked (no drift correction), px off
+    errs, sigmas = [], []  # the recalled features' errors and stated uncertainties, nm
     for e in truth:
         if feats["x_nm"].size and e.prominence_nm >= 1.5 * h:
             k = int(np.argmin(np.hypot(feats["x_nm"] - e.x_nm, feats["y_nm"] - e.y_nm)))
-            if math.hypot(feats["x_nm"][k] - e.x_nm, feats["y_nm"][k] - e.y_nm) <= MATCH_PX * px:
+            err = math.hypot(feats["x_nm"][k] - e.x_nm, feats["y_nm"][k] - e.y_nm)
+            if err <= MATCH_PX * px:
+                errs.append(err)
+                sigmas.append(float(feats["uncertainty_nm"][k]))
                 moved.append(
                     math.hypot(
                         feats["x_measured_nm"][k] - e.x_nm, feats["y_measured_nm"][k] - e.y_nm
@@ -432,6 +438,12 @@ def explore_field(
         "drift": {k: v for k, v in r.drift.items() if k != "model"},
         "drift_true": drift_nm_s,
         "measured_median_px": float(np.median(moved)) if moved else math.nan,
+        # the stated uncertainty: the share of recalled features within two of it (as
+        # bench_robustness's coverage), and its median over the error's own spread
+        "coverage": float(np.mean(np.array(errs) <= 2.0 * np.array(sigmas))) if errs else math.nan,
+        "sigma_over_spread": float(np.median(sigmas) / (np.median(errs) / 1.1774))
+        if errs and np.median(errs) > 0
+        else math.nan,
         "targets_fate": target_fates(truth, h, px, float(design["feature_size_nm"]), ex, feats),
     }
     if featureless or not baselines or not truth:
@@ -517,7 +529,8 @@ def print_row(r: dict[str, Any]) -> None:
         )
         + f"  recall {fmt(r['recall'])} ({r['targets']}) "
         f"@H {fmt(r['recall_at_h'])} prec {fmt(r['precision'])} ({r['found']}) "
-        f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cand {r['candidates']} drop {r['dropped']} "
+        f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cov {fmt(r.get('coverage', math.nan))} "
+        f"(x{fmt(r.get('sigma_over_spread', math.nan), '.2g')})  cand {r['candidates']} drop {r['dropped']} "
         f"(shoulder {r.get('shoulders', 0)})  "
         f"path {r['path_px']:.0f} px = {r['path_vs_raster1']:.3f} raster1 ({r['path_vs_serpentine1']:.3f} serp)  "
         f"{r['wall_s']:.1f} s"
