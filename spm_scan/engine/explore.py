@@ -393,7 +393,7 @@ class ExplorePlanner(SegmentedRun):
             while self._relock_after and self._climbs_done >= self._relock_after[0]:
                 self._relock_after.pop(0)  # one re-lock however many thresholds passed
             if due or (not self._queue and self._needs_final_relock()):
-                t, x, y, _ = self.reference.locks[-1]
+                t, x, y, *_ = self.reference.locks[-1]
                 target = self.reference.predict(x, y, t, self._t)
                 n = len(self.reference.locks)
                 self._travel(target, speed, lambda: self._climb("relock", target, n))
@@ -426,6 +426,7 @@ class ExplorePlanner(SegmentedRun):
             "x_nm": math.nan,
             "y_nm": math.nan,
             "uncertainty_nm": math.nan,
+            "repeat_nm": math.nan,
             "height_nm": math.nan,
             "prominence_nm": math.nan,
             "lock_z": math.nan,
@@ -435,6 +436,7 @@ class ExplorePlanner(SegmentedRun):
         if lk is None:
             return base
         u = lk.uncertainty_nm if math.isfinite(lk.uncertainty_nm) else 0.0
+        repeat = lk.repeat_uncertainty_nm if math.isfinite(lk.repeat_uncertainty_nm) else u
         t = 0.5 * (lk.t_lock_s + self._t)
         rows = self._climb_rows(seg)
         r0 = pl.r0_nm
@@ -447,6 +449,7 @@ class ExplorePlanner(SegmentedRun):
             x_nm=lk.x_nm,
             y_nm=lk.y_nm,
             uncertainty_nm=u,
+            repeat_nm=repeat,
             height_nm=top,
             saddle_nm=saddle,
             prominence_nm=sign * (top - saddle),
@@ -620,7 +623,7 @@ class ExplorePlanner(SegmentedRun):
         )
         if self._ref_feature < 0:
             self._ref_feature = k
-            self._add_reference(s["t_s"], s["x_nm"], s["y_nm"], s["uncertainty_nm"], k)
+            self._add_reference(s, k)
         self._record_climb(s, "feature", "")
         self._next()
 
@@ -635,17 +638,16 @@ class ExplorePlanner(SegmentedRun):
         if outcome == "dropped":
             log.info("explore: candidate %d dropped: %s", s["candidate"], reason)
 
-    def _add_reference(self, t: float, x: float, y: float, u: float, climb: int) -> None:
-        self._last_ref_t = t
-        self.emit(
-            "explore/reference",
-            {"t_s": t, "x_nm": x, "y_nm": y, "uncertainty_nm": u, "climb": climb},
-        )
-        self.reference.add(t, x, y, u)
+    def _add_reference(self, s: dict[str, Any], climb: int) -> None:
+        """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``."""
+        row = {k: float(s[k]) for k in ("t_s", "x_nm", "y_nm", "uncertainty_nm", "repeat_nm")}
+        self._last_ref_t = row["t_s"]
+        self.emit("explore/reference", {**row, "climb": climb})
+        self.reference.add(**row)
 
     def _after_relock(self, seg: Segment) -> None:
         s = self._lock_summary(seg)
-        t0, x0, y0, _ = self.reference.locks[-1]
+        t0, x0, y0, *_ = self.reference.locks[-1]
         outcome, reason = "reference-lost", ""
         if seg.stop == "lock" and math.isfinite(s["x_nm"]):
             px, py = self.reference.predict(x0, y0, t0, s["t_s"])
@@ -661,9 +663,7 @@ class ExplorePlanner(SegmentedRun):
                 outcome = "reference"
                 s["feature"] = self._ref_feature
                 self.features[self._ref_feature].climbs += 1
-                self._add_reference(
-                    s["t_s"], s["x_nm"], s["y_nm"], s["uncertainty_nm"], len(self.climbs)
-                )
+                self._add_reference(s, len(self.climbs))
             else:
                 reason = f"locked {miss:.4g} nm from the reference, nearer another feature"
         else:

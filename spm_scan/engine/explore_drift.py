@@ -29,22 +29,27 @@ __all__ = ["DRIFT_CHI2", "ReferenceDrift", "drift_significant", "fit_reference_d
 #: the drift is corrected when its chi-square (2 degrees of freedom) reaches the 95 % point
 DRIFT_CHI2 = 5.991
 
-#: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm)``
-Lock = tuple[float, float, float, float]
+#: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
+Lock = tuple[float, float, float, float, float]
 
 
 def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, float]:
     """``(vx, vy, se_vx, se_vy)``, nm/s, of the line through the reference's locks (all nan
     with fewer than two).  Each standard error is the larger of the fit's own (from its
-    residuals; none with two locks) and the one the locks' uncertainties give the slope,
-    ``1 / sqrt(sum (t_i - t_w)^2 / u_i^2)`` (``t_w`` their weighted mean time): four locks
+    residuals; none with two locks) and the one the locks' repeatability gives the slope,
+    ``1 / sqrt(sum (t_i - t_w)^2 / r_i^2)`` (``t_w`` their weighted mean time): four locks
     that happen to lie on a line would otherwise claim a drift far below what each lock
-    can tell."""
+    can tell.  ``r_i`` is the share of a lock's uncertainty that differs from one lock of the
+    top to the next (``repeat_nm``: the noise's and the settling's); the model's bias at the
+    top's shape is the same on every lock of it and does not move the line's slope.  (On
+    pto-particles four locks of the reference scattered by 0.05-0.1 nm against 2.7 nm of
+    uncertainty each, which had made the drift's standard error 0.037 nm/s and every
+    feature's uncertainty 3-6 nm.)"""
     ref = np.array(locks)
     if ref.shape[0] < 2:
         return (math.nan,) * 4
     est = fit_drift(ref[:, 0], ref[:, 1], ref[:, 2])
-    t, u = ref[:, 0], ref[:, 3]
+    t, u = ref[:, 0], ref[:, 4]
     se_u = math.nan
     if np.all(np.isfinite(u)) and np.all(u > 0):
         w = 1.0 / (u * u)
@@ -75,9 +80,12 @@ class ReferenceDrift:
         self.locks: list[Lock] = []
         self.velocity: tuple[float, float, float, float] = (math.nan,) * 4
 
-    def add(self, t_s: float, x_nm: float, y_nm: float, uncertainty_nm: float) -> None:
-        """One more lock of the reference; the drift is fitted again."""
-        self.locks.append((t_s, x_nm, y_nm, uncertainty_nm))
+    def add(
+        self, t_s: float, x_nm: float, y_nm: float, uncertainty_nm: float, repeat_nm: float
+    ) -> None:
+        """One more lock of the reference (``repeat_nm``: the share of its uncertainty that
+        differs between locks of the top); the drift is fitted again."""
+        self.locks.append((t_s, x_nm, y_nm, uncertainty_nm, repeat_nm))
         self.velocity = fit_reference_drift(self.locks)
 
     def predict(self, x: float, y: float, t_from: float, t_to: float) -> tuple[float, float]:
@@ -121,7 +129,7 @@ class ReferenceDrift:
     def summary(self, reference_feature: int) -> dict[str, Any]:
         """The drift measured on the reference (``/entry/explore/drift``)."""
         vx, vy, sx, sy = self.velocity
-        ref = np.array(self.locks) if self.locks else np.zeros((0, 4))
+        ref = np.array(self.locks) if self.locks else np.zeros((0, 5))
         return {
             "vx_nm_s": vx,
             "vy_nm_s": vy,

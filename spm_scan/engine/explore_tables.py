@@ -112,6 +112,7 @@ TABLES: Mapping[str, TableSpec] = {
         ("x_nm", "f"),
         ("y_nm", "f"),
         ("uncertainty_nm", "f"),
+        ("repeat_nm", "f"),
         ("climb", "i"),
     ),
 }
@@ -121,7 +122,9 @@ smaller features than it was designed for, after it; ``width_measured_nm`` and
 ``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing),
 the candidates (with their place on the route) after the survey, one row per segment (a
 ``summit`` segment: the circle round a new top, and the way to higher ground when it found
-some), per climb (dropped ones with the reason), per feature, per lock of the reference."""
+some), per climb (dropped ones with the reason), per feature, per lock of the reference (its
+uncertainty, and ``repeat_nm``, the share of it that differs from one lock of the top to the
+next: :attr:`spm_scan.engine.lock.LockResult.repeat_uncertainty_nm`)."""
 
 DESIGN_KEYS = (
     "pattern",

@@ -307,6 +307,21 @@ class LockResult:
 
     __hash__ = None  # type: ignore[assignment]
 
+    @property
+    def repeat_uncertainty_nm(self) -> float:
+        """The share of :attr:`uncertainty_nm` that differs from one lock of the same top to the
+        next, nm: the noise's and the settling's (:func:`lock_uncertainty`'s settle drift and
+        big-orbit residual, at its calibration).  The rest -- the model's bias at this top's
+        shape: how far the asymmetry correction moved the estimate, a disagreeing second
+        opinion -- is the same on every lock of the top and cancels in the difference between
+        two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
+        the noise's share was not predicted."""
+        se = self.noise_uncertainty_nm
+        if not math.isfinite(se):
+            return self.uncertainty_nm
+        parts = [BIAS_CALIBRATION * v for v in (self.settle_drift_nm, self.big_residual_nm)]
+        return math.sqrt(se * se + sum(v * v for v in parts if math.isfinite(v)))
+
     def to_dict(self) -> dict[str, Any]:
         """The fields as numbers (``/entry/lock``): ``estimator`` as ``two_radius_used`` (0/1)."""
         d = asdict(self)

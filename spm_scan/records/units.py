@@ -55,6 +55,7 @@ _NM = (
     "quadratic_x_nm",
     "quadratic_y_nm",
     "uncertainty_nm",
+    "repeat_nm",
     "noise_uncertainty_nm",
     "bias_nm",
     "settle_drift_nm",

@@ -292,22 +292,28 @@ def test_the_drift_is_corrected_only_when_the_locks_tell_it_from_zero() -> None:
     from spm_scan.engine.explore_drift import drift_significant, fit_reference_drift
 
     t = np.array([0.0, 10.0, 20.0, 30.0])
-    # four locks of 0.03 nm that lie on a line by chance: the fit's own residuals would claim
-    # ~1e-6 nm/s; the locks' uncertainties allow ~1e-3
-    still = [(ti, 5.0 + 1e-4 * ti, 3.0, 0.03) for ti in t]
+    # four locks repeatable to 0.03 nm (their uncertainty 0.5 nm is mostly the top's shape,
+    # the same on each) that lie on a line by chance: the fit's own residuals would claim
+    # ~1e-6 nm/s; the locks' repeatability allows ~1e-3
+    still = [(ti, 5.0 + 1e-4 * ti, 3.0, 0.5, 0.03) for ti in t]
     vx, vy, sx, sy = fit_reference_drift(still)
     w_spread = float(np.sum((t - t.mean()) ** 2) / 0.03**2)
     assert sx == pytest.approx(1 / math.sqrt(w_spread)) and sy == sx
     assert not drift_significant((vx, vy, sx, sy))
     # 0.5 nm/s over the same locks: significant
-    moving = [(ti, 5.0 + 0.4 * ti, 3.0 - 0.3 * ti, 0.03) for ti in t]
+    moving = [(ti, 5.0 + 0.4 * ti, 3.0 - 0.3 * ti, 0.5, 0.03) for ti in t]
     v = fit_reference_drift(moving)
     assert v[0] == pytest.approx(0.4) and v[1] == pytest.approx(-0.3) and drift_significant(v)
     # scattered locks: the residuals' error when it is the larger
     rng = np.random.default_rng(0)
-    noisy = [(ti, 5.0 + rng.normal(0, 0.5), 3.0 + rng.normal(0, 0.5), 0.03) for ti in t]
+    noisy = [(ti, 5.0 + rng.normal(0, 0.5), 3.0 + rng.normal(0, 0.5), 0.5, 0.03) for ti in t]
     assert fit_reference_drift(noisy)[2] > 1 / math.sqrt(w_spread)
     assert not drift_significant(fit_reference_drift(still[:1]))  # one lock: nothing measured
+    # a drift of 0.01 nm/s (0.3 nm over the locks): the repeatability tells it from zero,
+    # the whole uncertainty (0.5 nm, the same bias on every lock) would not
+    slow = [(ti, 5.0 + 0.01 * ti, 3.0, 0.5, 0.03) for ti in t]
+    assert drift_significant(fit_reference_drift(slow))
+    assert not drift_significant(fit_reference_drift([(*lk[:4], lk[3]) for lk in slow]))
 
 
 def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
