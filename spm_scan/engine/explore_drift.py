@@ -44,12 +44,15 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
     top's shape is the same on every lock of it and does not move the line's slope.  (On
     pto-particles four locks of the reference scattered by 0.05-0.1 nm against 2.7 nm of
     uncertainty each, which had made the drift's standard error 0.037 nm/s and every
-    feature's uncertainty 3-6 nm.)"""
+    feature's uncertainty 3-6 nm.)  That holds where the top is well defined; where it is not
+    (a broad minimum: two locks 6.5 nm apart against 1 nm of repeatability) only the scatter of
+    three or more locks about their line shows it, so with two locks ``r_i`` is their whole
+    uncertainty."""
     ref = np.array(locks)
     if ref.shape[0] < 2:
         return (math.nan,) * 4
     est = fit_drift(ref[:, 0], ref[:, 1], ref[:, 2])
-    t, u = ref[:, 0], ref[:, 4]
+    t, u = ref[:, 0], ref[:, 4] if ref.shape[0] >= 3 else ref[:, 3]
     se_u = math.nan
     if np.all(np.isfinite(u)) and np.all(u > 0):
         w = 1.0 / (u * u)

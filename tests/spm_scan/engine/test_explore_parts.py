@@ -314,6 +314,11 @@ def test_the_drift_is_corrected_only_when_the_locks_tell_it_from_zero() -> None:
     slow = [(ti, 5.0 + 0.01 * ti, 3.0, 0.5, 0.03) for ti in t]
     assert drift_significant(fit_reference_drift(slow))
     assert not drift_significant(fit_reference_drift([(*lk[:4], lk[3]) for lk in slow]))
+    # two locks: nothing shows whether the top repeats to its repeatability, so their whole
+    # uncertainty counts (a broad minimum's two locks 6.5 nm apart in 3 s are not a drift)
+    pair = [(0.0, 5.0, 3.0, 5.0, 0.5), (3.0, 9.6, 7.6, 5.0, 0.5)]
+    assert not drift_significant(fit_reference_drift(pair))
+    assert drift_significant(fit_reference_drift([(*lk[:3], 0.5, 0.5) for lk in pair]))
 
 
 def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
