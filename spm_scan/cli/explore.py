@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from spm_scan.base.errors import ConfigError
+from spm_scan.base.rows import COL_T_S
 from spm_scan.base.serial import json_text
 from spm_scan.cli.options import (
     Subparsers,
@@ -26,6 +27,7 @@ from spm_scan.cli.options import (
     int_in,
     positive,
     prepared_sample,
+    progress_off,
     sample_spec,
     stage_config,
 )
@@ -49,6 +51,73 @@ def _companions(a: argparse.Namespace) -> list[Any]:
     if a.figure is None and not a.no_figure:
         out.append(Output(Path(a.out).with_suffix(".png"), "--out's FILE.png", replace=a.overwrite))
     return out
+
+
+class _ExploreBar:
+    """The run's progress on stderr (a :class:`~spm_scan.engine.events.Sink`): each survey pass
+    as a share of its path (the time its design says it takes at its speed), then the climbs
+    over the candidates, with the features found so far -- so that a long run says how long
+    it will take (a white-noise image gives a thousand candidates).  Off with ``-q``,
+    ``--json``, or when stderr is not a terminal."""
+
+    def __init__(self, disable: bool, file: Any = None, mininterval: float = 0.1) -> None:
+        self.disable = disable
+        self._file = file  # default: stderr
+        self._mininterval = mininterval  # s between two redraws
+        self._bar: Any = None
+        self._t = 0.0  # the last row's time, s
+        self._pass_start = self._pass_s = 0.0
+        self._climbed: set[int] = set()
+        self._features = 0
+
+    def _new(self, **kw: Any) -> None:
+        from tqdm import tqdm
+
+        if self._bar is not None and self._pass_s > 0:  # a survey pass ended: all of it ran
+            self._bar.update(self._bar.total - self._bar.n)
+            self._bar.refresh()
+        self.close("")
+        self._bar = tqdm(
+            disable=self.disable, leave=False, file=self._file, mininterval=self._mininterval, **kw
+        )
+
+    def start(self, document: Any) -> None:
+        pass
+
+    def append(self, block: Any) -> None:
+        if block.shape[0]:
+            self._t = float(block[-1, COL_T_S])
+        if self._bar is not None and self._pass_s > 0:
+            done = min(max(self._t - self._pass_start, 0.0) / self._pass_s, 1.0)
+            self._bar.update(round(100 * done) - self._bar.n)
+
+    def event(self, name: str, document: Any) -> None:
+        from spm_scan.engine.events import ROWS_KEY
+
+        if ROWS_KEY in document:
+            return
+        if name == "explore/design":
+            k = int(document.get("survey_pass", 0))
+            path, speed = document.get("survey_path_nm"), document.get("speed_nm_s")
+            self._pass_start = self._t
+            self._pass_s = float(path) / float(speed) if path and speed else 0.0
+            self._new(total=100, unit="%", desc="survey" if k == 0 else "in-fill")
+        elif name == "explore/candidates":
+            n = len(document.get("x_nm", ()))
+            self._new(total=n, unit="candidate", desc="climbs")
+            self._pass_s = 0.0
+        elif name == "explore/climbs" and self._bar is not None:
+            if document.get("kind") == "climb":
+                self._climbed.add(int(document.get("candidate", -1)))
+                self._bar.update(len(self._climbed) - self._bar.n)
+        elif name == "features" and self._bar is not None:
+            self._features += 1
+            self._bar.set_postfix(features=self._features, refresh=False)
+
+    def close(self, exit_status: str, reason: str = "") -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 def _cmd_explore(a: argparse.Namespace) -> int:
@@ -79,7 +148,11 @@ def _cmd_explore(a: argparse.Namespace) -> int:
         out=a.out,
         overwrite=a.overwrite,
     )
-    r = run_explore_job(job, prepared=prepared_sample(a))
+    bar = _ExploreBar(disable=progress_off(a))
+    try:
+        r = run_explore_job(job, prepared=prepared_sample(a), sinks=(bar,))
+    finally:
+        bar.close("")
     files = [a.out, r.csv]
     if figure is not None:
         from spm_scan.records.scan import read_scan

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -140,6 +141,12 @@ class Paths:
     outputs: tuple[str, ...] = ()
     folders: tuple[str, ...] = ()
     more: Callable[[argparse.Namespace], Sequence[Any]] | None = None
+
+
+def progress_off(a: argparse.Namespace) -> bool:
+    """No progress bar: ``-q``/``--quiet`` (``spm-scan``'s own), ``--json``, or stderr is not
+    a terminal."""
+    return bool(getattr(a, "quiet", False) or getattr(a, "json", False) or not sys.stderr.isatty())
 
 
 def declare_paths(p: argparse.ArgumentParser, **paths: Any) -> None:

@@ -32,18 +32,13 @@ from spm_scan.cli.options import (
     plant_config,
     positive,
     prepared_sample,
+    progress_off,
     sample_spec,
 )
 
 MAX_SEED_RADIUS_PX = 1000.0
 """``--seed-radius-px`` at most (``spm_scan.jobs.compare_setup.MAX_SEED_RADIUS_PX``; not imported
 here: it loads numpy and the engine)."""
-
-
-def progress_off(a: argparse.Namespace) -> bool:
-    """No progress bar: ``-q``/``--quiet`` (``spm-scan``'s own), ``--json``, or stderr is not
-    a terminal."""
-    return bool(getattr(a, "quiet", False) or getattr(a, "json", False) or not sys.stderr.isatty())
 
 
 def add_compare_args(p: argparse.ArgumentParser) -> None:

@@ -113,3 +113,23 @@ def test_existing_outputs_are_kept_without_overwrite(bumps, tmp_path: Path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "o.csv: exists; pass --overwrite" in err[0]
     assert (tmp_path / "o.csv").read_text() == "mine\n" and not out.exists()
+
+
+def test_the_progress_bar_follows_the_survey_and_the_climbs(bumps, tmp_path: Path) -> None:
+    import io
+
+    from spm_scan.cli.explore import _ExploreBar
+    from spm_scan.jobs.explore import ExploreJob, run_explore_job
+    from spm_scan.sample.spec import SampleSpec
+
+    path, noise = bumps
+    text = io.StringIO()
+    bar = _ExploreBar(disable=False, file=text, mininterval=0.0)  # every update drawn
+    job = ExploreJob(sample=SampleSpec(path=path), noise_nm=noise, out=str(tmp_path / "e.h5"))
+    r = run_explore_job(job, sinks=(bar,))
+    bar.close("")
+    shown = text.getvalue().replace("\r", "\n")
+    assert "survey: 100%" in shown  # the survey's pass ran to its end
+    n = r.candidates
+    assert "climbs: 100%" in shown and f"{n}/{n}" in shown  # every candidate climbed
+    assert f"features={len(r.features)}" in shown and len(r.features) == 4
