@@ -30,7 +30,8 @@ continuous surface with their dynamic, 3 px from the border):
 Fields: every bundled height image; synthetic particle fields (12 Gaussian particles of
 2-12 px height and 2-4 px sigma on a tilt, 128 px) and crowded fields (80 particles of 2-6 px
 height and 1-1.6 px sigma, at least 8 px apart, on a tilt, 320 px: smaller than the default
-``D``) at 0.02-40 nm/px; fields without an extremum
+``D``) and strand fields (:func:`strands`: DNA-like ridges with beads, small bumps and a
+texture, 256 px) at 0.02-40 nm/px; fields without an extremum
 (flat, tilted, ridge; 96 px) at the same scales.  Noise 0.1, 0.5 and 1 %.
 
 Examples::
@@ -136,6 +137,48 @@ def crowded(px: float, seed: int) -> Topography:
         seed=seed,
     )
     return s.topography
+
+
+def strands(px: float, seed: int) -> Topography:
+    """DNA-like strands: 8 smooth curves 80-160 px long, a Gaussian ridge 1.2 px wide (sigma)
+    and 2 px high, their crossings summed, with beads on them every 20-40 px (Gaussian bumps
+    of sigma 1.2-1.8 px, 0.6-2 times the strand's height) and small bumps every 4-10 px
+    (sigma 1-1.5 px, 0.1-0.5 times), a texture, on a small tilt, 256 px: the maxima are
+    bumps on ridges, whose cols lie along the strands -- a development field for the
+    shoulders and sub-tops of strand images, not tuned on any real one."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    n, w, h_strand = 256, 1.2, 2.0
+    line = np.zeros((n, n))
+    beads = []
+    for _ in range(8):
+        x, y = rng.uniform(32, n - 32, 2)
+        a = rng.uniform(0, 2 * math.pi)
+        length = rng.uniform(80, 160)
+        next_bead, next_bump = rng.uniform(10, 30), rng.uniform(2, 8)
+        for k in range(int(2 * length)):  # steps of 0.5 px, the heading a persistent walk
+            a += rng.normal(0.0, 0.04)
+            x, y = x + 0.5 * math.cos(a), y + 0.5 * math.sin(a)
+            if not (4 <= x < n - 4 and 4 <= y < n - 4):
+                break
+            line[int(y), int(x)] += 0.5  # the strand's length per pixel
+            if 0.5 * k >= next_bead:
+                beads.append((x, y, rng.uniform(1.2, 1.8), rng.uniform(0.6, 2.0) * h_strand))
+                next_bead += rng.uniform(20, 40)
+            if 0.5 * k >= next_bump:  # the strand's own small bumps, every 4-10 px
+                beads.append((x, y, rng.uniform(1.0, 1.5), rng.uniform(0.1, 0.5) * h_strand))
+                next_bump += rng.uniform(4, 10)
+    h = h_strand * math.sqrt(2 * math.pi) * w * gaussian_filter(line, w)
+    jj, ii = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5)
+    for bx, by, bs, bh in beads:
+        h += bh * np.exp(-((jj - bx) ** 2 + (ii - by) ** 2) / (2 * bs * bs))
+    h += 0.004 * jj - 0.002 * ii  # a levelled image's residual tilt: 1 px over the field
+    # the image's own texture (a recorded image's noise and roughness, 0.1 px RMS before
+    # smoothing at 0.7 px): small sub-tops on every bead, as a real strand image has
+    h += gaussian_filter(rng.normal(0.0, 0.1, (n, n)), 0.7)
+    meta = {"source": "bench_explore:strands", "params": {"seed": seed, "beads": len(beads)}}
+    return Topography(height_nm=h * px, pixel_size_nm=px, metadata=meta)
 
 
 class Keep:
@@ -826,7 +869,7 @@ def main() -> None:
                     rows.append(r)
         if not args.no_synthetic:
             for (kind, make), px in itertools.product(
-                (("particles", particles), ("crowded", crowded)), args.scales
+                (("particles", particles), ("crowded", crowded), ("strands", strands)), args.scales
             ):
                 topo = make(px, args.seed)
                 path = Path(tmp) / f"{kind}-{px:g}.gsf"
