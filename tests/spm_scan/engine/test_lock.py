@@ -153,3 +153,25 @@ def test_lock_config_refuses_bad_values() -> None:
         LockConfig(estimate_loops=0)
     with pytest.raises(ConfigError, match="z_crit"):
         LockConfig(z_crit=-1.0)
+
+
+def test_the_repeatable_share_leaves_out_the_bias_of_the_tops_shape() -> None:
+    from spm_scan.engine.lock import BIAS_CALIBRATION, LockResult, lock_uncertainty
+
+    se, settle, resid = 0.01, 0.02, 0.0
+    gap = 0.3  # the asymmetry correction moved the estimate by 0.3 nm: the top's shape
+    sigma, bias = lock_uncertainty(
+        se, (0.0, 0.0), ((gap, 0.0), (0.0, 0.0)), settle_drift_nm=settle, big_residual_nm=resid
+    )
+    base = dict(estimator="two-radius", orbit_radius_nm=1.0, t_lock_s=1.0, path_to_lock_nm=1.0)
+    lk = LockResult(
+        x_nm=0.0, y_nm=0.0, uncertainty_nm=sigma, loops=4, noise_uncertainty_nm=se,
+        bias_nm=bias, settle_drift_nm=settle, big_residual_nm=resid, **base,
+    )  # fmt: skip
+    # the noise's and the settling's share, not the shape's 0.3 nm
+    assert lk.repeat_uncertainty_nm == pytest.approx(math.hypot(se, BIAS_CALIBRATION * settle))
+    assert lk.repeat_uncertainty_nm < 0.1 * lk.uncertainty_nm
+    # without a predicted noise share: the whole uncertainty
+    assert LockResult(
+        x_nm=0.0, y_nm=0.0, uncertainty_nm=0.5, loops=4, **base
+    ).repeat_uncertainty_nm == 0.5  # fmt: skip
