@@ -163,15 +163,17 @@ def test_the_repeatable_share_leaves_out_the_bias_of_the_tops_shape() -> None:
     sigma, bias = lock_uncertainty(
         se, (0.0, 0.0), ((gap, 0.0), (0.0, 0.0)), settle_drift_nm=settle, big_residual_nm=resid
     )
-    base = dict(estimator="two-radius", orbit_radius_nm=1.0, t_lock_s=1.0, path_to_lock_nm=1.0)
-    lk = LockResult(
-        x_nm=0.0, y_nm=0.0, uncertainty_nm=sigma, loops=4, noise_uncertainty_nm=se,
-        bias_nm=bias, settle_drift_nm=settle, big_residual_nm=resid, **base,
-    )  # fmt: skip
+
+    def lock(u: float, **shares: float) -> LockResult:
+        return LockResult(
+            x_nm=0.0, y_nm=0.0, uncertainty_nm=u, estimator="two-radius", orbit_radius_nm=1.0,
+            t_lock_s=1.0, path_to_lock_nm=1.0, loops=4, **shares,
+        )  # fmt: skip
+
+    lk = lock(sigma, noise_uncertainty_nm=se, bias_nm=bias, settle_drift_nm=settle,
+              big_residual_nm=resid)  # fmt: skip
     # the noise's and the settling's share, not the shape's 0.3 nm
     assert lk.repeat_uncertainty_nm == pytest.approx(math.hypot(se, BIAS_CALIBRATION * settle))
     assert lk.repeat_uncertainty_nm < 0.1 * lk.uncertainty_nm
     # without a predicted noise share: the whole uncertainty
-    assert LockResult(
-        x_nm=0.0, y_nm=0.0, uncertainty_nm=0.5, loops=4, **base
-    ).repeat_uncertainty_nm == 0.5  # fmt: skip
+    assert lock(0.5).repeat_uncertainty_nm == 0.5
