@@ -318,8 +318,7 @@ class ExplorePlanner(SegmentedRun):
         c = self.config
         d = self.design
         assert d is not None
-        rows = np.concatenate(self._seg.kept) if self._seg.kept else np.zeros((0, 8))
-        self._seg.kept = []
+        rows = self._take_rows()
         if self._seg.index == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
             return
         rows = np.concatenate([*self._survey_rows, rows])
@@ -503,16 +502,17 @@ class ExplorePlanner(SegmentedRun):
         a = a0 + np.linspace(0.0, 2.0 * math.pi, 97)
         ring = np.column_stack([x + rho * np.cos(a), y + rho * np.sin(a)])
         verts = np.vstack([np.asarray(self._set, float)[None, :], ring])
-        if not self._budget_allows(_length_nm(verts)):  # a feature is not lost to its check
+        self._summit_path(s, verts, lambda: self._after_summit(s, candidate, rho))
+
+    def _summit_path(self, s: dict[str, Any], verts: np.ndarray, then: Callable[[], None]) -> None:
+        """Run a part of a top's summit check (the circle, the way to higher ground) along
+        ``verts``, its rows kept, then ``then()``; when the path budget has no room for it the
+        top is a feature without it (a feature is not lost to its check)."""
+        assert self.design is not None
+        if not self._budget_allows(_length_nm(verts)):
             self._accept(s)
             return
-        self._run_path(
-            verts,
-            d.speed_nm_s,
-            lambda: self._after_summit(s, candidate, rho),
-            kind="summit",
-            keep=True,
-        )
+        self._run_path(verts, self.design.speed_nm_s, then, kind="summit", keep=True)
 
     def _budget_allows(self, path_nm: float) -> bool:
         """The path budget (``--max-path-nm``) has room for ``path_nm`` more."""
@@ -525,9 +525,8 @@ class ExplorePlanner(SegmentedRun):
         point, and the top is a feature only if its height above the lowest reading on that
         way (a col at or below the key saddle) is at least ``H`` (its prominence is then at
         most that: :meth:`_after_col`)."""
-        rows = self._climb_rows(self._seg)
-        self._seg.kept = []
-        assert self.probe is not None and self.design is not None
+        rows = self._take_rows()
+        assert self.probe is not None
         x, y = float(s["x_nm"]), float(s["y_nm"])
         top = float(s["height_nm"])
         iq = higher_ground(
@@ -539,15 +538,8 @@ class ExplorePlanner(SegmentedRun):
         q = (float(rows[iq, COL_X_SET_NM]), float(rows[iq, COL_Y_SET_NM]))
         p = (x, y)
         higher = abs(float(rows[iq, COL_Z_NM]) - top)
-        if not self._budget_allows(_length_nm(np.array([self._set, p, q]))):
-            self._accept(s)
-            return
-        self._run_path(
-            np.array([self._set, p, q]),
-            self.design.speed_nm_s,
-            lambda: self._after_col(s, candidate, p, q, higher),
-            kind="summit",
-            keep=True,
+        self._summit_path(
+            s, np.array([self._set, p, q]), lambda: self._after_col(s, candidate, p, q, higher)
         )
 
     def _after_col(
@@ -562,8 +554,7 @@ class ExplorePlanner(SegmentedRun):
         is a feature when it stands at least ``H`` above the lowest reading on it, else it is
         dropped as a shoulder and a climb starts again at ``q`` (where the tip is; at most
         ``MAX_RECLIMBS`` times per candidate)."""
-        rows = self._climb_rows(self._seg)
-        self._seg.kept = []
+        rows = self._take_rows()
         sign = 1.0 if self.config.extremum == "max" else -1.0
         low = lowest_on_way_nm(rows, p, self.config.extremum)
         h = float(self.min_prominence_nm or math.nan)

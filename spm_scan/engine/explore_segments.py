@@ -301,6 +301,12 @@ class SegmentedRun(Emitter, ABC):
     def _climb_rows(self, seg: Segment) -> np.ndarray:
         return np.concatenate(seg.kept) if seg.kept else np.zeros((0, 8))
 
+    def _take_rows(self) -> np.ndarray:
+        """The rows the current segment kept, as one array; the segment lets them go."""
+        rows = self._climb_rows(self._seg)
+        self._seg.kept = []
+        return rows
+
     # -- the end --------------------------------------------------------------------------------
     def _finish(self, reason: str) -> None:
         if self._done:

@@ -53,6 +53,12 @@ def _serpentine_lines(height_nm: float, spacing_nm: float) -> int:
     return max(2, math.ceil(height_nm / spacing_nm))
 
 
+def _line_pitch_nm(height_nm: float, spacing_nm: float) -> float:
+    """The pitch of those lines, nm: they lie at ``y0 + (i + 0.5) pitch``
+    (:func:`~spm_scan.engine.paths.serpentine_path`)."""
+    return height_nm / _serpentine_lines(height_nm, spacing_nm)
+
+
 def survey_path(
     pattern: str,
     region_nm: tuple[float, float, float, float],
@@ -166,7 +172,7 @@ def _infill_lines(
     """The in-fill's line heights over a serpentine of ``spacing_nm``: ``k - 1`` between two of
     its lines (and in the margins), sorted, nm."""
     _, y0, _, y1 = region_nm
-    a = (y1 - y0) / _serpentine_lines(y1 - y0, spacing_nm)  # lines y0 + (i + 0.5) a
+    a = _line_pitch_nm(y1 - y0, spacing_nm)
     c0 = y0 + 0.5 * a
     m = np.arange(math.floor((y0 - c0) * k / a), math.ceil((y1 - c0) * k / a) + 1)
     m = m[m % k != 0]
@@ -192,7 +198,7 @@ def local_infill_path(
     x0, y0, x1, y1 = check_region(region_nm)
     ys = _infill_lines((x0, y0, x1, y1), spacing_nm, int(factor))
     pts = np.asarray(seen_nm, float).reshape(-1, 2)
-    a = (y1 - y0) / _serpentine_lines(y1 - y0, spacing_nm)  # the first pass's line pitch
+    a = _line_pitch_nm(y1 - y0, spacing_nm)  # the first pass's
     stretches: list[tuple[float, float, float]] = []  # (y, xa, xb)
     for y in ys:
         near = pts[np.abs(pts[:, 1] - y) <= a * (1.0 + 1e-9)]
