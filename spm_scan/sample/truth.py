@@ -147,9 +147,11 @@ def prominent_extrema(
 def dynamics(h: np.ndarray, peaks: list[tuple[int, int]], levels: int = 256) -> np.ndarray:
     """Dynamic (2-D prominence) of each peak pixel, to ``range / levels`` resolution.
 
-    Flooding from the top: at each level the superlevel set ``h >= level`` is labelled; a
-    peak's dynamic is its height minus the highest level at which its component also holds
-    a higher peak.  The highest peak's dynamic is its height above the image minimum.
+    Flooding from the top: at each level the superlevel set ``h >= level`` is labelled
+    (8-connected, as :func:`skimage.morphology.h_maxima` finds the peaks: a diagonal ridge is
+    one ridge); a peak's dynamic is its height minus the highest level at which its
+    component also holds a higher peak.  The highest peak's dynamic is its height above the
+    image minimum.
     """
     if not peaks:
         return np.zeros(0)
@@ -160,7 +162,7 @@ def dynamics(h: np.ndarray, peaks: list[tuple[int, int]], levels: int = 256) -> 
     rows = np.array([p[0] for p in peaks])
     cols = np.array([p[1] for p in peaks])
     for level in np.linspace(float(h.max()), lo, levels)[1:]:
-        lab, _ = ndimage.label(h >= level)
+        lab, _ = ndimage.label(h >= level, structure=np.ones((3, 3), bool))
         comp = lab[rows, cols]
         for k in np.flatnonzero(open_ & (comp > 0)):
             same = (comp == comp[k]) & (z > z[k])
