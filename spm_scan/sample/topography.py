@@ -103,9 +103,21 @@ def _validate_height(h: Any, name: str) -> np.ndarray:
             f"{name}: {int(bad.sum())} of {out.size} height values are not finite "
             f"({n_nan} NaN, {n_inf} inf); fill or crop them first"
         )
+    peak = float(np.max(np.abs(out)))
+    if peak > MAX_HEIGHT_NM:
+        r, c = np.unravel_index(int(np.argmax(np.abs(out))), out.shape)
+        raise TopographyError(
+            f"{name}: a height of {out[r, c]:.3g} nm (row {r}, column {c}); more than "
+            f"{MAX_HEIGHT_NM:.0e} nm is no surface a probe reaches: a corrupt value or the "
+            "wrong unit"
+        )
     out.setflags(write=False)
     return out
 
+
+MAX_HEIGHT_NM = 1e12
+"""The largest height magnitude read, nm (a kilometre: a piezo's z range is micrometres).  A
+single corrupt 1e300 made the slope infinite and the error blamed the designed gain."""
 
 MAX_ORIGIN_PX = float(2**32)
 """How far from 0 an image's origin may lie, in pixels: float64 positions there still resolve

@@ -358,3 +358,26 @@ def test_sibling_names_fit_the_limit_and_stay_distinct(tmp_path: Path) -> None:
     assert len(names) == 2 and all(len(os.fsencode(n)) <= 255 for n in names)
     name = sibling(tmp_path / ("é" * 126 + ".h5"), prefix=".", suffix=".partial").name
     assert len(os.fsencode(name)) <= 255 and name.startswith(".é")  # cut between characters
+
+
+# -- an empty name -------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("command", "args", "label"),
+    [
+        ("explore", [PTO, "--out", ""], "--out"),  # was an internal error (the CSV beside it)
+        ("scan", ["", "--start", *START, "--out", "x.h5"], "SAMPLE"),
+        ("reconstruct", ["", "--out", "m.h5"], "SCAN.h5"),
+    ],
+)
+def test_an_empty_path_is_named_not_read_as_the_current_folder(
+    command: str,
+    args: list[str],
+    label: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main([command, *args]) == 2
+    assert f"{label}: an empty name" in one_error_line(capsys, command)
+    assert list(tmp_path.iterdir()) == []
