@@ -559,7 +559,6 @@ def test_npy_nan(tmp_path: Path) -> None:
     assert "1 of 36" in str(err)
 
 
-
 def test_a_corrupt_huge_height_is_named_with_its_pixel(tmp_path: Path) -> None:
     h = np.random.default_rng(0).random((8, 8))
     h[2, 5] = 1e300  # once: an infinite slope, and an error about the designed K2
@@ -570,6 +569,7 @@ def test_a_corrupt_huge_height_is_named_with_its_pixel(tmp_path: Path) -> None:
     h[2, 5] = 1e8  # large, but a surface
     np.save(p, h)
     assert load_topography(p, pixel_size_nm=1.0).height_nm[2, 5] == 1e8
+
 
 @pytest.mark.parametrize(
     ("side", "match"),
