@@ -47,7 +47,10 @@ from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET
 __all__ = [
     "BIAS_CALIBRATION",
     "CURVATURE_LEAK",
+    "FLATNESS_SHARE",
     "HISTORY_COLUMNS",
+    "LEVEL_SHARE",
+    "LEVEL_SIGMAS",
     "TEST_COLUMNS",
     "UNCERTAINTY_COVERAGE",
     "ExtremumTest",
@@ -56,7 +59,9 @@ __all__ = [
     "LockResult",
     "estimate_extremum",
     "extremum_test",
+    "flatness_length",
     "history_push",
+    "level_length",
     "lock_test_columns",
     "lock_uncertainty",
     "loop_starts",
@@ -66,15 +71,31 @@ __all__ = [
 TWO_PI = 2.0 * math.pi
 #: a second opinion this many combined uncertainties away raises the lock's uncertainty
 SECOND_OPINION_SIGMAS = 3.0
-#: the bias share's scale, calibrated so that |error| <= 2 uncertainties in >= 90 % of locks:
-#: measured on the robustness benchmark's synthetic cells (0.94 of 720 locks at 1.25, 0.89 at 1)
-#: and checked on the real images (0.93 of 923 locks, 0.91 of 526 on images the climb was not
-#: developed on); docs/climb.md, section 5
+#: the bias share's scale, calibrated so that |error| <= 2 uncertainties in >= 90 % of locks on
+#: the development set (the robustness benchmark's synthetic cells and the bundled images):
+#: 0.944 of 4,500 cell locks at 1.25, 0.89 at 1 (the flatness and level terms leave the cells
+#: almost unchanged), 0.980 of 1,324 on the bundled images; docs/climb.md, section 5
 BIAS_CALIBRATION = 1.25
+#: the share of the weak axis's flatness length (:func:`flatness_length`) counted as bias,
+#: before ``BIAS_CALIBRATION``: of 0.05, 0.1, 0.15, 0.2 (tried on the development set only: the
+#: bundled images, strand and shape fields), 0.05 leaves the strands at 0.02 nm/px at 0.91;
+#: 0.1 brings them from 0.82 to 0.96 (at 1 nm/px 0.93 to 0.98), the bundled images from 0.969
+#: to 0.980, with the median uncertainty over the error's spread 1.2 -> 2.1 on the strands and
+#: at most 1.3x elsewhere; docs/climb.md, section 5
+FLATNESS_SHARE = 0.1
+#: the weak curvature of the local quadratic significant by fewer than this many standard errors:
+#: the top is level along it within the fit's reach (:func:`level_length`)
+LEVEL_SIGMAS = 3.0
+#: the share of :func:`level_length` counted as bias, before ``BIAS_CALIBRATION``: 0.25, 0.5, 1
+#: at 3, 5, 10 standard errors were tried on the development fields; 0.5 at 3 brings the shape
+#: fields' flat-capped ridges from 0.94 to 0.98 and leaves every other field's median
+#: uncertainty within 1.25x (docs/climb.md, section 5)
+LEVEL_SHARE = 0.5
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
-#: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells and the
-#: real images together; recorded in /entry/lock)
-UNCERTAINTY_COVERAGE = 0.93
+#: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells, the
+#: bundled images and 7 images from outside the repository together, 0.946 of 7,102 locks:
+#: 0.944, 0.980 and 0.919; recorded in /entry/lock)
+UNCERTAINTY_COVERAGE = 0.95
 #: the weak principal curvature must also exceed this share of the strong one.  The fit places
 #: each height at its set-point, and a scanner lags by different amounts on the big and the
 #: small orbit, so a little of a ridge's cross curvature leaks into the level direction along
@@ -292,6 +313,8 @@ class LockResult:
     big_y_nm: float = math.nan
     big_residual_nm: float = math.nan
     quadratic_se_nm: float = math.nan
+    flatness_nm: float = math.nan
+    level_nm: float = math.nan
     height_nm: float = math.nan
     prominence_nm: float = math.nan
     rise_nm: float = math.nan
@@ -370,6 +393,64 @@ def estimate_extremum(
     return e1[0], e1[1], se1, "orbit", e1, e2
 
 
+def flatness_length(fit: QuadraticFit, *, noise_nm: float, extremum: str, cap_nm: float) -> float:
+    """How far along the top's weak principal axis its extremum is undetermined, nm (ours).
+
+    On an elongated top (a ridge-like cap, a lobe, a bead on a strand) the position along the
+    weak axis rests on a small curvature, and every orbit estimate (E1, E2, E3) shares the error
+    the top's departure from a quadratic makes there: the residual of the local quadratic beyond
+    the measured noise (and what the noise leaves by chance), ``excess``, is a height that the
+    weak curvature ``k_w`` cannot place better than ``sqrt(2 excess / k_w)`` (the distance over
+    which the quadratic drops by it).
+    Weighted by ``1 - k_w / k_s`` (0 on a round top, whose orbit estimates see the asymmetry
+    themselves, 1 on a ridge) and at most ``cap_nm`` (the big orbit's radius: the fit's reach),
+    which it is when the weak curvature does not have the extremum's sign.  ``0`` when the fit
+    failed (then the second opinion is not counted either).
+    """
+    if not fit.ok:
+        return 0.0
+    weak, strong, _ = _weak_and_strong(fit, extremum)
+    if not (math.isfinite(weak) and math.isfinite(strong)):
+        return 0.0
+    if not weak > 0.0:
+        return float(cap_nm)
+    noise = noise_nm if math.isfinite(noise_nm) else 0.0
+    # the residual a right model leaves by chance: (n - 6) / n of the noise's variance, give or
+    # take sqrt(2 / n) of it; two of those are allowed before a residual counts as the top's
+    n = max(fit.n, 7)
+    chance = noise * noise * ((n - 6) / n + 2.0 * math.sqrt(2.0 / n))
+    excess = math.sqrt(max(fit.rms_nm * fit.rms_nm - chance, 0.0))
+    length = math.sqrt(2.0 * excess / weak) * min(max(1.0 - weak / strong, 0.0), 1.0)
+    return float(min(length, cap_nm))
+
+
+def _weak_and_strong(fit: QuadraticFit, extremum: str) -> tuple[float, float, float]:
+    """The fit's weak and strong principal curvatures with the extremum's sign (positive at an
+    extremum of that kind), and the weak one's standard error."""
+    if extremum == "max":
+        return -fit.lambda_max_per_nm, -fit.lambda_min_per_nm, fit.lambda_max_se_per_nm
+    return fit.lambda_min_per_nm, fit.lambda_max_per_nm, fit.lambda_min_se_per_nm
+
+
+def level_length(fit: QuadraticFit, *, extremum: str, cap_nm: float) -> float:
+    """How far along the top's weak principal axis it is level within the fit's reach, nm (ours).
+
+    A weak curvature significant by fewer than ``LEVEL_SIGMAS`` standard errors (a flat-capped
+    ridge, a plateau whose highest point is a small sub-top) does not place the extremum along
+    that axis anywhere inside the fit: ``cap_nm`` (the big orbit's radius) at no significance,
+    falling linearly to 0 at ``LEVEL_SIGMAS``.  ``0`` when the fit failed.
+    """
+    if not fit.ok:
+        return 0.0
+    weak, _, se = _weak_and_strong(fit, extremum)
+    if not math.isfinite(weak):
+        return 0.0
+    if not weak > 0.0:
+        return float(cap_nm)
+    z = weak / se if se > 0.0 else math.inf
+    return float(cap_nm * min(max(1.0 - z / LEVEL_SIGMAS, 0.0), 1.0))
+
+
 def lock_uncertainty(
     noise_se_nm: float,
     reported_nm: tuple[float, float],
@@ -377,6 +458,8 @@ def lock_uncertainty(
     *,
     settle_drift_nm: float = math.nan,
     big_residual_nm: float = math.nan,
+    flatness_nm: float = math.nan,
+    level_nm: float = math.nan,
     second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
     second_opinion_se_nm: float = math.nan,
 ) -> tuple[float, float]:
@@ -384,15 +467,19 @@ def lock_uncertainty(
 
     The noise share ``noise_se_nm`` counts the measured noise only; the error of a lock on a
     real top is mostly the bias of the estimator's model at the orbit's scale (an asymmetric
-    top, an orbit still settling).  Its share adds, in quadrature: the largest distance from
-    the reported estimate to the orbit estimates (the small orbit's centre and the two-radius
-    centre: how far the asymmetry correction had to move it), the drift of the averaged orbit
-    between its first and second halves, and how far the big orbit's centre may still have
-    been moving.  A second opinion (the local quadratic) that disagrees with the estimate by
-    more than ``SECOND_OPINION_SIGMAS`` of both their uncertainties is evidence of a bias
-    none of these measured, and the uncertainty is raised to cover it.  Calibrated on the
-    robustness benchmark (``benchmarks/bench_robustness.py``: the share of locks within two
-    uncertainties of the truth, :data:`UNCERTAINTY_COVERAGE`).
+    top, an elongated one, an orbit still settling).  Its share adds, in quadrature: the largest
+    distance from the reported estimate to the orbit estimates (the small orbit's centre and the
+    two-radius centre: how far the asymmetry correction had to move it), the drift of the
+    averaged orbit between its first and second halves, how far the big orbit's centre may
+    still have been moving, ``FLATNESS_SHARE`` of the weak axis's flatness length
+    (:func:`flatness_length`: the bias the orbit estimates share along an elongated top) and
+    ``LEVEL_SHARE`` of its level length (:func:`level_length`: a weak curvature too small to
+    place the extremum along it).  A
+    second opinion (the local quadratic) that disagrees with the estimate by more than
+    ``SECOND_OPINION_SIGMAS`` of both their uncertainties is evidence of a bias none of these
+    measured, and the uncertainty is raised to cover it.  Calibrated on the robustness
+    benchmark (``benchmarks/bench_robustness.py``: the share of locks within two uncertainties
+    of the truth, :data:`UNCERTAINTY_COVERAGE`).
     """
     rx, ry = reported_nm
     gaps = [
@@ -402,6 +489,10 @@ def lock_uncertainty(
     ]
     terms = [max([0.0, *gaps])]
     terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
+    if math.isfinite(flatness_nm):
+        terms.append(FLATNESS_SHARE * flatness_nm)
+    if math.isfinite(level_nm):
+        terms.append(LEVEL_SHARE * level_nm)
     bias = BIAS_CALIBRATION * math.sqrt(sum(t * t for t in terms))
     se = noise_se_nm if math.isfinite(noise_se_nm) else 0.0
     sigma = math.hypot(se, bias)

@@ -65,6 +65,8 @@ from spm_scan.engine.lock import (
     LockResult,
     estimate_extremum,
     extremum_test,
+    flatness_length,
+    level_length,
     lock_uncertainty,
     second_opinion,
 )
@@ -735,12 +737,18 @@ class ReactivePlanner(CompiledPlanner):
         quad = second_opinion(
             rows[near, H_X], rows[near, H_Y], rows[near, H_Z], noise_nm=self._noise()
         )
+        flat = flatness_length(
+            quad, noise_nm=self._noise(), extremum=self.config.extremum, cap_nm=self.r0_nm
+        )
+        level = level_length(quad, extremum=self.config.extremum, cap_nm=self.r0_nm)
         sigma, bias = lock_uncertainty(
             se,
             (x, y),
             (e1, e2),
             settle_drift_nm=drift,
             big_residual_nm=self._big_residual,
+            flatness_nm=flat,
+            level_nm=level,
             second_opinion_nm=(quad.x_nm, quad.y_nm),
             second_opinion_se_nm=quad.stderr_nm,
         )
@@ -763,6 +771,8 @@ class ReactivePlanner(CompiledPlanner):
             big_y_nm=float(self._big_centre[1]),
             big_residual_nm=float(self._big_residual),
             quadratic_se_nm=float(quad.stderr_nm),
+            flatness_nm=flat,
+            level_nm=level,
             height_nm=float(top),
             prominence_nm=float(s_ * (top - low)),
             rise_nm=float(s_ * (top - seed_z)),

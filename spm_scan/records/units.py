@@ -63,6 +63,8 @@ _NM = (
     "big_y_nm",
     "big_residual_nm",
     "quadratic_se_nm",
+    "flatness_nm",
+    "level_nm",
     "height_nm",
     "rise_nm",
     "min_prominence_nm",

@@ -177,3 +177,75 @@ def test_the_repeatable_share_leaves_out_the_bias_of_the_tops_shape() -> None:
     assert lk.repeat_uncertainty_nm < 0.1 * lk.uncertainty_nm
     # without a predicted noise share: the whole uncertainty
     assert lock(0.5).repeat_uncertainty_nm == 0.5
+
+
+def _top_samples(weak: float, strong: float, *, cubic: float = 0.0, noise: float = 0.0, seed=0):
+    """Heights of a top (curvatures ``weak`` along x, ``strong`` along y, nm/nm^2) sampled on
+    two orbits and a disc around it, with a cubic skew along the weak axis and noise."""
+    rng = np.random.default_rng(seed)
+    r = np.sqrt(rng.uniform(0.0, 1.0, 600)) * 1.5
+    a = rng.uniform(0.0, 2.0 * math.pi, 600)
+    x, y = r * np.cos(a), r * np.sin(a)
+    z = -0.5 * weak * x**2 - 0.5 * strong * y**2 + cubic * x**3 + rng.normal(0.0, noise, x.size)
+    return x, y, z
+
+
+def test_the_flatness_length_is_nil_on_a_round_quadratic_top_and_grows_along_a_skewed_ridge() -> (
+    None
+):
+    from reconstruction.localisation import fit_quadratic_extremum
+    from spm_scan.engine.lock import flatness_length
+
+    def flat(weak: float, strong: float, cubic: float, noise: float = 0.01) -> float:
+        x, y, z = _top_samples(weak, strong, cubic=cubic, noise=noise)
+        fit = fit_quadratic_extremum(x, y, z, noise_nm=noise)
+        return flatness_length(fit, noise_nm=noise, extremum="max", cap_nm=1.0)
+
+    # a quadratic top leaves the noise only: nothing to add, round or elongated
+    assert flat(1.0, 1.0, 0.0) < 0.05
+    assert flat(0.1, 1.0, 0.0) < 0.1
+    # a skewed round top: its orbit estimates see the asymmetry themselves (weight 1 - kw/ks = 0)
+    assert flat(1.0, 1.0, 0.1) < 0.05
+    # a skewed elongated top: the weak axis is undetermined over sqrt(2 excess / kw), more so as
+    # the weak curvature falls
+    long, longer = flat(0.2, 1.0, 0.05), flat(0.05, 1.0, 0.05)
+    assert 0.1 < long < longer
+    # level or curving the wrong way along the weak axis: the fit's reach, the cap
+    assert flat(-0.05, 1.0, 0.05) == 1.0
+    # a minimum: the same as the maximum of the negated heights
+    x, y, z = _top_samples(0.2, 1.0, cubic=0.05, noise=0.01)
+    fmin = fit_quadratic_extremum(x, y, -z, noise_nm=0.01)
+    assert flatness_length(fmin, noise_nm=0.01, extremum="min", cap_nm=1.0) == pytest.approx(long)
+
+
+def test_the_flatness_length_widens_the_bias_share_by_its_calibrated_share() -> None:
+    from spm_scan.engine.lock import BIAS_CALIBRATION, FLATNESS_SHARE, lock_uncertainty
+
+    se, gap, flat = 0.01, 0.05, 0.8
+    _, without = lock_uncertainty(se, (0.0, 0.0), ((gap, 0.0),))
+    sigma, bias = lock_uncertainty(se, (0.0, 0.0), ((gap, 0.0),), flatness_nm=flat)
+    assert without == pytest.approx(BIAS_CALIBRATION * gap)
+    assert bias == pytest.approx(BIAS_CALIBRATION * math.hypot(gap, FLATNESS_SHARE * flat))
+    assert sigma == pytest.approx(math.hypot(se, bias))
+
+
+def test_the_level_length_is_the_fits_reach_where_the_weak_curvature_is_not_significant() -> None:
+    from reconstruction.localisation import fit_quadratic_extremum
+    from spm_scan.engine.lock import LEVEL_SHARE, level_length, lock_uncertainty
+
+    def level(weak: float, noise: float = 0.01, extremum: str = "max") -> float:
+        x, y, z = _top_samples(weak, 1.0, noise=noise)
+        z = z if extremum == "max" else -z
+        fit = fit_quadratic_extremum(x, y, z, noise_nm=noise)
+        return level_length(fit, extremum=extremum, cap_nm=1.0)
+
+    assert level(0.2) == 0.0  # a weak curvature many standard errors from 0: placed
+    assert level(0.2, extremum="min") == 0.0
+    assert level(-0.01) == 1.0  # curving the wrong way along it: anywhere in the fit
+    # a weak curvature of 0.005 /nm: placed at 0.001 nm of noise (30 standard errors), not at
+    # 0.01 nm (1.2 in this draw): in between, the less the more significant
+    assert level(0.005, noise=0.001) == 0.0
+    assert 0.0 < level(0.005, noise=0.01) < 1.0
+    # counted at its share, in quadrature with the rest of the bias
+    _, bias = lock_uncertainty(0.0, (0.0, 0.0), ((0.0, 0.0),), level_nm=0.6)
+    assert bias == pytest.approx(1.25 * LEVEL_SHARE * 0.6)
