@@ -566,6 +566,13 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
         help="climb to a maximum or a minimum",
     )
     p.add_argument(
+        "--turn",
+        choices=["ccw", "cw", "auto"],
+        default="ccw",
+        help="which way the orbits turn after the probe (default ccw; auto: clockwise where the "
+        "probe measured the ascent path curving left, docs/climb.md section 4)",
+    )
+    p.add_argument(
         "--strict",
         action="store_true",
         help="given gains outside Theorem 1's bounds are an error, not a warning",
@@ -588,4 +595,5 @@ def climb_settings(a: argparse.Namespace) -> Any:
         precision_nm=a.precision_nm,
         min_prominence_nm=getattr(a, "lock_min_prominence_nm", None),
         strict=a.strict,
+        turn=getattr(a, "turn", "ccw"),
     )

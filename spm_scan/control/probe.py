@@ -16,6 +16,14 @@ The probe is two short moves at the seed:
    second harmonic, which the fit ignores), hence the local slope ``|grad S|`` and its direction.
    The second differences of the loop's heights give a second, independent noise reading
    (``noise_loop_nm``, white noise assumed).
+3. the same loop's **second harmonic**: on a circle of radius ``r`` a quadratic field's
+   heights are ``c0 + r (gx cos t + gy sin t) + (r^2 / 4) [(Hxx - Hyy) cos 2t + 2 Hxy sin 2t]``,
+   so a fit of ``(dx^2 - dy^2) / 2`` and ``dx dy`` measures the Hessian's anisotropic part
+   ``d = (Hxx - Hyy) / 2``, ``e = Hxy`` (the trace adds a constant).  That part alone bends the
+   steepest-ascent path through the seed: its curvature is ``kappa = n^T H g_hat / |g|`` with
+   ``g_hat`` the unit gradient and ``n`` its left normal, ``n^T H g_hat = e cos 2phi - d sin 2phi``
+   at the gradient's direction ``phi`` (``path_turn_per_nm``, with its standard error from the
+   fit's residual).  ``kappa > 0``: the ascent path curves to the left (docs/climb.md, section 4).
 
 Both use the set-points the controller itself commanded for positions: the stage's position
 sensors are noisier than the stage's tracking of a slow circle, and the controller knows its
@@ -32,10 +40,20 @@ import numpy as np
 
 from spm_scan.base.errors import ConfigError, check_positive
 
-__all__ = ["MAD_TO_SIGMA", "ProbeConfig", "ProbeMeasurement", "measure_probe", "robust_sigma"]
+__all__ = [
+    "MAD_TO_SIGMA",
+    "TURN_Z",
+    "ProbeConfig",
+    "ProbeMeasurement",
+    "measure_probe",
+    "robust_sigma",
+]
 
 #: 1 / Phi^-1(3/4): the median absolute deviation of a normal sample times this is its sigma
 MAD_TO_SIGMA = 1.482602218505602
+
+#: the ascent path's turn (``path_turn_per_nm``) counts where it exceeds this many standard errors
+TURN_Z = 2.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,6 +139,16 @@ class ProbeMeasurement:
         Slope of the straight line fitted to the dwell's heights, nm/s (z drift, creep).
     dwell_samples, loop_samples : int
         Samples used.
+    hessian_d_per_nm, hessian_e_per_nm : float
+        The Hessian's anisotropic part at the loop's centre from the loop's second harmonic:
+        ``d = (Hxx - Hyy) / 2`` and ``e = Hxy``, 1/nm (NaN: not measured).
+    hessian_aniso_se_per_nm : float
+        Standard error of each of ``d`` and ``e`` (the fit's residual, at least the noise), 1/nm.
+    path_turn_per_nm : float
+        ``n^T H g_hat``, 1/nm: the steepest-ascent path's curvature at the seed times the slope
+        (``kappa = path_turn_per_nm / slope``); > 0: the path curves to the left of the gradient.
+    path_turn_se_per_nm : float
+        Its standard error (the gradient's direction taken as exact), 1/nm.
     """
 
     noise_nm: float
@@ -132,14 +160,38 @@ class ProbeMeasurement:
     drift_nm_s: float
     dwell_samples: int
     loop_samples: int
+    hessian_d_per_nm: float = math.nan
+    hessian_e_per_nm: float = math.nan
+    hessian_aniso_se_per_nm: float = math.nan
+    path_turn_per_nm: float = math.nan
+    path_turn_se_per_nm: float = math.nan
 
     @property
     def slope_significant(self) -> bool:
         """The slope is distinguishable from zero (> 3 standard errors): Assumption 1 holds here."""
         return self.slope > 3.0 * self.slope_se
 
+    @property
+    def path_curvature_per_nm(self) -> float:
+        """``kappa``: the steepest-ascent path's signed curvature at the seed, 1/nm (> 0: left)."""
+        return self.path_turn_per_nm / self.slope if self.slope > 0 else math.nan
+
+    @property
+    def path_turn_side(self) -> int:
+        """+1 where the ascent path significantly curves left (``TURN_Z`` standard errors),
+        -1 right, 0 not significant (or not measured)."""
+        t, se = self.path_turn_per_nm, self.path_turn_se_per_nm
+        if not (math.isfinite(t) and math.isfinite(se)) or abs(t) <= TURN_Z * se:
+            return 0
+        return 1 if t > 0 else -1
+
     def to_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "slope_significant": self.slope_significant}
+        return {
+            **asdict(self),
+            "slope_significant": self.slope_significant,
+            "path_curvature_per_nm": self.path_curvature_per_nm,
+            "path_turn_side": self.path_turn_side,
+        }
 
 
 def robust_sigma(values: np.ndarray) -> float:
@@ -187,6 +239,7 @@ def measure_probe(
     gx, gy = float(c[1]), float(c[2])
     slope = math.hypot(gx, gy)
     se = math.sqrt(max(0.5 * (cov[1, 1] + cov[2, 2]), 0.0))
+    d, e, aniso_se, turn, turn_se = _second_harmonic(x, y, zl, math.atan2(gy, gx), noise)
     return ProbeMeasurement(
         noise_nm=noise,
         noise_loop_nm=noise_loop,
@@ -197,4 +250,34 @@ def measure_probe(
         drift_nm_s=float(coef[1]),
         dwell_samples=int(z.size),
         loop_samples=int(zl.size),
+        hessian_d_per_nm=d,
+        hessian_e_per_nm=e,
+        hessian_aniso_se_per_nm=aniso_se,
+        path_turn_per_nm=turn,
+        path_turn_se_per_nm=turn_se,
     )
+
+
+def _second_harmonic(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, phi_rad: float, noise_nm: float
+) -> tuple[float, float, float, float, float]:
+    """The Hessian's anisotropic part ``(d, e)`` from a loop's heights, its standard error, and
+    the ascent path's turn ``n^T H g_hat = e cos 2phi - d sin 2phi`` with its standard error
+    (1/nm each).  A fit of ``1, dx, dy, (dx^2 - dy^2) / 2, dx dy`` about the loop's centre (the
+    mean set-point); on a circle the trace's share is a constant.  The first harmonic's own fit
+    (the slope) is left as it was: on a whole loop the harmonics are orthogonal."""
+    dx, dy = x - x.mean(), y - y.mean()
+    b = np.column_stack([np.ones_like(x), dx, dy, 0.5 * (dx * dx - dy * dy), dx * dy])
+    c, *_ = np.linalg.lstsq(b, z, rcond=None)
+    res = z - b @ c
+    s = max(math.hypot(*res) / math.sqrt(max(z.size - 5, 1)), noise_nm)
+    try:
+        cov = s * s * np.linalg.inv(b.T @ b)
+    except np.linalg.LinAlgError:
+        return (math.nan,) * 5
+    d, e = float(c[3]), float(c[4])
+    w = np.array([-math.sin(2.0 * phi_rad), math.cos(2.0 * phi_rad)])
+    sub = cov[3:5, 3:5]
+    turn_var = float(w @ sub @ w)
+    aniso_se = math.sqrt(max(0.5 * (sub[0, 0] + sub[1, 1]), 0.0))
+    return d, e, aniso_se, float(w @ c[3:5]), math.sqrt(max(turn_var, 0.0))

@@ -46,6 +46,7 @@ from spm_scan.engine.kernel import (
     PENDING_TESTED,
     PH_DWELL,
     PH_PROBE,
+    S_DSDT,
     S_HEADING,
     S_PHASE,
     S_TICKS,
@@ -96,6 +97,7 @@ from spm_scan.engine.ticks import (
     K_APPROACH,
     K_B_CAP,
     K_CAND_TOL,
+    K_CLOCKWISE,
     K_EST_EVERY,
     K_EST_LOOPS,
     K_LOCKING,
@@ -122,12 +124,17 @@ from spm_scan.engine.ticks import (
 )
 
 __all__ = [
+    "TURNS",
     "ClimbConfig",
     "PathPlanner",
     "Planner",
     "ReactivePlanner",
     "heading_grid",
 ]
+
+
+#: which way the climb's orbits turn: from the probe's measured ascent-path curvature, or forced
+TURNS = ("auto", "ccw", "cw")
 
 
 class Planner(Protocol):
@@ -208,6 +215,13 @@ class ClimbConfig:
         With ``design``, the climbing orbit's K2 follows the slope it meets, ``K2 V M`` held at
         this value (< 1: no trapping region; docs/climb.md, "Staying in the basin"); 0: the
         designed K2 throughout (the trapping region's straight runs across contour lines).
+    turn : str
+        Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
+        the paper's; the default), ``cw``, or ``auto``: clockwise where the probe measured the
+        steepest-ascent path through the seed curving significantly to the *left*
+        (``ProbeMeasurement.path_turn_side``), counter-clockwise otherwise -- measured, not
+        the intuition's sign (docs/climb.md, "Staying in the basin").  Without a probe ``auto``
+        is ``ccw``.
     """
 
     start_nm: tuple[float, float]
@@ -225,6 +239,7 @@ class ClimbConfig:
     k2_scale: float = 1.0
     tau_follows_orbit: bool = False
     approach_kappa: float = APPROACH_KAPPA
+    turn: str = "ccw"
 
     def __post_init__(self) -> None:
         if len(self.start_nm) != 2:
@@ -246,6 +261,8 @@ class ClimbConfig:
                 f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
                 f"got {self.approach_kappa!r}"
             )
+        if self.turn not in TURNS:
+            raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
         c = self.controller
         if self.lock is not None:
             turn = c.coefficients()[0] * self.lock.shrink * c.dt_s
@@ -289,6 +306,8 @@ def climb_params(config: ClimbConfig) -> np.ndarray:
         p[K_EST_LOOPS] = lk.estimate_loops
         p[K_SETTLE_MAX] = lk.settle_loops
         p[K_EST_EVERY] = 1.0 if config.precision_nm is None else 0.0
+    if config.probe is None and config.turn == "cw":
+        p[K_CLOCKWISE] = 1.0  # no probe: clockwise from the start (with one: after it)
     return p
 
 
@@ -494,7 +513,6 @@ class ReactivePlanner(CompiledPlanner):
             given=None if cfg.design else c.gains,
             approach_kappa=cfg.approach_kappa,
         )
-        self.emit("design", self.design.to_dict())
         if self.design.speed_nm_s != c.speed_nm_s:
             raise ConfigError(
                 f"speed_nm_s: {c.speed_nm_s:.4g} nm/s is too fast for the stage ("
@@ -504,7 +522,36 @@ class ReactivePlanner(CompiledPlanner):
         if cfg.design:
             self._set_orbit(self._k1, self._k2)
             self._approach(self._k2)
+        self.emit("design", {**self.design.to_dict(), **self._choose_turn()})
         self._new_phase(PH_CLIMB)
+
+    def _choose_turn(self) -> dict[str, Any]:
+        """The orbits' turn after the probe (``ClimbConfig.turn``; docs/climb.md, section 4).
+
+        ``auto``: clockwise where the ascent path through the seed curves significantly to the
+        left.  Near a watershed that path curves away from it, and an orbit's centre ascends
+        off the gradient to the side its turn sets: on tops narrower than about three orbit
+        radii a counter-clockwise centre drifts to the right of the gradient, toward the
+        watershed when the path curves left (measured on the development set).  A clockwise
+        climb reverses the heading at the end of the test loop (and the dS/dt estimate with
+        it), so its orbit stays centred on the seed: the tip retraces the loop.  Returns what
+        ``/entry/design`` records of it."""
+        cfg, pm = self.config, self.probe_result
+        assert pm is not None
+        side = pm.path_turn_side
+        cw = cfg.turn == "cw" or (cfg.turn == "auto" and side > 0)
+        if cw:
+            cs = self.cstate
+            self.cparams[K_CLOCKWISE] = 1.0
+            cs[S_HEADING] += math.pi
+            cs[S_DSDT] = -cs[S_DSDT]
+        se = pm.path_turn_se_per_nm
+        return {
+            "turn": "cw" if cw else "ccw",
+            "turn_asked": cfg.turn,
+            "path_turn_z": pm.path_turn_per_nm / se if se > 0 else math.nan,
+            "path_turn_significant": side != 0,
+        }
 
     def _approach(self, k2_cap: float) -> None:
         """The climbing orbit's K2 follows the slope it meets (compiled, docs/climb.md): from
@@ -799,6 +846,7 @@ class ReactivePlanner(CompiledPlanner):
             "precision_nm": cfg.precision_nm,
             "min_prominence_nm": cfg.min_prominence_nm,
             "dac_lsb_nm": cfg.dac_lsb_nm,
+            "turn": cfg.turn,
         }
 
 

@@ -103,8 +103,9 @@ __all__ = [
     K_SETTLE_TOL,  # ... settled: its centre moved less than this in each of two loops, nm
     K_MS_NOISE,  # the dS/dt estimate's own noise variance, (nm/s)^2 (not slope: subtracted)
     K_EST_EVERY,  # 1: hand the planner every averaged estimate loop (it may end the estimate)
+    K_CLOCKWISE,  # 1: the orbits after the probe turn clockwise (omega = -A (1 - B sign dS/dt))
     N_CLIMB_PARAMS,
-) = range(N_PARAMS, N_PARAMS + 17)
+) = range(N_PARAMS, N_PARAMS + 18)
 
 # the climb's phases after the kernel's PH_DWELL, PH_PROBE
 PH_CLIMB = 2
@@ -182,7 +183,8 @@ def climb_tick(
 
     Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase`.  Climb, test, estimate,
     done: law (11) (:func:`~spm_scan.control.laws.omega_rad_s`), and every whole loop of the
-    heading is accounted for the lock (:mod:`spm_scan.engine.lock`).  Shift (between orbits
+    heading is accounted for the lock (:mod:`spm_scan.engine.lock`); with ``K_CLOCKWISE`` the
+    law's turn is mirrored (a clockwise orbit; the probe's test loop is unchanged).  Shift (between orbits
     of radii ``r`` and ``r'``): law (11) at the mean radius ``(r + r') / 2`` for half a turn,
     which lands the tip tangentially on the orbit of radius ``r'`` concentric with the old
     one; then that orbit's gains and phase are taken.
@@ -210,13 +212,16 @@ def climb_tick(
         else:
             cp[P_B] = cp[K_B_CAP]
     w = omega_rad_s(cp[P_A], cp[P_B], cp[P_SIGN], cs[S_DSDT])
+    if cp[K_CLOCKWISE] > 0.0:
+        w = -w  # the mirror image of the law: the same orbit, turning the other way
     if ph != PH_SHIFT:
         cs[C_LOOP_SX] += cs[S_X]
         cs[C_LOOP_SY] += cs[S_Y]
         cs[C_LOOP_N] += 1.0
     h = move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
     if ph == PH_SHIFT:
-        if h - cs[C_SHIFT_H0] >= math.pi:  # on the new orbit: take its gains
+        turned = cs[C_SHIFT_H0] - h if cp[K_CLOCKWISE] > 0.0 else h - cs[C_SHIFT_H0]
+        if turned >= math.pi:  # on the new orbit: take its gains
             cp[P_A] = cp[K_SHIFT_A]
             cp[P_B] = cp[K_SHIFT_B]
             cp[P_ALPHA] = cp[K_SHIFT_ALPHA]
@@ -228,7 +233,7 @@ def climb_tick(
             cs[C_LOOP_SY] = 0.0
             cs[C_LOOP_N] = 0.0
     elif abs(h - cs[C_LOOP_H0]) >= 2.0 * math.pi:
-        if h < cs[C_LOOP_H0]:  # a clockwise loop (descending on a flipped field): same test
+        if h < cs[C_LOOP_H0]:  # a clockwise loop (K_CLOCKWISE): the same accounting
             cs[C_LOOP_H0] -= 4.0 * math.pi
         _loop_end(cs, cp, rows)
     return end_tick(cs, fd, p, row, False)

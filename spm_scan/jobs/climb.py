@@ -21,7 +21,7 @@ from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEP
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
 from spm_scan.engine.lock import LockConfig
-from spm_scan.engine.planners import ClimbConfig
+from spm_scan.engine.planners import TURNS, ClimbConfig
 
 __all__ = [
     "DEFAULT_ORBIT_PX",
@@ -73,6 +73,10 @@ class ClimbSettings:
         Multiplies the designed K2 (gain studies).
     strict : bool
         Given gains outside Theorem 1's bounds are an error (default: a warning).
+    turn : str
+        Which way the orbits turn after the probe: ``ccw``, ``cw``, or ``auto`` (from the
+        ascent path's curvature the probe measured; :attr:`~spm_scan.engine.planners.
+        ClimbConfig.turn`).
     """
 
     law: str = "ascend"
@@ -88,6 +92,7 @@ class ClimbSettings:
     probe_dwell_ticks: int = 64
     k2_scale: float = 1.0
     strict: bool = False
+    turn: str = "ccw"
 
     def __post_init__(self) -> None:
         if self.law not in LAWS or self.law == "track":
@@ -115,6 +120,8 @@ class ClimbSettings:
         if self.min_prominence_nm is not None:
             check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("k2_scale", self.k2_scale)
+        if self.turn not in TURNS:
+            raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
         if self.law == "known-gradient" and self.k1_rad_s is None:
             raise ConfigError("law known-gradient (25): give --k1 and the slope as --k2 (M)")
 
@@ -220,4 +227,5 @@ def climb_config(
         dac_zero_nm=plant.travel_min_nm if plant is not None else 0.0,
         stage_f0_hz=plant.f0_hz if plant is not None and plant.f0_hz > 0 else math.inf,
         z_bandwidth_hz=plant.z_bandwidth_hz if plant is not None else math.inf,
+        turn=s.turn,
     )
