@@ -211,3 +211,85 @@ def test_the_uncertainty_adds_the_bias_the_estimators_disagree_by():
         0.1, (0.0, 0.0), ((0.0, 0.0),), second_opinion_nm=(0.2, 0.0), second_opinion_se_nm=0.1
     )
     assert s2 == pytest.approx(0.1)
+
+
+def _ellipse(px=1.0):
+    """An elliptical Gaussian top (4 px by 1.5 px) at the image's centre: ascent paths off its
+    axes curve."""
+    n = 48
+    yy, xx = (np.mgrid[0:n, 0:n] - n / 2 + 0.5) * px
+    z = np.exp(-0.5 * ((xx / 4.0) ** 2 + (yy / 1.5) ** 2))
+    topo = Topography(height_nm=z, pixel_size_nm=px, origin_nm=(-n / 2 * px, -n / 2 * px))
+    return image_surface(topo)
+
+
+def _turned(surface, start, turn, *, heading=0.4, noise=0.002):
+    """A climb with ``turn``: the planner, the result, the rows and ``/entry/design``."""
+    cfg = ClimbConfig(
+        start_nm=start, heading_rad=heading, controller=CC, probe=ProbeConfig(loop_radius_nm=R0),
+        design=True, tau_follows_orbit=True, turn=turn,
+    )  # fmt: skip
+    sink = MemorySink()
+    planner = ReactivePlanner(cfg)
+    stage = DirectStage(surface, dt_s=CC.dt_s, seed=0, config=PlantConfig(height_noise_nm=noise))
+    res = run_scan(
+        planner, stage, StopRules(max_path_nm=400 * R0), step_nm=CC.speed_nm_s * CC.dt_s,
+        sinks=(sink,),
+    )  # fmt: skip
+    design = next(d for name, d in sink.events if name == "design")
+    return planner, res, sink.rows, design
+
+
+def test_a_clockwise_climb_stays_centred_on_the_seed_and_locks_as_well():
+    """turn="cw": at the end of the test loop the heading reverses (and the dS/dt estimate with
+    it), so the clockwise orbit's centre of curvature is still the seed; the lock is as close."""
+    surface = _ellipse()
+    start = (3.0, 1.2)
+    planner = ReactivePlanner(
+        ClimbConfig(
+            start_nm=start, heading_rad=0.4, controller=CC, probe=ProbeConfig(loop_radius_nm=R0),
+            design=True, turn="cw",
+        )
+    )  # fmt: skip
+    planner.advance(DirectStage(surface, dt_s=CC.dt_s, seed=0), planner.block_ticks)  # the probe
+    cs = planner.cstate
+    h = cs[S_HEADING]
+    centre = (cs[S_UX] + R0 * math.sin(h), cs[S_UY] - R0 * math.cos(h))  # to the right
+    assert math.hypot(centre[0] - start[0], centre[1] - start[1]) < 0.05 * R0
+    end = planner.config.probe_ticks()[1]
+    for turn in ("ccw", "cw"):
+        p, res, rows, design = _turned(surface, start, turn)
+        assert design["turn"] == turn and res.stop == "lock"
+        assert math.hypot(p.lock.x_nm, p.lock.y_nm) < 0.05 * R0
+        after = rows[end + 5 :, 6]  # the heading after the probe
+        assert np.sign(after[-1] - after[0]) == (1 if turn == "ccw" else -1)
+
+
+def _path_turns_left(surface, start, step=0.01, n=40):
+    """The oracle: does the steepest-ascent path from ``start`` curve to the left?"""
+    p = np.array(start, float)
+    heads = []
+    for _ in range(n):
+        gx, gy = surface.gradient(p[0], p[1])
+        g = np.array([float(gx), float(gy)])
+        heads.append(g / np.linalg.norm(g))
+        p = p + step * heads[-1]
+    a, b = heads[0], heads[-1]
+    return a[0] * b[1] - a[1] * b[0] > 0
+
+
+def test_auto_turns_clockwise_where_the_probe_measured_the_ascent_path_curving_left():
+    """The rule (docs/climb.md, section 4): the probe's second harmonic gives the turn of the
+    steepest-ascent path through the seed; ``auto`` orbits clockwise where it curves
+    significantly left, counter-clockwise where it curves right or not measurably (the cone)."""
+    surface = _ellipse()
+    seen = set()
+    for start in ((3.0, 1.2), (3.0, -1.2), (-3.0, 1.2)):
+        p, res, _, design = _turned(surface, start, "auto", heading=1.0)
+        assert design["path_turn_significant"]
+        assert design["turn"] == ("cw" if _path_turns_left(surface, start) else "ccw")
+        assert res.stop == "lock" and math.hypot(p.lock.x_nm, p.lock.y_nm) < 0.05 * R0
+        seen.add(design["turn"])
+    assert seen == {"cw", "ccw"}
+    _, _, _, design = _turned(CONE, (6.0, 2.0), "auto", noise=0.01)  # straight ascent paths
+    assert design["turn"] == "ccw" and not design["path_turn_significant"]
