@@ -39,6 +39,7 @@ from spm_scan.engine.kernel import (
     P_ALPHA,
     P_B,
     P_DT,
+    P_PROBE_W,
     P_SPEED,
     PENDING_CANDIDATE,
     PENDING_DESIGN,
@@ -100,6 +101,7 @@ from spm_scan.engine.ticks import (
     K_CLOCKWISE,
     K_EST_EVERY,
     K_EST_LOOPS,
+    K_LEAD_END,
     K_LOCKING,
     K_MS_NOISE,
     K_MS_WEIGHT,
@@ -117,6 +119,7 @@ from spm_scan.engine.ticks import (
     PH_CLIMB,
     PH_DONE,
     PH_ESTIMATE,
+    PH_LEAD,
     PH_SHIFT,
     PH_TEST,
     climb_tick,
@@ -135,6 +138,10 @@ __all__ = [
 
 #: which way the climb's orbits turn: from the probe's measured ascent-path curvature, or forced
 TURNS = ("auto", "ccw", "cw")
+#: law (11) takes over when the heading is this far ahead of the measured gradient, in the orbit's
+#: own sense of turn (docs/climb.md, section 4): there its first loop moves the orbit's centre
+#: straight up the gradient, not to one side
+LEAD_PHASE_RAD = 3.0 * math.pi / 8.0
 
 
 class Planner(Protocol):
@@ -240,6 +247,7 @@ class ClimbConfig:
     tau_follows_orbit: bool = False
     approach_kappa: float = APPROACH_KAPPA
     turn: str = "ccw"
+    lead_phase_rad: float | None = LEAD_PHASE_RAD
 
     def __post_init__(self) -> None:
         if len(self.start_nm) != 2:
@@ -263,6 +271,8 @@ class ClimbConfig:
             )
         if self.turn not in TURNS:
             raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
+        if self.lead_phase_rad is not None:
+            check_finite("lead_phase_rad", self.lead_phase_rad)
         c = self.controller
         if self.lock is not None:
             turn = c.coefficients()[0] * self.lock.shrink * c.dt_s
@@ -522,8 +532,8 @@ class ReactivePlanner(CompiledPlanner):
         if cfg.design:
             self._set_orbit(self._k1, self._k2)
             self._approach(self._k2)
-        self.emit("design", {**self.design.to_dict(), **self._choose_turn()})
-        self._new_phase(PH_CLIMB)
+        turn = self._choose_turn()
+        self.emit("design", {**self.design.to_dict(), **turn, **self._lead_in()})
 
     def _choose_turn(self) -> dict[str, Any]:
         """The orbits' turn after the probe (``ClimbConfig.turn``; docs/climb.md, section 4).
@@ -552,6 +562,28 @@ class ReactivePlanner(CompiledPlanner):
             "path_turn_z": pm.path_turn_per_nm / se if se > 0 else math.nan,
             "path_turn_significant": side != 0,
         }
+
+    def _lead_in(self) -> dict[str, Any]:
+        """The lead-in (``ClimbConfig.lead_phase_rad``): the test loop's turn goes on around the
+        seed until the heading leads the measured gradient by that angle in the orbit's sense
+        of turn, then law (11) takes over (compiled: ``PH_LEAD``).  Returns what
+        ``/entry/design`` records of it."""
+        cfg, pm, cs, cp = self.config, self.probe_result, self.cstate, self.cparams
+        assert pm is not None
+        target = cfg.lead_phase_rad
+        if target is None or not pm.slope_significant:
+            self._new_phase(PH_CLIMB)
+            return {"lead_phase_rad": math.nan, "lead_turn_rad": 0.0}
+        sense = -1.0 if cp[K_CLOCKWISE] > 0 else 1.0
+        ahead = sense * (cs[S_HEADING] - pm.slope_direction_rad)  # the heading's lead now
+        turn = (target - ahead) % (2.0 * math.pi)
+        n = round(turn / (cp[P_PROBE_W] * cp[P_DT]))
+        if n < 1:
+            self._new_phase(PH_CLIMB)
+        else:
+            self._new_phase(PH_LEAD)
+            cp[K_LEAD_END] = cs[S_TICKS] + n
+        return {"lead_phase_rad": target, "lead_turn_rad": n * cp[P_PROBE_W] * cp[P_DT]}
 
     def _approach(self, k2_cap: float) -> None:
         """The climbing orbit's K2 follows the slope it meets (compiled, docs/climb.md): from
@@ -847,6 +879,7 @@ class ReactivePlanner(CompiledPlanner):
             "min_prominence_nm": cfg.min_prominence_nm,
             "dac_lsb_nm": cfg.dac_lsb_nm,
             "turn": cfg.turn,
+            "lead_phase_rad": cfg.lead_phase_rad,
         }
 
 

@@ -28,6 +28,7 @@ from spm_scan.engine.kernel import (
     P_ALPHA,
     P_B,
     P_DT,
+    P_PROBE_W,
     P_SIGN,
     P_SPEED,
     PENDING_CANDIDATE,
@@ -104,8 +105,9 @@ __all__ = [
     K_MS_NOISE,  # the dS/dt estimate's own noise variance, (nm/s)^2 (not slope: subtracted)
     K_EST_EVERY,  # 1: hand the planner every averaged estimate loop (it may end the estimate)
     K_CLOCKWISE,  # 1: the orbits after the probe turn clockwise (omega = -A (1 - B sign dS/dt))
+    K_LEAD_END,  # the lead-in (PH_LEAD) ends at this row: law (11) takes over there
     N_CLIMB_PARAMS,
-) = range(N_PARAMS, N_PARAMS + 18)
+) = range(N_PARAMS, N_PARAMS + 19)
 
 # the climb's phases after the kernel's PH_DWELL, PH_PROBE
 PH_CLIMB = 2
@@ -113,6 +115,7 @@ PH_TEST = 3
 PH_ESTIMATE = 4
 PH_DONE = 5
 PH_SHIFT = 6  # half a turn at the mean radius onto the concentric orbit of the next phase
+PH_LEAD = 7  # the probe's loop continued around the seed until law (11) takes over
 
 
 @njit(cache=True, **NO_REFCOUNTS)
@@ -181,7 +184,9 @@ def climb_tick(
 ) -> int:  # fmt: skip
     """One tick of the climb: record the row, then the phase's move to the next set-point.
 
-    Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase`.  Climb, test, estimate,
+    Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase`; the lead-in: the probe's
+    loop continued (at its turn rate, in the climb's direction) up to ``K_LEAD_END``.  Climb,
+    test, estimate,
     done: law (11) (:func:`~spm_scan.control.laws.omega_rad_s`), and every whole loop of the
     heading is accounted for the lock (:mod:`spm_scan.engine.lock`); with ``K_CLOCKWISE`` the
     law's turn is mirrored (a clockwise orbit; the probe's test loop is unchanged).  Shift (between orbits
@@ -198,6 +203,19 @@ def climb_tick(
     ph = cs[S_PHASE]
     if ph <= PH_PROBE:
         probe_phase(cs, cp, rows)
+        return end_tick(cs, fd, p, row, False)
+    if ph == PH_LEAD:
+        # the test loop's constant turn around the seed (either way), until the heading makes
+        # the chosen angle with the measured gradient; then law (11), its loops counted afresh
+        w = -cp[P_PROBE_W] if cp[K_CLOCKWISE] > 0.0 else cp[P_PROBE_W]
+        h = move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
+        if rows >= cp[K_LEAD_END]:
+            cs[S_PHASE] = PH_CLIMB
+            cs[C_LOOPS] = 0.0
+            cs[C_LOOP_H0] = h
+            cs[C_LOOP_SX] = 0.0
+            cs[C_LOOP_SY] = 0.0
+            cs[C_LOOP_N] = 0.0
         return end_tick(cs, fd, p, row, False)
     if ph == PH_CLIMB and cp[K_APPROACH] > 0.0:
         # K2 follows the slope the orbit meets (sqrt(2 <s^2>) = V |grad S| on a circle), so that

@@ -13,9 +13,14 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.kernel import S_HEADING, S_UX, S_UY
+from spm_scan.engine.kernel import S_HEADING, S_PHASE, S_UX, S_UY
 from spm_scan.engine.lock import BIAS_CALIBRATION, LockConfig, lock_uncertainty
-from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ClimbConfig, ReactivePlanner
+from spm_scan.engine.planners import (
+    ESTIMATE_MIN_LOOPS,
+    LEAD_PHASE_RAD,
+    ClimbConfig,
+    ReactivePlanner,
+)
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.engine.ticks import K_EST_LOOPS
@@ -95,7 +100,8 @@ def test_on_a_steep_flank_the_orbit_keeps_circling_up_the_gradient():
 def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
     """A 4 nm bump 8.5 px from an 8 nm one, 0.5 % noise: of 40 seeds 2.5-3 px from the small
     top in its basin (steepest ascent ends there), the trapping region's runs carried 5 over the
-    saddle to the big one; the approach 2 (measured; the threshold leaves one of margin)."""
+    saddle to the big one; the approach 2 (measured; the threshold leaves one of margin).  Both
+    without the lead-in (which alone takes them to 0: the next test)."""
     n = 64
     yy, xx = (np.mgrid[0:n, 0:n] + 0.5) * 1.0
 
@@ -124,6 +130,7 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
                         settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
                     ),
                     approach_kappa=kappa,
+                    lead_phase_rad=None,
                 )
             )
             for s, h in seeds
@@ -293,3 +300,31 @@ def test_auto_turns_clockwise_where_the_probe_measured_the_ascent_path_curving_l
     assert seen == {"cw", "ccw"}
     _, _, _, design = _turned(CONE, (6.0, 2.0), "auto", noise=0.01)  # straight ascent paths
     assert design["turn"] == "ccw" and not design["path_turn_significant"]
+
+
+@pytest.mark.parametrize("turn", ["ccw", "cw"])
+def test_the_lead_in_hands_over_at_the_chosen_phase_on_the_probes_circle(turn):
+    """After the test loop the tip goes on around the seed (in the climb's sense of turn) until
+    its heading leads the measured gradient by ``lead_phase_rad``; law (11) takes over there,
+    the orbit still centred on the seed."""
+    from spm_scan.engine.ticks import PH_CLIMB, PH_LEAD
+
+    start = (3.0, 1.2)
+    for heading in (0.0, 2.0, 4.0):
+        planner = ReactivePlanner(
+            ClimbConfig(
+                start_nm=start, heading_rad=heading, controller=CC,
+                probe=ProbeConfig(loop_radius_nm=R0), design=True, turn=turn,
+            )
+        )  # fmt: skip
+        stage = DirectStage(_ellipse(), dt_s=CC.dt_s, seed=0)
+        planner.advance(stage, planner.block_ticks)  # the probe
+        assert planner.cstate[S_PHASE] in (PH_LEAD, PH_CLIMB)
+        while planner.cstate[S_PHASE] == PH_LEAD:
+            planner.advance(stage, 1)
+        cs, pm = planner.cstate, planner.probe_result
+        sense = 1.0 if turn == "ccw" else -1.0
+        lead = sense * (cs[S_HEADING] - pm.slope_direction_rad)
+        step = CC.speed_nm_s / R0 * CC.dt_s  # one tick's turn
+        assert abs(math.remainder(lead - LEAD_PHASE_RAD, 2 * math.pi)) <= step
+        assert math.hypot(cs[S_UX] - start[0], cs[S_UY] - start[1]) == pytest.approx(R0, abs=0.02)
