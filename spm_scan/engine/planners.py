@@ -571,7 +571,7 @@ class ReactivePlanner(CompiledPlanner):
         cfg, pm, cs, cp = self.config, self.probe_result, self.cstate, self.cparams
         assert pm is not None
         target = cfg.lead_phase_rad
-        if target is None or not pm.slope_significant:
+        if target is None or not cfg.design or not pm.slope_significant:
             self._new_phase(PH_CLIMB)
             return {"lead_phase_rad": math.nan, "lead_turn_rad": 0.0}
         sense = -1.0 if cp[K_CLOCKWISE] > 0 else 1.0
