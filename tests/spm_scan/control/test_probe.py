@@ -44,7 +44,9 @@ def test_the_ascent_paths_turn_is_n_h_ghat_and_its_sign_says_the_side(hxy):
     for _ in range(200):
         grad = np.array(g) + np.array([[-0.4, hxy], [hxy, -0.4]]) @ p
         p = p + 1e-3 * grad / np.linalg.norm(grad)
-    assert np.sign(p[1]) == np.sign(hxy) and np.sign(v[0] * grad[1] - v[1] * grad[0]) == np.sign(hxy)
+    assert np.sign(p[1]) == np.sign(hxy) and np.sign(v[0] * grad[1] - v[1] * grad[0]) == np.sign(
+        hxy
+    )
 
 
 def test_an_isotropic_top_gives_no_turn_and_noise_no_significant_one():

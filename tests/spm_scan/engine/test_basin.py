@@ -328,3 +328,41 @@ def test_the_lead_in_hands_over_at_the_chosen_phase_on_the_probes_circle(turn):
         step = CC.speed_nm_s / R0 * CC.dt_s  # one tick's turn
         assert abs(math.remainder(lead - LEAD_PHASE_RAD, 2 * math.pi)) <= step
         assert math.hypot(cs[S_UX] - start[0], cs[S_UY] - start[1]) == pytest.approx(R0, abs=0.02)
+
+
+def test_the_lead_in_keeps_seeds_next_to_a_watershed_in_their_basin():
+    """Two equal tops 5 px apart (sigma 2 px), seeds 0.1-0.2 px from the watershed on its
+    right, 16 headings each, 0.5 % noise: with law (11) taking over where the test loop ends,
+    10 of 64 ended on the other top (all where the watershed is on the gradient's left); with
+    the lead-in none (measured; the thresholds leave margin)."""
+    n = 48
+    yy, xx = np.mgrid[0:n, 0:n] - n / 2 + 0.5
+    z = sum(np.exp(-0.5 * ((xx - c) ** 2 + yy**2) / 4.0) for c in (2.5, -2.5))
+    surf = image_surface(Topography(height_nm=z, pixel_size_nm=1.0, origin_nm=(-n / 2, -n / 2)))
+    settings = resolved_climb(ClimbSettings(), 1.0, None)
+    seeds = [
+        ((x, y), 2 * math.pi * k / 16) for x in (0.1, 0.2) for y in (-2.5, 2.5) for k in range(16)
+    ]
+    assert all(steepest_ascent(surf, *s, step_nm=0.02)[0] > 2.0 for s, _ in seeds)
+    escaped = {}
+    for lead in (None, LEAD_PHASE_RAD):
+        planners = [
+            ReactivePlanner(
+                replace(
+                    climb_config(
+                        settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
+                    ),
+                    lead_phase_rad=lead,
+                )
+            )
+            for s, h in seeds
+        ]
+        stages = [
+            DirectStage(surf, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=0.005), seed=i,
+                        start_nm=s)
+            for i, (s, _) in enumerate(seeds)
+        ]  # fmt: skip
+        out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
+        assert all(o.stop == "lock" for o in out)
+        escaped[lead] = sum(o.lock.x_nm < 0 for o in out)
+    assert escaped[None] >= 6 and escaped[LEAD_PHASE_RAD] <= 2, escaped
