@@ -74,9 +74,10 @@ def test_a_region_with_samples_still_maps(
     args = ["--region", *region, "--pixel-size-nm", "39.2", "--out", str(out), "--json"]
     assert main(["reconstruct", str(climb), *args]) == 0
     d = json.loads(capsys.readouterr().out)
-    # the climb covers 12 of the 64 pixels since its estimate ends where the bias outweighs
-    # the noise (it covered 13 or more before): the region maps, with what the climb sampled
-    assert d["shape"] == [8, 8] and d["coverage"] > 0.15
+    # the climb covers 9 of the 64 pixels since the law takes over from the probe at a chosen
+    # phase (the lead-in; 12 before, 13 or more before the estimate ended where the bias
+    # outweighs the noise): the region maps, with what the climb sampled
+    assert d["shape"] == [8, 8] and d["coverage"] > 0.1
 
 
 # -- the Gwyddion mask ----------------------------------------------------------------------
