@@ -205,6 +205,9 @@ def check_paths_of(
     overwrite = bool(getattr(a, "overwrite", False))
     inputs_of = tuple(dict.fromkeys((*paths.inputs, *TRANSPORT_PATHS.inputs)))
     outputs_of = tuple(dict.fromkeys((*paths.outputs, *TRANSPORT_PATHS.outputs)))
+    for d in (*inputs_of, *outputs_of, *paths.folders):  # '' is the current folder to pathlib
+        if getattr(a, d, None) == "":
+            raise ConfigError(f"{_label(d)}: an empty name; expected a path")
     inputs = [
         Input(input_path(d, v), _label(d))
         for d in inputs_of
@@ -566,13 +569,6 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
         help="climb to a maximum or a minimum",
     )
     p.add_argument(
-        "--turn",
-        choices=["ccw", "cw", "auto"],
-        default="ccw",
-        help="which way the orbits turn after the probe (default ccw; auto: clockwise where the "
-        "probe measured the ascent path curving left, docs/climb.md section 4)",
-    )
-    p.add_argument(
         "--strict",
         action="store_true",
         help="given gains outside Theorem 1's bounds are an error, not a warning",
@@ -595,5 +591,4 @@ def climb_settings(a: argparse.Namespace) -> Any:
         precision_nm=a.precision_nm,
         min_prominence_nm=getattr(a, "lock_min_prominence_nm", None),
         strict=a.strict,
-        turn=getattr(a, "turn", "ccw"),
     )

@@ -163,7 +163,7 @@ _NM_S = (
     "window_vx_se_nm_s",
     "window_vy_se_nm_s",
 )
-_RAD = ("heading_jitter_rad", "slope_direction_rad")
+_RAD = ("heading_jitter_rad", "slope_direction_rad", "lead_phase_rad", "lead_turn_rad")
 _RAD_S = (
     "a_rad_s",
     "k1_rad_s",
@@ -174,7 +174,19 @@ _RAD_S = (
     "drift_turn_se_rad_s",
 )
 _S_NM = ("b_s_nm", "k2_s_nm", "gain_k2_s_nm", "k2_min_s_nm", "k2_approach_s_nm")
-_PER_NM = ("curvature_per_nm", "curvature_se_per_nm", "theorem1_eta_max", "eta_per_nm")
+_PER_NM = (
+    "curvature_per_nm",
+    "curvature_se_per_nm",
+    "theorem1_eta_max",
+    "eta_per_nm",
+    # the probe's second harmonic and the ascent path's turn (spm_scan.control.probe)
+    "hessian_d_per_nm",
+    "hessian_e_per_nm",
+    "hessian_aniso_se_per_nm",
+    "path_turn_per_nm",
+    "path_turn_se_per_nm",
+    "path_curvature_per_nm",
+)
 _NM2 = ("area_nm2", "feature_area_nm2")
 _PX = ("error_px", "shape")
 _ONE = (
@@ -198,6 +210,8 @@ _ONE = (
     "k2_scale",
     "curvature_z",
     "z_score",
+    "path_turn_z",
+    "path_turn_side",
     "dsdt_snr_per_tick",
     "lock_z",
     "candidate_fraction",
@@ -243,6 +257,7 @@ _ONE = (
     "reached",
     "passed",
     "slope_significant",
+    "path_turn_significant",
     "theorem1_ok",
     "nearest_is_target",
     "two_radius_used",
