@@ -205,9 +205,6 @@ def check_paths_of(
     overwrite = bool(getattr(a, "overwrite", False))
     inputs_of = tuple(dict.fromkeys((*paths.inputs, *TRANSPORT_PATHS.inputs)))
     outputs_of = tuple(dict.fromkeys((*paths.outputs, *TRANSPORT_PATHS.outputs)))
-    for d in (*inputs_of, *outputs_of, *paths.folders):  # '' is the current folder to pathlib
-        if getattr(a, d, None) == "":
-            raise ConfigError(f"{_label(d)}: an empty name; expected a path")
     inputs = [
         Input(input_path(d, v), _label(d))
         for d in inputs_of
