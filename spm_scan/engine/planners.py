@@ -39,6 +39,7 @@ from spm_scan.engine.kernel import (
     P_ALPHA,
     P_B,
     P_DT,
+    P_PROBE_W,
     P_SPEED,
     PENDING_CANDIDATE,
     PENDING_DESIGN,
@@ -46,6 +47,7 @@ from spm_scan.engine.kernel import (
     PENDING_TESTED,
     PH_DWELL,
     PH_PROBE,
+    S_DSDT,
     S_HEADING,
     S_PHASE,
     S_TICKS,
@@ -98,8 +100,10 @@ from spm_scan.engine.ticks import (
     K_APPROACH,
     K_B_CAP,
     K_CAND_TOL,
+    K_CLOCKWISE,
     K_EST_EVERY,
     K_EST_LOOPS,
+    K_LEAD_END,
     K_LOCKING,
     K_MS_NOISE,
     K_MS_WEIGHT,
@@ -117,6 +121,7 @@ from spm_scan.engine.ticks import (
     PH_CLIMB,
     PH_DONE,
     PH_ESTIMATE,
+    PH_LEAD,
     PH_SHIFT,
     PH_TEST,
     climb_tick,
@@ -124,12 +129,21 @@ from spm_scan.engine.ticks import (
 )
 
 __all__ = [
+    "TURNS",
     "ClimbConfig",
     "PathPlanner",
     "Planner",
     "ReactivePlanner",
     "heading_grid",
 ]
+
+
+#: which way the climb's orbits turn: from the probe's measured ascent-path curvature, or forced
+TURNS = ("auto", "ccw", "cw")
+#: law (11) takes over when the heading is this far ahead of the measured gradient, in the orbit's
+#: own sense of turn (docs/climb.md, section 4): there its first loop moves the orbit's centre
+#: straight up the gradient, not to one side
+LEAD_PHASE_RAD = 3.0 * math.pi / 8.0
 
 
 class Planner(Protocol):
@@ -210,6 +224,13 @@ class ClimbConfig:
         With ``design``, the climbing orbit's K2 follows the slope it meets, ``K2 V M`` held at
         this value (< 1: no trapping region; docs/climb.md, "Staying in the basin"); 0: the
         designed K2 throughout (the trapping region's straight runs across contour lines).
+    turn : str
+        Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
+        the paper's; the default), ``cw``, or ``auto``: clockwise where the probe measured the
+        steepest-ascent path through the seed curving significantly to the *left*
+        (``ProbeMeasurement.path_turn_side``), counter-clockwise otherwise -- measured, not
+        the intuition's sign (docs/climb.md, "Staying in the basin").  Without a probe ``auto``
+        is ``ccw``.
     """
 
     start_nm: tuple[float, float]
@@ -227,6 +248,8 @@ class ClimbConfig:
     k2_scale: float = 1.0
     tau_follows_orbit: bool = False
     approach_kappa: float = APPROACH_KAPPA
+    turn: str = "ccw"
+    lead_phase_rad: float | None = LEAD_PHASE_RAD
 
     def __post_init__(self) -> None:
         if len(self.start_nm) != 2:
@@ -248,6 +271,10 @@ class ClimbConfig:
                 f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
                 f"got {self.approach_kappa!r}"
             )
+        if self.turn not in TURNS:
+            raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
+        if self.lead_phase_rad is not None:
+            check_finite("lead_phase_rad", self.lead_phase_rad)
         c = self.controller
         if self.lock is not None:
             turn = c.coefficients()[0] * self.lock.shrink * c.dt_s
@@ -291,6 +318,8 @@ def climb_params(config: ClimbConfig) -> np.ndarray:
         p[K_EST_LOOPS] = lk.estimate_loops
         p[K_SETTLE_MAX] = lk.settle_loops
         p[K_EST_EVERY] = 1.0 if config.precision_nm is None else 0.0
+    if config.probe is None and config.turn == "cw":
+        p[K_CLOCKWISE] = 1.0  # no probe: clockwise from the start (with one: after it)
     return p
 
 
@@ -496,7 +525,6 @@ class ReactivePlanner(CompiledPlanner):
             given=None if cfg.design else c.gains,
             approach_kappa=cfg.approach_kappa,
         )
-        self.emit("design", self.design.to_dict())
         if self.design.speed_nm_s != c.speed_nm_s:
             raise ConfigError(
                 f"speed_nm_s: {c.speed_nm_s:.4g} nm/s is too fast for the stage ("
@@ -506,7 +534,58 @@ class ReactivePlanner(CompiledPlanner):
         if cfg.design:
             self._set_orbit(self._k1, self._k2)
             self._approach(self._k2)
-        self._new_phase(PH_CLIMB)
+        turn = self._choose_turn()
+        self.emit("design", {**self.design.to_dict(), **turn, **self._lead_in()})
+
+    def _choose_turn(self) -> dict[str, Any]:
+        """The orbits' turn after the probe (``ClimbConfig.turn``; docs/climb.md, section 4).
+
+        ``auto``: clockwise where the ascent path through the seed curves significantly to the
+        left.  Near a watershed that path curves away from it, and an orbit's centre ascends
+        off the gradient to the side its turn sets: on tops narrower than about three orbit
+        radii a counter-clockwise centre drifts to the right of the gradient, toward the
+        watershed when the path curves left (measured on the development set).  A clockwise
+        climb reverses the heading at the end of the test loop (and the dS/dt estimate with
+        it), so its orbit stays centred on the seed: the tip retraces the loop.  Returns what
+        ``/entry/design`` records of it."""
+        cfg, pm = self.config, self.probe_result
+        assert pm is not None
+        side = pm.path_turn_side
+        cw = cfg.turn == "cw" or (cfg.turn == "auto" and side > 0)
+        if cw:
+            cs = self.cstate
+            self.cparams[K_CLOCKWISE] = 1.0
+            cs[S_HEADING] += math.pi
+            cs[S_DSDT] = -cs[S_DSDT]
+        se = pm.path_turn_se_per_nm
+        return {
+            "turn": "cw" if cw else "ccw",
+            "turn_asked": cfg.turn,
+            "path_turn_z": pm.path_turn_per_nm / se if se > 0 else math.nan,
+            "path_turn_significant": side != 0,
+        }
+
+    def _lead_in(self) -> dict[str, Any]:
+        """The lead-in (``ClimbConfig.lead_phase_rad``): the test loop's turn goes on around the
+        seed until the heading leads the measured gradient by that angle in the orbit's sense
+        of turn, then law (11) takes over (compiled: ``PH_LEAD``).  Returns what
+        ``/entry/design`` records of it."""
+        cfg, pm, cs, cp = self.config, self.probe_result, self.cstate, self.cparams
+        assert pm is not None
+        target = cfg.lead_phase_rad
+        if target is None or not cfg.design or not pm.slope_significant:
+            self._new_phase(PH_CLIMB)
+            return {"lead_phase_rad": math.nan, "lead_turn_rad": 0.0}
+        sense = -1.0 if cp[K_CLOCKWISE] > 0 else 1.0
+        ahead = sense * (cs[S_HEADING] - pm.slope_direction_rad)  # the heading's lead now
+        turn = (target - ahead) % (2.0 * math.pi)
+        n = round(turn / (cp[P_PROBE_W] * cp[P_DT]))
+        if n < 1:
+            self._new_phase(PH_CLIMB)
+        else:
+            self._new_phase(PH_LEAD)
+            cp[K_LEAD_END] = cs[S_TICKS] + n
+        return {"lead_phase_rad": target, "lead_turn_rad": n * cp[P_PROBE_W] * cp[P_DT]}
 
     def _approach(self, k2_cap: float) -> None:
         """The climbing orbit's K2 follows the slope it meets (compiled, docs/climb.md): from
@@ -809,6 +888,8 @@ class ReactivePlanner(CompiledPlanner):
             "precision_nm": cfg.precision_nm,
             "min_prominence_nm": cfg.min_prominence_nm,
             "dac_lsb_nm": cfg.dac_lsb_nm,
+            "turn": cfg.turn,
+            "lead_phase_rad": cfg.lead_phase_rad,
         }
 
 

@@ -13,9 +13,14 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.kernel import S_HEADING, S_UX, S_UY
+from spm_scan.engine.kernel import S_HEADING, S_PHASE, S_UX, S_UY
 from spm_scan.engine.lock import BIAS_CALIBRATION, LockConfig, lock_uncertainty
-from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ClimbConfig, ReactivePlanner
+from spm_scan.engine.planners import (
+    ESTIMATE_MIN_LOOPS,
+    LEAD_PHASE_RAD,
+    ClimbConfig,
+    ReactivePlanner,
+)
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.engine.ticks import K_EST_LOOPS
@@ -95,7 +100,8 @@ def test_on_a_steep_flank_the_orbit_keeps_circling_up_the_gradient():
 def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
     """A 4 nm bump 8.5 px from an 8 nm one, 0.5 % noise: of 40 seeds 2.5-3 px from the small
     top in its basin (steepest ascent ends there), the trapping region's runs carried 5 over the
-    saddle to the big one; the approach 2 (measured; the threshold leaves one of margin)."""
+    saddle to the big one; the approach 2 (measured; the threshold leaves one of margin).  Both
+    without the lead-in (which alone takes them to 0: the next test)."""
     n = 64
     yy, xx = (np.mgrid[0:n, 0:n] + 0.5) * 1.0
 
@@ -124,6 +130,7 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
                         settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
                     ),
                     approach_kappa=kappa,
+                    lead_phase_rad=None,
                 )
             )
             for s, h in seeds
@@ -211,3 +218,151 @@ def test_the_uncertainty_adds_the_bias_the_estimators_disagree_by():
         0.1, (0.0, 0.0), ((0.0, 0.0),), second_opinion_nm=(0.2, 0.0), second_opinion_se_nm=0.1
     )
     assert s2 == pytest.approx(0.1)
+
+
+def _ellipse(px=1.0):
+    """An elliptical Gaussian top (4 px by 1.5 px) at the image's centre: ascent paths off its
+    axes curve."""
+    n = 48
+    yy, xx = (np.mgrid[0:n, 0:n] - n / 2 + 0.5) * px
+    z = np.exp(-0.5 * ((xx / 4.0) ** 2 + (yy / 1.5) ** 2))
+    topo = Topography(height_nm=z, pixel_size_nm=px, origin_nm=(-n / 2 * px, -n / 2 * px))
+    return image_surface(topo)
+
+
+def _turned(surface, start, turn, *, heading=0.4, noise=0.002):
+    """A climb with ``turn``: the planner, the result, the rows and ``/entry/design``."""
+    cfg = ClimbConfig(
+        start_nm=start, heading_rad=heading, controller=CC, probe=ProbeConfig(loop_radius_nm=R0),
+        design=True, tau_follows_orbit=True, turn=turn,
+    )  # fmt: skip
+    sink = MemorySink()
+    planner = ReactivePlanner(cfg)
+    stage = DirectStage(surface, dt_s=CC.dt_s, seed=0, config=PlantConfig(height_noise_nm=noise))
+    res = run_scan(
+        planner, stage, StopRules(max_path_nm=400 * R0), step_nm=CC.speed_nm_s * CC.dt_s,
+        sinks=(sink,),
+    )  # fmt: skip
+    design = next(d for name, d in sink.events if name == "design")
+    return planner, res, sink.rows, design
+
+
+def test_a_clockwise_climb_stays_centred_on_the_seed_and_locks_as_well():
+    """turn="cw": at the end of the test loop the heading reverses (and the dS/dt estimate with
+    it), so the clockwise orbit's centre of curvature is still the seed; the lock is as close."""
+    surface = _ellipse()
+    start = (3.0, 1.2)
+    planner = ReactivePlanner(
+        ClimbConfig(
+            start_nm=start, heading_rad=0.4, controller=CC, probe=ProbeConfig(loop_radius_nm=R0),
+            design=True, turn="cw",
+        )
+    )  # fmt: skip
+    planner.advance(DirectStage(surface, dt_s=CC.dt_s, seed=0), planner.block_ticks)  # the probe
+    cs = planner.cstate
+    h = cs[S_HEADING]
+    centre = (cs[S_UX] + R0 * math.sin(h), cs[S_UY] - R0 * math.cos(h))  # to the right
+    assert math.hypot(centre[0] - start[0], centre[1] - start[1]) < 0.05 * R0
+    end = planner.config.probe_ticks()[1]
+    for turn in ("ccw", "cw"):
+        p, res, rows, design = _turned(surface, start, turn)
+        assert design["turn"] == turn and res.stop == "lock"
+        assert math.hypot(p.lock.x_nm, p.lock.y_nm) < 0.05 * R0
+        after = rows[end + 5 :, 6]  # the heading after the probe
+        assert np.sign(after[-1] - after[0]) == (1 if turn == "ccw" else -1)
+
+
+def _path_turns_left(surface, start, step=0.01, n=40):
+    """The oracle: does the steepest-ascent path from ``start`` curve to the left?"""
+    p = np.array(start, float)
+    heads = []
+    for _ in range(n):
+        gx, gy = surface.gradient(p[0], p[1])
+        g = np.array([float(gx), float(gy)])
+        heads.append(g / np.linalg.norm(g))
+        p = p + step * heads[-1]
+    a, b = heads[0], heads[-1]
+    return a[0] * b[1] - a[1] * b[0] > 0
+
+
+def test_auto_turns_clockwise_where_the_probe_measured_the_ascent_path_curving_left():
+    """The rule (docs/climb.md, section 4): the probe's second harmonic gives the turn of the
+    steepest-ascent path through the seed; ``auto`` orbits clockwise where it curves
+    significantly left, counter-clockwise where it curves right or not measurably (the cone)."""
+    surface = _ellipse()
+    seen = set()
+    for start in ((3.0, 1.2), (3.0, -1.2), (-3.0, 1.2)):
+        p, res, _, design = _turned(surface, start, "auto", heading=1.0)
+        assert design["path_turn_significant"]
+        assert design["turn"] == ("cw" if _path_turns_left(surface, start) else "ccw")
+        assert res.stop == "lock" and math.hypot(p.lock.x_nm, p.lock.y_nm) < 0.05 * R0
+        seen.add(design["turn"])
+    assert seen == {"cw", "ccw"}
+    _, _, _, design = _turned(CONE, (6.0, 2.0), "auto", noise=0.01)  # straight ascent paths
+    assert design["turn"] == "ccw" and not design["path_turn_significant"]
+
+
+@pytest.mark.parametrize("turn", ["ccw", "cw"])
+def test_the_lead_in_hands_over_at_the_chosen_phase_on_the_probes_circle(turn):
+    """After the test loop the tip goes on around the seed (in the climb's sense of turn) until
+    its heading leads the measured gradient by ``lead_phase_rad``; law (11) takes over there,
+    the orbit still centred on the seed."""
+    from spm_scan.engine.ticks import PH_CLIMB, PH_LEAD
+
+    start = (3.0, 1.2)
+    for heading in (0.0, 2.0, 4.0):
+        planner = ReactivePlanner(
+            ClimbConfig(
+                start_nm=start, heading_rad=heading, controller=CC,
+                probe=ProbeConfig(loop_radius_nm=R0), design=True, turn=turn,
+            )
+        )  # fmt: skip
+        stage = DirectStage(_ellipse(), dt_s=CC.dt_s, seed=0)
+        planner.advance(stage, planner.block_ticks)  # the probe
+        assert planner.cstate[S_PHASE] in (PH_LEAD, PH_CLIMB)
+        while planner.cstate[S_PHASE] == PH_LEAD:
+            planner.advance(stage, 1)
+        cs, pm = planner.cstate, planner.probe_result
+        sense = 1.0 if turn == "ccw" else -1.0
+        lead = sense * (cs[S_HEADING] - pm.slope_direction_rad)
+        step = CC.speed_nm_s / R0 * CC.dt_s  # one tick's turn
+        assert abs(math.remainder(lead - LEAD_PHASE_RAD, 2 * math.pi)) <= step
+        assert math.hypot(cs[S_UX] - start[0], cs[S_UY] - start[1]) == pytest.approx(R0, abs=0.02)
+
+
+def test_the_lead_in_keeps_seeds_next_to_a_watershed_in_their_basin():
+    """Two equal tops 5 px apart (sigma 2 px), seeds 0.1-0.2 px from the watershed on its
+    right, 16 headings each, 0.5 % noise: with law (11) taking over where the test loop ends,
+    10 of 64 ended on the other top (all where the watershed is on the gradient's left); with
+    the lead-in none (measured; the thresholds leave margin)."""
+    n = 48
+    yy, xx = np.mgrid[0:n, 0:n] - n / 2 + 0.5
+    z = sum(np.exp(-0.5 * ((xx - c) ** 2 + yy**2) / 4.0) for c in (2.5, -2.5))
+    surf = image_surface(Topography(height_nm=z, pixel_size_nm=1.0, origin_nm=(-n / 2, -n / 2)))
+    settings = resolved_climb(ClimbSettings(), 1.0, None)
+    seeds = [
+        ((x, y), 2 * math.pi * k / 16) for x in (0.1, 0.2) for y in (-2.5, 2.5) for k in range(16)
+    ]
+    assert all(steepest_ascent(surf, *s, step_nm=0.02)[0] > 2.0 for s, _ in seeds)
+    escaped = {}
+    for lead in (None, LEAD_PHASE_RAD):
+        planners = [
+            ReactivePlanner(
+                replace(
+                    climb_config(
+                        settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
+                    ),
+                    lead_phase_rad=lead,
+                )
+            )
+            for s, h in seeds
+        ]
+        stages = [
+            DirectStage(surf, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=0.005), seed=i,
+                        start_nm=s)
+            for i, (s, _) in enumerate(seeds)
+        ]  # fmt: skip
+        out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
+        assert all(o.stop == "lock" for o in out)
+        escaped[lead] = sum(o.lock.x_nm < 0 for o in out)
+    assert escaped[None] >= 6 and escaped[LEAD_PHASE_RAD] <= 2, escaped
