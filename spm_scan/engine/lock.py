@@ -93,8 +93,8 @@ LEVEL_SIGMAS = 3.0
 LEVEL_SHARE = 0.5
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells, the
-#: bundled images and 7 images from outside the repository together, 0.946 of 7,102 locks:
-#: 0.944, 0.980 and 0.919; recorded in /entry/lock)
+#: bundled images and 7 images from outside the repository together, 0.947 of 7,119 locks:
+#: 0.947, 0.977 and 0.917, with the lead-in; recorded in /entry/lock)
 UNCERTAINTY_COVERAGE = 0.95
 #: the weak principal curvature must also exceed this share of the strong one.  The fit places
 #: each height at its set-point, and a scanner lags by different amounts on the big and the
