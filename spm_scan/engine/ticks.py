@@ -127,6 +127,16 @@ def _settled(cs: np.ndarray, tol: float) -> bool:
 
 
 @njit(cache=True, **NO_REFCOUNTS)
+def _loops_afresh(cs: np.ndarray, heading_rad: float) -> None:
+    """Count the orbit's loops from here: none yet, the first one starting at this heading."""
+    cs[C_LOOPS] = 0.0
+    cs[C_LOOP_H0] = heading_rad
+    cs[C_LOOP_SX] = 0.0
+    cs[C_LOOP_SY] = 0.0
+    cs[C_LOOP_N] = 0.0
+
+
+@njit(cache=True, **NO_REFCOUNTS)
 def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
     """A whole loop of the heading is complete: its centre, and what the lock needs next."""
     cnt = cs[C_LOOP_N]
@@ -211,11 +221,7 @@ def climb_tick(
         h = move(cs, cp, w, cp[P_SPEED] * cp[P_DT])
         if rows >= cp[K_LEAD_END]:
             cs[S_PHASE] = PH_CLIMB
-            cs[C_LOOPS] = 0.0
-            cs[C_LOOP_H0] = h
-            cs[C_LOOP_SX] = 0.0
-            cs[C_LOOP_SY] = 0.0
-            cs[C_LOOP_N] = 0.0
+            _loops_afresh(cs, h)
         return end_tick(cs, fd, p, row, False)
     if ph == PH_CLIMB and cp[K_APPROACH] > 0.0:
         # K2 follows the slope the orbit meets (sqrt(2 <s^2>) = V |grad S| on a circle), so that
@@ -245,11 +251,7 @@ def climb_tick(
             cp[P_ALPHA] = cp[K_SHIFT_ALPHA]
             cs[S_PHASE] = cp[K_SHIFT_PHASE]
             cs[C_SHIFT_END] = rows
-            cs[C_LOOPS] = 0.0
-            cs[C_LOOP_H0] = h
-            cs[C_LOOP_SX] = 0.0
-            cs[C_LOOP_SY] = 0.0
-            cs[C_LOOP_N] = 0.0
+            _loops_afresh(cs, h)
     elif abs(h - cs[C_LOOP_H0]) >= 2.0 * math.pi:
         if h < cs[C_LOOP_H0]:  # a clockwise loop (K_CLOCKWISE): the same accounting
             cs[C_LOOP_H0] -= 4.0 * math.pi
