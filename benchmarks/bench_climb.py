@@ -24,7 +24,8 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.base.units import xy_to_pixel
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.records.scan import ScanWriter
 from spm_scan.sample.spec import load_sample

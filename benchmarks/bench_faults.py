@@ -37,7 +37,8 @@ from instruments.hub import CanHub
 from instruments.node import SimulatedStageNode
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.sample.surface import RadialSurface
 

@@ -25,7 +25,8 @@ from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.jobs.scan import SampleSpec, load_sample
 from spm_scan.sample.levelling import Preprocessing
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.records.scan import ScanWriter
 from spm_scan.sample.registry import dataset_path
 from spm_scan.engine.runner import StopRules, run_scan

@@ -37,7 +37,8 @@ from instruments.direct import DirectStage
 from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.sample.spec import load_sample

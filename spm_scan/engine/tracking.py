@@ -47,8 +47,9 @@ from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM
 from spm_scan.control.design import tracking_thetas
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
+from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.lock import LockResult
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.planners import ReactivePlanner
 
 __all__ = [
     "DriftEstimate",

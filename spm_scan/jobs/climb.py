@@ -1,5 +1,5 @@
 """How a job sets up a climb: the one place where speed, period, orbit, gains and estimator
-become a :class:`~spm_scan.engine.planners.ClimbConfig` (scan, compare, sweep, contour, demo).
+become a :class:`~spm_scan.engine.climb_config.ClimbConfig` (scan, compare, sweep, contour, demo).
 
 Defaults, in the units of the scan's resolution (the sample's pixel): tip speed
 ``DEFAULT_SPEED_PX_S`` pixels per second, climbing orbit ``DEFAULT_ORBIT_PX`` pixel, gains
@@ -20,8 +20,8 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
+from spm_scan.engine.climb_config import TURNS, ClimbConfig
 from spm_scan.engine.lock import LockConfig
-from spm_scan.engine.planners import TURNS, ClimbConfig
 
 __all__ = [
     "DEFAULT_ORBIT_PX",

@@ -55,8 +55,9 @@ from instruments.sim import scanner_for
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
+from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.paths import raster_path
-from spm_scan.engine.planners import ClimbConfig, PathPlanner, ReactivePlanner
+from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 from spm_scan.engine.runner import StopRules
 from spm_scan.jobs.climb import climb_config, resolved_climb
 from spm_scan.jobs.common import PreparedSample, prepare_sample

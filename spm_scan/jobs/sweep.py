@@ -65,7 +65,8 @@ from instruments.sim import PlantConfig
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.stats import _quantile, bootstrap_median_ci, wilson_interval
 from spm_scan.control.design import check_gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules
 from spm_scan.engine.swarm import ClimbOutcome, run_climbs
 from spm_scan.jobs.climb import DEFAULT_ORBIT_PX, ClimbSettings, climb_config, resolved_climb

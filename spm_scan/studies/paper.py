@@ -32,8 +32,9 @@ from reconstruction.localisation import fit_circle
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_NM, COL_Y_NM
 from spm_scan.control.design import design_gains
 from spm_scan.control.laws import ControllerConfig, Gains
+from spm_scan.engine.climb_config import ClimbConfig, heading_grid
 from spm_scan.engine.lock import LockConfig, loop_starts
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner, heading_grid
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.reports import style
 from spm_scan.sample.surface import RadialSurface, Surface, curvatures

@@ -24,7 +24,8 @@ from instruments.faults import BusFaults
 from instruments.node import SimulatedStageNode
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, ScanResult, StopRules, run_scan
 from spm_scan.sample.surface import RadialSurface
 

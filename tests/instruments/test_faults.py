@@ -338,7 +338,8 @@ def test_driver_options_are_validated(fault_rig) -> None:
 # the record: counters under /entry/instrument_end
 # --------------------------------------------------------------------------------------
 def test_lost_cycles_are_counted_in_the_record(tmp_path: Path, fault_rig, clean_rows) -> None:
-    from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+    from spm_scan.engine.climb_config import ClimbConfig
+    from spm_scan.engine.planners import ReactivePlanner
     from spm_scan.engine.runner import StopRules, run_scan
     from spm_scan.records.scan import ScanWriter, read_scan
     from tests.instruments.conftest import FAULT_CONTROLLER, FAULT_DT_S, FAULT_START_NM

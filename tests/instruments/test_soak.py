@@ -20,7 +20,8 @@ import pytest
 from instruments.can import CanStage
 from instruments.faults import BusFaults
 from instruments.node import SimulatedStageNode
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules, run_scan
 from spm_scan.records.scan import ScanWriter, read_scan
 from tests.instruments.conftest import (

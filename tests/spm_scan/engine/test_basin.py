@@ -13,14 +13,10 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
+from spm_scan.engine.climb_config import LEAD_PHASE_RAD, ClimbConfig
 from spm_scan.engine.kernel import S_HEADING, S_PHASE, S_UX, S_UY
 from spm_scan.engine.lock import BIAS_CALIBRATION, LockConfig, lock_uncertainty
-from spm_scan.engine.planners import (
-    ESTIMATE_MIN_LOOPS,
-    LEAD_PHASE_RAD,
-    ClimbConfig,
-    ReactivePlanner,
-)
+from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
 from spm_scan.engine.ticks import K_EST_LOOPS

@@ -10,8 +10,9 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from instruments.stage import EVENT_LEFT_SAMPLE
 from spm_scan.control.laws import ControllerConfig, Gains
+from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.kernel import EVENT_BLOCK_END, run_block
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.sample.surface import RadialSurface
 
 

@@ -11,7 +11,8 @@ from instruments.direct import DirectStage
 from instruments.stage import StageReading
 from spm_scan.base.errors import ConfigError, InstrumentTimeout
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.engine.planners import ClimbConfig, ReactivePlanner
+from spm_scan.engine.climb_config import ClimbConfig
+from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.sample.surface import RadialSurface
 
