@@ -77,6 +77,28 @@ def test_the_test_loop_circles_the_seed_and_the_climb_starts_centred_on_it():
     assert math.cos(planner.probe_result.slope_direction_rad - math.atan2(3.0, -5.0)) > 0.999
 
 
+def _batch(surface, settings, seeds, noise_nm, **config):
+    """The batch engine's climbs from ``seeds`` (``(start, heading)`` pairs) with the resolved
+    ``settings`` and ``config`` overrides, one noise seed each, 400 nm of path; each must lock."""
+    planners = [
+        ReactivePlanner(
+            replace(
+                climb_config(settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None),
+                **config,
+            )
+        )
+        for s, h in seeds
+    ]
+    stages = [
+        DirectStage(surface, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=noise_nm),
+                    seed=i, start_nm=s)
+        for i, (s, _) in enumerate(seeds)
+    ]  # fmt: skip
+    out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
+    assert all(o.stop == "lock" for o in out)
+    return out
+
+
 def test_on_a_steep_flank_the_orbit_keeps_circling_up_the_gradient():
     """With K2 V M above 1 the law's trapping region runs the tip straight across the contour
     lines (60 degrees off the gradient at the design's K2 V M0 = 2): on a cone it swings 4-7 r0
@@ -119,25 +141,7 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
     settings = resolved_climb(ClimbSettings(), 1.0, None)
     escaped = {}
     for kappa in (0.0, 0.5):
-        planners = [
-            ReactivePlanner(
-                replace(
-                    climb_config(
-                        settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
-                    ),
-                    approach_kappa=kappa,
-                    lead_phase_rad=None,
-                )
-            )
-            for s, h in seeds
-        ]
-        stages = [
-            DirectStage(surf, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=0.02), seed=i,
-                        start_nm=s)
-            for i, (s, _) in enumerate(seeds)
-        ]  # fmt: skip
-        out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
-        assert all(o.stop == "lock" for o in out)
+        out = _batch(surf, settings, seeds, 0.02, approach_kappa=kappa, lead_phase_rad=None)
         escaped[kappa] = sum(
             math.hypot(o.lock.x_nm - top[0], o.lock.y_nm - top[1]) > 1.0 for o in out
         )
@@ -342,23 +346,6 @@ def test_the_lead_in_keeps_seeds_next_to_a_watershed_in_their_basin():
     assert all(steepest_ascent(surf, *s, step_nm=0.02)[0] > 2.0 for s, _ in seeds)
     escaped = {}
     for lead in (None, LEAD_PHASE_RAD):
-        planners = [
-            ReactivePlanner(
-                replace(
-                    climb_config(
-                        settings, start_nm=s, heading_rad=h, pixel_size_nm=1.0, plant=None
-                    ),
-                    lead_phase_rad=lead,
-                )
-            )
-            for s, h in seeds
-        ]
-        stages = [
-            DirectStage(surf, dt_s=settings.dt_s, config=PlantConfig(height_noise_nm=0.005), seed=i,
-                        start_nm=s)
-            for i, (s, _) in enumerate(seeds)
-        ]  # fmt: skip
-        out = run_climbs(planners, stages, StopRules(max_path_nm=400.0))
-        assert all(o.stop == "lock" for o in out)
+        out = _batch(surf, settings, seeds, 0.005, lead_phase_rad=lead)
         escaped[lead] = sum(o.lock.x_nm < 0 for o in out)
     assert escaped[None] >= 6 and escaped[LEAD_PHASE_RAD] <= 2, escaped
