@@ -41,6 +41,7 @@ __all__ = [
     "MAX_LOOP_TICKS",
     "TURNS",
     "ClimbConfig",
+    "check_turn",
     "climb_params",
     "climb_state",
     "heading_grid",
@@ -55,6 +56,13 @@ TURNS = ("auto", "ccw", "cw")
 #: own sense of turn (docs/climb.md, section 4): there its first loop moves the orbit's centre
 #: straight up the gradient, not to one side
 LEAD_PHASE_RAD = 3.0 * math.pi / 8.0
+
+
+def check_turn(turn: str) -> str:
+    """``turn`` if it is one of :data:`TURNS`, else a :class:`ConfigError` naming it."""
+    if turn not in TURNS:
+        raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {turn!r}")
+    return turn
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -145,8 +153,7 @@ class ClimbConfig:
                 f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
                 f"got {self.approach_kappa!r}"
             )
-        if self.turn not in TURNS:
-            raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
+        check_turn(self.turn)
         if self.lead_phase_rad is not None:
             check_finite("lead_phase_rad", self.lead_phase_rad)
         c = self.controller

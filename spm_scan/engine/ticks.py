@@ -196,13 +196,12 @@ def climb_tick(
 
     Dwell and probe: :func:`~spm_scan.engine.kernel.probe_phase`; the lead-in: the probe's
     loop continued (at its turn rate, in the climb's direction) up to ``K_LEAD_END``.  Climb,
-    test, estimate,
-    done: law (11) (:func:`~spm_scan.control.laws.omega_rad_s`), and every whole loop of the
-    heading is accounted for the lock (:mod:`spm_scan.engine.lock`); with ``K_CLOCKWISE`` the
-    law's turn is mirrored (a clockwise orbit; the probe's test loop is unchanged).  Shift (between orbits
-    of radii ``r`` and ``r'``): law (11) at the mean radius ``(r + r') / 2`` for half a turn,
-    which lands the tip tangentially on the orbit of radius ``r'`` concentric with the old
-    one; then that orbit's gains and phase are taken.
+    test, estimate, done: law (11) (:func:`~spm_scan.control.laws.omega_rad_s`), and every
+    whole loop of the heading is accounted for the lock (:mod:`spm_scan.engine.lock`); with
+    ``K_CLOCKWISE`` the law's turn is mirrored (a clockwise orbit; the probe's test loop is
+    unchanged).  Shift (between orbits of radii ``r`` and ``r'``): law (11) at the mean radius
+    ``(r + r') / 2`` for half a turn, which lands the tip tangentially on the orbit of radius
+    ``r'`` concentric with the old one; then that orbit's gains and phase are taken.
     """
     sense(cs, cp, z_nm)
     rows = write_row(cs, t_s, x_nm, y_nm, z_nm, row)

@@ -20,7 +20,7 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.climb_config import TURNS, ClimbConfig
+from spm_scan.engine.climb_config import ClimbConfig, check_turn
 from spm_scan.engine.lock import LockConfig
 
 __all__ = [
@@ -75,7 +75,7 @@ class ClimbSettings:
         Given gains outside Theorem 1's bounds are an error (default: a warning).
     turn : str
         Which way the orbits turn after the probe: ``ccw``, ``cw``, or ``auto`` (from the
-        ascent path's curvature the probe measured; :attr:`~spm_scan.engine.planners.
+        ascent path's curvature the probe measured; :attr:`~spm_scan.engine.climb_config.
         ClimbConfig.turn`).
     """
 
@@ -120,8 +120,7 @@ class ClimbSettings:
         if self.min_prominence_nm is not None:
             check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("k2_scale", self.k2_scale)
-        if self.turn not in TURNS:
-            raise ConfigError(f"turn: expected one of {', '.join(TURNS)}, got {self.turn!r}")
+        check_turn(self.turn)
         if self.law == "known-gradient" and self.k1_rad_s is None:
             raise ConfigError("law known-gradient (25): give --k1 and the slope as --k2 (M)")
 
