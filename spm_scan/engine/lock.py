@@ -247,12 +247,8 @@ def extremum_test(
             stationary_offset_nm=nan, mean_curvature_per_nm=nan, samples=fit.n,
             reason=f"the local quadratic could not be fitted ({fit.n} samples)",
         )  # fmt: skip
-    if extremum == "max":
-        lam, se, z = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm, -fit.lambda_max_per_nm
-        other, other_se = -fit.lambda_min_per_nm, fit.lambda_min_se_per_nm
-    else:
-        lam, se, z = fit.lambda_min_per_nm, fit.lambda_min_se_per_nm, fit.lambda_min_per_nm
-        other, other_se = fit.lambda_max_per_nm, fit.lambda_max_se_per_nm
+    z, other, se, other_se = _weak_and_strong(fit, extremum)
+    lam = -z if extremum == "max" else z  # the weak principal curvature as fitted
     score = z / se if se > 0 else (math.inf if z > 0 else -math.inf)
     cross = other / other_se if other_se > 0 else (math.inf if other > 0 else -math.inf)
     off = math.hypot(fit.x_nm - centre_nm[0], fit.y_nm - centre_nm[1])
@@ -409,7 +405,7 @@ def flatness_length(fit: QuadraticFit, *, noise_nm: float, extremum: str, cap_nm
     """
     if not fit.ok:
         return 0.0
-    weak, strong, _ = _weak_and_strong(fit, extremum)
+    weak, strong, _, _ = _weak_and_strong(fit, extremum)
     if not (math.isfinite(weak) and math.isfinite(strong)):
         return 0.0
     if not weak > 0.0:
@@ -424,12 +420,18 @@ def flatness_length(fit: QuadraticFit, *, noise_nm: float, extremum: str, cap_nm
     return float(min(length, cap_nm))
 
 
-def _weak_and_strong(fit: QuadraticFit, extremum: str) -> tuple[float, float, float]:
+def _weak_and_strong(fit: QuadraticFit, extremum: str) -> tuple[float, float, float, float]:
     """The fit's weak and strong principal curvatures with the extremum's sign (positive at an
-    extremum of that kind), and the weak one's standard error."""
+    extremum of that kind), and their standard errors: ``(weak, strong, weak_se, strong_se)``."""
     if extremum == "max":
-        return -fit.lambda_max_per_nm, -fit.lambda_min_per_nm, fit.lambda_max_se_per_nm
-    return fit.lambda_min_per_nm, fit.lambda_max_per_nm, fit.lambda_min_se_per_nm
+        return (
+            -fit.lambda_max_per_nm, -fit.lambda_min_per_nm,
+            fit.lambda_max_se_per_nm, fit.lambda_min_se_per_nm,
+        )  # fmt: skip
+    return (
+        fit.lambda_min_per_nm, fit.lambda_max_per_nm,
+        fit.lambda_min_se_per_nm, fit.lambda_max_se_per_nm,
+    )  # fmt: skip
 
 
 def level_length(fit: QuadraticFit, *, extremum: str, cap_nm: float) -> float:
@@ -442,7 +444,7 @@ def level_length(fit: QuadraticFit, *, extremum: str, cap_nm: float) -> float:
     """
     if not fit.ok:
         return 0.0
-    weak, _, se = _weak_and_strong(fit, extremum)
+    weak, _, se, _ = _weak_and_strong(fit, extremum)
     if not math.isfinite(weak):
         return 0.0
     if not weak > 0.0:
