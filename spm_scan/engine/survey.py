@@ -198,7 +198,7 @@ def local_infill_path(
     x0, y0, x1, y1 = check_region(region_nm)
     ys = _infill_lines((x0, y0, x1, y1), spacing_nm, int(factor))
     pts = np.asarray(seen_nm, float).reshape(-1, 2)
-    a = _line_pitch_nm(y1 - y0, spacing_nm)  # the first pass's
+    a = _line_pitch_nm(y1 - y0, spacing_nm)  # the first pass's line pitch
     stretches: list[tuple[float, float, float]] = []  # (y, xa, xb)
     for y in ys:
         near = pts[np.abs(pts[:, 1] - y) <= a * (1.0 + 1e-9)]
