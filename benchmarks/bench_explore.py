@@ -10,7 +10,8 @@ continuous surface with their dynamic, 3 px from the border):
   one the run took: a fifth of the height range its survey measured) with a feature within
   1 px (``recall@H``: of those >= H);
 * **precision**: the share of features within 1 px of a true maximum of prominence >= H / 2 (a
-  real maximum near the asked size; a feature on noise or on no maximum is a false one);
+  real maximum near the asked size; a feature on noise or on no maximum is a false one;
+  ``precision@H``: of prominence >= H, the size asked for);
 * **error**: the distance of each recalled maximum's feature, px (median, 90th percentile);
   **coverage**: the share of them within two stated uncertainties (``uncertainty_nm``) of the
   truth, and beside it the median uncertainty over the error's own spread (median / 1.1774);
@@ -78,7 +79,7 @@ from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.base.serial import json_text
 from spm_scan.base.units import pixel_to_xy
 from spm_scan.control.survey import SPACING_PER_SIZE
-from spm_scan.engine.explore_config import SUMMIT_PER_SIZE
+from spm_scan.engine.explore_config import SUMMIT_PER_SIZE, WAY_PER_SIZE
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import PathPlanner
 from spm_scan.engine.runner import StopRules, run_scan
@@ -214,7 +215,8 @@ def score(
     every: list[Extremum] | None = None,
 ) -> dict[str, float]:
     """Recall (>= 1.5 H, >= H) of ``truth``, precision (within 1 px of a maximum >= H / 2 of
-    ``every``, default ``truth``), errors (px)."""
+    ``every``, default ``truth``; ``precision_at_h``: of a maximum >= H, what was asked), errors
+    (px)."""
     fx, fy = np.asarray(fx, float), np.asarray(fy, float)
 
     def nearest(e: Extremum) -> float:
@@ -225,20 +227,25 @@ def score(
     d = np.array([nearest(e) for e in targets])
     hits = d[d <= MATCH_PX]
     d1 = np.array([nearest(e) for e in at_h])
-    real = [e for e in (truth if every is None else every) if e.prominence_nm >= 0.5 * h]
-    tx = np.array([e.x_nm for e in real])
-    ty = np.array([e.y_nm for e in real])
-    good = sum(
-        1
-        for x, y in zip(fx, fy, strict=True)
-        if tx.size and np.hypot(tx - x, ty - y).min() / px <= MATCH_PX
-    )
+
+    def on_real(least_nm: float) -> int:
+        real = [e for e in (truth if every is None else every) if e.prominence_nm >= least_nm]
+        tx = np.array([e.x_nm for e in real])
+        ty = np.array([e.y_nm for e in real])
+        return sum(
+            1
+            for x, y in zip(fx, fy, strict=True)
+            if tx.size and np.hypot(tx - x, ty - y).min() / px <= MATCH_PX
+        )
+
+    good, asked = on_real(0.5 * h), on_real(h)
     return {
         "targets": len(targets),
         "recall": float(hits.size / len(targets)) if targets else math.nan,
         "recall_at_h": float(np.mean(d1 <= MATCH_PX)) if at_h else math.nan,
         "found": int(fx.size),
         "precision": float(good / fx.size) if fx.size else math.nan,
+        "precision_at_h": float(asked / fx.size) if fx.size else math.nan,
         "median_px": float(np.median(hits)) if hits.size else math.nan,
         "p90_px": float(np.percentile(hits, 90)) if hits.size else math.nan,
     }
@@ -391,6 +398,7 @@ def explore_field(
     spacing_per_size: float = SPACING_PER_SIZE,
     feature_size_px: float | None = None,
     summit_per_size: float = SUMMIT_PER_SIZE,
+    way_per_size: float = WAY_PER_SIZE,
 ) -> dict[str, Any]:
     topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
@@ -405,6 +413,7 @@ def explore_field(
             seed=seed,
             spacing_per_size=spacing_per_size,
             summit_per_size=summit_per_size,
+            way_per_size=way_per_size,
             stage=stage or StageConfig(kind="direct", plant=plant),
             out=str(out),
         )
@@ -572,6 +581,7 @@ def print_row(r: dict[str, Any]) -> None:
         )
         + f"  recall {fmt(r['recall'])} ({r['targets']}) "
         f"@H {fmt(r['recall_at_h'])} prec {fmt(r['precision'])} ({r['found']}) "
+        f"@H {fmt(r.get('precision_at_h', math.nan))} "
         f"err {fmt(r['median_px'])}/{fmt(r['p90_px'])} px  cov {fmt(r.get('coverage', math.nan))} "
         f"(x{fmt(r.get('sigma_over_spread', math.nan), '.2g')})  cand {r['candidates']} drop {r['dropped']} "
         f"(shoulder {r.get('shoulders', 0)})  "
@@ -784,6 +794,10 @@ def run_can(args: argparse.Namespace) -> None:
         )
 
 
+#: the synthetic development fields, by name
+SYNTHETIC = {"particles": particles, "crowded": crowded, "strands": strands}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -796,6 +810,13 @@ def main() -> None:
         help="bundled names or your own files, levelled as asked after a colon",
     )
     p.add_argument("--scales", type=float, nargs="*", default=list(SCALES))
+    p.add_argument(
+        "--kinds",
+        nargs="*",
+        choices=sorted(SYNTHETIC),
+        default=list(SYNTHETIC),
+        help="which synthetic fields (default: all)",
+    )
     p.add_argument("--noises", type=float, nargs="*", default=list(NOISES))
     p.add_argument("--no-images", action="store_true")
     p.add_argument("--no-synthetic", action="store_true")
@@ -819,6 +840,13 @@ def main() -> None:
         type=float,
         default=SUMMIT_PER_SIZE,
         help="the circle round a new top, in D (0: no summit check; the ablation)",
+    )
+    p.add_argument(
+        "--way-per-size",
+        type=float,
+        default=WAY_PER_SIZE,
+        help="the longest map's way to higher ground walked to measure a top's saddle, in D "
+        "(0: none; the ablation)",
     )
     p.add_argument(
         "--feature-size-px",
@@ -864,12 +892,13 @@ def main() -> None:
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
                         drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
                         feature_size_px=args.feature_size_px, summit_per_size=args.summit_per_size,
+                        way_per_size=args.way_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
         if not args.no_synthetic:
             for (kind, make), px in itertools.product(
-                (("particles", particles), ("crowded", crowded), ("strands", strands)), args.scales
+                ((k, SYNTHETIC[k]) for k in args.kinds), args.scales
             ):
                 topo = make(px, args.seed)
                 path = Path(tmp) / f"{kind}-{px:g}.gsf"
@@ -887,6 +916,7 @@ def main() -> None:
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
                         spacing_per_size=args.spacing_per_size, summit_per_size=args.summit_per_size,
+                        way_per_size=args.way_per_size,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -901,7 +931,7 @@ def main() -> None:
                         r = explore_field(
                             f"{kind} {px:g} nm/px", ps, noise,
                             seed=args.seed, baselines=False, max_raster_ticks=0, featureless=True,
-                            summit_per_size=args.summit_per_size,
+                            summit_per_size=args.summit_per_size, way_per_size=args.way_per_size,
                         )  # fmt: skip
                         print(
                             f"{r['field']:<26} {100 * noise:>4.1f}%  features {r['found']}  candidates "

@@ -16,6 +16,9 @@ textbook definition on the map alone: what lies beyond the map's edge is not gue
 that ended the highest peak where its component first reached the edge, tried for level
 ridges running off the map, cost real images their tallest grain: docs/explore.md).
 
+:func:`way_to_higher_ground` is the map's way from a peak over its key saddle to the nearest
+higher peak, along the crest (what ``explore`` walks to measure the saddle itself).
+
 :func:`refine_peak` places a peak to sub-pixel by a quadratic fit over its 3 x 3
 neighbourhood (:func:`reconstruction.localisation.fit_quadratic_extremum`).
 
@@ -29,6 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy.ndimage import maximum_filter
+from skimage.graph import MCP_Geometric
+from skimage.measure import approximate_polygon
 
 from reconstruction.localisation import fit_quadratic_extremum
 from spm_scan.base.errors import ConfigError
@@ -37,6 +43,7 @@ __all__ = [
     "MapPeaks",
     "map_peaks",
     "refine_peak",
+    "way_to_higher_ground",
 ]
 
 
@@ -259,3 +266,76 @@ def refine_peak(
     if not math.isfinite(fit.z_nm):
         return fallback
     return float(i + fit.y_nm), float(j + fit.x_nm), float(fit.z_nm)
+
+
+#: how much a pixel's depth below the peak (as a share of the peak's prominence, squared)
+#: weighs against its length in :func:`way_to_higher_ground`: the way keeps to the crest
+CREST_WEIGHT = 10.0
+
+
+def way_to_higher_ground(
+    image_nm: np.ndarray,
+    valid: np.ndarray | None,
+    row: int,
+    col: int,
+    saddle_nm: float,
+    *,
+    kind: str = "max",
+    above_nm: float | None = None,
+    tolerance_px: float = 0.5,
+) -> np.ndarray:
+    """The map's way from the peak at pixel ``(row, col)`` over its key saddle, along the crest,
+    to the nearest higher peak's top: vertices ``(row, col)``, shape ``(m, 2)`` (empty when no
+    higher peak is reachable without going below ``saddle_nm``: the highest peak of its
+    region).
+
+    The way is a least-cost path (:class:`skimage.graph.MCP_Geometric`) through the pixels at
+    or above the saddle, each costing its length times ``1 + CREST_WEIGHT * d**2``, ``d`` its
+    depth below the peak over the peak's prominence (0 at or above the peak), so that it
+    keeps to high ground where the map's crest is wider than a pixel; it ends on the higher
+    peak's own pixel, not where the ground first rises above the peak (a map under-reads
+    narrow tops: the walk must reach ground that is higher when measured); simplified to within
+    ``tolerance_px`` (:func:`skimage.measure.approximate_polygon`).  Any way from a top to
+    higher ground passes at or below the top's key saddle, so the lowest height *measured*
+    along it bounds the top's prominence from above, whatever the map's own saddle says.
+
+    Parameters
+    ----------
+    image_nm, valid
+        The map (NaN where unknown) and the pixels it trusts (None: the finite ones).
+    row, col : int
+        The peak's pixel.
+    saddle_nm : float
+        Its key saddle's height on the map, nm (:attr:`MapPeaks.saddle_nm`).
+    kind : str
+        ``max`` (higher ground) or ``min`` (deeper).
+    above_nm : float, optional
+        Only peaks higher than this too (deeper, for minima), nm: the top's height as
+        measured, where the map under-reads it.
+    tolerance_px : float
+        The simplified way's largest departure from the pixel path.
+    """
+    if kind not in ("max", "min"):
+        raise ConfigError(f"kind: expected 'max' or 'min', got {kind!r}")
+    img = np.asarray(image_nm, dtype=np.float64)
+    sign = 1.0 if kind == "max" else -1.0
+    ok = np.isfinite(img) if valid is None else (np.asarray(valid, bool) & np.isfinite(img))
+    h = np.where(ok, sign * img, -np.inf)
+    i, j = int(row), int(col)
+    top, low = float(h[i, j]), sign * float(saddle_nm)
+    if not (math.isfinite(top) and math.isfinite(low)) or top <= low:
+        return np.zeros((0, 2))
+    depth = np.clip((top - h) / (top - low), 0.0, None)
+    cost = np.where(ok & (h >= low), 1.0 + CREST_WEIGHT * depth**2, np.inf)
+    level = top if above_nm is None else max(top, sign * float(above_nm))
+    higher = np.argwhere((h > level) & (h >= maximum_filter(h, size=3, mode="nearest")))
+    if higher.shape[0] == 0:
+        return np.zeros((0, 2))
+    mcp = MCP_Geometric(cost, fully_connected=True)
+    cum, _ = mcp.find_costs([(i, j)], ends=[tuple(e) for e in higher], find_all_ends=False)
+    reach = cum[higher[:, 0], higher[:, 1]]
+    if not np.isfinite(reach).any():
+        return np.zeros((0, 2))
+    end = higher[int(np.argmin(reach))]
+    path = np.asarray(mcp.traceback((int(end[0]), int(end[1]))), dtype=np.float64)
+    return np.asarray(approximate_polygon(path, tolerance=tolerance_px), dtype=np.float64)

@@ -21,8 +21,11 @@ decisions at each segment's end:
 5. **climb** -- at each candidate a ReactivePlanner built by the job (``make_climb``: ``scan``'s
    settings, probe, design, statistical lock and estimate).  A lock is a feature when its
    prominence -- the climb's own top height (a local quadratic over the climb's samples at the
-   estimate) above the key saddle the survey map gives that peak -- is at least ``H``; a lock
-   within ``max(merge_sigmas * uncertainty, r0)`` of a feature already found is the same
+   estimate) above the key saddle the survey map gives that peak -- is at least ``H``, and a
+   new top is checked for higher ground beside it (a circle: :meth:`ExplorePlanner._summit_loop`)
+   and, where the map gives it less than ``WAY_PROMINENCE_PER_H`` H, on the map's way to higher
+   ground (walked, its lowest reading bounding the prominence: :meth:`ExplorePlanner._walk_way`);
+   a lock within ``max(merge_sigmas * uncertainty, r0)`` of a feature already found is the same
    extremum (merged); a climb that does not lock, leaves the region or the sample, or finds
    less than ``H``, is dropped with that reason (:mod:`spm_scan.engine.explore_features`);
 6. **drift** -- the first feature is the reference: it is re-locked at intervals and at the
@@ -51,11 +54,12 @@ from typing import Any
 
 import numpy as np
 
-from reconstruction.features import MapPeaks
+from reconstruction.features import MapPeaks, way_to_higher_ground
 from reconstruction.grid import GridSpec
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.geometry import polyline_length_nm
 from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_X_SET_NM, COL_Y_NM, COL_Y_SET_NM, COL_Z_NM
+from spm_scan.base.units import pixel_to_xy
 from spm_scan.control.probe import ProbeMeasurement
 from spm_scan.control.survey import (
     WINDOW_PER_SIZE,
@@ -77,6 +81,7 @@ from spm_scan.engine.explore_features import (
     higher_ground,
     lowest_on_way_nm,
     same_feature,
+    way_bound_nm,
 )
 from spm_scan.engine.explore_segments import Segment, SegmentedRun
 from spm_scan.engine.explore_tables import CLIMB_KEYS, TABLES, design_row
@@ -92,6 +97,11 @@ log = logging.getLogger(__name__)
 SUMMIT_NOISE_SIGMAS = 5.0
 #: an in-fill pass longer than this many control periods is not run (it says so)
 MAX_INFILL_TICKS = 5 * 10**7
+#: a new top's saddle is measured on the map's way to higher ground only when the map gives it
+#: less than this many H: a map overstates a prominence by blurring its col, and a top that
+#: stands this far above the asked size does not hang on it (a lattice's pillars, a field's
+#: particles: their ways would cost path and settle nothing)
+WAY_PROMINENCE_PER_H = 2.0
 #: a candidate whose climb ends on a shoulder is climbed again from the higher ground so often
 MAX_RECLIMBS = 2
 
@@ -441,7 +451,7 @@ class ExplorePlanner(SegmentedRun):
         r0 = pl.r0_nm
         top = climb_top_nm(rows, lk.x_nm, lk.y_nm, 1.5 * r0, self.config.extremum)
         velocity = (self.reference.velocity[0], self.reference.velocity[1])
-        saddle, _ = key_saddle(self.candidates, lk.x_nm, lk.y_nm, t, velocity)
+        saddle, near = key_saddle(self.candidates, lk.x_nm, lk.y_nm, t, velocity)
         sign = 1.0 if self.config.extremum == "max" else -1.0
         base.update(
             t_s=t,
@@ -455,6 +465,7 @@ class ExplorePlanner(SegmentedRun):
             lock_z=lk.curvature_z,
             curvature_per_nm=lk.curvature_per_nm,
             r0_nm=r0,
+            map_candidate=near,
         )
         return base
 
@@ -533,7 +544,7 @@ class ExplorePlanner(SegmentedRun):
             rows, x, y, rho, top, SUMMIT_NOISE_SIGMAS * self.probe.noise_nm, self.config.extremum
         )
         if iq < 0:
-            self._accept(s)
+            self._walk_way(s)
             return
         q = (float(rows[iq, COL_X_SET_NM]), float(rows[iq, COL_Y_SET_NM]))
         p = (x, y)
@@ -574,6 +585,109 @@ class ExplorePlanner(SegmentedRun):
             self._climb("climb", q, candidate)
         else:
             self._next()
+
+    def _map_way_nm(self, s: dict[str, Any]) -> np.ndarray:
+        """The survey map's way from a new top over its key saddle to higher ground
+        (:func:`reconstruction.features.way_to_higher_ground`), moved by the drift since the
+        survey saw it, as ``(m, 2)`` vertices in nm from the top's lock on; empty when there is
+        none or it is longer than ``config.way_per_size`` D."""
+        c, d, pk = self.config, self.design, self.peaks
+        k = int(s.get("map_candidate", -1))
+        none = np.zeros((0, 2))
+        if c.way_per_size <= 0 or d is None or pk is None or self.map_image is None or k < 0:
+            return none
+        if not float(s["prominence_nm"]) < WAY_PROMINENCE_PER_H * float(
+            self.min_prominence_nm or 0
+        ):
+            return none
+        assert self.map_grid is not None
+        m = int(self.candidates["peak"][k])
+        way = way_to_higher_ground(
+            self.map_image,
+            self.map_valid,
+            int(pk.row[m]),
+            int(pk.col[m]),
+            float(pk.saddle_nm[m]),
+            kind=c.extremum,
+            above_nm=self._higher_than_nm(s),
+        )
+        if way.shape[0] < 2:
+            return none
+        g = self.map_grid
+        wx, wy = pixel_to_xy(way[:, 0], way[:, 1], g.pixel_size_nm, g.origin_nm)
+        vx, vy = self.reference.velocity[0], self.reference.velocity[1]
+        dt = float(s["t_s"]) - float(self.candidates["t_seen_s"][k])
+        if math.isfinite(vx) and math.isfinite(vy):
+            wx, wy = wx + vx * dt, wy + vy * dt
+        verts = np.column_stack([np.asarray(wx, float), np.asarray(wy, float)])
+        verts[0] = (float(s["x_nm"]), float(s["y_nm"]))  # the top as locked, not as mapped
+        if _length_nm(verts) > c.way_per_size * d.feature_size_nm:
+            log.debug(
+                "explore: the map's way to higher ground is %.4g nm long: not walked",
+                _length_nm(verts),
+            )
+            return none
+        return verts
+
+    def _higher_than_nm(self, s: dict[str, Any]) -> float:
+        """Readings beyond this are higher ground than the top ``s``: its height and
+        ``SUMMIT_NOISE_SIGMAS`` noise sigmas, nm."""
+        assert self.probe is not None
+        sign = 1.0 if self.config.extremum == "max" else -1.0
+        return float(s["height_nm"]) + sign * SUMMIT_NOISE_SIGMAS * self.probe.noise_nm
+
+    def _walk_way(self, s: dict[str, Any]) -> None:
+        """A new top whose circle found no higher ground: walk the map's way from it to higher
+        ground (:meth:`_map_way_nm`) and measure its saddle there (:meth:`_after_way`); a top
+        without such a way is a feature."""
+        way = self._map_way_nm(s)
+        if way.shape[0] == 0:
+            self._accept(s)
+            return
+        p = (float(way[0, 0]), float(way[0, 1]))
+        self._summit_path(
+            s, np.vstack([np.asarray(self._set, float)[None, :], way]),
+            lambda: self._after_way(s, p, _length_nm(way)),
+        )  # fmt: skip
+
+    def _after_way(self, s: dict[str, Any], p: tuple[float, float], way_nm: float) -> None:
+        """The map's way from the top ``p`` to higher ground is measured: when it reached
+        ground higher than the top by ``SUMMIT_NOISE_SIGMAS`` sigma (higher than the top's own
+        readings within D/2 too: a flat crown reads above its fitted top), the lowest reading
+        before that bounds the top's prominence from above (the measured saddle, not the map's); a
+        top below ``H`` by that bound is dropped, else it is a feature with the smaller of the
+        two prominences.  A way that never reached higher ground proves nothing: a feature."""
+        rows = self._take_rows()
+        assert self.design is not None and self.probe is not None
+        bound = way_bound_nm(
+            rows,
+            p,
+            float(s["height_nm"]),
+            0.5 * self.design.feature_size_nm,
+            SUMMIT_NOISE_SIGMAS * self.probe.noise_nm,
+            self.config.extremum,
+        )
+        h = float(self.min_prominence_nm or math.nan)
+        log.debug(
+            "explore: the way to higher ground (%.4g nm): prominence at most %.4g nm (the map's "
+            "%.4g nm)",
+            way_nm,
+            bound,
+            float(s["prominence_nm"]),
+        )
+        if not math.isfinite(bound):
+            self._accept(s)
+            return
+        if bound >= h:
+            s["prominence_nm"] = min(float(s["prominence_nm"]), bound)
+            self._accept(s)
+            return
+        reason = (
+            f"prominence at most {bound:.4g} nm: its saddle measured on the map's way to higher "
+            f"ground ({way_nm:.4g} nm long; the map's saddle gave {float(s['prominence_nm']):.4g} nm)"
+        )
+        self._record_climb(s, "dropped", reason)
+        self._next()
 
     def _accept(self, s: dict[str, Any]) -> None:
         """A lock that is a new feature: its row, the reference if it is the first."""

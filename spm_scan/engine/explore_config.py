@@ -10,13 +10,16 @@ from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.survey import SURVEY_PATTERNS, check_region
 
-__all__ = ["CLIMB_BUDGET_PX", "ExploreConfig"]
+__all__ = ["CLIMB_BUDGET_PX", "SUMMIT_PER_SIZE", "WAY_PER_SIZE", "ExploreConfig"]
 
 #: a climb from a candidate may spend this many scan pixels of path (the robustness
 #: benchmark's budget: every right lock there took less, the lattices' up to 286 px)
 CLIMB_BUDGET_PX = 400.0
 #: a new top is circled at this many D before it is a feature (a summit or a shoulder?)
 SUMMIT_PER_SIZE = 0.75
+#: a new top's saddle is measured on the map's way to higher ground when that way is at most
+#: this many D long (the way from a strand's bump along the strand; not across a field)
+WAY_PER_SIZE = 12.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,6 +59,10 @@ class ExploreConfig:
     summit_per_size : float
         A new top is circled at this many ``D`` (at least two orbits ``r0``) before it is a
         feature, to tell a summit from a shoulder of higher ground (0: not; an ablation).
+    way_per_size : float
+        When the circle finds no higher ground, the map's way from the top over its key
+        saddle to higher ground is walked and its lowest reading bounds the top's prominence,
+        if that way is at most this many ``D`` long (0: not; an ablation).
     max_path_nm : float or None
         Path budget of the whole run (None: none beyond the runner's).
     stage_f0_hz, z_bandwidth_hz : float
@@ -79,6 +86,7 @@ class ExploreConfig:
     relocks: int = 2
     merge_sigmas: float = 5.0
     summit_per_size: float = SUMMIT_PER_SIZE
+    way_per_size: float = WAY_PER_SIZE
     max_path_nm: float | None = None
     stage_f0_hz: float = math.inf
     z_bandwidth_hz: float = math.inf
@@ -100,6 +108,7 @@ class ExploreConfig:
         check_positive("spacing_per_size", self.spacing_per_size)
         check_positive("merge_sigmas", self.merge_sigmas)
         check_positive("summit_per_size", self.summit_per_size, allow_zero=True)
+        check_positive("way_per_size", self.way_per_size, allow_zero=True)
         if isinstance(self.relocks, bool) or not isinstance(self.relocks, int):
             raise ConfigError(f"relocks: expected an integer >= 0, got {self.relocks!r}")
         if not 0 <= self.relocks <= 1000:

@@ -28,7 +28,9 @@ __all__ = [
     "higher_ground",
     "lowest_on_way_nm",
     "merge_radius_nm",
+    "most_extreme_near_nm",
     "same_feature",
+    "way_bound_nm",
 ]
 
 
@@ -144,15 +146,71 @@ def higher_ground(
     return k if z[k] > sign * top_nm + margin_nm else -1
 
 
-def lowest_on_way_nm(rows: np.ndarray, p: tuple[float, float], extremum: str) -> float:
+def lowest_on_way_nm(
+    rows: np.ndarray, p: tuple[float, float], extremum: str, until_nm: float | None = None
+) -> float:
     """The lowest reading (the highest for minima) on the way from ``p`` on: the rows after
     the set-point nearest to ``p`` (the way there from where the tip was comes before it),
     nm; NaN without a reading.  Any way from a top to higher ground passes at or below its
-    key saddle, so ``top - lowest`` bounds the top's prominence from above."""
+    key saddle, so ``top - lowest`` bounds the top's prominence from above.
+
+    With ``until_nm`` only the readings before the first one beyond it (higher, for maxima)
+    count, and NaN when none is: the way must reach higher ground for the bound to hold (a
+    way the map drew, not one to a reading already higher)."""
     xs, ys = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
     k = int(np.argmin(np.hypot(xs - p[0], ys - p[1]))) if rows.shape[0] else 0
     z = rows[k:, COL_Z_NM]
     z = z[np.isfinite(z)]
+    sign = 1.0 if extremum == "max" else -1.0
+    if until_nm is not None:
+        beyond = np.flatnonzero(sign * z > sign * until_nm)
+        z = z[: beyond[0]] if beyond.size else z[:0]
     if z.size == 0:
         return math.nan
     return float(z.min() if extremum == "max" else z.max())
+
+
+def way_bound_nm(
+    rows: np.ndarray,
+    p: tuple[float, float],
+    top_nm: float,
+    crown_nm: float,
+    margin_nm: float,
+    extremum: str,
+) -> float:
+    """What a walked way from the top ``p`` towards higher ground bounds the top's prominence
+    by: its height ``top_nm`` above the lowest reading before the first one higher than the
+    top by ``margin_nm`` -- and higher than the top's own readings within ``crown_nm`` of
+    ``p`` by as much (a flat crown reads above its fitted top, and is not higher ground);
+    NaN when the way never got there (it proves nothing), nm.  Deeper, for minima.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (n, 8)
+        The walk's rows (:mod:`spm_scan.base.rows`), from the top on.
+    p : (float, float)
+        The top's estimate, nm.
+    top_nm, crown_nm, margin_nm : float
+        Its height; the radius of its crown; how much more is higher ground (noise sigmas).
+    extremum : str
+        ``max`` or ``min``.
+    """
+    sign = 1.0 if extremum == "max" else -1.0
+    crown = most_extreme_near_nm(rows, p, crown_nm, extremum)
+    level = top_nm if not math.isfinite(crown) else sign * max(sign * top_nm, sign * crown)
+    low = lowest_on_way_nm(rows, p, extremum, until_nm=level + sign * margin_nm)
+    return sign * (top_nm - low) if math.isfinite(low) else math.nan
+
+
+def most_extreme_near_nm(
+    rows: np.ndarray, p: tuple[float, float], r: float, extremum: str
+) -> float:
+    """The highest reading (the lowest for minima) whose set-point lies within ``r`` of ``p``,
+    nm; NaN without one: what the top itself reads, so that a way's higher ground is not the
+    top's own flat crown."""
+    near = np.hypot(rows[:, COL_X_SET_NM] - p[0], rows[:, COL_Y_SET_NM] - p[1]) <= r
+    z = rows[near, COL_Z_NM]
+    z = z[np.isfinite(z)]
+    if z.size == 0:
+        return math.nan
+    return float(z.max() if extremum == "max" else z.min())

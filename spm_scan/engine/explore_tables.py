@@ -39,7 +39,8 @@ y_nm`` are the position at the run's start once the run ends (``drift_corrected`
 that, and without a measured drift, the lock's own, also in ``x_measured_nm``, measured at
 ``t_s``); ``uncertainty_nm`` the lock's (plus the drift correction's); ``height_nm`` the top's
 height from the climb's samples, ``prominence_nm`` its height above the key saddle the survey
-map gives it (``saddle_nm``); ``curvature_per_nm`` and ``lock_z`` the lock test's;
+map gives it (``saddle_nm``), or less where a way to higher ground was walked (the summit
+circle's, or the map's) and its lowest reading bounds it; ``curvature_per_nm`` and ``lock_z`` the lock test's;
 ``row_start``/``row_end`` the climb's rows in ``/entry/samples``; ``candidate`` the survey
 candidate it was climbed from; ``climbs`` how many climbs (merged ones and re-locks included)
 ended on it."""
@@ -122,7 +123,7 @@ smaller features than it was designed for, after it; ``width_measured_nm`` and
 ``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing),
 the candidates (with their place on the route) after the survey, one row per segment (a
 ``summit`` segment: the circle round a new top, and the way to higher ground when it found
-some), per climb (dropped ones with the reason), per feature, per lock of the reference (its
+some, or else the map's way to higher ground when it is walked), per climb (dropped ones with the reason), per feature, per lock of the reference (its
 uncertainty, and ``repeat_nm``, the share of it that differs from one lock of the top to the
 next: :attr:`spm_scan.engine.lock.LockResult.repeat_uncertainty_nm`)."""
 

@@ -33,7 +33,7 @@ from spm_scan.base.serial import jsonable
 from spm_scan.control.survey import SAMPLES_PER_SIZE, SPACING_PER_SIZE, default_feature_size_nm
 from spm_scan.engine.events import EventGroups, Sink
 from spm_scan.engine.explore import ExplorePlanner
-from spm_scan.engine.explore_config import SUMMIT_PER_SIZE, ExploreConfig
+from spm_scan.engine.explore_config import SUMMIT_PER_SIZE, WAY_PER_SIZE, ExploreConfig
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
 from spm_scan.engine.survey import SURVEY_PATTERNS, check_region
@@ -121,6 +121,9 @@ class ExploreJob:
     summit_per_size : float
         A new top is circled at this many ``D`` before it is a feature, to tell a summit
         from a shoulder of higher ground (0: not, an ablation; docs/explore.md).
+    way_per_size : float
+        The map's way from a new top to higher ground is walked, and its lowest reading bounds
+        the top's prominence, when it is at most this many ``D`` long (0: not; an ablation).
     max_path_nm, max_time_s : float or None
         Budgets of the whole run.
     noise_nm, seed, stage, out, overwrite
@@ -136,6 +139,7 @@ class ExploreJob:
     spacing_per_size: float = SPACING_PER_SIZE
     relocks: int = 2
     summit_per_size: float = SUMMIT_PER_SIZE
+    way_per_size: float = WAY_PER_SIZE
     max_path_nm: float | None = None
     max_time_s: float | None = None
     noise_nm: float = 0.0
@@ -149,6 +153,7 @@ class ExploreJob:
         check_positive("noise_nm", self.noise_nm, allow_zero=True)
         check_positive("spacing_per_size", self.spacing_per_size)
         check_positive("summit_per_size", self.summit_per_size, allow_zero=True)
+        check_positive("way_per_size", self.way_per_size, allow_zero=True)
         for name in ("min_prominence_nm", "feature_size_nm", "max_path_nm", "max_time_s"):
             if getattr(self, name) is not None:
                 check_positive(name, getattr(self, name))
@@ -339,6 +344,7 @@ def run_explore_job(
         spacing_per_size=job.spacing_per_size,
         relocks=job.relocks,
         summit_per_size=job.summit_per_size,
+        way_per_size=job.way_per_size,
         max_path_nm=job.max_path_nm,
         stage_f0_hz=plant.f0_hz if plant is not None and plant.f0_hz > 0 else math.inf,
         z_bandwidth_hz=plant.z_bandwidth_hz if plant is not None else math.inf,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -75,3 +77,46 @@ def test_bad_input_is_one_clear_error() -> None:
         map_peaks(np.zeros(5))
     with pytest.raises(ConfigError, match="valid"):
         map_peaks(X, np.ones((3, 3), bool))
+
+
+def _ridge_map(notch: float = 0.0) -> tuple[np.ndarray, float]:
+    """A quarter-circle ridge (radius 20 px round pixel (5, 5), height 2) with a bump of 1 at
+    one end and a top of 3 at the other, on flat ground; ``notch`` deep at the ridge's middle.
+    Returns the map and the ridge's bearing at the middle (rad)."""
+    ii, jj = np.mgrid[0:40, 0:40].astype(float)
+    r = np.hypot(ii - 5.0, jj - 5.0)
+    ang = np.arctan2(ii - 5.0, jj - 5.0)
+    on = (ang > -0.1) & (ang < np.pi / 2 + 0.1)
+    img = np.where(on, 2.0 * np.exp(-((r - 20.0) ** 2) / 4.0), 0.0)
+    img = img + 1.0 * np.exp(-((ii - 5.0) ** 2 + (jj - 25.0) ** 2) / 4.0)  # the bump, angle 0
+    img = img + 3.0 * np.exp(-((ii - 25.0) ** 2 + (jj - 5.0) ** 2) / 4.0)  # the top, angle pi/2
+    mid = (5.0 + 20.0 * np.sin(np.pi / 4), 5.0 + 20.0 * np.cos(np.pi / 4))
+    img = img - notch * np.exp(-((ii - mid[0]) ** 2 + (jj - mid[1]) ** 2) / 2.0)
+    return img, np.pi / 4
+
+
+def test_the_way_to_higher_ground_follows_the_crest_over_the_key_saddle() -> None:
+    from reconstruction.features import way_to_higher_ground
+
+    img, _ = _ridge_map(notch=0.5)
+    pk = map_peaks(img)
+    k = int(np.flatnonzero((pk.row == 5) & (pk.col == 25))[0])  # the bump
+    way = way_to_higher_ground(img, None, pk.row[k], pk.col[k], pk.saddle_nm[k])
+    assert way.shape[0] >= 3 and tuple(way[0]) == (5.0, 25.0)
+    end = tuple(int(v) for v in way[-1])
+    assert img[end] > img[5, 25]  # it ends on higher ground
+    # along the crest: every vertex within 1.5 px of the ridge's circle, none below the saddle
+    dense = np.vstack([np.linspace(a, b, 20, endpoint=False) for a, b in itertools.pairwise(way)])
+    r = np.hypot(dense[:, 0] - 5.0, dense[:, 1] - 5.0)
+    near_top = np.hypot(dense[:, 0] - 25.0, dense[:, 1] - 5.0) < 3.0
+    assert np.all(np.abs(r[~near_top] - 20.0) < 1.5)
+    z = img[np.rint(dense[:, 0]).astype(int), np.rint(dense[:, 1]).astype(int)]
+    assert z.min() >= pk.saddle_nm[k] - 0.1
+    # the highest peak has no higher ground: no way
+    top = int(np.argmax(pk.height_nm))
+    assert way_to_higher_ground(img, None, pk.row[top], pk.col[top], pk.saddle_nm[top]).size == 0
+    # minima: the same way on the negative map
+    kmin = map_peaks(-img, kind="min")
+    m = int(np.flatnonzero((kmin.row == 5) & (kmin.col == 25))[0])
+    wmin = way_to_higher_ground(-img, None, kmin.row[m], kmin.col[m], kmin.saddle_nm[m], kind="min")
+    assert np.array_equal(wmin, way)

@@ -344,3 +344,61 @@ def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
     length = float(np.hypot(*np.diff(path, axis=0).T).sum())
     assert length < 0.5 * 100.0 * 100.0 / 7.5  # far less than the global in-fill
     assert local_infill_path(region, 7.5, 2, np.zeros((0, 2)), 5.0, start_nm=(0, 0)).size == 0
+
+
+def test_the_saddle_measured_on_the_maps_way_drops_a_bump_the_map_overstates() -> None:
+    """A bump at the end of a curved ridge whose other end is a taller top: the survey's map
+    (here: the surface with a notch where its lines missed the ridge) gives the bump a
+    prominence above H; the way the map draws to higher ground, walked on the real surface,
+    bounds it below H.  A straight way would cut across the flat ground and bound nothing."""
+    from reconstruction.features import map_peaks, way_to_higher_ground
+    from spm_scan.engine.explore_features import lowest_on_way_nm, way_bound_nm
+    from tests.reconstruction.test_features import _ridge_map
+
+    def surface(x: np.ndarray, y: np.ndarray) -> np.ndarray:  # x = column, y = row, 1 nm/px
+        img, _ = _ridge_map(0.0)
+        ii, jj = np.clip(np.rint(y), 0, 39).astype(int), np.clip(np.rint(x), 0, 39).astype(int)
+        return img[ii, jj]
+
+    seen, _ = _ridge_map(notch=1.5)
+    pk = map_peaks(seen)
+    k = int(np.flatnonzero((pk.row == 5) & (pk.col == 25))[0])
+    h = 1.5
+    assert pk.prominence_nm[k] > h  # the map overstates it
+    way = way_to_higher_ground(seen, None, pk.row[k], pk.col[k], pk.saddle_nm[k])
+    xy = way[:, ::-1].copy()  # (row, col) -> (x, y)
+    top = float(surface(np.array([25.0]), np.array([5.0]))[0])
+    rows = _rows_along(xy, surface, noise=0.01)
+    bound = way_bound_nm(rows, (25.0, 5.0), top, 1.0, 0.05, "max")
+    assert bound < h  # measured: the bump is a bump on the ridge
+    straight = _rows_along(xy[[0, -1]], surface, noise=0.01)
+    assert top - lowest_on_way_nm(straight, (25.0, 5.0), "max") > h  # a straight way: no bound
+    # a way that never reaches higher ground bounds nothing
+    short = _rows_along(xy[:2], surface, noise=0.01)
+    assert math.isnan(way_bound_nm(short, (25.0, 5.0), top, 1.0, 0.05, "max"))
+
+
+def test_a_flat_crown_is_not_the_higher_ground_of_its_own_way() -> None:
+    """A flat-topped pillar whose fitted top reads a little below its crown: the way to a
+    taller pillar must not take the crown's own readings for higher ground (which would bound
+    the pillar's prominence by nothing and drop it); its bound is its height over the floor."""
+    from spm_scan.engine.explore_features import way_bound_nm
+
+    def pillars(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        a = 5.0 * np.exp(-((np.hypot(x, y) / 2.0) ** 8))
+        b = 7.0 * np.exp(-((np.hypot(x - 8.0, y) / 2.0) ** 8))
+        return a + b
+
+    from spm_scan.engine.explore_features import lowest_on_way_nm
+
+    rows = _rows_along(np.array([[0.0, 0.0], [8.0, 0.0]]), pillars, noise=0.02)
+    fitted = 4.99  # the local quadratic's top, below the flat crown's readings
+    bound = way_bound_nm(rows, (0.0, 0.0), fitted, 2.0, 0.02, "max")
+    assert 4.8 < bound < 5.1, bound
+    # without the crown's readings the first noisy one above the fitted top ends the way
+    naive = fitted - lowest_on_way_nm(rows, (0.0, 0.0), "max", until_nm=fitted + 0.02)
+    assert naive < 0.2, naive
+    # minima: the same, deeper
+    neg = rows.copy()
+    neg[:, 5] = -neg[:, 5]
+    assert way_bound_nm(neg, (0.0, 0.0), -fitted, 2.0, 0.02, "min") == pytest.approx(bound)
