@@ -123,9 +123,10 @@ smaller features than it was designed for, after it; ``width_measured_nm`` and
 ``profile_peaks`` what a pass's line profiles measured, NaN and 0 when it measured nothing),
 the candidates (with their place on the route) after the survey, one row per segment (a
 ``summit`` segment: the circle round a new top, and the way to higher ground when it found
-some, or else the map's way to higher ground when it is walked), per climb (dropped ones with the reason), per feature, per lock of the reference (its
-uncertainty, and ``repeat_nm``, the share of it that differs from one lock of the top to the
-next: :attr:`spm_scan.engine.lock.LockResult.repeat_uncertainty_nm`)."""
+some, or else the map's way to higher ground when it is walked), per climb (dropped ones
+with the reason), per feature, per lock of the reference (its uncertainty, and
+``repeat_nm``, the share of it that differs from one lock of the top to the next:
+:attr:`spm_scan.engine.lock.LockResult.repeat_uncertainty_nm`)."""
 
 DESIGN_KEYS = (
     "pattern",
