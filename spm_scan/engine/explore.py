@@ -568,11 +568,8 @@ class ExplorePlanner(SegmentedRun):
         rows = self._take_rows()
         sign = 1.0 if self.config.extremum == "max" else -1.0
         low = lowest_on_way_nm(rows, p, self.config.extremum)
-        h = float(self.min_prominence_nm or math.nan)
-        bound = sign * (float(s["height_nm"]) - low) if math.isfinite(low) else math.inf
-        if bound >= h:
-            s["prominence_nm"] = min(float(s["prominence_nm"]), bound)
-            self._accept(s)
+        bound = sign * (float(s["height_nm"]) - low) if math.isfinite(low) else math.nan
+        if self._accept_within(s, bound):
             return
         reason = (
             f"a shoulder: ground {higher_nm:.4g} nm higher "
@@ -667,7 +664,6 @@ class ExplorePlanner(SegmentedRun):
             SUMMIT_NOISE_SIGMAS * self.probe.noise_nm,
             self.config.extremum,
         )
-        h = float(self.min_prominence_nm or math.nan)
         log.debug(
             "explore: the way to higher ground (%.4g nm): prominence at most %.4g nm (the map's "
             "%.4g nm)",
@@ -675,12 +671,7 @@ class ExplorePlanner(SegmentedRun):
             bound,
             float(s["prominence_nm"]),
         )
-        if not math.isfinite(bound):
-            self._accept(s)
-            return
-        if bound >= h:
-            s["prominence_nm"] = min(float(s["prominence_nm"]), bound)
-            self._accept(s)
+        if self._accept_within(s, bound):
             return
         reason = (
             f"prominence at most {bound:.4g} nm: its saddle measured on the map's way to higher "
@@ -688,6 +679,17 @@ class ExplorePlanner(SegmentedRun):
         )
         self._record_climb(s, "dropped", reason)
         self._next()
+
+    def _accept_within(self, s: dict[str, Any], bound_nm: float) -> bool:
+        """Accept the top ``s`` as a feature unless a walked way bounds its prominence below
+        ``H`` (``bound_nm``; NaN: the way bounded nothing); its prominence is then at most the
+        bound.  True when accepted."""
+        if math.isfinite(bound_nm) and bound_nm < float(self.min_prominence_nm or math.nan):
+            return False
+        if math.isfinite(bound_nm):
+            s["prominence_nm"] = min(float(s["prominence_nm"]), bound_nm)
+        self._accept(s)
+        return True
 
     def _accept(self, s: dict[str, Any]) -> None:
         """A lock that is a new feature: its row, the reference if it is the first."""
