@@ -674,8 +674,10 @@ class ExplorePlanner(SegmentedRun):
         if self._accept_within(s, bound):
             return
         reason = (
-            f"prominence at most {bound:.4g} nm: its saddle measured on the map's way to higher "
-            f"ground ({way_nm:.4g} nm long; the map's saddle gave {float(s['prominence_nm']):.4g} nm)"
+            f"prominence at most {bound:.4g} nm, below the asked "
+            f"{float(self.min_prominence_nm or math.nan):.4g} nm: its saddle measured on the map's "
+            f"way to higher ground ({way_nm:.4g} nm long; {float(s['prominence_nm']):.4g} nm above "
+            "the map's saddle)"
         )
         self._record_climb(s, "dropped", reason)
         self._next()
