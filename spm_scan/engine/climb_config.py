@@ -45,17 +45,46 @@ __all__ = [
     "climb_params",
     "climb_state",
     "heading_grid",
+    "lead_turns_rad",
 ]
 
 #: the most ticks one orbit loop may take (the lock detector keeps a loop's samples)
 MAX_LOOP_TICKS = 10**7
 
-#: which way the climb's orbits turn: from the probe's measured ascent-path curvature, or forced
-TURNS = ("auto", "ccw", "cw")
+#: which way the climb's orbits turn: the shorter lead-in, from the probe's measured ascent-path
+#: curvature, or forced
+TURNS = ("auto", "ccw", "cw", "short")
 #: law (11) takes over when the heading is this far ahead of the measured gradient, in the orbit's
 #: own sense of turn (docs/climb.md, section 4): there its first loop moves the orbit's centre
 #: straight up the gradient, not to one side
 LEAD_PHASE_RAD = 3.0 * math.pi / 8.0
+
+
+def lead_turns_rad(heading_rad: float, gradient_rad: float, lead_rad: float) -> tuple[float, float]:
+    """How far the lead-in turns around the seed, counter-clockwise and clockwise.
+
+    Where the probe's (counter-clockwise) test loop ends the tip heads ``heading_rad``,
+    tangent to the loop; a counter-clockwise lead-in turns on until the heading leads the
+    measured gradient ``gradient_rad`` by ``lead_rad``; a clockwise one first reverses the
+    heading (it retraces the loop) and turns the other way until the heading trails the
+    gradient by ``lead_rad`` (its own sense of turn: the mirror image).
+
+    Parameters
+    ----------
+    heading_rad, gradient_rad : float
+        The heading at the end of the test loop and the gradient's direction the probe
+        measured, rad.
+    lead_rad : float
+        The phase law (11) takes over at (:data:`LEAD_PHASE_RAD`), rad.
+
+    Returns
+    -------
+    (float, float)
+        The turns, each in [0, 2 pi), rad; their sum is ``2 lead + pi`` modulo 2 pi.
+    """
+    ahead = heading_rad - gradient_rad
+    two_pi = 2.0 * math.pi
+    return (lead_rad - ahead) % two_pi, (lead_rad + ahead + math.pi) % two_pi
 
 
 def check_turn(turn: str) -> str:
@@ -108,11 +137,15 @@ class ClimbConfig:
         designed K2 throughout (the trapping region's straight runs across contour lines).
     turn : str
         Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
-        the paper's; the default), ``cw``, or ``auto``: clockwise where the probe measured the
-        steepest-ascent path through the seed curving significantly to the *left*
-        (``ProbeMeasurement.path_turn_side``), counter-clockwise otherwise -- measured, not
-        the intuition's sign (docs/climb.md, "Staying in the basin").  Without a probe ``auto``
-        is ``ccw``.
+        the paper's; the engine's default, which the tracker's loop accounting assumes;
+        the jobs' default is ``short``, :class:`~spm_scan.jobs.climb.ClimbSettings`), ``cw``,
+        ``short``: per climb, the way whose lead-in to ``lead_phase_rad`` is the shorter turn
+        from where the test loop ends (:func:`lead_turns_rad`, from the gradient the probe
+        measured; counter-clockwise where there is no lead-in), or ``auto``: clockwise where
+        the probe measured the steepest-ascent path through the seed curving significantly
+        to the *left* (``ProbeMeasurement.path_turn_side``), counter-clockwise otherwise --
+        measured, not the intuition's sign (docs/climb.md, "Staying in the basin").  Without
+        a probe ``auto`` and ``short`` are ``ccw``.
     """
 
     start_nm: tuple[float, float]

@@ -33,7 +33,7 @@ from spm_scan.control.design import (
 )
 from spm_scan.control.laws import ControllerConfig, Gains, estimator_alpha, law_coefficients
 from spm_scan.control.probe import ProbeMeasurement
-from spm_scan.engine.climb_config import ClimbConfig, climb_params, climb_state
+from spm_scan.engine.climb_config import ClimbConfig, climb_params, climb_state, lead_turns_rad
 from spm_scan.engine.kernel import (
     P_A,
     P_ALPHA,
@@ -372,8 +372,10 @@ class ReactivePlanner(CompiledPlanner):
     def _choose_turn(self) -> dict[str, Any]:
         """The orbits' turn after the probe (``ClimbConfig.turn``; docs/climb.md, section 4).
 
-        ``auto``: clockwise where the ascent path through the seed curves significantly to the
-        left.  Near a watershed that path curves away from it, and an orbit's centre ascends
+        ``short``: the way whose lead-in (:meth:`_lead_in`) turns less, from the heading where
+        the test loop ends and the gradient the probe measured (counter-clockwise where there
+        is no lead-in).  ``auto``: clockwise where the ascent path through the seed curves
+        significantly to the left.  Near a watershed that path curves away from it, and an orbit's centre ascends
         off the gradient to the side its turn sets: on tops narrower than about three orbit
         radii a counter-clockwise centre drifts to the right of the gradient, toward the
         watershed when the path curves left (measured on the development set).  A clockwise
@@ -384,6 +386,11 @@ class ReactivePlanner(CompiledPlanner):
         assert pm is not None
         side = pm.path_turn_side
         cw = cfg.turn == "cw" or (cfg.turn == "auto" and side > 0)
+        if cfg.turn == "short" and self._leads_in():
+            ccw_turn, cw_turn = lead_turns_rad(
+                self.cstate[S_HEADING], pm.slope_direction_rad, float(cfg.lead_phase_rad)
+            )
+            cw = cw_turn < ccw_turn
         if cw:
             cs = self.cstate
             self.cparams[K_CLOCKWISE] = 1.0
@@ -397,6 +404,15 @@ class ReactivePlanner(CompiledPlanner):
             "path_turn_significant": side != 0,
         }
 
+    def _leads_in(self) -> bool:
+        """Whether the climb has a lead-in: asked for, with designed gains (its phase is
+        measured for the designed law) and where the probe's slope is significant."""
+        pm = self.probe_result
+        assert pm is not None
+        return (
+            self.config.lead_phase_rad is not None and self.config.design and pm.slope_significant
+        )
+
     def _lead_in(self) -> dict[str, Any]:
         """The lead-in (``ClimbConfig.lead_phase_rad``): the test loop's turn goes on around the
         seed until the heading leads the measured gradient by that angle in the orbit's sense
@@ -405,12 +421,13 @@ class ReactivePlanner(CompiledPlanner):
         cfg, pm, cs, cp = self.config, self.probe_result, self.cstate, self.cparams
         assert pm is not None
         target = cfg.lead_phase_rad
-        if target is None or not cfg.design or not pm.slope_significant:
+        if target is None or not self._leads_in():
             self._new_phase(PH_CLIMB)
             return {"lead_phase_rad": math.nan, "lead_turn_rad": 0.0}
-        sense = -1.0 if cp[K_CLOCKWISE] > 0 else 1.0
-        ahead = sense * (cs[S_HEADING] - pm.slope_direction_rad)  # the heading's lead now
-        turn = (target - ahead) % (2.0 * math.pi)
+        cw = cp[K_CLOCKWISE] > 0
+        # the heading where the test loop ended (a clockwise climb has reversed it since)
+        ended = cs[S_HEADING] - math.pi if cw else cs[S_HEADING]
+        turn = lead_turns_rad(ended, pm.slope_direction_rad, target)[1 if cw else 0]
         n = round(turn / (cp[P_PROBE_W] * cp[P_DT]))
         if n < 1:
             self._new_phase(PH_CLIMB)

@@ -13,13 +13,13 @@ from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.climb_config import LEAD_PHASE_RAD, ClimbConfig
-from spm_scan.engine.kernel import S_HEADING, S_PHASE, S_UX, S_UY
+from spm_scan.engine.climb_config import LEAD_PHASE_RAD, ClimbConfig, lead_turns_rad
+from spm_scan.engine.kernel import S_HEADING, S_PHASE, S_TICKS, S_UX, S_UY
 from spm_scan.engine.lock import BIAS_CALIBRATION, LockConfig, lock_uncertainty
 from spm_scan.engine.planners import ESTIMATE_MIN_LOOPS, ReactivePlanner
 from spm_scan.engine.runner import MemorySink, StopRules, run_scan
 from spm_scan.engine.swarm import run_climbs
-from spm_scan.engine.ticks import K_EST_LOOPS
+from spm_scan.engine.ticks import K_CLOCKWISE, K_EST_LOOPS, K_LEAD_END, PH_CLIMB, PH_LEAD
 from spm_scan.jobs.climb import ClimbSettings, climb_config, resolved_climb
 from spm_scan.sample.surface import RadialSurface, image_surface
 from spm_scan.sample.synthetic import feature_image
@@ -302,13 +302,11 @@ def test_auto_turns_clockwise_where_the_probe_measured_the_ascent_path_curving_l
     assert design["turn"] == "ccw" and not design["path_turn_significant"]
 
 
-@pytest.mark.parametrize("turn", ["ccw", "cw"])
+@pytest.mark.parametrize("turn", ["ccw", "cw", "short"])
 def test_the_lead_in_hands_over_at_the_chosen_phase_on_the_probes_circle(turn):
     """After the test loop the tip goes on around the seed (in the climb's sense of turn) until
     its heading leads the measured gradient by ``lead_phase_rad``; law (11) takes over there,
     the orbit still centred on the seed."""
-    from spm_scan.engine.ticks import PH_CLIMB, PH_LEAD
-
     start = (3.0, 1.2)
     for heading in (0.0, 2.0, 4.0):
         planner = ReactivePlanner(
@@ -323,7 +321,8 @@ def test_the_lead_in_hands_over_at_the_chosen_phase_on_the_probes_circle(turn):
         while planner.cstate[S_PHASE] == PH_LEAD:
             planner.advance(stage, 1)
         cs, pm = planner.cstate, planner.probe_result
-        sense = 1.0 if turn == "ccw" else -1.0
+        sense = -1.0 if planner.cparams[K_CLOCKWISE] > 0 else 1.0
+        assert sense == {"ccw": 1.0, "cw": -1.0}.get(turn, sense)
         lead = sense * (cs[S_HEADING] - pm.slope_direction_rad)
         step = CC.speed_nm_s / R0 * CC.dt_s  # one tick's turn
         assert abs(math.remainder(lead - LEAD_PHASE_RAD, 2 * math.pi)) <= step
@@ -349,3 +348,46 @@ def test_the_lead_in_keeps_seeds_next_to_a_watershed_in_their_basin():
         out = _batch(surf, settings, seeds, 0.005, lead_phase_rad=lead)
         escaped[lead] = sum(o.lock.x_nm < 0 for o in out)
     assert escaped[None] >= 6 and escaped[LEAD_PHASE_RAD] <= 2, escaped
+
+
+def test_each_way_of_the_lead_in_turns_the_heading_to_its_phase():
+    """``lead_turns_rad``: turned counter-clockwise by the first, the test loop's heading leads
+    the gradient by the lead; reversed and turned clockwise by the second, it trails it by the
+    lead (the mirror image); both turns in [0, 2 pi)."""
+    rng = np.random.default_rng(3)
+    for heading, gradient, lead in rng.uniform(-7.0, 7.0, size=(200, 3)):
+        ccw, cw = lead_turns_rad(heading, gradient, lead)
+        assert 0.0 <= ccw < 2 * math.pi and 0.0 <= cw < 2 * math.pi
+        assert math.remainder(heading + ccw - gradient - lead, 2 * math.pi) == pytest.approx(
+            0.0, abs=1e-9
+        )
+        back = heading + math.pi - cw  # reversed, then turned clockwise
+        assert math.remainder(back - gradient + lead, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+
+
+def _lead_ticks(turn, heading, start=(3.0, 1.2)):
+    """After the probe with ``turn``: the lead-in's ticks and whether the climb turns clockwise."""
+    planner = ReactivePlanner(
+        ClimbConfig(
+            start_nm=start, heading_rad=heading, controller=CC,
+            probe=ProbeConfig(loop_radius_nm=R0), design=True, turn=turn,
+        )
+    )  # fmt: skip
+    planner.advance(DirectStage(_ellipse(), dt_s=CC.dt_s, seed=0), planner.block_ticks)
+    cs, cp = planner.cstate, planner.cparams
+    ticks = cp[K_LEAD_END] - cs[S_TICKS] if cs[S_PHASE] == PH_LEAD else 0.0
+    return ticks, bool(cp[K_CLOCKWISE] > 0)
+
+
+def test_the_short_turn_takes_the_shorter_lead_in_from_what_the_probe_measured():
+    """turn="short" picks, per climb, the way whose lead-in is the shorter: never longer than
+    forcing either way (the same seed and noise, so the same probe), and over the first
+    headings both ways are chosen."""
+    chosen = set()
+    for heading in np.arange(12) * (2 * math.pi / 12):
+        ccw, _ = _lead_ticks("ccw", heading)
+        cw, _ = _lead_ticks("cw", heading)
+        short, clockwise = _lead_ticks("short", heading)
+        assert short == min(ccw, cw) and (clockwise == (cw < ccw))
+        chosen.add(clockwise)
+    assert chosen == {True, False}
