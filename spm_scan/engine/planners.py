@@ -386,10 +386,9 @@ class ReactivePlanner(CompiledPlanner):
         assert pm is not None
         side = pm.path_turn_side
         cw = cfg.turn == "cw" or (cfg.turn == "auto" and side > 0)
-        if cfg.turn == "short" and self._leads_in():
-            ccw_turn, cw_turn = lead_turns_rad(
-                self.cstate[S_HEADING], pm.slope_direction_rad, float(cfg.lead_phase_rad)
-            )
+        lead = cfg.lead_phase_rad
+        if cfg.turn == "short" and lead is not None and self._leads_in():
+            ccw_turn, cw_turn = lead_turns_rad(self.cstate[S_HEADING], pm.slope_direction_rad, lead)
             cw = cw_turn < ccw_turn
         if cw:
             cs = self.cstate
