@@ -74,10 +74,10 @@ class ClimbSettings:
     strict : bool
         Given gains outside Theorem 1's bounds are an error (default: a warning).
     turn : str
-        Which way the orbits turn after the probe: ``short`` (the default: per climb, the way
-        whose lead-in is the shorter turn; docs/climb.md, section 4), ``ccw``, ``cw``, or
-        ``auto`` (from the ascent path's curvature the probe measured;
-        :attr:`~spm_scan.engine.climb_config.ClimbConfig.turn`).
+        Which way the orbits turn after the probe: ``ccw`` (the default), ``cw``, ``auto``
+        (from the ascent path's curvature the probe measured), or ``short`` (per climb, the way
+        whose lead-in is the shorter turn; measured and not the default: docs/climb.md,
+        section 4; :attr:`~spm_scan.engine.climb_config.ClimbConfig.turn`).
     """
 
     law: str = "ascend"
@@ -93,7 +93,7 @@ class ClimbSettings:
     probe_dwell_ticks: int = 64
     k2_scale: float = 1.0
     strict: bool = False
-    turn: str = "short"
+    turn: str = "ccw"
 
     def __post_init__(self) -> None:
         if self.law not in LAWS or self.law == "track":
