@@ -221,6 +221,7 @@ def fit_kriging(
     n_fit: int = 300,
     length_scale_nm: float | None = None,
     noise_nm: float | None = None,
+    max_length_scale_nm: float | None = None,
     rng: np.random.Generator | int = 0,
 ) -> KrigingParams:
     """Fit the covariance of the heights around their least-squares plane.
@@ -240,6 +241,13 @@ def fit_kriging(
         Samples used by the likelihood (cost ``n_fit**3`` per evaluation; >= 10).
     length_scale_nm, noise_nm : float, optional
         Fix these instead of fitting them.
+    max_length_scale_nm : float, optional
+        A family whose fitted length scale is longer is fitted again with the length fixed at
+        this: a map that must resolve features of this size may not be smoother.  Where the
+        features are sparse, a subsample of a few hundred samples can hold almost none of
+        them, and the likelihood then fits the ground between them (``explore`` on 80 small
+        particles over 320 px: one subsample in four gave a length of 14 nm and no
+        candidates, where the particles are 3 nm wide).
     rng : numpy.random.Generator or int
         Random generator (or seed) for the subsample.
 
@@ -255,6 +263,11 @@ def fit_kriging(
     )
     fixed_noise = (
         None if noise_nm is None else check_positive("noise_nm", noise_nm, allow_zero=True)
+    )
+    max_l = (
+        None
+        if max_length_scale_nm is None
+        else check_positive("max_length_scale_nm", max_length_scale_nm)
     )
     x, y, z = _samples(x_nm, y_nm, z_nm, _MIN_SAMPLES["kriging"], "kriging")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
@@ -275,6 +288,13 @@ def fit_kriging(
     p = pts[sel]
     dist = np.sqrt(_pairwise_sq(p[None])[0])
     fits = [_fit_kernel(k, dist, resid[sel], extent, fixed_l, fixed_noise) for k in kernels]
+    if max_l is not None and fixed_l is None:
+        fits = [
+            _fit_kernel(prm.kernel, dist, resid[sel], extent, max_l, fixed_noise)
+            if prm.length_scale_nm > max_l
+            else (prm, value)
+            for prm, value in fits
+        ]
     for params, value in fits:
         logger.debug(
             "kriging: %s: sd %.4g nm, length %.4g nm, noise %.4g nm, -log L %.6g",
@@ -327,6 +347,7 @@ def reconstruct_kriging(
     neighbors: int = 128,
     cells_per_length: float = 12.0,
     n_fit: int = 300,
+    max_length_scale_nm: float | None = None,
     return_std: bool = False,
     rng: np.random.Generator | int = 0,
 ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -363,6 +384,8 @@ def reconstruct_kriging(
         Samples are merged in square cells of ``length_scale_nm / cells_per_length``.
     n_fit : int
         Subsample size of the likelihood fit.
+    max_length_scale_nm : float, optional
+        The fitted length scale's ceiling (:func:`fit_kriging`).
     return_std : bool
         Also return the posterior standard deviation of the height (without noise), under
         the fitted model; it grows from about ``noise_nm / sqrt(count)`` on a track to
@@ -383,7 +406,9 @@ def reconstruct_kriging(
     k_max = _integer("neighbors", neighbors, 3)
     cpl = check_positive("cells_per_length", cells_per_length)
     if params is None:
-        params = fit_kriging(x, y, z, kernel=kernel, n_fit=n_fit, rng=rng)
+        params = fit_kriging(
+            x, y, z, kernel=kernel, n_fit=n_fit, max_length_scale_nm=max_length_scale_nm, rng=rng
+        )
     elif not isinstance(params, KrigingParams):
         raise ConfigError(f"params: expected a KrigingParams, got {type(params).__name__}")
     plane = _plane(x, y, z)

@@ -106,7 +106,14 @@ def find_candidates(
     )
     if method == "kriging":
         img, valid, std = reconstruct_kriging(  # type: ignore[misc]
-            x, y, z, grid, max_gap_nm=design.spacing_nm, return_std=True, rng=seed
+            x,
+            y,
+            z,
+            grid,
+            max_gap_nm=design.spacing_nm,
+            max_length_scale_nm=design.feature_size_nm,  # the map resolves what is asked for
+            return_std=True,
+            rng=seed,
         )
     else:
         img, valid = reconstruct(x, y, z, grid, method, max_gap_nm=design.spacing_nm)

@@ -209,6 +209,43 @@ def test_kriging_fit_keeps_fixed_parameters() -> None:
     assert 0.035 < fixed_length.noise_nm < 0.065
 
 
+def test_a_length_scale_ceiling_keeps_sparse_features_resolved() -> None:
+    """Two narrow bumps on a wide, gently undulating field: a subsample of 60 holds almost no
+    sample on them, and the likelihood fits the undulation's length; with a ceiling the
+    family is fitted again at it, and the map keeps the bumps' heights."""
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(0.0, 200.0, 20000), rng.uniform(0.0, 200.0, 20000)
+
+    def field(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        ground = 0.3 * np.sin(x / 25.0) * np.cos(y / 30.0)
+        tops = sum(
+            3.0 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 1.5**2))
+            for cx, cy in ((60.0, 70.0), (140.0, 120.0))
+        )
+        return ground + tops
+
+    z = field(x, y) + rng.normal(0.0, 0.02, x.size)
+    free = fit_kriging(x, y, z, kernel="gaussian", n_fit=60, rng=1)
+    capped = fit_kriging(x, y, z, kernel="gaussian", n_fit=60, max_length_scale_nm=3.0, rng=1)
+    assert free.length_scale_nm > 10.0, free  # the undulation's length, not the bumps'
+    assert capped.length_scale_nm == 3.0
+    assert fit_kriging(x, y, z, kernel="gaussian", n_fit=60, max_length_scale_nm=1e3, rng=1) == free
+    grid = GridSpec(x0_nm=50.0, y0_nm=60.0, pixel_size_nm=1.0, nx=20, ny=20)
+    truth = float(field(np.array([60.5]), np.array([70.5]))[0])
+    err = {
+        cap: abs(
+            float(
+                reconstruct_kriging(
+                    x, y, z, grid, n_fit=60, kernel="gaussian", max_length_scale_nm=cap, rng=1
+                )[0][10, 10]
+            )
+            - truth
+        )
+        for cap in (None, 3.0)
+    }
+    assert err[3.0] < 0.5 * err[None], err  # the free fit's map smooths the bump away
+
+
 def test_kriging_std_grows_away_from_the_samples() -> None:
     x, y = tracks()
     z = bumps(x, y) + np.random.default_rng(7).normal(0.0, 0.02, x.size)
