@@ -347,6 +347,14 @@ class ExplorePlanner(SegmentedRun):
         )
         self.min_prominence_nm = found.min_prominence_nm
         h = found.min_prominence_nm
+        span = float(np.ptp(rows[ok][:, COL_Z_NM]))
+        if h > span:
+            log.warning(
+                "explore: the asked prominence %.4g nm is more than the span of the surveyed "
+                "heights (%.4g nm): no feature of this region can have it",
+                h,
+                span,
+            )
         self.map_image, self.map_valid, self.map_grid = found.image_nm, found.valid, found.grid
         self.peaks = found.peaks
         pts = np.column_stack([found.x_nm, found.y_nm])

@@ -191,6 +191,19 @@ def test_a_candidate_below_the_asked_prominence_is_dropped_with_the_reason(tmp_p
     assert rec.extras["features"]["x_nm"].size == 1
 
 
+def test_a_prominence_above_the_surveyed_span_is_said(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level("WARNING", logger="spm_scan.engine.explore"):
+        r, _rec = _run(tmp_path, field(), min_prominence_nm=1e6)
+    assert r.features == [] and r.exit_status == "success"
+    assert any("more than the span of the surveyed" in m for m in caplog.messages)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="spm_scan.engine.explore"):
+        _run(tmp_path, field(), name="f.h5", min_prominence_nm=3.0)
+    assert not any("span of the surveyed" in m for m in caplog.messages)
+
+
 def test_locks_on_one_extremum_merge() -> None:
     r0 = 1.0
     # within the climbing orbit: one extremum, however small the uncertainties
