@@ -137,11 +137,12 @@ class ClimbConfig:
         designed K2 throughout (the trapping region's straight runs across contour lines).
     turn : str
         Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
-        the paper's; the engine's default, which the tracker's loop accounting assumes;
-        the jobs' default is ``short``, :class:`~spm_scan.jobs.climb.ClimbSettings`), ``cw``,
-        ``short``: per climb, the way whose lead-in to ``lead_phase_rad`` is the shorter turn
-        from where the test loop ends (:func:`lead_turns_rad`, from the gradient the probe
-        measured; counter-clockwise where there is no lead-in), or ``auto``: clockwise where
+        the paper's; the default here and in :class:`~spm_scan.jobs.climb.ClimbSettings`,
+        which the tracker's loop accounting assumes), ``cw``, ``short`` (measured, not the
+        default: docs/climb.md, section 4): per climb, the way whose lead-in to
+        ``lead_phase_rad`` is the shorter turn from where the test loop ends
+        (:func:`lead_turns_rad`, from the gradient the probe measured; counter-clockwise where
+        there is no lead-in), or ``auto``: clockwise where
         the probe measured the steepest-ascent path through the seed curving significantly
         to the *left* (``ProbeMeasurement.path_turn_side``), counter-clockwise otherwise --
         measured, not the intuition's sign (docs/climb.md, "Staying in the basin").  Without

@@ -626,11 +626,9 @@ class ExplorePlanner(SegmentedRun):
             wx, wy = wx + vx * dt, wy + vy * dt
         verts = np.column_stack([np.asarray(wx, float), np.asarray(wy, float)])
         verts[0] = (float(s["x_nm"]), float(s["y_nm"]))  # the top as locked, not as mapped
-        if _length_nm(verts) > c.way_per_size * d.feature_size_nm:
-            log.debug(
-                "explore: the map's way to higher ground is %.4g nm long: not walked",
-                _length_nm(verts),
-            )
+        length = _length_nm(verts)
+        if length > c.way_per_size * d.feature_size_nm:
+            log.debug("explore: the map's way to higher ground is %.4g nm long: not walked", length)
             return none
         return verts
 

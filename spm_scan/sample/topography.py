@@ -103,9 +103,9 @@ def _validate_height(h: Any, name: str) -> np.ndarray:
             f"{name}: {int(bad.sum())} of {out.size} height values are not finite "
             f"({n_nan} NaN, {n_inf} inf); fill or crop them first"
         )
-    peak = float(np.max(np.abs(out)))
-    if peak > MAX_HEIGHT_NM:
-        r, c = np.unravel_index(int(np.argmax(np.abs(out))), out.shape)
+    k = int(np.argmax(np.abs(out)))
+    if abs(float(out.flat[k])) > MAX_HEIGHT_NM:
+        r, c = np.unravel_index(k, out.shape)
         raise TopographyError(
             f"{name}: a height of {out[r, c]:.3g} nm (row {r}, column {c}); more than "
             f"{MAX_HEIGHT_NM:.0e} nm is no surface a probe reaches: a corrupt value or the "
