@@ -541,9 +541,9 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
     p.add_argument(
         "--refine",
         type=refine_factor,
-        default=2.0,
+        default=None,
         metavar="F",
-        help="the lock's test and estimate orbit is r0/F (default 2)",
+        help="the lock's test and estimate orbit is r0/F (default 3)",
     )
     p.add_argument(
         "--precision-nm",
@@ -587,7 +587,7 @@ def climb_settings(a: argparse.Namespace) -> Any:
         k1_rad_s=a.k1,
         k2_s_nm=a.k2,
         estimator_tau_s=a.tau_s,
-        refine=a.refine,
+        **({} if a.refine is None else {"refine": a.refine}),
         precision_nm=a.precision_nm,
         min_prominence_nm=getattr(a, "lock_min_prominence_nm", None),
         strict=a.strict,

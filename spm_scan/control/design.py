@@ -14,6 +14,7 @@ from spm_scan.control.laws import Gains
 __all__ = [
     "APPROACH_KAPPA",
     "APPROACH_LOOPS",
+    "LOCK_SHRINK",
     "ClimbDesign",
     "GainCheck",
     "check_gains",
@@ -204,6 +205,9 @@ ESTIMATOR_TURN = 0.25
 ORBIT_BANDWIDTH_FRACTION = 0.05
 #: the smallest orbit the climb draws is at least this many DAC steps in radius
 ORBIT_MIN_DAC_STEPS = 4.0
+#: the lock's test and estimate orbit is ``r0 / LOCK_SHRINK`` by default (docs/climb.md, section 6:
+#: 3 against 2, measured on the bundled and outside images and the synthetic cells)
+LOCK_SHRINK = 3.0
 
 
 def lowpass_dsdt_noise_nm_s(noise_nm: float, alpha: float, dt_s: float) -> float:
@@ -315,7 +319,7 @@ def design_climb(
     speed_nm_s: float,
     orbit_radius_nm: float,
     dt_s: float,
-    shrink: float = 2.0,
+    shrink: float = LOCK_SHRINK,
     stage_f0_hz: float = math.inf,
     z_bandwidth_hz: float = math.inf,
     dac_lsb_nm: float = 0.0,

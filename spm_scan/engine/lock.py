@@ -43,6 +43,7 @@ from reconstruction.localisation import QuadraticFit, fit_quadratic_extremum
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
+from spm_scan.control.design import LOCK_SHRINK
 
 __all__ = [
     "BIAS_CALIBRATION",
@@ -142,7 +143,7 @@ class LockConfig:
     """
 
     candidate_tolerance: float = 0.1
-    shrink: float = 2.0
+    shrink: float = LOCK_SHRINK
     test_loops: int = 2
     z_crit: float = 5.0
     within: float = 1.0

@@ -17,7 +17,7 @@ from typing import Any
 
 from instruments.sim import PlantConfig
 from spm_scan.base.errors import ConfigError, check_positive
-from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
+from spm_scan.control.design import LOCK_SHRINK, ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
 from spm_scan.engine.climb_config import ClimbConfig, check_turn
@@ -87,7 +87,7 @@ class ClimbSettings:
     k1_rad_s: float | None = None
     k2_s_nm: float | None = None
     estimator_tau_s: float | None = None
-    refine: float = 2.0
+    refine: float = LOCK_SHRINK
     precision_nm: float | None = None
     min_prominence_nm: float | None = None
     probe_dwell_ticks: int = 64
