@@ -10,6 +10,7 @@ import pytest
 from instruments.direct import DirectStage
 from instruments.stage import StageReading
 from spm_scan.base.errors import ConfigError, InstrumentTimeout
+from spm_scan.control.design import LOCK_SHRINK
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.planners import ReactivePlanner
@@ -38,7 +39,8 @@ def test_stops_on_lock_near_the_maximum_and_parks():
     assert stage.parked
     assert sink.exit_status == "success" and sink.lock is not None
     assert math.hypot(res.lock.x_nm, res.lock.y_nm) < 0.05 * CC.orbit_radius_nm
-    assert res.lock.orbit_radius_nm == CC.orbit_radius_nm / 2  # the estimate orbit
+    # the estimate orbit, r0 / the default shrink
+    assert res.lock.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / LOCK_SHRINK)
     assert sink.rows.shape == (res.samples, 8)
 
 
@@ -126,9 +128,9 @@ def test_the_lock_is_declared_on_the_small_orbit_after_the_test_and_the_estimate
     )
     lk = res.lock
     assert res.stop == "lock" and planner.locked
-    # one extremum test passed, then the estimate's loops on the r0/2 orbit
+    # one extremum test passed, then the estimate's loops on the r0 / shrink orbit
     assert [t.passed for _, t in planner.tests][-1] and lk.curvature_z > 5
-    assert lk.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / 2)
+    assert lk.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / planner.config.lock.shrink)
     assert lk.loops == planner.config.lock.estimate_loops
     assert res.path_nm > lk.path_to_lock_nm  # the estimate's path counts
     assert math.isclose(res.path_nm, res.samples * 0.2)
