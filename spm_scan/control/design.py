@@ -14,12 +14,15 @@ from spm_scan.control.laws import Gains
 __all__ = [
     "APPROACH_KAPPA",
     "APPROACH_LOOPS",
+    "FINE_SHRINK",
+    "FINE_Z",
     "LOCK_SHRINK",
     "ClimbDesign",
     "GainCheck",
     "check_gains",
     "design_climb",
     "design_gains",
+    "orbit_drawable",
     "theorem1_region",
     "tracking_thetas",
 ]
@@ -205,9 +208,38 @@ ESTIMATOR_TURN = 0.25
 ORBIT_BANDWIDTH_FRACTION = 0.05
 #: the smallest orbit the climb draws is at least this many DAC steps in radius
 ORBIT_MIN_DAC_STEPS = 4.0
-#: the lock's test and estimate orbit is ``r0 / LOCK_SHRINK`` by default (docs/climb.md, section 6:
-#: 3 against 2, measured on the bundled and outside images and the synthetic cells)
-LOCK_SHRINK = 3.0
+#: the lock's test orbit (and its estimate's, on a top whose curvature the test barely resolves)
+#: is ``r0 / LOCK_SHRINK`` by default
+LOCK_SHRINK = 2.0
+#: where the test resolves the top's curvature by at least ``FINE_Z`` standard errors the
+#: estimate's orbit is ``FINE_SHRINK`` times smaller again, with as many times more loops (the
+#: same path): there the top's asymmetry, which moves an orbit's centre as ``r^2``, limits the
+#: estimate, not the noise (docs/climb.md, section 6)
+FINE_SHRINK = 1.5
+FINE_Z = 20.0
+
+
+def orbit_drawable(
+    radius_nm: float,
+    *,
+    speed_nm_s: float,
+    dt_s: float,
+    dac_lsb_nm: float = 0.0,
+    stage_f0_hz: float = math.inf,
+    z_bandwidth_hz: float = math.inf,
+) -> bool:
+    """Whether the instrument draws an orbit of this radius at this speed: at least
+    ``ORBIT_MIN_DAC_STEPS`` DAC steps in radius, at most half a radian of turn per control
+    period, and a frequency below ``ORBIT_BANDWIDTH_FRACTION`` of the stage's resonance and of
+    the z feedback bandwidth (the limits the climb's design applies to its test orbit)."""
+    if not radius_nm > 0:
+        return False
+    if dac_lsb_nm > 0 and radius_nm < ORBIT_MIN_DAC_STEPS * dac_lsb_nm:
+        return False
+    if speed_nm_s * dt_s / radius_nm > 0.5:
+        return False
+    bandwidth = min(stage_f0_hz, z_bandwidth_hz)
+    return speed_nm_s <= 2.0 * math.pi * radius_nm * ORBIT_BANDWIDTH_FRACTION * bandwidth
 
 
 def lowpass_dsdt_noise_nm_s(noise_nm: float, alpha: float, dt_s: float) -> float:

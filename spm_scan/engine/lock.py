@@ -43,7 +43,7 @@ from reconstruction.localisation import QuadraticFit, fit_quadratic_extremum
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
-from spm_scan.control.design import LOCK_SHRINK
+from spm_scan.control.design import FINE_SHRINK, FINE_Z, LOCK_SHRINK
 
 __all__ = [
     "BIAS_CALIBRATION",
@@ -120,7 +120,15 @@ class LockConfig:
         A loop centre moved less than this fraction of the orbit radius in each of the last
         two loops: test for an extremum.
     shrink : float
-        The test and estimate orbit is ``r0 / shrink``.
+        The test orbit is ``r0 / shrink``, and the estimate's unless ``fine_shrink`` applies.
+    fine_shrink, fine_z : float
+        Where the test's curvature is significant by at least ``fine_z`` standard errors, the
+        estimate's orbit is ``r0 / (shrink * fine_shrink)`` with ``fine_shrink`` times the
+        estimate loops (the same path): the top's asymmetry moves an orbit's centre as
+        ``r^2``, and where the test resolves the top that well it limits the estimate more
+        than the noise does (docs/climb.md, section 6).  ``fine_shrink`` 1: never.  Not where
+        the instrument cannot draw the smaller orbit
+        (:func:`~spm_scan.control.design.orbit_drawable`).
     test_loops : int
         Loops of the small orbit before the extremum test.
     z_crit : float
@@ -144,6 +152,8 @@ class LockConfig:
 
     candidate_tolerance: float = 0.1
     shrink: float = LOCK_SHRINK
+    fine_shrink: float = FINE_SHRINK
+    fine_z: float = FINE_Z
     test_loops: int = 2
     z_crit: float = 5.0
     within: float = 1.0
@@ -160,10 +170,15 @@ class LockConfig:
             "within",
             "richardson_sigmas",
             "fit_radius_factor",
+            "fine_z",
         ):
             check_positive(f"lock {name}", getattr(self, name))
         if not (math.isfinite(self.shrink) and 1.0 < self.shrink <= 8.0):
             raise ConfigError(f"lock shrink: expected a factor in (1, 8], got {self.shrink!r}")
+        if not (math.isfinite(self.fine_shrink) and 1.0 <= self.fine_shrink <= 4.0):
+            raise ConfigError(
+                f"lock fine_shrink: expected a factor in [1, 4], got {self.fine_shrink!r}"
+            )
         for name, lo in (
             ("test_loops", 1),
             ("skip_loops", 0),
@@ -176,6 +191,11 @@ class LockConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @property
+    def fine_loops(self) -> int:
+        """The estimate's loops on the finer orbit: as many times more as it is smaller."""
+        return max(1, round(self.estimate_loops * self.fine_shrink))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -30,6 +30,7 @@ from spm_scan.control.design import (
     ClimbDesign,
     design_climb,
     lowpass_dsdt_noise_nm_s,
+    orbit_drawable,
 )
 from spm_scan.control.laws import ControllerConfig, Gains, estimator_alpha, law_coefficients
 from spm_scan.control.probe import ProbeMeasurement
@@ -205,6 +206,7 @@ class ReactivePlanner(CompiledPlanner):
         # the estimate's cumulative sums (x, y, samples) after each averaged loop
         self._est_sums: list[tuple[float, float, float]] = []
         lk = config.lock or LockConfig()
+        self._shrink = lk.shrink  # the estimate orbit's: r0 / shrink (finer: _fine_shrink)
         big = 2.0 * math.pi * self._r0_base / (c.speed_nm_s * c.dt_s)
         small = big / lk.shrink
         loops = lk.test_loops + lk.skip_loops + self._estimate_loops_cap(lk) + 2
@@ -220,9 +222,8 @@ class ReactivePlanner(CompiledPlanner):
 
     def _estimate_loops_cap(self, lk: LockConfig) -> int:
         """Most estimate loops a precision request may ask for (bounded memory)."""
-        return (
-            lk.estimate_loops if self.config.precision_nm is None else max(lk.estimate_loops, 200)
-        )
+        most = max(lk.estimate_loops, lk.fine_loops)
+        return most if self.config.precision_nm is None else max(most, 200)
 
     @staticmethod
     def _quarter(loop_ticks: float) -> int:
@@ -544,15 +545,44 @@ class ReactivePlanner(CompiledPlanner):
         self._passed = test
         self._t_lock = t
         self._rows_at_lock = self._rows()
+        fine = self._fine_shrink(test)
+        if fine != lk.shrink:
+            self._shrink = fine
+            self.cparams[K_EST_LOOPS] = float(lk.fine_loops)
         if self.config.precision_nm is not None:
             need = self._loops_for(self.config.precision_nm, test.mean_curvature_per_nm)
             self.cparams[K_EST_LOOPS] = float(min(max(need, 1), self._estimate_loops_cap(lk)))
-        self._new_phase(PH_ESTIMATE)
         cs = self.cstate
         cs[C_EST_SX] = cs[C_EST_SY] = cs[C_EST_N] = 0.0
         cs[C_EST_FROM] = -1.0
         self._est_sums = []
         self.cparams[K_SETTLE_TOL] = self._settle_tolerance()
+        if fine != lk.shrink:  # onto the finer concentric orbit (half a turn), then estimate
+            k1, k2 = self._gains()
+            self._shift_orbit(k1 * fine, k2 / fine, PH_ESTIMATE)
+        else:
+            self._new_phase(PH_ESTIMATE)
+
+    def _fine_shrink(self, test: ExtremumTest) -> float:
+        """The estimate orbit's factor: ``shrink * fine_shrink`` where the test resolved the
+        top's curvature by at least ``fine_z`` standard errors and the instrument draws that
+        orbit (:func:`~spm_scan.control.design.orbit_drawable`), else ``shrink``
+        (:class:`~spm_scan.engine.lock.LockConfig`)."""
+        cfg = self.config
+        lk = cfg.lock or LockConfig()
+        fine = lk.shrink * lk.fine_shrink
+        if lk.fine_shrink <= 1.0 or not abs(test.z_score) >= lk.fine_z:
+            return lk.shrink
+        c = cfg.controller
+        drawn = orbit_drawable(
+            self.r0_nm / fine,
+            speed_nm_s=c.speed_nm_s,
+            dt_s=c.dt_s,
+            dac_lsb_nm=cfg.dac_lsb_nm,
+            stage_f0_hz=cfg.stage_f0_hz,
+            z_bandwidth_hz=cfg.z_bandwidth_hz,
+        )
+        return fine if drawn else lk.shrink
 
     def _bias_dominates(self, loops: int) -> bool:
         """End the estimate after ``loops`` averaged loops: at least ``ESTIMATE_MIN_LOOPS``, and
@@ -576,10 +606,9 @@ class ReactivePlanner(CompiledPlanner):
         averaged: three times what the noise moves it anyway (the centre's random walk over one
         loop, docs/climb.md: diffusion ``(V K1 K2 sigma_z)^2 dt / 2`` per axis), at least 1 %
         of the orbit's radius (a settling orbit moving more would bias the average)."""
-        lk = self.config.lock or LockConfig()
         c = self.config.controller
-        k1, k2 = self._gains()
-        r1 = self.r0_nm / lk.shrink
+        k1, k2 = self._gains()  # K1 K2 (the jitter) is the same on every orbit
+        r1 = self.r0_nm / self._shrink
         loop_s = 2.0 * math.pi * r1 / c.speed_nm_s
         diffusion = (c.speed_nm_s * k1 * k2 * self._noise()) ** 2 * c.dt_s / 2.0
         wander = math.sqrt(2.0 * 2.0 * diffusion * loop_s)  # 2-D, between two loops
@@ -599,7 +628,7 @@ class ReactivePlanner(CompiledPlanner):
     def _loops_for(self, precision_nm: float, curvature: float) -> int:
         """Estimate loops for a per-axis precision on a top of this curvature (ours)."""
         c = self.config.controller
-        r1 = self.r0_nm / (self.config.lock or LockConfig()).shrink
+        r1 = self.r0_nm / self._shrink
         if not curvature > 0:
             return 10**9
         ratio = self._noise() / (curvature * r1 * precision_nm)
@@ -634,7 +663,7 @@ class ReactivePlanner(CompiledPlanner):
             noise_nm=self._noise(),
             curvature_per_nm=test.mean_curvature_per_nm,
             r0_nm=self.r0_nm,
-            shrink=lk.shrink,
+            shrink=self._shrink,
             big_samples=self._big_samples,
             richardson_sigmas=lk.richardson_sigmas,
             big_residual_nm=self._big_residual,
@@ -704,7 +733,7 @@ class ReactivePlanner(CompiledPlanner):
             prominence_nm=float(s_ * (top - low)),
             rise_nm=float(s_ * (top - seed_z)),
             estimator=which,
-            orbit_radius_nm=self.r0_nm / lk.shrink,
+            orbit_radius_nm=self.r0_nm / self._shrink,
             t_lock_s=self._t_lock,
             path_to_lock_nm=self._rows_at_lock * c.speed_nm_s * c.dt_s,
             loops=int(max(cs[C_LOOPS] - max(cs[C_EST_FROM], lk.skip_loops), 0))
