@@ -543,7 +543,8 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
         type=refine_factor,
         default=None,
         metavar="F",
-        help="the lock's test and estimate orbit is r0/F (default 3)",
+        help="the lock's test and estimate orbit is r0/F (default: the test's r0/2, the "
+        "estimate's r0/3 where the test resolved the top's curvature by >= 20 standard errors)",
     )
     p.add_argument(
         "--precision-nm",
@@ -587,7 +588,7 @@ def climb_settings(a: argparse.Namespace) -> Any:
         k1_rad_s=a.k1,
         k2_s_nm=a.k2,
         estimator_tau_s=a.tau_s,
-        **({} if a.refine is None else {"refine": a.refine}),
+        refine=a.refine,
         precision_nm=a.precision_nm,
         min_prominence_nm=getattr(a, "lock_min_prominence_nm", None),
         strict=a.strict,

@@ -14,6 +14,7 @@ from spm_scan.control.laws import Gains
 __all__ = [
     "APPROACH_KAPPA",
     "APPROACH_LOOPS",
+    "FINE_RESIDUAL",
     "FINE_SHRINK",
     "FINE_Z",
     "LOCK_SHRINK",
@@ -211,12 +212,15 @@ ORBIT_MIN_DAC_STEPS = 4.0
 #: the lock's test orbit (and its estimate's, on a top whose curvature the test barely resolves)
 #: is ``r0 / LOCK_SHRINK`` by default
 LOCK_SHRINK = 2.0
-#: where the test resolves the top's curvature by at least ``FINE_Z`` standard errors the
-#: estimate's orbit is ``FINE_SHRINK`` times smaller again, with as many times more loops (the
-#: same path): there the top's asymmetry, which moves an orbit's centre as ``r^2``, limits the
-#: estimate, not the noise (docs/climb.md, section 6)
+#: where the extremum test resolves the top's curvature by at least ``FINE_Z`` standard errors
+#: and its local quadratic leaves a residual of at least ``FINE_RESIDUAL`` times the measured
+#: noise (the top departs from a quadratic at the orbit's scale), the estimate's orbit is
+#: ``FINE_SHRINK`` times smaller again, with as many times more loops (the same path): there the
+#: top's asymmetry, which moves an orbit's centre as ``r^2``, limits the estimate more than the
+#: noise does (measured: docs/climb.md, section 6)
 FINE_SHRINK = 1.5
 FINE_Z = 20.0
+FINE_RESIDUAL = 1.3
 
 
 def orbit_drawable(

@@ -43,7 +43,7 @@ from reconstruction.localisation import QuadraticFit, fit_quadratic_extremum
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.base.rows import COL_HEADING_RAD, COL_T_S, COL_X_SET_NM, COL_Y_SET_NM, COL_Z_NM
-from spm_scan.control.design import FINE_SHRINK, FINE_Z, LOCK_SHRINK
+from spm_scan.control.design import FINE_RESIDUAL, FINE_SHRINK, FINE_Z, LOCK_SHRINK
 
 __all__ = [
     "BIAS_CALIBRATION",
@@ -121,13 +121,14 @@ class LockConfig:
         two loops: test for an extremum.
     shrink : float
         The test orbit is ``r0 / shrink``, and the estimate's unless ``fine_shrink`` applies.
-    fine_shrink, fine_z : float
-        Where the test's curvature is significant by at least ``fine_z`` standard errors, the
-        estimate's orbit is ``r0 / (shrink * fine_shrink)`` with ``fine_shrink`` times the
-        estimate loops (the same path): the top's asymmetry moves an orbit's centre as
-        ``r^2``, and where the test resolves the top that well it limits the estimate more
-        than the noise does (docs/climb.md, section 6).  ``fine_shrink`` 1: never.  Not where
-        the instrument cannot draw the smaller orbit
+    fine_shrink, fine_z, fine_residual : float
+        Where the test's curvature is significant by at least ``fine_z`` standard errors and
+        its quadratic leaves a residual of at least ``fine_residual`` times the measured noise
+        (the top departs from a quadratic at the orbit's scale), the estimate's orbit is
+        ``r0 / (shrink * fine_shrink)``, with ``fine_shrink`` times the estimate loops (the
+        same path): a top's asymmetry moves an orbit's centre as ``r^2``, and there it limits
+        the estimate more than the noise does (docs/climb.md, section 6).  ``fine_shrink`` 1:
+        never.  Not where the instrument cannot draw the smaller orbit
         (:func:`~spm_scan.control.design.orbit_drawable`).
     test_loops : int
         Loops of the small orbit before the extremum test.
@@ -154,6 +155,7 @@ class LockConfig:
     shrink: float = LOCK_SHRINK
     fine_shrink: float = FINE_SHRINK
     fine_z: float = FINE_Z
+    fine_residual: float = FINE_RESIDUAL
     test_loops: int = 2
     z_crit: float = 5.0
     within: float = 1.0
@@ -171,6 +173,7 @@ class LockConfig:
             "richardson_sigmas",
             "fit_radius_factor",
             "fine_z",
+            "fine_residual",
         ):
             check_positive(f"lock {name}", getattr(self, name))
         if not (math.isfinite(self.shrink) and 1.0 < self.shrink <= 8.0):
@@ -213,6 +216,8 @@ class ExtremumTest:
     # the other principal curvature's z-score (of the extremum's sign): large while the test's
     # own is inconclusive means a ridge (a maximum across, level along), not a broad top
     cross_z_score: float = math.nan
+    # the fit's residual rms: the measured noise, and the top's departure from a quadratic
+    residual_nm: float = math.nan
 
     def document(self, t_s: float) -> dict[str, Any]:
         """The ``test`` event of a planner: this test at ``t_s`` (one row of ``/entry/lock_tests``,
@@ -226,6 +231,7 @@ class ExtremumTest:
             "cross_z_score": self.cross_z_score,
             "stationary_offset_nm": self.stationary_offset_nm,
             "samples": int(self.samples),
+            "residual_nm": self.residual_nm,
         }
 
 
@@ -239,6 +245,7 @@ TEST_COLUMNS = (
     "cross_z_score",
     "stationary_offset_nm",
     "samples",
+    "residual_nm",
 )
 
 
@@ -294,6 +301,7 @@ def extremum_test(
         samples=fit.n,
         reason=reason,
         cross_z_score=cross,
+        residual_nm=fit.rms_nm,
     )
 
 

@@ -565,13 +565,17 @@ class ReactivePlanner(CompiledPlanner):
 
     def _fine_shrink(self, test: ExtremumTest) -> float:
         """The estimate orbit's factor: ``shrink * fine_shrink`` where the test resolved the
-        top's curvature by at least ``fine_z`` standard errors and the instrument draws that
-        orbit (:func:`~spm_scan.control.design.orbit_drawable`), else ``shrink``
-        (:class:`~spm_scan.engine.lock.LockConfig`)."""
+        top's curvature by at least ``fine_z`` standard errors, its quadratic left a residual of
+        at least ``fine_residual`` times the measured noise (the top departs from a quadratic at
+        the orbit's scale: its asymmetry biases an orbit's centre, as ``r^2``) and the instrument
+        draws that orbit (:func:`~spm_scan.control.design.orbit_drawable`), else ``shrink``
+        (:class:`~spm_scan.engine.lock.LockConfig`; docs/climb.md, section 6)."""
         cfg = self.config
         lk = cfg.lock or LockConfig()
         fine = lk.shrink * lk.fine_shrink
         if lk.fine_shrink <= 1.0 or not abs(test.z_score) >= lk.fine_z:
+            return lk.shrink
+        if not test.residual_nm >= lk.fine_residual * self._noise():
             return lk.shrink
         c = cfg.controller
         drawn = orbit_drawable(

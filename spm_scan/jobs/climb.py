@@ -61,8 +61,10 @@ class ClimbSettings:
         Given gains (both or neither); None: designed from the probe.
     estimator_tau_s : float or None
         dS/dt low-pass time constant (None: designed, ``0.25 / K1``; 0: raw difference).
-    refine : float
-        The lock's test and estimate orbit is ``r0 / refine``.
+    refine : float or None
+        The lock's test and estimate orbit is ``r0 / refine``; None (the default): the test's
+        is ``r0 / 2`` and the estimate's ``r0 / 3`` where the test resolved the top well
+        (:class:`~spm_scan.engine.lock.LockConfig`: ``shrink``, ``fine_shrink``).
     precision_nm : float or None
         Per-axis precision asked of the estimate (the estimate's loops are chosen for it).
     min_prominence_nm : float or None
@@ -87,7 +89,7 @@ class ClimbSettings:
     k1_rad_s: float | None = None
     k2_s_nm: float | None = None
     estimator_tau_s: float | None = None
-    refine: float = LOCK_SHRINK
+    refine: float | None = None
     precision_nm: float | None = None
     min_prominence_nm: float | None = None
     probe_dwell_ticks: int = 64
@@ -112,7 +114,9 @@ class ClimbSettings:
             Gains(k1_rad_s=self.k1_rad_s, k2_s_nm=float(self.k2_s_nm or 0.0))
         if self.estimator_tau_s is not None:
             check_positive("estimator_tau_s", self.estimator_tau_s, allow_zero=True)
-        if not (math.isfinite(self.refine) and 1.0 < self.refine <= 8.0):
+        if self.refine is not None and not (
+            math.isfinite(self.refine) and 1.0 < self.refine <= 8.0
+        ):
             raise ConfigError(
                 f"refine: expected an orbit shrink factor in (1, 8], got {self.refine!r}"
             )
@@ -133,6 +137,18 @@ class ClimbSettings:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    @property
+    def test_shrink(self) -> float:
+        """The extremum test's orbit is ``r0 / test_shrink``."""
+        return LOCK_SHRINK if self.refine is None else self.refine
+
+    def lock_config(self) -> LockConfig:
+        """The lock: the default's orbits, or exactly ``r0 / refine`` for the test and the
+        estimate when ``refine`` is given (no finer estimate orbit)."""
+        if self.refine is None:
+            return LockConfig()
+        return LockConfig(shrink=self.refine, fine_shrink=1.0)
 
 
 def plan_speed(
@@ -165,7 +181,7 @@ def resolved_climb(
     r0 = s.orbit_radius_nm if s.orbit_radius_nm is not None else DEFAULT_ORBIT_PX * px
     if given is not None and s.law != "known-gradient":
         r0 = v / given.k1_rad_s
-    v, note = plan_speed(v, r0 / s.refine, plant)
+    v, note = plan_speed(v, r0 / s.test_shrink, plant)
     if note:
         log.warning("%s", note)
     return replace(s, speed_nm_s=v)
@@ -194,16 +210,16 @@ def climb_config(
     v = s.speed_nm_s if s.speed_nm_s is not None else DEFAULT_SPEED_PX_S * px
     if given is not None and s.law != "known-gradient":
         r0 = v / given.k1_rad_s
-    v, note = plan_speed(v, r0 / s.refine, plant)
+    v, note = plan_speed(v, r0 / s.test_shrink, plant)
     if note:
         log.warning("%s", note)
         if given is not None and s.law != "known-gradient":
             r0 = v / given.k1_rad_s
     lsb = plant.dac_lsb_nm if plant is not None else 0.0
-    if lsb > 0 and r0 / s.refine < ORBIT_MIN_DAC_STEPS * lsb:
+    if lsb > 0 and r0 / s.test_shrink < ORBIT_MIN_DAC_STEPS * lsb:
         raise ConfigError(
-            f"the stage's DAC step {lsb:.3g} nm is too coarse for the climb's {r0 / s.refine:.3g} nm "
-            f"test orbit (needs <= {r0 / s.refine / ORBIT_MIN_DAC_STEPS:.3g} nm): use a scanner "
+            f"the stage's DAC step {lsb:.3g} nm is too coarse for the climb's {r0 / s.test_shrink:.3g} nm "
+            f"test orbit (needs <= {r0 / s.test_shrink / ORBIT_MIN_DAC_STEPS:.3g} nm): use a scanner "
             "matched to the sample (--plant auto) or a larger --orbit-radius-nm"
         )
     gains = given if given is not None else Gains(k1_rad_s=v / r0, k2_s_nm=1.0)
@@ -218,7 +234,7 @@ def climb_config(
         controller=controller,
         probe=probe,
         design=given is None,
-        lock=replace(LockConfig(), shrink=s.refine) if lock else None,
+        lock=s.lock_config() if lock else None,
         precision_nm=s.precision_nm,
         min_prominence_nm=s.min_prominence_nm,
         k2_scale=s.k2_scale,

@@ -71,6 +71,7 @@ _NM = (
     "path_to_lock_nm",
     "test_radius_nm",
     "stationary_offset_nm",
+    "residual_nm",
     "seed_x_nm",
     "seed_y_nm",
     "truth_x_nm",

@@ -149,13 +149,18 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
 
 
 def test_the_estimate_ends_early_only_where_the_tops_asymmetry_outweighs_the_noise():
-    """A symmetric top at 1 % noise: no asymmetry to correct, all 17 loops are averaged; an
-    asymmetric (skewed) top without noise: more loops would not shrink the error (it is the
-    asymmetry's), the estimate takes the fewest; a precision the user asks is never cut short."""
+    """A symmetric top at 1 % noise: no asymmetry to correct, every loop is averaged (17, or
+    the finer orbit's 26 where the test resolved the top well); an asymmetric (skewed) top
+    without noise: more loops would not shrink the error (it is the asymmetry's), the estimate
+    takes the fewest; a precision the user asks is never cut short."""
     top = RadialSurface("gaussian", amplitude_nm=1.0, width_nm=4.0 * R0, half_width_nm=100.0)
+    lk = LockConfig()
     for seed in range(3):
-        _, res, _ = _climb(top, (3.0, 0.0), noise=0.01, seed=seed)
-        assert res.stop == "lock" and res.lock.loops == LockConfig().estimate_loops
+        planner, res, _ = _climb(top, (3.0, 0.0), noise=0.01, seed=seed)
+        fine = res.lock.orbit_radius_nm < planner.r0_nm / lk.shrink
+        assert res.stop == "lock" and res.lock.loops == (
+            lk.fine_loops if fine else lk.estimate_loops
+        )
     skew = image_surface(feature_image("skew", pixel_size_nm=R0, seed=1))
     x0, x1, y0, y1 = skew.bounds_nm
     c = (0.5 * (x0 + x1) + 2.0 * R0, 0.5 * (y0 + y1) + 1.5 * R0)
@@ -180,7 +185,7 @@ def test_the_lock_is_never_worse_than_its_best_component_by_more_than_its_uncert
         planner = ReactivePlanner(
             ClimbConfig(
                 start_nm=start, controller=cc, probe=ProbeConfig(loop_radius_nm=10.0),
-                design=False, lock=LockConfig(shrink=8.0),
+                design=False, lock=LockConfig(shrink=8.0, fine_shrink=1.0),  # --refine 8
             )
         )  # fmt: skip
         res = run_scan(

@@ -10,7 +10,7 @@ import pytest
 from instruments.direct import DirectStage
 from instruments.stage import StageReading
 from spm_scan.base.errors import ConfigError, InstrumentTimeout
-from spm_scan.control.design import LOCK_SHRINK
+from spm_scan.control.design import FINE_SHRINK, FINE_Z, LOCK_SHRINK
 from spm_scan.control.laws import ControllerConfig, Gains
 from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.planners import ReactivePlanner
@@ -39,8 +39,9 @@ def test_stops_on_lock_near_the_maximum_and_parks():
     assert stage.parked
     assert sink.exit_status == "success" and sink.lock is not None
     assert math.hypot(res.lock.x_nm, res.lock.y_nm) < 0.05 * CC.orbit_radius_nm
-    # the estimate orbit, r0 / the default shrink
-    assert res.lock.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / LOCK_SHRINK)
+    # the estimate orbit: r0 / 2, and r0 / 3 on a top the test resolved this well
+    assert res.lock.curvature_z >= FINE_Z
+    assert res.lock.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / LOCK_SHRINK / FINE_SHRINK)
     assert sink.rows.shape == (res.samples, 8)
 
 
@@ -128,10 +129,12 @@ def test_the_lock_is_declared_on_the_small_orbit_after_the_test_and_the_estimate
     )
     lk = res.lock
     assert res.stop == "lock" and planner.locked
-    # one extremum test passed, then the estimate's loops on the r0 / shrink orbit
-    assert [t.passed for _, t in planner.tests][-1] and lk.curvature_z > 5
-    assert lk.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / planner.config.lock.shrink)
-    assert lk.loops == planner.config.lock.estimate_loops
+    # one extremum test passed (on the r0 / 2 orbit), then the estimate's loops on the finer
+    # r0 / 3 orbit (the test resolved the top by more than FINE_Z standard errors)
+    cfg = planner.config.lock
+    assert [t.passed for _, t in planner.tests][-1] and lk.curvature_z > cfg.fine_z
+    assert lk.orbit_radius_nm == pytest.approx(CC.orbit_radius_nm / cfg.shrink / cfg.fine_shrink)
+    assert lk.loops == cfg.fine_loops
     assert res.path_nm > lk.path_to_lock_nm  # the estimate's path counts
     assert math.isclose(res.path_nm, res.samples * 0.2)
     assert lk.t_lock_s < res.time_s

@@ -434,6 +434,7 @@ def test_the_writer_is_a_sink_of_named_events(tmp_path: Path) -> None:
     test = {
         "t_s": 0.5, "passed": np.uint8(0), "curvature_per_nm": -0.1, "curvature_se_per_nm": 0.01,
         "z_score": 3.0, "cross_z_score": 1.0, "stationary_offset_nm": 2.0, "samples": 400,
+        "residual_nm": 0.1,
     }  # fmt: skip
     with make_writer(path) as w:
         w.start({"planner": {"planner": "reactive"}})
