@@ -544,7 +544,7 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
         default=None,
         metavar="F",
         help="the lock's test and estimate orbit is r0/F (default: the test's r0/2, the "
-        "estimate's r0/3 where the test resolved the top's curvature by >= 20 standard errors)",
+        "estimate's r0/3 where the top departs from a quadratic at that scale: docs/climb.md)",
     )
     p.add_argument(
         "--precision-nm",

@@ -63,8 +63,10 @@ class ClimbSettings:
         dS/dt low-pass time constant (None: designed, ``0.25 / K1``; 0: raw difference).
     refine : float or None
         The lock's test and estimate orbit is ``r0 / refine``; None (the default): the test's
-        is ``r0 / 2`` and the estimate's ``r0 / 3`` where the test resolved the top well
-        (:class:`~spm_scan.engine.lock.LockConfig`: ``shrink``, ``fine_shrink``).
+        is ``r0 / 2`` and the estimate's ``r0 / 3`` where the test resolved the top's curvature
+        well and found it departing from a quadratic at that scale
+        (:class:`~spm_scan.engine.lock.LockConfig`: ``shrink``, ``fine_shrink``, ``fine_z``,
+        ``fine_residual``).
     precision_nm : float or None
         Per-axis precision asked of the estimate (the estimate's loops are chosen for it).
     min_prominence_nm : float or None
