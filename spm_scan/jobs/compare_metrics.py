@@ -164,14 +164,26 @@ def neighbourhood_metrics(
 CRB_RADIUS_PX = 1.5
 
 
+#: a measured noise below this fraction of the heights' magnitude is the arithmetic's, not the
+#: instrument's (an ideal stage's readings differ by rounding): the bound is then not defined
+NOISE_RESOLUTION = 1e-12
+
+
+def _height_scale_nm(rows: np.ndarray) -> float:
+    """The magnitude of a run's heights (at least 1 nm), nm."""
+    z = np.abs(rows[:, COL_Z_NM])
+    z = z[np.isfinite(z)]
+    return max(1.0, float(z.max())) if z.size else 1.0
+
+
 def sample_bounds(
     rows: np.ndarray, surface: Surface, truth: Extremum, noise_nm: float, px: float
 ) -> tuple[float, float]:
     """The Cramer-Rao bounds of a run's own samples (``reconstruction.bounds``): the surface's
     shape known (translation) and the top only known to be locally quadratic, both for the
     measured noise at the commanded positions (evaluation only: the true surface is used)."""
-    if rows.shape[0] == 0 or not noise_nm > 0:
-        return math.nan, math.nan
+    if rows.shape[0] == 0 or not noise_nm > NOISE_RESOLUTION * _height_scale_nm(rows):
+        return math.nan, math.nan  # no noise measured (an ideal instrument): no bound
     x, y = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
     d = surface.derivatives(x, y)
     ok = np.isfinite(d[1]) & np.isfinite(d[2])

@@ -155,12 +155,18 @@ def format_table(cmp: Comparison) -> list[str]:
         f"raster at the climb's path {ag['raster_error_nm_median']:.2f} nm = {ag['raster_error_px_median']:.3f} px "
         f"(p90 {ag['raster_error_nm_p90']:.2f} nm)"
     )
-    lines.append(
-        f"error over the Cramer-Rao bound of each run's own samples (local quadratic top, "
-        f"measured noise): climb {ag['nonraster_error_over_bound_median']:.1f}, atom tracking "
-        f"{ag['atom_error_over_bound_median']:.1f}, raster {ag['raster_error_over_bound_median']:.1f} "
-        f"(median; 1 = efficient)"
-    )
+    if math.isfinite(ag["nonraster_error_over_bound_median"]):
+        lines.append(
+            f"error over the Cramer-Rao bound of each run's own samples (local quadratic top, "
+            f"measured noise): climb {ag['nonraster_error_over_bound_median']:.1f}, atom tracking "
+            f"{ag['atom_error_over_bound_median']:.1f}, raster "
+            f"{ag['raster_error_over_bound_median']:.1f} (median; 1 = efficient)"
+        )
+    else:
+        lines.append(
+            "error over the Cramer-Rao bound: none (the probe measured no height noise: "
+            "without noise the bound is 0 and every error is bias)"
+        )
     lines.append(
         f"raster path for the climb's error: median {ag['path_ratio_at_equal_error_median']:.1f}x "
         f"(p90 {ag['path_ratio_at_equal_error_p90']:.1f}x) the climb's path; {int(ag['censored'])} of "

@@ -248,3 +248,24 @@ def test_compare_picks_the_scanner_matched_to_each_image():
     assert cmp.config.plant == scanner_for(read_sample(spec))
     assert cmp.config.plant.scanner == "tube-1um"
     assert len(cmp.features) == 1 and cmp.features[0].nonraster.ok
+
+
+def test_no_cramer_rao_bound_without_measured_noise():
+    """An ideal stage's probe measures a noise of rounding size (1e-15 nm on 50 nm heights): the
+    bound is then not defined (nan, said so in the report), not 1e-16 nm, which made the error
+    over it 1e15; with a real noise it is a positive bound."""
+    from spm_scan.jobs.compare_metrics import sample_bounds
+    from spm_scan.sample.surface import RadialSurface
+    from spm_scan.sample.truth import Extremum
+
+    surf = RadialSurface("gaussian", amplitude_nm=50.0, width_nm=30.0, half_width_nm=200.0)
+    a = np.linspace(0.0, 2.0 * math.pi, 200)
+    rows = np.zeros((a.size, 8))
+    rows[:, 1], rows[:, 2] = 10.0 * np.cos(a), 10.0 * np.sin(a)
+    rows[:, 3], rows[:, 4] = rows[:, 1], rows[:, 2]
+    rows[:, 5] = surf.height_nm(rows[:, 1], rows[:, 2])
+    truth = Extremum(x_nm=0.0, y_nm=0.0, z_nm=50.0, prominence_nm=50.0, kind="max")
+    px = 10.0  # the samples within the quadratic bound's 1.5 px
+    assert all(math.isnan(b) for b in sample_bounds(rows, surf, truth, 1e-15, px))
+    t, q = sample_bounds(rows, surf, truth, 0.1, px)
+    assert 0.0 < t <= q < 1.0
