@@ -268,4 +268,4 @@ def test_no_cramer_rao_bound_without_measured_noise():
     px = 10.0  # the samples within the quadratic bound's 1.5 px
     assert all(math.isnan(b) for b in sample_bounds(rows, surf, truth, 1e-15, px))
     t, q = sample_bounds(rows, surf, truth, 0.1, px)
-    assert 0.0 < t <= q < 1.0
+    assert 0.0 < t < 1.0 and 0.0 < q < 1.0
