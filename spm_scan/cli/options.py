@@ -541,9 +541,10 @@ def add_climb_args(p: argparse.ArgumentParser, *, lock_prominence: bool = True) 
     p.add_argument(
         "--refine",
         type=refine_factor,
-        default=2.0,
+        default=None,
         metavar="F",
-        help="the lock's test and estimate orbit is r0/F (default 2)",
+        help="the lock's test and estimate orbit is r0/F (default: the test's r0/2, the "
+        "estimate's r0/3 where the top departs from a quadratic at that scale: docs/climb.md)",
     )
     p.add_argument(
         "--precision-nm",
