@@ -690,10 +690,10 @@ class ReactivePlanner(CompiledPlanner):
             d = math.hypot((sx - sx1) / (n - n1) - sx1 / n1, (sy - sy1) / (n - n1) - sy1 / n1)
             noise_d = 2.0 * math.sqrt(2.0) * se if math.isfinite(se) else 0.0  # 2-D, two halves
             drift = math.sqrt(max(d * d - noise_d * noise_d, 0.0))
-        near = (
-            np.hypot(rows[:, H_X] - e1[0], rows[:, H_Y] - e1[1])
-            <= lk.fit_radius_factor * self.r0_nm
-        )
+        # the second opinion's reach shrinks with the estimate's orbit (a finer orbit: r0 instead
+        # of 1.5 r0), so that it sees the top at the scale the estimate does
+        reach = lk.fit_radius_factor * self.r0_nm * lk.shrink / self._shrink
+        near = np.hypot(rows[:, H_X] - e1[0], rows[:, H_Y] - e1[1]) <= reach
         quad = second_opinion(
             rows[near, H_X], rows[near, H_Y], rows[near, H_Z], noise_nm=self._noise()
         )
