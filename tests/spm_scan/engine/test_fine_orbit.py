@@ -85,3 +85,22 @@ def test_a_given_refine_is_the_estimate_orbit_exactly():
     lk = ClimbSettings(refine=3.0).lock_config()
     assert lk.shrink == 3.0 and lk.fine_shrink == 1.0
     assert ClimbSettings(refine=3.0).test_shrink == 3.0 and ClimbSettings().test_shrink == 2.0
+
+
+def test_the_second_opinion_reaches_as_far_as_the_finer_orbit_needs():
+    """On the skewed top the local quadratic over 1.5 r0 is biased by the top's asymmetry
+    (0.11 nm off at 0.05 % noise) and, disagreeing with the finer orbit's estimate, used to raise
+    the uncertainty to that gap (50x the error); fitted within r0 it sees the top at the finer
+    orbit's scale: the uncertainty still covers every error, at < 15x it."""
+    skew, top = _skewed_top()
+    errs, sigmas = [], []
+    for seed in range(6):
+        a = 1.0 + 2.4 * seed
+        start = (top[0] + 2.5 * math.cos(a), top[1] + 2.5 * math.sin(a))
+        _, res, _ = _climb(skew, start, noise=5e-4, seed=seed, heading=a)
+        lk = res.lock
+        assert res.stop == "lock" and math.isclose(lk.orbit_radius_nm, R0 / 3.0)
+        errs.append(math.hypot(lk.x_nm - top[0], lk.y_nm - top[1]))
+        sigmas.append(lk.uncertainty_nm)
+    assert all(e <= 2.0 * s for e, s in zip(errs, sigmas, strict=True))
+    assert np.median(sigmas) < 15.0 * np.median(errs), (errs, sigmas)
