@@ -21,9 +21,11 @@ __all__ = [
     "ClimbDesign",
     "GainCheck",
     "check_gains",
+    "dac_too_coarse",
     "design_climb",
     "design_gains",
     "orbit_drawable",
+    "orbit_speed_limit_nm_s",
     "theorem1_region",
     "tracking_thetas",
 ]
@@ -223,6 +225,19 @@ FINE_Z = 20.0
 FINE_RESIDUAL = 1.3
 
 
+def dac_too_coarse(radius_nm: float, dac_lsb_nm: float) -> bool:
+    """Whether a DAC of step ``dac_lsb_nm`` (0: none) draws an orbit of this radius with fewer
+    than ``ORBIT_MIN_DAC_STEPS`` steps in radius."""
+    return dac_lsb_nm > 0 and radius_nm < ORBIT_MIN_DAC_STEPS * dac_lsb_nm
+
+
+def orbit_speed_limit_nm_s(radius_nm: float, bandwidth_hz: float) -> float:
+    """The fastest tip speed on an orbit of this radius whose frequency ``V / (2 pi r)`` stays
+    below ``ORBIT_BANDWIDTH_FRACTION`` of ``bandwidth_hz`` (the smaller of the stage's resonance
+    and the z feedback bandwidth), nm/s."""
+    return 2.0 * math.pi * radius_nm * ORBIT_BANDWIDTH_FRACTION * bandwidth_hz
+
+
 def orbit_drawable(
     radius_nm: float,
     *,
@@ -238,12 +253,11 @@ def orbit_drawable(
     the z feedback bandwidth (the limits the climb's design applies to its test orbit)."""
     if not radius_nm > 0:
         return False
-    if dac_lsb_nm > 0 and radius_nm < ORBIT_MIN_DAC_STEPS * dac_lsb_nm:
+    if dac_too_coarse(radius_nm, dac_lsb_nm):
         return False
     if speed_nm_s * dt_s / radius_nm > 0.5:
         return False
-    bandwidth = min(stage_f0_hz, z_bandwidth_hz)
-    return speed_nm_s <= 2.0 * math.pi * radius_nm * ORBIT_BANDWIDTH_FRACTION * bandwidth
+    return speed_nm_s <= orbit_speed_limit_nm_s(radius_nm, min(stage_f0_hz, z_bandwidth_hz))
 
 
 def lowpass_dsdt_noise_nm_s(noise_nm: float, alpha: float, dt_s: float) -> float:
@@ -385,14 +399,14 @@ def design_climb(
     v = check_positive("speed_nm_s", speed_nm_s)
     notes: list[str] = []
     r1 = orbit_radius_nm / shrink
-    if dac_lsb_nm > 0 and r1 < ORBIT_MIN_DAC_STEPS * dac_lsb_nm:
+    if dac_too_coarse(r1, dac_lsb_nm):
         raise ConfigError(
             f"the stage's DAC step {dac_lsb_nm:.3g} nm is too coarse for an orbit of "
             f"{r1:.3g} nm (needs <= {r1 / ORBIT_MIN_DAC_STEPS:.3g} nm): use a scanner matched to "
             "the sample (--plant auto) or a larger --orbit-radius-nm"
         )
     bandwidth = min(stage_f0_hz, z_bandwidth_hz)
-    v_max = 2.0 * math.pi * r1 * ORBIT_BANDWIDTH_FRACTION * bandwidth
+    v_max = orbit_speed_limit_nm_s(r1, bandwidth)
     if v > v_max:
         notes.append(
             f"tip speed lowered from {v:.4g} to {v_max:.4g} nm/s: the {r1:.3g} nm orbit must stay "

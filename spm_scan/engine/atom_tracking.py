@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
-from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
+from spm_scan.control.design import ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS, dac_too_coarse
 from spm_scan.control.probe import ProbeConfig, ProbeMeasurement
 from spm_scan.engine.atom_tick import (
     N_ATOM_PARAMS,
@@ -328,7 +328,7 @@ class AtomTrackConfig:
                 f"(expected 16 .. {MAX_PERIOD_TICKS}); change the radius, the speed or dt_s"
             )
         lsb = self.dac_lsb_nm
-        if lsb > 0 and self.dither_radius_nm < ORBIT_MIN_DAC_STEPS * lsb:
+        if dac_too_coarse(self.dither_radius_nm, lsb):
             raise ConfigError(
                 f"dither_radius_nm: the stage's DAC step {lsb:.3g} nm is too coarse for a "
                 f"{self.dither_radius_nm:.3g} nm dither circle (needs >= {ORBIT_MIN_DAC_STEPS:g} "

@@ -17,7 +17,13 @@ from typing import Any
 
 from instruments.sim import PlantConfig
 from spm_scan.base.errors import ConfigError, check_positive
-from spm_scan.control.design import LOCK_SHRINK, ORBIT_BANDWIDTH_FRACTION, ORBIT_MIN_DAC_STEPS
+from spm_scan.control.design import (
+    LOCK_SHRINK,
+    ORBIT_BANDWIDTH_FRACTION,
+    ORBIT_MIN_DAC_STEPS,
+    dac_too_coarse,
+    orbit_speed_limit_nm_s,
+)
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
 from spm_scan.engine.climb_config import ClimbConfig, check_turn
@@ -162,7 +168,7 @@ def plan_speed(
     if plant is None:
         return speed_nm_s, ""
     bw = min(plant.f0_hz if plant.f0_hz > 0 else math.inf, plant.z_bandwidth_hz)
-    v_max = 2.0 * math.pi * test_radius_nm * ORBIT_BANDWIDTH_FRACTION * bw
+    v_max = orbit_speed_limit_nm_s(test_radius_nm, bw)
     if speed_nm_s <= v_max:
         return speed_nm_s, ""
     return v_max, (
@@ -218,7 +224,7 @@ def climb_config(
         if given is not None and s.law != "known-gradient":
             r0 = v / given.k1_rad_s
     lsb = plant.dac_lsb_nm if plant is not None else 0.0
-    if lsb > 0 and r0 / s.test_shrink < ORBIT_MIN_DAC_STEPS * lsb:
+    if dac_too_coarse(r0 / s.test_shrink, lsb):
         raise ConfigError(
             f"the stage's DAC step {lsb:.3g} nm is too coarse for the climb's {r0 / s.test_shrink:.3g} nm "
             f"test orbit (needs <= {r0 / s.test_shrink / ORBIT_MIN_DAC_STEPS:.3g} nm): use a scanner "
