@@ -545,12 +545,9 @@ class ExplorePlanner(SegmentedRun):
         way (a col at or below the key saddle) is at least ``H`` (its prominence is then at
         most that: :meth:`_after_col`)."""
         rows = self._take_rows()
-        assert self.probe is not None
         x, y = float(s["x_nm"]), float(s["y_nm"])
         top = float(s["height_nm"])
-        iq = higher_ground(
-            rows, x, y, rho, top, SUMMIT_NOISE_SIGMAS * self.probe.noise_nm, self.config.extremum
-        )
+        iq = higher_ground(rows, x, y, rho, top, self._higher_margin_nm(), self.config.extremum)
         if iq < 0:
             self._walk_way(s)
             return
@@ -632,12 +629,17 @@ class ExplorePlanner(SegmentedRun):
             return none
         return verts
 
+    def _higher_margin_nm(self) -> float:
+        """How much higher than a top a reading must be to be higher ground:
+        ``SUMMIT_NOISE_SIGMAS`` measured noise sigmas, nm."""
+        assert self.probe is not None
+        return SUMMIT_NOISE_SIGMAS * self.probe.noise_nm
+
     def _higher_than_nm(self, s: dict[str, Any]) -> float:
         """Readings beyond this are higher ground than the top ``s``: its height and
-        ``SUMMIT_NOISE_SIGMAS`` noise sigmas, nm."""
-        assert self.probe is not None
+        :meth:`_higher_margin_nm`, nm."""
         sign = 1.0 if self.config.extremum == "max" else -1.0
-        return float(s["height_nm"]) + sign * SUMMIT_NOISE_SIGMAS * self.probe.noise_nm
+        return float(s["height_nm"]) + sign * self._higher_margin_nm()
 
     def _walk_way(self, s: dict[str, Any]) -> None:
         """A new top whose circle found no higher ground: walk the map's way from it to higher
@@ -661,13 +663,13 @@ class ExplorePlanner(SegmentedRun):
         top below ``H`` by that bound is dropped, else it is a feature with the smaller of the
         two prominences.  A way that never reached higher ground proves nothing: a feature."""
         rows = self._take_rows()
-        assert self.design is not None and self.probe is not None
+        assert self.design is not None
         bound = way_bound_nm(
             rows,
             p,
             float(s["height_nm"]),
             0.5 * self.design.feature_size_nm,
-            SUMMIT_NOISE_SIGMAS * self.probe.noise_nm,
+            self._higher_margin_nm(),
             self.config.extremum,
         )
         log.debug(
