@@ -50,7 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from instruments.direct import DirectStage
 from instruments.factory import fit_travel
 from instruments.sim import PlantConfig
-from spm_scan.control.design import APPROACH_KAPPA
+from spm_scan.control.design import APPROACH_KAPPA, CURVING_ORBIT_SCALE
 from spm_scan.engine.atom_tracking import AtomTrackConfig, AtomTrackingPlanner
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import StopRules
@@ -83,6 +83,9 @@ REAL = (
 BUDGET_PX = 400.0
 #: the climb's approach K2 V M (--approach-kappa; 0: the designed K2 throughout)
 APPROACH = [APPROACH_KAPPA]
+#: the climbing orbit's fraction of r0 where the probe's ascent path curves (--curving-orbit-scale;
+#: 1: r0 throughout)
+CURVING = [CURVING_ORBIT_SCALE]
 RIGHT_PX = 1.0
 
 
@@ -249,7 +252,9 @@ def run_cell(
             cfg = climb_config(
                 settings, start_nm=s[0], heading_rad=s[1], pixel_size_nm=px, plant=plant
             )
-            return ReactivePlanner(replace(cfg, approach_kappa=APPROACH[0]))
+            return ReactivePlanner(
+                replace(cfg, approach_kappa=APPROACH[0], curving_orbit_scale=CURVING[0])
+            )
 
         out["climb"] = batched(climber)
     if "atom" in methods:
@@ -557,6 +562,13 @@ def main() -> None:
         "the trapping region's runs: what the approach changed)",
     )
     ap.add_argument(
+        "--curving-orbit-scale",
+        type=float,
+        default=CURVING_ORBIT_SCALE,
+        help="the climbing orbit's fraction of r0 where the probe's ascent path curves "
+        "(default %(default)s; 1: r0 throughout, as before)",
+    )
+    ap.add_argument(
         "--from-json",
         metavar="FILE",
         nargs="*",
@@ -566,6 +578,7 @@ def main() -> None:
     ap.add_argument("--markdown", metavar="FILE", help="write docs/robustness.md's tables here")
     args = ap.parse_args()
     APPROACH[0] = args.approach_kappa
+    CURVING[0] = args.curving_orbit_scale
     args.kinds = [k for k in args.kinds.split(",") if k]
     args.scales = [float(v) for v in args.scales.split(",")]
     args.noises = [float(v) for v in args.noises.split(",")]

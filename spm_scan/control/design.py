@@ -14,6 +14,7 @@ from spm_scan.control.laws import Gains
 __all__ = [
     "APPROACH_KAPPA",
     "APPROACH_LOOPS",
+    "CURVING_ORBIT_SCALE",
     "FINE_RESIDUAL",
     "FINE_SHRINK",
     "FINE_Z",
@@ -201,6 +202,13 @@ CLIMB_KAPPA = 2.0
 #: below 1 so that K2 V M < 1 (no trapping region: the orbit circles and its centre ascends the
 #: gradient, which keeps the tip in the basin it starts in; docs/climb.md), at most the designed K2
 APPROACH_KAPPA = 0.5
+#: where the probe measures the steepest-ascent path through the seed curving significantly
+#: (``ProbeMeasurement.path_turn_side``: a watershed or a neighbour's flank is near), the climbing
+#: orbit is drawn at this fraction of r0: an orbit as wide as r0 straddles a watershed a fraction
+#: of r0 away and its centre drifts across it (the basin escapes of docs/climb.md, "Staying in
+#: the basin"); where the path runs straight (broad, flat tops such as an atom's) r0 stays, since
+#: a smaller orbit's tests there need more loops than the budget holds
+CURVING_ORBIT_SCALE = 0.75
 #: the slope's running mean square averages about this many loops of the climbing orbit
 APPROACH_LOOPS = 4.0
 #: the heading jitter K1 K2 sigma_z the design allows, rad

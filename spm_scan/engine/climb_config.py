@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from spm_scan.base.errors import ConfigError, check_finite, check_positive
-from spm_scan.control.design import APPROACH_KAPPA
+from spm_scan.control.design import APPROACH_KAPPA, CURVING_ORBIT_SCALE
 from spm_scan.control.laws import ControllerConfig
 from spm_scan.control.probe import ProbeConfig
 from spm_scan.engine.kernel import (
@@ -135,6 +135,12 @@ class ClimbConfig:
         With ``design``, the climbing orbit's K2 follows the slope it meets, ``K2 V M`` held at
         this value (< 1: no trapping region; docs/climb.md, "Staying in the basin"); 0: the
         designed K2 throughout (the trapping region's straight runs across contour lines).
+    curving_orbit_scale : float
+        With ``design``, where the probe measured the ascent path through the seed curving
+        significantly (``ProbeMeasurement.path_turn_side``), the climbing orbit's radius is
+        this fraction of ``r0`` (the test and estimate orbits follow it); 1: ``r0`` throughout
+        (:data:`~spm_scan.control.design.CURVING_ORBIT_SCALE`; docs/climb.md, "Staying in the
+        basin").
     turn : str
         Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
         the paper's; the default here and in :class:`~spm_scan.jobs.climb.ClimbSettings`,
@@ -164,6 +170,7 @@ class ClimbConfig:
     k2_scale: float = 1.0
     tau_follows_orbit: bool = False
     approach_kappa: float = APPROACH_KAPPA
+    curving_orbit_scale: float = CURVING_ORBIT_SCALE
     turn: str = "ccw"
     lead_phase_rad: float | None = LEAD_PHASE_RAD
 
@@ -186,6 +193,11 @@ class ClimbConfig:
             raise ConfigError(
                 f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
                 f"got {self.approach_kappa!r}"
+            )
+        if not (math.isfinite(self.curving_orbit_scale) and 0.0 < self.curving_orbit_scale <= 1.0):
+            raise ConfigError(
+                f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got "
+                f"{self.curving_orbit_scale!r}"
             )
         check_turn(self.turn)
         if self.lead_phase_rad is not None:

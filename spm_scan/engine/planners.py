@@ -191,7 +191,9 @@ class ReactivePlanner(CompiledPlanner):
         self.config = config
         c = config.controller
         self._r0_base = c.orbit_radius_nm
-        self._scale = 1.0  # the orbit grows (x2) when a test finds too little curvature
+        # the orbit's radius over r0: set after the probe (_local_scale), x2 when a test finds
+        # too little curvature
+        self._scale = 1.0
         self.probe_result: ProbeMeasurement | None = None
         self.design: ClimbDesign | None = None
         self._big_start = 0
@@ -365,10 +367,44 @@ class ReactivePlanner(CompiledPlanner):
             )
         self._k1, self._k2 = self.design.k1_rad_s, self.design.k2_s_nm * cfg.k2_scale
         if cfg.design:
-            self._set_orbit(self._k1, self._k2)
-            self._approach(self._k2)
+            self._scale = self._local_scale()
+            k1, k2 = self._gains()
+            self._set_orbit(k1, k2)
+            self._approach(k2)
         turn = self._choose_turn()
-        self.emit("design", {**self.design.to_dict(), **turn, **self._lead_in()})
+        local = {
+            "orbit_scale": self._scale,
+            "climb_orbit_radius_nm": self.r0_nm,
+            "curving_orbit_scale": cfg.curving_orbit_scale,
+        }
+        self.emit("design", {**self.design.to_dict(), **turn, **local, **self._lead_in()})
+
+    def _local_scale(self) -> float:
+        """The climbing orbit's radius over ``r0`` from what the probe measured
+        (``ClimbConfig.curving_orbit_scale`` where the ascent path through the seed curves
+        significantly, else 1), if the instrument can still draw the orbits of the lock on it
+        (:func:`~spm_scan.control.design.orbit_drawable`)."""
+        cfg = self.config
+        pm = self.probe_result
+        assert pm is not None
+        f = cfg.curving_orbit_scale
+        if f >= 1.0 or pm.path_turn_side == 0:
+            return 1.0
+        lk = cfg.lock or LockConfig()
+        return f if self._drawable(self._r0_base * f / lk.shrink) else 1.0
+
+    def _drawable(self, radius_nm: float) -> bool:
+        """Whether this instrument draws an orbit of this radius at the climb's speed."""
+        cfg = self.config
+        c = cfg.controller
+        return orbit_drawable(
+            radius_nm,
+            speed_nm_s=c.speed_nm_s,
+            dt_s=c.dt_s,
+            dac_lsb_nm=cfg.dac_lsb_nm,
+            stage_f0_hz=cfg.stage_f0_hz,
+            z_bandwidth_hz=cfg.z_bandwidth_hz,
+        )
 
     def _choose_turn(self) -> dict[str, Any]:
         """The orbits' turn after the probe (``ClimbConfig.turn``; docs/climb.md, section 4).
@@ -577,16 +613,7 @@ class ReactivePlanner(CompiledPlanner):
             return lk.shrink
         if not test.residual_nm >= lk.fine_residual * self._noise():
             return lk.shrink
-        c = cfg.controller
-        drawn = orbit_drawable(
-            self.r0_nm / fine,
-            speed_nm_s=c.speed_nm_s,
-            dt_s=c.dt_s,
-            dac_lsb_nm=cfg.dac_lsb_nm,
-            stage_f0_hz=cfg.stage_f0_hz,
-            z_bandwidth_hz=cfg.z_bandwidth_hz,
-        )
-        return fine if drawn else lk.shrink
+        return fine if self._drawable(self.r0_nm / fine) else lk.shrink
 
     def _bias_dominates(self, loops: int) -> bool:
         """End the estimate after ``loops`` averaged loops: at least ``ESTIMATE_MIN_LOOPS``, and

@@ -48,6 +48,7 @@ _NM = (
     "image_nm",
     "truth_nm",
     "orbit_radius_nm",
+    "climb_orbit_radius_nm",
     "orbit_x_nm",
     "orbit_y_nm",
     "two_radius_x_nm",
@@ -195,6 +196,8 @@ _PX = ("error_px", "shape")
 _ONE = (
     # ratios, factors, slopes (nm/nm), scores
     "approach_kappa",
+    "orbit_scale",
+    "curving_orbit_scale",
     "cross_z_score",
     "uncertainty_coverage",
     "slope",
