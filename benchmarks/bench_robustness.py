@@ -65,6 +65,7 @@ from spm_scan.sample.truth import (
     Extremum,
     basin_at,
     basin_labels,
+    near_watershed,
     prominent_extrema,
     steepest_ascent,
 )
@@ -81,6 +82,8 @@ REAL = (
     "spiepy-vacancies",
 )
 BUDGET_PX = 400.0
+#: seeds nearer their basin's watershed than this are counted apart (Score.basin_far)
+WATERSHED_MARGIN_PX = 0.5
 #: the climb's approach K2 V M (--approach-kappa; 0: the designed K2 throughout)
 APPROACH = [APPROACH_KAPPA]
 #: the climbing orbit's fraction of r0 where the probe's ascent path curves (--curving-orbit-scale;
@@ -109,7 +112,11 @@ class Score:
     those.  *basin*: of the seeds whose steepest ascent ends in the target's basin (the basins
     the noise lets an instrument tell apart: :func:`~spm_scan.sample.truth.basin_labels` at three
     times the height noise), the share whose lock lies in another basin (steepest ascent from
-    the lock ends elsewhere).  *coverage*: the share of right locks whose error is at most twice
+    the lock ends elsewhere); *basin_far*: the same share over the in-basin seeds at least
+    ``WATERSHED_MARGIN_PX`` from their basin's watershed
+    (:func:`~spm_scan.sample.truth.near_watershed`: nearer, a shift of the seed by that much
+    can change its basin, and between pixels the basin is the image's interpolation, not the
+    sample's).  *coverage*: the share of right locks whose error is at most twice
     their stated uncertainty; *sigma_ratio*: the median stated uncertainty over the error's own
     spread (the median error / 1.1774, the median of a 2-D normal's radius in sigmas).
     """
@@ -119,6 +126,8 @@ class Score:
     left: int = 0
     in_basin: int = 0
     escaped: int = 0
+    in_basin_far: int = 0  # in-basin seeds at least WATERSHED_MARGIN_PX from the watershed
+    escaped_far: int = 0
     errors: list[float] = field(default_factory=list)
     paths: list[float] = field(default_factory=list)
     sigmas: list[float] = field(default_factory=list)
@@ -132,12 +141,17 @@ class Score:
         *,
         in_basin: bool = False,
         same_basin: bool = True,
+        near_watershed: bool = False,
         sigma_px: float = math.nan,
     ) -> None:
         self.n += 1
         self.left += left
         self.in_basin += in_basin
-        self.escaped += in_basin and locked and not same_basin
+        escaped = in_basin and locked and not same_basin
+        self.escaped += escaped
+        far = in_basin and not near_watershed
+        self.in_basin_far += far
+        self.escaped_far += far and escaped
         if locked and err_px < RIGHT_PX:
             self.right += 1
             self.errors.append(err_px)
@@ -158,6 +172,8 @@ class Score:
             "n": self.n,
             "in_basin": self.in_basin,
             "basin": self.escaped / self.in_basin if self.in_basin else math.nan,
+            "in_basin_far": self.in_basin_far,
+            "basin_far": self.escaped_far / self.in_basin_far if self.in_basin_far else math.nan,
             "coverage": float(np.mean(e[ok] <= 2.0 * sg[ok])) if ok.any() else math.nan,
             "sigma_ratio": float(np.median(sg[ok])) / spread
             if ok.any() and spread > 0
@@ -209,6 +225,14 @@ def run_cell(
 
     target_basin = {id(t): basin_at(labels, topo, t.x_nm, t.y_nm) for t in truths}
     seed_in_basin = [basin(s[0][0], s[0][1]) == target_basin[id(t)] for t, s in jobs]
+    seed_near = near_watershed(
+        surface,
+        topo,
+        labels,
+        np.array([s[0][0] for _, s in jobs]),
+        np.array([s[0][1] for _, s in jobs]),
+        radius_nm=WATERSHED_MARGIN_PX * px,
+    )
 
     def score(target: Extremum, x: float, y: float) -> float:
         j = int(np.argmin(np.hypot(tx - x, ty - y)))  # the right feature: the seed's target
@@ -217,7 +241,7 @@ def run_cell(
 
     def scored(planners: list[Any], runs: list[Any]) -> dict[str, float]:
         sc = Score()
-        for (t, _), inb, o in zip(jobs, seed_in_basin, runs, strict=True):
+        for (t, _), inb, near, o in zip(jobs, seed_in_basin, seed_near, runs, strict=True):
             lk = o.lock
             ok = o.stop == "lock" and lk is not None
             same = ok and basin(lk.x_nm, lk.y_nm) == target_basin[id(t)]
@@ -228,6 +252,7 @@ def run_cell(
                 o.stop == "left-sample",
                 in_basin=inb,
                 same_basin=same,
+                near_watershed=bool(near),
                 sigma_px=lk.uncertainty_nm / px if ok else math.nan,
             )
         return sc.row()
@@ -445,6 +470,8 @@ def fmt(r: dict[str, float] | None) -> str:
     out = f"{r['right']:.2f} / {r['median_px']:.4f} / {r['p90_px']:.3f} / {r['path_px']:.0f}"
     if math.isfinite(r.get("basin", math.nan)):
         out += f" / basin {r['basin']:.3f} of {r['in_basin']}"
+        if math.isfinite(r.get("basin_far", math.nan)):
+            out += f" (far {r['basin_far']:.3f} of {r['in_basin_far']})"
     if math.isfinite(r.get("coverage", math.nan)):
         out += f" / cov {r['coverage']:.2f} x{r['sigma_ratio']:.1f}"
     return out
@@ -464,6 +491,8 @@ def _cell(r: dict[str, float] | None, *, basin: bool = True, coverage: bool = Fa
     out = f"{r['right']:.2f} / {r['median_px']:.4f} / {r['p90_px']:.3f} / {r['path_px']:.0f}"
     if basin and r.get("in_basin"):
         out += f" / {100 * r['basin']:.1f} %"
+        if math.isfinite(r.get("basin_far", math.nan)):
+            out += f" ({100 * r['basin_far']:.1f} %)"
     if coverage and math.isfinite(r.get("coverage", math.nan)):
         out += f" / {r['coverage']:.2f} (x{r['sigma_ratio']:.1f})"
     return out

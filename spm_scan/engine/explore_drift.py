@@ -10,7 +10,11 @@ its chi-square, ``(vx / se_vx)^2 + (vy / se_vy)^2``, at least ``DRIFT_CHI2`` (2 
 freedom, 95 %).  A correction by a drift the locks cannot tell from zero moves every feature by
 ``t`` times noise: on a grating from outside the repository, 680 features over 2,600 s, by
 0.04 px at the end, as much as the locks' own error.  Uncorrected, a feature's uncertainty
-still counts the drift that may be there, ``t sqrt(v^2 + se^2)``.
+still counts the drift that may be there, ``t sqrt(v^2 + se^2)``.  Nor is a line corrected by
+when three or more locks scatter about it by more than their repeatability allows
+(:func:`drift_line_consistent`): the locks are then of more than one top (a re-lock that ended
+on a neighbour 1.6 px away read as a drift and moved every feature of an nc-AFM image by 2-4
+px), or the motion is not a line.
 """
 
 from __future__ import annotations
@@ -24,10 +28,20 @@ import numpy as np
 from spm_scan.engine.explore_features import Feature
 from spm_scan.engine.tracking import fit_drift
 
-__all__ = ["DRIFT_CHI2", "ReferenceDrift", "drift_significant", "fit_reference_drift"]
+__all__ = [
+    "DRIFT_CHI2",
+    "DRIFT_LINE_P",
+    "ReferenceDrift",
+    "drift_line_consistent",
+    "drift_significant",
+    "fit_reference_drift",
+]
 
 #: the drift is corrected when its chi-square (2 degrees of freedom) reaches the 95 % point
 DRIFT_CHI2 = 5.991
+#: the locks are not on one line when their scatter about it (in units of their repeatability)
+#: is as large as this chance or less allows
+DRIFT_LINE_P = 1e-3
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
 Lock = tuple[float, float, float, float, float]
@@ -65,6 +79,30 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
     return (est.vx_nm_s, est.vy_nm_s, sx, sy)
 
 
+def drift_line_consistent(locks: Sequence[Lock]) -> bool:
+    """Whether three or more locks of the reference lie on one line within their repeatability
+    (``repeat_nm``): the chi-square of their residuals about the weighted line in x and in y,
+    ``2 (n - 2)`` degrees of freedom, below its ``1 - DRIFT_LINE_P`` point.  True with fewer
+    than three locks (no line to test) or without a repeatability."""
+    from scipy.stats import chi2 as chi2_dist
+
+    ref = np.array(locks)
+    if ref.shape[0] < 3:
+        return True
+    t, r = ref[:, 0], ref[:, 4]
+    if not (np.all(np.isfinite(r)) and np.all(r > 0)):
+        return True
+    w = 1.0 / (r * r)
+    a = np.column_stack([np.ones_like(t), t - np.sum(w * t) / np.sum(w)])
+    aw = a * np.sqrt(w)[:, None]
+    total = 0.0
+    for col in (1, 2):
+        zw = ref[:, col] * np.sqrt(w)
+        coef, *_ = np.linalg.lstsq(aw, zw, rcond=None)
+        total += float(np.sum((zw - aw @ coef) ** 2))
+    return total <= float(chi2_dist.ppf(1.0 - DRIFT_LINE_P, 2 * (ref.shape[0] - 2)))
+
+
 def drift_significant(velocity: tuple[float, float, float, float]) -> bool:
     """The fitted drift ``(vx, vy, se_vx, se_vy)`` is distinguishable from zero: its chi-square
     reaches ``DRIFT_CHI2`` (a zero standard error with a nonzero drift: significant)."""
@@ -82,6 +120,7 @@ class ReferenceDrift:
     def __init__(self) -> None:
         self.locks: list[Lock] = []
         self.velocity: tuple[float, float, float, float] = (math.nan,) * 4
+        self.line_consistent = True  # drift_line_consistent(self.locks)
 
     def add(
         self, t_s: float, x_nm: float, y_nm: float, uncertainty_nm: float, repeat_nm: float
@@ -90,6 +129,13 @@ class ReferenceDrift:
         differs between locks of the top); the drift is fitted again."""
         self.locks.append((t_s, x_nm, y_nm, uncertainty_nm, repeat_nm))
         self.velocity = fit_reference_drift(self.locks)
+        self.line_consistent = drift_line_consistent(self.locks)
+
+    @property
+    def significant(self) -> bool:
+        """The drift is corrected for: significant (:func:`drift_significant`) and its locks on
+        one line (:func:`drift_line_consistent`)."""
+        return self.line_consistent and drift_significant(self.velocity)
 
     def predict(self, x: float, y: float, t_from: float, t_to: float) -> tuple[float, float]:
         """Where the point ``(x, y)`` seen at ``t_from`` is at ``t_to`` (unmoved without a
@@ -114,7 +160,7 @@ class ReferenceDrift:
         if not (math.isfinite(vx) and math.isfinite(vy)) or not f:
             return {"x_nm": x, "y_nm": y, "uncertainty_nm": u, "corrected": np.zeros(len(f), bool)}
         se = math.sqrt(0.5 * (sx * sx + sy * sy)) if math.isfinite(sx + sy) else 0.0
-        if not drift_significant(self.velocity):
+        if not self.significant:
             left = math.sqrt(0.5 * (vx * vx + vy * vy) + se * se)
             return {
                 "x_nm": x,
@@ -141,7 +187,9 @@ class ReferenceDrift:
             "reference_feature": reference_feature,
             "reference_locks": int(ref.shape[0]),
             "span_s": float(ref[-1, 0] - ref[0, 0]) if ref.shape[0] > 1 else 0.0,
-            "corrected": int(drift_significant(self.velocity)),
+            "corrected": int(self.significant),
+            "line_consistent": int(self.line_consistent),
             "model": "linear: p(t) = p(0) + v t on the reference's locks; positions at t = 0, "
-            f"corrected when the drift's chi-square reaches {DRIFT_CHI2:g} (2 dof, 95 %)",
+            f"corrected when the drift's chi-square reaches {DRIFT_CHI2:g} (2 dof, 95 %) and "
+            f"the locks lie on the line within their repeatability (p >= {DRIFT_LINE_P:g})",
         }

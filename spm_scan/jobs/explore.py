@@ -351,12 +351,13 @@ def run_explore_job(
         seed=job.seed,
     )
 
-    def make_climb(start_nm: tuple[float, float], heading_rad: float) -> ReactivePlanner:
-        return ReactivePlanner(
-            climb_config(
-                settings, start_nm=start_nm, heading_rad=heading_rad, pixel_size_nm=px, plant=plant
-            )
+    def make_climb(
+        start_nm: tuple[float, float], heading_rad: float, orbit_scale: float | None = None
+    ) -> ReactivePlanner:
+        cfg = climb_config(
+            settings, start_nm=start_nm, heading_rad=heading_rad, pixel_size_nm=px, plant=plant
         )
+        return ReactivePlanner(replace(cfg, orbit_scale=orbit_scale))
 
     # the survey alone: about 2 area / D of path at D / (32 dt) per tick (control.survey)
     d = (

@@ -274,6 +274,7 @@ _ONE = (
     "path_for_equal_error_censored",
     "drift_corrected",
     "corrected",
+    "line_consistent",
     "feature_size_given",
     "prominence_given",
     # indices and identifiers

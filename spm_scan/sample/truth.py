@@ -26,9 +26,11 @@ __all__ = [
     "Extremum",
     "basin_at",
     "basin_labels",
+    "near_watershed",
     "prominent_extrema",
     "refine_extremum",
     "steepest_ascent",
+    "steepest_ascents",
     "true_contour",
 ]
 
@@ -245,6 +247,80 @@ def basin_at(labels: np.ndarray, topo: Topography, x_nm: float, y_nm: float) -> 
     if not (0 <= i < labels.shape[0] and 0 <= j < labels.shape[1]):
         return -1
     return int(labels[i, j])
+
+
+def steepest_ascents(
+    surface: Surface,
+    x_nm: np.ndarray,
+    y_nm: np.ndarray,
+    *,
+    step_nm: float,
+    kind: str = "max",
+    max_steps: int = 20_000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`steepest_ascent` from many starts at once (the same accepted-or-halved steps,
+    without the final Newton refinement: each ends within a step of its extremum, inside the
+    pixels of its basin).  NaN where the ascent leaves the surface."""
+    sign = 1.0 if kind == "max" else -1.0
+    x = np.array(x_nm, float).ravel()
+    y = np.array(y_nm, float).ravel()
+    d = surface.derivatives(x, y)[:3] * sign
+    z, gx, gy = d[0].copy(), d[1].copy(), d[2].copy()
+    h = np.full(x.shape, float(step_nm))
+    active = np.isfinite(z)
+    for _ in range(max_steps):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        n = np.hypot(gx[idx], gy[idx])
+        moving = n > 0
+        active[idx[~moving]] = False
+        idx, n = idx[moving], n[moving]
+        xn = x[idx] + h[idx] * gx[idx] / n
+        yn = y[idx] + h[idx] * gy[idx] / n
+        inside = np.asarray(surface.contains(xn, yn), bool)
+        off = idx[~inside]
+        x[off] = y[off] = np.nan
+        active[off] = False
+        idx, xn, yn = idx[inside], xn[inside], yn[inside]
+        if idx.size == 0:
+            continue
+        dn = surface.derivatives(xn, yn)[:3] * sign
+        up = dn[0] > z[idx]
+        u = idx[up]
+        x[u], y[u], z[u], gx[u], gy[u] = xn[up], yn[up], dn[0, up], dn[1, up], dn[2, up]
+        h[u] = np.minimum(2.0 * h[u], step_nm)
+        down = idx[~up]
+        h[down] *= 0.5
+        active[down[h[down] < 1e-3 * step_nm]] = False
+    return x, y
+
+
+def near_watershed(
+    surface: Surface,
+    topo: Topography,
+    labels: np.ndarray,
+    x_nm: np.ndarray,
+    y_nm: np.ndarray,
+    *,
+    radius_nm: float,
+    directions: int = 16,
+    kind: str = "max",
+) -> np.ndarray:
+    """Whether each point lies within ``radius_nm`` of its basin's watershed: a steepest ascent
+    from one of ``directions`` points on the circle of that radius around it ends in another
+    basin of ``labels`` (:func:`basin_labels`) than the ascent from the point itself."""
+    check_positive("radius_nm", radius_nm)
+    x = np.asarray(x_nm, float).ravel()
+    y = np.asarray(y_nm, float).ravel()
+    a = 2.0 * np.pi * np.arange(directions) / directions
+    sx = np.concatenate([x[:, None], x[:, None] + radius_nm * np.cos(a)], axis=1)
+    sy = np.concatenate([y[:, None], y[:, None] + radius_nm * np.sin(a)], axis=1)
+    step = 0.05 * float(topo.pixel_size_nm)
+    ex, ey = steepest_ascents(surface, sx, sy, step_nm=step, kind=kind)
+    lab = np.array([basin_at(labels, topo, u, v) for u, v in zip(ex, ey, strict=True)])
+    lab = lab.reshape(sx.shape)
+    return np.asarray((lab[:, 1:] != lab[:, :1]).any(axis=1))
 
 
 # --------------------------------------------------------------------------------------

@@ -119,7 +119,8 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
     """A 4 nm bump 8.5 px from an 8 nm one, 0.5 % noise: of 40 seeds 2.5-3 px from the small
     top in its basin (steepest ascent ends there), the trapping region's runs carried 5 over the
     saddle to the big one; the approach 2 (measured; the threshold leaves one of margin).  Both
-    without the lead-in (which alone takes them to 0: the next test)."""
+    without the lead-in (which alone takes them to 0: the next test) and the curving orbit (with
+    it the trapping region's runs carry 3)."""
     n = 64
     yy, xx = (np.mgrid[0:n, 0:n] + 0.5) * 1.0
 
@@ -141,7 +142,10 @@ def test_seeds_in_a_small_features_basin_next_to_a_big_one_stay_there():
     settings = resolved_climb(ClimbSettings(), 1.0, None)
     escaped = {}
     for kappa in (0.0, 0.5):
-        out = _batch(surf, settings, seeds, 0.02, approach_kappa=kappa, lead_phase_rad=None)
+        out = _batch(
+            surf, settings, seeds, 0.02, approach_kappa=kappa, lead_phase_rad=None,
+            curving_orbit_scale=1.0,
+        )  # fmt: skip
         escaped[kappa] = sum(
             math.hypot(o.lock.x_nm - top[0], o.lock.y_nm - top[1]) > 1.0 for o in out
         )

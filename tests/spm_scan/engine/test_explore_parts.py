@@ -321,6 +321,41 @@ def test_the_drift_is_corrected_only_when_the_locks_tell_it_from_zero() -> None:
     assert drift_significant(fit_reference_drift([(*lk[:3], 0.5, 0.5) for lk in pair]))
 
 
+def test_locks_of_two_tops_are_not_a_drift() -> None:
+    """Two locks of the reference on one top, the next two on a neighbour 1.6 px away (the
+    nc-AFM chain, 0.02 nm/px): the line through them is significant, but the locks scatter about
+    it by hundreds of their repeatability, so nothing is corrected; locks on a line within it
+    are, and so are locks of a real drift with their repeatability's scatter."""
+    from spm_scan.engine.explore_drift import (
+        ReferenceDrift,
+        drift_line_consistent,
+        drift_significant,
+        fit_reference_drift,
+    )
+
+    jump = [
+        (57.2, 0.6192, 3.7039, 0.0004, 0.0003),
+        (72.0, 0.6190, 3.7040, 0.0008, 0.0007),
+        (92.1, 0.5957, 3.6798, 0.0011, 0.0006),
+        (118.4, 0.5960, 3.6797, 0.0008, 0.0002),
+    ]
+    assert drift_significant(fit_reference_drift(jump))
+    assert not drift_line_consistent(jump)
+    ref = ReferenceDrift()
+    for lk in jump:
+        ref.add(*lk)
+    assert not ref.significant and ref.summary(0)["line_consistent"] == 0
+    rng = np.random.default_rng(1)
+    t = np.linspace(0.0, 120.0, 5)
+    moving = [(ti, 5.0 + 0.4 * ti + rng.normal(0, 0.03), 3.0 - 0.3 * ti, 0.5, 0.03) for ti in t]
+    assert drift_line_consistent(moving)
+    ref = ReferenceDrift()
+    for lk in moving:
+        ref.add(*lk)
+    assert ref.significant and ref.summary(0)["line_consistent"] == 1
+    assert drift_line_consistent(jump[:2])  # two locks: no line to test
+
+
 def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
     from spm_scan.control.survey import VISIBLE_WIDTH_PER_SIZE, infill_is_local
     from spm_scan.engine.survey import local_infill_path
