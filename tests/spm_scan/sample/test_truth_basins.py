@@ -26,7 +26,7 @@ def _two_tops():
 
 
 def test_many_ascents_end_where_one_at_a_time_do():
-    topo, surf = _two_tops()
+    _topo, surf = _two_tops()
     rng = np.random.default_rng(3)
     x, y = rng.uniform(-15, 15, 40), rng.uniform(-15, 15, 40)
     ex, ey = steepest_ascents(surf, x, y, step_nm=0.05)
@@ -37,7 +37,7 @@ def test_many_ascents_end_where_one_at_a_time_do():
 
 
 def test_an_ascent_that_leaves_the_surface_is_nan():
-    topo, surf = _two_tops()
+    topo, _surf = _two_tops()
     # on the rim the surface falls toward the tops; uphill from the rim's outside corner is off it
     z = np.asarray(topo.height_nm)
     z2 = z - 0.02 * (np.mgrid[0 : z.shape[0], 0 : z.shape[1]][1] - 24.0)  # a tilt up to -x
