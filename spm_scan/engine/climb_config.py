@@ -141,12 +141,6 @@ class ClimbConfig:
         this fraction of ``r0`` (the test and estimate orbits follow it); 1: ``r0`` throughout
         (:data:`~spm_scan.control.design.CURVING_ORBIT_SCALE`; docs/climb.md, "Staying in the
         basin").
-    orbit_scale : float or None
-        With ``design``, the climbing orbit's radius over ``r0``, fixed whatever the probe
-        measures (within (0, 1]; an orbit the instrument cannot draw is ``r0``): explore's
-        re-locks of its drift reference are drawn on the orbit of its first lock, so that the
-        top's bias, which grows as the orbit's radius squared, repeats from lock to lock;
-        None (the default): ``curving_orbit_scale`` or 1, from the probe.
     turn : str
         Which way the orbits after the probe turn (:data:`TURNS`): ``ccw`` (counter-clockwise,
         the paper's; the default here and in :class:`~spm_scan.jobs.climb.ClimbSettings`,
@@ -177,7 +171,6 @@ class ClimbConfig:
     tau_follows_orbit: bool = False
     approach_kappa: float = APPROACH_KAPPA
     curving_orbit_scale: float = CURVING_ORBIT_SCALE
-    orbit_scale: float | None = None
     turn: str = "ccw"
     lead_phase_rad: float | None = LEAD_PHASE_RAD
 
@@ -205,12 +198,6 @@ class ClimbConfig:
             raise ConfigError(
                 f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got "
                 f"{self.curving_orbit_scale!r}"
-            )
-        if self.orbit_scale is not None and not (
-            math.isfinite(self.orbit_scale) and 0.0 < self.orbit_scale <= 1.0
-        ):
-            raise ConfigError(
-                f"orbit_scale: expected None or a fraction of r0 in (0, 1], got {self.orbit_scale!r}"
             )
         check_turn(self.turn)
         if self.lead_phase_rad is not None:

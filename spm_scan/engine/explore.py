@@ -83,7 +83,7 @@ from spm_scan.engine.explore_features import (
     same_feature,
     way_bound_nm,
 )
-from spm_scan.engine.explore_segments import MakeClimb, Segment, SegmentedRun
+from spm_scan.engine.explore_segments import Segment, SegmentedRun
 from spm_scan.engine.explore_tables import CLIMB_KEYS, TABLES, design_row
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 from spm_scan.engine.route import plan_route, route_length_nm
@@ -125,12 +125,9 @@ class ExplorePlanner(SegmentedRun):
     ----------
     config : ExploreConfig
         The region, the asked minimum, the instrument's speeds and limits.
-    make_climb : MakeClimb
-        ``make_climb(start_nm, heading_rad, orbit_scale=None) -> ReactivePlanner``: a climb with
-        ``scan``'s settings from that seed (the job builds it:
-        :func:`spm_scan.jobs.climb.climb_config`); the re-locks of the reference are drawn on
-        the climbing orbit of its first lock (``orbit_scale``), so that the top's bias repeats
-        and the drift line through the locks does not read a change of orbit as motion.
+    make_climb : callable
+        ``make_climb(start_nm, heading_rad) -> ReactivePlanner``: a climb with ``scan``'s
+        settings from that seed (the job builds it: :func:`spm_scan.jobs.climb.climb_config`).
     """
 
     #: the tables its events fill (:class:`spm_scan.engine.events.HasTables`)
@@ -142,7 +139,7 @@ class ExplorePlanner(SegmentedRun):
         self,
         config: ExploreConfig,
         *,
-        make_climb: MakeClimb,
+        make_climb: Callable[[tuple[float, float], float], ReactivePlanner],
     ) -> None:
         super().__init__(config, make_climb=make_climb)
         c = config
@@ -163,7 +160,6 @@ class ExplorePlanner(SegmentedRun):
         self.climbs: list[dict[str, Any]] = []
         self.reference = ReferenceDrift()
         self._ref_feature = -1
-        self._ref_orbit_scale: float | None = None  # the reference's first lock's climbing orbit
         self._relock_after: list[float] = []
         self._climbs_done = 0
         self._reclimbs: dict[int, int] = {}  # candidate -> climbs again from higher ground
@@ -477,7 +473,6 @@ class ExplorePlanner(SegmentedRun):
             lock_z=lk.curvature_z,
             curvature_per_nm=lk.curvature_per_nm,
             r0_nm=r0,
-            orbit_scale=pl.climb_orbit_scale,
             map_candidate=near,
         )
         return base
@@ -760,14 +755,9 @@ class ExplorePlanner(SegmentedRun):
         if outcome == "dropped":
             log.info("explore: candidate %d dropped: %s", s["candidate"], reason)
 
-    def _climb_orbit_scale(self, kind: str) -> float | None:
-        return self._ref_orbit_scale if kind == "relock" else None
-
     def _add_reference(self, s: dict[str, Any], climb: int) -> None:
         """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``."""
         row = {k: float(s[k]) for k in ("t_s", "x_nm", "y_nm", "uncertainty_nm", "repeat_nm")}
-        if self._ref_orbit_scale is None:
-            self._ref_orbit_scale = float(s["orbit_scale"])
         self._last_ref_t = row["t_s"]
         self.emit("explore/reference", {**row, "climb": climb})
         self.reference.add(**row)

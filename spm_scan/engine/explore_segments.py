@@ -16,7 +16,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -27,20 +27,10 @@ from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.lock import LockResult
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 
-__all__ = ["MAX_OFF_SAMPLE_BLOCKS", "MakeClimb", "Segment", "SegmentedRun"]
+__all__ = ["MAX_OFF_SAMPLE_BLOCKS", "Segment", "SegmentedRun"]
 
 #: a segment that gets no reading this many blocks running (off the sample) ends the run
 MAX_OFF_SAMPLE_BLOCKS = 1000
-
-
-class MakeClimb(Protocol):
-    """The job's climb factory: a climb with ``scan``'s settings from that seed, its climbing
-    orbit at ``orbit_scale`` r0 when given (``ClimbConfig.orbit_scale``), else as its probe
-    decides."""
-
-    def __call__(
-        self, start_nm: tuple[float, float], heading_rad: float, orbit_scale: float | None = None
-    ) -> ReactivePlanner: ...
 
 
 @dataclass
@@ -72,16 +62,16 @@ class SegmentedRun(Emitter, ABC):
     config : ExploreConfig
         The region (a climb that leaves it ends), the path budget, the climbs' speed, orbit
         and budget, the control period.
-    make_climb : MakeClimb
-        ``make_climb(start_nm, heading_rad, orbit_scale=None) -> ReactivePlanner``: a climb from
-        that seed; the first segment is one run for its probe only, at ``config.start_nm``.
+    make_climb : callable
+        ``make_climb(start_nm, heading_rad) -> ReactivePlanner``: a climb from that seed; the
+        first segment is one run for its probe only, at ``config.start_nm``.
     """
 
     def __init__(
         self,
         config: ExploreConfig,
         *,
-        make_climb: MakeClimb,
+        make_climb: Callable[[tuple[float, float], float], ReactivePlanner],
     ) -> None:
         super().__init__()
         self.config = config
@@ -292,7 +282,7 @@ class SegmentedRun(Emitter, ABC):
         c = self.config
         here = self._set
         heading = math.atan2(at[1] - here[1], at[0] - here[0]) if here != at else 0.0
-        planner = self.make_climb(at, heading, orbit_scale=self._climb_orbit_scale(kind))
+        planner = self.make_climb(at, heading)
         v = planner.config.controller.speed_nm_s
         step = v * c.dt_s
         self._start(
@@ -307,10 +297,6 @@ class SegmentedRun(Emitter, ABC):
                 keep=True,
             )
         )
-
-    def _climb_orbit_scale(self, kind: str) -> float | None:
-        """The climbing orbit (over r0) a climb of this kind must keep; None: its probe decides."""
-        return None
 
     def _climb_rows(self, seg: Segment) -> np.ndarray:
         return np.concatenate(seg.kept) if seg.kept else np.zeros((0, 8))

@@ -194,8 +194,6 @@ class ReactivePlanner(CompiledPlanner):
         # the orbit's radius over r0: set after the probe (_local_scale), x2 when a test finds
         # too little curvature
         self._scale = 1.0
-        #: the climbing orbit's radius over r0 chosen after the probe (before any growth)
-        self.climb_orbit_scale = 1.0
         self.probe_result: ProbeMeasurement | None = None
         self.design: ClimbDesign | None = None
         self._big_start = 0
@@ -369,7 +367,7 @@ class ReactivePlanner(CompiledPlanner):
             )
         self._k1, self._k2 = self.design.k1_rad_s, self.design.k2_s_nm * cfg.k2_scale
         if cfg.design:
-            self._scale = self.climb_orbit_scale = self._local_scale()
+            self._scale = self._local_scale()
             k1, k2 = self._gains()
             self._set_orbit(k1, k2)
             self._approach(k2)
@@ -384,13 +382,13 @@ class ReactivePlanner(CompiledPlanner):
     def _local_scale(self) -> float:
         """The climbing orbit's radius over ``r0`` from what the probe measured
         (``ClimbConfig.curving_orbit_scale`` where the ascent path through the seed curves
-        significantly, else 1; ``ClimbConfig.orbit_scale`` when given), if the instrument can
-        still draw the orbits of the lock on it (:func:`~spm_scan.control.design.orbit_drawable`)."""
+        significantly, else 1), if the instrument can still draw the orbits of the lock on it
+        (:func:`~spm_scan.control.design.orbit_drawable`)."""
         cfg = self.config
         pm = self.probe_result
         assert pm is not None
-        f = cfg.orbit_scale if cfg.orbit_scale is not None else cfg.curving_orbit_scale
-        if f >= 1.0 or (cfg.orbit_scale is None and pm.path_turn_side == 0):
+        f = cfg.curving_orbit_scale
+        if f >= 1.0 or pm.path_turn_side == 0:
             return 1.0
         lk = cfg.lock or LockConfig()
         return f if self._drawable(self._r0_base * f / lk.shrink) else 1.0
