@@ -181,7 +181,10 @@ def sample_bounds(
 ) -> tuple[float, float]:
     """The Cramer-Rao bounds of a run's own samples (``reconstruction.bounds``): the surface's
     shape known (translation) and the top only known to be locally quadratic, both for the
-    measured noise at the commanded positions (evaluation only: the true surface is used)."""
+    measured noise at the commanded positions (evaluation only: the true surface is used).
+    The quadratic bound is NaN where it is not finite or exceeds ``CRB_RADIUS_PX``: the samples
+    within that radius do not locate a quadratic's top at all (a raster of 4-7 lines over the
+    prior square has too few of them there), and an error over it would read as 0."""
     if rows.shape[0] == 0 or not noise_nm > NOISE_RESOLUTION * _height_scale_nm(rows):
         return math.nan, math.nan  # no noise measured (an ideal instrument): no bound
     x, y = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
@@ -194,4 +197,6 @@ def sample_bounds(
         x, y, extremum_nm=(truth.x_nm, truth.y_nm), hessian_per_nm=hess, noise_nm=noise_nm,
         radius_nm=CRB_RADIUS_PX * px,
     )  # fmt: skip
+    if not (math.isfinite(q) and q <= CRB_RADIUS_PX * px):
+        q = math.nan
     return t, q

@@ -269,3 +269,29 @@ def test_no_cramer_rao_bound_without_measured_noise():
     assert all(math.isnan(b) for b in sample_bounds(rows, surf, truth, 1e-15, px))
     t, q = sample_bounds(rows, surf, truth, 0.1, px)
     assert 0.0 < t < 1.0 and 0.0 < q < 1.0
+
+
+def test_no_quadratic_bound_where_the_samples_do_not_locate_the_top():
+    """Samples on two lines far from the top within the bound's 1.5 px (a raster of few lines):
+    the local quadratic's top is not identifiable, the bound not finite or larger than the
+    radius; it is reported as nan, not as a bound an error over which reads 0."""
+    from spm_scan.jobs.compare_metrics import CRB_RADIUS_PX, sample_bounds
+    from spm_scan.sample.surface import RadialSurface
+    from spm_scan.sample.truth import Extremum
+
+    surf = RadialSurface("gaussian", amplitude_nm=50.0, width_nm=30.0, half_width_nm=200.0)
+    px = 10.0
+    xs = np.linspace(-12.0, 12.0, 60)
+    rows = np.zeros((2 * xs.size, 8))
+    rows[:, 1] = np.concatenate([xs, xs])
+    rows[:, 2] = np.concatenate([np.full(xs.size, 13.0), np.full(xs.size, 14.0)])  # one side
+    rows[:, 3], rows[:, 4] = rows[:, 1], rows[:, 2]
+    rows[:, 5] = surf.height_nm(rows[:, 1], rows[:, 2])
+    truth = Extremum(x_nm=0.0, y_nm=0.0, z_nm=50.0, prominence_nm=50.0, kind="max")
+    t, q = sample_bounds(rows, surf, truth, 0.1, px)
+    assert math.isfinite(t) and math.isnan(q)
+    # the same lines through the top: a bound well inside the radius
+    rows[:, 2] = np.concatenate([np.full(xs.size, -1.0), np.full(xs.size, 1.0)])
+    rows[:, 5] = surf.height_nm(rows[:, 1], rows[:, 2])
+    t, q = sample_bounds(rows, surf, truth, 0.1, px)
+    assert 0.0 < q < CRB_RADIUS_PX * px
