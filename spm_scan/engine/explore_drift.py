@@ -10,8 +10,8 @@ its chi-square, ``(vx / se_vx)^2 + (vy / se_vy)^2``, at least ``DRIFT_CHI2`` (2 
 freedom, 95 %).  A correction by a drift the locks cannot tell from zero moves every feature by
 ``t`` times noise: on a grating from outside the repository, 680 features over 2,600 s, by
 0.04 px at the end, as much as the locks' own error.  Uncorrected, a feature's uncertainty
-still counts the drift that may be there, ``t sqrt(v^2 + se^2)``.  Nor is a line corrected by
-when three or more locks scatter about it by more than their repeatability allows
+still counts the drift that may be there, ``t sqrt(v^2 + se^2)``.  Nor is anything corrected
+by a line whose three or more locks scatter about it by more than their repeatability allows
 (:func:`drift_line_consistent`): the locks are then of more than one top (a re-lock that ended
 on a neighbour 1.6 px away read as a drift and moved every feature of an nc-AFM image by 2-4
 px), or the motion is not a line.
@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2 as chi2_dist
 
 from spm_scan.engine.explore_features import Feature
 from spm_scan.engine.tracking import fit_drift
@@ -84,8 +85,6 @@ def drift_line_consistent(locks: Sequence[Lock]) -> bool:
     (``repeat_nm``): the chi-square of their residuals about the weighted line in x and in y,
     ``2 (n - 2)`` degrees of freedom, below its ``1 - DRIFT_LINE_P`` point.  True with fewer
     than three locks (no line to test) or without a repeatability."""
-    from scipy.stats import chi2 as chi2_dist
-
     ref = np.array(locks)
     if ref.shape[0] < 3:
         return True
