@@ -1,5 +1,7 @@
 """The estimate's finer orbit: r0 / 3 where the extremum test says the top's shape, not the
-noise, limits the estimate (docs/climb.md, section 6)."""
+noise, limits the estimate (docs/climb.md, section 6).  The climbs here keep the climbing orbit
+r0 (``curving_orbit_scale=1``: the skewed top's ascent paths curve, and the curving orbit would
+scale every orbit by 0.75; tests/spm_scan/engine/test_curving_orbit.py)."""
 
 from __future__ import annotations
 
@@ -33,7 +35,13 @@ def test_an_asymmetric_top_is_estimated_on_the_finer_orbit_and_closer():
             a = 1.0 + 2.4 * seed
             start = (top[0] + 2.5 * math.cos(a), top[1] + 2.5 * math.sin(a))
             pl, res, _ = _climb(
-                skew, start, noise=5e-4, seed=seed, heading=a, lock=LockConfig(fine_shrink=fine)
+                skew,
+                start,
+                noise=5e-4,
+                seed=seed,
+                heading=a,
+                lock=LockConfig(fine_shrink=fine),
+                curving_orbit_scale=1.0,
             )
             lk = res.lock
             assert res.stop == "lock" and lk is not None
@@ -48,7 +56,7 @@ def test_a_round_top_at_the_noise_keeps_the_test_orbit():
     estimate, and a smaller orbit would only raise its share): the estimate stays on r0 / 2."""
     g = RadialSurface("gaussian", amplitude_nm=1.0, width_nm=4.0 * R0, half_width_nm=100.0)
     for seed in range(3):
-        pl, res, _ = _climb(g, (3.0, 0.0), noise=0.01, seed=seed)
+        pl, res, _ = _climb(g, (3.0, 0.0), noise=0.01, seed=seed, curving_orbit_scale=1.0)
         assert res.stop == "lock"
         assert pl.tests[-1][1].residual_nm < LockConfig().fine_residual * 0.01
         assert math.isclose(res.lock.orbit_radius_nm, R0 / 2.0)
@@ -59,9 +67,11 @@ def test_no_finer_orbit_the_instrument_cannot_draw():
     """A DAC whose step allows the r0 / 2 orbit (4 steps) but not r0 / 3: the estimate stays."""
     skew, top = _skewed_top()
     lsb = R0 / 2.0 / ORBIT_MIN_DAC_STEPS  # r0 / 2 is exactly 4 steps, r0 / 3 fewer
-    _, res, _ = _climb(skew, (top[0] + 2.5, top[1]), noise=5e-4, dac_lsb_nm=lsb)
+    _, res, _ = _climb(
+        skew, (top[0] + 2.5, top[1]), noise=5e-4, dac_lsb_nm=lsb, curving_orbit_scale=1.0
+    )
     assert res.stop == "lock" and math.isclose(res.lock.orbit_radius_nm, R0 / 2.0)
-    _, res, _ = _climb(skew, (top[0] + 2.5, top[1]), noise=5e-4)
+    _, res, _ = _climb(skew, (top[0] + 2.5, top[1]), noise=5e-4, curving_orbit_scale=1.0)
     assert math.isclose(res.lock.orbit_radius_nm, R0 / 3.0)
 
 
@@ -97,7 +107,7 @@ def test_the_second_opinion_reaches_as_far_as_the_finer_orbit_needs():
     for seed in range(6):
         a = 1.0 + 2.4 * seed
         start = (top[0] + 2.5 * math.cos(a), top[1] + 2.5 * math.sin(a))
-        _, res, _ = _climb(skew, start, noise=5e-4, seed=seed, heading=a)
+        _, res, _ = _climb(skew, start, noise=5e-4, seed=seed, heading=a, curving_orbit_scale=1.0)
         lk = res.lock
         assert res.stop == "lock" and math.isclose(lk.orbit_radius_nm, R0 / 3.0)
         errs.append(math.hypot(lk.x_nm - top[0], lk.y_nm - top[1]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -45,9 +46,21 @@ def _jobs(paths):
     ]
 
 
+def _nan_as_none(v):
+    """NaN (an undefined figure, such as a raster's bound) as None, so that equal runs compare
+    equal (NaN != NaN once a result has crossed a process boundary)."""
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _nan_as_none(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_nan_as_none(x) for x in v]
+    return v
+
+
 def _stable(results):
     """Results without timing, for comparing runs."""
-    return [{k: v for k, v in r.items() if k != "seconds"} for r in results]
+    return [_nan_as_none({k: v for k, v in r.items() if k != "seconds"}) for r in results]
 
 
 def test_batch_reports_failures_and_writes_the_summary(images, tmp_path):
