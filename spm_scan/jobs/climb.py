@@ -18,6 +18,7 @@ from typing import Any
 from instruments.sim import PlantConfig
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.control.design import (
+    CURVING_ORBIT_SCALE,
     LOCK_SHRINK,
     ORBIT_BANDWIDTH_FRACTION,
     ORBIT_MIN_DAC_STEPS,
@@ -83,6 +84,11 @@ class ClimbSettings:
         Multiplies the designed K2 (gain studies).
     strict : bool
         Given gains outside Theorem 1's bounds are an error (default: a warning).
+    curving_orbit_scale : float or None
+        The climbing orbit's fraction of ``r0`` where the probe measures the ascent path through
+        the seed curving (:attr:`~spm_scan.engine.climb_config.ClimbConfig.curving_orbit_scale`;
+        1: ``r0`` throughout); None (the default): the command's, ``CURVING_ORBIT_SCALE`` for a
+        seeded climb, 1 for explore's climbs (docs/climb.md, section 4).
     turn : str
         Which way the orbits turn after the probe: ``ccw`` (the default), ``cw``, ``auto``
         (from the ascent path's curvature the probe measured), or ``short`` (per climb, the way
@@ -103,6 +109,7 @@ class ClimbSettings:
     probe_dwell_ticks: int = 64
     k2_scale: float = 1.0
     strict: bool = False
+    curving_orbit_scale: float | None = None
     turn: str = "ccw"
 
     def __post_init__(self) -> None:
@@ -133,6 +140,11 @@ class ClimbSettings:
         if self.min_prominence_nm is not None:
             check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("k2_scale", self.k2_scale)
+        c = self.curving_orbit_scale
+        if c is not None and not (math.isfinite(c) and 0.0 < c <= 1.0):
+            raise ConfigError(
+                f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got {c!r}"
+            )
         check_turn(self.turn)
         if self.law == "known-gradient" and self.k1_rad_s is None:
             raise ConfigError("law known-gradient (25): give --k1 and the slope as --k2 (M)")
@@ -251,5 +263,8 @@ def climb_config(
         dac_zero_nm=plant.travel_min_nm if plant is not None else 0.0,
         stage_f0_hz=plant.f0_hz if plant is not None and plant.f0_hz > 0 else math.inf,
         z_bandwidth_hz=plant.z_bandwidth_hz if plant is not None else math.inf,
+        curving_orbit_scale=(
+            s.curving_orbit_scale if s.curving_orbit_scale is not None else CURVING_ORBIT_SCALE
+        ),
         turn=s.turn,
     )

@@ -352,14 +352,15 @@ def run_explore_job(
     )
 
     def make_climb(start_nm: tuple[float, float], heading_rad: float) -> ReactivePlanner:
-        # explore's climbs keep the climbing orbit r0 (no curving orbit): they start at a map
-        # candidate, near its top, where the probe finds the ascent path curving on most climbs
-        # and the smaller orbit stopped on sub-tops of the DNA on mica within 2 px of the top
-        # (recall 0.79 -> 0.72; docs/explore.md, "Choices, by measurement")
+        # explore's climbs keep the climbing orbit r0 unless asked (ClimbSettings): they
+        # start at a map candidate, near its top, where the probe finds the ascent path curving
+        # on most climbs, and the smaller orbit stopped on sub-tops of the DNA on mica within
+        # 2 px of the top (recall 0.79 -> 0.72; docs/explore.md, "Choices, by measurement")
         cfg = climb_config(
             settings, start_nm=start_nm, heading_rad=heading_rad, pixel_size_nm=px, plant=plant
         )
-        return ReactivePlanner(replace(cfg, curving_orbit_scale=1.0))
+        asked = settings.curving_orbit_scale
+        return ReactivePlanner(replace(cfg, curving_orbit_scale=asked or 1.0))
 
     # the survey alone: about 2 area / D of path at D / (32 dt) per tick (control.survey)
     d = (

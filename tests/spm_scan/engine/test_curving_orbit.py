@@ -51,3 +51,21 @@ def test_scale_one_keeps_r0_and_an_undrawable_orbit_is_not_drawn():
 def test_the_scale_is_a_fraction_of_r0(bad):
     with pytest.raises(ConfigError, match="curving_orbit_scale"):
         ClimbConfig(start_nm=(0.0, 0.0), controller=CC, curving_orbit_scale=bad)
+
+
+def test_the_setting_reaches_the_climb():
+    """``ClimbSettings.curving_orbit_scale``: None is the seeded climb's default; a fraction of
+    r0 in (0, 1] is passed on; anything else is a one-line error."""
+    from spm_scan.jobs.climb import ClimbSettings, climb_config
+
+    def cfg(settings):
+        return climb_config(
+            settings, start_nm=(0.0, 0.0), heading_rad=0.0, pixel_size_nm=1.0, plant=None
+        )
+
+    assert cfg(ClimbSettings()).curving_orbit_scale == CURVING_ORBIT_SCALE
+    assert cfg(ClimbSettings(curving_orbit_scale=1.0)).curving_orbit_scale == 1.0
+    assert cfg(ClimbSettings(curving_orbit_scale=0.5)).curving_orbit_scale == 0.5
+    for bad in (0.0, 1.5, math.nan):
+        with pytest.raises(ConfigError, match="curving_orbit_scale"):
+            ClimbSettings(curving_orbit_scale=bad)
