@@ -41,6 +41,7 @@ __all__ = [
     "MAX_LOOP_TICKS",
     "TURNS",
     "ClimbConfig",
+    "check_curving_orbit_scale",
     "check_turn",
     "climb_params",
     "climb_state",
@@ -85,6 +86,15 @@ def lead_turns_rad(heading_rad: float, gradient_rad: float, lead_rad: float) -> 
     ahead = heading_rad - gradient_rad
     two_pi = 2.0 * math.pi
     return (lead_rad - ahead) % two_pi, (lead_rad + ahead + math.pi) % two_pi
+
+
+def check_curving_orbit_scale(scale: float) -> float:
+    """``scale`` if it is a fraction of r0 in (0, 1], else a :class:`ConfigError` naming it."""
+    if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+        raise ConfigError(
+            f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got {scale!r}"
+        )
+    return scale
 
 
 def check_turn(turn: str) -> str:
@@ -194,11 +204,7 @@ class ClimbConfig:
                 f"approach_kappa: expected K2 V M in [0, 1) (below the trapping region), "
                 f"got {self.approach_kappa!r}"
             )
-        if not (math.isfinite(self.curving_orbit_scale) and 0.0 < self.curving_orbit_scale <= 1.0):
-            raise ConfigError(
-                f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got "
-                f"{self.curving_orbit_scale!r}"
-            )
+        check_curving_orbit_scale(self.curving_orbit_scale)
         check_turn(self.turn)
         if self.lead_phase_rad is not None:
             check_finite("lead_phase_rad", self.lead_phase_rad)

@@ -27,7 +27,7 @@ from spm_scan.control.design import (
 )
 from spm_scan.control.laws import LAWS, ControllerConfig, Gains
 from spm_scan.control.probe import ProbeConfig
-from spm_scan.engine.climb_config import ClimbConfig, check_turn
+from spm_scan.engine.climb_config import ClimbConfig, check_curving_orbit_scale, check_turn
 from spm_scan.engine.lock import LockConfig
 
 __all__ = [
@@ -140,11 +140,8 @@ class ClimbSettings:
         if self.min_prominence_nm is not None:
             check_positive("min_prominence_nm", self.min_prominence_nm)
         check_positive("k2_scale", self.k2_scale)
-        c = self.curving_orbit_scale
-        if c is not None and not (math.isfinite(c) and 0.0 < c <= 1.0):
-            raise ConfigError(
-                f"curving_orbit_scale: expected a fraction of r0 in (0, 1], got {c!r}"
-            )
+        if self.curving_orbit_scale is not None:
+            check_curving_orbit_scale(self.curving_orbit_scale)
         check_turn(self.turn)
         if self.law == "known-gradient" and self.k1_rad_s is None:
             raise ConfigError("law known-gradient (25): give --k1 and the slope as --k2 (M)")
