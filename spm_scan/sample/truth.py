@@ -193,28 +193,13 @@ def steepest_ascent(
     (else halved, down to a thousandth of ``step_nm``: along a ridge the gradient swings from
     side to side), then Newton (:func:`refine_extremum`) within a step of the end.  NaN if it
     leaves the surface."""
-    sign = 1.0 if kind == "max" else -1.0
-    x, y = float(x_nm), float(y_nm)
-    d = surface.derivatives(np.array([x]), np.array([y]))[:3, 0] * sign
-    h = float(step_nm)
-    for _ in range(max_steps):
-        z, gx, gy = float(d[0]), float(d[1]), float(d[2])
-        n = math.hypot(gx, gy)
-        if not math.isfinite(n):
-            return math.nan, math.nan
-        if n == 0.0:
-            break
-        xn, yn = x + h * gx / n, y + h * gy / n
-        if not bool(surface.contains(xn, yn)):
-            return math.nan, math.nan
-        dn = surface.derivatives(np.array([xn]), np.array([yn]))[:3, 0] * sign
-        if dn[0] > z:
-            x, y, d = xn, yn, dn
-            h = min(2.0 * h, float(step_nm))
-        else:
-            h *= 0.5
-            if h < 1e-3 * step_nm:
-                break
+    ex, ey = steepest_ascents(
+        surface, np.array([float(x_nm)]), np.array([float(y_nm)]), step_nm=step_nm, kind=kind,
+        max_steps=max_steps,
+    )  # fmt: skip
+    x, y = float(ex[0]), float(ey[0])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return math.nan, math.nan
     rx, ry, ok = refine_extremum(surface, x, y, kind=kind, max_step_nm=step_nm)
     if ok and math.hypot(rx - x, ry - y) <= 2.0 * step_nm:
         return rx, ry
@@ -258,9 +243,10 @@ def steepest_ascents(
     kind: str = "max",
     max_steps: int = 20_000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`steepest_ascent` from many starts at once (the same accepted-or-halved steps,
-    without the final Newton refinement: each ends within a step of its extremum, inside the
-    pixels of its basin).  NaN where the ascent leaves the surface."""
+    """The walk of :func:`steepest_ascent` from many starts at once (its accepted-or-halved
+    steps, without its final Newton refinement: each ends within a step of its extremum, inside
+    the pixels of its basin).  NaN where the ascent leaves the surface or its gradient is not
+    finite."""
     sign = 1.0 if kind == "max" else -1.0
     x = np.array(x_nm, float).ravel()
     y = np.array(y_nm, float).ravel()
@@ -273,6 +259,8 @@ def steepest_ascents(
         if idx.size == 0:
             break
         n = np.hypot(gx[idx], gy[idx])
+        bad = idx[~np.isfinite(n)]
+        x[bad] = y[bad] = np.nan
         moving = n > 0
         active[idx[~moving]] = False
         idx, n = idx[moving], n[moving]
