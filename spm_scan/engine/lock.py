@@ -58,6 +58,7 @@ __all__ = [
     "History",
     "LockConfig",
     "LockResult",
+    "big_centre_weight",
     "estimate_extremum",
     "extremum_test",
     "flatness_length",
@@ -78,12 +79,13 @@ SECOND_OPINION_SIGMAS = 3.0
 #: almost unchanged), 0.980 of 1,324 on the bundled images; docs/climb.md, section 5
 BIAS_CALIBRATION = 1.25
 #: the share of the weak axis's flatness length (:func:`flatness_length`) counted as bias,
-#: before ``BIAS_CALIBRATION``: of 0.05, 0.1, 0.15, 0.2 (tried on the development set only: the
-#: bundled images, strand and shape fields), 0.05 leaves the strands at 0.02 nm/px at 0.91;
-#: 0.1 brings them from 0.82 to 0.96 (at 1 nm/px 0.93 to 0.98), the bundled images from 0.969
-#: to 0.980, with the median uncertainty over the error's spread 1.2 -> 2.1 on the strands and
-#: at most 1.3x elsewhere; docs/climb.md, section 5
-FLATNESS_SHARE = 0.1
+#: before ``BIAS_CALIBRATION``.  0.1 was chosen when the estimate had one orbit (0.05 then left
+#: the development strands at 0.02 nm/px at 0.91); with the finer estimate orbit and the big
+#: residual at its weight in the estimate (:func:`big_centre_weight`), 0.05 keeps the
+#: development set (the synthetic cells, the bundled images, the strand and shape fields) at
+#: 0.93-0.97 within two uncertainties and brings the median uncertainty over the error's
+#: spread 2.1-2.6 -> 1.9-2.2 (0.1 -> 0.05); docs/climb.md, section 5
+FLATNESS_SHARE = 0.05
 #: the weak curvature of the local quadratic significant by fewer than this many standard errors:
 #: the top is level along it within the fit's reach (:func:`level_length`)
 LEVEL_SIGMAS = 3.0
@@ -337,6 +339,7 @@ class LockResult:
     big_x_nm: float = math.nan
     big_y_nm: float = math.nan
     big_residual_nm: float = math.nan
+    big_centre_weight: float = math.nan
     quadratic_se_nm: float = math.nan
     flatness_nm: float = math.nan
     level_nm: float = math.nan
@@ -359,15 +362,16 @@ class LockResult:
     def repeat_uncertainty_nm(self) -> float:
         """The share of :attr:`uncertainty_nm` that differs from one lock of the same top to the
         next, nm: the noise's and the settling's (:func:`lock_uncertainty`'s settle drift and
-        big-orbit residual, at its calibration).  The rest -- the model's bias at this top's
-        shape: how far the asymmetry correction moved the estimate, a disagreeing second
-        opinion -- is the same on every lock of the top and cancels in the difference between
+        big-orbit residual at its weight in the estimate, at its calibration).  The rest -- the
+        model's bias at this top's shape: how far the asymmetry correction moved the estimate, a
+        disagreeing second opinion -- is the same on every lock of the top and cancels in the difference between
         two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
         the noise's share was not predicted."""
         se = self.noise_uncertainty_nm
         if not math.isfinite(se):
             return self.uncertainty_nm
-        parts = [BIAS_CALIBRATION * v for v in (self.settle_drift_nm, self.big_residual_nm)]
+        w = self.big_centre_weight if math.isfinite(self.big_centre_weight) else 1.0
+        parts = [BIAS_CALIBRATION * v for v in (self.settle_drift_nm, w * self.big_residual_nm)]
         return math.sqrt(se * se + sum(v * v for v in parts if math.isfinite(v)))
 
     def to_dict(self) -> dict[str, Any]:
@@ -376,6 +380,13 @@ class LockResult:
         d["two_radius_used"] = float(d.pop("estimator") == "two-radius")
         d["uncertainty_coverage"] = UNCERTAINTY_COVERAGE
         return d
+
+
+def big_centre_weight(shrink: float) -> float:
+    """How much of the big orbit's centre the two-radius estimate carries (ours): E2 = (s^2 E1 -
+    B) / (s^2 - 1) for an estimate orbit ``shrink`` = s times smaller, so that a shift of the big
+    centre B moves E2 by 1 / (s^2 - 1) of it (1/3 at s = 2, 1/8 at s = 3) and E1 not at all."""
+    return 1.0 / (shrink * shrink - 1.0)
 
 
 def estimate_extremum(
@@ -489,6 +500,7 @@ def lock_uncertainty(
     *,
     settle_drift_nm: float = math.nan,
     big_residual_nm: float = math.nan,
+    big_weight: float = 1.0,
     flatness_nm: float = math.nan,
     level_nm: float = math.nan,
     second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
@@ -502,7 +514,9 @@ def lock_uncertainty(
     distance from the reported estimate to the orbit estimates (the small orbit's centre and the
     two-radius centre: how far the asymmetry correction had to move it), the drift of the
     averaged orbit between its first and second halves, how far the big orbit's centre may
-    still have been moving, ``FLATNESS_SHARE`` of the weak axis's flatness length
+    still have been moving at its weight in the estimate (``big_weight``,
+    :func:`big_centre_weight`: a big centre still moving moves E2 by that share of it, E1 not
+    at all), ``FLATNESS_SHARE`` of the weak axis's flatness length
     (:func:`flatness_length`: the bias the orbit estimates share along an elongated top) and
     ``LEVEL_SHARE`` of its level length (:func:`level_length`: a weak curvature too small to
     place the extremum along it).  A
@@ -519,7 +533,7 @@ def lock_uncertainty(
         if math.isfinite(cx) and math.isfinite(cy)
     ]
     terms = [max([0.0, *gaps])]
-    terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
+    terms += [v for v in (settle_drift_nm, big_weight * big_residual_nm) if math.isfinite(v)]
     if math.isfinite(flatness_nm):
         terms.append(FLATNESS_SHARE * flatness_nm)
     if math.isfinite(level_nm):

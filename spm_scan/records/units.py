@@ -267,6 +267,7 @@ _ONE = (
     "theorem1_ok",
     "nearest_is_target",
     "two_radius_used",
+    "big_centre_weight",
     "embedded_node",
     "valid",
     "roi",
