@@ -96,9 +96,9 @@ LEVEL_SIGMAS = 3.0
 LEVEL_SHARE = 0.5
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells, the
-#: bundled images and 7 images from outside the repository together, 0.947 of 7,119 locks:
-#: 0.947, 0.977 and 0.917, with the lead-in; recorded in /entry/lock)
-UNCERTAINTY_COVERAGE = 0.95
+#: bundled images and 7 images from outside the repository together, 0.934 of 7,033 locks:
+#: 0.931, 0.957 and 0.919, with the big residual at its weight; recorded in /entry/lock)
+UNCERTAINTY_COVERAGE = 0.93
 #: the weak principal curvature must also exceed this share of the strong one.  The fit places
 #: each height at its set-point, and a scanner lags by different amounts on the big and the
 #: small orbit, so a little of a ridge's cross curvature leaks into the level direction along

@@ -179,6 +179,38 @@ def test_the_repeatable_share_leaves_out_the_bias_of_the_tops_shape() -> None:
     assert lock(0.5).repeat_uncertainty_nm == 0.5
 
 
+@pytest.mark.parametrize("shrink", [2.0, 3.0])
+def test_the_big_orbits_residual_counts_at_its_weight_in_the_estimate(shrink: float) -> None:
+    from spm_scan.engine.lock import (
+        BIAS_CALIBRATION,
+        LockResult,
+        big_centre_weight,
+        lock_uncertainty,
+    )
+
+    w = big_centre_weight(shrink)
+    # the derivation: a big centre moved by d moves the two-radius estimate by w d, E1 not at all
+    kw = dict(noise_nm=0.0, curvature_per_nm=0.1, r0_nm=4.0, shrink=shrink, big_samples=100,
+              richardson_sigmas=2.0)  # fmt: skip
+    a = estimate_extremum((0.3, 0.0), 100, (1.0, 0.0), **kw)
+    b = estimate_extremum((0.3, 0.0), 100, (1.0 + 0.2, 0.0), **kw)
+    assert a[3] == b[3] == "two-radius"
+    assert abs(b[0] - a[0]) == pytest.approx(w * 0.2)
+    assert a[4] == b[4]  # E1
+    # the uncertainty counts the residual at that weight, and so does its repeatable share
+    resid = 0.4
+    sigma, bias = lock_uncertainty(
+        0.0, (0.0, 0.0), ((0.0, 0.0),), big_residual_nm=resid, big_weight=w
+    )
+    assert bias == pytest.approx(BIAS_CALIBRATION * w * resid)
+    lk = LockResult(
+        x_nm=0.0, y_nm=0.0, uncertainty_nm=sigma, estimator="orbit", orbit_radius_nm=1.0,
+        t_lock_s=1.0, path_to_lock_nm=1.0, loops=4, noise_uncertainty_nm=0.0, bias_nm=bias,
+        big_residual_nm=resid, big_centre_weight=w,
+    )  # fmt: skip
+    assert lk.repeat_uncertainty_nm == pytest.approx(BIAS_CALIBRATION * w * resid)
+
+
 def _top_samples(weak: float, strong: float, *, cubic: float = 0.0, noise: float = 0.0, seed=0):
     """Heights of a top (curvatures ``weak`` along x, ``strong`` along y, nm/nm^2) sampled on
     two orbits and a disc around it, with a cubic skew along the weak axis and noise."""
