@@ -52,6 +52,7 @@ __all__ = [
     "HISTORY_COLUMNS",
     "LEVEL_SHARE",
     "LEVEL_SIGMAS",
+    "SMALL_ORBIT_BIAS_POWER",
     "TEST_COLUMNS",
     "UNCERTAINTY_COVERAGE",
     "ExtremumTest",
@@ -68,6 +69,7 @@ __all__ = [
     "lock_uncertainty",
     "loop_starts",
     "orbit_se",
+    "small_orbit_bias",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -86,6 +88,16 @@ BIAS_CALIBRATION = 1.25
 #: 0.93-0.97 within two uncertainties and brings the median uncertainty over the error's
 #: spread 2.1-2.6 -> 1.9-2.2 (0.1 -> 0.05); docs/climb.md, section 5
 FLATNESS_SHARE = 0.05
+#: where the small orbit's centre (E1) is reported, its bias is bounded from its gap to the big
+#: orbit's centre as if the bias grew with the orbit's radius to this power
+#: (:func:`small_orbit_bias`): 2 is the two-radius correction's own assumption (a quadratic
+#: top: a third of the gap at a shrink of 2), 1 a cusp's (the whole gap).  On the Lorentzian
+#: cells the big orbit's centre sits 2-3.5x as far off as the small one's (a power of 1-1.8);
+#: of 2, 1.5, 1.25 and 1, tried on the development set (the synthetic cells, the bundled
+#: images, the strand and shape fields), 1.5 brings the cells 0.931 -> 0.964 within two
+#: uncertainties (the Lorentzian 0.78 -> 0.89) at 2.1 -> 2.5x the error's spread, 1 to 0.978
+#: at 2.9x; docs/climb.md, section 5
+SMALL_ORBIT_BIAS_POWER = 1.5
 #: the weak curvature of the local quadratic significant by fewer than this many standard errors:
 #: the top is level along it within the fit's reach (:func:`level_length`)
 LEVEL_SIGMAS = 3.0
@@ -389,6 +401,18 @@ def big_centre_weight(shrink: float) -> float:
     return 1.0 / (shrink * shrink - 1.0)
 
 
+def small_orbit_bias(
+    small_centre_nm: tuple[float, float], big_centre_nm: tuple[float, float], shrink: float
+) -> float:
+    """A bound on the bias of the small orbit's centre E1, nm, from its distance to the big
+    orbit's centre B (ours): a bias growing as ``r^p`` puts E1 ``|E1 - B| / (s^p - 1)`` from the
+    extremum for an estimate orbit ``shrink`` = s times smaller, with ``p`` =
+    :data:`SMALL_ORBIT_BIAS_POWER` (the two-radius correction assumes 2).  NaN where either
+    centre is unknown."""
+    d = math.hypot(small_centre_nm[0] - big_centre_nm[0], small_centre_nm[1] - big_centre_nm[1])
+    return d / (shrink**SMALL_ORBIT_BIAS_POWER - 1.0)
+
+
 def estimate_extremum(
     small_centre_nm: tuple[float, float],
     small_samples: int,
@@ -501,6 +525,7 @@ def lock_uncertainty(
     settle_drift_nm: float = math.nan,
     big_residual_nm: float = math.nan,
     big_weight: float = 1.0,
+    small_bias_nm: float = math.nan,
     flatness_nm: float = math.nan,
     level_nm: float = math.nan,
     second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
@@ -512,7 +537,9 @@ def lock_uncertainty(
     real top is mostly the bias of the estimator's model at the orbit's scale (an asymmetric
     top, an elongated one, an orbit still settling).  Its share adds, in quadrature: the largest
     distance from the reported estimate to the orbit estimates (the small orbit's centre and the
-    two-radius centre: how far the asymmetry correction had to move it), the drift of the
+    two-radius centre: how far the asymmetry correction had to move it), or where the small
+    orbit's centre is reported, ``small_bias_nm`` if larger (:func:`small_orbit_bias`: the
+    correction assumes a bias growing as ``r^2``, and on a cusp it grows slower), the drift of the
     averaged orbit between its first and second halves, how far the big orbit's centre may
     still have been moving at its weight in the estimate (``big_weight``,
     :func:`big_centre_weight`: a big centre still moving moves E2 by that share of it, E1 not
@@ -532,6 +559,8 @@ def lock_uncertainty(
         for cx, cy in orbit_estimates_nm
         if math.isfinite(cx) and math.isfinite(cy)
     ]
+    if math.isfinite(small_bias_nm):
+        gaps.append(small_bias_nm)
     terms = [max([0.0, *gaps])]
     terms += [v for v in (settle_drift_nm, big_weight * big_residual_nm) if math.isfinite(v)]
     if math.isfinite(flatness_nm):

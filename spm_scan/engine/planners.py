@@ -72,6 +72,7 @@ from spm_scan.engine.lock import (
     level_length,
     lock_uncertainty,
     second_opinion,
+    small_orbit_bias,
 )
 from spm_scan.engine.paths import resample_polyline
 from spm_scan.engine.ticks import (
@@ -736,6 +737,9 @@ class ReactivePlanner(CompiledPlanner):
             settle_drift_nm=drift,
             big_residual_nm=self._big_residual,
             big_weight=big_centre_weight(self._shrink),
+            small_bias_nm=small_orbit_bias(e1, self._big_centre, self._shrink)
+            if which == "orbit"
+            else math.nan,
             flatness_nm=flat,
             level_nm=level,
             second_opinion_nm=(quad.x_nm, quad.y_nm),

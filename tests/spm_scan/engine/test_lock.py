@@ -211,6 +211,27 @@ def test_the_big_orbits_residual_counts_at_its_weight_in_the_estimate(shrink: fl
     assert lk.repeat_uncertainty_nm == pytest.approx(BIAS_CALIBRATION * w * resid)
 
 
+def test_a_reported_small_orbit_counts_its_bias_as_if_it_grew_slower_than_r_squared() -> None:
+    from spm_scan.engine.lock import (
+        BIAS_CALIBRATION,
+        SMALL_ORBIT_BIAS_POWER,
+        lock_uncertainty,
+        small_orbit_bias,
+    )
+
+    e1, big, s = (0.1, 0.0), (0.8, 0.0), 2.0
+    b = small_orbit_bias(e1, big, s)
+    assert b == pytest.approx(0.7 / (s**SMALL_ORBIT_BIAS_POWER - 1.0))
+    # between the two-radius correction's own r^2 (a third of the gap) and a cusp's r (all of it)
+    assert 0.7 / 3.0 < b < 0.7
+    e2 = ((s * s * e1[0] - big[0]) / (s * s - 1.0), 0.0)
+    # reported E1: the larger of its gap to E2 and the bound counts; a bound below the gap, not
+    _, bias = lock_uncertainty(0.0, e1, (e1, e2), small_bias_nm=b)
+    assert bias == pytest.approx(BIAS_CALIBRATION * b)
+    _, bias = lock_uncertainty(0.0, e1, (e1, e2), small_bias_nm=0.01)
+    assert bias == pytest.approx(BIAS_CALIBRATION * abs(e1[0] - e2[0]))
+
+
 def _top_samples(weak: float, strong: float, *, cubic: float = 0.0, noise: float = 0.0, seed=0):
     """Heights of a top (curvatures ``weak`` along x, ``strong`` along y, nm/nm^2) sampled on
     two orbits and a disc around it, with a cubic skew along the weak axis and noise."""
