@@ -83,10 +83,10 @@ BIAS_CALIBRATION = 1.25
 #: the share of the weak axis's flatness length (:func:`flatness_length`) counted as bias,
 #: before ``BIAS_CALIBRATION``.  0.1 was chosen when the estimate had one orbit (0.05 then left
 #: the development strands at 0.02 nm/px at 0.91); with the finer estimate orbit and the big
-#: residual at its weight in the estimate (:func:`big_centre_weight`), 0.05 keeps the
-#: development set (the synthetic cells, the bundled images, the strand and shape fields) at
-#: 0.93-0.97 within two uncertainties and brings the median uncertainty over the error's
-#: spread 2.1-2.6 -> 1.9-2.2 (0.1 -> 0.05); docs/climb.md, section 5
+#: residual at its weight in the estimate (:func:`big_centre_weight`), of 0.1 and 0.05 on the
+#: development set (the synthetic cells, the bundled images, the strand and shape fields), 0.05
+#: keeps them at 0.93-0.97 within two uncertainties and brings the median uncertainty over the
+#: error's spread 2.1-2.6 -> 1.9-2.2; docs/climb.md, section 5
 FLATNESS_SHARE = 0.05
 #: where the small orbit's centre (E1) is reported, its bias is bounded from its gap to the big
 #: orbit's centre as if the bias grew with the orbit's radius to this power
@@ -108,9 +108,10 @@ LEVEL_SIGMAS = 3.0
 LEVEL_SHARE = 0.5
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells, the
-#: bundled images and 7 images from outside the repository together, 0.934 of 7,033 locks:
-#: 0.931, 0.957 and 0.919, with the big residual at its weight; recorded in /entry/lock)
-UNCERTAINTY_COVERAGE = 0.93
+#: bundled images and 7 images from outside the repository together, 0.961 of 7,033 locks:
+#: 0.964, 0.972 and 0.936, after the recalibration of docs/climb.md section 5; recorded in
+#: /entry/lock)
+UNCERTAINTY_COVERAGE = 0.96
 #: the weak principal curvature must also exceed this share of the strong one.  The fit places
 #: each height at its set-point, and a scanner lags by different amounts on the big and the
 #: small orbit, so a little of a ridge's cross curvature leaks into the level direction along
@@ -376,8 +377,8 @@ class LockResult:
         next, nm: the noise's and the settling's (:func:`lock_uncertainty`'s settle drift and
         big-orbit residual at its weight in the estimate, at its calibration).  The rest -- the
         model's bias at this top's shape: how far the asymmetry correction moved the estimate, a
-        disagreeing second opinion -- is the same on every lock of the top and cancels in the difference between
-        two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
+        disagreeing second opinion -- is the same on every lock of the top and cancels in the
+        difference between two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
         the noise's share was not predicted."""
         se = self.noise_uncertainty_nm
         if not math.isfinite(se):

@@ -730,13 +730,14 @@ class ReactivePlanner(CompiledPlanner):
             quad, noise_nm=self._noise(), extremum=self.config.extremum, cap_nm=self.r0_nm
         )
         level = level_length(quad, extremum=self.config.extremum, cap_nm=self.r0_nm)
+        big_weight = big_centre_weight(self._shrink)
         sigma, bias = lock_uncertainty(
             se,
             (x, y),
             (e1, e2),
             settle_drift_nm=drift,
             big_residual_nm=self._big_residual,
-            big_weight=big_centre_weight(self._shrink),
+            big_weight=big_weight,
             small_bias_nm=small_orbit_bias(e1, self._big_centre, self._shrink)
             if which == "orbit"
             else math.nan,
@@ -763,7 +764,7 @@ class ReactivePlanner(CompiledPlanner):
             big_x_nm=float(self._big_centre[0]),
             big_y_nm=float(self._big_centre[1]),
             big_residual_nm=float(self._big_residual),
-            big_centre_weight=big_centre_weight(self._shrink),
+            big_centre_weight=big_weight,
             quadratic_se_nm=float(quad.stderr_nm),
             flatness_nm=flat,
             level_nm=level,
