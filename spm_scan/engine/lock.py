@@ -52,12 +52,14 @@ __all__ = [
     "HISTORY_COLUMNS",
     "LEVEL_SHARE",
     "LEVEL_SIGMAS",
+    "SMALL_ORBIT_BIAS_POWER",
     "TEST_COLUMNS",
     "UNCERTAINTY_COVERAGE",
     "ExtremumTest",
     "History",
     "LockConfig",
     "LockResult",
+    "big_centre_weight",
     "estimate_extremum",
     "extremum_test",
     "flatness_length",
@@ -67,6 +69,7 @@ __all__ = [
     "lock_uncertainty",
     "loop_starts",
     "orbit_se",
+    "small_orbit_bias",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -78,12 +81,23 @@ SECOND_OPINION_SIGMAS = 3.0
 #: almost unchanged), 0.980 of 1,324 on the bundled images; docs/climb.md, section 5
 BIAS_CALIBRATION = 1.25
 #: the share of the weak axis's flatness length (:func:`flatness_length`) counted as bias,
-#: before ``BIAS_CALIBRATION``: of 0.05, 0.1, 0.15, 0.2 (tried on the development set only: the
-#: bundled images, strand and shape fields), 0.05 leaves the strands at 0.02 nm/px at 0.91;
-#: 0.1 brings them from 0.82 to 0.96 (at 1 nm/px 0.93 to 0.98), the bundled images from 0.969
-#: to 0.980, with the median uncertainty over the error's spread 1.2 -> 2.1 on the strands and
-#: at most 1.3x elsewhere; docs/climb.md, section 5
-FLATNESS_SHARE = 0.1
+#: before ``BIAS_CALIBRATION``.  0.1 was chosen when the estimate had one orbit (0.05 then left
+#: the development strands at 0.02 nm/px at 0.91); with the finer estimate orbit and the big
+#: residual at its weight in the estimate (:func:`big_centre_weight`), of 0.1 and 0.05 on the
+#: development set (the synthetic cells, the bundled images, the strand and shape fields), 0.05
+#: keeps them at 0.93-0.97 within two uncertainties and brings the median uncertainty over the
+#: error's spread 2.1-2.6 -> 1.9-2.2; docs/climb.md, section 5
+FLATNESS_SHARE = 0.05
+#: where the small orbit's centre (E1) is reported, its bias is bounded from its gap to the big
+#: orbit's centre as if the bias grew with the orbit's radius to this power
+#: (:func:`small_orbit_bias`): 2 is the two-radius correction's own assumption (a quadratic
+#: top: a third of the gap at a shrink of 2), 1 a cusp's (the whole gap).  On the Lorentzian
+#: cells the big orbit's centre sits 2-3.5x as far off as the small one's (a power of 1-1.8);
+#: of 2, 1.5, 1.25 and 1, tried on the development set (the synthetic cells, the bundled
+#: images, the strand and shape fields), 1.5 brings the cells 0.931 -> 0.964 within two
+#: uncertainties (the Lorentzian 0.78 -> 0.89) at 2.1 -> 2.5x the error's spread, 1 to 0.978
+#: at 2.9x; docs/climb.md, section 5
+SMALL_ORBIT_BIAS_POWER = 1.5
 #: the weak curvature of the local quadratic significant by fewer than this many standard errors:
 #: the top is level along it within the fit's reach (:func:`level_length`)
 LEVEL_SIGMAS = 3.0
@@ -94,9 +108,10 @@ LEVEL_SIGMAS = 3.0
 LEVEL_SHARE = 0.5
 #: the share of locks within two uncertainties of the truth, as the robustness benchmark
 #: measured it (``python benchmarks/bench_robustness.py --real``: the synthetic cells, the
-#: bundled images and 7 images from outside the repository together, 0.947 of 7,119 locks:
-#: 0.947, 0.977 and 0.917, with the lead-in; recorded in /entry/lock)
-UNCERTAINTY_COVERAGE = 0.95
+#: bundled images and 7 images from outside the repository together, 0.961 of 7,033 locks:
+#: 0.964, 0.972 and 0.936, after the recalibration of docs/climb.md section 5; recorded in
+#: /entry/lock)
+UNCERTAINTY_COVERAGE = 0.96
 #: the weak principal curvature must also exceed this share of the strong one.  The fit places
 #: each height at its set-point, and a scanner lags by different amounts on the big and the
 #: small orbit, so a little of a ridge's cross curvature leaks into the level direction along
@@ -337,6 +352,7 @@ class LockResult:
     big_x_nm: float = math.nan
     big_y_nm: float = math.nan
     big_residual_nm: float = math.nan
+    big_centre_weight: float = math.nan
     quadratic_se_nm: float = math.nan
     flatness_nm: float = math.nan
     level_nm: float = math.nan
@@ -359,15 +375,16 @@ class LockResult:
     def repeat_uncertainty_nm(self) -> float:
         """The share of :attr:`uncertainty_nm` that differs from one lock of the same top to the
         next, nm: the noise's and the settling's (:func:`lock_uncertainty`'s settle drift and
-        big-orbit residual, at its calibration).  The rest -- the model's bias at this top's
-        shape: how far the asymmetry correction moved the estimate, a disagreeing second
-        opinion -- is the same on every lock of the top and cancels in the difference between
-        two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
+        big-orbit residual at its weight in the estimate, at its calibration).  The rest -- the
+        model's bias at this top's shape: how far the asymmetry correction moved the estimate, a
+        disagreeing second opinion -- is the same on every lock of the top and cancels in the
+        difference between two of them (explore's drift: relocks of one top over time).  ``uncertainty_nm`` when
         the noise's share was not predicted."""
         se = self.noise_uncertainty_nm
         if not math.isfinite(se):
             return self.uncertainty_nm
-        parts = [BIAS_CALIBRATION * v for v in (self.settle_drift_nm, self.big_residual_nm)]
+        w = self.big_centre_weight if math.isfinite(self.big_centre_weight) else 1.0
+        parts = [BIAS_CALIBRATION * v for v in (self.settle_drift_nm, w * self.big_residual_nm)]
         return math.sqrt(se * se + sum(v * v for v in parts if math.isfinite(v)))
 
     def to_dict(self) -> dict[str, Any]:
@@ -376,6 +393,25 @@ class LockResult:
         d["two_radius_used"] = float(d.pop("estimator") == "two-radius")
         d["uncertainty_coverage"] = UNCERTAINTY_COVERAGE
         return d
+
+
+def big_centre_weight(shrink: float) -> float:
+    """How much of the big orbit's centre the two-radius estimate carries (ours): E2 = (s^2 E1 -
+    B) / (s^2 - 1) for an estimate orbit ``shrink`` = s times smaller, so that a shift of the big
+    centre B moves E2 by 1 / (s^2 - 1) of it (1/3 at s = 2, 1/8 at s = 3) and E1 not at all."""
+    return 1.0 / (shrink * shrink - 1.0)
+
+
+def small_orbit_bias(
+    small_centre_nm: tuple[float, float], big_centre_nm: tuple[float, float], shrink: float
+) -> float:
+    """A bound on the bias of the small orbit's centre E1, nm, from its distance to the big
+    orbit's centre B (ours): a bias growing as ``r^p`` puts E1 ``|E1 - B| / (s^p - 1)`` from the
+    extremum for an estimate orbit ``shrink`` = s times smaller, with ``p`` =
+    :data:`SMALL_ORBIT_BIAS_POWER` (the two-radius correction assumes 2).  NaN where either
+    centre is unknown."""
+    d = math.hypot(small_centre_nm[0] - big_centre_nm[0], small_centre_nm[1] - big_centre_nm[1])
+    return d / (shrink**SMALL_ORBIT_BIAS_POWER - 1.0)
 
 
 def estimate_extremum(
@@ -489,6 +525,8 @@ def lock_uncertainty(
     *,
     settle_drift_nm: float = math.nan,
     big_residual_nm: float = math.nan,
+    big_weight: float = 1.0,
+    small_bias_nm: float = math.nan,
     flatness_nm: float = math.nan,
     level_nm: float = math.nan,
     second_opinion_nm: tuple[float, float] = (math.nan, math.nan),
@@ -500,9 +538,13 @@ def lock_uncertainty(
     real top is mostly the bias of the estimator's model at the orbit's scale (an asymmetric
     top, an elongated one, an orbit still settling).  Its share adds, in quadrature: the largest
     distance from the reported estimate to the orbit estimates (the small orbit's centre and the
-    two-radius centre: how far the asymmetry correction had to move it), the drift of the
+    two-radius centre: how far the asymmetry correction had to move it), or where the small
+    orbit's centre is reported, ``small_bias_nm`` if larger (:func:`small_orbit_bias`: the
+    correction assumes a bias growing as ``r^2``, and on a cusp it grows slower), the drift of the
     averaged orbit between its first and second halves, how far the big orbit's centre may
-    still have been moving, ``FLATNESS_SHARE`` of the weak axis's flatness length
+    still have been moving at its weight in the estimate (``big_weight``,
+    :func:`big_centre_weight`: a big centre still moving moves E2 by that share of it, E1 not
+    at all), ``FLATNESS_SHARE`` of the weak axis's flatness length
     (:func:`flatness_length`: the bias the orbit estimates share along an elongated top) and
     ``LEVEL_SHARE`` of its level length (:func:`level_length`: a weak curvature too small to
     place the extremum along it).  A
@@ -518,8 +560,10 @@ def lock_uncertainty(
         for cx, cy in orbit_estimates_nm
         if math.isfinite(cx) and math.isfinite(cy)
     ]
+    if math.isfinite(small_bias_nm):
+        gaps.append(small_bias_nm)
     terms = [max([0.0, *gaps])]
-    terms += [v for v in (settle_drift_nm, big_residual_nm) if math.isfinite(v)]
+    terms += [v for v in (settle_drift_nm, big_weight * big_residual_nm) if math.isfinite(v)]
     if math.isfinite(flatness_nm):
         terms.append(FLATNESS_SHARE * flatness_nm)
     if math.isfinite(level_nm):
