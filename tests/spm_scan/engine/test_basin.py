@@ -256,6 +256,24 @@ def _turned(surface, start, turn, *, heading=0.4, noise=0.002):
     return planner, res, sink.rows, design
 
 
+def test_a_lock_on_the_small_orbit_states_its_bias_as_on_a_cusp_and_weighs_the_big_residual():
+    """Where the small orbit's centre E1 is reported, the bias counts at least its distance to
+    the big orbit's centre over ``s^1.5 - 1`` (docs/climb.md section 5), and the lock records
+    the big centre's weight in the two-radius estimate, ``1 / (s^2 - 1)``."""
+    from spm_scan.engine.lock import small_orbit_bias
+
+    surface = image_surface(feature_image("gauss4", pixel_size_nm=1.0, seed=3))
+    for seed in range(3):
+        planner, res, _ = _climb(surface, (26.5, 24.5), seed=seed, noise=0.01)
+        lk = res.lock
+        assert res.stop == "lock" and lk is not None and lk.estimator == "orbit"
+        s = planner.r0_nm / lk.orbit_radius_nm
+        assert lk.big_centre_weight == pytest.approx(1.0 / (s * s - 1.0))
+        bound = small_orbit_bias((lk.orbit_x_nm, lk.orbit_y_nm), (lk.big_x_nm, lk.big_y_nm), s)
+        assert bound > 0.0 and lk.bias_nm >= BIAS_CALIBRATION * bound * (1.0 - 1e-9)
+        assert lk.uncertainty_nm >= math.hypot(lk.noise_uncertainty_nm, lk.bias_nm) * (1 - 1e-9)
+
+
 def test_a_clockwise_climb_stays_centred_on_the_seed_and_locks_as_well():
     """turn="cw": at the end of the test loop the heading reverses (and the dS/dt estimate with
     it), so the clockwise orbit's centre of curvature is still the seed; the lock is as close."""
