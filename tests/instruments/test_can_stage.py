@@ -154,7 +154,11 @@ def test_readings_match_direct_stage(make_rig, plant: PlantConfig) -> None:
         _assert_same(rig.stage.step(x, y), direct.step(x, y))
     stats = rig.stage.describe()["stats"]
     assert stats["readings"] == stats["setpoints"] == 600
-    assert stats["stale"] == stats["duplicate"] == stats["lost"] == 0
+    assert stats["lost"] == 0
+    # a reading later than retry_s (timeout / (retries + 1): a loaded machine, the CI's qemu
+    # guest beside it) makes the driver resend, and the node answers the same counter again:
+    # every duplicate or stale read-back must come from a resend (a pair per resend)
+    assert stats["stale"] + stats["duplicate"] <= 2 * stats["retries"]
     assert rig.node.tick == 600
 
 
