@@ -92,13 +92,11 @@ def drift_line_consistent(locks: Sequence[Lock]) -> bool:
     if not (np.all(np.isfinite(r)) and np.all(r > 0)):
         return True
     w = 1.0 / (r * r)
-    a = np.column_stack([np.ones_like(t), t - np.sum(w * t) / np.sum(w)])
-    aw = a * np.sqrt(w)[:, None]
-    total = 0.0
-    for col in (1, 2):
-        zw = ref[:, col] * np.sqrt(w)
-        coef, *_ = np.linalg.lstsq(aw, zw, rcond=None)
-        total += float(np.sum((zw - aw @ coef) ** 2))
+    line = fit_drift(t, ref[:, 1], ref[:, 2], weights=w)
+    d = t - line.t_s
+    rx = ref[:, 1] - (line.x_nm + line.vx_nm_s * d)
+    ry = ref[:, 2] - (line.y_nm + line.vy_nm_s * d)
+    total = float(np.sum(w * (rx * rx + ry * ry)))
     return total <= float(chi2_dist.ppf(1.0 - DRIFT_LINE_P, 2 * (ref.shape[0] - 2)))
 
 
