@@ -63,7 +63,9 @@ def pixel_size(
     if caller_nm is not None:
         if dx_nm is not None and not math.isclose(dx_nm, caller_nm, rel_tol=SQUARE_RTOL):
             log.warning(
-                "%s: using pixel_size_nm=%g given by the caller instead of the file's %g nm",
+                # enough digits that the two differ in print (a value typed from %g output
+                # differs from the file's beyond SQUARE_RTOL)
+                "%s: using pixel_size_nm=%.10g given by the caller instead of the file's %.10g nm",
                 path.name,
                 caller_nm,
                 dx_nm,

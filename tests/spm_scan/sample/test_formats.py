@@ -609,3 +609,18 @@ def test_a_tiff_that_is_not_jpk_is_refused(tmp_path: Path) -> None:
     tifffile.imwrite(p, np.zeros((2, 8, 8), dtype="int32"))
     with pytest.raises(TopographyError, match="not a JPK image"):
         load_topography(p)
+
+
+def test_a_caller_pixel_size_that_differs_from_the_files_prints_both_so_they_differ(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # the sidecar's 1/48 nm prints as 0.0208333 with %g; typed back it differs by 1.6e-6 of
+    # itself, beyond the tolerance: the warning must show digits that tell the two apart, not
+    # "0.0208333 instead of 0.0208333"
+    np.save(tmp_path / "z.npy", np.zeros((8, 8)))
+    (tmp_path / "z.json").write_text(json.dumps({"pixel_size_nm": 1 / 48}))
+    with caplog.at_level("WARNING"):
+        topo = load_topography(tmp_path / "z.npy", pixel_size_nm=0.0208333)
+    assert topo.pixel_size_nm == 0.0208333
+    (msg,) = [r.getMessage() for r in caplog.records if "given by the caller" in r.getMessage()]
+    assert "pixel_size_nm=0.0208333 given" in msg and "file's 0.02083333333 nm" in msg
