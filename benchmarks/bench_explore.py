@@ -399,6 +399,7 @@ def explore_field(
     feature_size_px: float | None = None,
     summit_per_size: float = SUMMIT_PER_SIZE,
     way_per_size: float = WAY_PER_SIZE,
+    anchor_locks: int = 0,
 ) -> dict[str, Any]:
     topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
@@ -414,6 +415,7 @@ def explore_field(
             spacing_per_size=spacing_per_size,
             summit_per_size=summit_per_size,
             way_per_size=way_per_size,
+            anchor_locks=anchor_locks,
             stage=stage or StageConfig(kind="direct", plant=plant),
             out=str(out),
         )
@@ -443,7 +445,16 @@ def explore_field(
     every = truth  # precision: a feature anywhere on a real maximum is right
     if region_nm is not None:  # recall: only what lies in the region (at t = 0) can be found
         t_run = float(rec.columns["t_s"][-1]) if rec.n_committed else 0.0
-        m = 3.0 * px + math.hypot(*drift_nm_s) * t_run
+        # the sample's motion the run did not follow: all of it until the drift was fed forward
+        # (the anchor), what the feed-forward missed after
+        dr = rec.extras["explore"]["drift"]
+        t_ff = float(dr.get("feed_forward_from_s", math.nan))
+        t_ff = t_ff if math.isfinite(t_ff) else t_run
+        vx_ff, vy_ff = (
+            float(dr.get(k, 0.0)) for k in ("feed_forward_vx_nm_s", "feed_forward_vy_nm_s")
+        )
+        missed = math.hypot(drift_nm_s[0] - vx_ff, drift_nm_s[1] - vy_ff)
+        m = 3.0 * px + math.hypot(*drift_nm_s) * t_ff + missed * (t_run - t_ff)
         truth = [
             e for e in truth
             if region[0] + m <= e.x_nm <= region[2] - m and region[1] + m <= e.y_nm <= region[3] - m
@@ -849,6 +860,12 @@ def main() -> None:
         "(0: none; the ablation)",
     )
     p.add_argument(
+        "--anchor-locks",
+        type=int,
+        default=0,
+        help="locks of the anchor before the survey, its drift fed forward (default 0: none)",
+    )
+    p.add_argument(
         "--feature-size-px",
         type=float,
         help="explore's --feature-size-nm D, in pixels of each image (default: explore's own)",
@@ -892,7 +909,7 @@ def main() -> None:
                         baselines=not args.no_baselines, max_raster_ticks=args.max_raster_ticks,
                         drift_nm_s=drift, region_nm=region, spacing_per_size=args.spacing_per_size,
                         feature_size_px=args.feature_size_px, summit_per_size=args.summit_per_size,
-                        way_per_size=args.way_per_size,
+                        way_per_size=args.way_per_size, anchor_locks=args.anchor_locks,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -916,7 +933,7 @@ def main() -> None:
                         seed=args.seed, baselines=not args.no_baselines,
                         max_raster_ticks=args.max_raster_ticks, drift_nm_s=drift, region_nm=region,
                         spacing_per_size=args.spacing_per_size, summit_per_size=args.summit_per_size,
-                        way_per_size=args.way_per_size,
+                        way_per_size=args.way_per_size, anchor_locks=args.anchor_locks,
                     )  # fmt: skip
                     print_row(r)
                     rows.append(r)
@@ -932,6 +949,7 @@ def main() -> None:
                             f"{kind} {px:g} nm/px", ps, noise,
                             seed=args.seed, baselines=False, max_raster_ticks=0, featureless=True,
                             summit_per_size=args.summit_per_size, way_per_size=args.way_per_size,
+                            anchor_locks=args.anchor_locks,
                         )  # fmt: skip
                         print(
                             f"{r['field']:<26} {100 * noise:>4.1f}%  features {r['found']}  candidates "

@@ -1219,7 +1219,7 @@ def explore(
     ``sample``: as for :func:`scan` (None: an external CAN node carries it; then ``region_nm``
     is required).  ``options``: the fields of :class:`spm_scan.jobs.explore.ExploreJob`
     (``region_nm`` ``(x0, y0, x1, y1)``, ``min_prominence_nm``, ``feature_size_nm``,
-    ``pattern``, ``relocks``, ``max_path_nm``, ``max_time_s``, ``seed``), of
+    ``pattern``, ``relocks``, ``anchor_locks``, ``max_path_nm``, ``max_time_s``, ``seed``), of
     :class:`spm_scan.jobs.climb.ClimbSettings` (``law``: ``ascend`` for maxima, ``descend`` for
     minima, ...) and :data:`PLANT_OPTIONS`; ``stage``: :func:`stage_config`.
     """

@@ -118,6 +118,16 @@ def int_in(lo: int, hi: int) -> Callable[[str], int]:
     return parse
 
 
+def anchor_locks(text: str) -> int:
+    """An argparse type: explore's ``--anchor-locks``, 0 or an integer in [2, 20]."""
+    v = int_in(0, 20)(text)
+    if v == 1:
+        raise argparse.ArgumentTypeError(
+            "expected 0 or an integer in [2, 20], got '1' (one lock measures no drift)"
+        )
+    return v
+
+
 MAX_COUNT = 10**6
 """Upper bound of counts given on the command line (seeds, batch sizes)."""
 

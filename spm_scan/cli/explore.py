@@ -16,6 +16,7 @@ from typing import Any
 from spm_scan.base.errors import ConfigError
 from spm_scan.base.rows import COL_T_S
 from spm_scan.base.serial import json_text
+from spm_scan.cli.argtypes import anchor_locks
 from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
@@ -141,6 +142,7 @@ def _cmd_explore(a: argparse.Namespace) -> int:
         climb=climb_settings(a),
         pattern=a.pattern,
         relocks=a.relocks,
+        anchor_locks=a.anchor_locks,
         max_path_nm=a.max_path_nm,
         max_time_s=a.max_time_s,
         seed=a.seed,
@@ -249,6 +251,16 @@ def add_explore(sub: Subparsers) -> None:
         metavar="N",
         help="re-locks of the reference feature spread over the climbs, for the drift (one more "
         "at the end; default 2)",
+    )
+    g.add_argument(
+        "--anchor-locks",
+        type=anchor_locks,
+        default=0,
+        metavar="N",
+        help="before the survey, lock the top the climb from the start finds N times in a row "
+        "(at least 2; 3 or more to test them on one line) and feed the drift measured on them "
+        "forward to every path; that top is the reference (default 0: none, the first feature "
+        "is; docs/explore.md, Drift)",
     )
     g.add_argument("--max-path-nm", type=positive, metavar="L", help="path budget of the run, nm")
     g.add_argument(

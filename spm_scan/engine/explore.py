@@ -74,12 +74,13 @@ from spm_scan.control.survey import (
 from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
-from spm_scan.engine.explore_drift import ReferenceDrift
+from spm_scan.engine.explore_drift import ReferenceDrift, drift_line_consistent
 from spm_scan.engine.explore_features import (
     Feature,
     climb_top_nm,
     higher_ground,
     lowest_on_way_nm,
+    merge_radius_nm,
     same_feature,
     way_bound_nm,
 )
@@ -104,6 +105,11 @@ MAX_INFILL_TICKS = 5 * 10**7
 WAY_PROMINENCE_PER_H = 2.0
 #: a candidate whose climb ends on a shoulder is climbed again from the higher ground so often
 MAX_RECLIMBS = 2
+#: with an anchor, the first pass runs in bands this many D tall until one shows a candidate,
+#: the anchor (its most prominent), which is locked ``anchor_locks`` times before the rest
+ANCHOR_BAND_PER_SIZE = 3.0
+#: bands whose anchor failed (no lock, or its locks not on one line) before the pass runs whole
+MAX_ANCHOR_TRIES = 2
 
 
 def _length_nm(vertices: np.ndarray) -> float:
@@ -164,6 +170,16 @@ class ExplorePlanner(SegmentedRun):
         self._climbs_done = 0
         self._reclimbs: dict[int, int] = {}  # candidate -> climbs again from higher ground
         self._last_ref_t = math.nan
+        # the anchor (docs/explore.md, "Drift"): the survey waits for its locks
+        # the first pass run in bands until the anchor is found: what is left of it, the rows
+        # run so far, the anchors tried
+        self._survey_rest: np.ndarray | None = None
+        self._band_rows: list[np.ndarray] = []
+        self._anchor_tries = 0
+        self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
+        self._feed_from_s = math.nan  # when the drift was first fed forward
+        self._survey_end: tuple[np.ndarray, int] | None = None  # a pass's rows, its re-lock due
+        self._then_after_relock: Callable[[], None] | None = None
 
     def describe(self) -> dict[str, Any]:
         return {"planner": "explore", **self.config.to_dict()}
@@ -181,7 +197,139 @@ class ExplorePlanner(SegmentedRun):
         verts = survey_path(
             d.pattern, d.region_nm, d.spacing_nm, step_nm=d.speed_nm_s * c.dt_s, seed=c.seed
         )
+        if c.anchor_locks:  # the first pass in bands until one shows the anchor
+            self._survey_rest = verts
+            self._next_band(first=True)
+            return
         self._start_survey(d, verts, 0)
+
+    # -- the anchor: the drift measured on the first band's top -------------------------------
+    def _next_band(self, *, first: bool = False) -> None:
+        """Run the next band of the first pass: ``ANCHOR_BAND_PER_SIZE`` D of lines (its path
+        that long times the region's width over the line spacing)."""
+        d = self.design
+        assert d is not None and self._survey_rest is not None
+        x0, _, x1, _ = d.region_nm
+        band_nm = (ANCHOR_BAND_PER_SIZE * d.feature_size_nm / d.spacing_nm + 1.0) * (x1 - x0)
+        rest = self._survey_rest
+        here = np.asarray(self._here_at_0(), float)[None, :]
+        along = np.cumsum(np.hypot(*np.diff(np.vstack([here, rest]), axis=0).T))
+        k = int(np.searchsorted(along, band_nm)) + 1
+        self._survey_rest = rest[k:]
+        whole = float(along[-1]) if first and along.size else None
+        self._start_survey(d, rest[:k], 0, new_pass=first, pass_path_nm=whole)
+
+    def _seek_anchor(self) -> bool:
+        """The most prominent candidate of the first pass's rows so far, climbed as the anchor;
+        False when there is none (or the anchor is found, or tried ``MAX_ANCHOR_TRIES`` times)."""
+        if self.reference.locks or self._anchor_tries >= MAX_ANCHOR_TRIES:
+            return False
+        rows = np.concatenate(self._band_rows)
+        rows = rows[np.isfinite(rows[:, COL_Z_NM])]
+        d = self.design
+        assert d is not None
+        if rows.shape[0] < 16:
+            return False
+        xyzt = rows[:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]]
+        found = find_candidates(
+            xyzt,
+            d,
+            min_prominence_nm=self.min_prominence_nm,
+            extremum=self.config.extremum,
+            method=self.config.grid_method,
+            seed=self.config.seed,
+        )
+        if found.x_nm.size == 0:
+            return False
+        j = int(np.argmax(found.peaks.prominence_nm[found.selected]))
+        self._anchor_tries += 1
+        target = (float(found.x_nm[j]), float(found.y_nm[j]))
+        log.info("explore: the anchor's first lock from (%.6g, %.6g) nm", *target)
+        self._travel(target, self._travel_speed_nm_s, lambda: self._climb("anchor", target, 0))
+        return True
+
+    def _after_anchor(self, seg: Segment) -> None:
+        """A lock of the anchor ended: the next one from where it ended, or, with
+        ``config.anchor_locks`` of them, the anchor accepted as the reference when they lie on
+        one line (:meth:`_accept_anchor`), and the survey resumed (its paths fed the drift
+        forward where it is significant).  A climb that does not lock, or locks that are not of
+        one top, leave no anchor (the next band may show one; else the first feature is the
+        reference)."""
+        s = self._lock_summary(seg)
+        climb = len(self.climbs) + len(self._anchor)
+        if seg.stop == "lock" and math.isfinite(s["x_nm"]):
+            self._anchor.append((s, climb))
+            n = len(self._anchor)
+            if n < self.config.anchor_locks:
+                # the next lock from where the last one ended (the top may have moved since)
+                self._climb("anchor", (float(s["x_nm"]), float(s["y_nm"])), n)
+                return
+            self._accept_anchor()
+        else:
+            why = {"budget": "no lock within the climb's budget", "left-sample": "off the sample"}
+            self._reject_anchor(s, f"no anchor: {why.get(seg.stop, seg.stop)}")
+        self._resume_survey()
+
+    def _resume_survey(self) -> None:
+        """After a band or the anchor: the next band while the anchor is sought, else the rest
+        of the first pass at once, else its end."""
+        rest = self._survey_rest
+        assert rest is not None and self.design is not None
+        if rest.shape[0] == 0:
+            rows = np.concatenate(self._band_rows)
+            self._band_rows, self._survey_rest = [], None
+            self._pass_end(rows, 0)
+        elif not self.reference.locks and self._anchor_tries < MAX_ANCHOR_TRIES:
+            self._next_band()
+        else:
+            self._survey_rest = rest[:0]
+            self._start_survey(self.design, rest, 0, new_pass=False)
+
+    def _accept_anchor(self) -> None:
+        """The anchor's locks are the reference's first when they lie on one line within their
+        repeatability (:func:`~spm_scan.engine.explore_drift.drift_line_consistent`: a lock
+        that ended on a neighbour does not), else there is no anchor."""
+        locks = [
+            (float(a["t_s"]), float(a["x_nm"]), float(a["y_nm"]), float(a["uncertainty_nm"]),
+             float(a["repeat_nm"]))
+            for a, _ in self._anchor
+        ]  # fmt: skip
+        if not drift_line_consistent(locks):
+            self._reject_anchor(
+                self._anchor[-1][0], "no anchor: its locks do not lie on one line (not one top)"
+            )
+            return
+        for a, climb in self._anchor:
+            self._add_reference(a, climb)
+            self._record_climb(a, "reference", "the anchor")
+        self._anchor = []
+
+    def _reject_anchor(self, s: dict[str, Any], reason: str) -> None:
+        for a, _ in self._anchor:
+            self._record_climb(a, "dropped", reason)
+        if not self._anchor or s is not self._anchor[-1][0]:
+            self._record_climb(s, "dropped", reason)
+        self._anchor = []
+        log.info("explore: %s", reason)
+
+    def _feed_drift(self) -> None:
+        """Feed the reference's drift forward once it is significant (with an anchor only: the
+        run's paths are then drawn on the sample as it was at t = 0)."""
+        if not self.config.anchor_locks or not self.reference.significant:
+            return
+        vx, vy = self.reference.velocity[0], self.reference.velocity[1]
+        if not math.isfinite(self._feed_from_s):
+            self._feed_from_s = self._t
+            log.info(
+                "explore: drift (%.4g, %.4g) nm/s fed forward from t = %.4g s", vx, vy, self._t
+            )
+        self._feed_forward = (vx, vy)
+
+    def _to_sample(self, xy: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Stage positions ``xy`` (n, 2) read at times ``t`` where the sample was at t = 0
+        (by the drift fed forward; unchanged without one)."""
+        vx, vy = self._feed_forward
+        return np.column_stack([xy[:, 0] - vx * t, xy[:, 1] - vy * t])
 
     def _design_for(self, feature_size_nm: float | None) -> SurveyDesign:
         """The survey designed from the probe for features of ``feature_size_nm`` (None: the
@@ -201,23 +349,38 @@ class ExplorePlanner(SegmentedRun):
             z_bandwidth_hz=c.z_bandwidth_hz,
         )
 
-    def _start_survey(self, d: SurveyDesign, verts: np.ndarray, survey_pass: int) -> None:
-        """Start survey pass ``survey_pass`` (0 the first, 1 the in-fill) along ``verts`` from
-        where the tip is, and write its design row."""
+    def _start_survey(
+        self,
+        d: SurveyDesign,
+        verts: np.ndarray,
+        survey_pass: int,
+        *,
+        new_pass: bool = True,
+        pass_path_nm: float | None = None,
+    ) -> None:
+        """Start survey pass ``survey_pass`` (0 the first, 1 the in-fill) along ``verts`` (on
+        the sample at t = 0) from where the tip is, and write its design row (``new_pass``;
+        not for the first pass's later bands) with ``pass_path_nm`` (None: this segment's)."""
         c = self.config
         for note in d.notes:
             log.info("explore: %s", note)
-        verts = np.vstack([np.asarray(self._set, float)[None, :], verts])
+        # drawn on the sample at t = 0: where it is now, then where it will be (the drift fed
+        # forward; unchanged without one)
+        vx, vy = self._feed_forward
+        shift = np.array([vx * self._t, vy * self._t])
+        verts = np.vstack([np.asarray(self._set, float)[None, :], verts + shift])
+        verts = self._compensated(verts, d.speed_nm_s)
         planner_s = PathPlanner(verts, speed_nm_s=d.speed_nm_s, dt_s=c.dt_s, kind="survey")
-        self.emit(
-            "explore/design",
-            design_row(
-                d,
-                prominence_given=c.min_prominence_nm is not None,
-                survey_path_nm=planner_s.path_nm,
-                survey_pass=survey_pass,
-            ),
-        )
+        if new_pass:
+            self.emit(
+                "explore/design",
+                design_row(
+                    d,
+                    prominence_given=c.min_prominence_nm is not None,
+                    survey_path_nm=planner_s.path_nm if pass_path_nm is None else pass_path_nm,
+                    survey_pass=survey_pass,
+                ),
+            )
         log.info(
             "explore: survey pass %d, %s, spacing %.4g nm, %.4g nm/s, %.6g nm of path",
             survey_pass,
@@ -275,9 +438,9 @@ class ExplorePlanner(SegmentedRun):
         k = round(d.spacing_nm / fill.spacing_nm)
         local = d.pattern == "serpentine" and infill_is_local(d.feature_size_nm, m)
         if local:
-            seen = rows[m.at][:, [COL_X_NM, COL_Y_NM]]
+            seen = self._to_sample(rows[m.at][:, [COL_X_NM, COL_Y_NM]], rows[m.at][:, COL_T_S])
             verts = local_infill_path(
-                d.region_nm, d.spacing_nm, k, seen, d.feature_size_nm, start_nm=self._set
+                d.region_nm, d.spacing_nm, k, seen, d.feature_size_nm, start_nm=self._here_at_0()
             )
             fill = replace(
                 fill,
@@ -297,10 +460,10 @@ class ExplorePlanner(SegmentedRun):
                 d.spacing_nm,
                 k,
                 step_nm=fill.speed_nm_s * c.dt_s,
-                start_nm=self._set,
+                start_nm=self._here_at_0(),
                 seed=c.seed,
             )
-        path = _length_nm(np.vstack([self._set, verts]))
+        path = _length_nm(np.vstack([self._here_at_0(), verts]))
         ticks = path / (fill.speed_nm_s * c.dt_s)
         if ticks > MAX_INFILL_TICKS or not self._budget_allows(path):
             why = (
@@ -324,12 +487,50 @@ class ExplorePlanner(SegmentedRun):
         self._start_survey(fill, verts, 1)
         return True
 
+    def _here_at_0(self) -> tuple[float, float]:
+        """Where the tip is, on the sample as it was at t = 0 (the drift fed forward)."""
+        vx, vy = self._feed_forward
+        return (self._set[0] - vx * self._t, self._set[1] - vy * self._t)
+
     def _after_survey(self) -> None:
+        rows = self._take_rows()
+        survey_pass = self._seg.index
+        if survey_pass == 0 and self._survey_rest is not None:  # a band of the first pass
+            self._band_rows.append(rows)
+            if not self._seek_anchor():
+                self._resume_survey()
+            return
+        self._pass_end(rows, survey_pass)
+
+    def _pass_end(self, rows: np.ndarray, survey_pass: int) -> None:
+        """A survey pass is run (``rows``): with the drift fed forward, the reference re-locked
+        first; then :meth:`_survey_done`."""
+        if self._feed_forward != (0.0, 0.0) and self.reference.locks:
+            # the drift measured again before the pass is mapped (the anchor's locks span
+            # seconds, the pass may take minutes): the reference re-locked where it is now
+            self._survey_end = (rows, survey_pass)
+            t, x, y, *_ = self.reference.locks[-1]
+            target = self.reference.predict(x, y, t, self._t)
+            n = len(self.reference.locks)
+            self._then_after_relock = self._after_survey_relock
+            self._travel(target, self._travel_speed_nm_s, lambda: self._climb("relock", target, n))
+            return
+        self._survey_done(rows, survey_pass)
+
+    def _after_survey_relock(self) -> None:
+        assert self._survey_end is not None
+        rows, survey_pass = self._survey_end
+        self._survey_end = None
+        self._survey_done(rows, survey_pass)
+
+    def _survey_done(self, rows: np.ndarray, survey_pass: int) -> None:
+        """A survey pass's rows: the in-fill after the first pass where it is due, else the
+        map (on the sample as it was at t = 0 where the drift is fed forward), the candidates
+        and the route."""
         c = self.config
         d = self.design
         assert d is not None
-        rows = self._take_rows()
-        if self._seg.index == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
+        if survey_pass == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
             return
         rows = np.concatenate([*self._survey_rows, rows])
         ok = np.isfinite(rows[:, COL_Z_NM])
@@ -337,8 +538,12 @@ class ExplorePlanner(SegmentedRun):
             self._finish("the survey gave too few readings to map")
             return
         h_asked = self.min_prominence_nm if self._h_uniform_nm is None else self._h_uniform_nm
+        xyzt = rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]]
+        if self._feed_forward != (0.0, 0.0):  # the map of the sample at t = 0, seen then
+            xyzt[:, :2] = self._to_sample(xyzt[:, :2], xyzt[:, 3])
+            xyzt[:, 3] = 0.0
         found = find_candidates(
-            rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]],
+            xyzt,
             d,
             min_prominence_nm=h_asked,
             extremum=c.extremum,
@@ -358,8 +563,9 @@ class ExplorePlanner(SegmentedRun):
         self.map_image, self.map_valid, self.map_grid = found.image_nm, found.valid, found.grid
         self.peaks = found.peaks
         pts = np.column_stack([found.x_nm, found.y_nm])
-        order = plan_route(self._set, pts)
-        self.route_nm = route_length_nm(self._set, pts, order)
+        here = self._here_at_0()
+        order = plan_route(here, pts)
+        self.route_nm = route_length_nm(here, pts, order)
         route_pos = np.full(pts.shape[0], -1, dtype=np.int64)
         route_pos[order] = np.arange(order.size)
         sel = found.selected
@@ -404,7 +610,7 @@ class ExplorePlanner(SegmentedRun):
         if self._done:
             return
         speed = self._travel_speed_nm_s  # the first pass's: travels need not sample finely
-        if self._ref_feature >= 0:
+        if self.reference.locks:
             due = bool(self._queue) and bool(self._relock_after)
             due = due and self._climbs_done >= self._relock_after[0]
             while self._relock_after and self._climbs_done >= self._relock_after[0]:
@@ -738,9 +944,12 @@ class ExplorePlanner(SegmentedRun):
             f.uncertainty_nm,
             f.prominence_nm,
         )
-        if self._ref_feature < 0:
+        if self._ref_feature < 0 and not self.reference.locks:  # no anchor: the first feature
             self._ref_feature = k
-            self._add_reference(s, k)
+            self._add_reference(s, len(self.climbs))
+        elif self._ref_feature < 0 and self._is_reference(s):  # the anchor, in the region
+            self._ref_feature = k
+            self._add_reference(s, len(self.climbs))
         self._record_climb(s, "feature", "")
         self._next()
 
@@ -761,6 +970,17 @@ class ExplorePlanner(SegmentedRun):
         self._last_ref_t = row["t_s"]
         self.emit("explore/reference", {**row, "climb": climb})
         self.reference.add(**row)
+        self._feed_drift()
+
+    def _is_reference(self, s: dict[str, Any]) -> bool:
+        """Whether the lock ``s`` is of the reference: within the merge radius of where its
+        last lock has drifted to (:func:`~spm_scan.engine.explore_features.merge_radius_nm`)."""
+        t, x, y, u, _ = self.reference.locks[-1]
+        px, py = self.reference.predict(x, y, t, float(s["t_s"]))
+        r = merge_radius_nm(
+            float(s["uncertainty_nm"]), u, float(s["r0_nm"]), self.config.merge_sigmas
+        )
+        return math.hypot(float(s["x_nm"]) - px, float(s["y_nm"]) - py) <= r
 
     def _after_relock(self, seg: Segment) -> None:
         s = self._lock_summary(seg)
@@ -779,7 +999,8 @@ class ExplorePlanner(SegmentedRun):
             if miss <= min(others, default=math.inf):
                 outcome = "reference"
                 s["feature"] = self._ref_feature
-                self.features[self._ref_feature].climbs += 1
+                if self._ref_feature >= 0:
+                    self.features[self._ref_feature].climbs += 1
                 self._add_reference(s, len(self.climbs))
             else:
                 reason = f"locked {miss:.4g} nm from the reference, nearer another feature"
@@ -787,7 +1008,8 @@ class ExplorePlanner(SegmentedRun):
             reason = f"no lock on the reference ({seg.stop})"
             self._last_ref_t = self._t  # do not try again at once
         self._record_climb(s, outcome, reason)
-        self._next()
+        then, self._then_after_relock = self._then_after_relock or self._next, None
+        then()
 
     def corrected(self) -> dict[str, np.ndarray]:
         """Every feature's position brought back to ``t = 0`` with the drift measured so far
@@ -795,8 +1017,16 @@ class ExplorePlanner(SegmentedRun):
         return self.reference.corrected(self.features)
 
     def drift(self) -> dict[str, Any]:
-        """The drift measured on the reference (``/entry/explore/drift``)."""
-        return self.reference.summary(self._ref_feature)
+        """The drift measured on the reference (``/entry/explore/drift``), and what of it was
+        fed forward (``feed_forward_*``: the last velocity the paths were drawn with, and from
+        when; 0 and NaN when none was)."""
+        vx, vy = self._feed_forward
+        return {
+            **self.reference.summary(self._ref_feature),
+            "feed_forward_vx_nm_s": vx,
+            "feed_forward_vy_nm_s": vy,
+            "feed_forward_from_s": self._feed_from_s,
+        }
 
     def final_events(self) -> list[tuple[str, dict[str, Any]]]:
         """The run's end, however it came (the runner takes them once): every feature's

@@ -53,6 +53,13 @@ class ExploreConfig:
         Path one climb may spend (None: ``CLIMB_BUDGET_PX`` pixels).
     relocks : int
         Re-locks of the reference spread over the climbing (one more at the end).
+    anchor_locks : int
+        Locks in a row of the top the climb from the start finds (the anchor), before the
+        survey: the drift measured on them (three on one line at least, and significant) is
+        fed forward to every path (the survey, travels, circles: the region is the sample's at
+        t = 0), and the anchor is the reference; 0 (the default): no anchor, the first
+        feature is the reference and no drift is fed forward (docs/explore.md, "Drift": the
+        anchor is a climb from the start, which on flat ground spends its budget).
     merge_sigmas : float
         Two locks within ``merge_sigmas`` times the larger uncertainty (or ``r0``) are one
         extremum.
@@ -84,6 +91,7 @@ class ExploreConfig:
     grid_method: str = "kriging"
     climb_budget_nm: float | None = None
     relocks: int = 2
+    anchor_locks: int = 0
     merge_sigmas: float = 5.0
     summit_per_size: float = SUMMIT_PER_SIZE
     way_per_size: float = WAY_PER_SIZE
@@ -113,6 +121,9 @@ class ExploreConfig:
             raise ConfigError(f"relocks: expected an integer >= 0, got {self.relocks!r}")
         if not 0 <= self.relocks <= 1000:
             raise ConfigError(f"relocks: expected an integer in [0, 1000], got {self.relocks}")
+        a = self.anchor_locks
+        if isinstance(a, bool) or not isinstance(a, int) or not (a == 0 or 2 <= a <= 20):
+            raise ConfigError(f"anchor_locks: expected 0 or an integer in [2, 20], got {a!r}")
 
     @property
     def start_nm(self) -> tuple[float, float]:

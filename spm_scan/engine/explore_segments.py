@@ -25,6 +25,7 @@ from spm_scan.base.rows import COL_T_S, COL_X_SET_NM, COL_Y_SET_NM
 from spm_scan.engine.events import Emitter
 from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.lock import LockResult
+from spm_scan.engine.paths import drift_compensated
 from spm_scan.engine.planners import PathPlanner, ReactivePlanner
 
 __all__ = ["MAX_OFF_SAMPLE_BLOCKS", "Segment", "SegmentedRun"]
@@ -35,7 +36,7 @@ MAX_OFF_SAMPLE_BLOCKS = 1000
 
 @dataclass
 class Segment:
-    kind: str  # probe | survey | travel | climb | summit | relock
+    kind: str  # probe | anchor | survey | travel | climb | summit | relock
     planner: Any
     step_nm: float
     budget_ticks: int
@@ -81,6 +82,10 @@ class SegmentedRun(Emitter, ABC):
         self._t = 0.0
         self._path = 0.0
         self._set = c.start_nm  # the last set-point
+        # the drift fed forward (nm/s): a path segment planned in the sample's frame at its
+        # start is run where the sample will be while it runs, and the region is the sample's
+        # at t = 0 (:meth:`_compensated`); (0, 0) until the drift is measured and significant
+        self._feed_forward = (0.0, 0.0)
         self._done = False
         self._end_reason = ""
         self.segments: list[dict[str, Any]] = []
@@ -109,6 +114,10 @@ class SegmentedRun(Emitter, ABC):
     @abstractmethod
     def _after_relock(self, seg: Segment) -> None:
         """A re-lock of the reference ended (``seg.stop`` says why)."""
+
+    @abstractmethod
+    def _after_anchor(self, seg: Segment) -> None:
+        """A lock of the anchor (the drift's reference before the survey) ended."""
 
     # -- the Planner protocol ----------------------------------------------------------------
     @property
@@ -166,7 +175,7 @@ class SegmentedRun(Emitter, ABC):
             return rows, True, error
         if not on_sample and k < n:
             seg.off_blocks += 1
-            if seg.kind in ("climb", "relock"):
+            if seg.kind in ("climb", "relock", "anchor"):
                 seg.stop = "left-sample"
                 self._end_segment()
                 return rows, True, None
@@ -210,16 +219,32 @@ class SegmentedRun(Emitter, ABC):
             seg.stop = "lock"
         elif seg.remaining <= 0:
             seg.stop = "budget"
-        elif rows.shape[0] and self._outside(rows):
+        elif self._region_bound(seg) and rows.shape[0] and self._outside(rows):
             seg.stop = "left-region"
         if seg.stop:
             self._end_segment()
 
+    def _region_bound(self, seg: Segment) -> bool:
+        """Whether the climb ``seg`` ends when it leaves the region: a candidate's and a re-lock
+        of a feature do; the anchor's locks and re-locks go where it is (beside the region,
+        may be)."""
+        return seg.kind == "climb" or (seg.kind == "relock" and not self.config.anchor_locks)
+
     def _outside(self, rows: np.ndarray) -> bool:
+        """Whether a set-point of ``rows`` lies beyond the region (the sample's at t = 0, where
+        the drift is fed forward) by more than two climbing orbits."""
         x0, y0, x1, y1 = self.config.region_nm
         m = 2.0 * self.config.climb_orbit_nm
-        x, y = rows[:, COL_X_SET_NM], rows[:, COL_Y_SET_NM]
+        vx, vy = self._feed_forward
+        t = rows[:, COL_T_S]
+        x, y = rows[:, COL_X_SET_NM] - vx * t, rows[:, COL_Y_SET_NM] - vy * t
         return bool(((x < x0 - m) | (x > x1 + m) | (y < y0 - m) | (y > y1 + m)).any())
+
+    def _compensated(self, vertices: np.ndarray, speed_nm_s: float) -> np.ndarray:
+        """``vertices`` (from where the tip is, in the sample's frame as it is now) where the
+        sample will be when the tip reaches each at ``speed_nm_s``: each moved by the drift fed
+        forward over its arrival time (:func:`spm_scan.engine.paths.drift_compensated`)."""
+        return drift_compensated(vertices, speed_nm_s, self._feed_forward)
 
     def _start(self, seg: Segment) -> None:
         self._seg = seg
@@ -241,6 +266,8 @@ class SegmentedRun(Emitter, ABC):
             self._after_climb(seg)
         elif seg.kind == "relock":
             self._after_relock(seg)
+        elif seg.kind == "anchor":
+            self._after_anchor(seg)
 
     def _travel(
         self, target: tuple[float, float], speed_nm_s: float, then: Callable[[], None]
@@ -262,9 +289,15 @@ class SegmentedRun(Emitter, ABC):
         kind: str,
         keep: bool = False,
     ) -> None:
-        """Run the polyline ``vertices`` (from where the tip is) at ``speed_nm_s`` as a segment
-        of ``kind`` (``travel``, or ``summit`` with its rows kept), then ``then()``."""
-        planner = PathPlanner(vertices, speed_nm_s=speed_nm_s, dt_s=self.config.dt_s, kind=kind)
+        """Run the polyline ``vertices`` (from where the tip is, in the sample's frame now;
+        :meth:`_compensated`) at ``speed_nm_s`` as a segment of ``kind`` (``travel``, or
+        ``summit`` with its rows kept), then ``then()``."""
+        planner = PathPlanner(
+            self._compensated(vertices, speed_nm_s),
+            speed_nm_s=speed_nm_s,
+            dt_s=self.config.dt_s,
+            kind=kind,
+        )
         self._start(
             Segment(
                 kind=kind,

@@ -11,6 +11,7 @@ import numpy as np
 from spm_scan.base.errors import ConfigError
 
 __all__ = [
+    "drift_compensated",
     "raster_path",
     "resample_polyline",
     "serpentine_path",
@@ -22,6 +23,28 @@ __all__ = [
 # open-loop baselines
 # --------------------------------------------------------------------------------------
 MAX_PATH_POINTS = 5 * 10**7
+
+
+def drift_compensated(
+    vertices_nm: np.ndarray, speed_nm_s: float, velocity_nm_s: tuple[float, float]
+) -> np.ndarray:
+    """A polyline drawn on a sample that drifts at ``velocity_nm_s`` (``(vx, vy)``, nm/s),
+    as the stage must run it: each vertex moved by the drift over the time the tip takes to
+    reach it at ``speed_nm_s`` along the polyline as drawn (the first vertex, where the tip
+    is, unmoved), shape ``(n, 2)``, nm (ours: the feed-forward a drift-compensation module
+    of an SPM controller applies as a ramp).
+
+    The arrival times are those of the drawn polyline; the stage runs the moved one at the
+    same speed, so it is late or early by the drift's share of the speed along each line
+    (``v / speed``): a serpentine's lines alternate and it does not add up.  Unchanged
+    without a drift."""
+    p = np.asarray(vertices_nm, float)
+    vx, vy = velocity_nm_s
+    if p.shape[0] < 2 or (vx == 0.0 and vy == 0.0):
+        return p
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+    t = s / float(speed_nm_s)
+    return p + np.column_stack([vx * t, vy * t])
 
 
 def resample_polyline(points_nm: np.ndarray, step_nm: float) -> np.ndarray:

@@ -118,6 +118,9 @@ class ExploreJob:
         chosen by measurement: docs/explore.md).
     relocks : int
         Re-locks of the reference during the climbing (one more at the end).
+    anchor_locks : int
+        Locks of the anchor before the survey, the drift measured on them fed forward (0, the
+        default: none; :class:`~spm_scan.engine.explore_config.ExploreConfig`).
     summit_per_size : float
         A new top is circled at this many ``D`` before it is a feature, to tell a summit
         from a shoulder of higher ground (0: not, an ablation; docs/explore.md).
@@ -138,6 +141,7 @@ class ExploreJob:
     pattern: str = "serpentine"
     spacing_per_size: float = SPACING_PER_SIZE
     relocks: int = 2
+    anchor_locks: int = 0
     summit_per_size: float = SUMMIT_PER_SIZE
     way_per_size: float = WAY_PER_SIZE
     max_path_nm: float | None = None
@@ -343,6 +347,7 @@ def run_explore_job(
         pattern=job.pattern,
         spacing_per_size=job.spacing_per_size,
         relocks=job.relocks,
+        anchor_locks=job.anchor_locks,
         summit_per_size=job.summit_per_size,
         way_per_size=job.way_per_size,
         max_path_nm=job.max_path_nm,

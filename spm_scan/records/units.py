@@ -145,6 +145,7 @@ _S = (
     "t_start_s",
     "t_end_s",
     "span_s",
+    "feed_forward_from_s",
 )
 _NM_S = (
     "speed_nm_s",
@@ -166,6 +167,8 @@ _NM_S = (
     "window_vy_nm_s",
     "window_vx_se_nm_s",
     "window_vy_se_nm_s",
+    "feed_forward_vx_nm_s",
+    "feed_forward_vy_nm_s",
 )
 _RAD = ("heading_jitter_rad", "slope_direction_rad", "lead_phase_rad", "lead_turn_rad")
 _RAD_S = (

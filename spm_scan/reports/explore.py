@@ -37,6 +37,7 @@ _COLOURS = {
     "travel": style.TIP,
     "climb": style.SEED,
     "relock": "tab:purple",
+    "anchor": "tab:pink",
     "summit": "tab:orange",
 }
 
@@ -70,6 +71,12 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
         no_data = bool((~valid).any())
     seg = ex.get("segments", {})
     x, y = cols["x_nm"], cols["y_nm"]
+    drift = ex.get("drift", {})
+    if math.isfinite(float(drift.get("feed_forward_from_s", math.nan))):
+        # the drift was fed forward: the map and the candidates are the sample's at t = 0, and
+        # so is the path drawn (moved back by the drift measured)
+        vx, vy = float(drift["vx_nm_s"]), float(drift["vy_nm_s"])
+        x, y = x - vx * cols["t_s"], y - vy * cols["t_s"]
     step = max(1, math.ceil(x.size / MAX_PATH_POINTS))
     drawn: set[str] = set()
     kinds = [_str(k) for k in seg.get("kind", [])]

@@ -25,7 +25,7 @@ from spm_scan.control.survey import (
     measure_feature_size,
     refined_feature_size_nm,
 )
-from spm_scan.engine.paths import resample_polyline
+from spm_scan.engine.paths import drift_compensated, resample_polyline
 from spm_scan.engine.route import plan_route, route_length_nm
 from spm_scan.engine.survey import infill_path, survey_path
 
@@ -437,3 +437,14 @@ def test_a_flat_crown_is_not_the_higher_ground_of_its_own_way() -> None:
     neg = rows.copy()
     neg[:, 5] = -neg[:, 5]
     assert way_bound_nm(neg, (0.0, 0.0), -fitted, 2.0, 0.02, "min") == pytest.approx(bound)
+
+
+def test_a_path_drawn_on_a_drifting_sample_is_moved_by_the_drift_over_each_arrival_time() -> None:
+    # an L of 30 + 40 nm run at 10 nm/s: the corner is reached at 3 s, the end at 7 s
+    verts = np.array([[0.0, 0.0], [30.0, 0.0], [30.0, 40.0]])
+    v = (0.5, -0.2)
+    moved = drift_compensated(verts, 10.0, v)
+    assert moved[0] == pytest.approx([0.0, 0.0])  # where the tip is
+    assert moved[1] == pytest.approx([30.0 + 1.5, -0.6])
+    assert moved[2] == pytest.approx([30.0 + 3.5, 40.0 - 1.4])
+    assert np.array_equal(drift_compensated(verts, 10.0, (0.0, 0.0)), verts)

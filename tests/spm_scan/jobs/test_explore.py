@@ -308,3 +308,56 @@ def test_a_feature_found_as_the_budget_runs_out_is_kept(tmp_path: Path) -> None:
     assert "path budget spent" in r.reason
     assert cut.extras["features"]["x_nm"].size == 1
     assert "summit" not in list(_table(cut, "explore/segments")["kind"])
+
+
+def test_the_anchor_feeds_the_drift_forward_so_the_survey_maps_the_sample(tmp_path: Path) -> None:
+    """0.5 nm/s on a 5 nm/px field: the sample moves 0.1 px/s, 3-5 px over the run.  The
+    anchor (a bump by the start) is locked three times first; the drift measured on it is fed
+    forward, so the survey draws the sample as it was at t = 0 and every bump is found."""
+    bumps = (
+        (12.5, 11.0, 5.0, 2.5), (30.3, 40.2, 5.0, 2.5), (60.7, 35.1, 6.0, 2.4),
+        (45.2, 62.8, 4.5, 2.6), (70.4, 70.9, 5.5, 2.5),
+    )  # fmt: skip
+    topo = field(n_px=96, pixel_nm=5.0, bumps=bumps)
+    px = topo.pixel_size_nm
+    stage = direct(topo, drift_nm_s=(0.4, -0.3))
+    region = (6 * px, 6 * px, 84 * px, 84 * px)
+    r, rec = _run(tmp_path, topo, stage=stage, region_nm=region, anchor_locks=3)
+    ex = rec.extras["explore"]
+    d, climbs = ex["drift"], ex["climbs"]
+    anchor = climbs["kind"] == "anchor"
+    assert int(anchor.sum()) == 3 and set(climbs["outcome"][anchor]) == {"reference"}
+    assert d["feed_forward_from_s"] > 0 and d["corrected"] == 1
+    assert d["feed_forward_vx_nm_s"] == pytest.approx(0.4, abs=max(0.01, 3 * d["vx_se_nm_s"]))
+    assert d["feed_forward_vy_nm_s"] == pytest.approx(-0.3, abs=max(0.01, 3 * d["vy_se_nm_s"]))
+    assert d["reference_feature"] >= 0  # the anchor lies in the region: it is a feature too
+    want = [
+        e
+        for e in truth(topo, r.min_prominence_nm / 2)
+        if e.prominence_nm >= 1.5 * r.min_prominence_nm
+    ]
+    feats = rec.extras["features"]
+    corrected = match_px(feats, want, px)
+    assert len(want) == 5 and max(corrected) <= 0.1, corrected
+    measured = match_px({"x_nm": feats["x_measured_nm"], "y_nm": feats["y_measured_nm"]}, want, px)
+    assert max(measured) > 3.0  # as locked: the drift moved the sample that far
+
+
+def test_without_drift_the_anchor_is_the_reference_and_nothing_is_fed_forward(
+    tmp_path: Path,
+) -> None:
+    topo = field()
+    _r0, rec0 = _run(tmp_path, topo, name="plain.h5")
+    _r, rec = _run(tmp_path, topo, anchor_locks=3)
+    ex = rec.extras["explore"]
+    climbs, d = ex["climbs"], ex["drift"]
+    anchor = climbs["kind"] == "anchor"
+    assert int(anchor.sum()) == 3 and set(climbs["outcome"][anchor]) == {"reference"}
+    assert d["feed_forward_vx_nm_s"] == 0.0 and not np.isfinite(d["feed_forward_from_s"])
+    assert d["reference_feature"] >= 0 and d["reference_locks"] == 3 + 1 + 3  # and re-locks
+    # the first pass ran in bands until one showed the anchor: one design row for it still
+    assert list(ex["design"]["survey_pass"]) == list(rec0.extras["explore"]["design"]["survey_pass"])
+    a, b = rec.extras["features"], rec0.extras["features"]
+    assert a["x_nm"].size == b["x_nm"].size == 4
+    for x, y in zip(b["x_nm"], b["y_nm"], strict=True):
+        assert np.min(np.hypot(a["x_nm"] - x, a["y_nm"] - y)) < 0.05 * topo.pixel_size_nm
