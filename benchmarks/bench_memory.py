@@ -23,7 +23,8 @@ def peak_mb():
 from instruments.direct import DirectStage
 from instruments.sim import PlantConfig
 from spm_scan.control.laws import ControllerConfig, Gains
-from spm_scan.jobs.scan import SampleSpec, load_sample
+from spm_scan.jobs.scan import SampleSpec
+from spm_scan.sample.spec import load_sample
 from spm_scan.sample.levelling import Preprocessing
 from spm_scan.engine.climb_config import ClimbConfig
 from spm_scan.engine.planners import ReactivePlanner
