@@ -6,14 +6,18 @@ controller's ticks itself (:class:`~instruments.stage.RunsCompiled`:
 stages on one surface run many controllers in one compiled call
 (:class:`~instruments.stage.ProbeBatching`: :class:`ProbeBatch`, the batch engine's plant).
 Both are the one plant loop (:func:`_probes`, compiled serial and over numba threads from
-one source).  One noise protocol: every path takes the stage's :class:`NoiseStream` rows in
-order, one per tick (:func:`plant_period` a row at a time, a compiled run a page at a time),
-so every path sees the same noise.  Either way the controller is handed only the measured
-readings: the plant's state stays in this module.
+one source; the serial loop cached once per controller tick, :func:`_serial`).  One noise
+protocol: every path takes the stage's :class:`NoiseStream` rows in order, one per tick
+(:func:`plant_period` a row at a time, a compiled run a page at a time), so every path sees
+the same noise.  Either way the controller is handed only the measured readings: the
+plant's state stays in this module.
 """
 
 from __future__ import annotations
 
+import functools
+import sys
+import types
 from collections.abc import Sequence
 from typing import Any
 
@@ -22,6 +26,7 @@ from numba import get_num_threads, njit, prange, set_num_threads
 
 from instruments.sim import N_NOISE, PlantConfig, plant_arrays, plant_step, plant_step_into
 from instruments.stage import EVENT_LEFT_SAMPLE, EVENT_NOISE_USED, StageReading
+from spm_scan.base import kernel_cache
 from spm_scan.base.compiled import NO_REFCOUNTS
 from spm_scan.base.errors import ConfigError, check_positive
 from spm_scan.sample.surface import Surface
@@ -182,12 +187,12 @@ class DirectStage:
         counters[0] = 0, n, self.tick
         events[0] = 0
         args = (
-            tick, cstate.reshape(1, -1), cparams.reshape(1, -1), feed,
+            cstate.reshape(1, -1), cparams.reshape(1, -1), feed,
             self.state.reshape(1, -1), self.params.reshape(1, -1), s.kind, s.data, s.params,
             noise, counters, self._dt_s, out.reshape(1, n, out.shape[1]), events, self._meas,
             self._scratch,
         )  # fmt: skip
-        _run_serial(*args)
+        _serial(tick)(*args)
         self.tick = int(counters[0, _TICK])
         event = int(events[0])
         if event == EVENT_NOISE_USED:  # the noise rows were the block's: every tick done
@@ -219,7 +224,8 @@ _TICK = 2  # the stage's tick counter (a tick off the sample counts)
 
 
 # not cached: numba cannot cache a loop that receives a compiled function (the controller's
-# tick) as an argument; the plant step and the surface it calls are cached
+# tick) as an argument (the serial loop is, once per tick: _serial); the plant step and the
+# surface it calls are cached
 def _probes(
     tick: Any,
     cs: np.ndarray,
@@ -269,6 +275,71 @@ def _probes(
 
 _run_serial = njit(cache=False, **NO_REFCOUNTS)(_probes)
 _run_parallel = njit(cache=False, parallel=True)(_probes)
+# inlined into each copy of _serial_of_tick (numba IR), so that its tick is a callee only:
+# passed on as a value, the tick would be the dispatcher's address, which makes the copy uncacheable
+_inlined = njit(cache=False, inline="always", **NO_REFCOUNTS)(_probes)
+
+#: the tick a copy of :func:`_serial_of_tick` calls (each copy's globals bind it: :func:`_serial`)
+_BOUND_TICK: Any = None
+
+
+def _serial_of_tick(
+    cs: np.ndarray,
+    cp: np.ndarray,
+    feed: Any,
+    ps: np.ndarray,
+    pp: np.ndarray,
+    kind: int,
+    sdata: np.ndarray,
+    sparams: np.ndarray,
+    noise: np.ndarray,
+    pc: np.ndarray,
+    dt_s: float,
+    out: np.ndarray,
+    ev: np.ndarray,
+    meas: np.ndarray,
+    scratch: np.ndarray,
+) -> None:
+    """:func:`_run_serial` for the tick bound as ``_BOUND_TICK``: the serial loop compiled
+    once per tick and cached on disk (:func:`_serial`)."""
+    _inlined(_BOUND_TICK, cs, cp, feed, ps, pp, kind, sdata, sparams, noise, pc, dt_s, out,
+             ev, meas, scratch)  # fmt: skip
+
+
+_SERIAL: dict[Any, Any] = {}
+
+
+def _serial(tick: Any) -> Any:
+    """The serial plant loop for ``tick``: ``_serial(tick)(*args)`` runs ``_run_serial(tick,
+    *args)``, the same compiled loop.
+
+    numba keys a loop compiled with the tick as an argument by the tick's dispatcher, a new
+    object in every process, so :func:`_run_serial` compiles again in each (LLVM optimising
+    the loop with the tick and the plant step inlined: ~1 s and ~13 MB of peak memory).  A
+    copy of :func:`_serial_of_tick` whose globals bind the tick takes only arrays and numbers,
+    so it is cached like the other kernels: one cache file per tick, named by the tick's module
+    and name.  Only for a module-level tick of the packages whose sources key the cache folder
+    (:data:`spm_scan.base.kernel_cache.PACKAGES`: an edit of the tick's file starts a fresh
+    folder); any other tick (a test's, a lambda) runs :func:`_run_serial` as before.
+    """
+    loop = _SERIAL.get(tick)
+    if loop is not None:
+        return loop
+    py = getattr(tick, "py_func", None)
+    module = getattr(py, "__module__", None) or ""
+    name = getattr(py, "__qualname__", "")
+    if (
+        module.split(".")[0] in kernel_cache.PACKAGES
+        and getattr(sys.modules.get(module), name, None) is tick  # module-level, this object
+    ):
+        bound = dict(_serial_of_tick.__globals__, _BOUND_TICK=tick)
+        fn = types.FunctionType(_serial_of_tick.__code__, bound, _serial_of_tick.__name__)
+        fn.__qualname__ = f"_serial_of_tick__{module.replace('.', '_')}__{name}"
+        loop = njit(cache=True, **NO_REFCOUNTS)(fn)
+    else:
+        loop = functools.partial(_run_serial, tick)
+    _SERIAL[tick] = loop
+    return loop
 
 
 class ProbeBatch:
@@ -352,16 +423,16 @@ class ProbeBatch:
         """
         s = self.surface
         args = (
-            tick, cstates, cparams, feed, self.ps, self.pp, s.kind, s.data, s.params,
+            cstates, cparams, feed, self.ps, self.pp, s.kind, s.data, s.params,
             self.noise, self.counters, self.dt_s, out, events, self._meas, self._scratch,
         )  # fmt: skip
         if threads is None:
-            _run_serial(*args)
+            _serial(tick)(*args)
             return
         saved = get_num_threads()
         set_num_threads(threads)
         try:
-            _run_parallel(*args)
+            _run_parallel(tick, *args)
         finally:
             set_num_threads(saved)
 
