@@ -79,7 +79,7 @@ from spm_scan.base.rows import COL_T_S, COL_X_NM, COL_Y_NM, COL_Z_NM
 from spm_scan.base.serial import json_text
 from spm_scan.base.units import pixel_to_xy
 from spm_scan.control.survey import SPACING_PER_SIZE
-from spm_scan.engine.explore_config import SUMMIT_PER_SIZE, WAY_PER_SIZE
+from spm_scan.engine.explore_config import ANCHOR_LOCKS, SUMMIT_PER_SIZE, WAY_PER_SIZE
 from spm_scan.engine.paths import raster_path
 from spm_scan.engine.planners import PathPlanner
 from spm_scan.engine.runner import StopRules, run_scan
@@ -399,7 +399,7 @@ def explore_field(
     feature_size_px: float | None = None,
     summit_per_size: float = SUMMIT_PER_SIZE,
     way_per_size: float = WAY_PER_SIZE,
-    anchor_locks: int = 0,
+    anchor_locks: int = ANCHOR_LOCKS,
 ) -> dict[str, Any]:
     topo, surface = prepared.topography, prepared.surface
     px = float(topo.pixel_size_nm)
@@ -862,8 +862,9 @@ def main() -> None:
     p.add_argument(
         "--anchor-locks",
         type=int,
-        default=0,
-        help="locks of the anchor before the survey, its drift fed forward (default 0: none)",
+        default=ANCHOR_LOCKS,
+        help=f"locks of the anchor before the survey, its drift fed forward (default {ANCHOR_LOCKS}; "
+        "0: none, the ablation)",
     )
     p.add_argument(
         "--feature-size-px",

@@ -32,6 +32,7 @@ from spm_scan.cli.options import (
     sample_spec,
     stage_config,
 )
+from spm_scan.engine.explore_config import ANCHOR_LOCKS
 
 
 def _figure(a: argparse.Namespace) -> Path | None:
@@ -255,12 +256,13 @@ def add_explore(sub: Subparsers) -> None:
     g.add_argument(
         "--anchor-locks",
         type=anchor_locks,
-        default=0,
+        default=ANCHOR_LOCKS,
         metavar="N",
-        help="before the survey, lock the top the climb from the start finds N times in a row "
-        "(at least 2; 3 or more to test them on one line) and feed the drift measured on them "
-        "forward to every path; that top is the reference (default 0: none, the first feature "
-        "is; docs/explore.md, Drift)",
+        help="the drift's reference, the anchor: the first pass runs in bands until one shows a "
+        "candidate, whose top is locked N times (3 or more tell a drift from a lock on a "
+        "neighbour); the drift measured on it is fed forward to every path and the survey is "
+        f"mapped on the sample at t = 0 (default {ANCHOR_LOCKS}; 0: none, the first feature is "
+        "the reference; docs/explore.md, Drift)",
     )
     g.add_argument("--max-path-nm", type=positive, metavar="L", help="path budget of the run, nm")
     g.add_argument(

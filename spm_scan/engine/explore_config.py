@@ -17,6 +17,9 @@ __all__ = ["CLIMB_BUDGET_PX", "SUMMIT_PER_SIZE", "WAY_PER_SIZE", "ExploreConfig"
 CLIMB_BUDGET_PX = 400.0
 #: a new top is circled at this many D before it is a feature (a summit or a shoulder?)
 SUMMIT_PER_SIZE = 0.75
+#: the anchor's locks before the survey (``anchor_locks``: docs/explore.md, "Drift"); three on
+#: one line are what tells a drift from a lock that ended on a neighbour
+ANCHOR_LOCKS = 3
 #: a new top's saddle is measured on the map's way to higher ground when that way is at most
 #: this many D long (the way from a strand's bump along the strand; not across a field)
 WAY_PER_SIZE = 12.0
@@ -57,9 +60,8 @@ class ExploreConfig:
         Locks in a row of the top the climb from the start finds (the anchor), before the
         survey: the drift measured on them (three on one line at least, and significant) is
         fed forward to every path (the survey, travels, circles: the region is the sample's at
-        t = 0), and the anchor is the reference; 0 (the default): no anchor, the first
-        feature is the reference and no drift is fed forward (docs/explore.md, "Drift": the
-        anchor is a climb from the start, which on flat ground spends its budget).
+        t = 0), and the anchor is the reference; 0: no anchor, the first feature is the
+        reference and no drift is fed forward (as before the anchor; an ablation).
     merge_sigmas : float
         Two locks within ``merge_sigmas`` times the larger uncertainty (or ``r0``) are one
         extremum.
@@ -91,7 +93,7 @@ class ExploreConfig:
     grid_method: str = "kriging"
     climb_budget_nm: float | None = None
     relocks: int = 2
-    anchor_locks: int = 0
+    anchor_locks: int = ANCHOR_LOCKS
     merge_sigmas: float = 5.0
     summit_per_size: float = SUMMIT_PER_SIZE
     way_per_size: float = WAY_PER_SIZE

@@ -33,7 +33,12 @@ from spm_scan.base.serial import jsonable
 from spm_scan.control.survey import SAMPLES_PER_SIZE, SPACING_PER_SIZE, default_feature_size_nm
 from spm_scan.engine.events import EventGroups, Sink
 from spm_scan.engine.explore import ExplorePlanner
-from spm_scan.engine.explore_config import SUMMIT_PER_SIZE, WAY_PER_SIZE, ExploreConfig
+from spm_scan.engine.explore_config import (
+    ANCHOR_LOCKS,
+    SUMMIT_PER_SIZE,
+    WAY_PER_SIZE,
+    ExploreConfig,
+)
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import ScanResult, StopRules
 from spm_scan.engine.survey import SURVEY_PATTERNS, check_region
@@ -119,8 +124,8 @@ class ExploreJob:
     relocks : int
         Re-locks of the reference during the climbing (one more at the end).
     anchor_locks : int
-        Locks of the anchor before the survey, the drift measured on them fed forward (0, the
-        default: none; :class:`~spm_scan.engine.explore_config.ExploreConfig`).
+        Locks of the anchor before the survey, the drift measured on them fed forward (0:
+        none; :class:`~spm_scan.engine.explore_config.ExploreConfig`).
     summit_per_size : float
         A new top is circled at this many ``D`` before it is a feature, to tell a summit
         from a shoulder of higher ground (0: not, an ablation; docs/explore.md).
@@ -141,7 +146,7 @@ class ExploreJob:
     pattern: str = "serpentine"
     spacing_per_size: float = SPACING_PER_SIZE
     relocks: int = 2
-    anchor_locks: int = 0
+    anchor_locks: int = ANCHOR_LOCKS
     summit_per_size: float = SUMMIT_PER_SIZE
     way_per_size: float = WAY_PER_SIZE
     max_path_nm: float | None = None

@@ -356,7 +356,9 @@ def test_without_drift_the_anchor_is_the_reference_and_nothing_is_fed_forward(
     assert d["feed_forward_vx_nm_s"] == 0.0 and not np.isfinite(d["feed_forward_from_s"])
     assert d["reference_feature"] >= 0 and d["reference_locks"] == 3 + 1 + 3  # and re-locks
     # the first pass ran in bands until one showed the anchor: one design row for it still
-    assert list(ex["design"]["survey_pass"]) == list(rec0.extras["explore"]["design"]["survey_pass"])
+    assert list(ex["design"]["survey_pass"]) == list(
+        rec0.extras["explore"]["design"]["survey_pass"]
+    )
     a, b = rec.extras["features"], rec0.extras["features"]
     assert a["x_nm"].size == b["x_nm"].size == 4
     for x, y in zip(b["x_nm"], b["y_nm"], strict=True):
