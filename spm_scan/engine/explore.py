@@ -949,6 +949,8 @@ class ExplorePlanner(SegmentedRun):
             self._add_reference(s, len(self.climbs))
         elif self._ref_feature < 0 and self._is_reference(s):  # the anchor, in the region
             self._ref_feature = k
+            f.climbs += len(self.reference.locks)  # its locks so far were climbs of this top
+            self.emit("features", {ROWS_KEY: k, "climbs": f.climbs})
             self._add_reference(s, len(self.climbs))
         self._record_climb(s, "feature", "")
         self._next()
