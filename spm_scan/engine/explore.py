@@ -74,7 +74,11 @@ from spm_scan.control.survey import (
 from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
-from spm_scan.engine.explore_drift import ReferenceDrift, drift_line_consistent
+from spm_scan.engine.explore_drift import (
+    ReferenceDrift,
+    drift_line_consistent,
+    extrapolation_se,
+)
 from spm_scan.engine.explore_features import (
     Feature,
     climb_top_nm,
@@ -110,6 +114,10 @@ MAX_RECLIMBS = 2
 ANCHOR_BAND_PER_SIZE = 3.0
 #: bands whose anchor failed (no lock, or its locks not on one line) before the pass runs whole
 MAX_ANCHOR_TRIES = 2
+#: the reference is re-locked during a survey when its predicted position is uncertain by this
+#: many D (one standard error): the paths drawn by the drift fed forward are off by no more
+#: than that, and the re-lock starts well inside the top's basin
+RELOCK_PER_SIZE = 0.1
 
 
 def _length_nm(vertices: np.ndarray) -> float:
@@ -173,9 +181,11 @@ class ExplorePlanner(SegmentedRun):
         # the anchor (docs/explore.md, "Drift"): the survey waits for its locks
         # the first pass run in bands until the anchor is found: what is left of it, the rows
         # run so far, the anchors tried
-        self._survey_rest: np.ndarray | None = None
-        self._band_rows: list[np.ndarray] = []
+        self._survey_rest: np.ndarray | None = None  # the pass's vertices still to run
+        self._survey_pass = 0
+        self._band_rows: list[np.ndarray] = []  # the pass's rows so far
         self._anchor_tries = 0
+        self._anchored = False  # the anchor is the reference: the drift is fed forward
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
         self._survey_end: tuple[np.ndarray, int] | None = None  # a pass's rows, its re-lock due
@@ -198,31 +208,78 @@ class ExplorePlanner(SegmentedRun):
             d.pattern, d.region_nm, d.spacing_nm, step_nm=d.speed_nm_s * c.dt_s, seed=c.seed
         )
         if c.anchor_locks:  # the first pass in bands until one shows the anchor
-            self._survey_rest = verts
-            self._next_band(first=True)
+            self._start_pass(d, verts, 0)
             return
         self._start_survey(d, verts, 0)
 
     # -- the anchor: the drift measured on the first band's top -------------------------------
-    def _next_band(self, *, first: bool = False) -> None:
-        """Run the next band of the first pass: ``ANCHOR_BAND_PER_SIZE`` D of lines (its path
-        that long times the region's width over the line spacing)."""
+    def _start_pass(self, d: SurveyDesign, verts: np.ndarray, survey_pass: int) -> None:
+        """Run survey pass ``survey_pass`` in pieces (:meth:`_next_piece`): bands while the
+        anchor is sought, then up to each re-lock of the reference the drift's extrapolation
+        asks for."""
+        self.design = d
+        self._survey_rest, self._survey_pass, self._band_rows = verts, survey_pass, []
+        self._next_piece(first=True)
+
+    def _next_piece(self, *, first: bool = False) -> None:
+        """The next piece of the pass (its end after the rest: :meth:`_pass_end`): a band of
+        ``ANCHOR_BAND_PER_SIZE`` D while the anchor is sought (its path that long times the
+        region's width over the line spacing), else up to the next re-lock
+        (:meth:`_relock_due_s`), else the rest."""
         d = self.design
-        assert d is not None and self._survey_rest is not None
-        x0, _, x1, _ = d.region_nm
-        band_nm = (ANCHOR_BAND_PER_SIZE * d.feature_size_nm / d.spacing_nm + 1.0) * (x1 - x0)
         rest = self._survey_rest
+        assert d is not None and rest is not None
+        if rest.shape[0] == 0:
+            rows = np.concatenate(self._band_rows) if self._band_rows else np.zeros((0, 8))
+            self._band_rows, self._survey_rest = [], None
+            self._pass_end(rows, self._survey_pass)
+            return
         here = np.asarray(self._here_at_0(), float)[None, :]
         along = np.cumsum(np.hypot(*np.diff(np.vstack([here, rest]), axis=0).T))
-        k = int(np.searchsorted(along, band_nm)) + 1
+        x0, _, x1, _ = d.region_nm
+        band_nm = (ANCHOR_BAND_PER_SIZE * d.feature_size_nm / d.spacing_nm + 1.0) * (x1 - x0)
+        if self._seeking_anchor():
+            piece_nm = band_nm
+        elif self._anchored:
+            piece_nm = max((self._relock_due_s() - self._t) * d.speed_nm_s, band_nm)
+        else:
+            piece_nm = math.inf
+        k = int(np.searchsorted(along, piece_nm)) + 1
         self._survey_rest = rest[k:]
         whole = float(along[-1]) if first and along.size else None
-        self._start_survey(d, rest[:k], 0, new_pass=first, pass_path_nm=whole)
+        self._start_survey(d, rest[:k], self._survey_pass, new_pass=first, pass_path_nm=whole)
+
+    def _seeking_anchor(self) -> bool:
+        return (
+            self.config.anchor_locks > 0
+            and self._survey_pass == 0
+            and not self.reference.locks
+            and self._anchor_tries < MAX_ANCHOR_TRIES
+        )
+
+    def _relock_due_s(self) -> float:
+        """When the reference's predicted position will be uncertain by
+        ``RELOCK_PER_SIZE`` D: its last lock's time plus that over the drift's extrapolation
+        standard error (:func:`~spm_scan.engine.explore_drift.extrapolation_se`), s."""
+        assert self.design is not None
+        se = extrapolation_se(self.reference.locks)
+        t_last = self.reference.locks[-1][0]
+        if not (math.isfinite(se) and se > 0):
+            return math.inf
+        return t_last + RELOCK_PER_SIZE * self.design.feature_size_nm / se
+
+    def _relock_then(self, then: Callable[[], None]) -> None:
+        """Re-lock the reference where it should be now, then ``then()``."""
+        t, x, y, *_ = self.reference.locks[-1]
+        target = self.reference.predict(x, y, t, self._t)
+        n = len(self.reference.locks)
+        self._then_after_relock = then
+        self._travel(target, self._travel_speed_nm_s, lambda: self._climb("relock", target, n))
 
     def _seek_anchor(self) -> bool:
         """The most prominent candidate of the first pass's rows so far, climbed as the anchor;
         False when there is none (or the anchor is found, or tried ``MAX_ANCHOR_TRIES`` times)."""
-        if self.reference.locks or self._anchor_tries >= MAX_ANCHOR_TRIES:
+        if not self._seeking_anchor():
             return False
         rows = np.concatenate(self._band_rows)
         rows = rows[np.isfinite(rows[:, COL_Z_NM])]
@@ -268,22 +325,7 @@ class ExplorePlanner(SegmentedRun):
         else:
             why = {"budget": "no lock within the climb's budget", "left-sample": "off the sample"}
             self._reject_anchor(s, f"no anchor: {why.get(seg.stop, seg.stop)}")
-        self._resume_survey()
-
-    def _resume_survey(self) -> None:
-        """After a band or the anchor: the next band while the anchor is sought, else the rest
-        of the first pass at once, else its end."""
-        rest = self._survey_rest
-        assert rest is not None and self.design is not None
-        if rest.shape[0] == 0:
-            rows = np.concatenate(self._band_rows)
-            self._band_rows, self._survey_rest = [], None
-            self._pass_end(rows, 0)
-        elif not self.reference.locks and self._anchor_tries < MAX_ANCHOR_TRIES:
-            self._next_band()
-        else:
-            self._survey_rest = rest[:0]
-            self._start_survey(self.design, rest, 0, new_pass=False)
+        self._next_piece()
 
     def _accept_anchor(self) -> None:
         """The anchor's locks are the reference's first when they lie on one line within their
@@ -299,6 +341,7 @@ class ExplorePlanner(SegmentedRun):
                 self._anchor[-1][0], "no anchor: its locks do not lie on one line (not one top)"
             )
             return
+        self._anchored = True
         for a, climb in self._anchor:
             self._add_reference(a, climb)
             self._record_climb(a, "reference", "the anchor")
@@ -313,9 +356,12 @@ class ExplorePlanner(SegmentedRun):
         log.info("explore: %s", reason)
 
     def _feed_drift(self) -> None:
-        """Feed the reference's drift forward once it is significant (with an anchor only: the
-        run's paths are then drawn on the sample as it was at t = 0)."""
-        if not self.config.anchor_locks or not self.reference.significant:
+        """Feed the reference's drift forward, with an anchor: the run's paths are drawn on the
+        sample as it was at t = 0, by the drift as measured so far, significant or not (the
+        re-locks the extrapolation asks for keep its error below ``RELOCK_PER_SIZE`` D); not
+        while its locks are not on one line."""
+        ref = self.reference
+        if not self._anchored or len(ref.locks) < 2 or not ref.line_consistent:
             return
         vx, vy = self.reference.velocity[0], self.reference.velocity[1]
         if not math.isfinite(self._feed_from_s):
@@ -484,7 +530,10 @@ class ExplorePlanner(SegmentedRun):
             self._h_uniform_nm = h
         self._survey_rows.append(rows)
         self.design = fill
-        self._start_survey(fill, verts, 1)
+        if self._anchored:  # in pieces, the reference re-locked as its drift asks
+            self._start_pass(fill, verts, 1)
+        else:
+            self._start_survey(fill, verts, 1)
         return True
 
     def _here_at_0(self) -> tuple[float, float]:
@@ -495,25 +544,24 @@ class ExplorePlanner(SegmentedRun):
     def _after_survey(self) -> None:
         rows = self._take_rows()
         survey_pass = self._seg.index
-        if survey_pass == 0 and self._survey_rest is not None:  # a band of the first pass
+        if self._survey_rest is not None:  # a piece of a pass run in pieces
             self._band_rows.append(rows)
-            if not self._seek_anchor():
-                self._resume_survey()
+            if self._seek_anchor():
+                return
+            if self._anchored and self._survey_rest.shape[0] and self._t >= self._relock_due_s():
+                self._relock_then(self._next_piece)
+                return
+            self._next_piece()
             return
         self._pass_end(rows, survey_pass)
 
     def _pass_end(self, rows: np.ndarray, survey_pass: int) -> None:
         """A survey pass is run (``rows``): with the drift fed forward, the reference re-locked
         first; then :meth:`_survey_done`."""
-        if self._feed_forward != (0.0, 0.0) and self.reference.locks:
-            # the drift measured again before the pass is mapped (the anchor's locks span
-            # seconds, the pass may take minutes): the reference re-locked where it is now
+        if self._anchored:
+            # the drift measured again before the pass is mapped: the reference re-locked
             self._survey_end = (rows, survey_pass)
-            t, x, y, *_ = self.reference.locks[-1]
-            target = self.reference.predict(x, y, t, self._t)
-            n = len(self.reference.locks)
-            self._then_after_relock = self._after_survey_relock
-            self._travel(target, self._travel_speed_nm_s, lambda: self._climb("relock", target, n))
+            self._relock_then(self._after_survey_relock)
             return
         self._survey_done(rows, survey_pass)
 
@@ -539,7 +587,7 @@ class ExplorePlanner(SegmentedRun):
             return
         h_asked = self.min_prominence_nm if self._h_uniform_nm is None else self._h_uniform_nm
         xyzt = rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]]
-        if self._feed_forward != (0.0, 0.0):  # the map of the sample at t = 0, seen then
+        if self._anchored:  # the map of the sample at t = 0, seen then
             xyzt[:, :2] = self._to_sample(xyzt[:, :2], xyzt[:, 3])
             xyzt[:, 3] = 0.0
         found = find_candidates(

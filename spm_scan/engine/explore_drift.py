@@ -35,6 +35,7 @@ __all__ = [
     "ReferenceDrift",
     "drift_line_consistent",
     "drift_significant",
+    "extrapolation_se",
     "fit_reference_drift",
 ]
 
@@ -78,6 +79,26 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
         for s in (est.vx_se_nm_s, est.vy_se_nm_s)
     )
     return (est.vx_nm_s, est.vy_nm_s, sx, sy)
+
+
+def extrapolation_se(locks: Sequence[Lock]) -> float:
+    """Per-axis standard error of the drift velocity for predicting where the reference is
+    later, nm/s: from the locks' whole uncertainties, or the fit's when larger (inf with fewer
+    than two locks).  Not from the repeatability alone, as the slope's own standard error
+    (:func:`fit_reference_drift`): over the seconds between the anchor's locks a bias that
+    differs from one lock to the next (the first came from elsewhere) is a velocity, and
+    extrapolated over a survey, a distance."""
+    ref = np.array(locks)
+    if ref.shape[0] < 2:
+        return math.inf
+    t, u = ref[:, 0], ref[:, 3]
+    if not (np.all(np.isfinite(u)) and np.all(u > 0)):
+        return math.inf
+    w = 1.0 / (u * u)
+    spread = float(np.sum(w * (t - np.sum(w * t) / np.sum(w)) ** 2))
+    se = 1.0 / math.sqrt(spread) if spread > 0 else math.inf
+    _, _, sx, sy = fit_reference_drift(locks)
+    return float(max([se, *(v for v in (sx, sy) if math.isfinite(v))]))
 
 
 def drift_line_consistent(locks: Sequence[Lock]) -> bool:
