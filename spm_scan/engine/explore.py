@@ -229,7 +229,7 @@ class ExplorePlanner(SegmentedRun):
         d = self.design
         rest = self._survey_rest
         assert d is not None and rest is not None
-        if rest.shape[0] == 0:
+        if rest.shape[0] <= 1:  # (a piece's last vertex is the next one's first)
             rows = np.concatenate(self._band_rows) if self._band_rows else np.zeros((0, 8))
             self._band_rows, self._survey_rest = [], None
             self._pass_end(rows, self._survey_pass)
@@ -245,7 +245,9 @@ class ExplorePlanner(SegmentedRun):
         else:
             piece_nm = math.inf
         k = int(np.searchsorted(along, piece_nm)) + 1
-        self._survey_rest = rest[k:]
+        # the next piece starts where this one ends: from wherever the tip is by then (the
+        # anchor, a re-lock) back to it, so that no line between two pieces is left out
+        self._survey_rest = rest[k - 1 :] if k < rest.shape[0] else rest[:0]
         whole = float(along[-1]) if first and along.size else None
         self._start_survey(d, rest[:k], self._survey_pass, new_pass=first, pass_path_nm=whole)
 
@@ -548,7 +550,11 @@ class ExplorePlanner(SegmentedRun):
             self._band_rows.append(rows)
             if self._seek_anchor():
                 return
-            if self._anchored and self._survey_rest.shape[0] and self._t >= self._relock_due_s():
+            if (
+                self._anchored
+                and self._survey_rest.shape[0] > 1
+                and self._t >= self._relock_due_s()
+            ):
                 self._relock_then(self._next_piece)
                 return
             self._next_piece()
