@@ -20,6 +20,7 @@ from spm_scan.cli.argtypes import anchor_locks
 from spm_scan.cli.options import (
     Subparsers,
     add_climb_args,
+    add_drift_args,
     add_record_and_stage_args,
     add_sample_args,
     climb_settings,
@@ -277,6 +278,9 @@ def add_explore(sub: Subparsers) -> None:
     )
     fig.add_argument("--no-figure", action="store_true", help="write no figure")
     add_climb_args(p, lock_prominence=False)
+    add_drift_args(p)  # the simulated sample's (the anchor measures and follows it)
     add_record_and_stage_args(p, out_help="HDF5 record to create (FILE.csv and FILE.png beside it)")
-    declare_paths(p, inputs=("sample",), outputs=("out", "figure"), more=_companions)
+    declare_paths(
+        p, inputs=("sample", "drift_profile"), outputs=("out", "figure"), more=_companions
+    )
     p.set_defaults(func=_cmd_explore)

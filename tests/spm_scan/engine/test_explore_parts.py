@@ -448,3 +448,21 @@ def test_a_path_drawn_on_a_drifting_sample_is_moved_by_the_drift_over_each_arriv
     assert moved[1] == pytest.approx([30.0 + 1.5, -0.6])
     assert moved[2] == pytest.approx([30.0 + 3.5, 40.0 - 1.4])
     assert np.array_equal(drift_compensated(verts, 10.0, (0.0, 0.0)), verts)
+
+
+def test_the_extrapolation_of_the_anchor_counts_each_locks_whole_uncertainty() -> None:
+    from spm_scan.engine.explore_drift import extrapolation_se, fit_reference_drift
+
+    # three locks 3 s apart, each uncertain by 1 nm of which 0.1 nm repeats from lock to lock:
+    # a bias that differs between locks moves the line, so the prediction counts the whole 1 nm
+    locks = [(0.0, 10.0, 5.0, 1.0, 0.1), (3.0, 10.0, 5.0, 1.0, 0.1), (6.0, 10.0, 5.0, 1.0, 0.1)]
+    assert extrapolation_se(locks) == pytest.approx(1.0 / math.sqrt(18.0))
+    assert fit_reference_drift(locks)[2] == pytest.approx(0.1 / math.sqrt(18.0))
+    # locks scattered about their line by more than that: the fit's own standard error
+    wild = [
+        (0.0, 10.0, 5.0, 0.01, 0.01),
+        (3.0, 13.0, 5.0, 0.01, 0.01),
+        (6.0, 10.0, 5.0, 0.01, 0.01),
+    ]
+    assert extrapolation_se(wild) == pytest.approx(fit_reference_drift(wild)[2])
+    assert extrapolation_se(locks[:1]) == math.inf
