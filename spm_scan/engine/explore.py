@@ -10,7 +10,12 @@ decisions at each segment's end:
    corner: the height noise and the slope, as the instrument measures them;
 2. **survey** -- a :class:`~spm_scan.engine.planners.PathPlanner` along the sparse pattern
    designed from the probe and the smallest feature asked for
-   (:func:`spm_scan.control.survey.design_survey`);
+   (:func:`spm_scan.control.survey.design_survey`); with an anchor (``anchor_locks``) the
+   first pass runs in bands until one shows a candidate, whose top, the anchor, is locked
+   ``anchor_locks`` times: the drift measured on it is fed forward to every path from then on
+   (:meth:`SegmentedRun._compensated`), the reference is re-locked whenever its predicted
+   position grows uncertain (:meth:`ExplorePlanner._relock_due_s`), and the survey is mapped on
+   the sample as it was at ``t = 0``;
 3. **candidates** -- the survey's samples gridded (kriging, :mod:`reconstruction.grid`), the
    map's peaks and their prominence (:func:`reconstruction.features.map_peaks`); a peak is a
    candidate when its prominence clears the asked fraction of ``H`` and the margin the map's
@@ -28,10 +33,11 @@ decisions at each segment's end:
    a lock within ``max(merge_sigmas * uncertainty, r0)`` of a feature already found is the same
    extremum (merged); a climb that does not lock, leaves the region or the sample, or finds
    less than ``H``, is dropped with that reason (:mod:`spm_scan.engine.explore_features`);
-6. **drift** -- the first feature is the reference: it is re-locked at intervals and at the
-   end; the drift velocity (with its standard errors) is the line through the reference's
-   positions over time (:func:`spm_scan.engine.tracking.fit_drift`), used on the way to predict
-   where the next candidate and the reference are now, and at the end to bring every
+6. **drift** -- the anchor (without one, the first feature) is the reference: it is
+   re-locked at intervals and at the end; the drift velocity (with its standard errors) is
+   the line through the reference's positions over time
+   (:func:`spm_scan.engine.tracking.fit_drift`), used on the way to predict where the next
+   candidate and the reference are now, and at the end to bring every
    feature's position back to the run's start (``t = 0``; :mod:`spm_scan.engine.explore_drift`).
 
 What it finds and decides leaves as events the moment it happens (:mod:`spm_scan.engine.
@@ -75,6 +81,7 @@ from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.explore_drift import (
+    DRIFT_CHI2,
     ReferenceDrift,
     drift_line_consistent,
     extrapolation_se,
@@ -114,10 +121,19 @@ MAX_RECLIMBS = 2
 ANCHOR_BAND_PER_SIZE = 3.0
 #: bands whose anchor failed (no lock, or its locks not on one line) before the pass runs whole
 MAX_ANCHOR_TRIES = 2
+#: the anchor's top must be placed along both axes: level nowhere and flat (the lock's
+#: ``flatness_nm``) by at most this many climbing orbits; a scan-line streak's top (JPK, from
+#: outside the repository: 0.4-0.6 r0) slid along the streak from re-lock to re-lock, which
+#: read as a drift
+ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
 #: the reference is re-locked during a survey when its predicted position is uncertain by this
 #: many D (one standard error): the paths drawn by the drift fed forward are off by no more
 #: than that, and the re-lock starts well inside the top's basin
 RELOCK_PER_SIZE = 0.1
+#: a lock of the reference is taken as uncertain by at least this many pixels where its drift
+#: is extrapolated: on the JPK streaks from outside the repository three locks 0.04 nm
+#: uncertain lay 0.1 nm apart from the next (0.08 px), a velocity over seconds
+LOCK_SCATTER_FLOOR_PX = 0.05
 
 
 def _length_nm(vertices: np.ndarray) -> float:
@@ -240,7 +256,7 @@ class ExplorePlanner(SegmentedRun):
         band_nm = (ANCHOR_BAND_PER_SIZE * d.feature_size_nm / d.spacing_nm + 1.0) * (x1 - x0)
         if self._seeking_anchor():
             piece_nm = band_nm
-        elif self._anchored:
+        elif self._feeding:
             piece_nm = max((self._relock_due_s() - self._t) * d.speed_nm_s, band_nm)
         else:
             piece_nm = math.inf
@@ -264,7 +280,7 @@ class ExplorePlanner(SegmentedRun):
         ``RELOCK_PER_SIZE`` D: its last lock's time plus that over the drift's extrapolation
         standard error (:func:`~spm_scan.engine.explore_drift.extrapolation_se`), s."""
         assert self.design is not None
-        se = extrapolation_se(self.reference.locks)
+        se = self._extrapolation_se()
         t_last = self.reference.locks[-1][0]
         if not (math.isfinite(se) and se > 0):
             return math.inf
@@ -316,7 +332,15 @@ class ExplorePlanner(SegmentedRun):
         reference)."""
         s = self._lock_summary(seg)
         climb = len(self.climbs) + len(self._anchor)
-        if seg.stop == "lock" and math.isfinite(s["x_nm"]):
+        lk = seg.planner.final_lock if seg.stop == "lock" else None
+        most = ANCHOR_MAX_FLATNESS_PER_R0 * float(seg.planner.r0_nm)
+        if lk is not None and (lk.level_nm > 0.0 or lk.flatness_nm > most):
+            self._reject_anchor(
+                s,
+                f"no anchor: its top is not placed along its weak axis (level {lk.level_nm:.3g} nm, "
+                f"flat {lk.flatness_nm:.3g} nm; at most {most:.3g} nm)",
+            )
+        elif seg.stop == "lock" and math.isfinite(s["x_nm"]):
             self._anchor.append((s, climb))
             n = len(self._anchor)
             if n < self.config.anchor_locks:
@@ -357,16 +381,36 @@ class ExplorePlanner(SegmentedRun):
         self._anchor = []
         log.info("explore: %s", reason)
 
+    @property
+    def _feeding(self) -> bool:
+        """The drift is fed forward (since ``_feed_from_s``)."""
+        return math.isfinite(self._feed_from_s)
+
+    def _extrapolation_se(self) -> float:
+        """The reference's drift's standard error for prediction, nm/s
+        (:func:`~spm_scan.engine.explore_drift.extrapolation_se`, each lock at least
+        ``LOCK_SCATTER_FLOOR_PX`` uncertain)."""
+        floor = LOCK_SCATTER_FLOOR_PX * self.config.pixel_size_nm
+        return extrapolation_se(self.reference.locks, floor_nm=floor)
+
     def _feed_drift(self) -> None:
-        """Feed the reference's drift forward, with an anchor: the run's paths are drawn on the
-        sample as it was at t = 0, by the drift as measured so far, significant or not (the
-        re-locks the extrapolation asks for keep its error below ``RELOCK_PER_SIZE`` D); not
-        while its locks are not on one line."""
+        """With an anchor, feed the reference's drift forward once the locks tell it from zero
+        for prediction (its chi-square against :meth:`_extrapolation_se` at least
+        ``DRIFT_CHI2``), and from then on as measured, significant or not: the run's paths are
+        drawn on the sample as it was at t = 0, and the re-locks the extrapolation asks for
+        (:meth:`_relock_due_s`) keep their error near ``RELOCK_PER_SIZE`` D.  A drift the
+        anchor's locks cannot tell from zero is not fed forward (its locks over seconds would
+        move a survey of minutes by their bias), and the run goes on as without one."""
         ref = self.reference
-        if not self._anchored or len(ref.locks) < 2 or not ref.line_consistent:
+        if not self._anchored or len(ref.locks) < 2:
             return
-        vx, vy = self.reference.velocity[0], self.reference.velocity[1]
-        if not math.isfinite(self._feed_from_s):
+        vx, vy = ref.velocity[0], ref.velocity[1]
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            return
+        if not self._feeding:
+            se = self._extrapolation_se()
+            if not (math.isfinite(se) and se > 0 and (vx * vx + vy * vy) / (se * se) >= DRIFT_CHI2):
+                return
             self._feed_from_s = self._t
             log.info(
                 "explore: drift (%.4g, %.4g) nm/s fed forward from t = %.4g s", vx, vy, self._t
@@ -550,11 +594,7 @@ class ExplorePlanner(SegmentedRun):
             self._band_rows.append(rows)
             if self._seek_anchor():
                 return
-            if (
-                self._anchored
-                and self._survey_rest.shape[0] > 1
-                and self._t >= self._relock_due_s()
-            ):
+            if self._feeding and self._survey_rest.shape[0] > 1 and self._t >= self._relock_due_s():
                 self._relock_then(self._next_piece)
                 return
             self._next_piece()
@@ -564,7 +604,7 @@ class ExplorePlanner(SegmentedRun):
     def _pass_end(self, rows: np.ndarray, survey_pass: int) -> None:
         """A survey pass is run (``rows``): with the drift fed forward, the reference re-locked
         first; then :meth:`_survey_done`."""
-        if self._anchored:
+        if self._feeding:
             # the drift measured again before the pass is mapped: the reference re-locked
             self._survey_end = (rows, survey_pass)
             self._relock_then(self._after_survey_relock)
@@ -593,7 +633,7 @@ class ExplorePlanner(SegmentedRun):
             return
         h_asked = self.min_prominence_nm if self._h_uniform_nm is None else self._h_uniform_nm
         xyzt = rows[ok][:, [COL_X_NM, COL_Y_NM, COL_Z_NM, COL_T_S]]
-        if self._anchored:  # the map of the sample at t = 0, seen then
+        if self._feeding:  # the map of the sample at t = 0, seen then
             xyzt[:, :2] = self._to_sample(xyzt[:, :2], xyzt[:, 3])
             xyzt[:, 3] = 0.0
         found = find_candidates(
@@ -1052,12 +1092,26 @@ class ExplorePlanner(SegmentedRun):
                 if k != self._ref_feature
                 for qx, qy in [self.reference.predict(f.x_nm, f.y_nm, f.t_s, s["t_s"])]
             ]
-            if miss <= min(others, default=math.inf):
+            # and, with an anchor, within what its drift's extrapolation leaves uncertain (no
+            # feature is known yet during the survey: a lock on a neighbour would be a drift)
+            reach = math.inf
+            if self._anchored:
+                u = float(self.reference.locks[-1][3])
+                reach = max(
+                    merge_radius_nm(float(s["uncertainty_nm"]), u, float(s["r0_nm"]),
+                                    self.config.merge_sigmas),
+                    3.0 * math.sqrt(2.0) * self._extrapolation_se() * (float(s["t_s"]) - t0),
+                )  # fmt: skip
+            if miss <= min(others, default=math.inf) and miss <= reach:
                 outcome = "reference"
                 s["feature"] = self._ref_feature
                 if self._ref_feature >= 0:
                     self.features[self._ref_feature].climbs += 1
                 self._add_reference(s, len(self.climbs))
+            elif miss > reach:
+                reason = (
+                    f"locked {miss:.4g} nm from where the reference should be (at most {reach:.4g})"
+                )
             else:
                 reason = f"locked {miss:.4g} nm from the reference, nearer another feature"
         else:

@@ -81,17 +81,17 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
     return (est.vx_nm_s, est.vy_nm_s, sx, sy)
 
 
-def extrapolation_se(locks: Sequence[Lock]) -> float:
+def extrapolation_se(locks: Sequence[Lock], *, floor_nm: float = 0.0) -> float:
     """Per-axis standard error of the drift velocity for predicting where the reference is
     later, nm/s: from the locks' whole uncertainties, or the fit's when larger (inf with fewer
     than two locks).  Not from the repeatability alone, as the slope's own standard error
     (:func:`fit_reference_drift`): over the seconds between the anchor's locks a bias that
     differs from one lock to the next (the first came from elsewhere) is a velocity, and
-    extrapolated over a survey, a distance."""
+    extrapolated over a survey, a distance.  Each lock counts at least ``floor_nm``."""
     ref = np.array(locks)
     if ref.shape[0] < 2:
         return math.inf
-    t, u = ref[:, 0], ref[:, 3]
+    t, u = ref[:, 0], np.maximum(ref[:, 3], floor_nm)
     if not (np.all(np.isfinite(u)) and np.all(u > 0)):
         return math.inf
     w = 1.0 / (u * u)

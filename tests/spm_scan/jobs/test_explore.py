@@ -50,8 +50,8 @@ def test_the_record_holds_what_the_events_carried(tmp_path: Path) -> None:
         for col, v in on_disk.items():
             assert list(v) == pytest.approx(list(in_memory[col]), nan_ok=True), (name, col)
     assert rec.extras["probe"]["noise_nm"] == mem.groups["probe"]["noise_nm"]
-    # the anchor's three, the re-lock at the pass's end, its feature's lock, the re-locks
-    assert mem.groups["explore/drift"]["reference_locks"] == 3 + 1 + 1 + 3
+    # the anchor's three, its feature's lock, the re-locks (no drift: none during the survey)
+    assert mem.groups["explore/drift"]["reference_locks"] == 3 + 1 + 3
     assert mem.exit_status == "success" and mem.reason.startswith("path complete")
     assert rec.reason.startswith("explored: 4 features")  # the job's words for the record
 
@@ -222,8 +222,8 @@ def test_the_reference_relocks_are_merged_into_it(tmp_path: Path) -> None:
     climbs = ex["climbs"]
     relocks = int(np.sum((climbs["outcome"] == "reference") & (climbs["kind"] == "relock")))
     anchor = int(np.sum(climbs["kind"] == "anchor"))
-    # the pass's end, one during the climbs, one at the end; the anchor's three
-    assert relocks == 3 and anchor == 3
+    # one during the climbs, one at the end (no drift fed forward: none during the survey)
+    assert relocks == 2 and anchor == 3
     # the anchor's feature: every climb of its top (the anchor's, its candidate's, re-locks)
     assert rec.extras["features"]["climbs"][ref] == anchor + 1 + relocks
     assert ex["reference"]["t_s"].size == anchor + 1 + relocks
@@ -349,7 +349,7 @@ def test_the_anchor_feeds_the_drift_forward_so_the_survey_maps_the_sample(tmp_pa
     assert max(measured) > 3.0  # as locked: the drift moved the sample that far
 
 
-def test_without_drift_the_anchor_is_the_reference_and_no_position_is_moved(
+def test_without_drift_the_anchor_is_the_reference_and_nothing_is_fed_forward(
     tmp_path: Path,
 ) -> None:
     topo = field()
@@ -359,12 +359,11 @@ def test_without_drift_the_anchor_is_the_reference_and_no_position_is_moved(
     climbs, d = ex["climbs"], ex["drift"]
     anchor = climbs["kind"] == "anchor"
     assert int(anchor.sum()) == 3 and set(climbs["outcome"][anchor]) == {"reference"}
-    # the drift fed forward is what the locks measured: not told from zero, so no position
-    # is corrected by it
-    assert d["corrected"] == 0 and d["feed_forward_from_s"] > 0
-    assert abs(d["feed_forward_vx_nm_s"]) <= 3 * d["vx_se_nm_s"]
-    assert abs(d["feed_forward_vy_nm_s"]) <= 3 * d["vy_se_nm_s"]
-    assert d["reference_feature"] >= 0 and d["reference_locks"] == 3 + 1 + 1 + 3
+    # the anchor's locks do not tell a drift from zero: nothing is fed forward, no re-lock
+    # during the survey, no position corrected
+    assert d["corrected"] == 0 and not np.isfinite(d["feed_forward_from_s"])
+    assert d["feed_forward_vx_nm_s"] == d["feed_forward_vy_nm_s"] == 0.0
+    assert d["reference_feature"] >= 0 and d["reference_locks"] == 3 + 1 + 3
     # the first pass ran in bands until one showed the anchor: one design row for it still
     assert list(ex["design"]["survey_pass"]) == list(
         rec0.extras["explore"]["design"]["survey_pass"]
