@@ -863,8 +863,8 @@ def main() -> None:
         "--anchor-locks",
         type=int,
         default=ANCHOR_LOCKS,
-        help=f"locks of the anchor before the survey, its drift fed forward (default {ANCHOR_LOCKS}; "
-        "0: none, the ablation)",
+        help=f"locks of the anchor before the survey, its drift fed forward (default {ANCHOR_LOCKS}: "
+        "none; 3 to measure it)",
     )
     p.add_argument(
         "--feature-size-px",

@@ -50,8 +50,7 @@ def test_the_record_holds_what_the_events_carried(tmp_path: Path) -> None:
         for col, v in on_disk.items():
             assert list(v) == pytest.approx(list(in_memory[col]), nan_ok=True), (name, col)
     assert rec.extras["probe"]["noise_nm"] == mem.groups["probe"]["noise_nm"]
-    # the anchor's three, its feature's lock, the re-locks (no drift: none during the survey)
-    assert mem.groups["explore/drift"]["reference_locks"] == 3 + 1 + 3
+    assert mem.groups["explore/drift"]["reference_locks"] == 4
     assert mem.exit_status == "success" and mem.reason.startswith("path complete")
     assert rec.reason.startswith("explored: 4 features")  # the job's words for the record
 
@@ -126,17 +125,16 @@ def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
     assert design["width_measured_nm"][0] == pytest.approx(fwhm_px, rel=0.2)
     assert design["profile_peaks"][0] >= 8
     assert design["spacing_nm"][1] == pytest.approx(design["spacing_nm"][0] / 2)
-    kinds = [k for k in rec.extras["explore"]["segments"]["kind"] if k in ("probe", "survey")]
-    assert kinds[0] == "probe" and set(kinds[1:]) == {"survey"}  # the first pass's bands too
+    kinds = list(rec.extras["explore"]["segments"]["kind"])
+    assert kinds[:3] == ["probe", "survey", "survey"]
     h = r.min_prominence_nm
     want = [e for e in truth(topo, h / 2) if e.prominence_nm >= 1.5 * h]
     assert len(want) == 16
     d = match_px(rec.extras["features"], want, topo.pixel_size_nm)
     assert max(d) < 0.1, d
     # the same region with D given as the default's 6 px: one pass, and the bumps between its
-    # lines are missed (the pass whole, no anchor: with one, its bands' samples made a kriging
-    # map that showed them here)
-    _r6, rec6 = _run(tmp_path, topo, name="given.h5", feature_size_nm=n_px / 32, anchor_locks=0)
+    # lines are missed
+    _r6, rec6 = _run(tmp_path, topo, name="given.h5", feature_size_nm=n_px / 32)
     assert list(rec6.extras["explore"]["design"]["survey_pass"]) == [0]
     missed = sum(x > 1.0 for x in match_px(rec6.extras["features"], want, topo.pixel_size_nm))
     assert missed >= 4, missed
@@ -219,15 +217,11 @@ def test_the_reference_relocks_are_merged_into_it(tmp_path: Path) -> None:
     _r, rec = _run(tmp_path, topo, relocks=1)
     ex = rec.extras["explore"]
     ref = ex["drift"]["reference_feature"]
-    climbs = ex["climbs"]
-    relocks = int(np.sum((climbs["outcome"] == "reference") & (climbs["kind"] == "relock")))
-    anchor = int(np.sum(climbs["kind"] == "anchor"))
-    # one during the climbs, one at the end (no drift fed forward: none during the survey)
-    assert relocks == 2 and anchor == 3
-    # the anchor's feature: every climb of its top (the anchor's, its candidate's, re-locks)
-    assert rec.extras["features"]["climbs"][ref] == anchor + 1 + relocks
-    assert ex["reference"]["t_s"].size == anchor + 1 + relocks
-    assert ex["drift"]["reference_locks"] == anchor + 1 + relocks
+    n_ref = int(np.sum(ex["climbs"]["outcome"] == "reference"))
+    assert n_ref == 2  # one during the climbs, one at the end
+    assert rec.extras["features"]["climbs"][ref] == 1 + n_ref
+    assert ex["reference"]["t_s"].size == 1 + n_ref
+    assert ex["drift"]["reference_locks"] == 1 + n_ref
 
 
 def test_the_drift_is_measured_and_every_position_corrected(tmp_path: Path) -> None:
@@ -370,5 +364,10 @@ def test_without_drift_the_anchor_is_the_reference_and_nothing_is_fed_forward(
     )
     a, b = rec.extras["features"], rec0.extras["features"]
     assert a["x_nm"].size == b["x_nm"].size == 4
+    # the anchor's feature counts every climb of its top: the anchor's, its own, the re-locks
+    assert a["climbs"][d["reference_feature"]] == d["reference_locks"]
+    # each lock of the reference names its climb's row
+    for k in ex["reference"]["climb"]:
+        assert climbs["outcome"][k] in ("reference", "feature")
     for x, y in zip(b["x_nm"], b["y_nm"], strict=True):
         assert np.min(np.hypot(a["x_nm"] - x, a["y_nm"] - y)) < 0.05 * topo.pixel_size_nm
