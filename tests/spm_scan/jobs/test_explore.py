@@ -224,6 +224,17 @@ def test_the_reference_relocks_are_merged_into_it(tmp_path: Path) -> None:
     assert ex["drift"]["reference_locks"] == 1 + n_ref
 
 
+def _drift_errors_px(topo, r, rec) -> tuple[list, list, list]:
+    """The targets of a run (prominence >= 1.5 H), and each one's distance to the nearest
+    feature as corrected to t = 0 and as locked, px."""
+    h = r.min_prominence_nm
+    want = [e for e in truth(topo, h / 2) if e.prominence_nm >= 1.5 * h]
+    feats, px = rec.extras["features"], topo.pixel_size_nm
+    corrected = match_px(feats, want, px)
+    measured = match_px({"x_nm": feats["x_measured_nm"], "y_nm": feats["y_measured_nm"]}, want, px)
+    return want, corrected, measured
+
+
 def test_the_drift_is_measured_and_every_position_corrected(tmp_path: Path) -> None:
     """0.5 nm/s of plant drift on a 10 nm/px field: the sample moves 3 px over the run."""
     topo = field(n_px=96, pixel_nm=10.0, bumps=(
@@ -237,15 +248,8 @@ def test_the_drift_is_measured_and_every_position_corrected(tmp_path: Path) -> N
     assert d["corrected"] == 1 and d["reference_locks"] >= 3
     assert d["vx_nm_s"] == pytest.approx(0.5, abs=max(0.01, 3 * d["vx_se_nm_s"]))
     assert d["vy_nm_s"] == pytest.approx(-0.3, abs=max(0.01, 3 * d["vy_se_nm_s"]))
-    want = [
-        e
-        for e in truth(topo, r.min_prominence_nm / 2)
-        if e.prominence_nm >= 1.5 * r.min_prominence_nm
-    ]
-    feats = rec.extras["features"]
-    corrected = match_px(feats, want, px)
+    want, corrected, measured = _drift_errors_px(topo, r, rec)
     assert len(want) == 4 and max(corrected) <= 0.1, corrected
-    measured = match_px({"x_nm": feats["x_measured_nm"], "y_nm": feats["y_measured_nm"]}, want, px)
     assert max(measured) > 1.0  # as locked, late in the run: off by the drift
 
 
@@ -331,15 +335,8 @@ def test_the_anchor_feeds_the_drift_forward_so_the_survey_maps_the_sample(tmp_pa
     assert d["feed_forward_vx_nm_s"] == pytest.approx(0.4, abs=max(0.01, 3 * d["vx_se_nm_s"]))
     assert d["feed_forward_vy_nm_s"] == pytest.approx(-0.3, abs=max(0.01, 3 * d["vy_se_nm_s"]))
     assert d["reference_feature"] >= 0  # the anchor lies in the region: it is a feature too
-    want = [
-        e
-        for e in truth(topo, r.min_prominence_nm / 2)
-        if e.prominence_nm >= 1.5 * r.min_prominence_nm
-    ]
-    feats = rec.extras["features"]
-    corrected = match_px(feats, want, px)
+    want, corrected, measured = _drift_errors_px(topo, r, rec)
     assert len(want) == 5 and max(corrected) <= 0.1, corrected
-    measured = match_px({"x_nm": feats["x_measured_nm"], "y_nm": feats["y_measured_nm"]}, want, px)
     assert max(measured) > 3.0  # as locked: the drift moved the sample that far
 
 
