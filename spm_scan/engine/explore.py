@@ -194,14 +194,13 @@ class ExplorePlanner(SegmentedRun):
         self._climbs_done = 0
         self._reclimbs: dict[int, int] = {}  # candidate -> climbs again from higher ground
         self._last_ref_t = math.nan
-        # the anchor (docs/explore.md, "Drift"): the survey waits for its locks
-        # the first pass run in bands until the anchor is found: what is left of it, the rows
-        # run so far, the anchors tried
+        # the anchor (docs/explore.md, step 3): a pass run in pieces (bands while the anchor
+        # is sought, then up to each re-lock), what is left of it, its rows so far
         self._survey_rest: np.ndarray | None = None  # the pass's vertices still to run
         self._survey_pass = 0
         self._band_rows: list[np.ndarray] = []  # the pass's rows so far
         self._anchor_tries = 0
-        self._anchored = False  # the anchor is the reference: the drift is fed forward
+        self._anchored = False  # the anchor is the reference (its drift fed forward once told)
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
         self._survey_end: tuple[np.ndarray, int] | None = None  # a pass's rows, its re-lock due
