@@ -83,6 +83,7 @@ from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.explore_drift import (
     DRIFT_CHI2,
     ReferenceDrift,
+    anchor_refusal,
     drift_line_consistent,
     extrapolation_se,
 )
@@ -121,11 +122,6 @@ MAX_RECLIMBS = 2
 ANCHOR_BAND_PER_SIZE = 3.0
 #: bands whose anchor failed (no lock, or its locks not on one line) before the pass runs whole
 MAX_ANCHOR_TRIES = 2
-#: the anchor's top must be placed along both axes: level nowhere and flat (the lock's
-#: ``flatness_nm``) by at most this many climbing orbits; a scan-line streak's top (JPK, from
-#: outside the repository: 0.4-0.6 r0) slid along the streak from re-lock to re-lock, which
-#: read as a drift
-ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
 #: the reference is re-locked during a survey when its predicted position is uncertain by this
 #: many D (one standard error): the paths drawn by the drift fed forward are off by no more
 #: than that, and the re-lock starts well inside the top's basin
@@ -332,13 +328,13 @@ class ExplorePlanner(SegmentedRun):
         s = self._lock_summary(seg)
         climb = len(self.climbs) + len(self._anchor)
         lk = seg.planner.final_lock if seg.stop == "lock" else None
-        most = ANCHOR_MAX_FLATNESS_PER_R0 * float(seg.planner.r0_nm)
-        if lk is not None and (lk.level_nm > 0.0 or lk.flatness_nm > most):
-            self._reject_anchor(
-                s,
-                f"no anchor: its top is not placed along its weak axis (level {lk.level_nm:.3g} nm, "
-                f"flat {lk.flatness_nm:.3g} nm; at most {most:.3g} nm)",
-            )
+        refusal = (
+            anchor_refusal(lk.level_nm, lk.flatness_nm, float(seg.planner.r0_nm))
+            if lk is not None
+            else ""
+        )
+        if refusal:
+            self._reject_anchor(s, f"no anchor: {refusal}")
         elif seg.stop == "lock" and math.isfinite(s["x_nm"]):
             self._anchor.append((s, climb))
             n = len(self._anchor)

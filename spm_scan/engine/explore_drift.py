@@ -30,9 +30,11 @@ from spm_scan.engine.explore_features import Feature
 from spm_scan.engine.tracking import fit_drift
 
 __all__ = [
+    "ANCHOR_MAX_FLATNESS_PER_R0",
     "DRIFT_CHI2",
     "DRIFT_LINE_P",
     "ReferenceDrift",
+    "anchor_refusal",
     "drift_line_consistent",
     "drift_significant",
     "extrapolation_se",
@@ -44,6 +46,12 @@ DRIFT_CHI2 = 5.991
 #: the locks are not on one line when their scatter about it (in units of their repeatability)
 #: is as large as this chance or less allows
 DRIFT_LINE_P = 1e-3
+
+#: the anchor's top must be placed along both axes: level nowhere and flat (the lock's
+#: ``flatness_nm``) by at most this many climbing orbits; a scan-line streak's top (JPK, from
+#: outside the repository: 0.4-0.6 r0) slid along the streak from re-lock to re-lock, which
+#: read as a drift
+ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
 Lock = tuple[float, float, float, float, float]
@@ -79,6 +87,21 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
         for s in (est.vx_se_nm_s, est.vy_se_nm_s)
     )
     return (est.vx_nm_s, est.vy_nm_s, sx, sy)
+
+
+def anchor_refusal(level_nm: float, flatness_nm: float, r0_nm: float) -> str:
+    """Why a lock's top cannot be the anchor, the drift's reference ('' when it can): its
+    position along its weak axis rests on nothing (a level length, or a flatness length above
+    ``ANCHOR_MAX_FLATNESS_PER_R0`` of the climbing orbit ``r0_nm``;
+    :func:`spm_scan.engine.lock.level_length`, :func:`~spm_scan.engine.lock.flatness_length`),
+    so that locks of it slide along the axis and read as a drift."""
+    most = ANCHOR_MAX_FLATNESS_PER_R0 * r0_nm
+    if level_nm > 0.0 or flatness_nm > most:
+        return (
+            f"its top is not placed along its weak axis (level {level_nm:.3g} nm, flat "
+            f"{flatness_nm:.3g} nm; at most {most:.3g} nm)"
+        )
+    return ""
 
 
 def extrapolation_se(locks: Sequence[Lock], *, floor_nm: float = 0.0) -> float:

@@ -466,3 +466,13 @@ def test_the_extrapolation_of_the_anchor_counts_each_locks_whole_uncertainty() -
     ]
     assert extrapolation_se(wild) == pytest.approx(fit_reference_drift(wild)[2])
     assert extrapolation_se(locks[:1]) == math.inf
+
+
+def test_an_anchor_must_be_placed_along_both_axes() -> None:
+    from spm_scan.engine.explore_drift import ANCHOR_MAX_FLATNESS_PER_R0, anchor_refusal
+
+    r0 = 40.0
+    assert anchor_refusal(0.0, 0.0, r0) == ""  # a round top
+    assert anchor_refusal(0.0, ANCHOR_MAX_FLATNESS_PER_R0 * r0, r0) == ""
+    assert "flat 12" in anchor_refusal(0.0, 12.0, r0)  # the JPK streaks: 0.4-0.6 r0
+    assert "level 3" in anchor_refusal(3.0, 0.0, r0)  # a level crest
