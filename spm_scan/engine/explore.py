@@ -81,11 +81,13 @@ from spm_scan.engine.events import ROWS_KEY, TableSpec
 from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.explore_drift import (
-    DRIFT_CHI2,
+    LOCK_KEYS,
     ReferenceDrift,
     anchor_refusal,
     drift_line_consistent,
+    drift_significant,
     extrapolation_se,
+    reference_lock,
 )
 from spm_scan.engine.explore_features import (
     Feature,
@@ -199,7 +201,6 @@ class ExplorePlanner(SegmentedRun):
         self._anchored = False  # the anchor is the reference (its drift fed forward once told)
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
-        self._survey_end: tuple[np.ndarray, int] | None = None  # a pass's rows, its re-lock due
         self._then_after_relock: Callable[[], None] | None = None
 
     def describe(self) -> dict[str, Any]:
@@ -352,12 +353,7 @@ class ExplorePlanner(SegmentedRun):
         """The anchor's locks are the reference's first when they lie on one line within their
         repeatability (:func:`~spm_scan.engine.explore_drift.drift_line_consistent`: a lock
         that ended on a neighbour does not), else there is no anchor."""
-        locks = [
-            (float(a["t_s"]), float(a["x_nm"]), float(a["y_nm"]), float(a["uncertainty_nm"]),
-             float(a["repeat_nm"]))
-            for a, _ in self._anchor
-        ]  # fmt: skip
-        if not drift_line_consistent(locks):
+        if not drift_line_consistent([reference_lock(a) for a, _ in self._anchor]):
             self._reject_anchor(
                 self._anchor[-1][0], "no anchor: its locks do not lie on one line (not one top)"
             )
@@ -404,19 +400,13 @@ class ExplorePlanner(SegmentedRun):
             return
         if not self._feeding:
             se = self._extrapolation_se()
-            if not (math.isfinite(se) and se > 0 and (vx * vx + vy * vy) / (se * se) >= DRIFT_CHI2):
+            if not drift_significant((vx, vy, se, se)):
                 return
             self._feed_from_s = self._t
             log.info(
                 "explore: drift (%.4g, %.4g) nm/s fed forward from t = %.4g s", vx, vy, self._t
             )
         self._feed_forward = (vx, vy)
-
-    def _to_sample(self, xy: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Stage positions ``xy`` (n, 2) read at times ``t`` where the sample was at t = 0
-        (by the drift fed forward; unchanged without one)."""
-        vx, vy = self._feed_forward
-        return np.column_stack([xy[:, 0] - vx * t, xy[:, 1] - vy * t])
 
     def _design_for(self, feature_size_nm: float | None) -> SurveyDesign:
         """The survey designed from the probe for features of ``feature_size_nm`` (None: the
@@ -579,8 +569,8 @@ class ExplorePlanner(SegmentedRun):
 
     def _here_at_0(self) -> tuple[float, float]:
         """Where the tip is, on the sample as it was at t = 0 (the drift fed forward)."""
-        vx, vy = self._feed_forward
-        return (self._set[0] - vx * self._t, self._set[1] - vy * self._t)
+        q = self._to_sample(np.array([self._set], float), np.array([self._t]))
+        return (float(q[0, 0]), float(q[0, 1]))
 
     def _after_survey(self) -> None:
         rows = self._take_rows()
@@ -601,15 +591,8 @@ class ExplorePlanner(SegmentedRun):
         first; then :meth:`_survey_done`."""
         if self._feeding:
             # the drift measured again before the pass is mapped: the reference re-locked
-            self._survey_end = (rows, survey_pass)
-            self._relock_then(self._after_survey_relock)
+            self._relock_then(lambda: self._survey_done(rows, survey_pass))
             return
-        self._survey_done(rows, survey_pass)
-
-    def _after_survey_relock(self) -> None:
-        assert self._survey_end is not None
-        rows, survey_pass = self._survey_end
-        self._survey_end = None
         self._survey_done(rows, survey_pass)
 
     def _survey_done(self, rows: np.ndarray, survey_pass: int) -> None:
@@ -705,10 +688,7 @@ class ExplorePlanner(SegmentedRun):
             while self._relock_after and self._climbs_done >= self._relock_after[0]:
                 self._relock_after.pop(0)  # one re-lock however many thresholds passed
             if due or (not self._queue and self._needs_final_relock()):
-                t, x, y, *_ = self.reference.locks[-1]
-                target = self.reference.predict(x, y, t, self._t)
-                n = len(self.reference.locks)
-                self._travel(target, speed, lambda: self._climb("relock", target, n))
+                self._relock_then(self._next)
                 return
         if not self._queue:
             self._finish("explored")
@@ -1057,7 +1037,7 @@ class ExplorePlanner(SegmentedRun):
 
     def _add_reference(self, s: dict[str, Any], climb: int) -> None:
         """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``."""
-        row = {k: float(s[k]) for k in ("t_s", "x_nm", "y_nm", "uncertainty_nm", "repeat_nm")}
+        row = dict(zip(LOCK_KEYS, reference_lock(s), strict=True))
         self._last_ref_t = row["t_s"]
         self.emit("explore/reference", {**row, "climb": climb})
         self.reference.add(**row)

@@ -20,7 +20,7 @@ px), or the motion is not a line.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -39,6 +39,7 @@ __all__ = [
     "drift_significant",
     "extrapolation_se",
     "fit_reference_drift",
+    "reference_lock",
 ]
 
 #: the drift is corrected when its chi-square (2 degrees of freedom) reaches the 95 % point
@@ -55,6 +56,25 @@ ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
 Lock = tuple[float, float, float, float, float]
+#: its fields' names
+LOCK_KEYS = ("t_s", "x_nm", "y_nm", "uncertainty_nm", "repeat_nm")
+
+
+def reference_lock(summary: Mapping[str, Any]) -> Lock:
+    """A lock's summary (explore's, with at least :data:`LOCK_KEYS`) as a :data:`Lock`."""
+    t, x, y, u, r = (float(summary[k]) for k in LOCK_KEYS)
+    return (t, x, y, u, r)
+
+
+def _slope_se(t: np.ndarray, u: np.ndarray) -> float:
+    """Per-axis standard error of the slope of positions uncertain by ``u`` at times ``t``,
+    ``1 / sqrt(sum (t_i - t_w)^2 / u_i^2)`` (``t_w`` their weighted mean time); NaN without
+    finite positive ``u`` or a spread of times."""
+    if not (np.all(np.isfinite(u)) and np.all(u > 0)):
+        return math.nan
+    w = 1.0 / (u * u)
+    spread = float(np.sum(w * (t - np.sum(w * t) / np.sum(w)) ** 2))
+    return 1.0 / math.sqrt(spread) if spread > 0 else math.nan
 
 
 def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, float]:
@@ -76,12 +96,7 @@ def fit_reference_drift(locks: Sequence[Lock]) -> tuple[float, float, float, flo
     if ref.shape[0] < 2:
         return (math.nan,) * 4
     est = fit_drift(ref[:, 0], ref[:, 1], ref[:, 2])
-    t, u = ref[:, 0], ref[:, 4] if ref.shape[0] >= 3 else ref[:, 3]
-    se_u = math.nan
-    if np.all(np.isfinite(u)) and np.all(u > 0):
-        w = 1.0 / (u * u)
-        spread = float(np.sum(w * (t - np.sum(w * t) / np.sum(w)) ** 2))
-        se_u = 1.0 / math.sqrt(spread) if spread > 0 else math.nan
+    se_u = _slope_se(ref[:, 0], ref[:, 4] if ref.shape[0] >= 3 else ref[:, 3])
     sx, sy = (
         float(np.nanmax([s, se_u])) if math.isfinite(s) or math.isfinite(se_u) else math.nan
         for s in (est.vx_se_nm_s, est.vy_se_nm_s)
@@ -114,12 +129,9 @@ def extrapolation_se(locks: Sequence[Lock], *, floor_nm: float = 0.0) -> float:
     ref = np.array(locks)
     if ref.shape[0] < 2:
         return math.inf
-    t, u = ref[:, 0], np.maximum(ref[:, 3], floor_nm)
-    if not (np.all(np.isfinite(u)) and np.all(u > 0)):
+    se = _slope_se(ref[:, 0], np.maximum(ref[:, 3], floor_nm))
+    if not math.isfinite(se):
         return math.inf
-    w = 1.0 / (u * u)
-    spread = float(np.sum(w * (t - np.sum(w * t) / np.sum(w)) ** 2))
-    se = 1.0 / math.sqrt(spread) if spread > 0 else math.inf
     _, _, sx, sy = fit_reference_drift(locks)
     return float(max([se, *(v for v in (sx, sy) if math.isfinite(v))]))
 

@@ -235,10 +235,15 @@ class SegmentedRun(Emitter, ABC):
         the drift is fed forward) by more than two climbing orbits."""
         x0, y0, x1, y1 = self.config.region_nm
         m = 2.0 * self.config.climb_orbit_nm
-        vx, vy = self._feed_forward
-        t = rows[:, COL_T_S]
-        x, y = rows[:, COL_X_SET_NM] - vx * t, rows[:, COL_Y_SET_NM] - vy * t
+        q = self._to_sample(rows[:, [COL_X_SET_NM, COL_Y_SET_NM]], rows[:, COL_T_S])
+        x, y = q[:, 0], q[:, 1]
         return bool(((x < x0 - m) | (x > x1 + m) | (y < y0 - m) | (y > y1 + m)).any())
+
+    def _to_sample(self, xy: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Stage positions ``xy`` (n, 2) at times ``t`` where the sample was at t = 0 (by the
+        drift fed forward; unchanged without one)."""
+        vx, vy = self._feed_forward
+        return np.column_stack([xy[:, 0] - vx * t, xy[:, 1] - vy * t])
 
     def _compensated(self, vertices: np.ndarray, speed_nm_s: float) -> np.ndarray:
         """``vertices`` (from where the tip is, in the sample's frame as it is now) where the
