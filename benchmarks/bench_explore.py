@@ -446,10 +446,19 @@ def explore_field(
     if region_nm is not None:  # recall: only what lies in the region (at t = 0) can be found
         t_run = float(rec.columns["t_s"][-1]) if rec.n_committed else 0.0
         # the sample's motion the run did not follow: all of it until the drift was fed forward
-        # (the anchor), what the feed-forward missed after
+        # (the anchor), what the feed-forward missed after; of the survey before it, what its
+        # last piece then saw (the anchor's dwell moves no survey line)
         dr = rec.extras["explore"]["drift"]
         t_ff = float(dr.get("feed_forward_from_s", math.nan))
-        t_ff = t_ff if math.isfinite(t_ff) else t_run
+        if math.isfinite(t_ff):
+            seg = rec.extras["explore"]["segments"]
+            before = [
+                float(t1) for k, t1 in zip(seg["kind"], seg["t_end_s"], strict=True)
+                if k == "survey" and float(t1) <= t_ff
+            ]  # fmt: skip
+            t_ff = max(before, default=t_ff)
+        else:
+            t_ff = t_run
         vx_ff, vy_ff = (
             float(dr.get(k, 0.0)) for k in ("feed_forward_vx_nm_s", "feed_forward_vy_nm_s")
         )

@@ -84,6 +84,7 @@ from spm_scan.engine.explore_drift import (
     LOCK_KEYS,
     ReferenceDrift,
     anchor_refusal,
+    drift_confirmed,
     drift_line_consistent,
     drift_significant,
     extrapolation_se,
@@ -132,6 +133,22 @@ RELOCK_PER_SIZE = 0.1
 #: is extrapolated: on the JPK streaks from outside the repository three locks 0.04 nm
 #: uncertain lay 0.1 nm apart from the next (0.08 px), a velocity over seconds
 LOCK_SCATTER_FLOOR_PX = 0.05
+#: a drift the anchor's locks tell from zero is fed forward only once a later lock of the
+#: reference confirms it (:func:`~spm_scan.engine.explore_drift.drift_confirmed`): the re-lock
+#: due when it predicts a motion of this many D since it was told (the top still well inside
+#: its basin if the drift was the locks' biases).  Three locks over seconds read a drift from
+#: their biases on two gratings from outside the repository that had none
+CONFIRM_PER_SIZE = 0.25
+#: a re-lock earlier than that (a pass's end) gives a verdict when the drift predicts at least
+#: this share of that motion for it, else it is a lock like any other
+CONFIRM_MIN_SHARE = 0.5
+#: the anchor is locked again and again until its confirming re-lock when that is due within
+#: this share of the first pass's time (a dwell: the survey waits, drawn on the sample at
+#: t = 0 once confirmed); a later one waits during the survey, whose paths since the drift was
+#: told run again once it is confirmed
+DWELL_PER_PASS = 1.0
+#: drifts not confirmed before none is fed forward in the run
+MAX_CONFIRMS = 2
 
 
 def _length_nm(vertices: np.ndarray) -> float:
@@ -201,6 +218,18 @@ class ExplorePlanner(SegmentedRun):
         self._anchored = False  # the anchor is the reference (its drift fed forward once told)
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
+        # a drift told from zero, to be confirmed (CONFIRM_PER_SIZE): when its re-lock is due,
+        # the lock it was told at and its velocity then (t, x, y, vx, vy), whether the anchor
+        # dwells for it (locked until then), the confirmations refused, and the pass's
+        # vertices from where its survey went on without it (run again once it is fed forward:
+        # the paths since were not drawn on the sample at t = 0)
+        self._confirm_due_s = math.nan
+        self._confirm_base: tuple[float, float, float, float, float] | None = None
+        self._dwell = False
+        self._pass_time_s = math.nan  # the first pass's, whole
+        self._confirms_refused = 0
+        self._unfed_rest: tuple[int, np.ndarray] | None = None
+        self._rerun: np.ndarray | None = None  # that, when the pass had ended
         self._then_after_relock: Callable[[], None] | None = None
 
     def describe(self) -> dict[str, Any]:
@@ -250,10 +279,11 @@ class ExplorePlanner(SegmentedRun):
         along = np.cumsum(np.hypot(*np.diff(np.vstack([here, rest]), axis=0).T))
         x0, _, x1, _ = d.region_nm
         band_nm = (ANCHOR_BAND_PER_SIZE * d.feature_size_nm / d.spacing_nm + 1.0) * (x1 - x0)
+        due = self._survey_relock_s()
         if self._seeking_anchor():
             piece_nm = band_nm
-        elif self._feeding:
-            piece_nm = max((self._relock_due_s() - self._t) * d.speed_nm_s, band_nm)
+        elif math.isfinite(due):
+            piece_nm = max((due - self._t) * d.speed_nm_s, band_nm)
         else:
             piece_nm = math.inf
         k = int(np.searchsorted(along, piece_nm)) + 1
@@ -261,6 +291,8 @@ class ExplorePlanner(SegmentedRun):
         # anchor, a re-lock) back to it, so that no line between two pieces is left out
         self._survey_rest = rest[k - 1 :] if k < rest.shape[0] else rest[:0]
         whole = float(along[-1]) if first and along.size else None
+        if first and self._survey_pass == 0:
+            self._pass_time_s = float(along[-1]) / d.speed_nm_s
         self._start_survey(d, rest[:k], self._survey_pass, new_pass=first, pass_path_nm=whole)
 
     def _seeking_anchor(self) -> bool:
@@ -282,10 +314,37 @@ class ExplorePlanner(SegmentedRun):
             return math.inf
         return t_last + RELOCK_PER_SIZE * self.design.feature_size_nm / se
 
+    def _survey_relock_s(self) -> float:
+        """When the survey stops for a re-lock of the reference: as its drift fed forward asks
+        (:meth:`_relock_due_s`), or to confirm the drift told (``CONFIRM_PER_SIZE``); inf."""
+        if self._feeding:
+            return self._relock_due_s()
+        return self._confirm_due_s if self._confirming else math.inf
+
+    @property
+    def _confirming(self) -> bool:
+        """A drift told from zero waits for a lock to confirm it."""
+        return math.isfinite(self._confirm_due_s)
+
+    def _predict(self, x: float, y: float, t_from: float, t_to: float) -> tuple[float, float]:
+        """Where the point ``(x, y)`` seen at ``t_from`` is at ``t_to``, nm: moved by the
+        reference's drift (:meth:`~spm_scan.engine.explore_drift.ReferenceDrift.predict`); with
+        an anchor, by the drift fed forward, or the one told while it waits for its
+        confirmation, else none.  On a grating from outside the repository with no drift the
+        anchor's locks over 6 s read 0.6 nm/s, too uncertain to be fed forward (the stage's
+        creep after the survey's long lines, or the locks' biases), and predicted over the
+        climbs it sent the tip 2-20 px off the candidates: 107 climbs left the sample and
+        recall fell 0.98 -> 0.75."""
+        if not self._anchored:
+            return self.reference.predict(x, y, t_from, t_to)
+        told = self._confirm_base
+        vx, vy = self._feed_forward if told is None else (told[3], told[4])
+        return x + vx * (t_to - t_from), y + vy * (t_to - t_from)
+
     def _relock_then(self, then: Callable[[], None]) -> None:
         """Re-lock the reference where it should be now, then ``then()``."""
         t, x, y, *_ = self.reference.locks[-1]
-        target = self.reference.predict(x, y, t, self._t)
+        target = self._predict(x, y, t, self._t)
         n = len(self.reference.locks)
         self._then_after_relock = then
         self._travel(target, self._travel_speed_nm_s, lambda: self._climb("relock", target, n))
@@ -347,6 +406,14 @@ class ExplorePlanner(SegmentedRun):
         else:
             why = {"budget": "no lock within the climb's budget", "left-sample": "off the sample"}
             self._reject_anchor(s, f"no anchor: {why.get(seg.stop, seg.stop)}")
+        self._dwell_then_survey()
+
+    def _dwell_then_survey(self) -> None:
+        """The survey's next piece, or, while the anchor dwells for its drift's confirming
+        re-lock (``DWELL_PER_PASS``), the anchor locked again first."""
+        if self._dwell:
+            self._relock_then(self._dwell_then_survey)
+            return
         self._next_piece()
 
     def _accept_anchor(self) -> None:
@@ -359,10 +426,11 @@ class ExplorePlanner(SegmentedRun):
             )
             return
         self._anchored = True
-        for a, climb in self._anchor:
+        for a, climb in self._anchor:  # (no drift fed forward or told before the last of them)
             self._add_reference(a, climb)
             self._record_climb(a, "reference", "the anchor")
         self._anchor = []
+        self._feed_drift()
 
     def _reject_anchor(self, s: dict[str, Any], reason: str) -> None:
         for a, _ in self._anchor:
@@ -384,25 +452,60 @@ class ExplorePlanner(SegmentedRun):
         floor = LOCK_SCATTER_FLOOR_PX * self.config.pixel_size_nm
         return extrapolation_se(self.reference.locks, floor_nm=floor)
 
-    def _feed_drift(self) -> None:
+    def _feed_drift(self, *, confirmed: bool = False) -> None:
         """With an anchor, feed the reference's drift forward once the locks tell it from zero
         for prediction (its chi-square against :meth:`_extrapolation_se` at least
-        ``DRIFT_CHI2``), and from then on as measured, significant or not: the run's paths are
+        ``DRIFT_CHI2``) and a later lock has ``confirmed`` it (:meth:`_confirm`; until then
+        the survey goes on without it, its re-lock due when the drift predicts a motion of
+        ``CONFIRM_PER_SIZE`` D), and from then on as measured, significant or not: the run's paths are
         drawn on the sample as it was at t = 0, and the re-locks the extrapolation asks for
         (:meth:`_relock_due_s`) keep their error near ``RELOCK_PER_SIZE`` D.  A drift the
         anchor's locks cannot tell from zero is not fed forward (its locks over seconds would
         move a survey of minutes by their bias), and the run goes on as without one."""
         ref = self.reference
-        if not self._anchored or len(ref.locks) < 2:
+        if not self._anchored or self._anchor or len(ref.locks) < 2:
             return
         vx, vy = ref.velocity[0], ref.velocity[1]
         if not (math.isfinite(vx) and math.isfinite(vy)):
             return
         if not self._feeding:
             se = self._extrapolation_se()
-            if not drift_significant((vx, vy, se, se)):
+            if not drift_significant((vx, vy, se, se)) or self._confirms_refused >= MAX_CONFIRMS:
+                self._end_confirm()
                 return
+            if not confirmed:
+                if self._confirm_base is None:  # due when it predicts CONFIRM_PER_SIZE D of motion
+                    assert self.design is not None
+                    t, x, y, *_ = ref.locks[-1]
+                    reach_s = CONFIRM_PER_SIZE * self.design.feature_size_nm / math.hypot(vx, vy)
+                    self._confirm_due_s, self._confirm_base = t + reach_s, (t, x, y, vx, vy)
+                    self._dwell = (
+                        self._survey_pass == 0
+                        and self._confirms_refused == 0
+                        and reach_s <= DWELL_PER_PASS * self._pass_time_s
+                    )
+                    if self._unfed_rest is None and self._survey_rest is not None:
+                        self._unfed_rest = (self._survey_pass, self._survey_rest)
+                    log.info(
+                        "explore: drift (%.4g, %.4g) nm/s told from zero at t = %.4g s; fed "
+                        "forward once a re-lock at t = %.4g s confirms it%s",
+                        vx,
+                        vy,
+                        self._t,
+                        self._confirm_due_s,
+                        " (the anchor locked until then)" if self._dwell else "",
+                    )
+                return
+            self._end_confirm()
             self._feed_from_s = self._t
+            if self._unfed_rest is not None:  # run again, drawn on the sample at t = 0: now,
+                # or, the pass run, before it is mapped
+                survey_pass, rest = self._unfed_rest
+                self._unfed_rest = None
+                if survey_pass == self._survey_pass and self._survey_rest is not None:
+                    self._survey_rest = rest
+                elif survey_pass == self._survey_pass:
+                    self._rerun = rest
             log.info(
                 "explore: drift (%.4g, %.4g) nm/s fed forward from t = %.4g s", vx, vy, self._t
             )
@@ -579,7 +682,7 @@ class ExplorePlanner(SegmentedRun):
             self._band_rows.append(rows)
             if self._seek_anchor():
                 return
-            if self._feeding and self._survey_rest.shape[0] > 1 and self._t >= self._relock_due_s():
+            if self._survey_rest.shape[0] > 1 and self._t >= self._survey_relock_s():
                 self._relock_then(self._next_piece)
                 return
             self._next_piece()
@@ -589,7 +692,7 @@ class ExplorePlanner(SegmentedRun):
     def _pass_end(self, rows: np.ndarray, survey_pass: int) -> None:
         """A survey pass is run (``rows``): with the drift fed forward, the reference re-locked
         first; then :meth:`_survey_done`."""
-        if self._feeding:
+        if self._feeding or self._confirming:
             # the drift measured again before the pass is mapped: the reference re-locked
             self._relock_then(lambda: self._survey_done(rows, survey_pass))
             return
@@ -602,6 +705,11 @@ class ExplorePlanner(SegmentedRun):
         c = self.config
         d = self.design
         assert d is not None
+        if self._rerun is not None:  # the drift was confirmed at the pass's end: its paths
+            # since the drift was told run again, drawn on the sample at t = 0, then mapped
+            self._survey_rest, self._band_rows, self._rerun = self._rerun, [rows], None
+            self._next_piece()
+            return
         if survey_pass == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
             return
         rows = np.concatenate([*self._survey_rows, rows])
@@ -695,7 +803,7 @@ class ExplorePlanner(SegmentedRun):
             return
         k = self._queue.pop(0)
         cand = self.candidates
-        target = self.reference.predict(
+        target = self._predict(
             float(cand["x_nm"][k]), float(cand["y_nm"][k]), float(cand["t_seen_s"][k]), self._t
         )
         self._travel(target, speed, lambda: self._climb("climb", target, k))
@@ -769,7 +877,7 @@ class ExplorePlanner(SegmentedRun):
             outcome = "dropped"
             reason = f"prominence {s['prominence_nm']:.4g} nm below the asked {h:.4g} nm"
         else:
-            k = same_feature(s, self.features, self.reference.predict, self.config.merge_sigmas)
+            k = same_feature(s, self.features, self._predict, self.config.merge_sigmas)
             if k >= 0:
                 outcome, reason = "merged", f"the same extremum as feature {k}"
                 self.features[k].climbs += 1
@@ -1035,19 +1143,46 @@ class ExplorePlanner(SegmentedRun):
         if outcome == "dropped":
             log.info("explore: candidate %d dropped: %s", s["candidate"], reason)
 
-    def _add_reference(self, s: dict[str, Any], climb: int) -> None:
-        """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``."""
+    def _add_reference(self, s: dict[str, Any], climb: int, *, confirmed: bool = False) -> None:
+        """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``; one that
+        ``confirmed`` the drift told from zero (:meth:`_confirm`)."""
         row = dict(zip(LOCK_KEYS, reference_lock(s), strict=True))
         self._last_ref_t = row["t_s"]
         self.emit("explore/reference", {**row, "climb": climb})
         self.reference.add(**row)
-        self._feed_drift()
+        self._feed_drift(confirmed=confirmed)
+
+    def _end_confirm(self, *, refused: bool = False) -> None:
+        """No drift waits for confirmation any more (one more ``refused``)."""
+        self._confirm_due_s, self._confirm_base, self._dwell = math.nan, None, False
+        self._confirms_refused += int(refused)
+
+    def _confirm(self, s: dict[str, Any]) -> tuple[bool | None, str]:
+        """Whether the re-lock ``s`` of the reference confirms the drift waiting for it
+        (:func:`~spm_scan.engine.explore_drift.drift_confirmed`: near where the drift, as told,
+        predicted it from the lock it was told at), and why; None (no verdict) when no drift
+        waits, the anchor dwells until a later re-lock, or the drift predicts less than
+        ``CONFIRM_MIN_SHARE`` of ``CONFIRM_PER_SIZE`` D of motion for this lock."""
+        if self._confirm_base is None or (self._dwell and float(s["t_s"]) < self._confirm_due_s):
+            return None, ""
+        assert self.design is not None
+        t, x, y, vx, vy = self._confirm_base
+        dt = float(s["t_s"]) - t
+        motion = math.hypot(vx, vy) * dt
+        if motion < CONFIRM_MIN_SHARE * CONFIRM_PER_SIZE * self.design.feature_size_nm:
+            return None, ""
+        miss = math.hypot(float(s["x_nm"]) - (x + vx * dt), float(s["y_nm"]) - (y + vy * dt))
+        ok = drift_confirmed(motion, miss)
+        if not ok:
+            self._end_confirm(refused=True)
+        word = "confirms" if ok else "does not confirm"
+        return ok, f"{word} the drift: {miss:.4g} nm from where it predicted {motion:.4g} nm away"
 
     def _is_reference(self, s: dict[str, Any]) -> bool:
         """Whether the lock ``s`` is of the reference: within the merge radius of where its
         last lock has drifted to (:func:`~spm_scan.engine.explore_features.merge_radius_nm`)."""
         t, x, y, u, _ = self.reference.locks[-1]
-        px, py = self.reference.predict(x, y, t, float(s["t_s"]))
+        px, py = self._predict(x, y, t, float(s["t_s"]))
         r = merge_radius_nm(
             float(s["uncertainty_nm"]), u, float(s["r0_nm"]), self.config.merge_sigmas
         )
@@ -1058,14 +1193,14 @@ class ExplorePlanner(SegmentedRun):
         t0, x0, y0, *_ = self.reference.locks[-1]
         outcome, reason = "reference-lost", ""
         if seg.stop == "lock" and math.isfinite(s["x_nm"]):
-            px, py = self.reference.predict(x0, y0, t0, s["t_s"])
+            px, py = self._predict(x0, y0, t0, s["t_s"])
             miss = math.hypot(s["x_nm"] - px, s["y_nm"] - py)
             # the same feature: nearer to where the reference should be than to any other
             others = [
                 math.hypot(s["x_nm"] - qx, s["y_nm"] - qy)
                 for k, f in enumerate(self.features)
                 if k != self._ref_feature
-                for qx, qy in [self.reference.predict(f.x_nm, f.y_nm, f.t_s, s["t_s"])]
+                for qx, qy in [self._predict(f.x_nm, f.y_nm, f.t_s, s["t_s"])]
             ]
             # and, with an anchor, within what its drift's extrapolation leaves uncertain (no
             # feature is known yet during the survey: a lock on a neighbour would be a drift)
@@ -1082,16 +1217,21 @@ class ExplorePlanner(SegmentedRun):
                 s["feature"] = self._ref_feature
                 if self._ref_feature >= 0:
                     self.features[self._ref_feature].climbs += 1
-                self._add_reference(s, len(self.climbs))
+                confirmed, reason = self._confirm(s)
+                self._add_reference(s, len(self.climbs), confirmed=bool(confirmed))
             elif miss > reach:
                 reason = (
                     f"locked {miss:.4g} nm from where the reference should be (at most {reach:.4g})"
                 )
+                if self._confirming:  # the drift told did not bring the top there
+                    self._end_confirm(refused=True)
             else:
                 reason = f"locked {miss:.4g} nm from the reference, nearer another feature"
         else:
             reason = f"no lock on the reference ({seg.stop})"
             self._last_ref_t = self._t  # do not try again at once
+            if self._confirming:  # nor is the drift told confirmed
+                self._end_confirm(refused=True)
         self._record_climb(s, outcome, reason)
         then, self._then_after_relock = self._then_after_relock or self._next, None
         then()
@@ -1111,6 +1251,7 @@ class ExplorePlanner(SegmentedRun):
             "feed_forward_vx_nm_s": vx,
             "feed_forward_vy_nm_s": vy,
             "feed_forward_from_s": self._feed_from_s,
+            "feed_forward_refused": self._confirms_refused,
         }
 
     def final_events(self) -> list[tuple[str, dict[str, Any]]]:

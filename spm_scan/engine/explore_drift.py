@@ -31,10 +31,12 @@ from spm_scan.engine.tracking import fit_drift
 
 __all__ = [
     "ANCHOR_MAX_FLATNESS_PER_R0",
+    "CONFIRM_TOLERANCE",
     "DRIFT_CHI2",
     "DRIFT_LINE_P",
     "ReferenceDrift",
     "anchor_refusal",
+    "drift_confirmed",
     "drift_line_consistent",
     "drift_significant",
     "extrapolation_se",
@@ -53,6 +55,11 @@ DRIFT_LINE_P = 1e-3
 #: outside the repository: 0.4-0.6 r0) slid along the streak from re-lock to re-lock, which
 #: read as a drift
 ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
+
+#: a later lock confirms a drift when it lies within this share of the motion the drift
+#: predicted for it (a velocity read from the locks' biases predicts a motion the top does not
+#: make: the lock is the whole motion from where it was predicted)
+CONFIRM_TOLERANCE = 0.5
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
 Lock = tuple[float, float, float, float, float]
@@ -117,6 +124,14 @@ def anchor_refusal(level_nm: float, flatness_nm: float, r0_nm: float) -> str:
             f"{flatness_nm:.3g} nm; at most {most:.3g} nm)"
         )
     return ""
+
+
+def drift_confirmed(motion_nm: float, miss_nm: float) -> bool:
+    """Whether a lock confirms the drift that predicted where it would be: the drift moved the
+    prediction ``motion_nm`` since the last lock, and the lock ended ``miss_nm`` from it, within
+    ``CONFIRM_TOLERANCE`` of that motion.  Under a velocity that only the locks' biases made
+    (no drift), the top stays where it was and the miss is the whole predicted motion."""
+    return math.isfinite(miss_nm) and miss_nm <= CONFIRM_TOLERANCE * motion_nm
 
 
 def extrapolation_se(locks: Sequence[Lock], *, floor_nm: float = 0.0) -> float:

@@ -476,3 +476,58 @@ def test_an_anchor_must_be_placed_along_both_axes() -> None:
     assert anchor_refusal(0.0, ANCHOR_MAX_FLATNESS_PER_R0 * r0, r0) == ""
     assert "flat 12" in anchor_refusal(0.0, 12.0, r0)  # the JPK streaks: 0.4-0.6 r0
     assert "level 3" in anchor_refusal(3.0, 0.0, r0)  # a level crest
+
+
+def test_a_drift_is_confirmed_only_by_a_lock_where_it_predicted() -> None:
+    from spm_scan.engine.explore_drift import CONFIRM_TOLERANCE, drift_confirmed
+
+    # the drift predicted 20 nm of motion since the last lock
+    assert drift_confirmed(20.0, 0.3)  # the top went where it said
+    assert drift_confirmed(20.0, CONFIRM_TOLERANCE * 20.0)
+    assert not drift_confirmed(20.0, 20.0)  # no drift: the top stayed, the whole motion off
+    assert not drift_confirmed(20.0, 12.0)
+    assert not drift_confirmed(20.0, math.nan)
+
+
+def _anchored_planner(anchor_speed_nm_s: float):
+    """An explore planner whose anchor's three locks, 3 s apart, read ``anchor_speed_nm_s``
+    in x (each 0.05 nm uncertain: told from zero), the first pass 100 s long and D 40 nm."""
+    from types import SimpleNamespace
+
+    from spm_scan.engine.explore import ExplorePlanner
+    from spm_scan.engine.explore_config import ExploreConfig
+
+    cfg = ExploreConfig(
+        region_nm=(0.0, 0.0, 1000.0, 1000.0), pixel_size_nm=5.0, dt_s=1e-3,
+        climb_speed_nm_s=125.0, climb_orbit_nm=5.0, anchor_locks=3,
+    )  # fmt: skip
+    p = ExplorePlanner(cfg, make_climb=lambda start, heading: None)  # type: ignore[arg-type,return-value]
+    p.design = SimpleNamespace(feature_size_nm=40.0)  # type: ignore[assignment]
+    p._anchored, p._pass_time_s = True, 100.0
+    for t in (0.0, 3.0, 6.0):
+        p.reference.add(t, 100.0 + anchor_speed_nm_s * t, 200.0, 0.05, 0.05)
+    p._feed_drift()  # as the anchor is accepted
+    return p
+
+
+def test_a_drift_the_anchor_reads_is_fed_forward_only_once_a_later_lock_confirms_it() -> None:
+    from spm_scan.engine.explore import CONFIRM_PER_SIZE
+
+    p = _anchored_planner(1.0)
+    due = 6.0 + CONFIRM_PER_SIZE * 40.0 / 1.0  # a quarter of D at 1 nm/s after the last lock
+    assert not p._feeding and p._confirm_due_s == pytest.approx(due)
+    assert p._dwell  # due within the first pass's time: the anchor is locked until then
+    assert p._confirm({"t_s": due - 2.0, "x_nm": 100.0 + due - 2.0, "y_nm": 200.0}) == (None, "")
+    # the top stayed where it was: the velocity was the locks' biases
+    ok, why = p._confirm({"t_s": due, "x_nm": 106.0, "y_nm": 200.0})
+    assert ok is False and why.startswith("does not confirm") and p._confirms_refused == 1
+    assert not p._confirming and not p._dwell
+    # the top went where the drift said: confirmed, and fed forward from then
+    q = _anchored_planner(1.0)
+    ok, why = q._confirm({"t_s": due, "x_nm": 100.0 + due + 0.3, "y_nm": 200.0})
+    assert ok is True and why.startswith("confirms")
+    q.reference.add(due, 100.0 + due + 0.3, 200.0, 0.05, 0.05)
+    q._feed_drift(confirmed=True)
+    assert q._feeding and q._feed_forward[0] == pytest.approx(1.0, abs=0.05)
+    # a drift the locks cannot tell from zero waits for nothing
+    assert not _anchored_planner(0.0)._confirming

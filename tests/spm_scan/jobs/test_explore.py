@@ -316,8 +316,10 @@ def test_a_feature_found_as_the_budget_runs_out_is_kept(tmp_path: Path) -> None:
 
 def test_the_anchor_feeds_the_drift_forward_so_the_survey_maps_the_sample(tmp_path: Path) -> None:
     """0.5 nm/s on a 5 nm/px field: the sample moves 0.1 px/s, 3-5 px over the run.  The
-    anchor (a bump by the start) is locked three times first; the drift measured on it is fed
-    forward, so the survey draws the sample as it was at t = 0 and every bump is found."""
+    anchor (a bump by the start) is locked three times first; the drift measured on it is
+    confirmed by a re-lock where it predicted a quarter of D of motion (the anchor locked until
+    then), then fed forward, so the survey draws the sample as it was at t = 0 and every bump
+    is found."""
     bumps = (
         (12.5, 11.0, 5.0, 2.5), (30.3, 40.2, 5.0, 2.5), (60.7, 35.1, 6.0, 2.4),
         (45.2, 62.8, 4.5, 2.6), (70.4, 70.9, 5.5, 2.5),
@@ -332,6 +334,17 @@ def test_the_anchor_feeds_the_drift_forward_so_the_survey_maps_the_sample(tmp_pa
     anchor = climbs["kind"] == "anchor"
     assert int(anchor.sum()) == 3 and set(climbs["outcome"][anchor]) == {"reference"}
     assert d["feed_forward_from_s"] > 0 and d["corrected"] == 1
+    why = [str(w) for w in climbs["reason"]]
+    confirm = [k for k, w in enumerate(why) if w.startswith("confirms the drift")]
+    assert len(confirm) == 1 and d["feed_forward_refused"] == 0, why
+    k = confirm[0]
+    assert climbs["kind"][k] == "relock" and d["feed_forward_from_s"] >= climbs["t_s"][k]
+    # the anchor dwelt for it: its locks and the re-locks before it one after the other, the
+    # survey not resumed until the drift was fed forward
+    assert list(climbs["kind"][: k + 1]) == ["anchor"] * 3 + ["relock"] * (k - 2)
+    seg = ex["segments"]
+    between = (seg["t_start_s"] >= climbs["t_s"][0]) & (seg["t_end_s"] <= climbs["t_s"][k])
+    assert "survey" not in set(seg["kind"][between])
     assert d["feed_forward_vx_nm_s"] == pytest.approx(0.4, abs=max(0.01, 3 * d["vx_se_nm_s"]))
     assert d["feed_forward_vy_nm_s"] == pytest.approx(-0.3, abs=max(0.01, 3 * d["vy_se_nm_s"]))
     assert d["reference_feature"] >= 0  # the anchor lies in the region: it is a feature too
