@@ -86,7 +86,6 @@ from spm_scan.engine.explore_drift import (
     anchor_refusal,
     drift_confirmed,
     drift_line_consistent,
-    drift_significant,
     extrapolation_se,
     reference_lock,
 )
@@ -453,15 +452,17 @@ class ExplorePlanner(SegmentedRun):
         return extrapolation_se(self.reference.locks, floor_nm=floor)
 
     def _feed_drift(self, *, confirmed: bool = False) -> None:
-        """With an anchor, feed the reference's drift forward once the locks tell it from zero
-        for prediction (its chi-square against :meth:`_extrapolation_se` at least
-        ``DRIFT_CHI2``) and a later lock has ``confirmed`` it (:meth:`_confirm`; until then
-        the survey goes on without it, its re-lock due when the drift predicts a motion of
-        ``CONFIRM_PER_SIZE`` D), and from then on as measured, significant or not: the run's paths are
-        drawn on the sample as it was at t = 0, and the re-locks the extrapolation asks for
-        (:meth:`_relock_due_s`) keep their error near ``RELOCK_PER_SIZE`` D.  A drift the
-        anchor's locks cannot tell from zero is not fed forward (its locks over seconds would
-        move a survey of minutes by their bias), and the run goes on as without one."""
+        """With an anchor, feed the reference's drift forward once its locks tell it from zero
+        (:attr:`~spm_scan.engine.explore_drift.ReferenceDrift.significant`: on one line, its
+        chi-square at least ``DRIFT_CHI2``) and a later lock has ``confirmed`` it
+        (:meth:`_confirm`: until then the anchor is locked again and again, or the survey goes
+        on without it, and the run predicts by the drift told; its re-lock due when it predicts
+        a motion of ``CONFIRM_PER_SIZE`` D), and from then on as measured, significant or not:
+        the run's paths are drawn on the sample as it was at t = 0, and the re-locks the
+        extrapolation asks for (:meth:`_relock_due_s`) keep their error near
+        ``RELOCK_PER_SIZE`` D.  A drift the locks cannot tell from zero, or one not confirmed
+        ``MAX_CONFIRMS`` times, is not fed forward nor predicted by (three locks over seconds
+        read a velocity from their biases), and the run goes on as without one."""
         ref = self.reference
         if not self._anchored or self._anchor or len(ref.locks) < 2:
             return
@@ -469,8 +470,7 @@ class ExplorePlanner(SegmentedRun):
         if not (math.isfinite(vx) and math.isfinite(vy)):
             return
         if not self._feeding:
-            se = self._extrapolation_se()
-            if not drift_significant((vx, vy, se, se)) or self._confirms_refused >= MAX_CONFIRMS:
+            if not ref.significant or self._confirms_refused >= MAX_CONFIRMS:
                 self._end_confirm()
                 return
             if not confirmed:
@@ -1223,13 +1223,12 @@ class ExplorePlanner(SegmentedRun):
                 reason = (
                     f"locked {miss:.4g} nm from where the reference should be (at most {reach:.4g})"
                 )
-                if self._confirming:  # the drift told did not bring the top there
-                    self._end_confirm(refused=True)
             else:
                 reason = f"locked {miss:.4g} nm from the reference, nearer another feature"
         else:
             reason = f"no lock on the reference ({seg.stop})"
-            self._last_ref_t = self._t  # do not try again at once
+        if outcome != "reference":
+            self._last_ref_t = self._t  # do not try again at once (nor at the end, for ever)
             if self._confirming:  # nor is the drift told confirmed
                 self._end_confirm(refused=True)
         self._record_climb(s, outcome, reason)
