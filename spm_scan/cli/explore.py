@@ -259,11 +259,12 @@ def add_explore(sub: Subparsers) -> None:
         type=anchor_locks,
         default=ANCHOR_LOCKS,
         metavar="N",
-        help="on a drifting instrument: the first pass runs in bands until one shows a "
+        help="for a drifting instrument: the first pass runs in bands until one shows a "
         "candidate, whose top (the anchor) is locked N times (3 tell a drift from a lock on a "
-        "neighbour) and is the reference; a drift its locks tell from zero is fed forward to "
-        "every path and the survey is mapped on the sample at t = 0 (default "
-        f"{ANCHOR_LOCKS}: none, the first feature is the reference; docs/explore.md)",
+        "neighbour) and is the reference; a drift its locks tell from zero, once a later "
+        "re-lock confirms it, is fed forward to every path and the survey is mapped on the "
+        f"sample at t = 0 (default {ANCHOR_LOCKS}; 0: no anchor, the first feature is the "
+        "reference; docs/explore.md)",
     )
     g.add_argument("--max-path-nm", type=positive, metavar="L", help="path budget of the run, nm")
     g.add_argument(

@@ -18,11 +18,13 @@ CLIMB_BUDGET_PX = 400.0
 #: a new top is circled at this many D before it is a feature (a summit or a shoulder?)
 SUMMIT_PER_SIZE = 0.75
 #: the anchor's locks before the survey by default (``anchor_locks``: docs/explore.md, "The
-#: anchor"): none.  Asked for (3: three on one line tell a drift from a lock that ended on a
-#: neighbour) it finds the features of long surveys on a drifting instrument, but on two
-#: gratings without drift a drift the anchor's locks read from their biases cost 2-25 % of the
-#: pillars at one seed in two
-ANCHOR_LOCKS = 0
+#: anchor"): three on one line tell a drift from a lock that ended on a neighbour.  It finds
+#: the features of long surveys on a drifting instrument (the crowded field at 5 nm/px and
+#: 0.5 nm/s: recall 0 -> 0.98-1.00), and costs 0.01-0.02 of a raster's path where nothing
+#: drifts (its drift fed forward only once a later re-lock confirms it: without that, on two
+#: gratings without drift, a drift its locks read from their biases cost 15-25 % of the
+#: pillars at one seed in two); 0: none, the first feature is the reference
+ANCHOR_LOCKS = 3
 #: a new top's saddle is measured on the map's way to higher ground when that way is at most
 #: this many D long (the way from a strand's bump along the strand; not across a field)
 WAY_PER_SIZE = 12.0
@@ -63,8 +65,9 @@ class ExploreConfig:
         Locks in a row of the top the climb from the start finds (the anchor), before the
         survey: the drift measured on them (three on one line at least, and significant) is
         fed forward to every path (the survey, travels, circles: the region is the sample's at
-        t = 0), and the anchor is the reference; 0 (``ANCHOR_LOCKS``, the default): no anchor,
-        the first feature is the reference and no drift is fed forward.
+        t = 0) once a later re-lock confirms it, and the anchor is the reference (default
+        ``ANCHOR_LOCKS``, 3); 0: no anchor, the first feature is the reference and no drift is
+        fed forward.
     merge_sigmas : float
         Two locks within ``merge_sigmas`` times the larger uncertainty (or ``r0``) are one
         extremum.

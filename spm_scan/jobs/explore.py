@@ -124,8 +124,8 @@ class ExploreJob:
     relocks : int
         Re-locks of the reference during the climbing (one more at the end).
     anchor_locks : int
-        Locks of the anchor before the survey, the drift measured on them fed forward (0:
-        none; :class:`~spm_scan.engine.explore_config.ExploreConfig`).
+        Locks of the anchor before the survey, the drift measured on them fed forward once
+        confirmed (0: none; :class:`~spm_scan.engine.explore_config.ExploreConfig`).
     summit_per_size : float
         A new top is circled at this many ``D`` before it is a feature, to tell a summit
         from a shoulder of higher ground (0: not, an ablation; docs/explore.md).

@@ -13,6 +13,7 @@ import pytest
 from spm_scan.base.errors import ConfigError
 from spm_scan.control.survey import SPACING_PER_SIZE
 from spm_scan.engine.events import MemorySink
+from spm_scan.engine.explore_config import ANCHOR_LOCKS
 from spm_scan.engine.explore_features import merge_radius_nm
 from spm_scan.engine.explore_tables import TABLES
 from spm_scan.jobs.climb import ClimbSettings
@@ -50,7 +51,8 @@ def test_the_record_holds_what_the_events_carried(tmp_path: Path) -> None:
         for col, v in on_disk.items():
             assert list(v) == pytest.approx(list(in_memory[col]), nan_ok=True), (name, col)
     assert rec.extras["probe"]["noise_nm"] == mem.groups["probe"]["noise_nm"]
-    assert mem.groups["explore/drift"]["reference_locks"] == 4
+    # the anchor's three locks, a candidate's climb that ended on it, two re-locks and the end's
+    assert mem.groups["explore/drift"]["reference_locks"] == 3 + 1 + 3
     assert mem.exit_status == "success" and mem.reason.startswith("path complete")
     assert rec.reason.startswith("explored: 4 features")  # the job's words for the record
 
@@ -134,7 +136,7 @@ def test_features_narrower_than_the_default_are_measured_and_filled_in_for(
     assert max(d) < 0.1, d
     # the same region with D given as the default's 6 px: one pass, and the bumps between its
     # lines are missed
-    _r6, rec6 = _run(tmp_path, topo, name="given.h5", feature_size_nm=n_px / 32)
+    _r6, rec6 = _run(tmp_path, topo, name="given.h5", feature_size_nm=n_px / 32, anchor_locks=0)
     assert list(rec6.extras["explore"]["design"]["survey_pass"]) == [0]
     missed = sum(x > 1.0 for x in match_px(rec6.extras["features"], want, topo.pixel_size_nm))
     assert missed >= 4, missed
@@ -214,7 +216,7 @@ def test_locks_on_one_extremum_merge() -> None:
 
 def test_the_reference_relocks_are_merged_into_it(tmp_path: Path) -> None:
     topo = field()
-    _r, rec = _run(tmp_path, topo, relocks=1)
+    _r, rec = _run(tmp_path, topo, relocks=1, anchor_locks=0)  # the first feature: the reference
     ex = rec.extras["explore"]
     ref = ex["drift"]["reference_feature"]
     n_ref = int(np.sum(ex["climbs"]["outcome"] == "reference"))
@@ -357,8 +359,9 @@ def test_without_drift_the_anchor_is_the_reference_and_nothing_is_fed_forward(
     tmp_path: Path,
 ) -> None:
     topo = field()
-    _r0, rec0 = _run(tmp_path, topo, name="plain.h5")
-    _r, rec = _run(tmp_path, topo, anchor_locks=3)
+    _r0, rec0 = _run(tmp_path, topo, name="plain.h5", anchor_locks=0)
+    _r, rec = _run(tmp_path, topo)  # the default: the anchor's three locks
+    assert ANCHOR_LOCKS == 3
     ex = rec.extras["explore"]
     climbs, d = ex["climbs"], ex["drift"]
     anchor = climbs["kind"] == "anchor"
