@@ -330,10 +330,9 @@ class ExplorePlanner(SegmentedRun):
         reference's drift (:meth:`~spm_scan.engine.explore_drift.ReferenceDrift.predict`); with
         an anchor, by the drift fed forward, or the one told while it waits for its
         confirmation, else none.  On a grating from outside the repository with no drift the
-        anchor's locks over 6 s read 0.6 nm/s, too uncertain to be fed forward (the stage's
-        creep after the survey's long lines, or the locks' biases), and predicted over the
-        climbs it sent the tip 2-20 px off the candidates: 107 climbs left the sample and
-        recall fell 0.98 -> 0.75."""
+        anchor's locks over 6 s read 0.6 nm/s from their biases, too uncertain to be fed
+        forward, and predicted by it sent the re-locks to other tops and the climbs off their
+        candidates: 107 of 687 climbs left the sample and recall fell 0.98 -> 0.75."""
         if not self._anchored:
             return self.reference.predict(x, y, t_from, t_to)
         told = self._confirm_base
