@@ -82,9 +82,9 @@ from spm_scan.engine.explore_candidates import find_candidates, key_saddle
 from spm_scan.engine.explore_config import ExploreConfig
 from spm_scan.engine.explore_drift import (
     LOCK_KEYS,
+    DriftConfirmation,
     ReferenceDrift,
     anchor_refusal,
-    drift_confirmed,
     drift_line_consistent,
     extrapolation_se,
     reference_lock,
@@ -132,22 +132,11 @@ RELOCK_PER_SIZE = 0.1
 #: is extrapolated: on the JPK streaks from outside the repository three locks 0.04 nm
 #: uncertain lay 0.1 nm apart from the next (0.08 px), a velocity over seconds
 LOCK_SCATTER_FLOOR_PX = 0.05
-#: a drift the anchor's locks tell from zero is fed forward only once a later lock of the
-#: reference confirms it (:func:`~spm_scan.engine.explore_drift.drift_confirmed`): the re-lock
-#: due when it predicts a motion of this many D since it was told (the top still well inside
-#: its basin if the drift was the locks' biases).  Three locks over seconds read a drift from
-#: their biases on two gratings from outside the repository that had none
-CONFIRM_PER_SIZE = 0.25
-#: a re-lock earlier than that (a pass's end) gives a verdict when the drift predicts at least
-#: this share of that motion for it, else it is a lock like any other
-CONFIRM_MIN_SHARE = 0.5
 #: the anchor is locked again and again until its confirming re-lock when that is due within
 #: this share of the first pass's time (a dwell: the survey waits, drawn on the sample at
 #: t = 0 once confirmed); a later one waits during the survey, whose paths since the drift was
 #: told run again once it is confirmed
 DWELL_PER_PASS = 1.0
-#: drifts not confirmed before none is fed forward in the run
-MAX_CONFIRMS = 2
 
 
 def _length_nm(vertices: np.ndarray) -> float:
@@ -217,16 +206,11 @@ class ExplorePlanner(SegmentedRun):
         self._anchored = False  # the anchor is the reference (its drift fed forward once told)
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
-        # a drift told from zero, to be confirmed (CONFIRM_PER_SIZE): when its re-lock is due,
-        # the lock it was told at and its velocity then (t, x, y, vx, vy), whether the anchor
-        # dwells for it (locked until then), the confirmations refused, and the pass's
-        # vertices from where its survey went on without it (run again once it is fed forward:
-        # the paths since were not drawn on the sample at t = 0)
-        self._confirm_due_s = math.nan
-        self._confirm_base: tuple[float, float, float, float, float] | None = None
-        self._dwell = False
+        # a drift told from zero, to be confirmed, and the pass's vertices from where its survey
+        # went on without it (run again once it is fed forward: the paths since were not drawn
+        # on the sample at t = 0)
+        self._confirm = DriftConfirmation()
         self._pass_time_s = math.nan  # the first pass's, whole
-        self._confirms_refused = 0
         self._unfed_rest: tuple[int, np.ndarray] | None = None
         self._rerun: np.ndarray | None = None  # that, when the pass had ended
         self._then_after_relock: Callable[[], None] | None = None
@@ -315,15 +299,11 @@ class ExplorePlanner(SegmentedRun):
 
     def _survey_relock_s(self) -> float:
         """When the survey stops for a re-lock of the reference: as its drift fed forward asks
-        (:meth:`_relock_due_s`), or to confirm the drift told (``CONFIRM_PER_SIZE``); inf."""
+        (:meth:`_relock_due_s`), or to confirm the drift told
+        (:class:`~spm_scan.engine.explore_drift.DriftConfirmation`); inf."""
         if self._feeding:
             return self._relock_due_s()
-        return self._confirm_due_s if self._confirming else math.inf
-
-    @property
-    def _confirming(self) -> bool:
-        """A drift told from zero waits for a lock to confirm it."""
-        return math.isfinite(self._confirm_due_s)
+        return self._confirm.due_s if self._confirm.waiting else math.inf
 
     def _predict(self, x: float, y: float, t_from: float, t_to: float) -> tuple[float, float]:
         """Where the point ``(x, y)`` seen at ``t_from`` is at ``t_to``, nm: moved by the
@@ -335,7 +315,7 @@ class ExplorePlanner(SegmentedRun):
         candidates: 107 of 687 climbs left the sample and recall fell 0.98 -> 0.75."""
         if not self._anchored:
             return self.reference.predict(x, y, t_from, t_to)
-        told = self._confirm_base
+        told = self._confirm.base
         vx, vy = self._feed_forward if told is None else (told[3], told[4])
         return x + vx * (t_to - t_from), y + vy * (t_to - t_from)
 
@@ -409,7 +389,7 @@ class ExplorePlanner(SegmentedRun):
     def _dwell_then_survey(self) -> None:
         """The survey's next piece, or, while the anchor dwells for its drift's confirming
         re-lock (``DWELL_PER_PASS``), the anchor locked again first."""
-        if self._dwell:
+        if self._confirm.dwell:
             self._relock_then(self._dwell_then_survey)
             return
         self._next_piece()
@@ -454,13 +434,14 @@ class ExplorePlanner(SegmentedRun):
         """With an anchor, feed the reference's drift forward once its locks tell it from zero
         (:attr:`~spm_scan.engine.explore_drift.ReferenceDrift.significant`: on one line, its
         chi-square at least ``DRIFT_CHI2``) and a later lock has ``confirmed`` it
-        (:meth:`_confirm`: until then the anchor is locked again and again, or the survey goes
+        (:class:`~spm_scan.engine.explore_drift.DriftConfirmation`: until then the anchor is
+        locked again and again, or the survey goes
         on without it, and the run predicts by the drift told; its re-lock due when it predicts
-        a motion of ``CONFIRM_PER_SIZE`` D), and from then on as measured, significant or not:
+        a motion of a quarter of D), and from then on as measured, significant or not:
         the run's paths are drawn on the sample as it was at t = 0, and the re-locks the
         extrapolation asks for (:meth:`_relock_due_s`) keep their error near
-        ``RELOCK_PER_SIZE`` D.  A drift the locks cannot tell from zero, or one not confirmed
-        ``MAX_CONFIRMS`` times, is not fed forward nor predicted by (three locks over seconds
+        ``RELOCK_PER_SIZE`` D.  A drift the locks cannot tell from zero, or one when two were
+        not confirmed, is not fed forward nor predicted by (three locks over seconds
         read a velocity from their biases), and the run goes on as without one."""
         ref = self.reference
         if not self._anchored or self._anchor or len(ref.locks) < 2:
@@ -469,19 +450,20 @@ class ExplorePlanner(SegmentedRun):
         if not (math.isfinite(vx) and math.isfinite(vy)):
             return
         if not self._feeding:
-            if not ref.significant or self._confirms_refused >= MAX_CONFIRMS:
-                self._end_confirm()
+            cf = self._confirm
+            if not ref.significant or cf.exhausted:
+                cf.end()
                 return
             if not confirmed:
-                if self._confirm_base is None:  # due when it predicts CONFIRM_PER_SIZE D of motion
+                if not cf.waiting:
                     assert self.design is not None
-                    t, x, y, *_ = ref.locks[-1]
-                    reach_s = CONFIRM_PER_SIZE * self.design.feature_size_nm / math.hypot(vx, vy)
-                    self._confirm_due_s, self._confirm_base = t + reach_s, (t, x, y, vx, vy)
-                    self._dwell = (
-                        self._survey_pass == 0
-                        and self._confirms_refused == 0
-                        and reach_s <= DWELL_PER_PASS * self._pass_time_s
+                    first = self._survey_pass == 0 and math.isfinite(self._pass_time_s)
+                    cf.tell(
+                        ref.locks[-1],
+                        vx,
+                        vy,
+                        size_nm=self.design.feature_size_nm,
+                        dwell_within_s=DWELL_PER_PASS * self._pass_time_s if first else 0.0,
                     )
                     if self._unfed_rest is None and self._survey_rest is not None:
                         self._unfed_rest = (self._survey_pass, self._survey_rest)
@@ -491,11 +473,11 @@ class ExplorePlanner(SegmentedRun):
                         vx,
                         vy,
                         self._t,
-                        self._confirm_due_s,
-                        " (the anchor locked until then)" if self._dwell else "",
+                        cf.due_s,
+                        " (the anchor locked until then)" if cf.dwell else "",
                     )
                 return
-            self._end_confirm()
+            cf.end()
             self._feed_from_s = self._t
             if self._unfed_rest is not None:  # run again, drawn on the sample at t = 0: now,
                 # or, the pass run, before it is mapped
@@ -691,7 +673,7 @@ class ExplorePlanner(SegmentedRun):
     def _pass_end(self, rows: np.ndarray, survey_pass: int) -> None:
         """A survey pass is run (``rows``): with the drift fed forward, the reference re-locked
         first; then :meth:`_survey_done`."""
-        if self._feeding or self._confirming:
+        if self._feeding or self._confirm.waiting:
             # the drift measured again before the pass is mapped: the reference re-locked
             self._relock_then(lambda: self._survey_done(rows, survey_pass))
             return
@@ -1144,38 +1126,13 @@ class ExplorePlanner(SegmentedRun):
 
     def _add_reference(self, s: dict[str, Any], climb: int, *, confirmed: bool = False) -> None:
         """A lock of the reference (its :meth:`_lock_summary`), from climb ``climb``; one that
-        ``confirmed`` the drift told from zero (:meth:`_confirm`)."""
+        ``confirmed`` the drift told from zero (:class:`~spm_scan.engine.explore_drift.
+        DriftConfirmation`)."""
         row = dict(zip(LOCK_KEYS, reference_lock(s), strict=True))
         self._last_ref_t = row["t_s"]
         self.emit("explore/reference", {**row, "climb": climb})
         self.reference.add(**row)
         self._feed_drift(confirmed=confirmed)
-
-    def _end_confirm(self, *, refused: bool = False) -> None:
-        """No drift waits for confirmation any more (one more ``refused``)."""
-        self._confirm_due_s, self._confirm_base, self._dwell = math.nan, None, False
-        self._confirms_refused += int(refused)
-
-    def _confirm(self, s: dict[str, Any]) -> tuple[bool | None, str]:
-        """Whether the re-lock ``s`` of the reference confirms the drift waiting for it
-        (:func:`~spm_scan.engine.explore_drift.drift_confirmed`: near where the drift, as told,
-        predicted it from the lock it was told at), and why; None (no verdict) when no drift
-        waits, the anchor dwells until a later re-lock, or the drift predicts less than
-        ``CONFIRM_MIN_SHARE`` of ``CONFIRM_PER_SIZE`` D of motion for this lock."""
-        if self._confirm_base is None or (self._dwell and float(s["t_s"]) < self._confirm_due_s):
-            return None, ""
-        assert self.design is not None
-        t, x, y, vx, vy = self._confirm_base
-        dt = float(s["t_s"]) - t
-        motion = math.hypot(vx, vy) * dt
-        if motion < CONFIRM_MIN_SHARE * CONFIRM_PER_SIZE * self.design.feature_size_nm:
-            return None, ""
-        miss = math.hypot(float(s["x_nm"]) - (x + vx * dt), float(s["y_nm"]) - (y + vy * dt))
-        ok = drift_confirmed(motion, miss)
-        if not ok:
-            self._end_confirm(refused=True)
-        word = "confirms" if ok else "does not confirm"
-        return ok, f"{word} the drift: {miss:.4g} nm from where it predicted {motion:.4g} nm away"
 
     def _is_reference(self, s: dict[str, Any]) -> bool:
         """Whether the lock ``s`` is of the reference: within the merge radius of where its
@@ -1216,7 +1173,11 @@ class ExplorePlanner(SegmentedRun):
                 s["feature"] = self._ref_feature
                 if self._ref_feature >= 0:
                     self.features[self._ref_feature].climbs += 1
-                confirmed, reason = self._confirm(s)
+                assert self.design is not None
+                confirmed, reason = self._confirm.verdict(
+                    float(s["t_s"]), float(s["x_nm"]), float(s["y_nm"]),
+                    size_nm=self.design.feature_size_nm,
+                )  # fmt: skip
                 self._add_reference(s, len(self.climbs), confirmed=bool(confirmed))
             elif miss > reach:
                 reason = (
@@ -1228,8 +1189,8 @@ class ExplorePlanner(SegmentedRun):
             reason = f"no lock on the reference ({seg.stop})"
         if outcome != "reference":
             self._last_ref_t = self._t  # do not try again at once (nor at the end, for ever)
-            if self._confirming:  # nor is the drift told confirmed
-                self._end_confirm(refused=True)
+            if self._confirm.waiting:  # nor is the drift told confirmed
+                self._confirm.end(refused=True)
         self._record_climb(s, outcome, reason)
         then, self._then_after_relock = self._then_after_relock or self._next, None
         then()
@@ -1249,7 +1210,7 @@ class ExplorePlanner(SegmentedRun):
             "feed_forward_vx_nm_s": vx,
             "feed_forward_vy_nm_s": vy,
             "feed_forward_from_s": self._feed_from_s,
-            "feed_forward_refused": self._confirms_refused,
+            "feed_forward_refused": self._confirm.refused,
         }
 
     def final_events(self) -> list[tuple[str, dict[str, Any]]]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,9 +32,13 @@ from spm_scan.engine.tracking import fit_drift
 
 __all__ = [
     "ANCHOR_MAX_FLATNESS_PER_R0",
+    "CONFIRM_MIN_SHARE",
+    "CONFIRM_PER_SIZE",
     "CONFIRM_TOLERANCE",
     "DRIFT_CHI2",
     "DRIFT_LINE_P",
+    "MAX_CONFIRMS",
+    "DriftConfirmation",
     "ReferenceDrift",
     "anchor_refusal",
     "drift_confirmed",
@@ -60,6 +65,16 @@ ANCHOR_MAX_FLATNESS_PER_R0 = 0.25
 #: predicted for it (a velocity read from the locks' biases predicts a motion the top does not
 #: make: the lock is the whole motion from where it was predicted)
 CONFIRM_TOLERANCE = 0.5
+#: a drift told from zero waits for the re-lock due when it predicts a motion of this many D
+#: since it was told (the top still well inside its basin if the drift was the locks' biases).
+#: Three locks over seconds read a drift from their biases on a grating from outside the
+#: repository that had none
+CONFIRM_PER_SIZE = 0.25
+#: a re-lock earlier than that (a pass's end) gives a verdict when the drift predicts at least
+#: this share of that motion for it, else it is a lock like any other
+CONFIRM_MIN_SHARE = 0.5
+#: drifts not confirmed before none is fed forward in the run
+MAX_CONFIRMS = 2
 
 #: one lock of the reference: ``(t_s, x_nm, y_nm, uncertainty_nm, repeat_nm)``
 Lock = tuple[float, float, float, float, float]
@@ -132,6 +147,67 @@ def drift_confirmed(motion_nm: float, miss_nm: float) -> bool:
     ``CONFIRM_TOLERANCE`` of that motion.  Under a velocity that only the locks' biases made
     (no drift), the top stays where it was and the miss is the whole predicted motion."""
     return math.isfinite(miss_nm) and miss_nm <= CONFIRM_TOLERANCE * motion_nm
+
+
+@dataclass
+class DriftConfirmation:
+    """A drift told from zero waiting for the re-lock that confirms it (docs/explore.md, step
+    3): told at ``base`` ``(t_s, x_nm, y_nm, vx_nm_s, vy_nm_s)``, the lock it was told at and
+    its velocity then; its re-lock due at ``due_s``; ``dwell``: the anchor is locked again and
+    again until then; ``refused``: the drifts told so far that a re-lock did not confirm."""
+
+    base: tuple[float, float, float, float, float] | None = None
+    due_s: float = math.nan
+    dwell: bool = False
+    refused: int = 0
+
+    @property
+    def waiting(self) -> bool:
+        """A drift told waits for its confirmation."""
+        return self.base is not None
+
+    @property
+    def exhausted(self) -> bool:
+        """``MAX_CONFIRMS`` drifts were refused: none is waited for any more."""
+        return self.refused >= MAX_CONFIRMS
+
+    def tell(
+        self, lock: Lock, vx_nm_s: float, vy_nm_s: float, *, size_nm: float, dwell_within_s: float
+    ) -> None:
+        """The drift ``(vx, vy)`` told from zero at ``lock``: its re-lock due when it predicts
+        ``CONFIRM_PER_SIZE`` of ``size_nm`` (D) of motion, the anchor dwelling for it when
+        that is within ``dwell_within_s`` and no drift was refused before."""
+        t, x, y = lock[0], lock[1], lock[2]
+        reach_s = CONFIRM_PER_SIZE * size_nm / math.hypot(vx_nm_s, vy_nm_s)
+        self.base, self.due_s = (t, x, y, vx_nm_s, vy_nm_s), t + reach_s
+        self.dwell = self.refused == 0 and reach_s <= dwell_within_s
+
+    def end(self, *, refused: bool = False) -> None:
+        """No drift waits any more (one more ``refused``)."""
+        self.base, self.due_s, self.dwell = None, math.nan, False
+        self.refused += int(refused)
+
+    def verdict(
+        self, t_s: float, x_nm: float, y_nm: float, *, size_nm: float
+    ) -> tuple[bool | None, str]:
+        """Whether a lock of the reference at ``(x, y)`` at ``t_s`` confirms the drift waiting
+        (:func:`drift_confirmed`, against where the drift as told put it), and why; None (no
+        verdict) when none waits, the anchor dwells until a later re-lock, or the drift
+        predicts less than ``CONFIRM_MIN_SHARE`` of ``CONFIRM_PER_SIZE`` of ``size_nm`` of
+        motion for it.  A refusal ends the wait."""
+        if self.base is None or (self.dwell and t_s < self.due_s):
+            return None, ""
+        t, x, y, vx, vy = self.base
+        dt = t_s - t
+        motion = math.hypot(vx, vy) * dt
+        if motion < CONFIRM_MIN_SHARE * CONFIRM_PER_SIZE * size_nm:
+            return None, ""
+        miss = math.hypot(x_nm - (x + vx * dt), y_nm - (y + vy * dt))
+        ok = drift_confirmed(motion, miss)
+        if not ok:
+            self.end(refused=True)
+        word = "confirms" if ok else "does not confirm"
+        return ok, f"{word} the drift: {miss:.4g} nm from where it predicted {motion:.4g} nm away"
 
 
 def extrapolation_se(locks: Sequence[Lock], *, floor_nm: float = 0.0) -> float:

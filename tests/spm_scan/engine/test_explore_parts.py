@@ -510,24 +510,51 @@ def _anchored_planner(anchor_speed_nm_s: float):
     return p
 
 
+def test_a_drift_told_waits_for_the_lock_that_confirms_it() -> None:
+    from spm_scan.engine.explore_drift import CONFIRM_PER_SIZE, MAX_CONFIRMS, DriftConfirmation
+
+    # told at t = 6 s at (106, 200) nm: 1 nm/s in x, D 40 nm; the first pass 100 s long
+    c = DriftConfirmation()
+    c.tell((6.0, 106.0, 200.0, 0.05, 0.05), 1.0, 0.0, size_nm=40.0, dwell_within_s=100.0)
+    due = 6.0 + CONFIRM_PER_SIZE * 40.0 / 1.0  # a quarter of D after the lock it was told at
+    assert c.waiting and c.dwell and c.due_s == pytest.approx(due)
+    assert c.verdict(due - 2.0, 106.0 + due - 8.0, 200.0, size_nm=40.0) == (None, "")  # dwelling
+    # the top stayed where it was: the velocity was the locks' biases
+    ok, why = c.verdict(due, 106.0, 200.0, size_nm=40.0)
+    assert ok is False and why.startswith("does not confirm") and c.refused == 1
+    assert not c.waiting and not c.dwell
+    # told again: no dwell after a refusal; the top went where the drift said
+    c.tell((20.0, 120.0, 200.0, 0.05, 0.05), 1.0, 0.0, size_nm=40.0, dwell_within_s=100.0)
+    assert c.waiting and not c.dwell
+    ok, why = c.verdict(30.0, 130.3, 200.0, size_nm=40.0)
+    assert ok is True and why.startswith("confirms") and c.refused == 1
+    # an early re-lock (a pass's end) that the drift moved less than half the way: no verdict
+    c.tell((20.0, 120.0, 200.0, 0.05, 0.05), 1.0, 0.0, size_nm=40.0, dwell_within_s=0.0)
+    assert c.verdict(24.0, 140.0, 200.0, size_nm=40.0) == (None, "")
+    c.end(refused=True)
+    assert c.refused == MAX_CONFIRMS == 2 and c.exhausted
+
+
 def test_a_drift_the_anchor_reads_is_fed_forward_only_once_a_later_lock_confirms_it() -> None:
-    from spm_scan.engine.explore import CONFIRM_PER_SIZE
+    from spm_scan.engine.explore_drift import CONFIRM_PER_SIZE
 
     p = _anchored_planner(1.0)
     due = 6.0 + CONFIRM_PER_SIZE * 40.0 / 1.0  # a quarter of D at 1 nm/s after the last lock
-    assert not p._feeding and p._confirm_due_s == pytest.approx(due)
-    assert p._dwell  # due within the first pass's time: the anchor is locked until then
-    assert p._confirm({"t_s": due - 2.0, "x_nm": 100.0 + due - 2.0, "y_nm": 200.0}) == (None, "")
-    # the top stayed where it was: the velocity was the locks' biases
-    ok, why = p._confirm({"t_s": due, "x_nm": 106.0, "y_nm": 200.0})
-    assert ok is False and why.startswith("does not confirm") and p._confirms_refused == 1
-    assert not p._confirming and not p._dwell
+    cf = p._confirm
+    assert not p._feeding and cf.due_s == pytest.approx(due)
+    assert cf.dwell  # due within the first pass's time: the anchor is locked until then
+    # meanwhile the run predicts by the drift told
+    assert p._predict(100.0, 200.0, 0.0, 10.0) == pytest.approx((110.0, 200.0))
+    # the top stayed: refused, and nothing predicted by it any more
+    ok, _ = cf.verdict(due, 106.0, 200.0, size_nm=40.0)
+    assert ok is False and p._predict(100.0, 200.0, 0.0, 10.0) == (100.0, 200.0)
     # the top went where the drift said: confirmed, and fed forward from then
     q = _anchored_planner(1.0)
-    ok, why = q._confirm({"t_s": due, "x_nm": 100.0 + due + 0.3, "y_nm": 200.0})
-    assert ok is True and why.startswith("confirms")
+    ok, _ = q._confirm.verdict(due, 100.0 + due + 0.3, 200.0, size_nm=40.0)
+    assert ok is True
     q.reference.add(due, 100.0 + due + 0.3, 200.0, 0.05, 0.05)
     q._feed_drift(confirmed=True)
     assert q._feeding and q._feed_forward[0] == pytest.approx(1.0, abs=0.05)
+    assert not q._confirm.waiting
     # a drift the locks cannot tell from zero waits for nothing
-    assert not _anchored_planner(0.0)._confirming
+    assert not _anchored_planner(0.0)._confirm.waiting
