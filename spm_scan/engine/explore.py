@@ -434,15 +434,15 @@ class ExplorePlanner(SegmentedRun):
         """With an anchor, feed the reference's drift forward once its locks tell it from zero
         (:attr:`~spm_scan.engine.explore_drift.ReferenceDrift.significant`: on one line, its
         chi-square at least ``DRIFT_CHI2``) and a later lock has ``confirmed`` it
-        (:class:`~spm_scan.engine.explore_drift.DriftConfirmation`: until then the anchor is
-        locked again and again, or the survey goes
-        on without it, and the run predicts by the drift told; its re-lock due when it predicts
-        a motion of a quarter of D), and from then on as measured, significant or not:
-        the run's paths are drawn on the sample as it was at t = 0, and the re-locks the
-        extrapolation asks for (:meth:`_relock_due_s`) keep their error near
-        ``RELOCK_PER_SIZE`` D.  A drift the locks cannot tell from zero, or one when two were
-        not confirmed, is not fed forward nor predicted by (three locks over seconds
-        read a velocity from their biases), and the run goes on as without one."""
+        (:class:`~spm_scan.engine.explore_drift.DriftConfirmation`: its re-lock is due when it
+        predicts a quarter of D of motion; until then the anchor is locked again and again, or
+        the survey goes on without it and its paths since in this pass run again once it is
+        confirmed, and the run predicts by the drift told), and from then on as measured,
+        significant or not: the run's paths are drawn on the sample as it was at t = 0, and the
+        re-locks the extrapolation asks for (:meth:`_relock_due_s`) keep their error near
+        ``RELOCK_PER_SIZE`` D.  A drift the locks cannot tell from zero, or any once two were
+        not confirmed, is neither fed forward nor predicted by (three locks over seconds read a
+        velocity from their biases), and the run goes on as without one."""
         ref = self.reference
         if not self._anchored or self._anchor or len(ref.locks) < 2:
             return
