@@ -255,6 +255,7 @@ _ONE = (
     "candidates",
     "n_rows",
     "reference_locks",
+    "feed_forward_refused",
     # 0/1 flags
     "present",
     "locked",
