@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -149,17 +148,18 @@ def drift_confirmed(motion_nm: float, miss_nm: float) -> bool:
     return math.isfinite(miss_nm) and miss_nm <= CONFIRM_TOLERANCE * motion_nm
 
 
-@dataclass
 class DriftConfirmation:
     """A drift told from zero waiting for the re-lock that confirms it (docs/explore.md, step
     3): told at ``base`` ``(t_s, x_nm, y_nm, vx_nm_s, vy_nm_s)``, the lock it was told at and
     its velocity then; its re-lock due at ``due_s``; ``dwell``: the anchor is locked again and
-    again until then; ``refused``: the drifts told so far that a re-lock did not confirm."""
+    again until then; ``refused``: the drifts told so far that a re-lock did not confirm.  (A
+    run's state, not a configuration.)"""
 
-    base: tuple[float, float, float, float, float] | None = None
-    due_s: float = math.nan
-    dwell: bool = False
-    refused: int = 0
+    def __init__(self) -> None:
+        self.base: tuple[float, float, float, float, float] | None = None
+        self.due_s = math.nan
+        self.dwell = False
+        self.refused = 0
 
     @property
     def waiting(self) -> bool:
