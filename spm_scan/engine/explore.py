@@ -86,6 +86,7 @@ from spm_scan.engine.explore_drift import (
     ReferenceDrift,
     anchor_refusal,
     drift_line_consistent,
+    drift_moved,
     extrapolation_se,
     reference_lock,
 )
@@ -212,7 +213,6 @@ class ExplorePlanner(SegmentedRun):
         self._confirm = DriftConfirmation()
         self._pass_time_s = math.nan  # the first pass's, whole
         self._unfed_rest: tuple[int, np.ndarray] | None = None
-        self._rerun: np.ndarray | None = None  # that, when the pass had ended
         self._then_after_relock: Callable[[], None] | None = None
 
     def describe(self) -> dict[str, Any]:
@@ -317,7 +317,7 @@ class ExplorePlanner(SegmentedRun):
             return self.reference.predict(x, y, t_from, t_to)
         told = self._confirm.base
         vx, vy = self._feed_forward if told is None else (told[3], told[4])
-        return x + vx * (t_to - t_from), y + vy * (t_to - t_from)
+        return drift_moved(x, y, vx, vy, t_to - t_from)
 
     def _relock_then(self, then: Callable[[], None]) -> None:
         """Re-lock the reference where it should be now, then ``then()``."""
@@ -479,14 +479,15 @@ class ExplorePlanner(SegmentedRun):
                 return
             cf.end()
             self._feed_from_s = self._t
-            if self._unfed_rest is not None:  # run again, drawn on the sample at t = 0: now,
-                # or, the pass run, before it is mapped
-                survey_pass, rest = self._unfed_rest
-                self._unfed_rest = None
-                if survey_pass == self._survey_pass and self._survey_rest is not None:
-                    self._survey_rest = rest
-                elif survey_pass == self._survey_pass:
-                    self._rerun = rest
+            unfed = self._unfed_rest
+            if (
+                unfed is not None
+                and unfed[0] == self._survey_pass
+                and self._survey_rest is not None
+            ):
+                # run again now, drawn on the sample at t = 0 (the pass run: before it is mapped,
+                # :meth:`_survey_done`)
+                self._survey_rest, self._unfed_rest = unfed[1], None
             log.info(
                 "explore: drift (%.4g, %.4g) nm/s fed forward from t = %.4g s", vx, vy, self._t
             )
@@ -686,9 +687,11 @@ class ExplorePlanner(SegmentedRun):
         c = self.config
         d = self.design
         assert d is not None
-        if self._rerun is not None:  # the drift was confirmed at the pass's end: its paths
-            # since the drift was told run again, drawn on the sample at t = 0, then mapped
-            self._survey_rest, self._band_rows, self._rerun = self._rerun, [rows], None
+        unfed = self._unfed_rest
+        if self._feeding and unfed is not None and unfed[0] == survey_pass:
+            # the drift was confirmed at the pass's end: its paths since the drift was told run
+            # again, drawn on the sample at t = 0, then mapped
+            self._survey_rest, self._band_rows, self._unfed_rest = unfed[1], [rows], None
             self._next_piece()
             return
         if survey_pass == 0 and self._infill(rows[np.isfinite(rows[:, COL_Z_NM])]):
@@ -1134,23 +1137,29 @@ class ExplorePlanner(SegmentedRun):
         self.reference.add(**row)
         self._feed_drift(confirmed=confirmed)
 
-    def _is_reference(self, s: dict[str, Any]) -> bool:
-        """Whether the lock ``s`` is of the reference: within the merge radius of where its
-        last lock has drifted to (:func:`~spm_scan.engine.explore_features.merge_radius_nm`)."""
+    def _reference_miss(self, s: dict[str, Any]) -> tuple[float, float]:
+        """How far the lock ``s`` ended from where the reference's last lock has drifted to,
+        and the merge radius of the two (:func:`~spm_scan.engine.explore_features.
+        merge_radius_nm`), nm."""
         t, x, y, u, _ = self.reference.locks[-1]
         px, py = self._predict(x, y, t, float(s["t_s"]))
         r = merge_radius_nm(
             float(s["uncertainty_nm"]), u, float(s["r0_nm"]), self.config.merge_sigmas
         )
-        return math.hypot(float(s["x_nm"]) - px, float(s["y_nm"]) - py) <= r
+        return math.hypot(float(s["x_nm"]) - px, float(s["y_nm"]) - py), r
+
+    def _is_reference(self, s: dict[str, Any]) -> bool:
+        """Whether the lock ``s`` is of the reference: within the merge radius of where its
+        last lock has drifted to."""
+        miss, r = self._reference_miss(s)
+        return miss <= r
 
     def _after_relock(self, seg: Segment) -> None:
         s = self._lock_summary(seg)
-        t0, x0, y0, *_ = self.reference.locks[-1]
+        t0 = self.reference.locks[-1][0]
         outcome, reason = "reference-lost", ""
         if seg.stop == "lock" and math.isfinite(s["x_nm"]):
-            px, py = self._predict(x0, y0, t0, s["t_s"])
-            miss = math.hypot(s["x_nm"] - px, s["y_nm"] - py)
+            miss, merge_r = self._reference_miss(s)
             # the same feature: nearer to where the reference should be than to any other
             others = [
                 math.hypot(s["x_nm"] - qx, s["y_nm"] - qy)
@@ -1162,12 +1171,8 @@ class ExplorePlanner(SegmentedRun):
             # feature is known yet during the survey: a lock on a neighbour would be a drift)
             reach = math.inf
             if self._anchored:
-                u = float(self.reference.locks[-1][3])
-                reach = max(
-                    merge_radius_nm(float(s["uncertainty_nm"]), u, float(s["r0_nm"]),
-                                    self.config.merge_sigmas),
-                    3.0 * math.sqrt(2.0) * self._extrapolation_se() * (float(s["t_s"]) - t0),
-                )  # fmt: skip
+                se_nm = self._extrapolation_se() * (float(s["t_s"]) - t0)
+                reach = max(merge_r, 3.0 * math.sqrt(2.0) * se_nm)
             if miss <= min(others, default=math.inf) and miss <= reach:
                 outcome = "reference"
                 s["feature"] = self._ref_feature

@@ -42,6 +42,7 @@ __all__ = [
     "anchor_refusal",
     "drift_confirmed",
     "drift_line_consistent",
+    "drift_moved",
     "drift_significant",
     "extrapolation_se",
     "fit_reference_drift",
@@ -140,6 +141,12 @@ def anchor_refusal(level_nm: float, flatness_nm: float, r0_nm: float) -> str:
     return ""
 
 
+def drift_moved(x: float, y: float, vx: float, vy: float, dt_s: float) -> tuple[float, float]:
+    """Where the point ``(x, y)`` is ``dt_s`` later on a sample drifting at ``(vx, vy)``
+    nm/s, nm."""
+    return x + vx * dt_s, y + vy * dt_s
+
+
 def drift_confirmed(motion_nm: float, miss_nm: float) -> bool:
     """Whether a lock confirms the drift that predicted where it would be: the drift moved the
     prediction ``motion_nm`` since the last lock, and the lock ended ``miss_nm`` from it, within
@@ -202,7 +209,8 @@ class DriftConfirmation:
         motion = math.hypot(vx, vy) * dt
         if motion < CONFIRM_MIN_SHARE * CONFIRM_PER_SIZE * size_nm:
             return None, ""
-        miss = math.hypot(x_nm - (x + vx * dt), y_nm - (y + vy * dt))
+        px, py = drift_moved(x, y, vx, vy, dt)
+        miss = math.hypot(x_nm - px, y_nm - py)
         ok = drift_confirmed(motion, miss)
         if not ok:
             self.end(refused=True)
@@ -287,7 +295,7 @@ class ReferenceDrift:
         vx, vy = self.velocity[0], self.velocity[1]
         if not (math.isfinite(vx) and math.isfinite(vy)):
             return x, y
-        return x + vx * (t_to - t_from), y + vy * (t_to - t_from)
+        return drift_moved(x, y, vx, vy, t_to - t_from)
 
     def corrected(self, features: Sequence[Feature]) -> dict[str, np.ndarray]:
         """Every feature's position at ``t = 0``: brought back by the drift measured so far when
