@@ -50,6 +50,8 @@ def _companions(a: argparse.Namespace) -> list[Any]:
     from spm_scan.base.files import Output
     from spm_scan.jobs.explore import csv_path_for
 
+    if not Path(a.out).name or Path(a.out).is_dir():  # the record's own check names it
+        return []
     out = [Output(csv_path_for(a.out), "--out's FILE.csv", replace=a.overwrite)]
     if a.figure is None and not a.no_figure:
         out.append(Output(Path(a.out).with_suffix(".png"), "--out's FILE.png", replace=a.overwrite))

@@ -381,3 +381,15 @@ def test_an_empty_path_is_named_not_read_as_the_current_folder(
     assert main([command, *args]) == 2
     assert f"{label}: an empty name" in one_error_line(capsys, command)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("out", [".", "..", "/"])
+def test_explore_out_a_folder_with_no_name_is_one_line(
+    out: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # explore's companions (FILE.csv, FILE.png) were derived from --out before it was checked:
+    # a folder with no name of its own ('.', '/') was an internal error
+    monkeypatch.chdir(tmp_path)
+    assert main(["explore", PTO, "--out", out]) == 2
+    assert "is a folder; expected a file name" in one_error_line(capsys, "explore")
+    assert list(tmp_path.iterdir()) == []
