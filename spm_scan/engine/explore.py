@@ -204,7 +204,6 @@ class ExplorePlanner(SegmentedRun):
         self._survey_pass = 0
         self._band_rows: list[np.ndarray] = []  # the pass's rows so far
         self._anchor_tries = 0
-        self._anchored = False  # the anchor is the reference (its drift fed forward once told)
         self._anchor: list[tuple[dict[str, Any], int]] = []  # its locks' summaries, climb rows
         self._feed_from_s = math.nan  # when the drift was first fed forward
         # a drift told from zero, to be confirmed, and the pass's vertices from where its survey

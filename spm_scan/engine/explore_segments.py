@@ -86,6 +86,9 @@ class SegmentedRun(Emitter, ABC):
         # start is run where the sample will be while it runs, and the region is the sample's
         # at t = 0 (:meth:`_compensated`); (0, 0) until the drift is measured and significant
         self._feed_forward = (0.0, 0.0)
+        # the anchor is the reference (its drift fed forward once told; its re-locks go where
+        # it is, not bound to the region: :meth:`_region_bound`); the subclass accepts it
+        self._anchored = False
         self._done = False
         self._end_reason = ""
         self.segments: list[dict[str, Any]] = []
@@ -226,9 +229,9 @@ class SegmentedRun(Emitter, ABC):
 
     def _region_bound(self, seg: Segment) -> bool:
         """Whether the climb ``seg`` ends when it leaves the region: a candidate's and a re-lock
-        of a feature do; the anchor's locks and re-locks go where it is (beside the region,
-        may be)."""
-        return seg.kind == "climb" or (seg.kind == "relock" and not self.config.anchor_locks)
+        of a feature do (the first feature's, where no anchor was accepted); the anchor's locks
+        and re-locks go where it is (beside the region, may be)."""
+        return seg.kind == "climb" or (seg.kind == "relock" and not self._anchored)
 
     def _outside(self, rows: np.ndarray) -> bool:
         """Whether a set-point of ``rows`` lies beyond the region (the sample's at t = 0, where

@@ -558,3 +558,27 @@ def test_a_drift_the_anchor_reads_is_fed_forward_only_once_a_later_lock_confirms
     assert not q._confirm.waiting
     # a drift the locks cannot tell from zero waits for nothing
     assert not _anchored_planner(0.0)._confirm.waiting
+
+
+def test_a_relock_leaves_the_region_bound_unless_the_anchor_is_the_reference() -> None:
+    from spm_scan.engine.explore import ExplorePlanner
+    from spm_scan.engine.explore_config import ExploreConfig
+    from spm_scan.engine.explore_segments import Segment
+
+    cfg = ExploreConfig(
+        region_nm=(0.0, 0.0, 1000.0, 1000.0), pixel_size_nm=5.0, dt_s=1e-3,
+        climb_speed_nm_s=125.0, climb_orbit_nm=5.0, anchor_locks=3,
+    )  # fmt: skip
+    p = ExplorePlanner(cfg, make_climb=lambda start, heading: None)  # type: ignore[arg-type,return-value]
+
+    def seg(kind: str) -> Segment:
+        return Segment(
+            kind=kind, planner=None, step_nm=0.1, budget_ticks=1, row_start=0, t_start_s=0
+        )
+
+    # anchor asked for but refused: the first feature is the reference, its re-locks bound to
+    # the region as without an anchor (they were not: the test read the config, not the run)
+    assert p._region_bound(seg("relock")) and p._region_bound(seg("climb"))
+    p._anchored = True  # the anchor is the reference: its re-locks go where it is
+    assert not p._region_bound(seg("relock")) and p._region_bound(seg("climb"))
+    assert not p._region_bound(seg("anchor"))
