@@ -127,6 +127,20 @@ def _settled(cs: np.ndarray, tol: float) -> bool:
 
 
 @njit(cache=True, **NO_REFCOUNTS)
+def _steady(cs: np.ndarray, step: float, change: float) -> bool:
+    """The centres of the last three whole loops moved by less than ``step`` in each step and
+    by the same move to within ``change``: an orbit that follows a top the sample carries
+    (a drift), not one still converging on it."""
+    dx1, dy1 = cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1]
+    dx2, dy2 = cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2]
+    return (
+        math.hypot(dx1, dy1) < step
+        and math.hypot(dx2, dy2) < step
+        and math.hypot(dx1 - dx2, dy1 - dy2) < change
+    )
+
+
+@njit(cache=True, **NO_REFCOUNTS)
 def _loops_afresh(cs: np.ndarray, heading_rad: float) -> None:
     """Count the orbit's loops from here: none yet, the first one starting at this heading."""
     cs[C_LOOPS] = 0.0
@@ -156,10 +170,13 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
         if ph == PH_CLIMB and loops >= 3.0:
             # the centre moves in proportion to K2: where K2 follows the slope below the
             # design, the centre must move as much less to count as stopped
-            tol = cp[K_CAND_TOL] * cp[P_SPEED] / cp[P_A]
+            r = cp[K_CAND_TOL] * cp[P_SPEED] / cp[P_A]
+            tol = r
             if cp[K_APPROACH] > 0.0:
                 tol *= min(1.0, cp[P_B] / cp[K_B_CAP])
-            if _settled(cs, tol):
+            # or it moves steadily, by less than the unscaled tolerance: the sample's drift
+            # carries the top, and the orbit with it, however small K2 is
+            if _settled(cs, tol) or _steady(cs, r, tol):
                 cs[S_PENDING] = PENDING_CANDIDATE
         elif ph == PH_TEST and loops >= cp[K_TEST_LOOPS]:
             cs[S_PENDING] = PENDING_TESTED
