@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -302,3 +303,61 @@ def test_the_level_length_is_the_fits_reach_where_the_weak_curvature_is_not_sign
     # counted at its share, in quadrature with the rest of the bias
     _, bias = lock_uncertainty(0.0, (0.0, 0.0), ((0.0, 0.0),), level_nm=0.6)
     assert bias == pytest.approx(1.25 * LEVEL_SHARE * 0.6)
+
+
+def _centres(*xy: tuple[float, float]) -> np.ndarray:
+    """A climb state whose last three loop centres are ``xy`` (newest first)."""
+    from spm_scan.engine.ticks import C_CX0, C_CX1, C_CX2, C_CY0, C_CY1, C_CY2
+
+    cs = np.zeros(1 + max(C_CX0, C_CX1, C_CX2, C_CY0, C_CY1, C_CY2))
+    for (cx, cy), (ix, iy) in zip(
+        xy, ((C_CX0, C_CY0), (C_CX1, C_CY1), (C_CX2, C_CY2)), strict=True
+    ):
+        cs[ix], cs[iy] = cx, cy
+    return cs
+
+
+def test_a_centre_carried_steadily_is_a_candidate_a_converging_one_is_not() -> None:
+    from spm_scan.engine.ticks import _steady
+
+    # a top the sample carries 0.19 nm per loop: the same move each loop
+    assert _steady(_centres((0.38, 0.0), (0.19, 0.0), (0.0, 0.0)), 0.75, 0.15)
+    assert _steady(_centres((0.39, 0.01), (0.2, 0.0), (0.0, 0.0)), 0.75, 0.15)
+    # faster than the unscaled tolerance: still climbing
+    assert not _steady(_centres((1.6, 0.0), (0.8, 0.0), (0.0, 0.0)), 0.75, 0.15)
+    # converging: each move shorter (0.6 of the one before)
+    assert not _steady(_centres((0.48, 0.0), (0.3, 0.0), (0.0, 0.0)), 0.75, 0.15)
+    # the noise's wander: moves of the same size in other directions
+    assert not _steady(_centres((0.2, 0.2), (0.2, 0.0), (0.0, 0.0)), 0.75, 0.15)
+
+
+def test_a_narrow_bead_on_a_ridge_locks_while_the_sample_drifts(tmp_path: Path) -> None:
+    # a bead (sigma 1.2 px) on a strand (a ridge, sigma 1.5 px), 5 nm/px, the sample drifting
+    # 0.5 nm/s: the orbit round the bead meets the flanks' slope, the approach scales its
+    # candidate tolerance down with K2, and the drift alone moved the centre by more than that
+    # each loop (2 of these 8 seeds never locked; explore's climbs keep r0)
+    from dataclasses import replace
+
+    import spm_scan
+    from instruments.sim import scanner_for
+
+    px, n = 5.0, 64
+    y, x = np.mgrid[0:n, 0:n].astype(float)
+    z = 25.0 * np.exp(-0.5 * ((x - y) / math.sqrt(2.0) / 1.5) ** 2)
+    z += 12.0 * np.exp(-0.5 * ((x - 32) ** 2 + (y - 32) ** 2) / 1.2**2)
+    s = spm_scan.load_sample(z, pixel_size_nm=px)
+    plant = replace(scanner_for(s.topography), height_noise_nm=0.13, drift_nm_s=(0.4, -0.3))
+    top = (32.5 * px, 32.5 * px)  # pixel centres at (i + 1/2) px
+    errs = []
+    for k, a in enumerate(np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)):
+        start = (top[0] + 3 * px * math.cos(a), top[1] + 3 * px * math.sin(a))
+        r = spm_scan.scan(
+            s, start, out=tmp_path / f"b{k}.h5", plant=plant, curving_orbit_scale=1.0,
+            max_path_nm=2000.0, seed=k + 1,
+        )  # fmt: skip
+        assert r.lock is not None, f"seed {k + 1}: no lock"
+        t = r.lock["t_lock_s"]
+        errs.append(
+            math.hypot(r.lock["x_nm"] - top[0] - 0.4 * t, r.lock["y_nm"] - top[1] + 0.3 * t)
+        )
+    assert max(errs) < 0.25 * px  # where the bead was at the lock
