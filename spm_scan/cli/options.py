@@ -194,9 +194,11 @@ def check_paths_of(
     extra_outputs: Sequence[Any] = (),
 ) -> None:
     """Check the paths the parsed command ``a`` declared (:func:`declare_paths`) and the
-    transport's (``--stage-config``, ``--can-log``), with ``extra_inputs`` (label, path) and
-    ``extra_outputs`` (:class:`~spm_scan.base.files.Output`), before it runs:
-    :func:`spm_scan.base.files.check_paths` (one line, exit 2, nothing touched)."""
+    transport's (``--stage-config``, ``--can-log``), with ``extra_inputs`` (label, path: further
+    samples, a replay's recorded one) and ``extra_outputs``
+    (:class:`~spm_scan.base.files.Output`), before it runs:
+    :func:`spm_scan.base.files.check_paths` (one line, exit 2, nothing touched).  A sample's
+    JSON sidecar (``x.npy``'s ``x.json``), where it exists, is an input too."""
     from spm_scan.base.files import Input, Output, check_paths
 
     paths: Paths | None = getattr(a, "paths", None)
@@ -213,7 +215,9 @@ def check_paths_of(
         for d in inputs_of
         if isinstance(v := getattr(a, d, None), str) and v != "-"
     ]
-    inputs += [Input(path, label) for label, path in extra_inputs]
+    extra = [Input(path, label) for label, path in extra_inputs]
+    samples = [i for i in inputs if i.label == _label("sample")] + extra
+    inputs += extra + _sidecars(samples)
     outputs = [
         Output(v, _label(d), replace=overwrite)
         for d in outputs_of
@@ -227,6 +231,20 @@ def check_paths_of(
     if paths.more is not None:
         outputs += list(paths.more(a))
     check_paths([*outputs, *extra_outputs], inputs)
+
+
+def _sidecars(samples: Sequence[Any]) -> list[Any]:
+    """The JSON sidecars the samples' readers read beside them (``x.npy``'s ``x.json``), where
+    they exist: inputs too (``scan x.npy --out x.json --overwrite`` replaced it with the
+    record)."""
+    from spm_scan.base.files import Input
+    from spm_scan.sample.readers.common import sidecar_of
+
+    return [
+        Input(side, f"{s.label}'s sidecar")
+        for s in samples
+        if (side := sidecar_of(s.path)) is not None and os.path.isfile(side)
+    ]
 
 
 def given_options(a: argparse.Namespace) -> set[str]:

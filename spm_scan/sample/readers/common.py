@@ -30,6 +30,17 @@ from spm_scan.sample.topography import (
 
 log = logging.getLogger(__name__)
 
+SIDECAR_SUFFIXES = (".npy", ".dat")
+"""The raw image formats whose reader also reads a JSON sidecar ``<stem>.json`` beside the file
+(.npy, SPIEPy .dat): their files store no pixel size."""
+
+
+def sidecar_of(path: str | Path) -> Path | None:
+    """The JSON sidecar ``<stem>.json`` the reader of ``path`` reads beside it, or None when its
+    format has none (:data:`SIDECAR_SUFFIXES`): an input of the command as much as the file."""
+    p = Path(path)
+    return p.with_suffix(".json") if p.suffix.lower() in SIDECAR_SUFFIXES else None
+
 
 def unit_factor(
     unit: str | None, *, what: str, path: Path, lateral: bool, assumed: list[str]

@@ -130,6 +130,38 @@ def test_a_replay_never_writes_over_the_recorded_sample(
     assert sample_copy.read_bytes() == before
 
 
+def test_no_command_writes_over_a_samples_sidecar(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``scan x.npy --out x.json --overwrite`` replaced the sidecar the reader had just read
+    (its pixel size) with the record: exit 0, the sidecar gone; a replay of that record then
+    could not read its sample."""
+    import numpy as np
+
+    npy = tmp_path / "x.npy"
+    np.save(npy, np.random.default_rng(0).normal(size=(32, 32)))
+    side = tmp_path / "x.json"
+    side.write_text('{"pixel_size_nm": 1.0}')
+    before = side.read_bytes()
+    start, short = ["--start", "16", "16"], ["--max-path-nm", "30"]
+    rec = tmp_path / "rec.h5"
+    assert main(["scan", str(npy), *start, *short, "--out", str(rec)]) == 0
+    capsys.readouterr()
+    for args in (
+        ["scan", str(npy), *start, *short],
+        ["compare", str(npy)],
+        ["scan", "--config", str(rec)],
+    ):
+        assert main([*args, "--out", str(side), "--overwrite"]) == 2
+        assert f"sidecar {side}; writing it would destroy" in one_error_line(capsys, args[0])
+        assert side.read_bytes() == before
+    other = tmp_path / "y.gsf"  # a format without a sidecar: y.json is no input
+    shutil.copy(resolve_sample(PTO)[0], other)
+    (tmp_path / "y.json").write_text("{}")
+    args = ["scan", str(other), "--start", *START, *SHORT, "--out", str(tmp_path / "y.json")]
+    assert main([*args, "--overwrite"]) == 0
+
+
 # -- 3. outputs of one command ----------------------------------------------------------------
 @pytest.mark.parametrize(
     ("out", "gsf", "says"),
