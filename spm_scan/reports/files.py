@@ -180,10 +180,14 @@ def _record_lines(d: dict[str, Any]) -> list[str]:
         f"{d['file']}: {d['kind']} record, {d['state']}, {d['rows_committed']} rows committed{why}"
     ]
     lk = d["lock"]
-    if lk:
+    if lk:  # a field a damaged record lacks is nan, as in the figure (a partial lock reads so)
+        x, y, u, r, path = (
+            lk.get(k, math.nan)
+            for k in ("x_nm", "y_nm", "uncertainty_nm", "orbit_radius_nm", "path_to_lock_nm")
+        )
         out.append(
-            f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
-            f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
+            f"lock at ({x:.6g}, {y:.6g}) nm +- {u:.3g} nm, "
+            f"orbit {r:.4g} nm, after {path:.6g} nm of path"
         )
     return out
 

@@ -354,8 +354,9 @@ class RecordView:
         self._extras(left, extras)
         if lock is not None:
             u = lock.get("uncertainty_nm", math.nan)
-            left.plot(lock["x_nm"], lock["y_nm"], "x", color=style.LOCK, ms=10, mew=2,
-                      label=f"lock ({lock['x_nm']:.1f}, {lock['y_nm']:.1f}) nm +- {u:.2g}")  # fmt: skip
+            lx, ly = lock.get("x_nm", math.nan), lock.get("y_nm", math.nan)  # a damaged record
+            left.plot(lx, ly, "x", color=style.LOCK, ms=10, mew=2,
+                      label=f"lock ({lx:.1f}, {ly:.1f}) nm +- {u:.2g}")  # fmt: skip
         style.view(left, *region)
         style.no_data_legend(left, needed=no_data, loc="lower left")
         env = self._right(right, extras, lock, live)
@@ -486,8 +487,8 @@ def path_figure(
         ax.plot(x[0], y[0], "o", color=style.SEED, label="seed")
     if lock is not None:
         u = lock.get("uncertainty_nm", math.nan)
-        ax.plot(lock["x_nm"], lock["y_nm"], "x", color=style.LOCK, ms=10, mew=2,
-                label=f"lock +- {u:.2g} nm")  # fmt: skip
+        ax.plot(lock.get("x_nm", math.nan), lock.get("y_nm", math.nan), "x", color=style.LOCK,
+                ms=10, mew=2, label=f"lock +- {u:.2g} nm")  # fmt: skip
     if x.size:
         span = max(float(np.ptp(x)), float(np.ptp(y)), 1e-9)
         pad = max(5.0 * sample.pixel_size_nm if sample is not None else 0.0, 0.1 * span)
