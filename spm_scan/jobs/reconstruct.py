@@ -130,8 +130,9 @@ def _image_pixel_nm(scan: str, recorded: Any) -> float | None:
         return None
     value = np.asarray(recorded)
     if value.size != 1 or value.dtype.kind not in "iuf":
+        got = repr(recorded) if value.ndim == 0 else f"an array of shape {value.shape}"
         raise ConfigError(
-            f"{scan}: /entry/sample/pixel_size_nm: expected a number in nm, got {recorded!r}"
+            f"{scan}: /entry/sample/pixel_size_nm: expected a number in nm, got {got}"
         )
     return check_positive(f"{scan}: /entry/sample/pixel_size_nm", value.item())
 

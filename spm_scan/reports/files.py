@@ -222,10 +222,11 @@ def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topog
 
 def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, Any]) -> RecordView:
     """An empty :class:`~spm_scan.reports.plots.RecordView` for a record of ``kind``."""
+    from spm_scan.jobs.reconstruct import _image_pixel_nm
     from spm_scan.reports.plots import RecordView
 
     job = config.get("job", {}) if isinstance(config, dict) else {}
-    px = sample.get("pixel_size_nm")
+    px = _image_pixel_nm(str(p), sample.get("pixel_size_nm"))
     raster = None
     if kind == "raster" and isinstance(job, dict) and job.get("region_nm") and job.get("lines"):
         raster = (tuple(float(v) for v in job["region_nm"]), int(job["lines"]))
@@ -233,7 +234,7 @@ def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, An
     return RecordView(
         kind,
         title=p.name,
-        pixel_size_nm=float(np.asarray(px)) if px is not None else None,
+        pixel_size_nm=px,
         level_nm=float(level) if level is not None else None,
         raster=raster,  # type: ignore[arg-type]
     )

@@ -54,17 +54,31 @@ def test_a_record_with_nan_positions_is_one_line(
     assert "non-finite x_nm, y_nm or z_nm (first at row 5)" in one_error_line(capsys, "reconstruct")
 
 
-@pytest.mark.parametrize("value", ["abc", True], ids=["string", "bool"])
+@pytest.mark.parametrize(
+    ("value", "got"),
+    [("abc", "got 'abc'"), (True, "got True"), (np.zeros((3, 2)), "got an array of shape (3, 2)")],
+    ids=["string", "bool", "array"],
+)
+@pytest.mark.parametrize("command", ["reconstruct", "plot"])
 def test_a_record_whose_pixel_size_is_not_a_number_is_one_line(
-    value: object, record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    value: object,
+    got: str,
+    command: str,
+    record: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
+    """plot said "internal error" (ValueError, TypeError from ``float``); an array's message was
+    cut at its repr's first line (``got array([[0., 0.],``)."""
     bad = tmp_path / "px.h5"
     shutil.copy(record, bad)
     with h5py.File(bad, "r+") as f:
         del f["entry/sample/pixel_size_nm"]
         f["entry/sample"].create_dataset("pixel_size_nm", data=value)
-    assert main(["reconstruct", str(bad), "--out", str(tmp_path / "m.h5")]) == 2
-    assert "/entry/sample/pixel_size_nm: expected a number" in one_error_line(capsys, "reconstruct")
+    out = tmp_path / ("m.h5" if command == "reconstruct" else "m.png")
+    assert main([command, str(bad), "--out", str(out)]) == 2
+    line = one_error_line(capsys, command)
+    assert f"/entry/sample/pixel_size_nm: expected a number in nm, {got}" in line
 
 
 # -- numbers without a bound -----------------------------------------------------------------
