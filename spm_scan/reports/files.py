@@ -214,7 +214,10 @@ def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topog
     except (SpmScanError, TypeError, ValueError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return None, f"sample not drawn: {first}"
-    want = str(sample.get("sha256") or "")
+    want = sample.get("sha256")
+    want = "" if want is None else want
+    if not isinstance(want, str):  # an edited record: the sample cannot be checked
+        return None, "sample not drawn: the record's /entry/sample/sha256 is not a digest"
     if want and topo.metadata.get("sha256") != want:
         return None, f"sample not drawn: {spec['path']} is no longer the file that was scanned"
     return topo, ""

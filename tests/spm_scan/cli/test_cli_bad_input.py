@@ -380,3 +380,24 @@ def test_rbf_on_samples_within_one_pixel_is_their_mean(tmp_path: Path) -> None:
         img, valid = reconstruct(x, y, z, grid, "rbf")
         assert valid.all() and img[0, 0] == pytest.approx(z.mean(), rel=1e-12)
     assert not math.isnan(img[0, 0])
+
+
+def test_a_record_whose_sample_digest_is_not_a_string_is_drawn_without_its_sample(
+    record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``/entry/sample/sha256`` an array: plot said "internal error" (ValueError, the truth
+    value of an array); the sample cannot be checked, so the path is drawn without it."""
+    bad = tmp_path / "sha.h5"
+    shutil.copy(record, bad)
+    with h5py.File(bad, "r+") as f:
+        del f["entry/sample/sha256"]
+        f["entry/sample"].create_dataset("sha256", data=np.zeros(4))
+    from spm_scan.reports.files import record_sample
+
+    rec = read_scan(bad)
+    assert record_sample(rec.config, rec.sample) == (
+        None,
+        "sample not drawn: the record's /entry/sample/sha256 is not a digest",
+    )
+    assert main(["plot", str(bad), "--out", str(tmp_path / "p.png")]) == 0
+    assert capsys.readouterr().err == ""
