@@ -9,8 +9,15 @@ from typing import Any
 
 import numpy as np
 
+from spm_scan.base.serial import parse_json
 from spm_scan.records.atomic import atomic_h5
-from spm_scan.records.nexus import PROGRAM_NAME, _program_version, nexus_root, write_image
+from spm_scan.records.nexus import (
+    PROGRAM_NAME,
+    _decode,
+    _program_version,
+    nexus_root,
+    write_image,
+)
 
 __all__ = [
     "read_map",
@@ -54,28 +61,60 @@ def write_map(
 def read_map(path: str | Path) -> dict[str, Any]:
     """A map file back: ``image_nm``, ``valid`` (bool), ``x_nm``, ``y_nm`` (pixel centres),
     ``pixel_size_nm`` and ``metadata`` (what made it); :class:`RecordingError` naming the file
-    when it is not a map."""
+    when it is not a map, or not one :func:`write_map` could have written (a missing or
+    mis-shaped axis or mask, a non-finite axis or pixel size, metadata that is not a JSON
+    object)."""
     import h5py
 
     from spm_scan.base.errors import RecordingError
 
     p = Path(path)
+
+    def bad(what: str) -> RecordingError:
+        return RecordingError(f"{p}: not a map file spm-scan wrote: {what}")
+
+    def numbers(g: h5py.Group, name: str, ndim: int) -> np.ndarray:
+        ds = g.get(name)
+        if not isinstance(ds, h5py.Dataset) or ds.ndim != ndim or ds.dtype.kind not in "biuf":
+            raise bad(f"/entry/map/{name} is not a {ndim}-D array of numbers")
+        return np.asarray(ds[()], dtype=np.float64)
+
     try:
         with h5py.File(p, "r") as f:
             g = f.get("entry/map")
             if not isinstance(g, h5py.Group) or "image_nm" not in g:
                 raise RecordingError(f"{p}: not a map file (no /entry/map/image_nm)")
-            x = np.asarray(g["x_nm"][()], dtype=np.float64)
-            y = np.asarray(g["y_nm"][()], dtype=np.float64)
-            meta = json.loads(f["entry/config_json"][()]) if "entry/config_json" in f else {}
-            px = float(meta.get("pixel_size_nm", x[1] - x[0] if x.size > 1 else math.nan))
+            image = numbers(g, "image_nm", 2)
+            valid = numbers(g, "valid", 2).astype(bool)
+            x, y = numbers(g, "x_nm", 1), numbers(g, "y_nm", 1)
+            ny, nx = image.shape
+            if valid.shape != image.shape or (y.size, x.size) != (ny, nx) or not image.size:
+                raise bad(
+                    f"image_nm {image.shape}, valid {valid.shape}, y_nm ({y.size},), x_nm "
+                    f"({x.size},): expected one non-empty shape (ny, nx) and axes of ny, nx"
+                )
+            if not (np.isfinite(x).all() and np.isfinite(y).all()):
+                raise bad("/entry/map/x_nm or y_nm holds a value that is not finite")
+            meta: Any = {}
+            if "entry/config_json" in f:
+                text = _decode(f["entry/config_json"][()])
+                if not isinstance(text, str):
+                    raise bad("/entry/config_json is not a string")
+                meta = parse_json(text, what=f"{p}: /entry/config_json", nan=True)
+                if not isinstance(meta, dict):
+                    raise bad("/entry/config_json is not a JSON object")
+            px = meta.get("pixel_size_nm", x[1] - x[0] if x.size > 1 else math.nan)
+            if isinstance(px, bool) or not isinstance(px, int | float) or not 0 < px < math.inf:
+                raise bad(f"the pixel size {px!r} nm is not a finite number > 0")
             return {
-                "image_nm": np.asarray(g["image_nm"][()], dtype=np.float64),
-                "valid": np.asarray(g["valid"][()]).astype(bool),
+                "image_nm": image,
+                "valid": valid,
                 "x_nm": x,
                 "y_nm": y,
-                "pixel_size_nm": px,
+                "pixel_size_nm": float(px),
                 "metadata": meta,
             }
+    except RecordingError:  # an OSError too
+        raise
     except OSError as exc:
         raise RecordingError(f"{p}: cannot read the map: {exc}") from None
