@@ -36,6 +36,7 @@ Layout of ``summary.h5``:
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -320,7 +321,15 @@ def record_planner(f: h5py.File) -> str:
 
 
 def _columns(g: h5py.Group) -> dict[str, np.ndarray]:
-    return {k: np.asarray(ds[()]) for k, ds in g.items() if isinstance(ds, h5py.Dataset)}
+    """A table's columns: 1-D datasets of one length (ValueError naming the first that is not,
+    in an edited or damaged file)."""
+    cols = {k: np.asarray(ds[()]) for k, ds in g.items() if isinstance(ds, h5py.Dataset)}
+    lengths = Counter(v.shape[0] for v in cols.values() if v.ndim == 1)
+    rows = lengths.most_common(1)[0][0] if lengths else 0  # the odd one out is the damaged
+    for k, v in cols.items():
+        if v.shape != (rows,):
+            raise ValueError(f"{g.name}/{k}: expected a column of {rows} rows, got shape {v.shape}")
+    return cols
 
 
 def read_summary_tables(p: Path, *groups: str) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:

@@ -519,9 +519,16 @@ def _report_figure(p: Path) -> Figure:
     fig = style.new_figure(12.0, 4.8)
     left, right = fig.subplots(1, 2)
     n = int(agg.get("features", 0))
+    rows = len(next(iter(t.values()))) if t else n
+    if rows != n:
+        raise RecordingError(f"{p}: {n} features in /summary/aggregate, {rows} rows in /features")
+
+    def column(name: str) -> np.ndarray:  # a column a damaged file lacks is nan
+        return np.asarray(t.get(name, np.full(n, np.nan)), float)
+
     k = np.arange(1, n + 1)
     for key, label, marker, colour in _METHODS:
-        err = np.asarray(t.get(f"{key}_error_nm", np.full(n, np.nan)), float)
+        err = column(f"{key}_error_nm")
         left.plot(k, np.maximum(err, 1e-3), marker, color=colour, ms=8, mec="k", label=label)
     left.set_yscale("log")
     left.set_xlabel("feature")
@@ -534,13 +541,13 @@ def _report_figure(p: Path) -> Figure:
     features = np.asarray(sw.get("feature", []), int)
     for i in range(n):
         sel = features == i + 1
-        if sel.any():
+        if sel.any() and "path_nm" in sw and "error_nm" in sw:
             path, err = np.asarray(sw["path_nm"])[sel], np.asarray(sw["error_nm"])[sel]
             order = np.argsort(path)
             right.plot(path[order], np.maximum(err[order], 1e-3), "-o", color=colours[i], ms=3,
                        lw=1, label=f"#{i + 1} raster sweep")  # fmt: skip
         for key, _, marker, _ in _METHODS[:2]:
-            right.plot(t[f"{key}_path_nm"][i], max(float(t[f"{key}_error_nm"][i]), 1e-3), marker,
+            right.plot(column(f"{key}_path_nm")[i], max(column(f"{key}_error_nm")[i], 1e-3), marker,
                        color=colours[i], ms=11 if marker == "*" else 7, mec="k")  # fmt: skip
     right.set_xscale("log")
     right.set_yscale("log")

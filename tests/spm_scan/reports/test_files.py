@@ -32,3 +32,53 @@ def test_a_lock_without_its_standard_fields_is_said_and_drawn(
     assert main(["plot", str(path), "--out", str(tmp_path / "p.png"), "--no-window"]) == 0
     assert capsys.readouterr().err == ""
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("report")
+    y, x = np.mgrid[0:32, 0:32]
+    z = 3 * np.exp(-((x - 10) ** 2 + (y - 12) ** 2) / 8) + 2 * np.exp(
+        -((x - 22) ** 2 + (y - 20) ** 2) / 6
+    )
+    np.save(folder / "bumps.npy", z)
+    out = folder / "rep.h5"
+    args = ["compare", str(folder / "bumps.npy"), "--pixel-size-nm", "1", "--features", "2"]
+    assert main([*args, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize(
+    ("value", "code", "says"),
+    [
+        (None, 0, ""),
+        ("abc", 2, "/summary/features/atom_path_nm: expected a column of 2 rows, got shape ()"),
+        (np.zeros((2, 2)), 2, "atom_path_nm: expected a column of 2 rows, got shape (2, 2)"),
+        (np.zeros(3), 2, "atom_path_nm: expected a column of 2 rows, got shape (3,)"),
+    ],
+    ids=["missing", "string", "2-D", "longer"],
+)
+def test_a_report_with_a_damaged_column_is_drawn_or_one_line(
+    value: object,
+    code: int,
+    says: str,
+    report: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``plot`` of a comparison report whose ``/summary/features/atom_path_nm`` was lost or
+    edited: "internal error" (KeyError, IndexError, matplotlib's shape ValueError) before."""
+    import shutil
+
+    import h5py
+
+    bad = tmp_path / "rep.h5"
+    shutil.copy(report, bad)
+    with h5py.File(bad, "r+") as f:
+        del f["summary/features/atom_path_nm"]
+        if value is not None:
+            f["summary/features/atom_path_nm"] = value
+    capsys.readouterr()
+    assert main(["plot", str(bad), "--out", str(tmp_path / "p.png")]) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [] if code == 0 else (len(err) == 1 and says in err[0] and str(bad) in err[0])
