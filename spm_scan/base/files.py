@@ -294,8 +294,12 @@ def _check_input(inp: Input) -> None:
     _utf8(inp.path, inp.label)
     try:
         st = os.stat(inp.path)
-    except OSError:
-        return  # missing or unreadable: the reader says so, naming the file
+    except FileNotFoundError:
+        return  # missing (a registry name, a dangling link): the reader says so, naming it
+    except OSError as exc:  # a symlink loop, a file as a folder: "no such file" would mislead
+        raise ConfigError(
+            f"{inp.label} {os.fspath(inp.path)}: cannot look at it ({exc.strerror or exc})"
+        ) from None
     if not stat.S_ISREG(st.st_mode):
         raise ConfigError(
             f"{inp.label} {os.fspath(inp.path)}: is {_kind(st.st_mode)}; expected a regular file"

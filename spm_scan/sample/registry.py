@@ -375,7 +375,7 @@ def resolve_sample(name_or_path: str | os.PathLike[str]) -> tuple[Path, str | No
         for e in entries:
             if e.name == s:
                 return e.path, e.channel, e.pixel_size_nm
-        if not Path(s).exists():
+        if not os.path.lexists(s):  # a link, even looping or dangling, is a path
             hint = close_dataset(s)
             raise DatasetError(
                 f"sample {s!r}: neither a bundled dataset nor an existing file; "

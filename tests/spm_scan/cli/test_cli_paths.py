@@ -355,6 +355,39 @@ def test_a_fifo_as_an_input_is_one_line_not_a_hang(args: list[str], tmp_path: Pa
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("name", "says"),
+    [
+        ("loop", "cannot look at it (Too many levels of symbolic links)"),
+        ("loop.npy", "cannot look at it (Too many levels of symbolic links)"),
+        ("in.gsf/x.gsf", "cannot look at it (Not a directory)"),
+    ],
+    ids=["loop-name-like", "loop", "file-as-folder"],
+)
+@pytest.mark.parametrize("command", ["scan", "plot"])
+def test_an_input_that_cannot_be_looked_at_says_why(
+    command: str,
+    name: str,
+    says: str,
+    sample_copy: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A symlink loop was "no such file" (a name-like one "neither a bundled dataset nor an
+    existing file"), a path through a file too: the reason hidden."""
+    monkeypatch.chdir(tmp_path)
+    if "/" not in name:  # a loop of two links (in.gsf/x.gsf goes through the sample)
+        Path(f"{name}-b").symlink_to(name)
+        Path(name).symlink_to(f"{name}-b")
+    args = {
+        "scan": ["scan", name, "--start", *START, *SHORT, "--out", "s.h5"],
+        "plot": ["plot", name, "--out", "p.png"],
+    }[command]
+    assert main(args) == 2
+    assert f"{name}: {says}" in one_error_line(capsys, command)
+
+
 # -- names ------------------------------------------------------------------------------------
 def test_a_253_byte_out_is_written_and_its_companions_checked(
     record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
