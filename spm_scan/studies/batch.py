@@ -133,6 +133,8 @@ def expand_inputs(inputs: Iterable[str]) -> list[tuple[str, str, str | None, flo
         elif Path(item).is_file():
             entries = [(Path(item).stem, item, None, None)]
         else:
+            if os.path.lexists(item):  # a folder, a FIFO, a link loop: the one check says which
+                check_paths([], [Input(item, "batch input")])
             resolve = getattr(registry, "resolve_sample", None)
             if resolve is None:
                 raise ConfigError(f"batch input {item!r}: no such file or glob match")

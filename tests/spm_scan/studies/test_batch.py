@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -86,6 +87,24 @@ def test_globs_and_duplicates(images):
     assert [n for n, *_ in items] == ["img0", "img1", "img2"]
     with pytest.raises(Exception, match="no such file"):
         expand_inputs([str(images / "nothing-here.gsf")])
+
+
+@pytest.mark.parametrize(
+    ("make", "says"),
+    [
+        (lambda p: p.mkdir(), "is a folder; expected a regular file"),
+        (lambda p: os.mkfifo(p), "is a FIFO; expected a regular file"),
+        (lambda p: p.symlink_to(p), "cannot look at it (Too many levels of symbolic links)"),
+    ],
+    ids=["folder", "fifo", "link-loop"],
+)
+def test_an_input_that_is_not_a_file_says_what_it_is(make, says, tmp_path):
+    """``batch DIR`` (and a FIFO, a symlink loop) said "no such file, glob match or registry
+    name" of something that is there."""
+    item = tmp_path / "images"
+    make(item)
+    with pytest.raises(Exception, match=re.escape(f"batch input {item}: {says}")):
+        expand_inputs([str(item)])
 
 
 def test_processes_and_resume_give_the_same_results(images, tmp_path):
