@@ -198,6 +198,9 @@ def _read_record(p: Path, f: h5py.File, writer: WriterState) -> ScanRecord:
     missing = [c for c in ROW if not isinstance(samples.get(c), h5py.Dataset)]
     if missing:
         raise RecordingError(f"{p}: not an spm-scan record (missing columns {missing})")
+    shaped = [c for c in ROW if samples[c].ndim != 1]
+    if shaped:
+        raise RecordingError(f"{p}: corrupt: /entry/samples columns {shaped} are not 1-D")
 
     ds_n = samples["n_committed"]
     ds_n.refresh()

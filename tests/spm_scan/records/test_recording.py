@@ -598,6 +598,20 @@ def test_reading_an_hdf5_file_that_is_not_a_scan(tmp_path: Path) -> None:
     assert str(path) in str(info.value)
 
 
+def test_reading_a_record_whose_column_is_not_1d_names_it(tmp_path: Path) -> None:
+    """A column replaced by a 3-D dataset was read as it came (``ds[:n]``: 3 "rows" of 2x2):
+    reconstruct then said "internal error" (broadcast ValueError)."""
+    path = tmp_path / "scan.h5"
+    with make_writer(path) as w:
+        w.append(rows(0, 10))
+    with h5py.File(path, "r+") as f:
+        del f["entry/samples/x_nm"]
+        f["entry/samples/x_nm"] = np.zeros((3, 2, 2))
+    with pytest.raises(RecordingError, match=r"columns \['x_nm'\] are not 1-D") as info:
+        read_scan(path)
+    assert str(path) in str(info.value)
+
+
 def test_set_extra_validates_early(tmp_path: Path) -> None:
     path = tmp_path / "scan.h5"
     with make_writer(path) as w:
