@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from instruments.factory import StageConfig
-from spm_scan.base.errors import ConfigError, check_positive, check_seed
+from spm_scan.base.errors import ConfigError, RecordingError, check_positive, check_seed
 from spm_scan.base.serial import jsonable, parse_json, read_text
 from spm_scan.engine.planners import ReactivePlanner
 from spm_scan.engine.runner import MemorySink, ScanResult, StopRules
@@ -307,7 +307,12 @@ def _read_config(path: Path) -> tuple[dict[str, Any], str]:
     from spm_scan.records.scan import read_scan
 
     rec = read_scan(path)
-    return dict(rec.config), str(rec.sample.get("sha256") or "")
+    sha = rec.sample.get("sha256")
+    if sha is not None and not isinstance(sha, str):  # an edited record
+        raise RecordingError(
+            f"{path}: /entry/sample/sha256 is not a digest; the sample cannot be checked"
+        )
+    return dict(rec.config), sha or ""
 
 
 def _loopback(host: Any) -> bool:

@@ -401,3 +401,19 @@ def test_a_record_whose_sample_digest_is_not_a_string_is_drawn_without_its_sampl
     )
     assert main(["plot", str(bad), "--out", str(tmp_path / "p.png")]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_a_replay_of_a_record_whose_sample_digest_is_not_a_string_is_one_line(
+    record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``scan --config`` of it said "internal error" (the truth value of an array): the
+    replay cannot check its sample, so it refuses, naming the file and the dataset."""
+    bad = tmp_path / "sha.h5"
+    shutil.copy(record, bad)
+    with h5py.File(bad, "r+") as f:
+        del f["entry/sample/sha256"]
+        f["entry/sample"].create_dataset("sha256", data=np.zeros(4))
+    assert main(["scan", "--config", str(bad), "--out", str(tmp_path / "s.h5")]) == 2
+    line = one_error_line(capsys, "scan")
+    assert f"{bad}: /entry/sample/sha256 is not a digest; the sample cannot be checked" in line
+    assert not (tmp_path / "s.h5").exists()
