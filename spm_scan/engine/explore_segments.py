@@ -179,7 +179,8 @@ class SegmentedRun(Emitter, ABC):
                 seg.stop = "left-sample"
                 self._end_segment()
                 return rows, True, None
-            if seg.off_blocks >= MAX_OFF_SAMPLE_BLOCKS:
+            if seg.off_blocks >= MAX_OFF_SAMPLE_BLOCKS or seg.kind == "probe":
+                # the probe's dwell and test loop, a climb's planner, have no path to go on
                 self._end_reason = f"the tip stayed off the sample during the {seg.kind}"
                 return rows, False, None
             # an open-loop path goes on past the set-point off the sample (that tick was

@@ -558,3 +558,23 @@ def test_a_drift_the_anchor_reads_is_fed_forward_only_once_a_later_lock_confirms
     assert not q._confirm.waiting
     # a drift the locks cannot tell from zero waits for nothing
     assert not _anchored_planner(0.0)._confirm.waiting
+
+
+def test_a_probe_that_leaves_the_sample_ends_the_run_not_the_program(tmp_path) -> None:
+    """``explore --region 1 1 2 2`` on a 32 px image (the surface from 0.5 nm): the probe's test
+    loop went off the sample and the segments called ``skip()``, which a climb's planner has
+    not: "internal error" (AttributeError), exit 1.  The run now ends, saying why, and the
+    record is complete."""
+    import numpy as np
+
+    from spm_scan.cli import main
+    from spm_scan.records.scan import read_scan
+
+    y, x = np.mgrid[0:32, 0:32]
+    np.save(tmp_path / "b.npy", 3 * np.exp(-((x - 10) ** 2 + (y - 12) ** 2) / 8))
+    out = tmp_path / "e.h5"
+    args = ["explore", str(tmp_path / "b.npy"), "--pixel-size-nm", "1", "--region", "1", "1"]
+    assert main([*args, "2", "2", "--out", str(out)]) == 0
+    rec = read_scan(out)
+    assert rec.exit_status == "success" and "the tip left the sample" in rec.reason
+    assert rec.n_committed > 0
