@@ -180,10 +180,14 @@ def _record_lines(d: dict[str, Any]) -> list[str]:
         f"{d['file']}: {d['kind']} record, {d['state']}, {d['rows_committed']} rows committed{why}"
     ]
     lk = d["lock"]
-    if lk:
+    if lk:  # a field a damaged record lacks is nan, as in the figure (a partial lock reads so)
+        x, y, u, r, path = (
+            lk.get(k, math.nan)
+            for k in ("x_nm", "y_nm", "uncertainty_nm", "orbit_radius_nm", "path_to_lock_nm")
+        )
         out.append(
-            f"lock at ({lk['x_nm']:.6g}, {lk['y_nm']:.6g}) nm +- {lk['uncertainty_nm']:.3g} nm, "
-            f"orbit {lk['orbit_radius_nm']:.4g} nm, after {lk['path_to_lock_nm']:.6g} nm of path"
+            f"lock at ({x:.6g}, {y:.6g}) nm +- {u:.3g} nm, "
+            f"orbit {r:.4g} nm, after {path:.6g} nm of path"
         )
     return out
 
@@ -210,7 +214,10 @@ def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topog
     except (SpmScanError, TypeError, ValueError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return None, f"sample not drawn: {first}"
-    want = str(sample.get("sha256") or "")
+    want = sample.get("sha256")
+    want = "" if want is None else want
+    if not isinstance(want, str):  # an edited record: the sample cannot be checked
+        return None, "sample not drawn: the record's /entry/sample/sha256 is not a digest"
     if want and topo.metadata.get("sha256") != want:
         return None, f"sample not drawn: {spec['path']} is no longer the file that was scanned"
     return topo, ""
@@ -218,10 +225,11 @@ def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topog
 
 def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, Any]) -> RecordView:
     """An empty :class:`~spm_scan.reports.plots.RecordView` for a record of ``kind``."""
+    from spm_scan.jobs.reconstruct import _image_pixel_nm
     from spm_scan.reports.plots import RecordView
 
     job = config.get("job", {}) if isinstance(config, dict) else {}
-    px = sample.get("pixel_size_nm")
+    px = _image_pixel_nm(str(p), sample.get("pixel_size_nm"))
     raster = None
     if kind == "raster" and isinstance(job, dict) and job.get("region_nm") and job.get("lines"):
         raster = (tuple(float(v) for v in job["region_nm"]), int(job["lines"]))
@@ -229,7 +237,7 @@ def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, An
     return RecordView(
         kind,
         title=p.name,
-        pixel_size_nm=float(np.asarray(px)) if px is not None else None,
+        pixel_size_nm=px,
         level_nm=float(level) if level is not None else None,
         raster=raster,  # type: ignore[arg-type]
     )
@@ -511,9 +519,16 @@ def _report_figure(p: Path) -> Figure:
     fig = style.new_figure(12.0, 4.8)
     left, right = fig.subplots(1, 2)
     n = int(agg.get("features", 0))
+    rows = len(next(iter(t.values()))) if t else n
+    if rows != n:
+        raise RecordingError(f"{p}: {n} features in /summary/aggregate, {rows} rows in /features")
+
+    def column(name: str) -> np.ndarray:  # a column a damaged file lacks is nan
+        return np.asarray(t.get(name, np.full(n, np.nan)), float)
+
     k = np.arange(1, n + 1)
     for key, label, marker, colour in _METHODS:
-        err = np.asarray(t.get(f"{key}_error_nm", np.full(n, np.nan)), float)
+        err = column(f"{key}_error_nm")
         left.plot(k, np.maximum(err, 1e-3), marker, color=colour, ms=8, mec="k", label=label)
     left.set_yscale("log")
     left.set_xlabel("feature")
@@ -526,13 +541,13 @@ def _report_figure(p: Path) -> Figure:
     features = np.asarray(sw.get("feature", []), int)
     for i in range(n):
         sel = features == i + 1
-        if sel.any():
+        if sel.any() and "path_nm" in sw and "error_nm" in sw:
             path, err = np.asarray(sw["path_nm"])[sel], np.asarray(sw["error_nm"])[sel]
             order = np.argsort(path)
             right.plot(path[order], np.maximum(err[order], 1e-3), "-o", color=colours[i], ms=3,
                        lw=1, label=f"#{i + 1} raster sweep")  # fmt: skip
         for key, _, marker, _ in _METHODS[:2]:
-            right.plot(t[f"{key}_path_nm"][i], max(float(t[f"{key}_error_nm"][i]), 1e-3), marker,
+            right.plot(column(f"{key}_path_nm")[i], max(column(f"{key}_error_nm")[i], 1e-3), marker,
                        color=colours[i], ms=11 if marker == "*" else 7, mec="k")  # fmt: skip
     right.set_xscale("log")
     right.set_yscale("log")

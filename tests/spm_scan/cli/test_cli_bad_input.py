@@ -54,17 +54,31 @@ def test_a_record_with_nan_positions_is_one_line(
     assert "non-finite x_nm, y_nm or z_nm (first at row 5)" in one_error_line(capsys, "reconstruct")
 
 
-@pytest.mark.parametrize("value", ["abc", True], ids=["string", "bool"])
+@pytest.mark.parametrize(
+    ("value", "got"),
+    [("abc", "got 'abc'"), (True, "got True"), (np.zeros((3, 2)), "got an array of shape (3, 2)")],
+    ids=["string", "bool", "array"],
+)
+@pytest.mark.parametrize("command", ["reconstruct", "plot"])
 def test_a_record_whose_pixel_size_is_not_a_number_is_one_line(
-    value: object, record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    value: object,
+    got: str,
+    command: str,
+    record: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
+    """plot said "internal error" (ValueError, TypeError from ``float``); an array's message was
+    cut at its repr's first line (``got array([[0., 0.],``)."""
     bad = tmp_path / "px.h5"
     shutil.copy(record, bad)
     with h5py.File(bad, "r+") as f:
         del f["entry/sample/pixel_size_nm"]
         f["entry/sample"].create_dataset("pixel_size_nm", data=value)
-    assert main(["reconstruct", str(bad), "--out", str(tmp_path / "m.h5")]) == 2
-    assert "/entry/sample/pixel_size_nm: expected a number" in one_error_line(capsys, "reconstruct")
+    out = tmp_path / ("m.h5" if command == "reconstruct" else "m.png")
+    assert main([command, str(bad), "--out", str(out)]) == 2
+    line = one_error_line(capsys, command)
+    assert f"/entry/sample/pixel_size_nm: expected a number in nm, {got}" in line
 
 
 # -- numbers without a bound -----------------------------------------------------------------
@@ -366,3 +380,40 @@ def test_rbf_on_samples_within_one_pixel_is_their_mean(tmp_path: Path) -> None:
         img, valid = reconstruct(x, y, z, grid, "rbf")
         assert valid.all() and img[0, 0] == pytest.approx(z.mean(), rel=1e-12)
     assert not math.isnan(img[0, 0])
+
+
+def test_a_record_whose_sample_digest_is_not_a_string_is_drawn_without_its_sample(
+    record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``/entry/sample/sha256`` an array: plot said "internal error" (ValueError, the truth
+    value of an array); the sample cannot be checked, so the path is drawn without it."""
+    bad = tmp_path / "sha.h5"
+    shutil.copy(record, bad)
+    with h5py.File(bad, "r+") as f:
+        del f["entry/sample/sha256"]
+        f["entry/sample"].create_dataset("sha256", data=np.zeros(4))
+    from spm_scan.reports.files import record_sample
+
+    rec = read_scan(bad)
+    assert record_sample(rec.config, rec.sample) == (
+        None,
+        "sample not drawn: the record's /entry/sample/sha256 is not a digest",
+    )
+    assert main(["plot", str(bad), "--out", str(tmp_path / "p.png")]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_a_replay_of_a_record_whose_sample_digest_is_not_a_string_is_one_line(
+    record: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``scan --config`` of it said "internal error" (the truth value of an array): the
+    replay cannot check its sample, so it refuses, naming the file and the dataset."""
+    bad = tmp_path / "sha.h5"
+    shutil.copy(record, bad)
+    with h5py.File(bad, "r+") as f:
+        del f["entry/sample/sha256"]
+        f["entry/sample"].create_dataset("sha256", data=np.zeros(4))
+    assert main(["scan", "--config", str(bad), "--out", str(tmp_path / "s.h5")]) == 2
+    line = one_error_line(capsys, "scan")
+    assert f"{bad}: /entry/sample/sha256 is not a digest; the sample cannot be checked" in line
+    assert not (tmp_path / "s.h5").exists()

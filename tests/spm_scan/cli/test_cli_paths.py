@@ -130,6 +130,38 @@ def test_a_replay_never_writes_over_the_recorded_sample(
     assert sample_copy.read_bytes() == before
 
 
+def test_no_command_writes_over_a_samples_sidecar(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``scan x.npy --out x.json --overwrite`` replaced the sidecar the reader had just read
+    (its pixel size) with the record: exit 0, the sidecar gone; a replay of that record then
+    could not read its sample."""
+    import numpy as np
+
+    npy = tmp_path / "x.npy"
+    np.save(npy, np.random.default_rng(0).normal(size=(32, 32)))
+    side = tmp_path / "x.json"
+    side.write_text('{"pixel_size_nm": 1.0}')
+    before = side.read_bytes()
+    start, short = ["--start", "16", "16"], ["--max-path-nm", "30"]
+    rec = tmp_path / "rec.h5"
+    assert main(["scan", str(npy), *start, *short, "--out", str(rec)]) == 0
+    capsys.readouterr()
+    for args in (
+        ["scan", str(npy), *start, *short],
+        ["compare", str(npy)],
+        ["scan", "--config", str(rec)],
+    ):
+        assert main([*args, "--out", str(side), "--overwrite"]) == 2
+        assert f"sidecar {side}; writing it would destroy" in one_error_line(capsys, args[0])
+        assert side.read_bytes() == before
+    other = tmp_path / "y.gsf"  # a format without a sidecar: y.json is no input
+    shutil.copy(resolve_sample(PTO)[0], other)
+    (tmp_path / "y.json").write_text("{}")
+    args = ["scan", str(other), "--start", *START, *SHORT, "--out", str(tmp_path / "y.json")]
+    assert main([*args, "--overwrite"]) == 0
+
+
 # -- 3. outputs of one command ----------------------------------------------------------------
 @pytest.mark.parametrize(
     ("out", "gsf", "says"),
@@ -321,6 +353,39 @@ def test_a_fifo_as_an_input_is_one_line_not_a_hang(args: list[str], tmp_path: Pa
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().endswith("is a FIFO; expected a regular file"), r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("name", "says"),
+    [
+        ("loop", "cannot look at it (Too many levels of symbolic links)"),
+        ("loop.npy", "cannot look at it (Too many levels of symbolic links)"),
+        ("in.gsf/x.gsf", "cannot look at it (Not a directory)"),
+    ],
+    ids=["loop-name-like", "loop", "file-as-folder"],
+)
+@pytest.mark.parametrize("command", ["scan", "plot"])
+def test_an_input_that_cannot_be_looked_at_says_why(
+    command: str,
+    name: str,
+    says: str,
+    sample_copy: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A symlink loop was "no such file" (a name-like one "neither a bundled dataset nor an
+    existing file"), a path through a file too: the reason hidden."""
+    monkeypatch.chdir(tmp_path)
+    if "/" not in name:  # a loop of two links (in.gsf/x.gsf goes through the sample)
+        Path(f"{name}-b").symlink_to(name)
+        Path(name).symlink_to(f"{name}-b")
+    args = {
+        "scan": ["scan", name, "--start", *START, *SHORT, "--out", "s.h5"],
+        "plot": ["plot", name, "--out", "p.png"],
+    }[command]
+    assert main(args) == 2
+    assert f"{name}: {says}" in one_error_line(capsys, command)
 
 
 # -- names ------------------------------------------------------------------------------------
