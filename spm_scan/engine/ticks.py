@@ -129,8 +129,8 @@ def _settled(cs: np.ndarray, tol: float) -> bool:
 @njit(cache=True, **NO_REFCOUNTS)
 def _steady(cs: np.ndarray, step: float, change: float) -> bool:
     """The centres of the last three whole loops moved by less than ``step`` in each step,
-    by the same move to within ``change`` and to within half of it, the last no shorter than
-    0.8 of the one before: an orbit that follows a top the sample carries (a drift), not one
+    by the same move to within ``change`` and to within 0.3 of it, the last no shorter than
+    0.9 of the one before: an orbit that follows a top the sample carries (a drift), not one
     still converging on it (whose moves shrink)."""
     dx1, dy1 = cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1]
     dx2, dy2 = cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2]
@@ -138,8 +138,8 @@ def _steady(cs: np.ndarray, step: float, change: float) -> bool:
     return (
         d1 < step
         and d2 < step
-        and d1 >= 0.8 * d2
-        and math.hypot(dx1 - dx2, dy1 - dy2) < min(change, 0.5 * d2)
+        and d1 >= 0.9 * d2
+        and math.hypot(dx1 - dx2, dy1 - dy2) < min(change, 0.3 * d2)
     )
 
 
