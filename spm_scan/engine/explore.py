@@ -422,12 +422,17 @@ class ExplorePlanner(SegmentedRun):
         """The drift is fed forward (since ``_feed_from_s``)."""
         return math.isfinite(self._feed_from_s)
 
+    @property
+    def _lock_floor_nm(self) -> float:
+        """The least uncertainty a lock of the reference counts with where its drift is
+        extrapolated or corrected for: ``LOCK_SCATTER_FLOOR_PX``, nm."""
+        return LOCK_SCATTER_FLOOR_PX * self.config.pixel_size_nm
+
     def _extrapolation_se(self) -> float:
         """The reference's drift's standard error for prediction, nm/s
         (:func:`~spm_scan.engine.explore_drift.extrapolation_se`, each lock at least
-        ``LOCK_SCATTER_FLOOR_PX`` uncertain)."""
-        floor = LOCK_SCATTER_FLOOR_PX * self.config.pixel_size_nm
-        return extrapolation_se(self.reference.locks, floor_nm=floor)
+        :attr:`_lock_floor_nm` uncertain)."""
+        return extrapolation_se(self.reference.locks, floor_nm=self._lock_floor_nm)
 
     def _feed_drift(self, *, confirmed: bool = False) -> None:
         """With an anchor, feed the reference's drift forward once its locks tell it from zero
@@ -1202,7 +1207,7 @@ class ExplorePlanner(SegmentedRun):
     def corrected(self) -> dict[str, np.ndarray]:
         """Every feature's position brought back to ``t = 0`` with the drift measured so far
         (:meth:`~spm_scan.engine.explore_drift.ReferenceDrift.corrected`)."""
-        return self.reference.corrected(self.features)
+        return self.reference.corrected(self.features, self._lock_floor_nm)
 
     def drift(self) -> dict[str, Any]:
         """The drift measured on the reference (``/entry/explore/drift``), and what of it was
@@ -1210,7 +1215,7 @@ class ExplorePlanner(SegmentedRun):
         when; 0 and NaN when none was)."""
         vx, vy = self._feed_forward
         return {
-            **self.reference.summary(self._ref_feature),
+            **self.reference.summary(self._ref_feature, self._lock_floor_nm),
             "feed_forward_vx_nm_s": vx,
             "feed_forward_vy_nm_s": vy,
             "feed_forward_from_s": self._feed_from_s,
