@@ -19,6 +19,7 @@ __all__ = [
     "MAX_DEFAULT_PIXELS",
     "ReconstructJob",
     "mask_path",
+    "recorded_pixel_nm",
     "run_reconstruct_job",
     "samples_spacing_nm",
 ]
@@ -122,7 +123,7 @@ def _any_pixel_near(x: np.ndarray, y: np.ndarray, grid: Any, gap_nm: float) -> b
     return bool((d <= gap_nm).any())
 
 
-def _image_pixel_nm(scan: str, recorded: Any) -> float | None:
+def recorded_pixel_nm(scan: str, recorded: Any) -> float | None:
     """The sample image's pixel the record names (``/entry/sample/pixel_size_nm``), nm; None
     when it names none.  ConfigError for a value that is not one positive number (a string,
     a bool, an array: a record someone edited)."""
@@ -182,7 +183,7 @@ def run_reconstruct_job(
             f"non-finite x_nm, y_nm or z_nm (first at row {int(np.argmax(bad))}); a map needs "
             "finite samples"
         )
-    image_px = _image_pixel_nm(job.scan, rec.sample.get("pixel_size_nm"))
+    image_px = recorded_pixel_nm(job.scan, rec.sample.get("pixel_size_nm"))
     if job.region_nm is not None:
         x0, y0, x1, y1 = job.region_nm
         inside = int(np.count_nonzero((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)))

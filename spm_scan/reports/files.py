@@ -225,11 +225,11 @@ def record_sample(config: dict[str, Any], sample: dict[str, Any]) -> tuple[Topog
 
 def record_view(kind: str, p: Path, config: dict[str, Any], sample: dict[str, Any]) -> RecordView:
     """An empty :class:`~spm_scan.reports.plots.RecordView` for a record of ``kind``."""
-    from spm_scan.jobs.reconstruct import _image_pixel_nm
+    from spm_scan.jobs.reconstruct import recorded_pixel_nm
     from spm_scan.reports.plots import RecordView
 
     job = config.get("job", {}) if isinstance(config, dict) else {}
-    px = _image_pixel_nm(str(p), sample.get("pixel_size_nm"))
+    px = recorded_pixel_nm(str(p), sample.get("pixel_size_nm"))
     raster = None
     if kind == "raster" and isinstance(job, dict) and job.get("region_nm") and job.get("lines"):
         raster = (tuple(float(v) for v in job["region_nm"]), int(job["lines"]))
