@@ -280,40 +280,51 @@ def _record_kind(name: str, detect: Callable[[H5File], bool]) -> FileKind:
 
 def _describe_explore(p: Path) -> dict[str, Any]:
     """A scan record's description, and what ``explore`` found: the features (committed as
-    they were found), candidates, climbs dropped, the drift and the path."""
+    they were found), candidates, climbs dropped, the drift and the path.  A field of
+    ``/entry/explore`` that a damaged record lacks or holds in another shape reads as nan."""
     from spm_scan.records.scan import read_scan
+    from spm_scan.reports.explore import recorded_column as _numbers
 
     d = _describe_record("explore")(p)
     rec = read_scan(p)
+
+    def group(g: Any, name: str) -> dict[str, Any]:
+        v = g.get(name, {}) if isinstance(g, dict) else {}
+        return v if isinstance(v, dict) else {}
+
     ex = rec.extras.get("explore", {})
-    feats = rec.extras.get("features", {})
-    outcome = [str(_decode(o)) for o in ex.get("climbs", {}).get("outcome", [])]
-    drift = ex.get("drift", {})
-    design = ex.get("design", {})
-    h = design.get("min_prominence_nm", [])
+    ex = ex if isinstance(ex, dict) else {}
+    feats, climbs = group(rec.extras, "features"), group(ex, "climbs")
+    outcome = [str(_decode(o)) for o in np.atleast_1d(climbs.get("outcome", []))]
+    drift, design = group(ex, "drift"), group(ex, "design")
+    sizes = _numbers(design.get("feature_size_nm"))
+    n = sizes.size
+    spacing = _numbers(design.get("spacing_nm"), n)
+    width = _numbers(design.get("width_measured_nm"), n)
+    h = _numbers(design.get("min_prominence_nm"))
     d.update(
         features=int(np.size(feats.get("x_nm", []))),
-        candidates=int(np.size(ex.get("candidates", {}).get("x_nm", []))),
+        candidates=int(np.size(group(ex, "candidates").get("x_nm", []))),
         climbs=len(outcome),
         dropped=outcome.count("dropped"),
-        min_prominence_nm=float(h[0]) if np.size(h) else None,
+        min_prominence_nm=float(h[0]) if h.size else None,
         survey=[
             {
-                "feature_size_nm": float(np.atleast_1d(design["feature_size_nm"])[k]),
-                "spacing_nm": float(np.atleast_1d(design["spacing_nm"])[k]),
-                "width_measured_nm": _plain(
-                    np.atleast_1d(design.get("width_measured_nm", [math.nan] * (k + 1)))[k]
-                ),
+                "feature_size_nm": float(sizes[k]),
+                "spacing_nm": float(spacing[k]),
+                "width_measured_nm": float(width[k]),
             }
-            for k in range(np.size(design.get("feature_size_nm", [])))
+            for k in range(n)
         ],
         drift={k: _plain(v) for k, v in drift.items()} if drift else None,
-        path_nm=float(np.sum(ex.get("segments", {}).get("path_nm", []))),
+        path_nm=float(np.nansum(_numbers(group(ex, "segments").get("path_nm")))),
     )
     return d
 
 
 def _explore_lines(d: dict[str, Any]) -> list[str]:
+    from spm_scan.reports.explore import recorded_number as _number
+
     out = _record_lines(d)
     h = d["min_prominence_nm"]
     asked = f" (prominence >= {h:.4g} nm)" if h is not None and math.isfinite(h) else ""
@@ -333,13 +344,16 @@ def _explore_lines(d: dict[str, Any]) -> list[str]:
             f"lines {sv['spacing_nm']:.4g} nm apart{measured}"
         )
     dr = d["drift"]
-    if dr and int(dr.get("reference_locks", 0)) >= 2:
+    locks = _number(dr.get("reference_locks")) if dr else math.nan
+    if dr and locks >= 2:
+        vx, sx, vy, sy = (
+            _number(dr.get(k)) for k in ("vx_nm_s", "vx_se_nm_s", "vy_nm_s", "vy_se_nm_s")
+        )
         out.append(
-            f"drift ({dr['vx_nm_s']:.4g} +- {dr['vx_se_nm_s']:.2g}, {dr['vy_nm_s']:.4g} +- "
-            f"{dr['vy_se_nm_s']:.2g}) nm/s from {dr['reference_locks']} locks; "
+            f"drift ({vx:.4g} +- {sx:.2g}, {vy:.4g} +- {sy:.2g}) nm/s from {int(locks)} locks; "
             + (
                 "positions at t = 0"
-                if dr.get("corrected")
+                if _number(dr.get("corrected")) == 1
                 else "not told from zero: positions as locked"
             )
         )

@@ -82,3 +82,64 @@ def test_a_report_with_a_damaged_column_is_drawn_or_one_line(
     assert main(["plot", str(bad), "--out", str(tmp_path / "p.png")]) == code
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [] if code == 0 else (len(err) == 1 and says in err[0] and str(bad) in err[0])
+
+
+@pytest.fixture(scope="module")
+def explored(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("explored")
+    y, x = np.mgrid[0:48, 0:48]
+    z = 3 * np.exp(-((x - 14) ** 2 + (y - 16) ** 2) / 8) + 2 * np.exp(
+        -((x - 32) ** 2 + (y - 30) ** 2) / 8
+    )
+    np.save(folder / "b.npy", z)
+    out = folder / "e.h5"
+    assert (
+        main(["explore", str(folder / "b.npy"), "--pixel-size-nm", "1", "--out", str(out), "-q"])
+        == 0
+    )
+    return out
+
+
+@pytest.mark.parametrize(
+    ("field", "damage"),
+    [
+        ("explore/drift/vx_nm_s", "delete"),
+        ("explore/drift/corrected", "3-D"),
+        ("explore/design/feature_size_nm", "text"),
+        ("explore/design/x0_nm", "text"),
+        ("explore/segments/path_nm", "text"),
+        ("explore/segments/row_end", "text"),
+        ("explore/candidates/route_order", "3-D"),
+        ("explore/map/x0_nm", "delete"),
+        ("explore/map/image_nm", "3-D"),
+        ("features/x_nm", "text"),
+    ],
+)
+def test_a_damaged_explore_record_is_said_and_drawn(
+    explored: Path, field: str, damage: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``inspect`` and ``plot`` of an explore record whose ``/entry/explore`` or
+    ``/entry/features`` field is lost, text or of another shape ended with "internal error"
+    (KeyError, ValueError, TypeError: 25 of 445 such damages for inspect, 41 for plot). What is
+    damaged now reads as nan; the rest is said and drawn."""
+    import shutil
+
+    import h5py
+
+    path = tmp_path / "damaged.h5"
+    shutil.copy(explored, path)
+    with h5py.File(path, "r+") as f:
+        name = f"entry/{field}"
+        assert name in f, name
+        del f[name]
+        if damage == "text":
+            f[name] = "garbage"
+        elif damage == "3-D":
+            f.create_dataset(name, data=np.zeros((3, 2, 2)))
+    capsys.readouterr()
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr()
+    assert out.err == "" and "features in /entry/features" in out.out
+    assert main(["plot", str(path), "--out", str(tmp_path / "p.png"), "--no-window"]) == 0
+    assert "internal error" not in capsys.readouterr().err
+    assert (tmp_path / "p.png").stat().st_size > 0
