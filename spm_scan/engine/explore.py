@@ -87,7 +87,6 @@ from spm_scan.engine.explore_drift import (
     anchor_refusal,
     drift_line_consistent,
     drift_moved,
-    extrapolation_se,
     reference_lock,
 )
 from spm_scan.engine.explore_features import (
@@ -130,7 +129,8 @@ MAX_ANCHOR_TRIES = 2
 #: than that, and the re-lock starts well inside the top's basin
 RELOCK_PER_SIZE = 0.1
 #: a lock of the reference is taken as uncertain by at least this many pixels where its drift
-#: is extrapolated: on the JPK streaks from outside the repository three locks 0.04 nm
+#: is extrapolated or corrected for (:class:`~spm_scan.engine.explore_drift.ReferenceDrift`'s
+#: ``floor_nm``): on the JPK streaks from outside the repository three locks 0.04 nm
 #: uncertain lay 0.1 nm apart from the next (0.08 px), a velocity over seconds
 LOCK_SCATTER_FLOOR_PX = 0.05
 #: the anchor is locked again and again until its confirming re-lock when that is due within
@@ -192,7 +192,7 @@ class ExplorePlanner(SegmentedRun):
         self.route_nm = 0.0
         self.features: list[Feature] = []
         self.climbs: list[dict[str, Any]] = []
-        self.reference = ReferenceDrift()
+        self.reference = ReferenceDrift(LOCK_SCATTER_FLOOR_PX * c.pixel_size_nm)
         self._ref_feature = -1
         self._relock_after: list[float] = []
         self._climbs_done = 0
@@ -290,7 +290,7 @@ class ExplorePlanner(SegmentedRun):
         ``RELOCK_PER_SIZE`` D: its last lock's time plus that over the drift's extrapolation
         standard error (:func:`~spm_scan.engine.explore_drift.extrapolation_se`), s."""
         assert self.design is not None
-        se = self._extrapolation_se()
+        se = self.reference.extrapolation_se
         t_last = self.reference.locks[-1][0]
         if not (math.isfinite(se) and se > 0):
             return math.inf
@@ -421,18 +421,6 @@ class ExplorePlanner(SegmentedRun):
     def _feeding(self) -> bool:
         """The drift is fed forward (since ``_feed_from_s``)."""
         return math.isfinite(self._feed_from_s)
-
-    @property
-    def _lock_floor_nm(self) -> float:
-        """The least uncertainty a lock of the reference counts with where its drift is
-        extrapolated or corrected for: ``LOCK_SCATTER_FLOOR_PX``, nm."""
-        return LOCK_SCATTER_FLOOR_PX * self.config.pixel_size_nm
-
-    def _extrapolation_se(self) -> float:
-        """The reference's drift's standard error for prediction, nm/s
-        (:func:`~spm_scan.engine.explore_drift.extrapolation_se`, each lock at least
-        :attr:`_lock_floor_nm` uncertain)."""
-        return extrapolation_se(self.reference.locks, floor_nm=self._lock_floor_nm)
 
     def _feed_drift(self, *, confirmed: bool = False) -> None:
         """With an anchor, feed the reference's drift forward once its locks tell it from zero
@@ -1175,7 +1163,7 @@ class ExplorePlanner(SegmentedRun):
             # feature is known yet during the survey: a lock on a neighbour would be a drift)
             reach = math.inf
             if self._anchored:
-                se_nm = self._extrapolation_se() * (float(s["t_s"]) - t0)
+                se_nm = self.reference.extrapolation_se * (float(s["t_s"]) - t0)
                 reach = max(merge_r, 3.0 * math.sqrt(2.0) * se_nm)
             if miss <= min(others, default=math.inf) and miss <= reach:
                 outcome = "reference"
@@ -1207,7 +1195,7 @@ class ExplorePlanner(SegmentedRun):
     def corrected(self) -> dict[str, np.ndarray]:
         """Every feature's position brought back to ``t = 0`` with the drift measured so far
         (:meth:`~spm_scan.engine.explore_drift.ReferenceDrift.corrected`)."""
-        return self.reference.corrected(self.features, self._lock_floor_nm)
+        return self.reference.corrected(self.features)
 
     def drift(self) -> dict[str, Any]:
         """The drift measured on the reference (``/entry/explore/drift``), and what of it was
@@ -1215,7 +1203,7 @@ class ExplorePlanner(SegmentedRun):
         when; 0 and NaN when none was)."""
         vx, vy = self._feed_forward
         return {
-            **self.reference.summary(self._ref_feature, self._lock_floor_nm),
+            **self.reference.summary(self._ref_feature),
             "feed_forward_vx_nm_s": vx,
             "feed_forward_vy_nm_s": vy,
             "feed_forward_from_s": self._feed_from_s,

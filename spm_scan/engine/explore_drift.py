@@ -269,7 +269,8 @@ class ReferenceDrift:
     """The reference's locks so far (:attr:`locks`) and the drift fitted to them
     (:attr:`velocity`: ``(vx, vy, se_vx, se_vy)``, nm/s, nan until two locks)."""
 
-    def __init__(self) -> None:
+    def __init__(self, floor_nm: float = 0.0) -> None:
+        self.floor_nm = floor_nm  # the least whole uncertainty a lock counts with
         self.locks: list[Lock] = []
         self.velocity: tuple[float, float, float, float] = (math.nan,) * 4
         self.line_consistent = True  # drift_line_consistent(self.locks)
@@ -289,16 +290,23 @@ class ReferenceDrift:
         on one line (:func:`drift_line_consistent`)."""
         return self.line_consistent and drift_significant(self.velocity)
 
-    def correctable(self, floor_nm: float) -> bool:
+    @property
+    def extrapolation_se(self) -> float:
+        """The drift's standard error for prediction (:func:`extrapolation_se`, each lock at
+        least ``floor_nm``), nm/s."""
+        return extrapolation_se(self.locks, floor_nm=self.floor_nm)
+
+    @property
+    def correctable(self) -> bool:
         """The drift is corrected for: :attr:`significant`, and significant against the locks'
-        whole uncertainties too (:func:`extrapolation_se`, each at least ``floor_nm``), not
+        whole uncertainties too (:attr:`extrapolation_se`, each at least ``floor_nm``), not
         only against their repeatability: re-locks of one top from different sides differ by
         their biases, which over a long run read as a slow drift (a grating from outside the
         repository, 7 locks over 2,500 s: 0.0013 +- 0.00035 nm/s, every feature moved by up to
         0.06 px and the median error 0.019 -> 0.030 px)."""
         if not self.significant:
             return False
-        se = extrapolation_se(self.locks, floor_nm=floor_nm)
+        se = self.extrapolation_se
         vx, vy = self.velocity[0], self.velocity[1]
         return drift_significant((vx, vy, se, se))
 
@@ -310,11 +318,10 @@ class ReferenceDrift:
             return x, y
         return drift_moved(x, y, vx, vy, t_to - t_from)
 
-    def corrected(self, features: Sequence[Feature], floor_nm: float) -> dict[str, np.ndarray]:
+    def corrected(self, features: Sequence[Feature]) -> dict[str, np.ndarray]:
         """Every feature's position at ``t = 0``: brought back by the drift measured so far when
-        it is correctable (:meth:`correctable` with ``floor_nm``), else as locked; its
-        uncertainty with the
-        correction's, ``t se``, or with the drift left in, ``t sqrt(v^2 + se^2)``; arrays
+        it is :attr:`correctable`, else as locked; its uncertainty with the correction's,
+        ``t se``, or with the drift left in, ``t sqrt(v^2 + se^2)``; arrays
         ``x_nm, y_nm, uncertainty_nm`` and ``corrected`` (bool), shape (n,).  Unchanged where
         no drift was measured."""
         vx, vy, sx, sy = self.velocity
@@ -326,7 +333,7 @@ class ReferenceDrift:
         if not (math.isfinite(vx) and math.isfinite(vy)) or not f:
             return {"x_nm": x, "y_nm": y, "uncertainty_nm": u, "corrected": np.zeros(len(f), bool)}
         se = math.sqrt(0.5 * (sx * sx + sy * sy)) if math.isfinite(sx + sy) else 0.0
-        if not self.correctable(floor_nm):
+        if not self.correctable:
             left = math.sqrt(0.5 * (vx * vx + vy * vy) + se * se)
             return {
                 "x_nm": x,
@@ -341,9 +348,8 @@ class ReferenceDrift:
             "corrected": np.ones(len(f), bool),
         }
 
-    def summary(self, reference_feature: int, floor_nm: float) -> dict[str, Any]:
-        """The drift measured on the reference (``/entry/explore/drift``; ``floor_nm`` as for
-        :meth:`correctable`)."""
+    def summary(self, reference_feature: int) -> dict[str, Any]:
+        """The drift measured on the reference (``/entry/explore/drift``)."""
         vx, vy, sx, sy = self.velocity
         ref = np.array(self.locks) if self.locks else np.zeros((0, 5))
         return {
@@ -354,11 +360,11 @@ class ReferenceDrift:
             "reference_feature": reference_feature,
             "reference_locks": int(ref.shape[0]),
             "span_s": float(ref[-1, 0] - ref[0, 0]) if ref.shape[0] > 1 else 0.0,
-            "corrected": int(self.correctable(floor_nm)),
+            "corrected": int(self.correctable),
             "line_consistent": int(self.line_consistent),
             "model": "linear: p(t) = p(0) + v t on the reference's locks; positions at t = 0, "
             f"corrected when the drift's chi-square reaches {DRIFT_CHI2:g} (2 dof, 95 %) against "
             "its standard errors and against the locks' whole uncertainties (each at least "
-            f"{floor_nm:.4g} nm), and the locks lie on the line within their repeatability "
+            f"{self.floor_nm:.4g} nm), and the locks lie on the line within their repeatability "
             f"(p >= {DRIFT_LINE_P:g})",
         }

@@ -119,11 +119,21 @@ PH_LEAD = 7  # the probe's loop continued around the seed until law (11) takes o
 
 
 @njit(cache=True, **NO_REFCOUNTS)
+def _moves(cs: np.ndarray) -> tuple[float, float, float, float]:
+    """The last two moves of the loop centres, ``(dx1, dy1, dx2, dy2)`` (1: the latest), nm."""
+    return (
+        cs[C_CX0] - cs[C_CX1],
+        cs[C_CY0] - cs[C_CY1],
+        cs[C_CX1] - cs[C_CX2],
+        cs[C_CY1] - cs[C_CY2],
+    )
+
+
+@njit(cache=True, **NO_REFCOUNTS)
 def _settled(cs: np.ndarray, tol: float) -> bool:
     """The centres of the last three whole loops moved less than ``tol`` in each step."""
-    d1 = math.hypot(cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1])
-    d2 = math.hypot(cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2])
-    return d1 < tol and d2 < tol
+    dx1, dy1, dx2, dy2 = _moves(cs)
+    return math.hypot(dx1, dy1) < tol and math.hypot(dx2, dy2) < tol
 
 
 @njit(cache=True, **NO_REFCOUNTS)
@@ -132,8 +142,7 @@ def _steady(cs: np.ndarray, step: float, change: float) -> bool:
     by the same move to within ``change`` and to within 0.3 of it, the last no shorter than
     0.9 of the one before: an orbit that follows a top the sample carries (a drift), not one
     still converging on it (whose moves shrink)."""
-    dx1, dy1 = cs[C_CX0] - cs[C_CX1], cs[C_CY0] - cs[C_CY1]
-    dx2, dy2 = cs[C_CX1] - cs[C_CX2], cs[C_CY1] - cs[C_CY2]
+    dx1, dy1, dx2, dy2 = _moves(cs)
     d1, d2 = math.hypot(dx1, dy1), math.hypot(dx2, dy2)
     return (
         d1 < step
@@ -173,13 +182,13 @@ def _loop_end(cs: np.ndarray, cp: np.ndarray, rows: float) -> None:
         if ph == PH_CLIMB and loops >= 3.0:
             # the centre moves in proportion to K2: where K2 follows the slope below the
             # design, the centre must move as much less to count as stopped
-            r = cp[K_CAND_TOL] * cp[P_SPEED] / cp[P_A]
-            tol = r
+            unscaled = cp[K_CAND_TOL] * cp[P_SPEED] / cp[P_A]
+            tol = unscaled
             if cp[K_APPROACH] > 0.0:
                 tol *= min(1.0, cp[P_B] / cp[K_B_CAP])
             # or it moves steadily, by less than the unscaled tolerance: the sample's drift
             # carries the top, and the orbit with it, however small K2 is
-            if _settled(cs, tol) or _steady(cs, r, tol):
+            if _settled(cs, tol) or _steady(cs, unscaled, tol):
                 cs[S_PENDING] = PENDING_CANDIDATE
         elif ph == PH_TEST and loops >= cp[K_TEST_LOOPS]:
             cs[S_PENDING] = PENDING_TESTED

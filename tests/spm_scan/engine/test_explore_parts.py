@@ -344,16 +344,16 @@ def test_locks_of_two_tops_are_not_a_drift() -> None:
     ref = ReferenceDrift()
     for lk in jump:
         ref.add(*lk)
-    assert not ref.significant and ref.summary(0, 0.0)["line_consistent"] == 0
+    assert not ref.significant and ref.summary(0)["line_consistent"] == 0
     rng = np.random.default_rng(1)
     t = np.linspace(0.0, 120.0, 5)
     moving = [(ti, 5.0 + 0.4 * ti + rng.normal(0, 0.03), 3.0 - 0.3 * ti, 0.5, 0.03) for ti in t]
     assert drift_line_consistent(moving)
-    ref = ReferenceDrift()
+    ref = ReferenceDrift(floor_nm=0.05)
     for lk in moving:
         ref.add(*lk)
-    assert ref.significant and ref.summary(0, 0.0)["line_consistent"] == 1
-    assert ref.correctable(0.05) and ref.summary(0, 0.05)["corrected"] == 1
+    assert ref.significant and ref.summary(0)["line_consistent"] == 1
+    assert ref.correctable and ref.summary(0)["corrected"] == 1
     assert drift_line_consistent(jump[:2])  # two locks: no line to test
 
 
@@ -366,27 +366,27 @@ def test_a_slow_drift_read_from_the_locks_biases_is_not_corrected_for() -> None:
     # zero (the grating from outside the repository, seed 1: 0.0013 +- 0.00035 nm/s)
     t = np.linspace(0.0, 2500.0, 7)
     bias = 0.0013 * t + np.array([0.3, -0.2, 0.1, -0.3, 0.2, 0.0, -0.1])
-    ref = ReferenceDrift()
+    floor = 0.05 * 58.6
+    ref = ReferenceDrift(floor_nm=floor)
     for ti, b in zip(t, bias, strict=True):
         ref.add(float(ti), 1000.0 + float(b), 2000.0, 1.0, 0.9)
-    floor = 0.05 * 58.6
     assert ref.significant  # told from zero against the repeatability
-    assert not ref.correctable(floor)  # not against the locks' whole uncertainties
+    assert not ref.correctable  # not against the locks' whole uncertainties
     f = Feature(
         x_nm=500.0, y_nm=500.0, uncertainty_nm=0.5, height_nm=1.0, prominence_nm=1.0,
         saddle_nm=0.0, curvature_per_nm=-0.1, lock_z=10.0, t_s=2000.0, row_start=0,
         row_end=1, candidate=0,
     )  # fmt: skip
-    fc = ref.corrected([f], floor)
+    fc = ref.corrected([f])
     assert fc["x_nm"][0] == 500.0 and not fc["corrected"][0]
     assert fc["uncertainty_nm"][0] > 0.5  # the drift that may be there counts
-    assert ref.summary(0, floor)["corrected"] == 0
+    assert ref.summary(0)["corrected"] == 0
     # a real drift (0.5 nm/s) is corrected for
-    fast = ReferenceDrift()
+    fast = ReferenceDrift(floor_nm=floor)
     for ti, b in zip(t, bias, strict=True):
         fast.add(float(ti), 1000.0 + 0.5 * float(ti) + float(b), 2000.0, 1.0, 0.9)
-    assert fast.correctable(floor)
-    assert fast.corrected([f], floor)["x_nm"][0] == pytest.approx(500.0 - 0.5 * 2000.0, abs=5.0)
+    assert fast.correctable
+    assert fast.corrected([f])["x_nm"][0] == pytest.approx(500.0 - 0.5 * 2000.0, abs=5.0)
 
 
 def test_a_local_infill_covers_the_line_peaks_seen_and_only_them() -> None:
