@@ -31,6 +31,7 @@ __all__ = [
     "explore_figure",
     "format_features",
     "recorded_column",
+    "recorded_group",
     "recorded_number",
     "write_figure",
 ]
@@ -81,7 +82,9 @@ def _first(v: Any) -> float:
     return float(a[0]) if a.size else math.nan
 
 
-def _group(g: Any, name: str) -> dict[str, Any]:
+def recorded_group(g: Any, name: str) -> dict[str, Any]:
+    """The recorded group ``name`` of ``g`` (a record's extras) as a dict; empty where it is
+    missing or is not a group (a damaged record)."""
     v = g.get(name, {}) if isinstance(g, dict) else {}
     return v if isinstance(v, dict) else {}
 
@@ -90,8 +93,8 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
     """One panel: the survey map (heights), the tip's path (the survey thin, the travels and
     climbs coloured), the route through the candidates, the features found (numbered circles)
     and the dropped candidates (crosses), over the explored region; into ``ax`` when given."""
-    ex = _group(rec.extras, "explore")
-    feats = _group(rec.extras, "features")
+    ex = recorded_group(rec.extras, "explore")
+    feats = recorded_group(rec.extras, "features")
     cols = rec.columns
     if ax is None:
         fig = style.new_figure(7.4, 6.4)
@@ -99,7 +102,7 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
     else:
         fig = ax.get_figure()  # type: ignore[assignment]
     no_data = False
-    m = _group(ex, "map")
+    m = recorded_group(ex, "map")
     img = _array(m.get("image_nm", math.nan)).astype(float)
     px, x0, y0 = (recorded_number(m.get(k)) for k in ("pixel_size_nm", "x0_nm", "y0_nm"))
     valid = np.asarray(m.get("valid", np.isfinite(img)))
@@ -109,9 +112,9 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
         im = style.show_image(ax, img, extent, valid=valid)
         fig.colorbar(im, ax=ax, label="survey map: " + style.height_label(), shrink=0.8)
         no_data = bool((~valid).any())
-    seg = _group(ex, "segments")
+    seg = recorded_group(ex, "segments")
     x, y = cols["x_nm"], cols["y_nm"]
-    drift = _group(ex, "drift")
+    drift = recorded_group(ex, "drift")
     vx, vy = recorded_number(drift.get("vx_nm_s")), recorded_number(drift.get("vy_nm_s"))
     fed = math.isfinite(recorded_number(drift.get("feed_forward_from_s")))
     if fed and math.isfinite(vx) and math.isfinite(vy):
@@ -133,7 +136,7 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
         drawn.add(kind)
         ax.plot(x[a:b:step], y[a:b:step], color=_COLOURS.get(kind, "k"),
                 lw=0.3 if kind == "survey" else 0.7, label=label)  # fmt: skip
-    cand = _group(ex, "candidates")
+    cand = recorded_group(ex, "candidates")
     cx_all = recorded_column(cand.get("x_nm"))
     cy_all = recorded_column(cand.get("y_nm"), cx_all.size)
     if cx_all.size:
@@ -141,7 +144,7 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
         order = np.argsort(route) if np.isfinite(route).all() else np.arange(cx_all.size)
         ax.plot(cx_all[order], cy_all[order], "--", color=style.TRUTH, lw=0.8, label="route")
         ax.plot(cx_all[order], cy_all[order], "+", color=style.TRUTH, ms=6)
-    climbs = _group(ex, "climbs")
+    climbs = recorded_group(ex, "climbs")
     outcome = [_str(o) for o in np.atleast_1d(climbs.get("outcome", []))]
     which = recorded_column(climbs.get("candidate"), len(outcome))
     dropped = [
@@ -161,7 +164,7 @@ def explore_figure(rec: ScanRecord, *, title: str = "", ax: Axes | None = None) 
             if math.isfinite(a) and math.isfinite(b):
                 ax.annotate(str(k), (a, b), xytext=(5, -9), textcoords="offset points",
                             color=style.LOCK, fontsize=style.FONT_SMALL)  # fmt: skip
-    design = _group(ex, "design")
+    design = recorded_group(ex, "design")
     region = [_first(design.get(k)) for k in ("x0_nm", "x1_nm", "y0_nm", "y1_nm")]
     if all(math.isfinite(v) for v in region) and region[0] < region[1] and region[2] < region[3]:
         style.view(ax, *region)

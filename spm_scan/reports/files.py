@@ -283,28 +283,22 @@ def _describe_explore(p: Path) -> dict[str, Any]:
     they were found), candidates, climbs dropped, the drift and the path.  A field of
     ``/entry/explore`` that a damaged record lacks or holds in another shape reads as nan."""
     from spm_scan.records.scan import read_scan
-    from spm_scan.reports.explore import recorded_column as _numbers
+    from spm_scan.reports.explore import recorded_column, recorded_group
 
     d = _describe_record("explore")(p)
     rec = read_scan(p)
-
-    def group(g: Any, name: str) -> dict[str, Any]:
-        v = g.get(name, {}) if isinstance(g, dict) else {}
-        return v if isinstance(v, dict) else {}
-
-    ex = rec.extras.get("explore", {})
-    ex = ex if isinstance(ex, dict) else {}
-    feats, climbs = group(rec.extras, "features"), group(ex, "climbs")
+    ex = recorded_group(rec.extras, "explore")
+    feats, climbs = recorded_group(rec.extras, "features"), recorded_group(ex, "climbs")
     outcome = [str(_decode(o)) for o in np.atleast_1d(climbs.get("outcome", []))]
-    drift, design = group(ex, "drift"), group(ex, "design")
-    sizes = _numbers(design.get("feature_size_nm"))
+    drift, design = recorded_group(ex, "drift"), recorded_group(ex, "design")
+    sizes = recorded_column(design.get("feature_size_nm"))
     n = sizes.size
-    spacing = _numbers(design.get("spacing_nm"), n)
-    width = _numbers(design.get("width_measured_nm"), n)
-    h = _numbers(design.get("min_prominence_nm"))
+    spacing = recorded_column(design.get("spacing_nm"), n)
+    width = recorded_column(design.get("width_measured_nm"), n)
+    h = recorded_column(design.get("min_prominence_nm"))
     d.update(
         features=int(np.size(feats.get("x_nm", []))),
-        candidates=int(np.size(group(ex, "candidates").get("x_nm", []))),
+        candidates=int(np.size(recorded_group(ex, "candidates").get("x_nm", []))),
         climbs=len(outcome),
         dropped=outcome.count("dropped"),
         min_prominence_nm=float(h[0]) if h.size else None,
@@ -317,13 +311,13 @@ def _describe_explore(p: Path) -> dict[str, Any]:
             for k in range(n)
         ],
         drift={k: _plain(v) for k, v in drift.items()} if drift else None,
-        path_nm=float(np.nansum(_numbers(group(ex, "segments").get("path_nm")))),
+        path_nm=float(np.nansum(recorded_column(recorded_group(ex, "segments").get("path_nm")))),
     )
     return d
 
 
 def _explore_lines(d: dict[str, Any]) -> list[str]:
-    from spm_scan.reports.explore import recorded_number as _number
+    from spm_scan.reports.explore import recorded_number
 
     out = _record_lines(d)
     h = d["min_prominence_nm"]
@@ -344,16 +338,16 @@ def _explore_lines(d: dict[str, Any]) -> list[str]:
             f"lines {sv['spacing_nm']:.4g} nm apart{measured}"
         )
     dr = d["drift"]
-    locks = _number(dr.get("reference_locks")) if dr else math.nan
+    locks = recorded_number(dr.get("reference_locks")) if dr else math.nan
     if dr and locks >= 2:
         vx, sx, vy, sy = (
-            _number(dr.get(k)) for k in ("vx_nm_s", "vx_se_nm_s", "vy_nm_s", "vy_se_nm_s")
+            recorded_number(dr.get(k)) for k in ("vx_nm_s", "vx_se_nm_s", "vy_nm_s", "vy_se_nm_s")
         )
         out.append(
             f"drift ({vx:.4g} +- {sx:.2g}, {vy:.4g} +- {sy:.2g}) nm/s from {int(locks)} locks; "
             + (
                 "positions at t = 0"
-                if _number(dr.get("corrected")) == 1
+                if recorded_number(dr.get("corrected")) == 1
                 else "not told from zero: positions as locked"
             )
         )
@@ -528,6 +522,8 @@ _METHODS = (
 
 
 def _report_figure(p: Path) -> Figure:
+    from spm_scan.reports.explore import recorded_column
+
     tables, agg = read_summary_tables(p, "features", "sweep")
     t, sw = tables["features"], tables["sweep"]
     fig = style.new_figure(12.0, 4.8)
@@ -538,7 +534,7 @@ def _report_figure(p: Path) -> Figure:
         raise RecordingError(f"{p}: {n} features in /summary/aggregate, {rows} rows in /features")
 
     def column(name: str) -> np.ndarray:  # a column a damaged file lacks is nan
-        return np.asarray(t.get(name, np.full(n, np.nan)), float)
+        return recorded_column(t.get(name), n)
 
     k = np.arange(1, n + 1)
     for key, label, marker, colour in _METHODS:
